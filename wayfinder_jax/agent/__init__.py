@@ -1,0 +1,1 @@
+"""Low-level policy: Q-network, replay buffer, DQN update, curriculum, training."""

@@ -1,0 +1,28 @@
+"""The `wayfinder` command. Each area registers its subcommands here."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="wayfinder", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    from wayfinder_jax.world import cli_world
+
+    cli_world.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.run(args) or 0)
+    except ValueError as err:
+        print(f"wayfinder: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

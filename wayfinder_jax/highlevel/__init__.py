@@ -1,0 +1,1 @@
+"""High-level policy: stall trigger, ray-traced map, state map, prompt, parser, clients."""

@@ -1,0 +1,1 @@
+"""Maps, depth rendering and the grid cache."""

@@ -1,0 +1,195 @@
+"""World maps: 1 m cells, each holding up to K vertical obstacle intervals.
+
+Schema of a map `.npz` (loaded with `allow_pickle=False`):
+
+- `lo`, `hi`: float32 `(NX, NY, K)`, bottom and top of each obstacle interval in metres
+  above the ground plane; a slot with `hi <= lo` is empty.
+- `terrain`: uint8 `(NX, NY)`, surface class for drawing only (see `TERRAIN_COLOURS`).
+- `origin`: int64 `(2,)`, world `(x, y)` of cell `[0, 0]`; the cell `[ix, iy]` is centred at
+  `(x_min + ix, y_min + iy)`.
+- `name`: a 0-d unicode array.
+
+The ground (and water) plane at 0 m is always rendered; a cell blocks flight when one of
+its intervals overlaps `FLIGHT_BAND_M` (open intervals: touching the band does not block).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from wayfinder_jax.config import FLIGHT_BAND_M
+
+REFERENCE_DIR = Path(__file__).resolve().parents[2] / "reference_maps"
+MANIFEST = "manifest.json"
+
+TERRAIN_GROUND, TERRAIN_ROAD, TERRAIN_WATER, TERRAIN_GRASS, TERRAIN_SAND = range(5)
+TERRAIN_COLOURS = {
+    TERRAIN_GROUND: (150, 140, 120),
+    TERRAIN_ROAD: (90, 90, 95),
+    TERRAIN_WATER: (60, 110, 190),
+    TERRAIN_GRASS: (110, 160, 90),
+    TERRAIN_SAND: (215, 200, 150),
+}
+
+
+@dataclass(frozen=True, eq=False)
+class Map:
+    """A world map; arrays are NumPy, indexed `[ix, iy]`."""
+
+    name: str
+    lo: np.ndarray  # (NX, NY, K) float32
+    hi: np.ndarray  # (NX, NY, K) float32
+    terrain: np.ndarray  # (NX, NY) uint8
+    origin: tuple[int, int]  # world (x, y) of cell [0, 0]
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.lo.shape[0], self.lo.shape[1]
+
+    @property
+    def bounds(self) -> tuple[int, int, int, int]:
+        """Inclusive world bounds `(x_min, y_min, x_max, y_max)` of the cell centres."""
+        x0, y0 = self.origin
+        return x0, y0, x0 + self.shape[0] - 1, y0 + self.shape[1] - 1
+
+    def blocked(self) -> np.ndarray:
+        """Cells that block flight at the 4 m altitude, bool `(NX, NY)`."""
+        return blocked_cells(self.lo, self.hi)
+
+    def free_fraction(self) -> float:
+        return float(1.0 - self.blocked().mean())
+
+    def height_top(self) -> np.ndarray:
+        """Top of the highest obstacle in each cell (0 where empty), float32 `(NX, NY)`."""
+        return np.where(self.hi > self.lo, self.hi, 0.0).max(axis=-1).astype(np.float32)
+
+    def sha256(self) -> str:
+        """Content hash over the arrays and origin (not the file bytes)."""
+        h = hashlib.sha256()
+        for arr in (self.lo, self.hi, self.terrain, np.asarray(self.origin, np.int64)):
+            h.update(np.ascontiguousarray(arr).tobytes())
+            h.update(str(arr.shape).encode())
+        return h.hexdigest()
+
+    def cell_of(self, x: float, y: float) -> tuple[int, int]:
+        """Grid index of the world point, raising ValueError when it is off the map."""
+        ix, iy = int(np.floor(x + 0.5)) - self.origin[0], int(np.floor(y + 0.5)) - self.origin[1]
+        if not (0 <= ix < self.shape[0] and 0 <= iy < self.shape[1]):
+            x0, y0, x1, y1 = self.bounds
+            raise ValueError(
+                f"position ({x}, {y}) is off the map {self.name!r} (x in [{x0}, {x1}], "
+                f"y in [{y0}, {y1}])"
+            )
+        return ix, iy
+
+
+def blocked_cells(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """bool `(NX, NY)`: some non-empty interval overlaps the open flight band."""
+    band_lo, band_hi = FLIGHT_BAND_M
+    overlap = (hi > lo) & (lo < band_hi) & (hi > band_lo)
+    return overlap.any(axis=-1)
+
+
+def validate_arrays(lo, hi, terrain, origin, source: str) -> None:
+    """Raise ValueError naming what is wrong with a map's arrays."""
+    if lo.ndim != 3 or hi.shape != lo.shape:
+        raise ValueError(f"{source}: 'lo' and 'hi' must share a shape (NX, NY, K), got "
+                         f"{lo.shape} and {hi.shape}")
+    if terrain.shape != lo.shape[:2]:
+        raise ValueError(f"{source}: 'terrain' shape {terrain.shape} != {lo.shape[:2]}")
+    if min(lo.shape[:2]) < 3:
+        raise ValueError(f"{source}: map of {lo.shape[:2]} cells is too small")
+    if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
+        raise ValueError(f"{source}: 'lo'/'hi' hold non-finite heights")
+    if (lo < 0).any():
+        raise ValueError(f"{source}: 'lo' holds heights below the ground plane")
+    if np.asarray(origin).shape != (2,):
+        raise ValueError(f"{source}: 'origin' must be two integers, got {origin!r}")
+
+
+def save_map(m: Map, path: str | Path) -> None:
+    """Write `m` as a compressed `.npz` in the schema above."""
+    np.savez_compressed(
+        path,
+        lo=m.lo.astype(np.float32),
+        hi=m.hi.astype(np.float32),
+        terrain=m.terrain.astype(np.uint8),
+        origin=np.asarray(m.origin, np.int64),
+        name=np.asarray(m.name),
+    )
+
+
+def read_map_file(path: str | Path, name: str | None = None) -> Map:
+    """Load a map `.npz`; a malformed file raises ValueError naming the problem."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            missing = {"lo", "hi"} - set(z.files)
+            if missing:
+                raise ValueError(f"{path}: missing array(s) {sorted(missing)}")
+            lo = z["lo"].astype(np.float32)
+            hi = z["hi"].astype(np.float32)
+            terrain = z["terrain"].astype(np.uint8) if "terrain" in z.files else np.zeros(
+                lo.shape[:2], np.uint8)
+            origin = tuple(int(v) for v in z["origin"]) if "origin" in z.files else (
+                -(lo.shape[0] // 2), -(lo.shape[1] // 2))
+            stored_name = str(z["name"]) if "name" in z.files else path.stem
+    except (OSError, EOFError) as err:
+        raise ValueError(f"{path}: not a readable .npz map ({err})") from err
+    validate_arrays(lo, hi, terrain, origin, str(path))
+    return Map(name or stored_name, lo, hi, terrain, origin)
+
+
+def reference_names() -> list[str]:
+    """Names of the committed reference maps, from the manifest."""
+    manifest = REFERENCE_DIR / MANIFEST
+    if not manifest.exists():
+        return []
+    return sorted(json.loads(manifest.read_text())["maps"])
+
+
+def load_map(name_or_path: str | Path) -> Map:
+    """A reference map by name (`wayfinder maps` lists them) or a user's `.npz` by path.
+
+    Reference maps are checked against the sha256 in `reference_maps/manifest.json`.
+    """
+    candidate = Path(name_or_path)
+    if candidate.suffix == ".npz" or candidate.exists():
+        if not candidate.exists():
+            raise ValueError(f"map file {candidate} does not exist")
+        return read_map_file(candidate)
+    name = str(name_or_path)
+    names = reference_names()
+    if name not in names:
+        raise ValueError(f"unknown map {name!r}; reference maps are {names} "
+                         "(or pass the path of your own .npz)")
+    entry = json.loads((REFERENCE_DIR / MANIFEST).read_text())["maps"][name]
+    m = read_map_file(REFERENCE_DIR / entry["file"], name=name)
+    if m.sha256() != entry["sha256"]:
+        raise ValueError(f"reference map {name!r} does not match its manifest sha256; "
+                         "regenerate it with `wayfinder maps --generate`")
+    return m
+
+
+def map_from_height_image(path: str | Path, *, metres_per_level: float = 0.5,
+                          origin: tuple[int, int] | None = None, name: str | None = None) -> Map:
+    """Convert a greyscale height image (one pixel per 1 m cell, row 0 = north) to a Map.
+
+    Each pixel value v gives a solid obstacle from the ground to `v * metres_per_level`
+    metres (0 = free ground); the image is flipped so that y points up.
+    """
+    from PIL import Image
+
+    img = np.asarray(Image.open(path).convert("L"), dtype=np.float32)
+    heights = img[::-1, :].T * metres_per_level  # rows are north-to-south -> [ix, iy]
+    lo = np.zeros(heights.shape + (1,), np.float32)
+    hi = heights[..., None].astype(np.float32)
+    terrain = np.zeros(heights.shape, np.uint8)
+    nx, ny = heights.shape
+    origin = origin if origin is not None else (-(nx // 2), -(ny // 2))
+    return Map(name or Path(path).stem, lo, hi, terrain, origin)
