@@ -10,11 +10,12 @@ class Progress:
     """`with Progress(total, "cache") as bar: bar.update(n)`; prints rate and ETA."""
 
     def __init__(self, total: int, label: str, *, unit: str = "it", stream=None,
-                 min_interval_s: float = 0.5):
+                 min_interval_s: float = 0.5, enabled: bool = True):
         self.total, self.label, self.unit = max(int(total), 1), label, unit
         self.stream = stream if stream is not None else sys.stderr
         self.min_interval_s = min_interval_s
         self.done = 0
+        self.enabled = enabled
         self._start = self._last = time.perf_counter()
 
     def __enter__(self) -> Progress:
@@ -32,6 +33,8 @@ class Progress:
             self._draw()
 
     def _draw(self, final: bool = False) -> None:
+        if not self.enabled:
+            return
         elapsed = time.perf_counter() - self._start
         frac = self.done / self.total
         rate = self.done / elapsed if elapsed > 0 else 0.0

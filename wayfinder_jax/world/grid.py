@@ -1,0 +1,304 @@
+"""The grid cache: every free (cell, heading) state's depth image and its 20 transitions.
+
+A state is one integer: `state = cell_id * 4 + heading_index`, with `cell_id` counting the
+free cells of the region in `[ix, iy]` row-major order. Stored in the user cache directory
+(`cachedir.cache_dir()`), keyed by map sha256 + preset + region + `CACHE_FORMAT_VERSION`,
+and verified on load (shapes, dtypes, CRC-32 of every file): a corrupt or stale cache is
+rebuilt with a warning, never used.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import warnings
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+
+from wayfinder_jax.cachedir import cache_dir
+from wayfinder_jax.config import MOVE_DISTANCES_M, NUM_ACTIONS, NUM_HEADINGS, Preset, get_preset
+from wayfinder_jax.progress import Progress
+from wayfinder_jax.world.maps import Map, load_map
+from wayfinder_jax.world.render import make_scene, render_batch
+
+CACHE_FORMAT_VERSION = 1
+DIRECTIONS = np.array([(1, 0), (0, 1), (-1, 0), (0, -1)], np.int32)  # heading index -> (dx, dy)
+RENDER_BATCH = 256
+
+
+@dataclass(frozen=True)
+class Region:
+    """Inclusive world-coordinate box `x0 <= x <= x1`, `y0 <= y <= y1` of cell centres."""
+
+    x0: int
+    y0: int
+    x1: int
+    y1: int
+
+    @classmethod
+    def whole(cls, world: Map) -> Region:
+        return cls(*world.bounds)
+
+    def validate(self, world: Map) -> Region:
+        bx0, by0, bx1, by1 = world.bounds
+        if not (bx0 <= self.x0 <= self.x1 <= bx1 and by0 <= self.y0 <= self.y1 <= by1):
+            raise ValueError(f"region {self} is not inside the map bounds x in [{bx0}, {bx1}], "
+                             f"y in [{by0}, {by1}] (and needs x0 <= x1, y0 <= y1)")
+        return self
+
+    def key(self) -> str:
+        return f"{self.x0}_{self.y0}_{self.x1}_{self.y1}"
+
+    def mask(self, world: Map) -> np.ndarray:
+        """bool `(NX, NY)`: cells inside the region."""
+        x = np.arange(world.shape[0]) + world.origin[0]
+        y = np.arange(world.shape[1]) + world.origin[1]
+        inside_x = (x >= self.x0) & (x <= self.x1)
+        inside_y = (y >= self.y0) & (y <= self.y1)
+        return inside_x[:, None] & inside_y[None, :]
+
+
+def free_runs(free: np.ndarray, max_run: int = max(MOVE_DISTANCES_M)) -> np.ndarray:
+    """int32 `(4, NX, NY)`: free cells in a row from each cell's neighbour along each heading.
+
+    A translation advances 1 m at a time and halts at the last free cell before an
+    obstacle or the bound, so moving d metres lands `min(d, run)` cells away.
+    """
+    nx, ny = free.shape
+    padded = np.zeros((nx + 2 * max_run, ny + 2 * max_run), bool)
+    padded[max_run:max_run + nx, max_run:max_run + ny] = free
+    runs = np.zeros((NUM_HEADINGS, nx, ny), np.int32)
+    for h, (dx, dy) in enumerate(DIRECTIONS):
+        alive = np.ones((nx, ny), bool)
+        for step in range(1, max_run + 1):
+            x0, y0 = max_run + dx * step, max_run + dy * step
+            alive &= padded[x0:x0 + nx, y0:y0 + ny]
+            runs[h] += alive
+    return runs
+
+
+def transitions(free: np.ndarray):
+    """The state table of a free mask.
+
+    Returns `cell_index` int32 `(NX, NY)` (-1 where not free), `cells` int32 `(C, 2)` grid
+    indices, and `next_state` int32 `(4 C, 20)` in the released action order.
+    """
+    cells = np.argwhere(free).astype(np.int32)
+    cell_index = np.full(free.shape, -1, np.int32)
+    cell_index[cells[:, 0], cells[:, 1]] = np.arange(len(cells), dtype=np.int32)
+    runs = free_runs(free)
+    n_states = len(cells) * NUM_HEADINGS
+    heading = np.tile(np.arange(NUM_HEADINGS, dtype=np.int32), len(cells))
+    cx = np.repeat(cells[:, 0], NUM_HEADINGS)
+    cy = np.repeat(cells[:, 1], NUM_HEADINGS)
+    base = np.repeat(np.arange(len(cells), dtype=np.int32) * NUM_HEADINGS, NUM_HEADINGS)
+    nxt = np.empty((n_states, NUM_ACTIONS), np.int32)
+    nxt[:, 0] = base + (heading - 1) % NUM_HEADINGS  # rotate clockwise
+    nxt[:, 1] = base + (heading + 1) % NUM_HEADINGS  # rotate counter-clockwise
+    for group, turn in ((0, -1), (1, 1), (2, 0)):  # strafe right, strafe left, forward
+        direction = (heading + turn) % NUM_HEADINGS
+        run = runs[direction, cx, cy]
+        for j, dist in enumerate(MOVE_DISTANCES_M):
+            moved = np.minimum(dist, run)
+            tx = cx + DIRECTIONS[direction, 0] * moved
+            ty = cy + DIRECTIONS[direction, 1] * moved
+            nxt[:, 2 + 6 * group + j] = cell_index[tx, ty] * NUM_HEADINGS + heading
+    return cell_index, cells, nxt
+
+
+@dataclass(frozen=True, eq=False)
+class Grid:
+    """A loaded grid cache (NumPy; `depth` may be a read-only memory map).
+
+    depth: uint8 `(N, H, W)`; next_state: int32 `(N, 20)`; cells: int32 `(C, 2)` grid
+    indices of the free cells, N = 4 C; cell_index: int32 `(NX, NY)`; bound_distance:
+    float32 `(N,)` metres from the state's cell to the region bound along its heading.
+    """
+
+    map_name: str
+    map_sha256: str
+    preset: Preset
+    region: Region
+    origin: tuple[int, int]
+    depth: np.ndarray
+    next_state: np.ndarray
+    cells: np.ndarray
+    cell_index: np.ndarray
+    bound_distance: np.ndarray
+    path: Path | None = None
+
+    @property
+    def num_states(self) -> int:
+        return self.next_state.shape[0]
+
+    def state_xy(self) -> np.ndarray:
+        """float32 `(N, 2)` world position of each state."""
+        xy = self.cells + np.asarray(self.origin, np.int32)
+        return np.repeat(xy, NUM_HEADINGS, axis=0).astype(np.float32)
+
+    def state_of(self, x: float, y: float, heading_deg: float) -> int:
+        """The state index of a pose; ValueError when it is off the grid or blocked."""
+        ix, iy = int(np.floor(x + 0.5)) - self.origin[0], int(np.floor(y + 0.5)) - self.origin[1]
+        nx, ny = self.cell_index.shape
+        if not (0 <= ix < nx and 0 <= iy < ny) or self.cell_index[ix, iy] < 0:
+            r = self.region
+            raise ValueError(f"pose ({x}, {y}) is not a free cell of the grid (region x in "
+                             f"[{r.x0}, {r.x1}], y in [{r.y0}, {r.y1}] of map {self.map_name!r})")
+        if heading_deg % 90 != 0:
+            raise ValueError(f"heading {heading_deg} is not one of 0, 90, 180, 270 degrees")
+        return int(self.cell_index[ix, iy]) * NUM_HEADINGS + int(heading_deg // 90) % 4
+
+    def pose_of(self, state: int) -> tuple[int, int, int]:
+        """World `(x, y, heading_deg)` of a state index."""
+        if not 0 <= state < self.num_states:
+            raise ValueError(f"state {state} is out of range [0, {self.num_states})")
+        ix, iy = self.cells[state // NUM_HEADINGS]
+        return (int(ix) + self.origin[0], int(iy) + self.origin[1],
+                90 * (state % NUM_HEADINGS))
+
+
+def region_tables(world: Map, region: Region):
+    """Free mask of the region and its state table: (free, cell_index, cells, next_state)."""
+    free = ~world.blocked() & region.mask(world)
+    return (free, *transitions(free))
+
+
+def bound_distances(world: Map, region: Region, cells: np.ndarray) -> np.ndarray:
+    """float32 `(4 C,)`: metres from each state's cell to the region bound along its heading."""
+    x = cells[:, 0] + world.origin[0]
+    y = cells[:, 1] + world.origin[1]
+    per_heading = np.stack([region.x1 - x, region.y1 - y, x - region.x0, y - region.y0], 1)
+    return per_heading.reshape(-1).astype(np.float32)
+
+
+def _cache_key(world: Map, preset: Preset, region: Region) -> str:
+    text = f"{world.sha256()}|{preset.name}|{preset.camera}|{region.key()}|v{CACHE_FORMAT_VERSION}"
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def grid_path(world: Map, preset: Preset, region: Region) -> Path:
+    key = _cache_key(world, preset, region)
+    return cache_dir() / "grids" / f"{world.name}-{preset.name}-{region.key()}-{key}"
+
+
+def _crc_file(path: Path, chunk: int = 1 << 24) -> int:
+    crc = 0
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            crc = zlib.crc32(block, crc)
+    return crc
+
+
+ARRAYS = ("depth", "next_state", "cells", "cell_index", "bound_distance")
+
+
+def build_grid(world: Map, preset: Preset, region: Region, out: Path,
+               show_progress: bool = True) -> None:
+    """Render every state and write the cache to `out` (atomically: temp dir, then rename)."""
+    _, cell_index, cells, nxt = region_tables(world, region)
+    h, w = preset.camera.height, preset.camera.width
+    tmp = out.with_name(out.name + f".tmp{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    n = nxt.shape[0]
+    depth = np.lib.format.open_memmap(tmp / "depth.npy", mode="w+", dtype=np.uint8,
+                                      shape=(n, h, w))
+    scene = make_scene(world, preset.camera)
+    states = np.arange(n, dtype=np.int32)
+    label = f"cache {world.name}/{preset.name}"
+    with Progress(n, label, unit="images", enabled=show_progress) as bar:
+        pending = None
+        for start in range(0, n, RENDER_BATCH):
+            chunk = states[start:start + RENDER_BATCH]
+            padded = np.pad(chunk, (0, RENDER_BATCH - len(chunk)), mode="edge")
+            c = cells[padded // NUM_HEADINGS]
+            images = render_batch(scene, jnp.asarray(c[:, 0]), jnp.asarray(c[:, 1]),
+                                  jnp.asarray(padded % NUM_HEADINGS))
+            if pending is not None:  # write the previous batch while this one computes
+                depth[pending[0]:pending[0] + pending[1]] = np.asarray(pending[2])[:pending[1]]
+                bar.update(pending[1])
+            pending = (start, len(chunk), images)
+        if pending is not None:
+            depth[pending[0]:pending[0] + pending[1]] = np.asarray(pending[2])[:pending[1]]
+            bar.update(pending[1])
+    depth.flush()
+    del depth
+    np.save(tmp / "next_state.npy", nxt)
+    np.save(tmp / "cells.npy", cells)
+    np.save(tmp / "cell_index.npy", cell_index)
+    np.save(tmp / "bound_distance.npy", bound_distances(world, region, cells))
+    meta = {
+        "format_version": CACHE_FORMAT_VERSION,
+        "map": world.name,
+        "map_sha256": world.sha256(),
+        "preset": preset.name,
+        "image_shape": [h, w],
+        "region": [region.x0, region.y0, region.x1, region.y1],
+        "origin": list(world.origin),
+        "num_states": int(n),
+        "crc32": {name: _crc_file(tmp / f"{name}.npy") for name in ARRAYS},
+    }
+    (tmp / "meta.json").write_text(json.dumps(meta, indent=2))
+    shutil.rmtree(out, ignore_errors=True)
+    tmp.rename(out)
+
+
+def _verify(path: Path, world: Map, preset: Preset, region: Region) -> str | None:
+    """None when the cache at `path` is complete and intact, else what is wrong."""
+    try:
+        meta = json.loads((path / "meta.json").read_text())
+    except (OSError, ValueError) as err:
+        return f"unreadable meta.json ({err})"
+    expected = {"format_version": CACHE_FORMAT_VERSION, "map_sha256": world.sha256(),
+                "preset": preset.name, "region": [region.x0, region.y0, region.x1, region.y1],
+                "image_shape": [preset.camera.height, preset.camera.width]}
+    for key, value in expected.items():
+        if meta.get(key) != value:
+            return f"stale cache: {key} is {meta.get(key)!r}, expected {value!r}"
+    n = meta["num_states"]
+    shapes = {"depth": ((n, *expected["image_shape"]), np.uint8),
+              "next_state": ((n, NUM_ACTIONS), np.int32),
+              "cells": ((n // NUM_HEADINGS, 2), np.int32),
+              "cell_index": (world.shape, np.int32),
+              "bound_distance": ((n,), np.float32)}
+    for name, (shape, dtype) in shapes.items():
+        file = path / f"{name}.npy"
+        try:
+            arr = np.load(file, mmap_mode="r", allow_pickle=False)
+        except (OSError, ValueError) as err:
+            return f"{name}.npy unreadable ({err})"
+        if arr.shape != tuple(shape) or arr.dtype != dtype:
+            return f"{name}.npy has shape {arr.shape} {arr.dtype}, expected {shape} {dtype}"
+        if _crc_file(file) != meta["crc32"].get(name):
+            return f"{name}.npy fails its CRC-32 check (corrupt)"
+    return None
+
+
+def load_grid(world: Map | str, preset: Preset | str = "cpu",
+              region: Region | tuple[int, int, int, int] | None = None, *,
+              build: bool = True, show_progress: bool = True) -> Grid:
+    """Load (building when missing, stale or corrupt) the grid cache of a map and preset."""
+    world = load_map(world) if isinstance(world, str) else world
+    preset = get_preset(preset)
+    if region is None:
+        region = Region.whole(world)
+    elif not isinstance(region, Region):
+        region = Region(*(int(v) for v in region))
+    region.validate(world)
+    path = grid_path(world, preset, region)
+    problem = _verify(path, world, preset, region) if path.exists() else "missing"
+    if problem is not None:
+        if not build:
+            raise ValueError(f"no usable grid cache at {path}: {problem}")
+        if problem != "missing":
+            warnings.warn(f"rebuilding the grid cache at {path}: {problem}", stacklevel=2)
+        build_grid(world, preset, region, path, show_progress=show_progress)
+    arrays = {name: np.load(path / f"{name}.npy", mmap_mode="r" if name == "depth" else None,
+                            allow_pickle=False) for name in ARRAYS}
+    return Grid(world.name, world.sha256(), preset, region, world.origin, path=path, **arrays)
