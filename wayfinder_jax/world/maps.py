@@ -141,6 +141,10 @@ def read_map_file(path: str | Path, name: str | None = None) -> Map:
             stored_name = str(z["name"]) if "name" in z.files else path.stem
     except (OSError, EOFError) as err:
         raise ValueError(f"{path}: not a readable .npz map ({err})") from err
+    except ValueError as err:  # numpy's pickle / object-array refusals do not name the file
+        if str(path) in str(err):
+            raise
+        raise ValueError(f"{path}: not a valid .npz map ({err})") from err
     validate_arrays(lo, hi, terrain, origin, str(path))
     return Map(name or stored_name, lo, hi, terrain, origin)
 
