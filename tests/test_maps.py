@@ -51,14 +51,21 @@ def maps():
     return {name: load_map(name) for name in NAMES}
 
 
-def test_generation_is_deterministic_and_seeded():
+def test_generation_is_deterministic():
     a, b = generate_map("mini"), generate_map("mini")
     assert _arrays_equal(a, b) and a.sha256() == b.sha256()
-    big = [n for n in NAMES if n != "mini"]
-    if big:
-        name = big[0]
-        seed = REFERENCE_SPECS[name]["seed"]
-        assert generate_map(name, seed=seed + 1).sha256() != load_map(name).sha256()
+    c, d = generate_map("blocks", seed=5), generate_map("blocks", seed=5)
+    assert _arrays_equal(c, d)
+
+
+@pytest.mark.parametrize("name", [n for n in NAMES if n != "mini"])
+def test_seed_changes_the_map_and_committed_file_matches(maps, name):
+    """A fresh generation reproduces the committed map; another seed gives another map."""
+    seed = REFERENCE_SPECS[name]["seed"]
+    assert generate_map(name).sha256() == maps[name].sha256()
+    other = generate_map(name, seed=seed + 1)
+    assert other.sha256() != maps[name].sha256()
+    assert not np.array_equal(other.blocked(), maps[name].blocked())
 
 
 def test_committed_mini_matches_fresh_generation(manifest):
