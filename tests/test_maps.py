@@ -181,3 +181,37 @@ def test_height_image_orientation(tmp_path):
     assert m.hi[1, 2, 0] == 1.0
     assert (m.lo == 0).all() and m.hi.sum() == 8.0
     assert m.blocked().tolist() == [[False] * 4, [False] * 4, [False, False, False, True]]
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_slot_layout(maps, name):
+    """Slot 0 is solid from the ground; slot 1 is empty or floats above slot 0."""
+    m = maps[name]
+    assert (m.lo[..., 0] == 0).all()
+    slot1 = m.hi[..., 1] > m.lo[..., 1]
+    assert (m.lo[..., 1][slot1] > m.hi[..., 0][slot1]).all()
+    assert ((m.lo[..., 1] == 0) & (m.hi[..., 1] == 0))[~slot1].all()
+
+
+def test_write_reference_maps_to_a_folder(tmp_path):
+    from wayfinder_jax.world.generate import write_reference_maps
+
+    manifest = write_reference_maps(tmp_path / "maps", tmp_path / "png", names=["mini"])
+    entry = manifest["maps"]["mini"]
+    assert entry["file"] == "mini.npz" and entry["size"] == [41, 41]
+    assert json.loads((tmp_path / "maps" / MANIFEST).read_text()) == manifest
+    assert _arrays_equal(read_map_file(tmp_path / "maps" / "mini.npz"), load_map("mini"))
+    png = Image.open(tmp_path / "png" / "mini.png")
+    assert png.mode == "RGB" and (tmp_path / "png" / "mini.png").stat().st_size < 2**20
+
+
+def test_top_view_is_north_up():
+    from wayfinder_jax.world.topview import render_top_view
+
+    lo = np.zeros((4, 3, 2), np.float32)
+    hi = np.zeros_like(lo)
+    hi[3, 2, 0] = 10.0  # north-east corner blocks
+    m = Map("t", lo, hi, np.zeros((4, 3), np.uint8), (0, 0))
+    img = np.asarray(render_top_view(m, scale=1, legend=False))
+    assert img.shape == (3, 4, 3)
+    assert (img[0, 3] != img[0, 0]).any() and (img[2, 0] == img[0, 0]).all()
