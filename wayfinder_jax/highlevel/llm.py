@@ -1,0 +1,106 @@
+"""The one interface behind which every high-level policy sits (MLLM, replay, planner).
+
+`client.query(prompt, image_png, *, context=None) -> LLMResponse`, raising `LLMError`
+subclasses. Model clients ignore `context`; the classical planner requires it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class LLMResponse:
+    """One answer. `latency_s` is client wall-clock for the whole `query` call (retries
+    included); token counts are the server's (None when it did not say)."""
+
+    text: str
+    model: str
+    latency_s: float
+    prompt_tokens: int | None = None
+    completion_tokens: int | None = None
+    finish_reason: str | None = None
+    raw: dict[str, Any] | None = field(default=None, compare=False, repr=False)
+
+
+@dataclass(frozen=True, eq=False)
+class QueryContext:
+    """What a non-language policy needs, and what a prompt may omit under the ablations.
+
+    grid: int8 `(NX, NY)` ternary map (-1 unknown, 0 free, 1 occupied), indexed
+    `[x - x_min, y - y_min]`; origin: world `(x_min, y_min)` of cell `[0, 0]`;
+    pose: robot `(x, y, heading_deg)`; start, goal: `(x, y)`; path: `(T, 3)` poses;
+    attempted: `(M, 2)` earlier waypoints; bounds: inclusive `(x_min, y_min, x_max, y_max)`
+    a waypoint must lie in (the grid's extent when None).
+    """
+
+    grid: np.ndarray
+    origin: tuple[int, int]
+    pose: tuple[float, float, float]
+    goal: tuple[float, float]
+    start: tuple[float, float] | None = None
+    path: np.ndarray | None = None
+    attempted: tuple[tuple[float, float], ...] = ()
+    bounds: tuple[int, int, int, int] | None = None
+
+    def grid_bounds(self) -> tuple[int, int, int, int]:
+        if self.bounds is not None:
+            return tuple(int(b) for b in self.bounds)  # type: ignore[return-value]
+        x0, y0 = (int(v) for v in self.origin)
+        nx, ny = self.grid.shape
+        return x0, y0, x0 + nx - 1, y0 + ny - 1
+
+
+@runtime_checkable
+class LLMClient(Protocol):
+    """Anything with a `model` name and `query`."""
+
+    model: str
+
+    def query(self, prompt: str, image_png: bytes | None, *,
+              context: QueryContext | None = None) -> LLMResponse: ...
+
+
+class LLMError(Exception):
+    """Base of every error a high-level client raises."""
+
+
+class LLMTimeout(LLMError):
+    """The server did not connect or answer within the configured timeout."""
+
+
+class LLMConnectionError(LLMError):
+    """Connection refused, reset or dropped before a full reply."""
+
+
+class LLMHTTPError(LLMError):
+    """A non-success HTTP status; `body` is the reply text (truncated)."""
+
+    def __init__(self, status: int, body: str, message: str | None = None):
+        self.status, self.body = int(status), body
+        super().__init__(message or f"HTTP {status}: {body[:300]}")
+
+
+class LLMUnsupported(LLMError):
+    """The model or server lacks a needed capability (vision, for instance)."""
+
+    def __init__(self, message: str, *, status: int | None = None, body: str | None = None):
+        self.status, self.body = status, body
+        super().__init__(message)
+
+
+class LLMBadResponse(LLMError):
+    """A success status with an unusable body (empty, malformed JSON, missing fields)."""
+
+
+class LLMCutOff(LLMError):
+    """The answer hit the token limit; `response` holds the partial answer."""
+
+    def __init__(self, response: LLMResponse, message: str | None = None):
+        self.response = response
+        super().__init__(message or (
+            f"answer from {response.model} cut off after {response.completion_tokens} tokens "
+            f"(finish_reason={response.finish_reason!r}); raise the token limit"))

@@ -1,0 +1,131 @@
+"""Ollama's native chat API (`POST /api/chat`, `POST /api/show`)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+from wayfinder_jax.highlevel.http_common import JSONTransport, RetryPolicy, encode_image
+from wayfinder_jax.highlevel.llm import (
+    LLMBadResponse,
+    LLMCutOff,
+    LLMHTTPError,
+    LLMResponse,
+    LLMUnsupported,
+    QueryContext,
+)
+
+
+class OllamaClient:
+    """A live Ollama server. One user message with the prompt and the PNG as bare base64
+    in `images`; `stream: false`; `options` carries temperature 0, seed, num_ctx and
+    num_predict (None leaves one to the server). `done_reason == "length"` raises
+    `LLMCutOff`."""
+
+    backend = "ollama"
+
+    def __init__(self, base_url: str = "http://127.0.0.1:11434", model: str = "gemma3:27b", *,
+                 timeout_s: float = 120.0, connect_timeout_s: float = 5.0,
+                 max_retries: int = 3, backoff_s: float = 0.5, backoff_max_s: float = 8.0,
+                 retry_after_max_s: float = 30.0, seed: int = 777,
+                 num_ctx: int | None = 8192, num_predict: int | None = 512,
+                 keep_alive: str | None = "5m", pool_size: int = 16,
+                 sleep: Callable[[float], None] = time.sleep):
+        self.base_url = base_url.rstrip("/")
+        self.model = model
+        self.seed, self.num_ctx, self.num_predict = seed, num_ctx, num_predict
+        self.keep_alive = keep_alive
+        self.policy = RetryPolicy(max_retries=max_retries, backoff_s=backoff_s,
+                                  backoff_max_s=backoff_max_s,
+                                  retry_after_max_s=retry_after_max_s)
+        self._http = JSONTransport(connect_timeout_s=connect_timeout_s,
+                                   read_timeout_s=timeout_s, policy=self.policy,
+                                   pool_size=pool_size, sleep=sleep)
+
+    def __repr__(self) -> str:
+        return f"OllamaClient({self.base_url!r}, {self.model!r}, options={self.options()})"
+
+    def options(self) -> dict:
+        opts = {"temperature": 0, "seed": self.seed, "num_ctx": self.num_ctx,
+                "num_predict": self.num_predict}
+        return {k: v for k, v in opts.items() if v is not None}
+
+    def recording_options(self) -> dict:
+        """What a recording key covers besides model, prompt and image."""
+        return {"backend": self.backend, **self.options()}
+
+    def payload(self, prompt: str, image_png: bytes | None) -> dict:
+        message: dict = {"role": "user", "content": prompt}
+        if image_png is not None:
+            message["images"] = [encode_image(image_png)]
+        body = {"model": self.model, "messages": [message], "stream": False,
+                "options": self.options()}
+        if self.keep_alive is not None:
+            body["keep_alive"] = self.keep_alive
+        return body
+
+    def query(self, prompt: str, image_png: bytes | None, *,
+              context: QueryContext | None = None) -> LLMResponse:
+        t0 = time.perf_counter()
+        url = f"{self.base_url}/api/chat"
+        try:
+            obj = self._http.request("POST", url, self.payload(prompt, image_png))
+        except LLMHTTPError as err:
+            if err.status == 404:
+                raise _not_found(err, self.model, self.base_url) from err
+            raise
+        latency = time.perf_counter() - t0
+        message = obj.get("message")
+        if not isinstance(message, dict) or not isinstance(message.get("content"), str):
+            if "error" in obj:
+                raise LLMBadResponse(f"error from {url}: {obj['error']}")
+            raise LLMBadResponse(f"reply from {url} has no message.content: {str(obj)[:200]}")
+        resp = LLMResponse(
+            text=message["content"], model=str(obj.get("model", self.model)),
+            latency_s=latency, prompt_tokens=_int_or_none(obj.get("prompt_eval_count")),
+            completion_tokens=_int_or_none(obj.get("eval_count")),
+            finish_reason=obj.get("done_reason"), raw=obj)
+        if resp.finish_reason == "length":
+            raise LLMCutOff(resp)
+        return resp
+
+    def check(self) -> dict:
+        """Ask `/api/show`; raise `LLMHTTPError` (404) when the model is missing and
+        `LLMUnsupported` when it lacks vision. Returns a summary of its capabilities."""
+        url = f"{self.base_url}/api/show"
+        try:
+            obj = self._http.request("POST", url, {"model": self.model})
+        except LLMHTTPError as err:
+            if err.status == 404:
+                raise _not_found(err, self.model, self.base_url) from err
+            raise
+        caps = obj.get("capabilities")
+        details = obj.get("details") if isinstance(obj.get("details"), dict) else {}
+        model_info = obj.get("model_info") if isinstance(obj.get("model_info"), dict) else {}
+        if isinstance(caps, list):
+            vision: bool | None = "vision" in caps
+        elif obj.get("projector_info") or any("vision" in k for k in model_info):
+            vision = True  # servers before `capabilities` existed
+        else:
+            vision = None
+        ctx = next((v for k, v in model_info.items() if k.endswith(".context_length")), None)
+        info = {"backend": self.backend, "url": self.base_url, "model": self.model,
+                "capabilities": list(caps) if isinstance(caps, list) else None,
+                "vision": vision, "family": details.get("family"),
+                "parameter_size": details.get("parameter_size"),
+                "quantization_level": details.get("quantization_level"),
+                "context_length": ctx}
+        if vision is False:
+            raise LLMUnsupported(
+                f"model {self.model!r} on {self.base_url} lacks vision (capabilities: "
+                f"{', '.join(map(str, caps))}); the state map cannot be sent to it")
+        return info
+
+
+def _int_or_none(v) -> int | None:
+    return int(v) if isinstance(v, int | float) else None
+
+
+def _not_found(err: LLMHTTPError, model: str, base_url: str) -> LLMHTTPError:
+    return LLMHTTPError(404, err.body, f"model {model!r} not found on {base_url} "
+                        f"(pull it with `ollama pull {model}`): {err}")
