@@ -62,6 +62,8 @@ class FakeLLMServer:
         self.delay_s = delay_s
         self.api_key = api_key
         self.requests: list[dict] = []
+        self.in_flight = 0
+        self.peak_in_flight = 0
         self.problems: list[str] = []
         self._faults: collections.deque[Fault] = collections.deque()
         self._lock = threading.Lock()
@@ -189,6 +191,16 @@ class _Handler(BaseHTTPRequestHandler):
             self._error(False, 404, f"no route {self.path}")
 
     def do_POST(self) -> None:
+        with self.fake._lock:
+            self.fake.in_flight += 1
+            self.fake.peak_in_flight = max(self.fake.peak_in_flight, self.fake.in_flight)
+        try:
+            self._post()
+        finally:
+            with self.fake._lock:
+                self.fake.in_flight -= 1
+
+    def _post(self) -> None:
         body, problems = self._read()
         openai = self.path.startswith("/v1/")
         if self.path == "/api/chat":

@@ -1,0 +1,240 @@
+"""Recording and replay: keys, golden session, torn stores, secrets.
+
+Regenerate the golden store with `PYTHONPATH=. python tests/highlevel/test_clients_recording.py`.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from fake_llm_server import FakeLLMServer, Fault, make_png  # noqa: E402
+
+from wayfinder_jax.highlevel.concurrency import query_many  # noqa: E402
+from wayfinder_jax.highlevel.llm import LLMCutOff, LLMResponse  # noqa: E402
+from wayfinder_jax.highlevel.ollama import OllamaClient  # noqa: E402
+from wayfinder_jax.highlevel.openai_compat import OpenAIClient  # noqa: E402
+from wayfinder_jax.highlevel.recording import (  # noqa: E402
+    MissingRecording,
+    RecordingClient,
+    ReplayClient,
+    TornRecordingWarning,
+    image_fingerprint,
+    load_store,
+    recording_key,
+)
+
+GOLDEN = Path(__file__).resolve().parents[2] / "golden" / "recordings" / "ollama_session.jsonl"
+FAST = dict(timeout_s=2.0, connect_timeout_s=1.0, max_retries=1, backoff_s=0.01)
+MODEL = "gemma3:27b"
+
+
+def golden_session() -> list[tuple[str, bytes | None, Fault | None]]:
+    """The scripted exchanges of the golden store (prompt, image, fault)."""
+    return [
+        ("The robot (blue square) is at (3, -7, 90). Give a waypoint.", make_png(48, 48, 1), None),
+        ("The robot (blue square) is at (12, 4, 180). Give a waypoint.", make_png(48, 48, 2),
+         None),
+        ("Text-only ablation: robot at (0, 0, 0), target at (40, 40).", None, None),
+        ("The robot (blue square) is at (3, -7, 90). Give a waypoint.", make_png(48, 48, 1), None),
+        ("Cut this answer short.", make_png(48, 48, 3), Fault("cutoff")),
+    ]
+
+
+def record_session(path: Path, url: str, server: FakeLLMServer) -> list:
+    rec = RecordingClient(OllamaClient(url, MODEL, num_predict=16, **FAST), path)
+    out = []
+    for prompt, image, fault in golden_session():
+        if fault is not None:
+            server.push(fault)
+        try:
+            out.append(rec.query(prompt, image))
+        except LLMCutOff as err:
+            out.append(err)
+    return out
+
+
+def _strip_latency(records: list[dict]) -> list[dict]:
+    out = []
+    for r in records:
+        r = json.loads(json.dumps(r))
+        r["response"].pop("latency_s")
+        out.append(r)
+    return out
+
+
+def test_golden_store_replays_exactly():
+    records, _ = load_store(GOLDEN)
+    assert len(records) == len(golden_session())
+    replay = ReplayClient(GOLDEN)
+    assert replay.model == MODEL
+    for (prompt, image, _), rec in zip(golden_session(), records, strict=True):
+        if rec["cut_off"]:
+            with pytest.raises(LLMCutOff) as info:
+                replay.query(prompt, image)
+            got = info.value.response
+        else:
+            got = replay.query(prompt, image)
+        want = rec["response"]
+        assert got == LLMResponse(text=want["text"], model=want["model"],
+                                  latency_s=want["latency_s"],
+                                  prompt_tokens=want["prompt_tokens"],
+                                  completion_tokens=want["completion_tokens"],
+                                  finish_reason=want["finish_reason"])
+        assert got.raw == want["raw"]
+
+
+def test_golden_store_rerecords_identically(tmp_path):
+    path = tmp_path / "again.jsonl"
+    with FakeLLMServer() as srv:
+        record_session(path, srv.url, srv)
+    new, _ = load_store(path)
+    old, _ = load_store(GOLDEN)
+    assert _strip_latency(new) == _strip_latency(old)
+
+
+def test_recorded_session_replays_identically(tmp_path):
+    path = tmp_path / "s.jsonl"
+    with FakeLLMServer() as srv:
+        live = record_session(path, srv.url, srv)
+    replay = ReplayClient(path)
+    for (prompt, image, _), was in zip(golden_session(), live, strict=True):
+        if isinstance(was, LLMCutOff):
+            with pytest.raises(LLMCutOff) as info:
+                replay.query(prompt, image)
+            assert info.value.response == was.response
+        else:
+            assert replay.query(prompt, image) == was
+
+
+def test_key_uses_pixels_not_png_bytes():
+    arr = np.random.default_rng(5).integers(0, 256, (20, 30, 3), dtype=np.uint8)
+    pngs = []
+    for level in (0, 9):
+        buf = io.BytesIO()
+        Image.fromarray(arr, "RGB").save(buf, format="PNG", compress_level=level)
+        pngs.append(buf.getvalue())
+    rgba = io.BytesIO()
+    Image.fromarray(np.dstack([arr, np.full(arr.shape[:2], 255, np.uint8)]), "RGBA").save(
+        rgba, format="PNG")
+    pngs.append(rgba.getvalue())
+    assert len(set(pngs)) == 3
+    keys = {recording_key(MODEL, "p", png, {"seed": 777}) for png in pngs}
+    assert len(keys) == 1
+    assert image_fingerprint(pngs[0])["shape"] == [20, 30, 3]
+    base = recording_key(MODEL, "p", pngs[0], {"seed": 777})
+    assert recording_key(MODEL, "q", pngs[0], {"seed": 777}) != base
+    assert recording_key("other", "p", pngs[0], {"seed": 777}) != base
+    assert recording_key(MODEL, "p", pngs[0], {"seed": 1}) != base
+    assert recording_key(MODEL, "p", None, {"seed": 777}) != base
+    flipped = io.BytesIO()
+    Image.fromarray(arr[::-1].copy(), "RGB").save(flipped, format="PNG")
+    assert recording_key(MODEL, "p", flipped.getvalue(), {"seed": 777}) != base
+
+
+def test_missing_recording_names_key_and_prompt(tmp_path):
+    path = tmp_path / "s.jsonl"
+    with FakeLLMServer() as srv:
+        record_session(path, srv.url, srv)
+    replay = ReplayClient(path)
+    with pytest.raises(MissingRecording) as info:
+        replay.query("A prompt nobody recorded " + "x" * 300, None)
+    err = info.value
+    assert err.key in str(err) and "A prompt nobody recorded" in str(err)
+    assert len(str(err)) < 400
+
+
+def test_torn_last_line_is_ignored_and_repaired(tmp_path):
+    path = tmp_path / "s.jsonl"
+    with FakeLLMServer() as srv:
+        record_session(path, srv.url, srv)
+        intact = path.read_bytes()
+        path.write_bytes(intact + b'{"v": 1, "key": "abc", "resp')
+        with pytest.warns(TornRecordingWarning):
+            replay = ReplayClient(path)
+        assert len(replay) == len(golden_session())
+        prompt, image, _ = golden_session()[1]
+        assert "[WAYPOINT]" in replay.query(prompt, image).text
+        # a recorder reopening the store cuts the torn tail before appending
+        with pytest.warns(TornRecordingWarning):
+            rec = RecordingClient(OllamaClient(srv.url, MODEL, **FAST), path)
+        assert path.read_bytes() == intact
+        rec.query("one more", None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        records, _ = load_store(path)
+    assert len(records) == len(golden_session()) + 1
+
+
+def test_corrupt_middle_line_raises(tmp_path):
+    path = tmp_path / "s.jsonl"
+    with FakeLLMServer() as srv:
+        record_session(path, srv.url, srv)
+    lines = path.read_bytes().split(b"\n")
+    lines[1] = lines[1][:20]
+    path.write_bytes(b"\n".join(lines))
+    with pytest.raises(ValueError, match=":2:"):
+        ReplayClient(path)
+
+
+def test_repeated_key_replays_in_order_then_repeats_last(tmp_path):
+    path = tmp_path / "s.jsonl"
+    answers = iter(["first", "second"])
+    with FakeLLMServer(answer=lambda p: next(answers)) as srv:
+        rec = RecordingClient(OllamaClient(srv.url, MODEL, **FAST), path)
+        assert [rec.query("same", None).text for _ in range(2)] == ["first", "second"]
+    replay = ReplayClient(path)
+    assert [replay.query("same", None).text for _ in range(3)] == ["first", "second", "second"]
+
+
+def test_api_key_never_recorded(tmp_path):
+    path = tmp_path / "s.jsonl"
+    with FakeLLMServer(api_key="sk-topsecret") as srv:
+        rec = RecordingClient(OpenAIClient(srv.url, MODEL, api_key="sk-topsecret", **FAST), path)
+        rec.query("hello", make_png(8, 8))
+        assert "sk-topsecret" not in repr(rec)
+    assert b"sk-topsecret" not in path.read_bytes()
+    replay = ReplayClient(path)
+    assert replay.options["backend"] == "openai"
+    assert replay.query("hello", make_png(8, 8)).text
+
+
+def test_recording_under_concurrency(tmp_path):
+    path = tmp_path / "s.jsonl"
+    with FakeLLMServer(delay_s=0.01) as srv:
+        rec = RecordingClient(OllamaClient(srv.url, MODEL, **FAST), path)
+        reqs = [(f"prompt {i}", make_png(8, 8, i)) for i in range(16)]
+        live = query_many(rec, reqs, max_in_flight=8)
+    assert all(isinstance(r, LLMResponse) for r in live)
+    records, _ = load_store(path)
+    assert len(records) == 16
+    replay = ReplayClient(path)
+    assert query_many(replay, reqs, max_in_flight=4) == live
+
+
+def test_replay_needs_model_when_store_mixes(tmp_path):
+    path = tmp_path / "s.jsonl"
+    with FakeLLMServer() as srv:
+        RecordingClient(OllamaClient(srv.url, MODEL, **FAST), path).query("a", None)
+        RecordingClient(OllamaClient(srv.url, MODEL, seed=1, **FAST), path).query("b", None)
+    with pytest.raises(ValueError, match="combinations"):
+        ReplayClient(path)
+    opts = OllamaClient("http://127.0.0.1:1", MODEL, seed=1).recording_options()
+    assert ReplayClient(path, model=MODEL, options=opts).query("b", None).text
+
+
+if __name__ == "__main__":
+    GOLDEN.parent.mkdir(parents=True, exist_ok=True)
+    GOLDEN.unlink(missing_ok=True)
+    with FakeLLMServer() as srv:
+        record_session(GOLDEN, srv.url, srv)
+    print(f"wrote {GOLDEN}")

@@ -1,0 +1,49 @@
+"""Many queries at once, bounded in flight, results in request order."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
+
+from wayfinder_jax.highlevel.llm import LLMClient, LLMError, LLMResponse, QueryContext
+
+Request = tuple | Mapping
+
+
+def _unpack(req: Request) -> tuple[str, bytes | None, QueryContext | None]:
+    if isinstance(req, Mapping):
+        return req["prompt"], req.get("image_png"), req.get("context")
+    if len(req) == 2:
+        return req[0], req[1], None
+    prompt, image, context = req
+    return prompt, image, context
+
+
+def _one(client: LLMClient, req: Request) -> LLMResponse | LLMError:
+    try:
+        prompt, image, context = _unpack(req)
+        return client.query(prompt, image, context=context)
+    except LLMError as err:
+        return err
+    except Exception as err:  # a bug in one request must not sink the batch
+        wrapped = LLMError(f"{type(err).__name__}: {err}")
+        wrapped.__cause__ = err
+        return wrapped
+
+
+def query_many(client: LLMClient, requests: Sequence[Request],
+               max_in_flight: int = 4) -> list[LLMResponse | LLMError]:
+    """Run `client.query` over `requests` (each `(prompt, image_png)`,
+    `(prompt, image_png, context)` or a mapping with those keys) with at most
+    `max_in_flight` concurrent calls. Returns, in request order, an `LLMResponse` or the
+    `LLMError` that request ended in (other exceptions are wrapped in `LLMError`)."""
+    if max_in_flight < 1:
+        raise ValueError(f"max_in_flight must be >= 1, got {max_in_flight}")
+    reqs = list(requests)
+    if not reqs:
+        return []
+    workers = min(int(max_in_flight), len(reqs))
+    if workers == 1:
+        return [_one(client, r) for r in reqs]
+    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="llm") as pool:
+        return list(pool.map(lambda r: _one(client, r), reqs))

@@ -1,0 +1,238 @@
+"""Record live exchanges to a JSONL store and replay them deterministically.
+
+Key: sha256 over the model, the prompt, the options that shape the answer (temperature,
+seed, token limits, backend) and the image's decoded RGB pixels plus their shape (alpha
+composited onto white, as Gemma 3's preprocessing does), so the key does not move with
+the zlib build that wrote the PNG. One JSON object per line, flushed and fsynced; a torn
+last line (a crash mid-write) is ignored on load with a `TornRecordingWarning` and cut off
+before the next append.
+"""
+
+from __future__ import annotations
+
+import collections
+import hashlib
+import io
+import json
+import os
+import threading
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from wayfinder_jax.highlevel.llm import LLMClient, LLMCutOff, LLMError, LLMResponse, QueryContext
+
+STORE_VERSION = 1
+KEY_DOMAIN = b"wayfinder-llm-recording-v1\0"
+
+
+class MissingRecording(LLMError):
+    """The replay store has no answer for this query."""
+
+    def __init__(self, key: str, prompt: str, path: str | os.PathLike | None = None):
+        self.key, self.prompt = key, prompt
+        excerpt = prompt if len(prompt) <= 120 else prompt[:117] + "..."
+        where = f" in {path}" if path is not None else ""
+        super().__init__(f"no recording{where} for key {key} (prompt: {excerpt!r})")
+
+
+class TornRecordingWarning(UserWarning):
+    """The last line of a recording store was incomplete and is ignored."""
+
+
+def image_pixels(image_png: bytes) -> np.ndarray:
+    """Decoded RGB pixels `(H, W, 3)` uint8; transparency composited onto white."""
+    from PIL import Image
+
+    with Image.open(io.BytesIO(image_png)) as im:
+        im.load()
+        if im.mode in ("RGBA", "LA", "PA") or "transparency" in im.info:
+            rgba = im.convert("RGBA")
+            white = Image.new("RGBA", rgba.size, (255, 255, 255, 255))
+            im = Image.alpha_composite(white, rgba)
+        return np.asarray(im.convert("RGB"), dtype=np.uint8)
+
+
+def image_fingerprint(image_png: bytes | None) -> dict | None:
+    """`{"sha256", "shape"}` of the decoded pixels, or None without an image."""
+    if image_png is None:
+        return None
+    px = np.ascontiguousarray(image_pixels(image_png))
+    h = hashlib.sha256()
+    h.update(repr(tuple(px.shape)).encode())
+    h.update(px.tobytes())
+    return {"sha256": h.hexdigest(), "shape": list(px.shape)}
+
+
+def recording_key(model: str, prompt: str, image: dict | bytes | None,
+                  options: dict | None) -> str:
+    """sha256 hex over model, prompt, options and the image fingerprint."""
+    fp = image_fingerprint(image) if isinstance(image, bytes | bytearray) else image
+    head = json.dumps({"model": model, "prompt": prompt, "options": options or {}},
+                      sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+    h = hashlib.sha256(KEY_DOMAIN)
+    h.update(head.encode())
+    h.update(b"\0")
+    h.update(b"no-image" if fp is None else (fp["sha256"] + repr(tuple(fp["shape"]))).encode())
+    return h.hexdigest()
+
+
+def client_options(client: Any) -> dict:
+    fn = getattr(client, "recording_options", None)
+    return dict(fn()) if callable(fn) else {}
+
+
+def load_store(path: str | os.PathLike) -> tuple[list[dict], int]:
+    """Records of a store and the byte length of its intact part. A torn last line is
+    dropped with a warning; a malformed line elsewhere raises ValueError."""
+    path = Path(path)
+    if not path.exists():
+        return [], 0
+    data = path.read_bytes()
+    records: list[dict] = []
+    pos = 0
+    lineno = 0
+    while pos < len(data):
+        lineno += 1
+        end = data.find(b"\n", pos)
+        last = end < 0
+        chunk = data[pos:] if last else data[pos:end]
+        try:
+            rec = json.loads(chunk) if chunk.strip() else None
+        except ValueError:
+            rec = _TORN
+        if rec is _TORN or (rec is not None and not _valid(rec)):
+            if last or not data[end + 1:].strip():
+                warnings.warn(f"{path}: ignoring torn last line {lineno} ({len(chunk)} bytes)",
+                              TornRecordingWarning, stacklevel=2)
+                return records, pos
+            raise ValueError(f"{path}:{lineno}: malformed recording line")
+        if rec is not None:
+            records.append(rec)
+        pos = len(data) if last else end + 1
+    return records, len(data)
+
+
+_TORN = object()
+
+
+def _valid(rec: Any) -> bool:
+    return isinstance(rec, dict) and isinstance(rec.get("key"), str) and "response" in rec
+
+
+def _response_to_json(r: LLMResponse) -> dict:
+    return {"text": r.text, "model": r.model, "latency_s": r.latency_s,
+            "prompt_tokens": r.prompt_tokens, "completion_tokens": r.completion_tokens,
+            "finish_reason": r.finish_reason, "raw": r.raw}
+
+
+def _response_from_json(d: dict) -> LLMResponse:
+    return LLMResponse(text=d["text"], model=d["model"], latency_s=float(d["latency_s"]),
+                       prompt_tokens=d.get("prompt_tokens"),
+                       completion_tokens=d.get("completion_tokens"),
+                       finish_reason=d.get("finish_reason"), raw=d.get("raw"))
+
+
+class RecordingClient:
+    """Wraps a live client and appends each answered exchange (cut-off answers included,
+    flagged) to `path`. Errors other than `LLMCutOff` pass through unrecorded."""
+
+    def __init__(self, inner: LLMClient, path: str | os.PathLike):
+        self.inner = inner
+        self.model = inner.model
+        self.path = Path(path)
+        self._lock = threading.Lock()
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        _, good = load_store(self.path)
+        if self.path.exists() and self.path.stat().st_size != good:
+            with open(self.path, "r+b") as f:  # cut the torn tail so appends stay parseable
+                f.truncate(good)
+                f.flush()
+                os.fsync(f.fileno())
+        if good and not self.path.read_bytes().endswith(b"\n"):
+            with open(self.path, "ab") as f:
+                f.write(b"\n")
+
+    def __repr__(self) -> str:
+        return f"RecordingClient({self.inner!r}, {str(self.path)!r})"
+
+    def recording_options(self) -> dict:
+        return client_options(self.inner)
+
+    def query(self, prompt: str, image_png: bytes | None, *,
+              context: QueryContext | None = None) -> LLMResponse:
+        options = client_options(self.inner)
+        image = image_fingerprint(image_png)
+        key = recording_key(self.model, prompt, image, options)
+        try:
+            resp = self.inner.query(prompt, image_png, context=context)
+        except LLMCutOff as err:
+            self._append(key, prompt, image, options, err.response, cut_off=True)
+            raise
+        self._append(key, prompt, image, options, resp, cut_off=False)
+        return resp
+
+    def _append(self, key, prompt, image, options, resp: LLMResponse, *, cut_off: bool):
+        rec = {"v": STORE_VERSION, "key": key, "model": self.model, "options": options,
+               "prompt": prompt, "image": image, "cut_off": cut_off,
+               "response": _response_to_json(resp)}
+        line = (json.dumps(rec, sort_keys=True, ensure_ascii=False) + "\n").encode()
+        with self._lock, open(self.path, "ab") as f:
+            f.write(line)
+            f.flush()
+            os.fsync(f.fileno())
+
+
+class ReplayClient:
+    """Answers from a store written by `RecordingClient`. The key uses `model` and
+    `options` (both default to the store's, when it holds exactly one combination). A
+    key recorded n times answers its n recordings in order, then repeats the last.
+    Recorded cut-offs raise `LLMCutOff` again; absent keys raise `MissingRecording`."""
+
+    def __init__(self, path: str | os.PathLike, *, model: str | None = None,
+                 options: dict | None = None):
+        self.path = Path(path)
+        if not self.path.exists():
+            raise FileNotFoundError(f"no recording store at {self.path}")
+        records, _ = load_store(self.path)
+        combos = {(r.get("model"), json.dumps(r.get("options") or {}, sort_keys=True))
+                  for r in records}
+        if model is None or options is None:
+            if len(combos) > 1:
+                raise ValueError(f"{self.path} mixes {len(combos)} model/option combinations; "
+                                 "pass model= and options=")
+            m, o = next(iter(combos)) if combos else ("replay", "{}")
+            model = m if model is None else model
+            options = json.loads(o) if options is None else options
+        self.model = str(model)
+        self.options = dict(options)
+        self._answers: dict[str, list[dict]] = collections.defaultdict(list)
+        for r in records:
+            self._answers[r["key"]].append(r)
+        self._served: collections.Counter[str] = collections.Counter()
+        self._lock = threading.Lock()
+
+    def __repr__(self) -> str:
+        return f"ReplayClient({str(self.path)!r}, model={self.model!r})"
+
+    def __len__(self) -> int:
+        return sum(len(v) for v in self._answers.values())
+
+    def recording_options(self) -> dict:
+        return dict(self.options)
+
+    def query(self, prompt: str, image_png: bytes | None, *,
+              context: QueryContext | None = None) -> LLMResponse:
+        key = recording_key(self.model, prompt, image_png, self.options)
+        with self._lock:
+            recs = self._answers.get(key)
+            if not recs:
+                raise MissingRecording(key, prompt, self.path)
+            rec = recs[min(self._served[key], len(recs) - 1)]
+            self._served[key] += 1
+        resp = _response_from_json(rec["response"])
+        if rec.get("cut_off"):
+            raise LLMCutOff(resp)
+        return resp
