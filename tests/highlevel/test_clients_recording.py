@@ -150,7 +150,10 @@ def test_missing_recording_names_key_and_prompt(tmp_path):
         replay.query("A prompt nobody recorded " + "x" * 300, None)
     err = info.value
     assert err.key in str(err) and "A prompt nobody recorded" in str(err)
-    assert len(str(err)) < 400
+    assert len(str(err)) < 400 and "different image" not in str(err)
+    prompt, _, _ = golden_session()[0]
+    with pytest.raises(MissingRecording, match="different image or options"):
+        replay.query(prompt, make_png(48, 48, 99))
 
 
 def test_torn_last_line_is_ignored_and_repaired(tmp_path):

@@ -31,11 +31,12 @@ KEY_DOMAIN = b"wayfinder-llm-recording-v1\0"
 class MissingRecording(LLMError):
     """The replay store has no answer for this query."""
 
-    def __init__(self, key: str, prompt: str, path: str | os.PathLike | None = None):
+    def __init__(self, key: str, prompt: str, path: str | os.PathLike | None = None,
+                 hint: str = ""):
         self.key, self.prompt = key, prompt
         excerpt = prompt if len(prompt) <= 120 else prompt[:117] + "..."
         where = f" in {path}" if path is not None else ""
-        super().__init__(f"no recording{where} for key {key} (prompt: {excerpt!r})")
+        super().__init__(f"no recording{where} for key {key} (prompt: {excerpt!r}){hint}")
 
 
 class TornRecordingWarning(UserWarning):
@@ -211,6 +212,7 @@ class ReplayClient:
         self._answers: dict[str, list[dict]] = collections.defaultdict(list)
         for r in records:
             self._answers[r["key"]].append(r)
+        self._prompts = {r.get("prompt") for r in records}
         self._served: collections.Counter[str] = collections.Counter()
         self._lock = threading.Lock()
 
@@ -229,7 +231,9 @@ class ReplayClient:
         with self._lock:
             recs = self._answers.get(key)
             if not recs:
-                raise MissingRecording(key, prompt, self.path)
+                hint = ("; this prompt is recorded with a different image or options"
+                        if prompt in self._prompts else "")
+                raise MissingRecording(key, prompt, self.path, hint)
             rec = recs[min(self._served[key], len(recs) - 1)]
             self._served[key] += 1
         resp = _response_from_json(rec["response"])
