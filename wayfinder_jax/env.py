@@ -97,12 +97,25 @@ def observe(params: EnvParams, history, target) -> Observation:
     return Observation(depth=depth, vector=vec.reshape(-1))
 
 
+def _check_concrete_range(name: str, value, size: int) -> None:
+    """Raise ValueError for a concrete (not traced) value outside [0, size).
+
+    Under jit the value is a tracer and cannot be checked; JAX then clamps the index.
+    """
+    if isinstance(value, jax.core.Tracer):
+        return
+    arr = np.asarray(value)
+    if arr.size and (arr.min() < 0 or arr.max() >= size):
+        raise ValueError(f"{name} {arr.tolist()} is out of range [0, {size})")
+
+
 def fresh_history(state) -> jax.Array:
     return jnp.full((HISTORY_LEN,), NO_FRAME, jnp.int32).at[0].set(state)
 
 
 def reset_to(params: EnvParams, start_state, goal_xy, max_steps) -> tuple[Observation, EnvState]:
     """Start an episode at a given state with a given goal (target = goal) and step limit."""
+    _check_concrete_range("start state", start_state, params.next_state.shape[0])
     start_state = jnp.asarray(start_state, jnp.int32)
     goal = jnp.asarray(goal_xy, jnp.float32)
     env_state = EnvState(state=start_state, history=fresh_history(start_state), goal=goal,
@@ -153,6 +166,7 @@ class WayFinderEnv:
     def step_env(key, env_state: EnvState, action, params: EnvParams):
         """The raw transition: (obs, state, reward, terminated, truncated, info)."""
         del key
+        _check_concrete_range("action", action, NUM_ACTIONS)
         action = jnp.asarray(action, jnp.int32)
         nxt = params.next_state[env_state.state, action]
         history = jnp.concatenate([nxt[None], env_state.history[:-1]])
@@ -166,8 +180,7 @@ class WayFinderEnv:
                   + jnp.where(reached_target, params.reach_bonus, 0.0)
                   - jnp.where(truncated, params.timeout_penalty, 0.0))
         new = env_state.replace(state=nxt, history=history, time=time)
-        info = {"reached_target": reached_target, "valid_action": (action >= 0) & (
-            action < NUM_ACTIONS)}
+        info = {"reached_target": reached_target}
         return (observe(params, history, env_state.target), new, reward.astype(jnp.float32),
                 terminated, truncated, info)
 

@@ -12,8 +12,6 @@ Perspective depth = metres along the ray, clipped to [1, 255], rounded to uint8.
 
 from __future__ import annotations
 
-from functools import partial
-
 import jax
 import jax.numpy as jnp
 import numpy as np
