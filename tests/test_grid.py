@@ -1,0 +1,121 @@
+"""Grid cache: hand-derived collision halting on `mini`, cache verification, regions."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from wayfinder_jax import load_grid
+from wayfinder_jax.world.grid import Region, free_runs, grid_path, transitions
+
+ROT_CW, ROT_CCW = 0, 1
+RIGHT = {d: 2 + i for i, d in enumerate((1, 2, 4, 8, 16, 32))}
+LEFT = {d: 8 + i for i, d in enumerate((1, 2, 4, 8, 16, 32))}
+FORWARD = {d: 14 + i for i, d in enumerate((1, 2, 4, 8, 16, 32))}
+
+
+def move(grid, pose, action):
+    return grid.pose_of(int(grid.next_state[grid.state_of(*pose), action]))
+
+
+@pytest.mark.parametrize(("pose", "action", "expected"), [
+    # the long wall (y = 7, x -16..-2) halts a northward move at y = 6
+    ((-9, 3, 90), FORWARD[1], (-9, 4, 90)),
+    ((-9, 3, 90), FORWARD[2], (-9, 5, 90)),
+    ((-9, 3, 90), FORWARD[4], (-9, 6, 90)),
+    ((-9, 3, 90), FORWARD[32], (-9, 6, 90)),
+    # inside the U (arms y = 1 and y = 11, back wall x = 16): every way out but west halts
+    ((10, 6, 0), FORWARD[32], (15, 6, 0)),
+    ((10, 6, 0), LEFT[8], (10, 10, 0)),  # facing east, left is north
+    ((10, 6, 0), RIGHT[8], (10, 2, 0)),  # right is south
+    ((10, 6, 0), RIGHT[2], (10, 4, 0)),
+    ((10, 6, 180), FORWARD[16], (-6, 6, 180)),  # west is open: the whole 16 m
+    # strafes relative to a north heading: right is east, left is west
+    ((-9, 3, 90), RIGHT[4], (-5, 3, 90)),
+    ((-9, 3, 90), LEFT[4], (-13, 3, 90)),
+    # the map bound (x max = 20) halts like an obstacle
+    ((18, -1, 0), FORWARD[8], (20, -1, 0)),
+    # overhang (bridge deck at 7-8 m) and a low car (1.5 m) do not block
+    ((-6, -9, 90), FORWARD[8], (-6, -1, 90)),
+    ((-15, 11, 90), FORWARD[4], (-15, 15, 90)),
+    # rotations: clockwise lowers the heading
+    ((-9, 3, 90), ROT_CW, (-9, 3, 0)),
+    ((-9, 3, 90), ROT_CCW, (-9, 3, 180)),
+    ((-9, 3, 0), ROT_CW, (-9, 3, 270)),
+    ((-9, 3, 270), ROT_CCW, (-9, 3, 0)),
+])
+def test_collision_halting(mini_grid, pose, action, expected):
+    assert move(mini_grid, pose, action) == expected
+
+
+def test_transitions_stay_on_free_cells(mini_grid):
+    nxt = mini_grid.next_state
+    assert nxt.min() >= 0 and nxt.max() < mini_grid.num_states
+    # translations keep the heading; rotations keep the cell
+    heading = np.arange(mini_grid.num_states) % 4
+    np.testing.assert_array_equal(nxt[:, 2:] % 4, heading[:, None].repeat(18, 1))
+    np.testing.assert_array_equal(nxt[:, :2] // 4, (np.arange(mini_grid.num_states) // 4)[:, None]
+                                  .repeat(2, 1))
+
+
+def test_free_runs_hand_case():
+    free = np.array([[1, 1, 1, 0, 1]], bool).T  # x = 0..4, one row
+    runs = free_runs(free, max_run=4)
+    np.testing.assert_array_equal(runs[0, :, 0], [2, 1, 0, 1, 0])  # +x
+    np.testing.assert_array_equal(runs[2, :, 0], [0, 1, 2, 0, 0])  # -x
+    cell_index, cells, nxt = transitions(free)
+    assert len(cells) == 4 and cell_index[3, 0] == -1
+
+
+def test_pose_errors(mini_grid):
+    with pytest.raises(ValueError, match="not a free cell"):
+        mini_grid.state_of(-9, 7, 90)  # the wall
+    with pytest.raises(ValueError, match="not a free cell"):
+        mini_grid.state_of(100, 0, 0)
+    with pytest.raises(ValueError, match="heading"):
+        mini_grid.state_of(-9, 3, 45)
+    with pytest.raises(ValueError, match="out of range"):
+        mini_grid.pose_of(mini_grid.num_states)
+
+
+def test_cache_is_reused(mini_map, mini_grid):
+    again = load_grid(mini_map, "cpu", show_progress=False)
+    assert again.path == mini_grid.path
+    np.testing.assert_array_equal(again.depth[:50], mini_grid.depth[:50])
+
+
+def test_corrupt_cache_is_rebuilt(mini_map, tmp_path, monkeypatch):
+    monkeypatch.setenv("WAYFINDER_CACHE", str(tmp_path))
+    region = Region(-20, -20, -5, -5)
+    grid = load_grid(mini_map, "cpu", region=region, show_progress=False)
+    original = np.array(grid.depth)
+    path = grid_path(mini_map, grid.preset, region)
+    assert path.parent.parent == tmp_path / "grids" or str(path).startswith(str(tmp_path))
+    raw = bytearray((path / "depth.npy").read_bytes())
+    raw[-100] ^= 0xFF  # flip one pixel's bits
+    (path / "depth.npy").write_bytes(bytes(raw))
+    with pytest.warns(UserWarning, match="CRC-32"):
+        rebuilt = load_grid(mini_map, "cpu", region=region, show_progress=False)
+    np.testing.assert_array_equal(np.asarray(rebuilt.depth), original)
+    (path / "next_state.npy").write_bytes(b"garbage")
+    with pytest.warns(UserWarning, match="next_state"):
+        load_grid(mini_map, "cpu", region=region, show_progress=False)
+    with pytest.raises(ValueError, match="no usable grid cache"):
+        (path / "meta.json").write_text("{")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            load_grid(mini_map, "cpu", region=region, build=False)
+
+
+def test_region_crop(mini_map, tmp_path, monkeypatch):
+    monkeypatch.setenv("WAYFINDER_CACHE", str(tmp_path))
+    region = Region(-20, -20, -5, -5)
+    grid = load_grid(mini_map, "cpu", region=region, show_progress=False)
+    xy = grid.state_xy()
+    assert xy[:, 0].max() <= -5 and xy[:, 1].max() <= -5
+    # the region bound halts moves like the map bound
+    assert move(grid, (-8, -10, 0), FORWARD[32]) == (-5, -10, 0)
+    with pytest.raises(ValueError, match="not inside the map bounds"):
+        load_grid(mini_map, "cpu", region=(-30, 0, 0, 0))
