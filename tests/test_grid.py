@@ -64,7 +64,7 @@ def test_free_runs_hand_case():
     free = np.array([[1, 1, 1, 0, 1]], bool).T  # x = 0..4, one row
     runs = free_runs(free, max_run=4)
     np.testing.assert_array_equal(runs[0, :, 0], [2, 1, 0, 1, 0])  # +x
-    np.testing.assert_array_equal(runs[2, :, 0], [0, 1, 2, 0, 0])  # -x
+    np.testing.assert_array_equal(runs[2, :, 0], [0, 1, 2, 3, 0])  # -x (blocked cells too)
     cell_index, cells, nxt = transitions(free)
     assert len(cells) == 4 and cell_index[3, 0] == -1
 
