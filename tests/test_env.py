@@ -1,0 +1,130 @@
+"""Environment: rewards, targets, termination, auto-reset, vmap, determinism, tracing."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from wayfinder_jax import WayFinderEnv, make_paths
+from wayfinder_jax.env import NO_FRAME, observe, reset_to, set_target
+
+FORWARD_8, FORWARD_4, ROT_CW = 17, 16, 0
+
+
+@pytest.fixture(scope="module")
+def params(mini_grid):
+    records = make_paths("mini", "all", 6, levels=range(2, 7), seed=1, show_progress=False)
+    return WayFinderEnv.make_params(mini_grid, records.to_pathset(mini_grid))
+
+
+def test_reward_and_observation(mini_grid, params):
+    env = WayFinderEnv()
+    start = mini_grid.state_of(-9, 3, 90)
+    obs, state = reset_to(params, start, (-9.0, -10.0), 20)
+    assert obs.depth.shape == (3, 36, 64) and obs.vector.shape == (12,)
+    np.testing.assert_array_equal(np.asarray(state.history), [start, NO_FRAME, NO_FRAME])
+    assert float(jnp.abs(obs.depth[1:]).sum()) == 0 and float(jnp.abs(obs.vector[4:]).sum()) == 0
+    np.testing.assert_allclose(obs.depth[0], mini_grid.depth[start] / 255.0, rtol=0, atol=1e-7)
+    # features: distance 13 m -> 0.1 + 0.9 * 13 / 255; bearing -90 deg -> 0.1 + 0.9 * 0.25;
+    # bound ahead (y max 20) 17 m; heading code 1 of 3
+    np.testing.assert_allclose(obs.vector[:4], [0.1 + 0.9 * 13 / 255, 0.1 + 0.9 * 0.25,
+                                                0.1 + 0.9 * 17 / 255, 0.1 + 0.9 / 3], atol=1e-6)
+    obs, state, reward, term, trunc, info = env.step_env(None, state, FORWARD_8, params)
+    assert mini_grid.pose_of(int(state.state)) == (-9, 6, 90)  # halted by the wall
+    np.testing.assert_allclose(float(reward), -1.0 - 16.0)
+    assert not bool(term) and not bool(trunc) and not bool(info["reached_target"])
+    assert int(state.history[1]) == start and int(state.history[2]) == NO_FRAME
+
+
+def test_target_switch_and_termination(mini_grid, params):
+    env = WayFinderEnv()
+    start = mini_grid.state_of(-9, 3, 90)
+    _, state = reset_to(params, start, (10.0, -1.0), 50)
+    _, state, *_ = env.step_env(None, state, ROT_CW, params)
+    obs, state = set_target(params, state, (-9.0, 9.0))
+    np.testing.assert_array_equal(np.asarray(state.history), [int(state.state), -1, -1])
+    np.testing.assert_allclose(np.asarray(state.goal), [10.0, -1.0])
+    # face north again and fly to the wall: 3 m from the waypoint -> reached, +40
+    _, state, *_ = env.step_env(None, state, 1, params)
+    _, state, reward, term, trunc, info = env.step_env(None, state, FORWARD_8, params)
+    assert bool(info["reached_target"]) and not bool(term)
+    np.testing.assert_allclose(float(reward), -1.0 - 3.0 + 40.0)
+    # back to the goal: reaching it terminates
+    _, state = set_target(params, state, state.goal)
+    _, state = reset_to(params, mini_grid.state_of(4, -1, 0), (10.0, -1.0), 50)
+    _, state, reward, term, trunc, info = env.step_env(None, state, FORWARD_4, params)
+    assert bool(term) and bool(info["reached_target"]) and not bool(trunc)
+    np.testing.assert_allclose(float(reward), -1.0 - 2.0 + 40.0)
+
+
+def test_truncation_penalty(mini_grid, params):
+    env = WayFinderEnv()
+    _, state = reset_to(params, mini_grid.state_of(-9, 3, 90), (10.0, -1.0), 2)
+    _, state, r1, _, trunc1, _ = env.step_env(None, state, ROT_CW, params)
+    _, state, r2, term, trunc2, _ = env.step_env(None, state, ROT_CW, params)
+    assert not bool(trunc1) and bool(trunc2) and not bool(term)
+    dist = float(np.hypot(19.0, 4.0))
+    np.testing.assert_allclose([float(r1), float(r2)], [-1 - dist, -1 - dist - 10], rtol=1e-6)
+
+
+def test_vmap_autoreset_and_determinism(params):
+    env = WayFinderEnv()
+    n = 16
+
+    @jax.jit
+    def rollout(key):
+        keys = jax.random.split(key, n)
+        _, states = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
+
+        def body(carry, k):
+            states, done_count = carry
+            ks = jax.random.split(k, n + 1)
+            actions = jax.random.randint(ks[0], (n,), 0, 20)
+            _, states, reward, term, trunc, _ = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
+                ks[1:], states, actions, params)
+            return (states, done_count + (term | trunc).sum()), (states.state, reward)
+
+        (states, done), (trace, rewards) = jax.lax.scan(body, (states, 0), jax.random.split(
+            key, 40))
+        return trace, rewards, done, states.time
+
+    a, b, c = rollout(jax.random.PRNGKey(0)), rollout(jax.random.PRNGKey(0)), rollout(
+        jax.random.PRNGKey(1))
+    np.testing.assert_array_equal(np.asarray(a[0]), np.asarray(b[0]))
+    np.testing.assert_array_equal(np.asarray(a[1]), np.asarray(b[1]))
+    assert not np.array_equal(np.asarray(a[0]), np.asarray(c[0]))
+    assert int(a[2]) > 0  # some episodes ended and were auto-reset
+    assert int(np.asarray(a[3]).max()) < 40  # time counters restarted
+
+
+def test_no_retrace(params):
+    env = WayFinderEnv()
+    traces = []
+
+    def step(key, state, action, p):
+        traces.append(1)
+        return env.step(key, state, action, p)
+
+    jitted = jax.jit(step)
+    _, state = env.reset(jax.random.PRNGKey(0), params)
+    for i in range(5):
+        _, state, *_ = jitted(jax.random.PRNGKey(i), state, jnp.int32(i), params)
+    assert len(traces) == 1
+
+
+def test_bad_action_raises(params):
+    _, state = WayFinderEnv.reset(jax.random.PRNGKey(0), params)
+    with pytest.raises(ValueError, match="action 20 is out of range"):
+        WayFinderEnv.step_env(None, state, 20, params)
+    with pytest.raises(ValueError, match="start state"):
+        reset_to(params, -5, (0.0, 0.0), 10)
+
+
+def test_observe_stack_order(mini_grid, params):
+    hist = jnp.asarray([5, 9, NO_FRAME])
+    obs = observe(params, hist, jnp.zeros(2))
+    np.testing.assert_allclose(obs.depth[0], mini_grid.depth[5] / 255.0, atol=1e-7)
+    np.testing.assert_allclose(obs.depth[1], mini_grid.depth[9] / 255.0, atol=1e-7)
+    assert float(obs.depth[2].sum()) == 0.0
