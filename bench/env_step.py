@@ -1,0 +1,140 @@
+"""Environment steps per second at the `cpu` preset, batched under jit/vmap.
+
+    python bench/env_step.py [--quick] [--map neighborhood] [--envs 1024 4096]
+
+Three figures, each over the same grid cache: (1) state-only stepping (transition, reward,
+termination; no observation), (2) full `WayFinderEnv.step` including the tau = 3 observation
+gathered from the cache and auto-reset, (3) the baseline: a plain NumPy loop stepping one
+env at a time with the same observation assembly. Outputs are summed into the scan carry so
+XLA cannot drop work. The last JSON line is the with-observation figure (ratio vs NumPy).
+Targets: >= 10,000,000 state-only steps/s and >= 500,000 with observations on 2 cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from wayfinder_jax import WayFinderEnv, load_grid, make_paths  # noqa: E402
+
+
+def make_rollouts(env, params, n_envs: int, steps: int):
+    def full(key):
+        keys = jax.random.split(key, n_envs)
+        _, states = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
+
+        def body(carry, k):
+            states, acc = carry
+            ks = jax.random.split(k, n_envs + 1)
+            actions = jax.random.randint(ks[0], (n_envs,), 0, 20)
+            obs, states, reward, term, trunc, _ = jax.vmap(
+                env.step, in_axes=(0, 0, 0, None))(ks[1:], states, actions, params)
+            acc = acc + obs.depth.sum() + obs.vector.sum() + reward.sum()
+            return (states, acc), None
+
+        (_, acc), _ = jax.lax.scan(body, (states, 0.0), jax.random.split(key, steps))
+        return acc
+
+    def state_only(key):
+        keys = jax.random.split(key, n_envs)
+        _, states = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
+        s0, target = states.state, states.target
+
+        def body(carry, k):
+            s, acc = carry
+            actions = jax.random.randint(k, (n_envs,), 0, 20)
+            s = params.next_state[s, actions]
+            dist = jnp.linalg.norm(params.state_xy[s] - target, axis=-1)
+            reward = -1.0 - dist + jnp.where(dist <= 4.0, 40.0, 0.0)
+            return (s, acc + reward.sum()), None
+
+        (_, acc), _ = jax.lax.scan(body, (s0, 0.0), jax.random.split(key, steps))
+        return acc
+
+    return jax.jit(full), jax.jit(state_only)
+
+
+def numpy_loop(grid, paths, steps: int) -> float:
+    """One env at a time: transition, reward, tau = 3 observation, plain NumPy."""
+    rng = np.random.default_rng(0)
+    depth, nxt, xy = grid.depth, grid.next_state, grid.state_xy()
+    bound = grid.bound_distance
+    i = rng.integers(len(paths.start))
+    s = int(paths.start[i])
+    goal = np.asarray(paths.goal[i])
+    history = [s, -1, -1]
+    acc = 0.0
+    start = time.perf_counter()
+    for _ in range(steps):
+        s = int(nxt[s, rng.integers(20)])
+        history = [s] + history[:2]
+        frames = np.zeros((3,) + depth.shape[1:], np.float32)
+        vec = np.zeros((3, 4), np.float32)
+        for j, h in enumerate(history):
+            if h >= 0:
+                frames[j] = depth[h] / 255.0
+                d = goal - xy[h]
+                vec[j] = [0.1 + 0.9 * min(np.hypot(*d) / 255, 1),
+                          0.1 + 0.9 * (np.arctan2(d[1], d[0]) + np.pi) / (2 * np.pi),
+                          0.1 + 0.9 * min(bound[h] / 255, 1), 0.1 + 0.9 * (h % 4) / 3]
+        dist = np.hypot(*(xy[s] - goal))
+        acc += frames.sum() + vec.sum() - 1 - dist
+    return steps / (time.perf_counter() - start)
+
+
+def best_rate(fn, key, work: int, repeats: int) -> float:
+    fn(key).block_until_ready()
+    best = 0.0
+    for r in range(repeats):
+        start = time.perf_counter()
+        fn(jax.random.fold_in(key, r)).block_until_ready()
+        best = max(best, work / (time.perf_counter() - start))
+    return best
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--map", default="neighborhood")
+    ap.add_argument("--region", nargs=4, type=int)
+    ap.add_argument("--envs", nargs="+", type=int, default=[1024, 4096])
+    args = ap.parse_args()
+    region = args.region or ((-60, -60, 19, 19) if args.quick else None)
+    grid = load_grid(args.map, "cpu", region=region)
+    records = make_paths(grid.map_name if region is None else args.map, "all", 20,
+                         levels=range(2, 9), region=grid.region, show_progress=False)
+    paths = records.to_pathset(grid)
+    env = WayFinderEnv()
+    params = env.make_params(grid, paths)
+    steps = 50 if args.quick else 200
+    key = jax.random.PRNGKey(0)
+    results = {}
+    for n in args.envs:
+        full, state_only = make_rollouts(env, params, n, steps)
+        results[n] = (best_rate(full, key, n * steps, 2 if args.quick else 3),
+                      best_rate(state_only, key, n * steps * 1, 3))
+        print(f"{n} envs: {results[n][0]:,.0f} steps/s with observations, "
+              f"{results[n][1]:,.0f} state-only", file=sys.stderr)
+    baseline = numpy_loop(grid, paths, 2000 if args.quick else 10000)
+    print(f"NumPy one-env loop: {baseline:,.0f} steps/s", file=sys.stderr)
+    best_obs = max(r[0] for r in results.values())
+    best_state = max(r[1] for r in results.values())
+    print(json.dumps({"metric": "env_steps_per_s_state_only", "value": round(best_state),
+                      "unit": "steps/s", "baseline": round(baseline),
+                      "ratio": round(best_state / baseline, 1)}))
+    print(json.dumps({"metric": "env_steps_per_s_with_obs", "value": round(best_obs),
+                      "unit": "steps/s", "baseline": round(baseline),
+                      "ratio": round(best_obs / baseline, 1)}))
+
+
+if __name__ == "__main__":
+    main()
