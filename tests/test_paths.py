@@ -111,3 +111,33 @@ def test_bad_split_and_missing_set():
     with pytest.raises(ValueError, match="no committed"):
         load_paths("mini", "nope")
     assert [b[0] for b in BUCKETS] == ["<=4", "5-13", ">=14"]
+
+
+@pytest.mark.parametrize("name", ["neighborhood", "blocks", "city", "coastline"])
+def test_committed_test_sets(name):
+    """At least 1,100 paths, even over levels 2-16, labels re-derived for a sample."""
+    from wayfinder_jax import load_map
+    from wayfinder_jax.world.grid import Region, region_tables
+
+    records = load_paths(name, "test")
+    world = load_map(name)
+    assert records.meta["map_sha256"] == world.sha256()
+    assert len(records) >= 1100
+    np.testing.assert_array_equal(np.bincount(records.optimal)[2:17], [74] * 15)
+    inside = lambda x, y: (x < 0) & (y >= 0)
+    if name == "neighborhood":
+        assert (inside(records.start_x, records.start_y)
+                != inside(records.goal_x, records.goal_y)).all()
+        val = load_paths(name, "val")
+        assert inside(val.start_x, val.start_y).all() and inside(val.goal_x, val.goal_y).all()
+    _, cell_index, cells, nxt = region_tables(world, Region.whole(world))
+    xy = np.repeat(cells + np.asarray(world.origin), 4, axis=0).astype(np.float32)
+    pick = np.random.default_rng(0).choice(len(records), 4, replace=False)
+    goals = np.stack([records.goal_x[pick], records.goal_y[pick]], 1).astype(np.float32)
+    near = np.hypot(xy[None, :, 0] - goals[:, None, 0], xy[None, :, 1] - goals[:, None, 1]) <= 4
+    dist = np.asarray(optimal_counts(jnp.asarray(nxt), jnp.asarray(near),
+                                     jnp.ones(near.shape, bool), 16))
+    for g, i in enumerate(pick):
+        ix, iy = records.start_x[i] - world.origin[0], records.start_y[i] - world.origin[1]
+        s = cell_index[ix, iy] * 4 + records.start_heading[i] // 90
+        assert dist[g, s] == records.optimal[i]
