@@ -48,6 +48,9 @@ class Scene:
     top_q, bottom_q: uint8 `(S, W, H)` thresholds: the pixel's ray meets [lo, hi] over the
     step's cell iff `hi_q >= top_q` and `lo_q < bottom_q`; slope: float32 `(H, W)` height
     lost per horizontal metre; depth_per_s: float32 `(H, W)` depth per horizontal metre.
+    phases: static `(first_step, stop_step, first_row, stop_row)` bands: beyond the ground
+    line and above the map's tallest obstacle no row can be hit, so far steps only test
+    the rows near the horizon.
     """
 
     levels: jax.Array
@@ -59,6 +62,7 @@ class Scene:
     slope: jax.Array
     depth_per_s: jax.Array
     padded_ny: int = struct.field(pytree_node=False)
+    phases: tuple = struct.field(pytree_node=False, default=())
 
     @property
     def image_shape(self) -> tuple[int, int]:
@@ -84,6 +88,21 @@ def _thresholds(s_in: np.ndarray, s_out: np.ndarray, slope: np.ndarray):
     return top.astype(np.uint8), bottom.astype(np.uint8)
 
 
+def _phases(top_q: np.ndarray, bottom_q: np.ndarray, max_level: int, chunk: int = 16):
+    """Group steps into bands of rows that some interval of height <= max_level can meet."""
+    possible = ((top_q <= max_level) & (bottom_q > 0)).any(axis=1)  # (S, H)
+    steps, height = possible.shape
+    bands = []
+    for start in range(0, steps, chunk):
+        rows = np.flatnonzero(possible[start:start + chunk].any(0))
+        band = (int(rows[0]), int(rows[-1]) + 1) if len(rows) else (0, 0)
+        if bands and bands[-1][2:] == band:
+            bands[-1] = (bands[-1][0], min(start + chunk, steps), *band)
+        else:
+            bands.append((start, min(start + chunk, steps), *band))
+    return tuple(b for b in bands if b[3] > b[2])
+
+
 def make_scene(world: Map, camera: Camera) -> Scene:
     """Quantize and pad the map, and precompute the camera's column rays and thresholds."""
     rays = column_ray_table(camera)
@@ -97,6 +116,7 @@ def make_scene(world: Map, camera: Camera) -> Scene:
     slope = yn[:, None] / h[None, :]
     top_q, bottom_q = _thresholds(rays.s_in.astype(np.float64), rays.s_out.astype(np.float64),
                                   slope)
+    max_level = int(levels[..., 1::2].max()) if levels.size else 0
     return Scene(
         levels=jnp.asarray(levels.reshape(-1, levels.shape[-1])),
         offsets=jnp.asarray(flat_off, jnp.int32),
@@ -108,6 +128,7 @@ def make_scene(world: Map, camera: Camera) -> Scene:
         depth_per_s=jnp.asarray(np.sqrt(1 + xn[None] ** 2 + yn[:, None] ** 2) / h[None],
                                 jnp.float32),
         padded_ny=nyp,
+        phases=_phases(top_q, bottom_q, max_level),
     )
 
 
@@ -128,23 +149,28 @@ def _first_meeting_step(scene: Scene, idx) -> jax.Array:
     """int16 `(B, W, H)`: first step whose cell meets each pixel's ray (S if none).
 
     idx: int32 `(S, B, W)` flat cell index along each column ray. A scan over steps keeps
-    every operation an elementwise pass over `(B, W, H)`, which XLA vectorizes well on CPU.
+    every operation an elementwise pass over `(B, W, rows)`, which XLA vectorizes well on
+    CPU; each phase tests only its band of rows.
     """
     steps, batch, width = idx.shape
     height = scene.image_shape[0]
+    first = jnp.full((batch, width, height), steps, jnp.int16)
+    for start, stop, row0, row1 in scene.phases:
 
-    def step(first, xs):
-        idx_s, top, bottom, i = xs  # (B, W), (W, H), (W, H), ()
-        q_s = jnp.take(scene.levels, idx_s, axis=0, mode="clip")  # (B, W, 2K)
-        meets = None
-        for k in range(q_s.shape[-1] // 2):
-            m = (q_s[:, :, 2 * k + 1, None] >= top) & (q_s[:, :, 2 * k, None] < bottom)
-            meets = m if meets is None else meets | m
-        return jnp.minimum(first, jnp.where(meets, i, jnp.int16(steps))), None
+        def step(best, xs):
+            idx_s, top, bottom, i = xs  # (B, W), (W, rows), (W, rows), ()
+            q = jnp.take(scene.levels, idx_s, axis=0, mode="clip")  # (B, W, 2K)
+            meets = None
+            for k in range(q.shape[-1] // 2):
+                m = (q[:, :, 2 * k + 1, None] >= top) & (q[:, :, 2 * k, None] < bottom)
+                meets = m if meets is None else meets | m
+            return jnp.minimum(best, jnp.where(meets, i, jnp.int16(steps))), None
 
-    init = jnp.full((batch, width, height), steps, jnp.int16)
-    ids = jnp.arange(steps, dtype=jnp.int16)
-    first, _ = jax.lax.scan(step, init, (idx, scene.top_q, scene.bottom_q, ids))
+        xs = (idx[start:stop], scene.top_q[start:stop, :, row0:row1],
+              scene.bottom_q[start:stop, :, row0:row1],
+              jnp.arange(start, stop, dtype=jnp.int16))
+        band, _ = jax.lax.scan(step, first[:, :, row0:row1], xs)
+        first = first.at[:, :, row0:row1].set(band)
     return first
 
 
