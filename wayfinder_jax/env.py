@@ -163,9 +163,9 @@ class WayFinderEnv:
         return reset_to(params, start, goal, limit)
 
     @staticmethod
-    def step_env(key, env_state: EnvState, action, params: EnvParams):
-        """The raw transition: (obs, state, reward, terminated, truncated, info)."""
-        del key
+    def transition(env_state: EnvState, action, params: EnvParams):
+        """The raw transition without an observation: (state, reward, terminated, truncated,
+        info)."""
         _check_concrete_range("action", action, NUM_ACTIONS)
         action = jnp.asarray(action, jnp.int32)
         nxt = params.next_state[env_state.state, action]
@@ -180,19 +180,27 @@ class WayFinderEnv:
                   + jnp.where(reached_target, params.reach_bonus, 0.0)
                   - jnp.where(truncated, params.timeout_penalty, 0.0))
         new = env_state.replace(state=nxt, history=history, time=time)
-        info = {"reached_target": reached_target}
-        return (observe(params, history, env_state.target), new, reward.astype(jnp.float32),
-                terminated, truncated, info)
+        return new, reward.astype(jnp.float32), terminated, truncated, {
+            "reached_target": reached_target}
+
+    def step_env(self, key, env_state: EnvState, action, params: EnvParams):
+        """The raw transition: (obs, state, reward, terminated, truncated, info)."""
+        del key
+        new, reward, terminated, truncated, info = self.transition(env_state, action, params)
+        return (observe(params, new.history, new.target), new, reward, terminated, truncated,
+                info)
 
     def step(self, key, env_state: EnvState, action, params: EnvParams):
-        """`step_env` with gymnax's auto-reset: a finished episode restarts from a new path."""
-        key_step, key_reset = jax.random.split(key)
-        obs, new, reward, terminated, truncated, info = self.step_env(key_step, env_state,
-                                                                      action, params)
-        obs_re, state_re = self.reset(key_reset, params)
+        """`step_env` with gymnax's auto-reset: a finished episode restarts from a new path,
+        and the observation returned is the new episode's first."""
+        new, reward, terminated, truncated, info = self.transition(env_state, action, params)
+        start, goal, limit = sample_path(key, params.paths, params.step_multiplier)
+        fresh = EnvState(state=start, history=fresh_history(start), goal=goal, target=goal,
+                         time=jnp.int32(0), max_steps=limit)
         done = terminated | truncated
-        pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(done, x, y), a, b)
-        return pick(obs_re, obs), pick(state_re, new), reward, terminated, truncated, info
+        new = jax.tree_util.tree_map(lambda x, y: jnp.where(done, x, y), fresh, new)
+        return (observe(params, new.history, new.target), new, reward, terminated, truncated,
+                info)
 
     @staticmethod
     def state_index(env_state: EnvState) -> jax.Array:
