@@ -2,7 +2,8 @@
 
     python bench/cache_build.py [--quick] [--map neighborhood] [--region X0 Y0 X1 Y1]
 
-value: images/s of `build_grid` (render + write to a memory-mapped .npy, compile included)
+value: images/s of `build_grid` (render + write to a memory-mapped .npy, compile included,
+one JAX CPU device per core as the `wayfinder` command sets up)
 over a region of the map (--quick: an 80 x 80 crop; default: the whole map); baseline: the
 plain NumPy per-pixel renderer of tests/render_reference.py on a few of the same states,
 same run. ratio = value / baseline. Target >= 5,000 images/s on 2 cores.
@@ -25,6 +26,7 @@ sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 from render_reference import render_reference  # noqa: E402
 
 from wayfinder_jax import PRESETS, load_map  # noqa: E402
+from wayfinder_jax.devices import use_all_cpu_cores  # noqa: E402
 from wayfinder_jax.world.grid import Region, build_grid, region_tables  # noqa: E402
 
 
@@ -34,6 +36,7 @@ def main() -> None:
     ap.add_argument("--map", default="neighborhood")
     ap.add_argument("--region", nargs=4, type=int)
     args = ap.parse_args()
+    cores = use_all_cpu_cores()  # as the `wayfinder` command does
     world = load_map(args.map)
     preset = PRESETS["cpu"]
     region = Region(*args.region) if args.region else (
@@ -53,7 +56,8 @@ def main() -> None:
         ix, iy = cells[s // 4]
         render_reference(world.lo, world.hi, ix, iy, s % 4, preset.camera)
     baseline = len(picks) / (time.perf_counter() - start)
-    print(f"{args.map} region {region}: {images} images in {elapsed:.1f} s = {rate:,.0f} "
+    print(f"{args.map} region {region}, {cores} CPU devices: {images} images in {elapsed:.1f} s"
+          f" = {rate:,.0f} "
           f"images/s; NumPy per-pixel reference {baseline:.2f} images/s", file=sys.stderr)
     print(json.dumps({"metric": "cache_build_images_per_s", "value": round(rate, 1),
                       "unit": "images/s", "baseline": round(baseline, 3),

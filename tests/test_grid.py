@@ -119,3 +119,25 @@ def test_region_crop(mini_map, tmp_path, monkeypatch):
     assert move(grid, (-8, -10, 0), FORWARD[32]) == (-5, -10, 0)
     with pytest.raises(ValueError, match="not inside the map bounds"):
         load_grid(mini_map, "cpu", region=(-30, 0, 0, 0))
+
+
+def test_two_cpu_devices_build_the_same_cache(mini_map, tmp_path):
+    """Batches sharded over two CPU devices render exactly what one device renders."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    script = (
+        "import jax, json; jax.config.update('jax_num_cpu_devices', 2)\n"
+        "from wayfinder_jax import load_grid\n"
+        "g = load_grid('mini', 'cpu', region=(-20, -20, 0, 0), show_progress=False)\n"
+        "print(json.dumps({'devices': len(jax.devices()), 'crc': json.load(open(g.path / "
+        "'meta.json'))['crc32']['depth']}))\n")
+    env = dict(os.environ, WAYFINDER_CACHE=str(tmp_path / "two"))
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
+                         text=True, check=True, timeout=300)
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    single = load_grid(mini_map, "cpu", region=(-20, -20, 0, 0), show_progress=False)
+    assert result["devices"] == 2
+    assert result["crc"] == json.loads((single.path / "meta.json").read_text())["crc32"]["depth"]

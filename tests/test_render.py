@@ -129,3 +129,13 @@ def test_paper_preset_shape(mini_map):
     img = _render_poses(mini_map, [(-9, 3, 90)], preset="paper")[0]
     assert img.shape == (144, 256) and img.dtype == np.uint8
     assert img.min() >= 1
+
+
+def test_random_mini_states_match_reference(mini_map, mini_grid):
+    """Cached images of random states equal the NumPy renderer (canopies, deck, car)."""
+    rng = np.random.default_rng(11)
+    camera = PRESETS["cpu"].camera
+    for s in rng.choice(mini_grid.num_states, 8, replace=False):
+        ix, iy = mini_grid.cells[s // 4]
+        ref = render_reference(mini_map.lo, mini_map.hi, ix, iy, s % 4, camera)
+        np.testing.assert_array_equal(mini_grid.depth[s], ref)

@@ -18,11 +18,12 @@ import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
-import jax.numpy as jnp
+import jax
 import numpy as np
 
 from wayfinder_jax.cachedir import cache_dir
 from wayfinder_jax.config import MOVE_DISTANCES_M, NUM_ACTIONS, NUM_HEADINGS, Preset, get_preset
+from wayfinder_jax.devices import shard_leading
 from wayfinder_jax.progress import Progress
 from wayfinder_jax.world.maps import Map, load_map
 from wayfinder_jax.world.render import make_scene, render_batch
@@ -211,15 +212,16 @@ def build_grid(world: Map, preset: Preset, region: Region, out: Path,
                                       shape=(n, h, w))
     scene = make_scene(world, preset.camera)
     states = np.arange(n, dtype=np.int32)
+    batch = RENDER_BATCH * len(jax.local_devices())
     label = f"cache {world.name}/{preset.name}"
     with Progress(n, label, unit="images", enabled=show_progress) as bar:
         pending = None
-        for start in range(0, n, RENDER_BATCH):
-            chunk = states[start:start + RENDER_BATCH]
-            padded = np.pad(chunk, (0, RENDER_BATCH - len(chunk)), mode="edge")
+        for start in range(0, n, batch):
+            chunk = states[start:start + batch]
+            padded = np.pad(chunk, (0, batch - len(chunk)), mode="edge")
             c = cells[padded // NUM_HEADINGS]
-            images = render_batch(scene, jnp.asarray(c[:, 0]), jnp.asarray(c[:, 1]),
-                                  jnp.asarray(padded % NUM_HEADINGS))
+            images = render_batch(scene, *shard_leading(c[:, 0], c[:, 1],
+                                                        padded % NUM_HEADINGS))
             if pending is not None:  # write the previous batch while this one computes
                 depth[pending[0]:pending[0] + pending[1]] = np.asarray(pending[2])[:pending[1]]
                 bar.update(pending[1])

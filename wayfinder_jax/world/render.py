@@ -133,16 +133,15 @@ def make_scene(world: Map, camera: Camera) -> Scene:
 
 
 def _entry_distance(slope, s_in, s_out, lo, hi):
-    """Horizontal metres where a ray of `slope` enters [lo, hi] within [s_in, s_out], else inf."""
+    """Horizontal metres where a ray of `slope` enters [lo, hi], clipped to [s_in, s_out].
+
+    Whether the ray meets the interval is decided beforehand by the exact integer test;
+    this only places the entry point (the ground is the interval [0, 0]).
+    """
     safe = jnp.where(slope == 0, 1.0, slope)
-    a = (FLIGHT_ALTITUDE_M - hi) / safe
-    b = (FLIGHT_ALTITUDE_M - lo) / safe
-    level = (lo <= FLIGHT_ALTITUDE_M) & (FLIGHT_ALTITUDE_M <= hi)
-    first = jnp.where(slope == 0, jnp.where(level, -jnp.inf, jnp.inf), jnp.minimum(a, b))
-    last = jnp.where(slope == 0, jnp.where(level, jnp.inf, -jnp.inf), jnp.maximum(a, b))
-    enter = jnp.maximum(first, s_in)
-    ok = (hi > lo) & (enter <= jnp.minimum(last, s_out))
-    return jnp.where(ok, enter, jnp.inf)
+    first = jnp.minimum((FLIGHT_ALTITUDE_M - hi) / safe, (FLIGHT_ALTITUDE_M - lo) / safe)
+    first = jnp.where(slope == 0, s_in, first)
+    return jnp.clip(first, s_in, s_out)
 
 
 def _first_meeting_step(scene: Scene, idx) -> jax.Array:
@@ -184,12 +183,17 @@ def render_batch(scene: Scene, ix, iy, heading_index) -> jax.Array:
     step = jnp.minimum(first, steps - 1)
     cols = jnp.arange(scene.image_shape[1])[None, None, :]
     hit_idx = jnp.take_along_axis(idx, jnp.swapaxes(step, 1, 2), axis=2)  # (B, W, H)
-    hit_q = jnp.take(scene.levels, jnp.swapaxes(hit_idx, 1, 2), axis=0, mode="clip")
-    hit_q = hit_q.astype(jnp.float32) * HEIGHT_STEP_M  # (B, H, W, 2K)
-    s_obs = _entry_distance(scene.slope[..., None], scene.s_in[cols, step][..., None],
-                            scene.s_out[cols, step][..., None], hit_q[..., 0::2],
-                            hit_q[..., 1::2]).min(-1)
-    s_obs = jnp.where(first < steps, s_obs, jnp.inf)
+    q = jnp.take(scene.levels, jnp.swapaxes(hit_idx, 1, 2), axis=0, mode="clip")  # (B,H,W,2K)
+    rows = jnp.arange(scene.image_shape[0])[None, :, None]
+    top = scene.top_q[step, cols, rows][..., None]  # (B, H, W, 1)
+    bottom = scene.bottom_q[step, cols, rows][..., None]
+    q_lo, q_hi = q[..., 0::2], q[..., 1::2]
+    meets = (q_hi >= top) & (q_lo < bottom) & (first < steps)[..., None]  # (B, H, W, K)
+    entry = _entry_distance(scene.slope[..., None], scene.s_in[cols, step][..., None],
+                            scene.s_out[cols, step][..., None],
+                            q_lo.astype(jnp.float32) * HEIGHT_STEP_M,
+                            q_hi.astype(jnp.float32) * HEIGHT_STEP_M)
+    s_obs = jnp.where(meets, entry, jnp.inf).min(-1)
     s_ground = jnp.where(scene.slope > 0, FLIGHT_ALTITUDE_M / jnp.where(
         scene.slope > 0, scene.slope, 1.0), jnp.inf)
     depth = jnp.minimum(s_obs, s_ground) * scene.depth_per_s
