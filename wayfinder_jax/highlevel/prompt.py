@@ -1,0 +1,176 @@
+"""Linguistic prompt (paper section V-C) with the ablation switches of Table V.
+
+The default prompt is the paper's template verbatim, with integers in metres and headings in
+degrees. Ablations: IV no coordinates in language, V no waypoint history, VI no visual component
+(text only; no image is sent), VII no path history, VIII ground-truth grid ("fully observed").
+II and III change only the model, so their prompt is the default one.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Ablation:
+    """Which parts of the multimodal query are sent (defaults: configuration I)."""
+
+    coordinates: bool = True
+    """False = IV: no coordinates in the text; the model reads the drawn, labelled axes."""
+    waypoint_history: bool = True
+    """False = V: previous waypoints are neither listed nor drawn."""
+    visual: bool = True
+    """False = VI: no state map image; the text drops its references to the image."""
+    path_history: bool = True
+    """False = VII: the path history is neither listed nor drawn."""
+    ground_truth: bool = False
+    """True = VIII: the map is the ground-truth grid and the text says it is fully observed."""
+
+    def __post_init__(self):
+        if not (self.coordinates or self.visual):
+            raise ValueError("an ablation without coordinates (IV) and without the image (VI) "
+                             "would give the model no positions at all")
+
+    @property
+    def sends_image(self) -> bool:
+        return self.visual
+
+
+ABLATIONS: dict[str, Ablation] = {
+    "I": Ablation(),
+    "II": Ablation(),
+    "III": Ablation(),
+    "IV": Ablation(coordinates=False),
+    "V": Ablation(waypoint_history=False),
+    "VI": Ablation(visual=False),
+    "VII": Ablation(path_history=False),
+    "VIII": Ablation(ground_truth=True),
+}
+"""Table V configurations by roman numeral (II and III differ only in the model)."""
+
+
+def get_ablation(ablation: Ablation | str | None) -> Ablation:
+    if ablation is None:
+        return Ablation()
+    if isinstance(ablation, Ablation):
+        return ablation
+    key = str(ablation).upper()
+    if key not in ABLATIONS:
+        raise ValueError(f"unknown ablation {ablation!r}; choose one of {list(ABLATIONS)}")
+    return ABLATIONS[key]
+
+
+def metres(v: float) -> int:
+    """World metres as the prompt's integer: the cell `floor(v + 0.5)`."""
+    return int(math.floor(float(v) + 0.5))
+
+
+def degrees(v: float) -> int:
+    """A heading as an integer in [0, 360)."""
+    return int(math.floor(float(v) + 0.5)) % 360
+
+
+def _xy(p: Sequence[float]) -> str:
+    return f"({metres(p[0])}, {metres(p[1])})"
+
+
+def _xyt(p: Sequence[float]) -> str:
+    theta = p[2] if len(p) > 2 else 0.0
+    return f"({metres(p[0])}, {metres(p[1])}, {degrees(theta)})"
+
+
+def build_prompt(*, robot: Sequence[float], target: Sequence[float], start: Sequence[float],
+                 path: Sequence[Sequence[float]] = (), waypoints: Sequence[Sequence[float]] = (),
+                 ablation: Ablation | str | None = None) -> str:
+    """The text prompt. `robot` and `path` points are `(x, y, heading_deg)`; `target`, `start`
+    and `waypoints` are `(x, y)`; all world metres. The waypoint sentence appears only when
+    there are earlier waypoints (and ablation V is off)."""
+    ab = get_ablation(ablation)
+    vis, coords = ab.visual, ab.coordinates
+    s = [
+        "You are the supervisor for a robot tasked to navigate to a target position.",
+        "The robot can only see what is in front of it, but you have access to the full map "
+        "and path history.",
+        "The robot can navigate on its own, but it has just gotten stuck on a complex set of "
+        "obstacles and is asking for your help to generate an intermediate waypoint to get "
+        "unstuck and make progress towards the target.",
+        "The robot can only make discrete movements forward of between 1 to 32 meters or "
+        "rotate the direction it is facing by 90 degrees.",
+    ]
+    if vis:
+        s.append("See the given image for reference, which is an illustration of the current "
+                 "map and robot state.")
+        if ab.ground_truth:
+            s.append("The provided image was created from the ground truth occupancy grid of "
+                     "the environment, thus is fully observed.")
+        else:
+            s.append("The provided image was created by updating an occupancy grid through ray "
+                     "tracing of the robots egocentric depth sensors, IMU, and GPS, thus is only "
+                     "partially observed.")
+        if not coords:
+            s.append("The x and y axes of the image are labeled with tick marks in meters.")
+    if coords:
+        s.append(f"The robot{' (blue square)' if vis else ''} is at {_xyt(robot)} as measured "
+                 "in (meters, meters, degrees).")
+        s.append(f"The target{' (yellow star)' if vis else ''} is at {_xy(target)}.")
+        s.append(f"The start{' (green cross)' if vis else ''} is at {_xy(start)}.")
+    else:
+        s.append("The robot is the blue square. The target is the yellow star. "
+                 "The start is the green cross.")
+    if ab.path_history and len(path) > 0:
+        drawn = " (purple lines and circles)" if vis else ""
+        if coords:
+            pts = ", ".join(_xyt(p) for p in path)
+            s.append(f"The robot has traveled with a path history{drawn} of (x, y, theta) "
+                     f"coordinates: [{pts}].")
+        else:
+            s.append("The robot has traveled with a path history shown as purple lines and "
+                     "circles.")
+    if ab.waypoint_history and len(waypoints) > 0:
+        drawn = " (red triangles)" if vis else ""
+        if coords:
+            pts = ", ".join(_xy(w) for w in waypoints)
+            s.append(f"Consider the previous attempted waypoints{drawn}, which were generated "
+                     "to try and unstuck the robot to no avail, are at the following (x, y) "
+                     f"coordinates: [{pts}].")
+        else:
+            s.append("Consider the previous attempted waypoints (red triangles), which were "
+                     "generated to try and unstuck the robot to no avail.")
+    if vis:
+        s.append("White pixels are obstacles. Black pixels are safe. Gray pixels are unknown.")
+    s.append(f"Only generate a waypoint at a safe{' (black space)' if vis else ''} (x, y) "
+             "coordinate, and one that has not been attempted yet.")
+    s.append("Identify any complex obstacles that may block the robot from reaching the target.")
+    s.append("Specifically format your response as: [STRATEGY]: reason for generating the "
+             "waypoint. [WAYPOINT]: (x, y). Do not include any conversational filler.")
+    return " ".join(s)
+
+
+@dataclass(frozen=True)
+class Query:
+    """One multimodal query: the prompt and the PNG state map (None when no image is sent)."""
+
+    prompt: str
+    image_png: bytes | None
+
+
+def build_query(global_map, *, robot: Sequence[float], target: Sequence[float],
+                start: Sequence[float], path: Sequence[Sequence[float]] = (),
+                waypoints: Sequence[Sequence[float]] = (), ablation: Ablation | str | None = None,
+                origin: tuple[int, int] = (-240, -240), size: int = 896) -> Query:
+    """Prompt plus state map with the ablation applied to both (path / waypoints drawn only
+    when listed; no image for VI). For VIII pass the ground-truth map as `global_map`."""
+    from wayfinder_jax.highlevel.statemap import render_state_map
+
+    ab = get_ablation(ablation)
+    path = path if ab.path_history else ()
+    waypoints = waypoints if ab.waypoint_history else ()
+    prompt = build_prompt(robot=robot, target=target, start=start, path=path,
+                          waypoints=waypoints, ablation=ab)
+    image = None
+    if ab.visual:
+        image = render_state_map(global_map, robot=robot, target=target, start=start, path=path,
+                                 waypoints=waypoints, origin=origin, size=size)
+    return Query(prompt, image)

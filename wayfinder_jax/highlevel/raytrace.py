@@ -1,0 +1,129 @@
+"""Ray-traced global occupancy map (paper section V-D, eqs. 8-9) and its fully observed variant.
+
+Semantics of one `raytrace_update` (identical to the released local-grid-then-rotate code for
+headings that are multiples of 90 degrees and integer positions; see docs/notes/perception.md):
+
+1. Pixels with depth >= 255 (no return) or <= 0 are masked; the rest become planar depth
+   `z = D / sqrt(xn^2 + yn^2 + 1)` with `xn, yn` from the camera (pixel centres `u + 0.5`).
+2. A point is an obstacle point when `0 < z < 255` and its camera-frame height `yn * z` lies in
+   `HEIGHT_RANGE_M` (open interval). Each column's obstacle depth is the nearest obstacle point;
+   a column without one has its obstacle at infinity (free out to the horizon).
+3. A cell in front of the robot is seen by the column whose pixel its centre projects into
+   (`u = floor(l / f * fx + cx)`, `f` forward and `l` rightward offset in metres; the field of
+   view is closed, `|l| <= f` at 90 degrees) and has depth `f`, so cell `i` covers
+   `[i - 0.5, i + 0.5]` m; only `0.5 < f < 255.5` is in range.
+4. A seen cell is occupied when `|f - obstacle| <= 1.5`, else free when `f < obstacle - 1`, else
+   unknown. Occupied wins where both hold (`obstacle - 1.5 <= f < obstacle - 1`).
+5. Known cells overwrite the global map; unknown cells leave it untouched.
+
+The update is a gather from each global cell to its column (no scatter, so no two samples of
+one update can disagree about a cell), fully vectorized, static shapes, vmappable.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from wayfinder_jax.config import DEPTH_MAX_M, Camera, Preset, get_preset
+
+UNKNOWN, FREE, OCCUPIED = -1, 0, 1
+HEIGHT_RANGE_M = (-3.0, 3.0)
+"""Camera-frame height filter (y down), open interval: ignores the ground 4 m below."""
+HORIZON_M = DEPTH_MAX_M
+"""Planar depth horizon: points at or beyond it are no obstacle; cells beyond it stay unknown."""
+FREE_MARGIN_M = 1.0
+"""A cell is free when its depth < obstacle - FREE_MARGIN_M."""
+OCCUPIED_TOLERANCE_M = 1.5
+"""A cell is occupied when |depth - obstacle| <= OCCUPIED_TOLERANCE_M."""
+DEFAULT_ORIGIN = (-240, -240)
+FOV_TOLERANCE_PX = 1e-3
+"""Cells whose centre projects this close outside the image edge still count (closed FOV)."""
+
+
+def as_camera(camera: Camera | Preset | str) -> Camera:
+    """Accept a Camera, a Preset, or a preset name."""
+    if isinstance(camera, Camera):
+        return camera
+    return get_preset(camera).camera
+
+
+def empty_map(shape: tuple[int, int] = (481, 481)) -> jax.Array:
+    """An all-unknown ternary map, int8 `(NX, NY)`."""
+    return jnp.full(shape, UNKNOWN, jnp.int8)
+
+
+def camera_rays(camera: Camera | Preset | str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """float32 `xn (1, W)`, `yn (H, 1)` and the inverse ray length `1 / sqrt(xn^2 + yn^2 + 1)`.
+
+    Eq. 9 divides by the ray length; both implementations multiply by this float32 constant.
+    """
+    cam = as_camera(camera)
+    xn = cam.normalized_columns().astype(np.float32)[None, :]
+    yn = cam.normalized_rows().astype(np.float32)[:, None]
+    return xn, yn, np.float32(1.0) / np.sqrt(xn * xn + yn * yn + np.float32(1.0))
+
+
+def column_obstacles(depth: jax.Array, camera: Camera | Preset | str) -> jax.Array:
+    """Nearest obstacle planar depth per image column, float32 `(W,)`; `inf` where none.
+
+    `depth`: perspective depth in metres `(H, W)` (uint8 or float); 255 = no return.
+    """
+    cam = as_camera(camera)
+    _, yn, inv_ray = camera_rays(cam)
+    d = jnp.asarray(depth).astype(jnp.float32)
+    valid = (d > 0.0) & (d < HORIZON_M)
+    z = jnp.where(valid, d, 0.0) * inv_ray
+    height = yn * z
+    lo, hi = HEIGHT_RANGE_M
+    keep = valid & (z > 0.0) & (z < HORIZON_M) & (height > lo) & (height < hi)
+    return jnp.min(jnp.where(keep, z, jnp.inf), axis=0)
+
+
+def _axis_snap(v: jax.Array) -> jax.Array:
+    """cos/sin of multiples of 90 degrees exactly (float32 cos(pi/2) is -4e-8, not 0)."""
+    r = jnp.round(v)
+    return jnp.where(jnp.abs(v - r) < 1e-6, r, v)
+
+
+@partial(jax.jit, static_argnames=("camera", "origin"))
+def raytrace_update(global_map: jax.Array, depth: jax.Array, pose, camera,
+                    origin: tuple[int, int] = DEFAULT_ORIGIN) -> jax.Array:
+    """Write one depth image into the ternary global map.
+
+    `global_map`: int8 `(NX, NY)` (-1 unknown, 0 free, 1 occupied), indexed `[x - x0, y - y0]`
+    with `origin = (x0, y0)`; `depth`: metres `(H, W)`; `pose`: `(x, y, heading_deg)`;
+    `camera`: a Camera, Preset or preset name (static). Returns the updated int8 `(NX, NY)` map.
+    Vmap over `(global_map, depth, pose)` for a batch.
+    """
+    cam = as_camera(camera)
+    obstacle = column_obstacles(depth, cam)  # (W,)
+    pose = jnp.asarray(pose, jnp.float32)
+    theta = jnp.deg2rad(pose[2])
+    c, s = _axis_snap(jnp.cos(theta)), _axis_snap(jnp.sin(theta))
+    nx, ny = global_map.shape
+    dx = (jnp.arange(nx, dtype=jnp.float32) + origin[0] - pose[0])[:, None]
+    dy = (jnp.arange(ny, dtype=jnp.float32) + origin[1] - pose[1])[None, :]
+    forward = dx * c + dy * s  # (NX, NY)
+    right = dx * s - dy * c
+    t = right / jnp.where(forward > 0, forward, 1.0) * np.float32(cam.fx) + np.float32(cam.cx)
+    in_view = ((forward > 0.5) & (forward < HORIZON_M + 0.5)
+               & (t >= -FOV_TOLERANCE_PX) & (t <= cam.width + FOV_TOLERANCE_PX))
+    col = jnp.clip(jnp.floor(t).astype(jnp.int32), 0, cam.width - 1)
+    obs = obstacle[col]
+    occupied = in_view & (jnp.abs(forward - obs) <= OCCUPIED_TOLERANCE_M)
+    free = in_view & (forward < obs - FREE_MARGIN_M)
+    out = jnp.where(free, jnp.int8(FREE), global_map.astype(jnp.int8))
+    return jnp.where(occupied, jnp.int8(OCCUPIED), out)
+
+
+def ground_truth_map(world_map) -> jax.Array:
+    """The fully observed ternary map of a `Map` (0 free, 1 occupied), int8 `(NX, NY)`.
+
+    Uses the foundation's flight-blocking rule (`Map.blocked()`); index with `world_map.origin`.
+    """
+    blocked = world_map.blocked() if hasattr(world_map, "blocked") else np.asarray(world_map)
+    return jnp.asarray(np.where(blocked, OCCUPIED, FREE).astype(np.int8))

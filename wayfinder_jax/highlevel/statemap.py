@@ -1,0 +1,165 @@
+"""Visual state map M_t (paper section V-B): the ternary map plus markers, as PNG bytes.
+
+Bottom to top: free black, obstacles white, unknown gray; path history (purple lines and
+circles), previous waypoints (red triangles), start (green cross), robot (blue square), target
+(yellow star); x and y axes with ticks every 40 m labelled in world metres; y up. Colours are
+the released code's. Square (896 x 896 by default, Gemma 3's fixed input), opaque RGB, Pillow's
+bundled bitmap font, PNG at a fast compression level; the pixels depend only on the inputs.
+"""
+
+from __future__ import annotations
+
+import functools
+import io
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from PIL import Image, ImageDraw, ImageFont
+
+DEFAULT_SIZE = 896
+TICK_SPACING_M = 40
+PNG_COMPRESS_LEVEL = 1
+
+UNKNOWN_RGB = (128, 128, 128)
+FREE_RGB = (0, 0, 0)
+OCCUPIED_RGB = (255, 255, 255)
+PATH_RGB = (0x80, 0x00, 0x80)
+WAYPOINT_RGB = (0xFF, 0x00, 0x00)
+START_RGB = (0x39, 0xFF, 0x14)
+ROBOT_RGB = (0x00, 0x00, 0x8B)
+TARGET_RGB = (0xFF, 0xFF, 0x00)
+BACKGROUND_RGB = (255, 255, 255)
+AXIS_RGB = (0, 0, 0)
+
+_PALETTE = [c for rgb in (UNKNOWN_RGB, FREE_RGB, OCCUPIED_RGB) for c in rgb]  # index = value + 1
+_TEXT_SCALE = 2
+
+
+def _font() -> ImageFont.ImageFont:
+    loader = getattr(ImageFont, "load_default_imagefont", None)
+    return loader() if loader is not None else ImageFont.load_default()
+
+
+class _Frame:
+    """World metres -> canvas pixels for a map of `(nx, ny)` cells drawn into a square plot."""
+
+    def __init__(self, shape: tuple[int, int], origin: tuple[int, int], size: int):
+        self.nx, self.ny = shape
+        self.x0, self.y0 = origin
+        scale = max(size // 112, 1)  # 8 at 896
+        self.left, self.right = 8 * scale, 3 * scale
+        self.top, self.bottom = 2 * scale, 8 * scale
+        plot = size - max(self.left + self.right, self.top + self.bottom)
+        cell = plot / max(self.nx, self.ny)
+        self.pw, self.ph = max(round(self.nx * cell), 1), max(round(self.ny * cell), 1)
+        self.top += plot - self.ph  # keep the plot flush with the x axis
+        self.marker = max(size / 112.0, 2.0)  # 8 px at 896
+
+    def px(self, x: float, y: float) -> tuple[float, float]:
+        u = self.left + (x - self.x0 + 0.5) * self.pw / self.nx
+        v = self.top + self.ph - (y - self.y0 + 0.5) * self.ph / self.ny
+        return u, v
+
+
+def _grid_image(grid: np.ndarray, frame: _Frame) -> Image.Image:
+    """The ternary grid `[ix, iy]` as an RGB plot image `pw x ph` with y up (nearest sampling)."""
+    codes = np.clip(np.asarray(grid).astype(np.int16) + 1, 0, 2).astype(np.uint8)
+    small = Image.fromarray(np.ascontiguousarray(codes.T[::-1]), "P")  # rows = north first
+    small.putpalette(_PALETTE)
+    return small.resize((frame.pw, frame.ph), Image.Resampling.NEAREST).convert("RGB")
+
+
+def _text(canvas: Image.Image, xy: tuple[float, float], s: str, anchor: str) -> None:
+    """Pillow's bitmap font, upscaled x2 (nearest); anchor 'n' (top centre) or 'e' (right mid)."""
+    font = _font()
+    x0, y0, x1, y1 = font.getbbox(s)
+    w, h = x1, y1
+    stamp = Image.new("L", (w, h), 0)
+    ImageDraw.Draw(stamp).text((0, 0), s, fill=255, font=font)
+    stamp = stamp.resize((w * _TEXT_SCALE, h * _TEXT_SCALE), Image.Resampling.NEAREST)
+    sw, sh = stamp.size
+    if anchor == "n":
+        pos = (round(xy[0] - sw / 2), round(xy[1]))
+    else:
+        pos = (round(xy[0] - sw), round(xy[1] - sh / 2))
+    canvas.paste(Image.new("RGB", stamp.size, AXIS_RGB), pos, stamp)
+
+
+def _axes(canvas: Image.Image, draw: ImageDraw.ImageDraw, frame: _Frame) -> None:
+    left, top, right, bottom = frame.left, frame.top, frame.left + frame.pw, frame.top + frame.ph
+    draw.line([(left - 1, top), (left - 1, bottom), (right, bottom)], fill=AXIS_RGB, width=2)
+    tick = max(round(frame.marker * 0.75), 3)
+    for v in range(math.ceil(frame.x0 / TICK_SPACING_M) * TICK_SPACING_M,
+                   frame.x0 + frame.nx, TICK_SPACING_M):
+        u = round(frame.px(v, frame.y0)[0])
+        draw.line([(u, bottom), (u, bottom + tick)], fill=AXIS_RGB, width=2)
+        _text(canvas, (u, bottom + tick + 2), str(v), "n")
+    for v in range(math.ceil(frame.y0 / TICK_SPACING_M) * TICK_SPACING_M,
+                   frame.y0 + frame.ny, TICK_SPACING_M):
+        w = round(frame.px(frame.x0, v)[1])
+        draw.line([(left - 1 - tick, w), (left - 1, w)], fill=AXIS_RGB, width=2)
+        _text(canvas, (left - tick - 4, w), str(v), "e")
+
+
+@functools.lru_cache(maxsize=8)
+def _background(shape: tuple[int, int], x0: int, y0: int, size: int, axes: bool) -> Image.Image:
+    """The white canvas with the axes and tick labels (cached; callers copy it)."""
+    frame = _Frame(shape, (x0, y0), size)
+    canvas = Image.new("RGB", (size, size), BACKGROUND_RGB)
+    if axes:
+        _axes(canvas, ImageDraw.Draw(canvas), frame)
+    return canvas
+
+
+def _star(cx: float, cy: float, r_out: float, r_in: float) -> list[tuple[float, float]]:
+    pts = []
+    for k in range(10):
+        r = r_out if k % 2 == 0 else r_in
+        a = math.pi / 2 + k * math.pi / 5
+        pts.append((cx + r * math.cos(a), cy - r * math.sin(a)))
+    return pts
+
+
+def render_state_map(global_map, *, robot: Sequence[float], target: Sequence[float],
+                     start: Sequence[float], path: Sequence[Sequence[float]] = (),
+                     waypoints: Sequence[Sequence[float]] = (),
+                     origin: tuple[int, int] = (-240, -240), size: int = DEFAULT_SIZE,
+                     axes: bool = True) -> bytes:
+    """PNG bytes of the state map.
+
+    `global_map`: ternary int8 `(NX, NY)` indexed `[x - origin[0], y - origin[1]]`;
+    `robot`: `(x, y[, heading])`; `target`, `start`: `(x, y)`; `path`: `(x, y[, theta])` points
+    oldest first; `waypoints`: earlier waypoints `(x, y)`; all in world metres.
+    Pass empty `path` / `waypoints` to leave them off (ablations V and VII).
+    """
+    grid = np.asarray(global_map)
+    if grid.ndim != 2:
+        raise ValueError(f"global_map must be 2-D (NX, NY), got shape {grid.shape}")
+    frame = _Frame(grid.shape, (int(origin[0]), int(origin[1])), int(size))
+    canvas = _background(grid.shape, frame.x0, frame.y0, int(size), axes).copy()
+    canvas.paste(_grid_image(grid, frame), (frame.left, frame.top))
+    draw = ImageDraw.Draw(canvas)
+    m = frame.marker
+
+    pts = [frame.px(p[0], p[1]) for p in path]
+    if len(pts) > 1:
+        draw.line(pts, fill=PATH_RGB, width=max(round(m / 4), 1), joint="curve")
+    r = max(m * 0.4, 1.5)
+    for u, v in pts:
+        draw.ellipse([u - r, v - r, u + r, v + r], fill=PATH_RGB)
+    for w in waypoints:
+        u, v = frame.px(w[0], w[1])
+        draw.polygon([(u, v - m), (u - m, v + 0.8 * m), (u + m, v + 0.8 * m)], fill=WAYPOINT_RGB)
+    u, v = frame.px(start[0], start[1])
+    arm, half = m * 1.1, max(m * 0.3, 1.0)
+    draw.rectangle([u - arm, v - half, u + arm, v + half], fill=START_RGB)
+    draw.rectangle([u - half, v - arm, u + half, v + arm], fill=START_RGB)
+    u, v = frame.px(robot[0], robot[1])
+    draw.rectangle([u - m * 0.8, v - m * 0.8, u + m * 0.8, v + m * 0.8], fill=ROBOT_RGB)
+    u, v = frame.px(target[0], target[1])
+    draw.polygon(_star(u, v, m * 1.5, m * 0.6), fill=TARGET_RGB)
+
+    buf = io.BytesIO()
+    canvas.save(buf, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
+    return buf.getvalue()
