@@ -4,14 +4,16 @@ Bottom to top: free black, obstacles white, unknown gray; path history (purple l
 circles), previous waypoints (red triangles), start (green cross), robot (blue square), target
 (yellow star); x and y axes with ticks every 40 m labelled in world metres; y up. Colours are
 the released code's. Square (896 x 896 by default, Gemma 3's fixed input), opaque RGB, Pillow's
-bundled bitmap font, PNG at a fast compression level; the pixels depend only on the inputs.
+bundled bitmap font; PNG written here (Up filter, zlib level 1, run-length strategy: about
+twice as fast as Pillow's encoder at level 1); the pixels depend only on the inputs.
 """
 
 from __future__ import annotations
 
 import functools
-import io
 import math
+import struct
+import zlib
 from collections.abc import Sequence
 
 import numpy as np
@@ -160,6 +162,27 @@ def render_state_map(global_map, *, robot: Sequence[float], target: Sequence[flo
     u, v = frame.px(target[0], target[1])
     draw.polygon(_star(u, v, m * 1.5, m * 0.6), fill=TARGET_RGB)
 
-    buf = io.BytesIO()
-    canvas.save(buf, format="PNG", compress_level=PNG_COMPRESS_LEVEL)
-    return buf.getvalue()
+    return encode_png(np.asarray(canvas))
+
+
+def _chunk(tag: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + tag + data + struct.pack(
+        ">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
+
+
+def encode_png(rgb: np.ndarray, level: int = PNG_COMPRESS_LEVEL) -> bytes:
+    """A standard 8-bit RGB PNG of `rgb (H, W, 3) uint8`: "Up" filter on every row but the
+    first, zlib at `level` with the run-length strategy (the map is mostly flat colour)."""
+    rgb = np.ascontiguousarray(rgb, np.uint8)
+    h, w, _ = rgb.shape
+    rows = rgb.reshape(h, w * 3)
+    raw = np.empty((h, w * 3 + 1), np.uint8)
+    raw[:, 0] = 2  # filter type Up
+    raw[0, 0] = 0
+    raw[0, 1:] = rows[0]
+    np.subtract(rows[1:], rows[:-1], out=raw[1:, 1:])  # uint8 wrap-around, as PNG specifies
+    z = zlib.compressobj(level, zlib.DEFLATED, 15, 9, zlib.Z_RLE)
+    idat = z.compress(raw) + z.flush()
+    ihdr = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)  # 8-bit truecolour, no interlace
+    return b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", ihdr) + _chunk(b"IDAT", idat) + _chunk(
+        b"IEND", b"")
