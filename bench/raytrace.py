@@ -56,26 +56,42 @@ def main(argv=None):
     step = jax.jit(jax.vmap(raytrace_update, in_axes=(0, 0, 0, None)), static_argnums=3,
                    donate_argnums=0)
     maps = step(maps, depth, pose, camera).block_until_ready()  # compile + warm
-    calls, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        maps = step(maps, depth, pose, camera)  # the output feeds the next call
-        calls += b
-    maps.block_until_ready()
-    jax_rate = calls / (time.perf_counter() - t0)
-    known = int((maps >= 0).sum())
-
+    single = jax.jit(raytrace_update, static_argnums=3)
+    one = single(maps[0], depth[0], pose[0], camera).block_until_ready()
     gm = np.full((481, 481), -1, np.int8)
     depth_np, pose_np = np.asarray(depth), np.asarray(pose)
-    ref_calls, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        k = ref_calls % b
-        gm = raytrace_update_reference(gm, depth_np[k], tuple(pose_np[k]), camera)
-        ref_calls += 1
-    ref_rate = ref_calls / (time.perf_counter() - t0)
+
+    # interleave short rounds of each side so that load from other processes hits both alike
+    jax_calls = ref_calls = one_calls = 0
+    jax_s = ref_s = one_s = 0.0
+    rounds = 6
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        while time.perf_counter() - t0 < seconds / rounds:
+            maps = step(maps, depth, pose, camera)  # the output feeds the next call
+            jax_calls += b
+        maps.block_until_ready()
+        jax_s += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        while time.perf_counter() - t0 < seconds / rounds / 3:
+            k = one_calls % b
+            one = single(one, depth[k], pose[k], camera)
+            one_calls += 1
+        one.block_until_ready()
+        one_s += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        while time.perf_counter() - t0 < seconds / rounds:
+            k = ref_calls % b
+            gm = raytrace_update_reference(gm, depth_np[k], tuple(pose_np[k]), camera)
+            ref_calls += 1
+        ref_s += time.perf_counter() - t0
+    jax_rate, ref_rate, one_rate = jax_calls / jax_s, ref_calls / ref_s, one_calls / one_s
+    known = int((maps >= 0).sum())
 
     print(f"preset {args.preset} ({camera.height}x{camera.width}), map 481x481, batch {b}, "
           f"{jax.device_count()} {jax.default_backend()} device(s), {os.cpu_count()} cpu(s)")
     print(f"jax   raytrace_update: {jax_rate:10.1f} calls/s (known cells {known})")
+    print(f"jax   unbatched call:  {one_rate:10.1f} calls/s (one jitted call at a time)")
     print(f"numpy reference:       {ref_rate:10.1f} calls/s (known cells {int((gm >= 0).sum())})")
     print(f"ratio: {jax_rate / ref_rate:.2f}x")
     print(json.dumps({"metric": f"raytrace_update_calls_per_s_{args.preset}_b{b}",

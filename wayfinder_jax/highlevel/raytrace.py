@@ -103,7 +103,11 @@ def raytrace_update(global_map: jax.Array, depth: jax.Array, pose, camera,
     obstacle = column_obstacles(depth, cam)  # (W,)
     pose = jnp.asarray(pose, jnp.float32)
     theta = jnp.deg2rad(pose[2])
-    c, s = _axis_snap(jnp.cos(theta)), _axis_snap(jnp.sin(theta))
+    rot = jnp.stack([_axis_snap(jnp.cos(theta)), _axis_snap(jnp.sin(theta))])
+    # keep cos/sin out of the per-cell loop: XLA would otherwise fuse (and recompute) them
+    # for every cell, which makes an unbatched call ~8x slower
+    rot = jax.lax.optimization_barrier(rot)
+    c, s = rot[0], rot[1]
     nx, ny = global_map.shape
     dx = (jnp.arange(nx, dtype=jnp.float32) + origin[0] - pose[0])[:, None]
     dy = (jnp.arange(ny, dtype=jnp.float32) + origin[1] - pose[1])[None, :]
