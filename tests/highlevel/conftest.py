@@ -1,14 +1,8 @@
-import os
-from pathlib import Path
+"""Fixtures for the high-level input tests."""
 
-import numpy as np
 import pytest
 
 from wayfinder_jax.config import PRESETS
-
-GOLDEN = Path(__file__).resolve().parents[2] / "golden" / "highlevel"
-REGEN = os.environ.get("WAYFINDER_REGEN_GOLDEN") == "1"
-"""Set WAYFINDER_REGEN_GOLDEN=1 to rewrite the golden files instead of comparing."""
 
 
 @pytest.fixture(scope="session")
@@ -19,16 +13,3 @@ def cpu_camera():
 @pytest.fixture(scope="session")
 def paper_camera():
     return PRESETS["paper"].camera
-
-
-def wall_depth(camera, planar, no_return_cols=None):
-    """Perspective depth of a fronto-parallel wall at per-column planar distance `planar`
-    (scalar or `(W,)`), D = z * sqrt(xn^2 + yn^2 + 1); columns in `no_return_cols` read 255."""
-    xn = camera.normalized_columns()[None, :]
-    yn = camera.normalized_rows()[:, None]
-    z = np.broadcast_to(np.asarray(planar, np.float64), (camera.width,))[None, :]
-    d = z * np.sqrt(xn**2 + yn**2 + 1.0)
-    d = np.minimum(d, 255.0)
-    if no_return_cols is not None:
-        d[:, no_return_cols] = 255.0
-    return d.astype(np.float32)

@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
+from hl_support import GOLDEN, REGEN
 
-from tests.highlevel.conftest import GOLDEN, REGEN
 from wayfinder_jax.config import PRESETS
 from wayfinder_jax.highlevel.raytrace import empty_map, ground_truth_map, raytrace_update
 from wayfinder_jax.world.maps import load_map

@@ -1,10 +1,12 @@
+import io
 import re
 
+import hl_scenario as scenario
 import numpy as np
 import pytest
+from hl_support import GOLDEN, REGEN
+from PIL import Image
 
-from tests.highlevel import scenario
-from tests.highlevel.conftest import GOLDEN, REGEN
 from wayfinder_jax.highlevel.prompt import (
     ABLATIONS,
     Ablation,
@@ -95,7 +97,7 @@ def test_build_query_applies_the_ablation_to_image_and_text():
     assert q.prompt == build_prompt(**scenario.kwargs())
     assert build_query(g, **scenario.kwargs(), ablation="VI").image_png is None
     no_wp = build_query(g, **scenario.kwargs(), ablation="V")
-    from tests.highlevel.test_statemap import _decode
     from wayfinder_jax.highlevel.statemap import render_state_map
     kw = {**scenario.kwargs(), "waypoints": ()}
-    assert np.array_equal(_decode(no_wp.image_png), _decode(render_state_map(g, **kw)))
+    decode = lambda png: np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
+    assert np.array_equal(decode(no_wp.image_png), decode(render_state_map(g, **kw)))

@@ -2,9 +2,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hl_support import wall_depth
+from raytrace_reference import raytrace_update_reference
 
-from tests.highlevel.conftest import wall_depth
-from tests.highlevel.raytrace_reference import raytrace_update_reference
 from wayfinder_jax.config import PRESETS
 from wayfinder_jax.highlevel.raytrace import (
     column_obstacles,

@@ -1,11 +1,11 @@
 import io
 
+import hl_scenario as scenario
 import numpy as np
 import pytest
+from hl_support import GOLDEN, REGEN
 from PIL import Image
 
-from tests.highlevel import scenario
-from tests.highlevel.conftest import GOLDEN, REGEN
 from wayfinder_jax.highlevel import statemap as sm
 from wayfinder_jax.highlevel.statemap import render_state_map
 
