@@ -101,3 +101,19 @@ def test_build_query_applies_the_ablation_to_image_and_text():
     kw = {**scenario.kwargs(), "waypoints": ()}
     decode = lambda png: np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
     assert np.array_equal(decode(no_wp.image_png), decode(render_state_map(g, **kw)))
+
+
+def test_query_from_a_clients_query_context():
+    from wayfinder_jax.highlevel.llm import QueryContext
+    from wayfinder_jax.highlevel.prompt import build_query_from_context
+
+    g = scenario.scenario_map()
+    ctx = QueryContext(grid=g, origin=(-240, -240), pose=(18.0, -38.0, 90.0), goal=(120.0, 60.0),
+                       start=None, path=np.array([[-60.0, -40.0, 0.0], [18.0, -38.0, 90.0]]),
+                       attempted=((0.0, 20.0),))
+    q = build_query_from_context(ctx)
+    assert "(18, -38, 90)" in q.prompt and "(120, 60)" in q.prompt and "[(0, 20)]" in q.prompt
+    assert "[(-60, -40, 0), (18, -38, 90)]" in q.prompt and "green cross" not in q.prompt
+    img = np.asarray(Image.open(io.BytesIO(q.image_png)))
+    assert img.shape == (896, 896, 3)
+    assert build_query_from_context(ctx, ablation="VI").image_png is None

@@ -81,13 +81,17 @@ def _xyt(p: Sequence[float]) -> str:
     return f"({metres(p[0])}, {metres(p[1])}, {degrees(theta)})"
 
 
-def build_prompt(*, robot: Sequence[float], target: Sequence[float], start: Sequence[float],
-                 path: Sequence[Sequence[float]] = (), waypoints: Sequence[Sequence[float]] = (),
+def build_prompt(*, robot: Sequence[float], target: Sequence[float],
+                 start: Sequence[float] | None, path: Sequence[Sequence[float]] | None = (),
+                 waypoints: Sequence[Sequence[float]] | None = (),
                  ablation: Ablation | str | None = None) -> str:
     """The text prompt. `robot` and `path` points are `(x, y, heading_deg)`; `target`, `start`
     and `waypoints` are `(x, y)`; all world metres. The waypoint sentence appears only when
-    there are earlier waypoints (and ablation V is off)."""
+    there are earlier waypoints (and ablation V is off); the start sentence only when `start`
+    is given."""
     ab = get_ablation(ablation)
+    path = () if path is None else path
+    waypoints = () if waypoints is None else waypoints
     vis, coords = ab.visual, ab.coordinates
     s = [
         "You are the supervisor for a robot tasked to navigate to a target position.",
@@ -115,10 +119,11 @@ def build_prompt(*, robot: Sequence[float], target: Sequence[float], start: Sequ
         s.append(f"The robot{' (blue square)' if vis else ''} is at {_xyt(robot)} as measured "
                  "in (meters, meters, degrees).")
         s.append(f"The target{' (yellow star)' if vis else ''} is at {_xy(target)}.")
-        s.append(f"The start{' (green cross)' if vis else ''} is at {_xy(start)}.")
+        if start is not None:
+            s.append(f"The start{' (green cross)' if vis else ''} is at {_xy(start)}.")
     else:
-        s.append("The robot is the blue square. The target is the yellow star. "
-                 "The start is the green cross.")
+        s.append("The robot is the blue square. The target is the yellow star."
+                 + (" The start is the green cross." if start is not None else ""))
     if ab.path_history and len(path) > 0:
         drawn = " (purple lines and circles)" if vis else ""
         if coords:
@@ -157,16 +162,17 @@ class Query:
 
 
 def build_query(global_map, *, robot: Sequence[float], target: Sequence[float],
-                start: Sequence[float], path: Sequence[Sequence[float]] = (),
-                waypoints: Sequence[Sequence[float]] = (), ablation: Ablation | str | None = None,
-                origin: tuple[int, int] = (-240, -240), size: int = 896) -> Query:
+                start: Sequence[float] | None, path: Sequence[Sequence[float]] | None = (),
+                waypoints: Sequence[Sequence[float]] | None = (),
+                ablation: Ablation | str | None = None, origin: tuple[int, int] = (-240, -240),
+                size: int = 896) -> Query:
     """Prompt plus state map with the ablation applied to both (path / waypoints drawn only
     when listed; no image for VI). For VIII pass the ground-truth map as `global_map`."""
     from wayfinder_jax.highlevel.statemap import render_state_map
 
     ab = get_ablation(ablation)
-    path = path if ab.path_history else ()
-    waypoints = waypoints if ab.waypoint_history else ()
+    path = path if ab.path_history and path is not None else ()
+    waypoints = waypoints if ab.waypoint_history and waypoints is not None else ()
     prompt = build_prompt(robot=robot, target=target, start=start, path=path,
                           waypoints=waypoints, ablation=ab)
     image = None
@@ -174,3 +180,13 @@ def build_query(global_map, *, robot: Sequence[float], target: Sequence[float],
         image = render_state_map(global_map, robot=robot, target=target, start=start, path=path,
                                  waypoints=waypoints, origin=origin, size=size)
     return Query(prompt, image)
+
+
+def build_query_from_context(ctx, ablation: Ablation | str | None = None,
+                             size: int = 896) -> Query:
+    """`build_query` from a clients `QueryContext` (grid, origin, pose, goal, start, path,
+    attempted): robot = pose, target = goal, waypoints = attempted. For VIII put the
+    ground-truth grid in the context."""
+    return build_query(ctx.grid, robot=ctx.pose, target=ctx.goal, start=ctx.start,
+                       path=ctx.path, waypoints=ctx.attempted, ablation=ablation,
+                       origin=tuple(int(v) for v in ctx.origin), size=size)

@@ -124,8 +124,8 @@ def _star(cx: float, cy: float, r_out: float, r_in: float) -> list[tuple[float, 
 
 
 def render_state_map(global_map, *, robot: Sequence[float], target: Sequence[float],
-                     start: Sequence[float], path: Sequence[Sequence[float]] = (),
-                     waypoints: Sequence[Sequence[float]] = (),
+                     start: Sequence[float] | None, path: Sequence[Sequence[float]] | None = (),
+                     waypoints: Sequence[Sequence[float]] | None = (),
                      origin: tuple[int, int] = (-240, -240), size: int = DEFAULT_SIZE,
                      axes: bool = True) -> bytes:
     """PNG bytes of the state map.
@@ -133,7 +133,8 @@ def render_state_map(global_map, *, robot: Sequence[float], target: Sequence[flo
     `global_map`: ternary int8 `(NX, NY)` indexed `[x - origin[0], y - origin[1]]`;
     `robot`: `(x, y[, heading])`; `target`, `start`: `(x, y)`; `path`: `(x, y[, theta])` points
     oldest first; `waypoints`: earlier waypoints `(x, y)`; all in world metres.
-    Pass empty `path` / `waypoints` to leave them off (ablations V and VII).
+    Pass empty (or None) `path` / `waypoints` to leave them off (ablations V and VII), and
+    `start=None` to leave the cross off. Markers off the map are drawn where they fall.
     """
     grid = np.asarray(global_map)
     if grid.ndim != 2:
@@ -144,19 +145,20 @@ def render_state_map(global_map, *, robot: Sequence[float], target: Sequence[flo
     draw = ImageDraw.Draw(canvas)
     m = frame.marker
 
-    pts = [frame.px(p[0], p[1]) for p in path]
+    pts = [frame.px(p[0], p[1]) for p in (() if path is None else path)]
     if len(pts) > 1:
         draw.line(pts, fill=PATH_RGB, width=max(round(m / 4), 1), joint="curve")
     r = max(m * 0.4, 1.5)
     for u, v in pts:
         draw.ellipse([u - r, v - r, u + r, v + r], fill=PATH_RGB)
-    for w in waypoints:
+    for w in () if waypoints is None else waypoints:
         u, v = frame.px(w[0], w[1])
         draw.polygon([(u, v - m), (u - m, v + 0.8 * m), (u + m, v + 0.8 * m)], fill=WAYPOINT_RGB)
-    u, v = frame.px(start[0], start[1])
-    arm, half = m * 1.1, max(m * 0.3, 1.0)
-    draw.rectangle([u - arm, v - half, u + arm, v + half], fill=START_RGB)
-    draw.rectangle([u - half, v - arm, u + half, v + arm], fill=START_RGB)
+    if start is not None:
+        u, v = frame.px(start[0], start[1])
+        arm, half = m * 1.1, max(m * 0.3, 1.0)
+        draw.rectangle([u - arm, v - half, u + arm, v + half], fill=START_RGB)
+        draw.rectangle([u - half, v - arm, u + half, v + arm], fill=START_RGB)
     u, v = frame.px(robot[0], robot[1])
     draw.rectangle([u - m * 0.8, v - m * 0.8, u + m * 0.8, v + m * 0.8], fill=ROBOT_RGB)
     u, v = frame.px(target[0], target[1])
