@@ -35,7 +35,6 @@ BACKGROUND_RGB = (255, 255, 255)
 AXIS_RGB = (0, 0, 0)
 
 _PALETTE = [c for rgb in (UNKNOWN_RGB, FREE_RGB, OCCUPIED_RGB) for c in rgb]  # index = value + 1
-_TEXT_SCALE = 2
 
 
 def _font() -> ImageFont.ImageFont:
@@ -57,6 +56,7 @@ class _Frame:
         self.pw, self.ph = max(round(self.nx * cell), 1), max(round(self.ny * cell), 1)
         self.top += plot - self.ph  # keep the plot flush with the x axis
         self.marker = max(size / 112.0, 2.0)  # 8 px at 896
+        self.text_scale = 2 if size >= 640 else 1  # bitmap font upscaling (nearest)
 
     def px(self, x: float, y: float) -> tuple[float, float]:
         u = self.left + (x - self.x0 + 0.5) * self.pw / self.nx
@@ -72,14 +72,16 @@ def _grid_image(grid: np.ndarray, frame: _Frame) -> Image.Image:
     return small.resize((frame.pw, frame.ph), Image.Resampling.NEAREST).convert("RGB")
 
 
-def _text(canvas: Image.Image, xy: tuple[float, float], s: str, anchor: str) -> None:
-    """Pillow's bitmap font, upscaled x2 (nearest); anchor 'n' (top centre) or 'e' (right mid)."""
+def _text(canvas: Image.Image, xy: tuple[float, float], s: str, anchor: str,
+          scale: int) -> None:
+    """Pillow's bitmap font, upscaled by `scale` (nearest); anchor 'n' (top centre) or 'e'
+    (right middle)."""
     font = _font()
     x0, y0, x1, y1 = font.getbbox(s)
     w, h = x1, y1
     stamp = Image.new("L", (w, h), 0)
     ImageDraw.Draw(stamp).text((0, 0), s, fill=255, font=font)
-    stamp = stamp.resize((w * _TEXT_SCALE, h * _TEXT_SCALE), Image.Resampling.NEAREST)
+    stamp = stamp.resize((w * scale, h * scale), Image.Resampling.NEAREST)
     sw, sh = stamp.size
     if anchor == "n":
         pos = (round(xy[0] - sw / 2), round(xy[1]))
@@ -96,12 +98,12 @@ def _axes(canvas: Image.Image, draw: ImageDraw.ImageDraw, frame: _Frame) -> None
                    frame.x0 + frame.nx, TICK_SPACING_M):
         u = round(frame.px(v, frame.y0)[0])
         draw.line([(u, bottom), (u, bottom + tick)], fill=AXIS_RGB, width=2)
-        _text(canvas, (u, bottom + tick + 2), str(v), "n")
+        _text(canvas, (u, bottom + tick + 2), str(v), "n", frame.text_scale)
     for v in range(math.ceil(frame.y0 / TICK_SPACING_M) * TICK_SPACING_M,
                    frame.y0 + frame.ny, TICK_SPACING_M):
         w = round(frame.px(frame.x0, v)[1])
         draw.line([(left - 1 - tick, w), (left - 1, w)], fill=AXIS_RGB, width=2)
-        _text(canvas, (left - tick - 4, w), str(v), "e")
+        _text(canvas, (left - tick - 4, w), str(v), "e", frame.text_scale)
 
 
 @functools.lru_cache(maxsize=8)
