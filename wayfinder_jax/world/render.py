@@ -30,19 +30,32 @@ MAX_LEVEL = 254
 "never" sentinel of the thresholds."""
 
 
-def quantize_heights(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """uint8 `(NX, NY, 2K)`: levels lo0, hi0, lo1, hi1, ...; empty slots become (0, 0)."""
-    q = lambda a: np.clip(np.floor(a / HEIGHT_STEP_M + 0.5), 0, MAX_LEVEL).astype(np.uint8)
+def pack_levels(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """uint32 `(NX, NY, ceil(K / 2))`: the level bytes lo0, hi0, lo1, hi1 of each slot pair
+    (little end first); empty slots become (0, 0)."""
+    q = lambda a: np.clip(np.floor(a / HEIGHT_STEP_M + 0.5), 0, MAX_LEVEL).astype(np.uint32)
     present = hi > lo
-    out = np.stack([np.where(present, q(lo), 0), np.where(present, q(hi), 0)], -1)
-    return out.reshape(lo.shape[:2] + (2 * lo.shape[-1],)).astype(np.uint8)
+    ql, qh = np.where(present, q(lo), 0), np.where(present, q(hi), 0)
+    if lo.shape[-1] % 2:
+        ql, qh = (np.concatenate([a, np.zeros_like(a[..., :1])], -1) for a in (ql, qh))
+    words = ql[..., 0::2] | qh[..., 0::2] << 8 | ql[..., 1::2] << 16 | qh[..., 1::2] << 24
+    return words.astype(np.uint32)
+
+
+def unpack_levels(words: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """uint8 lo, hi levels `(..., 2 * words)` from packed `(..., words)` uint32."""
+    byte = lambda shift: ((words >> shift) & 0xFF).astype(jnp.uint8)
+    lo = jnp.stack([byte(0), byte(16)], -1).reshape(words.shape[:-1] + (-1,))
+    hi = jnp.stack([byte(8), byte(24)], -1).reshape(words.shape[:-1] + (-1,))
+    return lo, hi
 
 
 @struct.dataclass
 class Scene:
     """Device arrays for rendering one map with one camera.
 
-    levels: uint8 `(NXp * NYp, 2K)` quantized padded intervals (NXp = NX + 2 PAD);
+    cells: uint32 `(NXp * NYp, ceil(K / 2))` packed quantized padded intervals (NXp = NX + 2
+    PAD; one word gathers two slots);
     offsets: int32 `(4, W, S)` flat cell offsets per heading (padded steps point past the
     end, which clips to an empty corner cell); s_in, s_out: float32 `(W, S)`;
     top_q, bottom_q: uint8 `(S, W, H)` thresholds: the pixel's ray meets [lo, hi] over the
@@ -53,7 +66,7 @@ class Scene:
     the rows near the horizon.
     """
 
-    levels: jax.Array
+    cells: jax.Array
     offsets: jax.Array
     s_in: jax.Array
     s_out: jax.Array
@@ -106,8 +119,8 @@ def _phases(top_q: np.ndarray, bottom_q: np.ndarray, max_level: int, chunk: int 
 def make_scene(world: Map, camera: Camera) -> Scene:
     """Quantize and pad the map, and precompute the camera's column rays and thresholds."""
     rays = column_ray_table(camera)
-    levels = np.pad(quantize_heights(world.lo, world.hi), ((PAD, PAD), (PAD, PAD), (0, 0)))
-    nxp, nyp = levels.shape[:2]
+    packed = np.pad(pack_levels(world.lo, world.hi), ((PAD, PAD), (PAD, PAD), (0, 0)))
+    nxp, nyp = packed.shape[:2]
     off = world_offsets(rays)
     flat_off = off[..., 0] * nyp + off[..., 1]
     flat_off = np.where(np.isfinite(rays.s_in)[None], flat_off, nxp * nyp)  # -> empty corner
@@ -116,9 +129,9 @@ def make_scene(world: Map, camera: Camera) -> Scene:
     slope = yn[:, None] / h[None, :]
     top_q, bottom_q = _thresholds(rays.s_in.astype(np.float64), rays.s_out.astype(np.float64),
                                   slope)
-    max_level = int(levels[..., 1::2].max()) if levels.size else 0
+    max_level = max(int((packed >> shift & 0xFF).max()) for shift in (8, 24))
     return Scene(
-        levels=jnp.asarray(levels.reshape(-1, levels.shape[-1])),
+        cells=jnp.asarray(packed.reshape(-1, packed.shape[-1])),
         offsets=jnp.asarray(flat_off, jnp.int32),
         s_in=jnp.asarray(rays.s_in),
         s_out=jnp.asarray(rays.s_out),
@@ -145,31 +158,36 @@ def _entry_distance(slope, s_in, s_out, lo, hi):
 
 
 def _first_meeting_step(scene: Scene, idx) -> jax.Array:
-    """int16 `(B, W, H)`: first step whose cell meets each pixel's ray (S if none).
+    """int16 `(W, H, B)`: first step whose cell meets each pixel's ray (S if none).
 
-    idx: int32 `(S, B, W)` flat cell index along each column ray. A scan over steps keeps
-    every operation an elementwise pass over `(B, W, rows)`, which XLA vectorizes well on
-    CPU; each phase tests only its band of rows.
+    idx: int32 `(S, W, B)` flat cell index along each column ray. The cells are gathered in
+    one pass (a scalar uint32 gather is fast; many small ones inside a loop are not); a scan
+    over steps then keeps every operation an elementwise pass over `(W, rows, B)` with the
+    batch as the long minor axis, which XLA vectorizes well on CPU; each phase tests only
+    its band of rows.
     """
-    steps, batch, width = idx.shape
-    height = scene.image_shape[0]
-    first = jnp.full((batch, width, height), steps, jnp.int16)
+    steps, width, batch = idx.shape
+    words = jnp.take(scene.cells, idx, axis=0, mode="clip")  # (S, W, B, ceil(K / 2))
+    first = jnp.full((width, scene.image_shape[0], batch), steps, jnp.int16)
     for start, stop, row0, row1 in scene.phases:
 
         def step(best, xs):
-            idx_s, top, bottom, i = xs  # (B, W), (W, rows), (W, rows), ()
-            q = jnp.take(scene.levels, idx_s, axis=0, mode="clip")  # (B, W, 2K)
+            words_s, top, bottom, i = xs  # (W, B, words), (W, rows, 1) x 2, ()
             meets = None
-            for k in range(q.shape[-1] // 2):
-                m = (q[:, :, 2 * k + 1, None] >= top) & (q[:, :, 2 * k, None] < bottom)
-                meets = m if meets is None else meets | m
+            for j in range(words_s.shape[-1]):
+                w = words_s[None, :, :, j].transpose(1, 0, 2)  # (W, 1, B)
+                for shift in (0, 16):  # two slots per word: lo byte, then hi byte
+                    lo, hi = (w >> shift) & 0xFF, (w >> (shift + 8)) & 0xFF
+                    m = (hi >= top) & (lo < bottom)
+                    meets = m if meets is None else meets | m
             return jnp.minimum(best, jnp.where(meets, i, jnp.int16(steps))), None
 
-        xs = (idx[start:stop], scene.top_q[start:stop, :, row0:row1],
-              scene.bottom_q[start:stop, :, row0:row1],
+        xs = (words[start:stop],
+              scene.top_q[start:stop, :, row0:row1, None].astype(jnp.uint32),
+              scene.bottom_q[start:stop, :, row0:row1, None].astype(jnp.uint32),
               jnp.arange(start, stop, dtype=jnp.int16))
-        band, _ = jax.lax.scan(step, first[:, :, row0:row1], xs)
-        first = first.at[:, :, row0:row1].set(band)
+        band, _ = jax.lax.scan(step, first[:, row0:row1], xs)
+        first = first.at[:, row0:row1].set(band)
     return first
 
 
@@ -178,16 +196,16 @@ def render_batch(scene: Scene, ix, iy, heading_index) -> jax.Array:
     """uint8 `(B, H, W)` depth images for int arrays `(B,)` of cells and heading indices 0-3."""
     steps = scene.s_in.shape[1]
     idx = scene.flat_index(ix, iy)[:, None, None] + scene.offsets[heading_index]  # (B, W, S)
-    first = _first_meeting_step(scene, jnp.moveaxis(idx, 2, 0))  # (B, W, H)
-    first = jnp.swapaxes(first, 1, 2).astype(jnp.int32)  # (B, H, W)
+    first = _first_meeting_step(scene, jnp.transpose(idx, (2, 1, 0)))  # (W, H, B)
+    first = jnp.transpose(first, (2, 1, 0)).astype(jnp.int32)  # (B, H, W)
     step = jnp.minimum(first, steps - 1)
     cols = jnp.arange(scene.image_shape[1])[None, None, :]
     hit_idx = jnp.take_along_axis(idx, jnp.swapaxes(step, 1, 2), axis=2)  # (B, W, H)
-    q = jnp.take(scene.levels, jnp.swapaxes(hit_idx, 1, 2), axis=0, mode="clip")  # (B,H,W,2K)
+    q_lo, q_hi = unpack_levels(jnp.take(scene.cells, jnp.swapaxes(hit_idx, 1, 2), axis=0,
+                                        mode="clip"))  # (B, H, W, K)
     rows = jnp.arange(scene.image_shape[0])[None, :, None]
     top = scene.top_q[step, cols, rows][..., None]  # (B, H, W, 1)
     bottom = scene.bottom_q[step, cols, rows][..., None]
-    q_lo, q_hi = q[..., 0::2], q[..., 1::2]
     meets = (q_hi >= top) & (q_lo < bottom) & (first < steps)[..., None]  # (B, H, W, K)
     entry = _entry_distance(scene.slope[..., None], scene.s_in[cols, step][..., None],
                             scene.s_out[cols, step][..., None],
