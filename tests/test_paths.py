@@ -141,3 +141,14 @@ def test_committed_test_sets(name):
         ix, iy = records.start_x[i] - world.origin[0], records.start_y[i] - world.origin[1]
         s = cell_index[ix, iy] * 4 + records.start_heading[i] // 90
         assert dist[g, s] == records.optimal[i]
+
+
+def test_committed_val_set_regenerates():
+    """`wayfinder paths --write-reference` reproduces the committed arrays (same seed)."""
+    from wayfinder_jax.paths import COMMITTED_SETS
+
+    split, per_level = COMMITTED_SETS[("neighborhood", "val")]
+    fresh = make_paths("neighborhood", split, per_level, seed=0, show_progress=False)
+    committed = load_paths("neighborhood", "val")
+    for field in ("start_x", "start_y", "start_heading", "goal_x", "goal_y", "optimal"):
+        np.testing.assert_array_equal(getattr(fresh, field), getattr(committed, field))

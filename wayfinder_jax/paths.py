@@ -120,22 +120,40 @@ class PathRecords:
                 for name, lo, hi in BUCKETS}
 
 
+GOALS_PER_WORD = 32
+
+
 @partial(jax.jit, static_argnames=("max_level",))
 def optimal_counts(next_state, goal_states, allowed, max_level: int):
     """int16 `(G, N)`: fewest actions from each state to any goal state, UNREACHED beyond
-    `max_level`. goal_states, allowed: bool `(G, N)`; paths may only visit allowed states."""
-    inf = jnp.int16(UNREACHED)
-    dist0 = jnp.where(goal_states & allowed, jnp.int16(0), inf)
+    `max_level`. goal_states, allowed: bool `(G, N)` with G <= 32; paths may only visit
+    allowed states.
 
-    def one_goal(dist, ok):
-        def relax(_, dist):
-            best_next = jnp.min(dist[next_state], axis=-1)  # (N, 20) gather -> (N,)
-            stepped = jnp.where(best_next == inf, inf, best_next + 1)
-            return jnp.where(ok, jnp.minimum(dist, stepped), inf)
+    Bit-parallel backward relaxation: bit g of `reached[s]` says state s reaches goal g's
+    set within d actions; one round ORs each state's 20 successors, so 32 goals cost one
+    gather per (state, action) instead of 32.
+    """
+    g, _ = goal_states.shape
+    if g > GOALS_PER_WORD:
+        raise ValueError(f"at most {GOALS_PER_WORD} goals per call, got {g}")
+    shift = jnp.arange(g, dtype=jnp.uint32)[:, None]  # (G, 1)
+    bit = jnp.left_shift(jnp.uint32(1), shift)
+    pack = lambda mask: jax.lax.reduce(jnp.where(mask, bit, jnp.uint32(0)), jnp.uint32(0),
+                                       jax.lax.bitwise_or, (0,))
+    allowed_bits = pack(allowed)
+    reached0 = pack(goal_states & allowed)
 
-        return jax.lax.fori_loop(0, max_level, relax, dist)
+    def relax(reached, _):
+        successors = reached[next_state]  # (N, 20)
+        new = jax.lax.reduce(successors, jnp.uint32(0), jax.lax.bitwise_or, (1,))
+        reached = (reached | new) & allowed_bits
+        return reached, reached
 
-    return jax.vmap(one_goal)(dist0, allowed)
+    _, rounds = jax.lax.scan(relax, reached0, None, length=max_level)
+    reached = jnp.concatenate([reached0[None], rounds])  # (L + 1, N), monotone in d
+    unreached = ((reached[:, None, :] >> shift[None]) & 1) == 0  # (L + 1, G, N)
+    dist = unreached.sum(0, dtype=jnp.int16)
+    return jnp.where(dist > max_level, jnp.int16(UNREACHED), dist)
 
 
 def _quadrant(world: Map, xy: np.ndarray) -> np.ndarray:
@@ -146,7 +164,7 @@ def _quadrant(world: Map, xy: np.ndarray) -> np.ndarray:
 
 
 def make_paths(world: Map | str, split: str, per_level: int, *, levels=LEVELS, seed: int = 0,
-               region: Region | None = None, goals_per_batch: int = 8,
+               region: Region | None = None, goals_per_batch: int = GOALS_PER_WORD,
                per_goal_level: int = 4, max_goals: int = 4096,
                show_progress: bool = True) -> PathRecords:
     """Label `per_level` optimal paths at each difficulty in `levels` for a split.
@@ -220,6 +238,26 @@ def make_paths(world: Map | str, split: str, per_level: int, *, levels=LEVELS, s
     gx, gy = xy[goal].T.astype(np.int32)
     return PathRecords(sx, sy, (start % NUM_HEADINGS * 90).astype(np.int32), gx, gy,
                        np.array([c[2] for c in chosen], np.int32), meta)
+
+
+COMMITTED_SETS = {  # (map, file split): (make_paths split, paths per level), seed 0
+    ("neighborhood", "test"): ("test", 74),
+    ("neighborhood", "val"): ("val", 30),
+    ("blocks", "test"): ("all", 74),
+    ("city", "test"): ("all", 74),
+    ("coastline", "test"): ("all", 74),
+}
+
+
+def write_committed_sets(show_progress: bool = True) -> list[Path]:
+    """Regenerate `reference_maps/paths/*.npz` (levels 2-16, seed 0)."""
+    PATHS_DIR.mkdir(parents=True, exist_ok=True)
+    written = []
+    for (name, file_split), (split, per_level) in COMMITTED_SETS.items():
+        records = make_paths(name, split, per_level, seed=0, show_progress=show_progress)
+        records.save(committed_path_file(name, file_split))
+        written.append(committed_path_file(name, file_split))
+    return written
 
 
 def committed_path_file(map_name: str, split: str) -> Path:

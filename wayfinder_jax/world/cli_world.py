@@ -22,13 +22,15 @@ def register(sub) -> None:
     b.set_defaults(run=_cache_build)
 
     p = sub.add_parser("paths", help="optimal-path sets: summarize committed ones or make new")
-    p.add_argument("--map", required=True)
+    p.add_argument("--map", default="neighborhood")
     p.add_argument("--split", choices=["train", "val", "test", "all"],
                    help="make a new set of this split (default: summarize committed sets)")
     p.add_argument("--per-level", type=int, default=74, help="paths per difficulty level")
     p.add_argument("--levels", nargs=2, type=int, default=(2, 16), metavar=("MIN", "MAX"))
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", help="write the new set here (.npz); default: the cache dir")
+    p.add_argument("--write-reference", action="store_true",
+                   help="regenerate the committed sets in reference_maps/paths/")
     p.set_defaults(run=_paths)
 
 
@@ -64,8 +66,12 @@ def _paths(args) -> int:
     from pathlib import Path
 
     from wayfinder_jax.cachedir import cache_dir
-    from wayfinder_jax.paths import PATHS_DIR, PathRecords, make_paths
+    from wayfinder_jax.paths import PATHS_DIR, PathRecords, make_paths, write_committed_sets
 
+    if args.write_reference:
+        for f in write_committed_sets():
+            print(f"wrote {f}")
+        return 0
     if args.split is None:
         files = sorted(PATHS_DIR.glob(f"{args.map}-*.npz"))
         if not files:
