@@ -1,0 +1,112 @@
+"""Load a trained low-level policy and act greedily.
+
+    policy = load_policy()                         # the shipped wayfinder_jax/data/policy.msgpack
+    action = act(policy, obs)                      # obs: Observation, batched (B, ...) or single
+
+A policy file is msgpack (flax.serialization) holding `{"format", "config", "params"}`, where
+`config` is the JSON of the `TrainConfig` that trained it; no pickle.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+from flax import serialization, struct
+
+from wayfinder_jax.agent.network import QNetwork, init_network
+from wayfinder_jax.env import Observation
+
+POLICY_FORMAT = 1
+DEFAULT_POLICY = Path(__file__).resolve().parents[1] / "data" / "policy.msgpack"
+TRAIN_HINT = ("train one with `wayfinder train --map neighborhood --preset cpu --minutes 60` "
+              "and pass its run directory's policy.msgpack, or copy that file to {default}")
+
+
+@struct.dataclass
+class Policy:
+    """Q-network parameters plus the (static) network and the JSON config that made it."""
+
+    params: dict
+    net: QNetwork = struct.field(pytree_node=False)
+    config_json: str = struct.field(pytree_node=False, default="{}")
+
+    @property
+    def config(self) -> dict:
+        return json.loads(self.config_json)
+
+    @property
+    def preset(self) -> str:
+        return self.config.get("preset", "cpu")
+
+
+def network_from_config(config: dict) -> QNetwork:
+    return QNetwork(feature_dim=int(config.get("feature_dim", 256)),
+                    hidden=tuple(config.get("hidden", (128, 128, 128))))
+
+
+def policy_bytes(params, config: dict) -> bytes:
+    return serialization.msgpack_serialize({
+        "format": POLICY_FORMAT, "config": json.dumps(config, sort_keys=True),
+        "params": serialization.to_state_dict(jax.device_get(params))})
+
+
+def save_policy(path: str | Path, params, config: dict) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(policy_bytes(params, config))
+    tmp.replace(path)
+    return path
+
+
+def _shapes(tree) -> dict:
+    flat = jax.tree_util.tree_flatten_with_path(tree)[0]
+    return {jax.tree_util.keystr(k): tuple(jnp.shape(v)) for k, v in flat}
+
+
+def load_policy(path: str | Path | None = None) -> Policy:
+    """Read a policy file (default: the shipped one); ValueError with the fix when it is
+    missing, unreadable, or its parameters do not match the network its config describes."""
+    path = Path(path) if path is not None else DEFAULT_POLICY
+    if not path.exists():
+        which = "the shipped policy" if path == DEFAULT_POLICY else "policy file"
+        raise ValueError(f"{which} {path} does not exist; "
+                         + TRAIN_HINT.format(default=DEFAULT_POLICY))
+    try:
+        raw = serialization.msgpack_restore(path.read_bytes())
+        config = json.loads(raw["config"])
+        stored = raw["params"]
+        fmt = raw.get("format")
+    except Exception as err:  # msgpack raises several unrelated types on garbage
+        raise ValueError(f"{path} is not a wayfinder policy file ({err})") from err
+    if fmt != POLICY_FORMAT:
+        raise ValueError(f"{path} has policy format {fmt!r}; this version reads "
+                         f"{POLICY_FORMAT}")
+    net = network_from_config(config)
+    preset = config.get("preset", "cpu")
+    template = jax.eval_shape(lambda: init_network(jax.random.key(0), net, preset))
+    want, got = _shapes(template), _shapes(stored)
+    if want != got:
+        diff = sorted(set(want.items()) ^ set(got.items()))[:4]
+        raise ValueError(
+            f"{path}: the checkpoint's parameters do not match the network its config "
+            f"describes (preset {preset!r}, feature_dim {net.feature_dim}, hidden "
+            f"{net.hidden}); first differences (name, shape): {diff}. The file was saved by "
+            f"a different network or its config was edited; retrain or fix the config.")
+    params = serialization.from_state_dict(template, stored)
+    params = jax.tree_util.tree_map(jnp.asarray, params)
+    return Policy(params=params, net=net, config_json=json.dumps(config, sort_keys=True))
+
+
+def q_values(policy: Policy, obs: Observation) -> jax.Array:
+    """`(..., 20)` Q-values of an observation (batched or not)."""
+    return policy.net.apply(policy.params, obs.depth, obs.vector)
+
+
+@jax.jit
+def act(policy: Policy, obs: Observation) -> jax.Array:
+    """Greedy action(s): int32 `(B,)` for a batched observation, `()` for a single one."""
+    return jnp.argmax(q_values(policy, obs), axis=-1).astype(jnp.int32)
