@@ -53,6 +53,15 @@ from wayfinder_jax.progress import Progress
 
 CHECKPOINT_FORMAT = 1
 
+CPU_HOUR = {
+    "num_envs": 16, "batch_size": 64, "train_freq": 1, "gradient_steps": 1,
+    "total_timesteps": 3_000_000, "target_update_interval": 10_000,
+    "burn_in_episodes": 5_000, "episodes_per_level": 2_500, "eval_interval_episodes": 5_000,
+    "exploration_fraction": 0.1, "chunk_iterations": 500,
+}
+"""`--profile cpu-hour`: the configuration recommended for a 60-minute run on 2 CPU cores
+(see docs/notes/dqn.md for the measured reasons)."""
+
 
 @dataclass(frozen=True)
 class TrainConfig:

@@ -1,0 +1,37 @@
+"""Shared fixtures: a private cache dir for the session and small `mini` configurations."""
+
+from __future__ import annotations
+
+import pytest
+
+
+@pytest.fixture(scope="session", autouse=True)
+def agent_cache_dir(tmp_path_factory):
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("WAYFINDER_CACHE", str(tmp_path_factory.mktemp("wf-cache")))
+        yield
+
+
+@pytest.fixture(scope="session")
+def mini_grid(agent_cache_dir):
+    from wayfinder_jax.world.grid import load_grid
+
+    return load_grid("mini", "cpu", show_progress=False)
+
+
+@pytest.fixture(scope="session")
+def small_config():
+    from wayfinder_jax.agent.train import TrainConfig
+
+    return TrainConfig(map="mini", max_level=6, train_paths_per_level=8, val_paths_per_level=3,
+                       num_envs=4, chunk_iterations=8, total_timesteps=4 * 8 * 4 * 3,
+                       buffer_size=256, learning_starts=20, target_update_interval=64,
+                       burn_in_episodes=4, episodes_per_level=4, eval_interval_episodes=6,
+                       batch_size=8)
+
+
+@pytest.fixture(scope="session")
+def small_trainer(small_config, mini_grid):
+    from wayfinder_jax.agent.train import make_train
+
+    return make_train(small_config, grid=mini_grid)

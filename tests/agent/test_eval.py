@@ -1,0 +1,73 @@
+import argparse
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from wayfinder_jax.agent import cli_agent
+from wayfinder_jax.agent.evaluate import OutcomeStore, evaluate_records, run_episodes
+from wayfinder_jax.agent.network import QNetwork, init_network
+from wayfinder_jax.agent.policy import load_policy, save_policy
+from wayfinder_jax.env import WayFinderEnv
+from wayfinder_jax.paths import make_paths
+
+
+@pytest.fixture(scope="module")
+def setup(mini_grid, tmp_path_factory):
+    records = make_paths("mini", "test", 6, levels=range(2, 7), show_progress=False)
+    env_params = WayFinderEnv.make_params(mini_grid, records.to_pathset(mini_grid))
+    root = tmp_path_factory.mktemp("eval")
+    params = init_network(jax.random.key(0), QNetwork(), "cpu")
+    policy_file = save_policy(root / "policy.msgpack", params, {"preset": "cpu"})
+    paths_file = root / "mini-test.npz"
+    records.save(paths_file)
+    return records, env_params, load_policy(policy_file), policy_file, paths_file, root
+
+
+def test_run_episodes_matches_a_plain_loop(setup, mini_grid):
+    records, env_params, policy, *_ = setup
+    ps = records.to_pathset(mini_grid)
+    limit = np.ceil(8 * np.asarray(ps.optimal)).astype(np.int32)
+    out = run_episodes(policy.net, policy.params, env_params, ps.start, ps.goal, limit, slots=7)
+    step = jax.jit(WayFinderEnv.step_env)
+    apply = jax.jit(policy.net.apply)
+    for i in (0, len(limit) // 2, len(limit) - 1):  # spot-check against a plain loop
+        obs, st = WayFinderEnv.reset_to(env_params, ps.start[i], ps.goal[i], limit[i])
+        while True:
+            a = int(np.argmax(apply(policy.params, obs.depth, obs.vector)))
+            obs, st, _, term, trunc, _ = step(None, st, a, env_params)
+            if term or trunc:
+                break
+        assert bool(out["success"][i]) == bool(term) and int(out["steps"][i]) == int(st.time)
+
+
+def test_evaluate_buckets_and_reuses_outcomes(setup, mini_grid, tmp_path):
+    records, env_params, policy, *_ = setup
+    store = OutcomeStore(tmp_path / "outcomes.jsonl")
+    first = evaluate_records(policy, env_params, mini_grid, records, map_name="mini",
+                             split="test", store=store)
+    assert first["episodes"] == len(records) == 30 and first["reused"] == 0
+    assert set(first["buckets"]) == {"<=4", "5-13", ">=14"}
+    assert first["buckets"]["<=4"]["episodes"] == 18
+    assert first["buckets"][">=14"]["success_rate"] is None
+    again = evaluate_records(policy, env_params, mini_grid, records, map_name="mini",
+                             split="test", store=store)
+    assert again["reused"] == 30 and again["success_rate"] == first["success_rate"]
+
+
+def test_eval_cli_json(setup, capsys, tmp_path):
+    _, _, _, policy_file, paths_file, _ = setup
+    parser = argparse.ArgumentParser()
+    sub = parser.add_subparsers(dest="command", required=True)
+    cli_agent.register(sub)
+    args = parser.parse_args(["eval", "--map", "mini", "--split", "test", "--high-level",
+                              "none", "--policy", str(policy_file), "--paths", str(paths_file),
+                              "--limit", "10", "--json", "--store",
+                              str(tmp_path / "o.jsonl")])
+    assert args.run(args) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    summary = json.loads(lines[-1])
+    assert summary["episodes"] == 10 and 0 <= summary["success_rate"] <= 1
+    assert {"success_rate", "episodes", "wall_s", "buckets"} <= set(summary)
+    assert lines[0].startswith("mini/test high-level none: 10 episodes")

@@ -1,0 +1,53 @@
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from wayfinder_jax.agent.network import (
+    PatchConv,
+    QNetwork,
+    flat_features,
+    init_network,
+    param_count,
+)
+
+
+def shapes(net, preset):
+    return jax.eval_shape(lambda: init_network(jax.random.key(0), net, preset))["params"]
+
+
+def test_paper_preset_flattens_25088_features():
+    assert flat_features(144, 256) == 25_088
+    released = shapes(QNetwork(feature_dim=256), "paper")
+    assert released["Dense_0"]["kernel"].shape == (25_088, 256)
+    paper = shapes(QNetwork(feature_dim=0), "paper")
+    assert paper["Dense_0"]["kernel"].shape == (25_088 + 12, 128)
+
+
+@pytest.mark.parametrize(("preset", "feature_dim", "count"), [
+    ("paper", 0, 3_324_468), ("paper", 256, 6_568_756),
+    ("cpu", 0, 145_972), ("cpu", 256, 211_764)])
+def test_param_counts(preset, feature_dim, count):
+    assert param_count(shapes(QNetwork(feature_dim=feature_dim), preset)) == count
+
+
+def test_output_shapes_batched_and_single():
+    net = QNetwork()
+    params = init_network(jax.random.key(0), net, "cpu")
+    depth = jnp.zeros((5, 3, 36, 64))
+    vec = jnp.zeros((5, 12))
+    apply = jax.jit(net.apply)
+    assert apply(params, depth, vec).shape == (5, 20)
+    assert apply(params, depth[0], vec[0]).shape == (20,)
+
+
+def test_patch_conv_matches_flax_conv():
+    x = jax.random.uniform(jax.random.key(1), (2, 36, 64, 3))
+    for feats, k, s in ((32, 8, 4), (4, 3, 1)):
+        conv, ref = PatchConv(feats, k, s), nn.Conv(feats, (k, k), (s, s), padding="VALID")
+        params = {"params": {"kernel": jax.random.normal(jax.random.key(2), (k, k, 3, feats)),
+                             "bias": jnp.arange(feats, dtype=jnp.float32)}}
+        both = jax.jit(lambda p, x, conv=conv, ref=ref: (conv.apply(p, x), ref.apply(p, x)))
+        got, want = both(params, x)
+        np.testing.assert_allclose(got, want, atol=1e-4)

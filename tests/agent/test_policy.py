@@ -1,0 +1,39 @@
+import jax
+import jax.numpy as jnp
+import pytest
+
+from wayfinder_jax.agent import policy as policy_mod
+from wayfinder_jax.agent.network import QNetwork, init_network
+from wayfinder_jax.agent.policy import act, load_policy, save_policy
+from wayfinder_jax.env import Observation
+
+
+def test_missing_default_policy_says_how_to_train(monkeypatch, tmp_path):
+    monkeypatch.setattr(policy_mod, "DEFAULT_POLICY", tmp_path / "policy.msgpack")
+    with pytest.raises(ValueError, match="wayfinder train --map neighborhood"):
+        load_policy()
+
+
+def test_mismatched_checkpoint_is_rejected(tmp_path):
+    params = init_network(jax.random.key(0), QNetwork(feature_dim=0), "cpu")
+    path = save_policy(tmp_path / "p.msgpack", params, {"feature_dim": 256, "preset": "cpu"})
+    with pytest.raises(ValueError, match="do not match the network"):
+        load_policy(path)
+    (tmp_path / "junk.msgpack").write_bytes(b"not msgpack at all")
+    with pytest.raises(ValueError, match="not a wayfinder policy"):
+        load_policy(tmp_path / "junk.msgpack")
+
+
+def test_round_trip_and_batched_greedy_act(tmp_path):
+    net = QNetwork(feature_dim=256)
+    params = init_network(jax.random.key(3), net, "cpu")
+    policy = load_policy(save_policy(tmp_path / "p.msgpack", params,
+                                     {"feature_dim": 256, "preset": "cpu"}))
+    obs = Observation(depth=jax.random.uniform(jax.random.key(0), (6, 3, 36, 64)),
+                      vector=jnp.full((6, 12), 0.5))
+    expected = jnp.argmax(jax.jit(net.apply)(params, obs.depth, obs.vector), -1)
+    actions = act(policy, obs)
+    assert actions.shape == (6,) and actions.dtype == jnp.int32
+    assert (actions == expected).all()
+    single = act(policy, jax.tree_util.tree_map(lambda x: x[0], obs))
+    assert single.shape == () and int(single) == int(expected[0])
