@@ -6,7 +6,8 @@ probability `lower_prob` from a uniformly chosen strictly lower level, else from
 one; past the last level (`level > max_level`) from all paths. The level advances either on
 a fixed episode schedule (`schedule_level`, released: 50,000-episode burn-in, then one level
 every 10,000 episodes) or when validation accuracy at the current level reaches a threshold
-(`advance_on_validation`). `BestKeeper` keeps the parameters of the best validation accuracy.
+(`advance_on_validation`), or `both` (validation may run ahead of the schedule, the
+schedule is a deadline). `BestKeeper` keeps the parameters of the best validation accuracy.
 """
 
 from __future__ import annotations
@@ -27,14 +28,14 @@ class Curriculum:
     min_level: int = 2
     max_level: int = 16
     lower_prob: float = 0.3
-    mode: str = "schedule"  # "schedule" | "validation"
+    mode: str = "schedule"  # "schedule" | "validation" | "both"
     burn_in_episodes: int = 50_000
     episodes_per_level: int = 10_000
     advance_threshold: float = 0.8
 
     def __post_init__(self):
-        if self.mode not in ("schedule", "validation"):
-            raise ValueError(f"curriculum mode must be 'schedule' or 'validation', "
+        if self.mode not in ("schedule", "validation", "both"):
+            raise ValueError(f"curriculum mode must be 'schedule', 'validation' or 'both', "
                              f"got {self.mode!r}")
         if not 0 <= self.lower_prob <= 1:
             raise ValueError(f"lower_prob must be in [0, 1], got {self.lower_prob}")

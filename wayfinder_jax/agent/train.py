@@ -116,7 +116,8 @@ class TrainConfig:
     lower_level_prob: float = 0.3
     """Probability of an episode from a strictly lower level."""
     curriculum_mode: str = "schedule"
-    """`schedule` (fixed episode counts) or `validation` (advance on validation accuracy)."""
+    """`schedule` (fixed episode counts), `validation` (advance on validation accuracy) or
+    `both` (validation may advance early; the schedule is a deadline)."""
     burn_in_episodes: int = 50_000
     """Schedule mode: episodes at the first level before advancing."""
     episodes_per_level: int = 10_000
@@ -225,8 +226,9 @@ def build_chunk(config: TrainConfig, net: QNetwork, optimizer):
         buffer = replay_add(ts.buffer, trans)
         done = terminated | truncated
         episodes = ts.episodes + done.sum(dtype=jnp.int32)
-        level = schedule_level(episodes, curriculum) if curriculum.mode == "schedule" \
-            else ts.level
+        level = {"schedule": schedule_level(episodes, curriculum), "validation": ts.level,
+                 "both": jnp.maximum(ts.level, schedule_level(episodes, curriculum))
+                 }[curriculum.mode]
         start, goal, limit, optimal = sample_episodes(jax.random.split(k_reset, n_envs), paths,
                                                       level, curriculum,
                                                       config.step_multiplier)
@@ -488,7 +490,7 @@ class Trainer:
                     record["val_accuracy"] = val["accuracy"]
                     record["val_per_level"] = val["per_level"]
                     record["val_best"] = best.update(val["accuracy"], state.params)
-                    if c.curriculum_mode == "validation":
+                    if c.curriculum_mode in ("validation", "both"):
                         lvl = int(state.level)
                         acc = val["per_level"].get(lvl, val["accuracy"])
                         state = state.replace(level=jnp.int32(advance_on_validation(
