@@ -54,10 +54,12 @@ from wayfinder_jax.progress import Progress
 CHECKPOINT_FORMAT = 1
 
 CPU_HOUR = {
-    "num_envs": 16, "batch_size": 64, "train_freq": 1, "gradient_steps": 1,
-    "total_timesteps": 3_000_000, "target_update_interval": 10_000,
-    "burn_in_episodes": 5_000, "episodes_per_level": 2_500, "eval_interval_episodes": 5_000,
-    "exploration_fraction": 0.1, "chunk_iterations": 500,
+    "num_envs": 8, "batch_size": 32, "train_freq": 1, "gradient_steps": 1,
+    "learning_rate": 5e-4, "reward_scale": 0.01, "target_update_interval": 2_000,
+    "learning_starts": 1_000, "total_timesteps": 3_600_000, "exploration_fraction": 0.1,
+    "curriculum_mode": "both", "burn_in_episodes": 20_000, "episodes_per_level": 8_000,
+    "advance_threshold": 0.8, "eval_interval_episodes": 5_000, "val_paths_per_level": 20,
+    "chunk_iterations": 500,
 }
 """`--profile cpu-hour`: the configuration recommended for a 60-minute run on 2 CPU cores
 (see docs/notes/dqn.md for the measured reasons)."""
@@ -101,6 +103,9 @@ class TrainConfig:
     """Epsilon after the decay."""
     max_grad_norm: float = 10.0
     """Global gradient-norm clip."""
+    reward_scale: float = 1.0
+    """Factor on every reward before it is stored (1 = released; any positive factor leaves
+    the optimal policy unchanged)."""
     double_dqn: bool = False
     """Select the bootstrap action with the online network (SB3 DQN: False)."""
     feature_dim: int = 256
@@ -221,7 +226,8 @@ def build_chunk(config: TrainConfig, net: QNetwork, optimizer):
                            greedy).astype(jnp.int32)
         _, nxt, reward, terminated, truncated, _ = step(None, es, action, env_params)
         trans = Transition(states=jnp.concatenate([nxt.state[:, None], es.history], 1),
-                           target=es.target, action=action, reward=reward,
+                           target=es.target, action=action,
+                           reward=reward * config.reward_scale,
                            terminated=terminated)
         buffer = replay_add(ts.buffer, trans)
         done = terminated | truncated
