@@ -60,3 +60,23 @@ def test_resume_rejects_another_config(small_config, mini_grid, full_run):
                                       "region": None}), grid=mini_grid)
     with pytest.raises(ValueError, match="hidden"):
         other(jax.random.key(0), resume=run_dir, show_progress=False)
+
+
+def test_train_cli_runs_and_resumes(small_config, tmp_path, capsys):
+    import argparse
+
+    from wayfinder_jax.agent import cli_agent
+
+    parser = argparse.ArgumentParser()
+    sub = parser.add_subparsers(dest="command", required=True)
+    cli_agent.register(sub)
+    sets = [f"--set={k}={json.dumps(v)}" for k, v in small_config.to_json().items()
+            if k not in ("map", "preset", "region")]
+    args = parser.parse_args(["train", "--map", "mini", "--preset", "cpu", "--quiet",
+                              "--out", str(tmp_path), *sets])
+    assert args.run(args) == 0
+    assert "stopped (total_timesteps)" in capsys.readouterr().out
+    assert load_policy(tmp_path / "policy.msgpack").config == small_config.to_json() | {
+        "hidden": list(small_config.hidden)}
+    args = parser.parse_args(["train", "--resume", str(tmp_path), "--quiet"])
+    assert args.run(args) == 0

@@ -16,6 +16,7 @@ configuration recommended for a one-hour CPU run.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import time
@@ -203,8 +204,16 @@ def _distinct_buffers(tree):
     return jax.tree_util.tree_map(lambda x: jnp.array(x, copy=True), tree)
 
 
-def build_chunk(config: TrainConfig, net: QNetwork, optimizer):
-    """The jitted `chunk(env_params, paths, state) -> (state, metrics)`."""
+def make_network(config: TrainConfig) -> QNetwork:
+    return QNetwork(feature_dim=config.feature_dim, hidden=tuple(config.hidden))
+
+
+@functools.lru_cache(maxsize=8)
+def build_chunk(config: TrainConfig):
+    """The jitted `chunk(env_params, paths, state) -> (state, metrics)` (one per config, so
+    trainers of an equal config share compiled code)."""
+    net = make_network(config)
+    optimizer = make_optimizer(config.learning_rate, config.max_grad_norm)
     curriculum = Curriculum(**config.curriculum_kwargs())
     n_envs = config.num_envs
     levels = config.max_level + 2
@@ -363,9 +372,9 @@ class Trainer:
                 self.val_records = None  # a region without validation paths
         self.env_params = WayFinderEnv.make_params(self.grid, self.paths,
                                                    step_multiplier=config.step_multiplier)
-        self.net = QNetwork(feature_dim=config.feature_dim, hidden=tuple(config.hidden))
+        self.net = make_network(config)
         self.optimizer = make_optimizer(config.learning_rate, config.max_grad_norm)
-        self._chunk = build_chunk(config, self.net, self.optimizer)
+        self._chunk = build_chunk(config)
         self.curriculum = Curriculum(**config.curriculum_kwargs())
         if self.val_records is not None:
             v = self.val_records
