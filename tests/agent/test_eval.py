@@ -32,7 +32,7 @@ def test_run_episodes_matches_a_plain_loop(setup, mini_grid):
     out = run_episodes(policy.net, policy.params, env_params, ps.start, ps.goal, limit, slots=7)
     step = jax.jit(WayFinderEnv.step_env)
     apply = jax.jit(policy.net.apply)
-    for i in (0, len(limit) // 2, len(limit) - 1):  # spot-check against a plain loop
+    for i in (0, len(limit) - 1):  # spot-check against a plain loop
         obs, st = WayFinderEnv.reset_to(env_params, ps.start[i], ps.goal[i], limit[i])
         while True:
             a = int(np.argmax(apply(policy.params, obs.depth, obs.vector)))

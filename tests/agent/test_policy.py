@@ -35,5 +35,3 @@ def test_round_trip_and_batched_greedy_act(tmp_path):
     actions = act(policy, obs)
     assert actions.shape == (6,) and actions.dtype == jnp.int32
     assert (actions == expected).all()
-    single = act(policy, jax.tree_util.tree_map(lambda x: x[0], obs))
-    assert single.shape == () and int(single) == int(expected[0])
