@@ -117,7 +117,7 @@ def test_no_retrace(params):
 def test_bad_action_raises(params):
     _, state = WayFinderEnv.reset(jax.random.PRNGKey(0), params)
     with pytest.raises(ValueError, match="action 20 is out of range"):
-        WayFinderEnv().step_env(None, state, 20, params)
+        WayFinderEnv.step_env(None, state, 20, params)
     with pytest.raises(ValueError, match="start state"):
         reset_to(params, -5, (0.0, 0.0), 10)
 

@@ -1,5 +1,15 @@
 """wayfinder-jax: a pure-JAX reference implementation of WayFinder (IROS 2026)."""
 
+from wayfinder_jax.agent import (
+    Policy,
+    QNetwork,
+    TrainConfig,
+    act,
+    evaluate_records,
+    load_policy,
+    make_train,
+    save_policy,
+)
 from wayfinder_jax.config import PRESETS, Camera, Preset
 from wayfinder_jax.env import EnvParams, EnvState, Observation, WayFinderEnv
 from wayfinder_jax.highlevel.concurrency import query_many
@@ -30,4 +40,6 @@ __all__ = [
     "build_prompt", "build_query", "empty_map", "ground_truth_map", "load_grid", "load_map",
     "load_paths", "make_paths", "parse_waypoint", "query_many", "raytrace_update",
     "render_state_map", "sample_path", "stall_progress", "stall_trigger", "validate_waypoint",
+    "Policy", "QNetwork", "TrainConfig", "act", "evaluate_records", "load_policy", "make_train",
+    "save_policy",
 ]

@@ -183,17 +183,21 @@ class WayFinderEnv:
         return new, reward.astype(jnp.float32), terminated, truncated, {
             "reached_target": reached_target}
 
-    def step_env(self, key, env_state: EnvState, action, params: EnvParams):
+    @staticmethod
+    def step_env(key, env_state: EnvState, action, params: EnvParams):
         """The raw transition: (obs, state, reward, terminated, truncated, info)."""
         del key
-        new, reward, terminated, truncated, info = self.transition(env_state, action, params)
+        new, reward, terminated, truncated, info = WayFinderEnv.transition(env_state, action,
+                                                                           params)
         return (observe(params, new.history, new.target), new, reward, terminated, truncated,
                 info)
 
-    def step(self, key, env_state: EnvState, action, params: EnvParams):
+    @staticmethod
+    def step(key, env_state: EnvState, action, params: EnvParams):
         """`step_env` with gymnax's auto-reset: a finished episode restarts from a new path,
         and the observation returned is the new episode's first."""
-        new, reward, terminated, truncated, info = self.transition(env_state, action, params)
+        new, reward, terminated, truncated, info = WayFinderEnv.transition(env_state, action,
+                                                                           params)
         start, goal, limit = sample_path(key, params.paths, params.step_multiplier)
         fresh = EnvState(state=start, history=fresh_history(start), goal=goal, target=goal,
                          time=jnp.int32(0), max_steps=limit)

@@ -28,7 +28,7 @@ from wayfinder_jax.progress import Progress
 from wayfinder_jax.world.maps import Map, load_map
 from wayfinder_jax.world.render import make_scene, render_batch
 
-CACHE_FORMAT_VERSION = 1
+CACHE_FORMAT_VERSION = 2  # bump whenever rendering or transitions change
 DIRECTIONS = np.array([(1, 0), (0, 1), (-1, 0), (0, -1)], np.int32)  # heading index -> (dx, dy)
 RENDER_BATCH = 256
 
