@@ -61,9 +61,6 @@ class Scene:
     top_q, bottom_q: uint8 `(S, W, H)` thresholds: the pixel's ray meets [lo, hi] over the
     step's cell iff `hi_q >= top_q` and `lo_q < bottom_q`; slope: float32 `(H, W)` height
     lost per horizontal metre; depth_per_s: float32 `(H, W)` depth per horizontal metre.
-    phases: static `(first_step, stop_step, first_row, stop_row)` bands: beyond the ground
-    line and above the map's tallest obstacle no row can be hit, so far steps only test
-    the rows near the horizon.
     """
 
     cells: jax.Array
@@ -75,7 +72,6 @@ class Scene:
     slope: jax.Array
     depth_per_s: jax.Array
     padded_ny: int = struct.field(pytree_node=False)
-    phases: tuple = struct.field(pytree_node=False, default=())
 
     @property
     def image_shape(self) -> tuple[int, int]:
@@ -101,21 +97,6 @@ def _thresholds(s_in: np.ndarray, s_out: np.ndarray, slope: np.ndarray):
     return top.astype(np.uint8), bottom.astype(np.uint8)
 
 
-def _phases(top_q: np.ndarray, bottom_q: np.ndarray, max_level: int, chunk: int = 16):
-    """Group steps into bands of rows that some interval of height <= max_level can meet."""
-    possible = ((top_q <= max_level) & (bottom_q > 0)).any(axis=1)  # (S, H)
-    steps, height = possible.shape
-    bands = []
-    for start in range(0, steps, chunk):
-        rows = np.flatnonzero(possible[start:start + chunk].any(0))
-        band = (int(rows[0]), int(rows[-1]) + 1) if len(rows) else (0, 0)
-        if bands and bands[-1][2:] == band:
-            bands[-1] = (bands[-1][0], min(start + chunk, steps), *band)
-        else:
-            bands.append((start, min(start + chunk, steps), *band))
-    return tuple(b for b in bands if b[3] > b[2])
-
-
 def make_scene(world: Map, camera: Camera) -> Scene:
     """Quantize and pad the map, and precompute the camera's column rays and thresholds."""
     rays = column_ray_table(camera)
@@ -129,7 +110,6 @@ def make_scene(world: Map, camera: Camera) -> Scene:
     slope = yn[:, None] / h[None, :]
     top_q, bottom_q = _thresholds(rays.s_in.astype(np.float64), rays.s_out.astype(np.float64),
                                   slope)
-    max_level = max(int((packed >> shift & 0xFF).max()) for shift in (8, 24))
     return Scene(
         cells=jnp.asarray(packed.reshape(-1, packed.shape[-1])),
         offsets=jnp.asarray(flat_off, jnp.int32),
@@ -141,7 +121,6 @@ def make_scene(world: Map, camera: Camera) -> Scene:
         depth_per_s=jnp.asarray(np.sqrt(1 + xn[None] ** 2 + yn[:, None] ** 2) / h[None],
                                 jnp.float32),
         padded_ny=nyp,
-        phases=_phases(top_q, bottom_q, max_level),
     )
 
 
@@ -162,53 +141,59 @@ def _first_meeting_step(scene: Scene, idx) -> jax.Array:
 
     idx: int32 `(S, W, B)` flat cell index along each column ray. The cells are gathered in
     one pass (a scalar uint32 gather is fast; many small ones inside a loop are not); a scan
-    over steps then keeps every operation an elementwise pass over `(W, rows, B)` with the
-    batch as the long minor axis, which XLA vectorizes well on CPU; each phase tests only
-    its band of rows.
+    over steps then keeps every operation an elementwise pass over `(W, H, B)` with the
+    batch as the long minor axis, which XLA vectorizes well on CPU.
     """
     steps, width, batch = idx.shape
     words = jnp.take(scene.cells, idx, axis=0, mode="clip")  # (S, W, B, ceil(K / 2))
-    first = jnp.full((width, scene.image_shape[0], batch), steps, jnp.int16)
-    for start, stop, row0, row1 in scene.phases:
 
-        def step(best, xs):
-            words_s, top, bottom, i = xs  # (W, B, words), (W, rows, 1) x 2, ()
-            meets = None
-            for j in range(words_s.shape[-1]):
-                w = words_s[None, :, :, j].transpose(1, 0, 2)  # (W, 1, B)
-                for shift in (0, 16):  # two slots per word: lo byte, then hi byte
-                    lo, hi = (w >> shift) & 0xFF, (w >> (shift + 8)) & 0xFF
-                    m = (hi >= top) & (lo < bottom)
-                    meets = m if meets is None else meets | m
-            return jnp.minimum(best, jnp.where(meets, i, jnp.int16(steps))), None
+    def step(best, xs):
+        words_s, top, bottom, i = xs  # (W, B, words), (W, H, 1) x 2, ()
+        meets = None
+        for j in range(words_s.shape[-1]):
+            w = words_s[:, None, :, j]  # (W, 1, B)
+            for shift in (0, 16):  # two slots per word: lo byte, then hi byte
+                lo, hi = (w >> shift) & 0xFF, (w >> (shift + 8)) & 0xFF
+                m = (hi >= top) & (lo < bottom)
+                meets = m if meets is None else meets | m
+        return jnp.minimum(best, jnp.where(meets, i, jnp.int16(steps))), None
 
-        xs = (words[start:stop],
-              scene.top_q[start:stop, :, row0:row1, None].astype(jnp.uint32),
-              scene.bottom_q[start:stop, :, row0:row1, None].astype(jnp.uint32),
-              jnp.arange(start, stop, dtype=jnp.int16))
-        band, _ = jax.lax.scan(step, first[:, row0:row1], xs)
-        first = first.at[:, row0:row1].set(band)
+    init = jnp.full((width, scene.image_shape[0], batch), steps, jnp.int16)
+    xs = (words, scene.top_q[..., None].astype(jnp.uint32),
+          scene.bottom_q[..., None].astype(jnp.uint32), jnp.arange(steps, dtype=jnp.int16))
+    first, _ = jax.lax.scan(step, init, xs)
     return first
+
+
+def _flat_take(array, *index):
+    """`array[index]` for integer index arrays, as one 1-D gather (XLA:CPU's general
+    multi-dimensional gather is several times slower)."""
+    flat = jnp.zeros_like(index[0])
+    for size, i in zip(array.shape, index, strict=True):
+        flat = flat * size + i
+    return jnp.take(array.reshape(-1), flat, mode="clip")
 
 
 @jax.jit
 def render_batch(scene: Scene, ix, iy, heading_index) -> jax.Array:
     """uint8 `(B, H, W)` depth images for int arrays `(B,)` of cells and heading indices 0-3."""
+    height, width = scene.image_shape
     steps = scene.s_in.shape[1]
-    idx = scene.flat_index(ix, iy)[:, None, None] + scene.offsets[heading_index]  # (B, W, S)
-    first = _first_meeting_step(scene, jnp.transpose(idx, (2, 1, 0)))  # (W, H, B)
+    base = scene.flat_index(ix, iy)  # (B,)
+    idx = base + jnp.transpose(scene.offsets[heading_index], (2, 1, 0))  # (S, W, B)
+    first = _first_meeting_step(scene, idx)  # (W, H, B)
     first = jnp.transpose(first, (2, 1, 0)).astype(jnp.int32)  # (B, H, W)
     step = jnp.minimum(first, steps - 1)
-    cols = jnp.arange(scene.image_shape[1])[None, None, :]
-    hit_idx = jnp.take_along_axis(idx, jnp.swapaxes(step, 1, 2), axis=2)  # (B, W, H)
-    q_lo, q_hi = unpack_levels(jnp.take(scene.cells, jnp.swapaxes(hit_idx, 1, 2), axis=0,
-                                        mode="clip"))  # (B, H, W, K)
-    rows = jnp.arange(scene.image_shape[0])[None, :, None]
-    top = scene.top_q[step, cols, rows][..., None]  # (B, H, W, 1)
-    bottom = scene.bottom_q[step, cols, rows][..., None]
+    cols = jnp.arange(width)[None, None, :]
+    rows = jnp.arange(height)[None, :, None]
+    hit_cell = base[:, None, None] + _flat_take(scene.offsets, heading_index[:, None, None],
+                                                cols, step)  # (B, H, W)
+    q_lo, q_hi = unpack_levels(jnp.take(scene.cells, hit_cell, axis=0, mode="clip"))
+    top = _flat_take(scene.top_q, step, cols, rows)[..., None]  # (B, H, W, 1)
+    bottom = _flat_take(scene.bottom_q, step, cols, rows)[..., None]
     meets = (q_hi >= top) & (q_lo < bottom) & (first < steps)[..., None]  # (B, H, W, K)
-    entry = _entry_distance(scene.slope[..., None], scene.s_in[cols, step][..., None],
-                            scene.s_out[cols, step][..., None],
+    entry = _entry_distance(scene.slope[..., None], _flat_take(scene.s_in, cols, step)[..., None],
+                            _flat_take(scene.s_out, cols, step)[..., None],
                             q_lo.astype(jnp.float32) * HEIGHT_STEP_M,
                             q_hi.astype(jnp.float32) * HEIGHT_STEP_M)
     s_obs = jnp.where(meets, entry, jnp.inf).min(-1)
