@@ -21,7 +21,7 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--profile", choices=["released", "cpu-hour"], default="released",
                    help="released: the SB3 defaults; cpu-hour: the one-hour CPU config "
-                        "(docs/notes/dqn.md)")
+                        "(docs/policy.md and docs/fidelity.md)")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a TrainConfig field (JSON value), e.g. --set num_envs=16")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -9,8 +9,8 @@ steps all `num_envs` envs `train_freq` times (epsilon-greedy, curriculum resets,
 transitions into the replay buffer, the hard target copy on SB3's schedule), then makes
 `gradient_steps` DQN updates on batches gathered from the cache. The host loop only logs
 JSONL metrics, evaluates on the validation paths, checkpoints and draws a progress bar.
-Defaults are the released Stable-Baselines3 2.3.2 run; see docs/notes/dqn.md for the
-configuration recommended for a one-hour CPU run.
+Defaults are the released Stable-Baselines3 2.3.2 run; see docs/policy.md (and the reasons
+in docs/fidelity.md) for the configuration recommended for a one-hour CPU run.
 """
 
 from __future__ import annotations
@@ -63,7 +63,7 @@ CPU_HOUR = {
     "chunk_iterations": 500,
 }
 """`--profile cpu-hour`: the configuration recommended for a 60-minute run on 2 CPU cores
-(see docs/notes/dqn.md for the measured reasons)."""
+(see docs/policy.md and docs/fidelity.md for the measured reasons)."""
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,7 @@
 """Ray-traced global occupancy map (paper section V-D, eqs. 8-9) and its fully observed variant.
 
 Semantics of one `raytrace_update` (identical to the released local-grid-then-rotate code for
-headings that are multiples of 90 degrees and integer positions; see docs/notes/perception.md):
+headings that are multiples of 90 degrees and integer positions; see docs/fidelity.md):
 
 1. Pixels with depth >= 255 (no return) or <= 0 are masked; the rest become planar depth
    `z = D / sqrt(xn^2 + yn^2 + 1)` with `xn, yn` from the camera (pixel centres `u + 0.5`).
