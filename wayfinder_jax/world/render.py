@@ -3,11 +3,11 @@
 Per image column the horizontal ray is fixed (`raytable`), so for each ray step and each
 pixel of the column, the heights the pixel's 3D ray spans over that cell are known in
 advance. Heights are quantized to 0.5 m, which turns "the ray meets the interval [lo, hi]"
-into two uint8 comparisons against per-(step, column, row) thresholds: `hi >= top_q` and
-`lo < bottom_q`. The first step that satisfies them for a pixel is its hit (XLA fuses the
-comparison and the min over steps into one vectorized loop); the exact entry distance is
-then solved for that one cell, and compared with the ground plane at 0 m.
-Perspective depth = metres along the ray, clipped to [1, 255], rounded to uint8.
+into two integer comparisons against per-(step, column, row) thresholds: `hi >= top_q` and
+`lo < bottom_q` (an empty slot (0, 0) meets exactly where the ray reaches the ground). A
+`lax.scan` over the ray steps keeps the first step that meets each pixel's ray; the entry
+distance is then solved for that one cell. Perspective depth = metres along the ray,
+clipped to [1, 255], rounded to uint8. See docs/architecture.md for the measurements.
 """
 
 from __future__ import annotations
@@ -22,8 +22,6 @@ from wayfinder_jax.world.maps import Map
 from wayfinder_jax.world.raytable import column_ray_table, world_offsets
 
 PAD = int(DEPTH_MAX_M) + 2  # empty cells around the map so every ray gather is in range
-
-
 HEIGHT_STEP_M = 0.5
 MAX_LEVEL = 254
 """Heights are quantized to 0.5 m levels 0..254 (<= 127 m) for rendering; level 255 is the
