@@ -88,14 +88,15 @@ def _trajectory_map(world, grid, goals, trajectory, success, scale: int = 6) -> 
     return img
 
 
-def run_demo(out: Path, region=DEMO_REGION, per_level: int = 12, seed: int = 0) -> dict:
+def run_demo(out: Path, region=DEMO_REGION, per_level: int = 12, seed: int = 0,
+             max_level: int = 12) -> dict:
     """Run the demo and return its summary (also written to `out/summary.json`)."""
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     world = load_map("neighborhood")
     grid = load_grid(world, "cpu", region=region)
     t_cache = time.perf_counter() - t0
-    records = make_paths(world, "all", per_level, levels=range(2, 13), seed=seed,
+    records = make_paths(world, "all", per_level, levels=range(2, max_level + 1), seed=seed,
                          region=Region(*region))
     paths = records.to_pathset(grid)
     params = WayFinderEnv.make_params(grid, paths)
