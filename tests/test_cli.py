@@ -37,8 +37,9 @@ def test_bad_input_is_a_clear_error(capsys):
 def test_demo_on_a_small_crop(tmp_path):
     summary = run_demo(tmp_path, region=(-120, -40, -81, -1), per_level=2, seed=0, max_level=6)
     assert summary["episodes"] == 2 * 5
-    assert 0.0 <= summary["success_rate"] <= 1.0
-    assert summary["buckets"]["<=4"]["episodes"] == 6
+    for result in summary["policies"].values():
+        assert 0.0 <= result["success_rate"] <= 1.0
+        assert result["buckets"]["<=4"]["episodes"] == 6
     assert (tmp_path / "trajectories.png").stat().st_size > 0
     assert json.loads((tmp_path / "summary.json").read_text()) == summary
     assert np.isfinite(summary["fly_s"])

@@ -2,7 +2,8 @@
 
 Builds (or loads) the `cpu` grid cache of a crop, labels optimal paths on it, flies them
 all at once under jit/vmap with a reactive greedy baseline (the action that most reduces
-the distance to the target), and reports success per difficulty bucket. The greedy policy
+the distance to the target) and with the shipped DQN policy when there is one, and reports
+success per difficulty bucket. The greedy policy
 stalls in dead ends and U-shaped yards: the failures WayFinder's high level is meant to
 recover. Writes a depth-image strip and a trajectory map under `--out`.
 """
@@ -18,6 +19,8 @@ import jax.numpy as jnp
 import numpy as np
 from PIL import Image, ImageDraw
 
+from wayfinder_jax.agent.evaluate import evaluate_records
+from wayfinder_jax.agent.policy import DEFAULT_POLICY, load_policy
 from wayfinder_jax.env import EnvParams, EnvState, WayFinderEnv, reset_to
 from wayfinder_jax.paths import BUCKETS, make_paths
 from wayfinder_jax.world.grid import Region, load_grid
@@ -88,9 +91,22 @@ def _trajectory_map(world, grid, goals, trajectory, success, scale: int = 6) -> 
     return img
 
 
+def _buckets(optimal: np.ndarray, success: np.ndarray) -> dict:
+    out = {}
+    for name, lo, hi in BUCKETS:
+        m = (optimal >= lo) & (optimal <= hi)
+        out[name] = {"episodes": int(m.sum()),
+                     "success_rate": float(success[m].mean()) if m.any() else None}
+    return out
+
+
 def run_demo(out: Path, region=DEMO_REGION, per_level: int = 12, seed: int = 0,
-             max_level: int = 12) -> dict:
-    """Run the demo and return its summary (also written to `out/summary.json`)."""
+             max_level: int = 12, policy_path: Path | None = DEFAULT_POLICY) -> dict:
+    """Run the demo and return its summary (also written to `out/summary.json`).
+
+    Flies the greedy baseline and, when `policy_path` exists (the shipped policy by
+    default), the DQN policy on the same paths.
+    """
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     world = load_map("neighborhood")
@@ -108,14 +124,16 @@ def run_demo(out: Path, region=DEMO_REGION, per_level: int = 12, seed: int = 0,
     success, trajectory = np.asarray(success), np.asarray(trajectory)
     t_fly = time.perf_counter() - t1
     optimal = np.asarray(paths.optimal)
-    buckets = {}
-    for name, lo, hi in BUCKETS:
-        m = (optimal >= lo) & (optimal <= hi)
-        buckets[name] = {"episodes": int(m.sum()),
-                         "success_rate": float(success[m].mean()) if m.any() else None}
+    policies = {"greedy": {"success_rate": float(success.mean()),
+                           "buckets": _buckets(optimal, success)}}
+    if policy_path is not None and Path(policy_path).exists():
+        result = evaluate_records(load_policy(policy_path), params, grid, records,
+                                  map_name="neighborhood", split="demo")
+        dqn = np.array([o["success"] for o in result["outcomes"]])
+        policies["dqn"] = {"success_rate": float(dqn.mean()),
+                           "buckets": _buckets(np.asarray(records.optimal), dqn)}
     summary = {"map": "neighborhood", "region": list(region), "states": grid.num_states,
-               "episodes": len(records), "policy": "greedy-distance baseline",
-               "success_rate": float(success.mean()), "buckets": buckets,
+               "episodes": len(records), "policies": policies,
                "cache_s": round(t_cache, 1), "fly_s": round(t_fly, 2)}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     sample = [int(s) for s in np.asarray(paths.start)[:: max(1, len(records) // 6)][:6]]
@@ -128,17 +146,23 @@ def run_demo(out: Path, region=DEMO_REGION, per_level: int = 12, seed: int = 0,
 def main(args) -> int:
     out = Path(args.out)
     summary = run_demo(out)
+    pols = summary["policies"]
+    names = {"greedy": "greedy baseline", "dqn": "DQN (shipped)"}
     print(f"\nWayFinder foundation demo: {summary['episodes']} paths on a "
           f"{summary['region']} crop of neighborhood ({summary['states']} states)")
-    print(f"cache {summary['cache_s']} s, all episodes flown together in {summary['fly_s']} s")
-    print(f"{'bucket':8s} {'episodes':>8s} {'greedy success':>15s}")
-    for name, b in summary["buckets"].items():
-        rate = "-" if b["success_rate"] is None else f"{100 * b['success_rate']:.1f}%"
-        print(f"{name:8s} {b['episodes']:8d} {rate:>15s}")
-    print(f"{'all':8s} {summary['episodes']:8d} {100 * summary['success_rate']:14.1f}%")
-    print(f"figures: {out / 'depth_examples.png'}, {out / 'trajectories.png'}")
-    print("The DQN low-level policy and the stall-triggered high level (PlannerClient, or a "
-          "live model via OllamaClient/OpenAIClient) plug into this loop next; see README.")
+    print(f"cache {summary['cache_s']} s, all greedy episodes flown together in "
+          f"{summary['fly_s']} s")
+    print(f"{'bucket':8s} {'episodes':>8s}" + "".join(f" {names[k]:>16s}" for k in pols))
+    for bucket, b in pols["greedy"]["buckets"].items():
+        rates = [pols[k]["buckets"][bucket]["success_rate"] for k in pols]
+        print(f"{bucket:8s} {b['episodes']:8d}" + "".join(
+            f" {'-' if r is None else f'{100 * r:.1f}%':>16s}" for r in rates))
+    print(f"{'all':8s} {summary['episodes']:8d}" + "".join(
+        f" {100 * pols[k]['success_rate']:15.1f}%" for k in pols))
+    print(f"figures (greedy trajectories): {out / 'depth_examples.png'}, "
+          f"{out / 'trajectories.png'}")
+    print("The stall-triggered high level (PlannerClient, or a live model via OllamaClient/"
+          "OpenAIClient) plugs into this loop next; see README.")
     return 0
 
 
