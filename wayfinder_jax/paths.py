@@ -89,9 +89,8 @@ class PathRecords:
     def to_pathset(self, grid: Grid) -> PathSet:
         """State indices in `grid`; raises ValueError when a path is not on the grid."""
         order = np.argsort(self.optimal, kind="stable")
-        start = np.array([grid.state_of(x, y, h) for x, y, h in zip(
-            self.start_x[order], self.start_y[order], self.start_heading[order], strict=True)],
-            np.int32)
+        start = grid.states_of(self.start_x[order], self.start_y[order],
+                               self.start_heading[order])
         optimal = self.optimal[order].astype(np.int32)
         offsets = np.searchsorted(optimal, np.arange(optimal.max() + 2)).astype(np.int32)
         goal = np.stack([self.goal_x[order], self.goal_y[order]], 1).astype(np.float32)

@@ -156,8 +156,8 @@ def evaluate_records(policy, env_params: EnvParams, grid, records: PathRecords, 
     fresh: list[dict] = []
     if todo:
         idx = np.asarray(todo)
-        start = np.array([grid.state_of(records.start_x[i], records.start_y[i],
-                                        records.start_heading[i]) for i in idx], np.int32)
+        start = grid.states_of(records.start_x[idx], records.start_y[idx],
+                               records.start_heading[idx])
         goal = np.stack([records.goal_x[idx], records.goal_y[idx]], 1).astype(np.float32)
         limit = np.ceil(multiplier * records.optimal[idx]).astype(np.int32)
         out = jax.device_get(run_episodes(policy.net, policy.params, env_params,

@@ -145,15 +145,27 @@ class Grid:
 
     def state_of(self, x: float, y: float, heading_deg: float) -> int:
         """The state index of a pose; ValueError when it is off the grid or blocked."""
-        ix, iy = int(np.floor(x + 0.5)) - self.origin[0], int(np.floor(y + 0.5)) - self.origin[1]
+        return int(self.states_of(x, y, heading_deg))
+
+    def states_of(self, x, y, heading_deg) -> np.ndarray:
+        """int32 state indices of arrays of poses (vectorized `state_of`)."""
+        x, y, heading = (np.asarray(v, np.float64) for v in (x, y, heading_deg))
+        ix = np.floor(x + 0.5).astype(np.int64) - self.origin[0]
+        iy = np.floor(y + 0.5).astype(np.int64) - self.origin[1]
         nx, ny = self.cell_index.shape
-        if not (0 <= ix < nx and 0 <= iy < ny) or self.cell_index[ix, iy] < 0:
+        on_grid = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+        cell = np.where(on_grid, self.cell_index[np.clip(ix, 0, nx - 1), np.clip(iy, 0, ny - 1)],
+                        -1)
+        if (cell < 0).any():
+            i = np.flatnonzero((cell < 0).ravel())[0]
             r = self.region
-            raise ValueError(f"pose ({x}, {y}) is not a free cell of the grid (region x in "
-                             f"[{r.x0}, {r.x1}], y in [{r.y0}, {r.y1}] of map {self.map_name!r})")
-        if heading_deg % 90 != 0:
-            raise ValueError(f"heading {heading_deg} is not one of 0, 90, 180, 270 degrees")
-        return int(self.cell_index[ix, iy]) * NUM_HEADINGS + int(heading_deg // 90) % 4
+            raise ValueError(f"pose ({x.ravel()[i]:g}, {y.ravel()[i]:g}) is not a free cell of "
+                             f"the grid (region x in [{r.x0}, {r.x1}], y in [{r.y0}, {r.y1}] "
+                             f"of map {self.map_name!r})")
+        if (heading % 90 != 0).any():
+            bad = heading.ravel()[np.flatnonzero((heading % 90 != 0).ravel())[0]]
+            raise ValueError(f"heading {bad:g} is not one of 0, 90, 180, 270 degrees")
+        return (cell * NUM_HEADINGS + (heading // 90).astype(np.int64) % 4).astype(np.int32)
 
     def pose_of(self, state: int) -> tuple[int, int, int]:
         """World `(x, y, heading_deg)` of a state index."""
