@@ -3,7 +3,8 @@
 Shortest 4-connected path on the ternary map from the robot to the goal (unknown cells
 traversable, occupied cells not; the robot's and the goal's cells always traversable);
 the waypoint is the farthest point along it that is known free, within `reach_m` of the
-robot, inside the bounds and farther than `attempt_radius_m` from every attempted
+robot but farther than `min_robot_distance_m` from it (the 4 m the loop's validation
+rejects), inside the bounds and farther than `attempt_radius_m` from every attempted
 waypoint.
 
 The distance transform is a bit-packed wavefront in one jitted `lax.while_loop`: the
@@ -31,6 +32,8 @@ from wayfinder_jax.highlevel.llm import LLMResponse, LLMUnsupported, QueryContex
 
 REACH_M = 32.0
 ATTEMPT_RADIUS_M = 4.0
+MIN_ROBOT_DISTANCE_M = 4.0
+"""Waypoints this close to the robot are rejected by `validate_waypoint`; never propose one."""
 _NEIGHBOURS = ((1, 0), (-1, 0), (0, 1), (0, -1))
 
 
@@ -113,18 +116,22 @@ class PlannerClient:
     backend = "planner"
 
     def __init__(self, *, reach_m: float = REACH_M, attempt_radius_m: float = ATTEMPT_RADIUS_M,
+                 min_robot_distance_m: float = MIN_ROBOT_DISTANCE_M,
                  model: str = "classical-planner"):
         self.reach_m = float(reach_m)
         self.attempt_radius_m = float(attempt_radius_m)
+        self.min_robot_distance_m = float(min_robot_distance_m)
         self.model = model
         self._half = _window_half(self.reach_m)
 
     def __repr__(self) -> str:
-        return f"PlannerClient(reach_m={self.reach_m}, attempt_radius_m={self.attempt_radius_m})"
+        return (f"PlannerClient(reach_m={self.reach_m}, attempt_radius_m="
+                f"{self.attempt_radius_m}, min_robot_distance_m={self.min_robot_distance_m})")
 
     def recording_options(self) -> dict:
         return {"backend": self.backend, "reach_m": self.reach_m,
-                "attempt_radius_m": self.attempt_radius_m}
+                "attempt_radius_m": self.attempt_radius_m,
+                "min_robot_distance_m": self.min_robot_distance_m}
 
     def query(self, prompt: str, image_png: bytes | None, *,
               context: QueryContext | None = None) -> LLMResponse:
@@ -191,9 +198,9 @@ class PlannerClient:
         known_free = np.zeros((size, size), bool)
         known_free[inside] = grid[cx[inside], cy[inside]] == 0
         dist_robot = np.hypot(cx - rx, cy - ry)
-        ok = (known_free & (dist_robot <= self.reach_m) & (wx >= bx0) & (wx <= bx1)
+        ok = (known_free & (dist_robot <= self.reach_m) & (dist_robot > self.min_robot_distance_m)
+              & (wx >= bx0) & (wx <= bx1)
               & (wy >= by0) & (wy <= by1))
-        ok[half, half] = False
         attempted = np.asarray(ctx.attempted, dtype=float).reshape(-1, 2)
         for ax, ay in attempted:
             ok &= np.hypot(wx - ax, wy - ay) > self.attempt_radius_m

@@ -1,0 +1,239 @@
+"""The device half of the closed loop: many WayFinder episodes stepped together under jit.
+
+A fixed pool of `B` slots runs episodes from a queue (hardest first). Each loop iteration,
+every slot that is running and not waiting for an answer:
+
+1. acts greedily with the low-level policy and takes the environment transition;
+2. writes its new state into the episode's trajectory;
+3. ends on the goal (success) or the step limit L (failure), or, flying to a waypoint and
+   within 4 m of it, switches the target back to the goal (history cleared, window reset);
+4. pushes its distance to the goal into the stall window; a trigger (eq. 7) with queries
+   left freezes the slot (`waiting`) until the host answers;
+5. with a partially observed map, ray-traces its new depth frame into its global map.
+
+A finished slot takes the next queued episode. `advance` returns to the host once
+`query_batch` slots wait, or no slot can move. `apply_answers` switches accepted slots to
+their waypoint (history cleared, window reset: the pause) and unfreezes every slot. Waiting
+costs an episode no steps, and each episode's trajectory depends only on its own answers,
+so the result does not depend on the number of slots or devices.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from wayfinder_jax.config import Camera
+from wayfinder_jax.env import EnvParams, EnvState, WayFinderEnv, fresh_history, observe, pose
+from wayfinder_jax.highlevel.raytrace import UNKNOWN, raytrace_update
+from wayfinder_jax.highlevel.trigger import DEFAULT_EPSILON_M, DEFAULT_WINDOW, StallWindow
+
+NO_STATE = -1
+EVENT_NONE, EVENT_TRIGGER, EVENT_WAYPOINT_REACHED = 0, 1, 2
+
+
+@struct.dataclass
+class Episodes:
+    """The queue. start int32 `(P,)`; goal float32 `(P, 2)`; limit int32 `(P,)` step limits;
+    order int32 `(P,)` the run order (longest limit first)."""
+
+    start: jax.Array
+    goal: jax.Array
+    limit: jax.Array
+    order: jax.Array
+
+    @classmethod
+    def make(cls, start, goal, limit) -> Episodes:
+        limit = jnp.asarray(limit, jnp.int32)
+        return cls(jnp.asarray(start, jnp.int32), jnp.asarray(goal, jnp.float32), limit,
+                   jnp.argsort(-limit, stable=True).astype(jnp.int32))
+
+    @property
+    def size(self) -> int:
+        return int(self.start.shape[0])
+
+
+@struct.dataclass
+class Slots:
+    """`B` running episodes. env, window: batched `(B,)`; global_map int8 `(B, NX, NY)`
+    (`(B, 1, 1)` when the map is fully observed); episode int32 `(B,)` (P = none);
+    active, waiting, on_waypoint bool `(B,)`; queries_left int32 `(B,)`; next_rank int32 ()
+    is the queue position of the next episode to load."""
+
+    env: EnvState
+    window: StallWindow
+    global_map: jax.Array
+    episode: jax.Array
+    active: jax.Array
+    waiting: jax.Array
+    on_waypoint: jax.Array
+    queries_left: jax.Array
+    next_rank: jax.Array
+
+
+@struct.dataclass
+class Outcomes:
+    """Per episode `(P,)`: done, success; steps int32; final_distance float32 metres;
+    trajectory int32 `(P, T + 1)` state after each step (index 0 = start, -1 = none);
+    events int8 `(P, T + 1)` what happened at that step (1 trigger, 2 waypoint reached)."""
+
+    done: jax.Array
+    success: jax.Array
+    steps: jax.Array
+    final_distance: jax.Array
+    trajectory: jax.Array
+    events: jax.Array
+
+
+@dataclass(frozen=True)
+class LoopStatics:
+    """Static (hashable) settings of the device loop. map_shape None = no ray-traced map
+    (the fully observed variant)."""
+
+    camera: Camera
+    map_origin: tuple[int, int]
+    map_shape: tuple[int, int] | None
+    window: int = DEFAULT_WINDOW
+    epsilon_m: float = DEFAULT_EPSILON_M
+    max_queries: int = 10
+    query_batch: int = 32
+
+
+def _where(mask, new, old):
+    """Per-slot select over a pytree with leading axis `B`."""
+    return jax.tree_util.tree_map(
+        lambda a, b: jnp.where(mask.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), new, old)
+
+
+def _distance_to_goal(env_params: EnvParams, env: EnvState) -> jax.Array:
+    return jnp.linalg.norm(env_params.state_xy[env.state] - env.goal, axis=-1)
+
+
+def _raytrace(st: LoopStatics, env_params: EnvParams, maps, env: EnvState):
+    poses = jax.vmap(pose, in_axes=(None, 0))(env_params, env)
+    depth = env_params.depth[env.state]
+    return jax.vmap(raytrace_update, in_axes=(0, 0, 0, None, None))(
+        maps, depth, poses, st.camera, st.map_origin)
+
+
+def _load(env_params: EnvParams, episodes: Episodes, rank):
+    """Fresh env states `(B,)` of the episodes at queue positions `rank` (clipped)."""
+    ep = episodes.order[jnp.clip(rank, 0, episodes.size - 1)]
+    env = jax.vmap(WayFinderEnv.reset_to, in_axes=(None, 0, 0, 0))(
+        env_params, episodes.start[ep], episodes.goal[ep], episodes.limit[ep])[1]
+    return ep, env
+
+
+def init_loop(st: LoopStatics, env_params: EnvParams, episodes: Episodes, slots: int):
+    """Slots holding the first `slots` queued episodes, and empty outcomes."""
+    n = episodes.size
+    rank = jnp.arange(slots, dtype=jnp.int32)
+    ep, env = _load(env_params, episodes, rank)
+    active = rank < n
+    ep = jnp.where(active, ep, n)
+    window = StallWindow.init(st.window, (slots,)).push(_distance_to_goal(env_params, env))
+    shape = st.map_shape or (1, 1)
+    maps = jnp.full((slots, *shape), UNKNOWN, jnp.int8)
+    if st.map_shape is not None:
+        maps = jnp.where(active[:, None, None], _raytrace(st, env_params, maps, env), maps)
+    horizon = int(jnp.max(episodes.limit)) + 1
+    out = Outcomes(done=jnp.zeros(n, bool), success=jnp.zeros(n, bool),
+                   steps=jnp.zeros(n, jnp.int32), final_distance=jnp.zeros(n, jnp.float32),
+                   trajectory=jnp.full((n, horizon), NO_STATE, jnp.int32)
+                   .at[ep, 0].set(env.state, mode="drop"),
+                   events=jnp.zeros((n, horizon), jnp.int8))
+    zeros = jnp.zeros(slots, bool)
+    return Slots(env=env, window=window, global_map=maps, episode=ep, active=active,
+                 waiting=zeros, on_waypoint=zeros,
+                 queries_left=jnp.full(slots, st.max_queries, jnp.int32),
+                 next_rank=jnp.int32(min(slots, n))), out
+
+
+@partial(jax.jit, static_argnames=("net", "st", "max_iterations"))
+def advance(net, q_params, env_params: EnvParams, episodes: Episodes, slots: Slots,
+            out: Outcomes, st: LoopStatics, max_iterations: int = 1_000_000):
+    """Step every movable slot until `st.query_batch` slots wait, none can move, or
+    `max_iterations` iterations ran. Returns `(slots, outcomes, iterations)`."""
+    n = episodes.size
+
+    def movable(s: Slots):
+        return s.active & ~s.waiting
+
+    def cond(c):
+        s, _, it = c
+        return movable(s).any() & (s.waiting.sum() < st.query_batch) & (it < max_iterations)
+
+    def body(c):
+        s, o, it = c
+        env = s.env
+        obs = jax.vmap(observe, in_axes=(None, 0, 0))(env_params, env.history, env.target)
+        action = jnp.argmax(net.apply(q_params, obs.depth, obs.vector), -1)
+        stepped, _, terminated, truncated, info = jax.vmap(
+            WayFinderEnv.transition, in_axes=(0, 0, None))(env, action, env_params)
+        moved = movable(s)
+        env = _where(moved, stepped, env)
+        ep = jnp.where(moved, s.episode, n)  # n: dropped by the scatters below
+        o = o.replace(trajectory=o.trajectory.at[ep, env.time].set(env.state, mode="drop"))
+
+        done = moved & (terminated | truncated)
+        reached = moved & ~done & s.on_waypoint & info["reached_target"]
+        env = env.replace(
+            target=jnp.where(reached[:, None], env.goal, env.target),
+            history=jnp.where(reached[:, None], jax.vmap(fresh_history)(env.state),
+                              env.history))
+        distance = _distance_to_goal(env_params, env)
+        window = s.window.reset_where(reached)
+        window = _where(moved, window.push(distance), window)
+        fired = moved & ~done & window.triggered(st.epsilon_m) & (s.queries_left > 0)
+        event = jnp.where(fired, EVENT_TRIGGER, jnp.where(reached, EVENT_WAYPOINT_REACHED,
+                                                          EVENT_NONE)).astype(jnp.int8)
+        o = o.replace(events=o.events.at[jnp.where(event > 0, ep, n), env.time].set(
+            event, mode="drop"))
+        end = jnp.where(done, ep, n)
+        o = o.replace(done=o.done.at[end].set(True, mode="drop"),
+                      success=o.success.at[end].set(terminated, mode="drop"),
+                      steps=o.steps.at[end].set(env.time, mode="drop"),
+                      final_distance=o.final_distance.at[end].set(distance, mode="drop"))
+
+        # finished slots take the next queued episodes
+        rank = s.next_rank + jnp.cumsum(done, dtype=jnp.int32) - 1
+        loaded = done & (rank < n)
+        new_ep, fresh = _load(env_params, episodes, rank)
+        env = _where(loaded, fresh, env)
+        fresh_window = window.reset().push(_distance_to_goal(env_params, fresh))
+        window = _where(loaded, fresh_window, window)
+        o = o.replace(trajectory=o.trajectory.at[jnp.where(loaded, new_ep, n), 0].set(
+            fresh.state, mode="drop"))
+        maps = s.global_map
+        if st.map_shape is not None:
+            base = jnp.where(loaded[:, None, None], jnp.int8(UNKNOWN), maps)
+            maps = jnp.where(moved[:, None, None], _raytrace(st, env_params, base, env), maps)
+        s = Slots(env=env, window=window, global_map=maps,
+                  episode=jnp.where(loaded, new_ep, jnp.where(done, n, s.episode)),
+                  active=jnp.where(done, loaded, s.active),
+                  waiting=(s.waiting | fired) & ~done,
+                  on_waypoint=s.on_waypoint & ~reached & ~done,
+                  queries_left=jnp.where(loaded, st.max_queries, s.queries_left),
+                  next_rank=s.next_rank + done.sum(dtype=jnp.int32))
+        return s, o, it + 1
+
+    return jax.lax.while_loop(cond, body, (slots, out, jnp.int32(0)))
+
+
+@jax.jit
+def apply_answers(env_params: EnvParams, slots: Slots, accept, waypoint, queries_left):
+    """Unfreeze every slot; where `accept` `(B,)`, fly to `waypoint` `(B, 2)` (history
+    cleared, stall window restarted). `queries_left` `(B,)` replaces the slots' budget."""
+    env = slots.env
+    env = env.replace(
+        target=jnp.where(accept[:, None], waypoint.astype(jnp.float32), env.target),
+        history=jnp.where(accept[:, None], jax.vmap(fresh_history)(env.state), env.history))
+    restarted = slots.window.reset().push(_distance_to_goal(env_params, env))
+    return slots.replace(env=env, window=_where(accept, restarted, slots.window),
+                         waiting=jnp.zeros_like(slots.waiting),
+                         on_waypoint=slots.on_waypoint | accept,
+                         queries_left=jnp.asarray(queries_left, jnp.int32))
