@@ -221,7 +221,8 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
     reported = np.zeros(n, bool)
     base = {"backend": getattr(client, "backend", type(client).__name__),
             "model": getattr(client, "model", None), "observed": observed,
-            "ablation": config.ablation, "multiplier": config.multiplier}
+            "ablation": config.ablation, "multiplier": config.multiplier,
+            "image_size": config.image_size, "region": list(bounds)}
 
     def finish(done: np.ndarray, o) -> None:
         new = np.flatnonzero(done & ~reported)
