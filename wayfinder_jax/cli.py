@@ -11,11 +11,13 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     from wayfinder_jax import demo
     from wayfinder_jax.agent import cli_agent
+    from wayfinder_jax.closedloop import cli_eval
     from wayfinder_jax.highlevel import llm_cli
     from wayfinder_jax.world import cli_world
 
     demo.register(sub)
     cli_agent.register(sub)
+    cli_eval.register(sub)
     cli_world.register(sub)
     llm_cli.register(sub)
     return parser

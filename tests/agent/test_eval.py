@@ -5,10 +5,10 @@ import jax
 import numpy as np
 import pytest
 
-from wayfinder_jax.agent import cli_agent
 from wayfinder_jax.agent.evaluate import OutcomeStore, evaluate_records, run_episodes
 from wayfinder_jax.agent.network import QNetwork, init_network
 from wayfinder_jax.agent.policy import load_policy, save_policy
+from wayfinder_jax.closedloop import cli_eval
 from wayfinder_jax.env import WayFinderEnv
 from wayfinder_jax.paths import make_paths
 
@@ -60,7 +60,7 @@ def test_eval_cli_json(setup, capsys, tmp_path):
     _, _, _, policy_file, paths_file, _ = setup
     parser = argparse.ArgumentParser()
     sub = parser.add_subparsers(dest="command", required=True)
-    cli_agent.register(sub)
+    cli_eval.register(sub)
     args = parser.parse_args(["eval", "--map", "mini", "--split", "test", "--high-level",
                               "none", "--policy", str(policy_file), "--paths", str(paths_file),
                               "--limit", "10", "--json", "--store",

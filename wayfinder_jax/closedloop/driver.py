@@ -21,8 +21,10 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, replace
 
+import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from wayfinder_jax.agent.evaluate import EVAL_MULTIPLIER, path_key
 from wayfinder_jax.closedloop.rollout import (
@@ -30,6 +32,7 @@ from wayfinder_jax.closedloop.rollout import (
     EVENT_WAYPOINT_REACHED,
     Episodes,
     LoopStatics,
+    Slots,
     advance,
     apply_answers,
     init_loop,
@@ -123,6 +126,18 @@ def ground_truth_region(world, region) -> np.ndarray:
     return blocked.astype(np.int8)
 
 
+def shard_slots(slots: Slots, devices) -> Slots:
+    """Split the slot pool `(B, ...)` evenly over `devices` (B is a multiple of their count);
+    scalars are replicated. Unchanged on one device."""
+    if len(devices) == 1:
+        return slots
+    mesh = Mesh(np.array(devices), ("slots",))
+    split, whole = NamedSharding(mesh, PartitionSpec("slots")), NamedSharding(mesh,
+                                                                             PartitionSpec())
+    return jax.tree_util.tree_map(
+        lambda a: jax.device_put(a, split if a.ndim else whole), slots)
+
+
 def poses_of(state_xy: np.ndarray, states: np.ndarray) -> np.ndarray:
     """float `(T, 3)` world (x, y, heading_deg) of state indices `(T,)`."""
     xy = state_xy[states]
@@ -186,13 +201,16 @@ class _Host:
 def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, client,
                   config: WayFinderConfig = WayFinderConfig(), *, world=None,
                   on_episode: Callable[[dict], None] | None = None,
-                  show_progress: bool = True, label: str = "wayfinder") -> list[dict]:
+                  show_progress: bool = True, label: str = "wayfinder",
+                  final_maps: bool = False) -> list[dict]:
     """Fly every path of `records` with WayFinder (policy + `client`) and return one record
     per episode (in `records` order): success, steps, trajectory, events, queries.
 
     `world` (the grid's `Map`) is needed for `observed="full"`. `env_params` must hold
-    `grid`'s arrays. Raises LoopAborted on a fatal client error after every finished
-    episode has gone to `on_episode`.
+    `grid`'s arrays. `final_maps` adds each episode's final ray-traced map (int8 `(NX, NY)`,
+    not JSON) as `record["final_map"]`; it needs every episode in its own slot. Raises
+    LoopAborted on a fatal client error after every finished episode has gone to
+    `on_episode`.
     """
     region = grid.region
     origin = (region.x0, region.y0)
@@ -210,11 +228,17 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
                      window=config.window, epsilon_m=config.epsilon_m,
                      max_queries=config.max_queries, query_batch=config.query_batch)
     n = len(records)
+    if final_maps and (n > config.slots or observed != "partial"):
+        raise ValueError("final_maps needs a partially observed map and at most `slots` "
+                         f"episodes (got {n} episodes, {config.slots} slots, {observed} map)")
     start = grid.states_of(records.start_x, records.start_y, records.start_heading)
     goal = np.stack([records.goal_x, records.goal_y], 1).astype(np.float32)
     limit = np.ceil(config.multiplier * records.optimal).astype(np.int32)
     episodes = Episodes.make(start, goal, limit)
-    slots, out = init_loop(st, env_params, episodes, min(config.slots, n))
+    devices = jax.local_devices()
+    pool_size = -(-min(config.slots, n) // len(devices)) * len(devices)
+    slots, out = init_loop(st, env_params, episodes, pool_size)
+    slots = shard_slots(slots, devices)
     state_xy = np.asarray(grid.state_xy())
     host = _Host(n)
     results: list[dict | None] = [None] * n
@@ -259,7 +283,7 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
             if not waiting.size:
                 if not np.asarray(slots.active).any():
                     break
-                continue
+                continue  # max_iterations reached
             accept, waypoint, left = _answer(
                 waiting, slots, out, client, config, ablation, host, pool, state_xy,
                 records, truth, origin, bounds)
@@ -272,6 +296,10 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
             budget[waiting] = left
             slots = apply_answers(env_params, slots, jnp.asarray(acc), jnp.asarray(wp),
                                   jnp.asarray(budget))
+    if final_maps:  # episode order[b] ran, alone, in slot b
+        maps = np.asarray(slots.global_map)
+        for b, i in enumerate(np.asarray(episodes.order)):
+            results[i]["final_map"] = maps[b]
     return results  # type: ignore[return-value]
 
 

@@ -1,0 +1,208 @@
+"""The closed loop on `mini`: trigger, freeze, answer, waypoint, back to the goal."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from wayfinder_jax.agent.evaluate import evaluate_records
+from wayfinder_jax.agent.policy import load_policy
+from wayfinder_jax.closedloop.driver import LoopAborted, WayFinderConfig, run_wayfinder
+from wayfinder_jax.env import WayFinderEnv
+from wayfinder_jax.highlevel.llm import LLMConnectionError, LLMResponse
+from wayfinder_jax.highlevel.planner import PlannerClient
+from wayfinder_jax.paths import make_paths
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+class FunctionClient:
+    """Answers `fn(prompt, context)`; counts calls; raises what `fn` raises."""
+
+    model = "scripted"
+
+    def __init__(self, fn):
+        self.fn, self.calls = fn, 0
+        self._lock = threading.Lock()
+
+    def query(self, prompt, image_png, *, context=None):
+        with self._lock:
+            self.calls += 1
+        return LLMResponse(text=self.fn(prompt, context), model=self.model, latency_s=0.001)
+
+
+@pytest.fixture(scope="module")
+def setup(mini_map, mini_grid):
+    records = make_paths(mini_map, "all", 12, levels=range(2, 7), show_progress=False)
+    policy = load_policy()
+    params = WayFinderEnv.make_params(mini_grid, records.to_pathset(mini_grid))
+    low = evaluate_records(policy, params, mini_grid, records, map_name="mini", split="all")
+    return mini_map, mini_grid, records, policy, params, low["outcomes"]
+
+
+def run(setup, client, **config):
+    world, grid, records, policy, params, _ = setup
+    return run_wayfinder(policy, params, grid, records, client,
+                         WayFinderConfig(**{"slots": 16, **config}), world=world,
+                         show_progress=False)
+
+
+@pytest.fixture(scope="module")
+def planner_run(setup):
+    return run(setup, PlannerClient())
+
+
+def fingerprint(results) -> str:
+    return hashlib.sha256(json.dumps(
+        [[r["trajectory"], [(q["step"], q["answer"], q["image_sha256"], q["decision"])
+                            for q in r["queries"]]] for r in results]).encode()).hexdigest()
+
+
+def test_without_triggers_it_is_the_low_level_policy(setup):
+    low = setup[5]
+    results = run(setup, PlannerClient(), epsilon_m=-1.0)  # progress >= 0 never < -1
+    assert [r["success"] for r in results] == [o["success"] for o in low]
+    assert [r["steps"] for r in results] == [o["steps"] for o in low]
+    assert all(not r["queries"] and not r["events"] for r in results)
+
+
+def test_garbage_answers_change_nothing_but_are_recorded(setup):
+    low = setup[5]
+    client = FunctionClient(lambda p, c: "I would go north-east, around the fence.")
+    results = run(setup, client, max_queries=3)
+    assert [r["steps"] for r in results] == [o["steps"] for o in low]
+    queries = [q for r in results for q in r["queries"]]
+    assert queries and client.calls == len(queries)
+    assert {q["decision"] for q in queries} == {"parse_error"}
+    assert max(len(r["queries"]) for r in results) == 3  # the cap
+    for r in results:  # released: the trigger fires again on the next step, still stalled
+        steps = [q["step"] for q in r["queries"]]
+        assert steps == sorted(steps) and len(set(steps)) == len(steps)
+        assert [t for t, e in r["events"] if e == "trigger"] == steps
+
+
+def test_planner_run_rules(setup, planner_run):
+    _, _, records, _, _, low = setup
+    n_window = WayFinderConfig().window
+    accepted = 0
+    for i, r in enumerate(planner_run):
+        assert r["steps"] <= math.ceil(8 * records.optimal[i])  # L stays 8 x optimal
+        assert len(r["trajectory"]) == r["steps"] + 1  # waiting costs no steps
+        assert r["success"] == (math.dist(r["trajectory"][-1][:2], (records.goal_x[i],
+                                                                   records.goal_y[i])) <= 4)
+        triggers = [t for t, e in r["events"] if e == "trigger"]
+        assert [q["step"] for q in r["queries"]] == triggers
+        for q in r["queries"]:
+            if q["decision"] != "accepted":
+                continue
+            accepted += 1
+            x, y = q["waypoint"]
+            later = [t for t in triggers if t > q["step"]]
+            # accepted: history and window restart, so no trigger for N steps (the pause)
+            assert not later or later[0] >= q["step"] + n_window
+            reached = [t for t, e in r["events"] if e == "waypoint_reached" and t > q["step"]]
+            if reached and (not later or reached[0] < later[0]):
+                px, py, _ = r["trajectory"][reached[0]]
+                assert math.hypot(px - x, py - y) <= 4.0
+                assert all(math.hypot(p[0] - x, p[1] - y) > 4.0
+                           for p in r["trajectory"][q["step"]:reached[0]])
+    assert accepted > 5
+    ll = np.array([o["success"] for o in low])
+    wf = np.array([r["success"] for r in planner_run])
+    assert (wf & ~ll).sum() > 3  # the planner recovers some low-level failures on mini
+
+
+def test_results_do_not_depend_on_slot_count(setup, planner_run):
+    assert fingerprint(run(setup, PlannerClient(), slots=5)) == fingerprint(planner_run)
+
+
+def test_reask_with_the_reason(setup):
+    planner = PlannerClient()
+
+    def answer(prompt, ctx):
+        if "previous answer was rejected" in prompt:
+            return planner.query(prompt, None, context=ctx).text
+        return "[WAYPOINT]: (9999, 9999)"
+
+    results = run(setup, FunctionClient(answer), retry="reask", max_queries=4)
+    pairs = 0
+    for r in results:
+        qs = r["queries"]
+        for first, second in zip(qs[::2], qs[1::2], strict=False):
+            assert first["decision"] == "rejected" and first["reason"] == "out of bounds"
+            assert not first["reask"] and second["reask"] and second["step"] == first["step"]
+            assert "(9999, 9999) is out of bounds" in second["prompt"]
+            pairs += 1
+    assert pairs > 5
+
+
+def test_dead_server_aborts_after_saving_finished_episodes(setup, planner_run):
+    planner = PlannerClient()
+    budget = {"left": 12}
+
+    def answer(prompt, ctx):
+        budget["left"] -= 1
+        if budget["left"] < 0:
+            raise LLMConnectionError("connection refused by 127.0.0.1:11434")
+        return planner.query(prompt, None, context=ctx).text
+
+    world, grid, records, policy, params, _ = setup
+    saved = []
+    with pytest.raises(LoopAborted, match="connection refused"):
+        run_wayfinder(policy, params, grid, records, FunctionClient(answer),
+                      WayFinderConfig(slots=16, max_in_flight=1), world=world,
+                      on_episode=saved.append, show_progress=False)
+    assert saved
+    by_index = {r["index"]: r for r in planner_run}
+    for r in saved:  # what was saved is whole and the same as an uninterrupted run
+        assert r["trajectory"] == by_index[r["index"]]["trajectory"]
+
+
+def test_fully_observed_uses_the_ground_truth(setup):
+    seen = []
+
+    def answer(prompt, ctx):
+        seen.append(ctx.grid)
+        return "[WAYPOINT]: (0, 0)"
+
+    results = run(setup, FunctionClient(answer), observed="full", max_queries=1)
+    truth = np.where(setup[0].blocked(), 1, 0)
+    assert seen and all(np.array_equal(g, truth) for g in seen)
+    assert all("fully observed" in q["prompt"] for r in results for q in r["queries"])
+
+
+def test_two_devices_give_the_same_trajectories(planner_run, tmp_path):
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
+               PYTHONPATH=str(REPO))
+    script = (
+        "import json, sys, jax\n"
+        "sys.path.insert(0, %r)\n"
+        "from test_loop import setup_plain, fingerprint\n"
+        "from wayfinder_jax.highlevel.planner import PlannerClient\n"
+        "assert len(jax.local_devices()) == 2\n"
+        "print(fingerprint(setup_plain(PlannerClient())))\n" % str(Path(__file__).parent))
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
+                         text=True, timeout=300, check=True)
+    assert out.stdout.strip().splitlines()[-1] == fingerprint(planner_run)
+
+
+def setup_plain(client):
+    """The module fixture's planner run, outside pytest (for the two-device subprocess)."""
+    from wayfinder_jax.world.grid import load_grid
+    from wayfinder_jax.world.maps import load_map
+
+    world = load_map("mini")
+    grid = load_grid(world, "cpu", show_progress=False)
+    records = make_paths(world, "all", 12, levels=range(2, 7), show_progress=False)
+    params = WayFinderEnv.make_params(grid, records.to_pathset(grid))
+    return run_wayfinder(load_policy(), params, grid, records, client,
+                         WayFinderConfig(slots=16), world=world, show_progress=False)

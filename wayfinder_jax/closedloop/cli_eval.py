@@ -1,0 +1,341 @@
+"""`wayfinder eval`: the low-level policy alone (`--high-level none`) or WayFinder with a
+high-level client (planner, ollama, openai, replay), on one or more maps.
+
+A WayFinder run lives in a directory (`--out`): `config.json`, `episodes.jsonl` (one line
+per finished episode, fsynced; rerunning the same command resumes), `summary.json`,
+`tables.md` + one CSV per table (the paper's Tables I-V layout), and `figures/`.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+import time
+from pathlib import Path
+
+LARGE_MAPS = ("neighborhood", "blocks", "coastline", "city")
+HIGH_LEVELS = ("none", "planner", "ollama", "openai", "replay")
+DEFAULT_URLS = {"ollama": "http://127.0.0.1:11434", "openai": "http://127.0.0.1:8000"}
+DEFAULT_MODELS = {"ollama": "gemma3:27b", "openai": "google/gemma-3-27b-it"}
+
+
+def register(sub) -> None:
+    p = sub.add_parser("eval", help="evaluate the low-level policy or WayFinder on path splits")
+    p.add_argument("--map", action="append", required=True,
+                   help="map name (repeatable), or 'all' for the four large maps")
+    p.add_argument("--split", default="test", choices=["train", "val", "test", "all"])
+    p.add_argument("--high-level", default="none", choices=HIGH_LEVELS,
+                   help="none: the low-level policy alone; planner: the classical baseline; "
+                        "ollama / openai: a live model; replay: answers from --recording")
+    p.add_argument("--limit", type=int, help="evaluate a fixed random subset of N paths per map")
+    p.add_argument("--policy", help="policy file (default: the shipped one)")
+    p.add_argument("--paths", help="path-set .npz to use instead of the committed split")
+    p.add_argument("--store", help="low-level outcome JSONL (default: in the cache dir)")
+    p.add_argument("--slots", type=int, default=256, help="episodes run at once")
+    p.add_argument("--json", action="store_true", help="end with one JSON summary line")
+    g = p.add_argument_group("WayFinder (any --high-level but none)")
+    g.add_argument("--observed", default="partial", choices=["partial", "full"],
+                   help="partial: the ray-traced map; full: the ground-truth grid")
+    g.add_argument("--ablation", default="I", help="Table V configuration I..VIII")
+    g.add_argument("--subset", default="all", choices=["all", "low-level-failures"],
+                   help="low-level-failures: only the paths the low level failed (the "
+                        "recovery-rate protocol; reuses stored low-level outcomes)")
+    g.add_argument("--model", help="model name (ollama: gemma3:27b; openai: "
+                                   "google/gemma-3-27b-it)")
+    g.add_argument("--url", help="server base URL (ollama: http://127.0.0.1:11434; openai: "
+                                 "http://127.0.0.1:8000)")
+    g.add_argument("--api-key-env", default="OPENAI_API_KEY",
+                   help="environment variable holding the API key (openai)")
+    g.add_argument("--timeout", type=float, default=120.0, help="read timeout per query, s")
+    g.add_argument("--recording", help="replay: the JSONL store to answer from")
+    g.add_argument("--record", metavar="FILE", help="record every exchange to this JSONL store")
+    g.add_argument("--retry", default="next-step", choices=["next-step", "reask"],
+                   help="after a bad answer: ask again at the next trigger (released) or "
+                        "re-ask once at once with the reason (NavGPT style)")
+    g.add_argument("--max-queries", type=int, default=10, help="queries per episode")
+    g.add_argument("--window", type=int, default=8, help="stall window N")
+    g.add_argument("--epsilon", type=float, default=1.0, help="stall threshold, metres")
+    g.add_argument("--allow-unknown", action="store_true",
+                   help="accept waypoints on unknown cells")
+    g.add_argument("--query-batch", type=int, default=32,
+                   help="answer once this many episodes wait")
+    g.add_argument("--max-in-flight", type=int, default=4, help="concurrent client calls")
+    g.add_argument("--reference", metavar="DIR",
+                   help="run directory whose episodes are the relative-path-length reference "
+                        "(default: the low-level policy on the same paths)")
+    g.add_argument("--out", metavar="DIR", help="run directory (default runs/eval/<run name>)")
+    g.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=_eval)
+
+
+def _select(records, limit: int | None):
+    """A fixed random subset of `limit` paths (seed 0), in their original order."""
+    import numpy as np
+
+    if limit is None or limit >= len(records):
+        return records
+    return take(records, np.sort(np.random.default_rng(0).permutation(len(records))[:limit]))
+
+
+def take(records, idx):
+    from wayfinder_jax.paths import PathRecords
+
+    cols = {k: getattr(records, k)[idx] for k in (
+        "start_x", "start_y", "start_heading", "goal_x", "goal_y", "optimal")}
+    return PathRecords(meta=records.meta, **cols)
+
+
+def _pct(v) -> str:
+    return "-" if v is None else f"{100 * v:.2f}%"
+
+
+def make_client(args):
+    """The high-level client the arguments name (wrapped for recording with --record)."""
+    hl = args.high_level
+    if hl == "planner":
+        from wayfinder_jax.highlevel.planner import PlannerClient
+
+        client = PlannerClient()
+    elif hl == "ollama":
+        from wayfinder_jax.highlevel.ollama import OllamaClient
+
+        client = OllamaClient(args.url or DEFAULT_URLS[hl], args.model or DEFAULT_MODELS[hl],
+                              timeout_s=args.timeout)
+    elif hl == "openai":
+        from wayfinder_jax.highlevel.openai_compat import OpenAIClient
+
+        client = OpenAIClient(args.url or DEFAULT_URLS[hl], args.model or DEFAULT_MODELS[hl],
+                              api_key_env=args.api_key_env, timeout_s=args.timeout)
+    elif hl == "replay":
+        from wayfinder_jax.highlevel.recording import ReplayClient
+
+        if not args.recording:
+            raise ValueError("--high-level replay needs --recording FILE (a store written "
+                             "with --record)")
+        client = ReplayClient(args.recording, model=args.model)
+    else:
+        raise ValueError(f"no client for --high-level {hl}")
+    if args.record:
+        from wayfinder_jax.highlevel.recording import RecordingClient
+
+        client = RecordingClient(client, args.record)
+    return client
+
+
+def _maps(args) -> list[str]:
+    maps = [m for name in args.map for m in (LARGE_MAPS if name == "all" else [name])]
+    if args.paths and len(maps) > 1:
+        raise ValueError("--paths names one path set; give a single --map with it")
+    return maps
+
+
+def _load_split(args, name: str, preset: str):
+    from wayfinder_jax.env import WayFinderEnv
+    from wayfinder_jax.paths import PathRecords, load_paths
+    from wayfinder_jax.world.grid import load_grid
+
+    records = PathRecords.load(args.paths) if args.paths else load_paths(name, args.split)
+    records = _select(records, args.limit)
+    grid = load_grid(records.meta.get("map", name) if args.paths else name, preset,
+                     region=records.meta.get("region"))
+    return records, grid, WayFinderEnv.make_params(grid, records.to_pathset(grid))
+
+
+def _eval(args) -> int:
+    if args.high_level == "none":
+        return _eval_low_level(args)
+    return _eval_wayfinder(args)
+
+
+def _eval_low_level(args) -> int:
+    from wayfinder_jax.agent.evaluate import OutcomeStore, evaluate_records, summarize
+    from wayfinder_jax.agent.policy import load_policy
+    from wayfinder_jax.cachedir import cache_dir
+
+    t0 = time.perf_counter()
+    if args.subset != "all":
+        raise ValueError("--subset low-level-failures needs a high level (e.g. --high-level "
+                         "planner)")
+    maps = _maps(args)
+    policy = load_policy(args.policy)
+    store = OutcomeStore(Path(args.store) if args.store else
+                         cache_dir() / "eval" / "outcomes.jsonl")
+    per_map, everything = {}, []
+    for name in maps:
+        records, grid, env_params = _load_split(args, name, policy.preset)
+        res = evaluate_records(policy, env_params, grid, records, map_name=name,
+                               split=args.split, store=store, slots=args.slots)
+        everything += res.pop("outcomes")
+        per_map[name] = res
+        buckets = ", ".join(f"{b} {_pct(v['success_rate'])} (n={v['episodes']})"
+                            for b, v in res["buckets"].items())
+        print(f"{name}/{args.split} high-level none: {res['episodes']} episodes, "
+              f"success {_pct(res['success_rate'])}  [{buckets}]  {res['wall_s']:.1f} s"
+              f" ({res['reused']} reused)")
+    total = summarize(everything)
+    wall = time.perf_counter() - t0
+    if len(maps) > 1:
+        print(f"overall: {total['episodes']} episodes, success {_pct(total['success_rate'])}")
+    if args.json:
+        print(json.dumps({"success_rate": total["success_rate"], "episodes": total["episodes"],
+                          "wall_s": round(wall, 3), "buckets": total["buckets"],
+                          "split": args.split, "high_level": "none", "maps": per_map}))
+    sys.stdout.flush()
+    return 0
+
+
+def run_label(client, high_level: str) -> str:
+    return "planner" if high_level == "planner" else str(client.model)
+
+
+def default_out(args, label: str) -> Path:
+    slug = re.sub(r"[^A-Za-z0-9.]+", "-", label).strip("-")
+    name = f"{slug}-{args.observed}-{args.ablation}-{args.split}"
+    if args.subset != "all":
+        name += "-ll-failures"
+    return Path("runs") / "eval" / name
+
+
+def _eval_wayfinder(args) -> int:
+    from wayfinder_jax.agent.evaluate import (
+        OutcomeStore,
+        evaluate_records,
+        path_key,
+        policy_digest,
+    )
+    from wayfinder_jax.agent.policy import load_policy
+    from wayfinder_jax.cachedir import cache_dir
+    from wayfinder_jax.closedloop.driver import LoopAborted, WayFinderConfig, run_wayfinder
+    from wayfinder_jax.closedloop.metrics import summarize_run
+    from wayfinder_jax.closedloop.runlog import RunLog
+    from wayfinder_jax.closedloop.tables import paper_tables, write_tables
+    from wayfinder_jax.highlevel.recording import client_options
+    from wayfinder_jax.world.maps import load_map
+
+    t0 = time.perf_counter()
+    maps = _maps(args)
+    policy = load_policy(args.policy)
+    config = WayFinderConfig(observed=args.observed, ablation=args.ablation.upper(),
+                             window=args.window, epsilon_m=args.epsilon,
+                             max_queries=args.max_queries, retry=args.retry,
+                             allow_unknown=args.allow_unknown, slots=args.slots,
+                             query_batch=args.query_batch, max_in_flight=args.max_in_flight)
+    client = make_client(args)
+    label = run_label(client, args.high_level)
+    out = Path(args.out) if args.out else default_out(args, label)
+    log = RunLog(out, {"split": args.split, "subset": args.subset, "paths": args.paths,
+                       "high_level": args.high_level, "model": client.model,
+                       "client_options": client_options(client),
+                       "policy": policy_digest(policy), "wayfinder": config.to_json()})
+    reference = RunLog.read(Path(args.reference)) if args.reference else None
+    store = OutcomeStore(Path(args.store) if args.store else
+                         cache_dir() / "eval" / "outcomes.jsonl")
+    print(f"WayFinder run {out} ({label}, {config.effective_observed} map, ablation "
+          f"{config.ablation}); episodes go to {log.episodes_path} as they finish")
+    per_map, rows = {}, []
+    for name in maps:
+        records, grid, env_params = _load_split(args, name, policy.preset)
+        low = evaluate_records(policy, env_params, grid, records, map_name=name,
+                               split=args.split, store=store, slots=args.slots)
+        keys = [path_key(records, i) for i in range(len(records))]
+        low_by_key = {o["path"]: o for o in low["outcomes"]}
+        chosen = [i for i, k in enumerate(keys)
+                  if args.subset == "all" or not low_by_key[k]["success"]]
+        done = log.done_keys(name)
+        todo = [i for i in chosen if keys[i] not in done]
+        if todo:
+            def on_episode(rec, todo=todo, name=name, low_by_key=low_by_key):
+                ll = low_by_key[rec["path"]]
+                rec.update(map=name, split=args.split, high_level=args.high_level,
+                           index=int(todo[rec["index"]]), low_level_success=ll["success"],
+                           low_level_steps=ll["steps"])
+                log.append(rec)
+
+            try:
+                run_wayfinder(policy, env_params, grid, take(records, todo), client, config,
+                              world=load_map(name), on_episode=on_episode,
+                              show_progress=not args.quiet, label=f"{name} {label}")
+            except LoopAborted as err:
+                print(f"wayfinder eval: the high-level client failed: {err}\n"
+                      f"{len(log.records)} finished episodes are saved in "
+                      f"{log.episodes_path}; run the same command again to resume.",
+                      file=sys.stderr)
+                return 1
+        wanted = {keys[i] for i in chosen}
+        episodes = [r for r in log.of_map(name) if r["path"] in wanted]
+        ref = [r for r in reference if r["map"] == name] if reference is not None else None
+        summary = summarize_run(episodes, reference=ref)
+        if args.subset != "all":  # accuracy and failed recovery need every path
+            summary.update(success_rate=None, failed_recovery_rate=None)
+        per_map[name] = summary
+        rows += [{"label": "none", "map": name, "observed": None, "ablation": None,
+                  "summary": {"success_rate": low["success_rate"],
+                              "episodes": low["episodes"]}},
+                 {"label": label, "map": name, "observed": config.effective_observed,
+                  "ablation": config.ablation, "summary": summary}]
+        _print_map(name, args, label, low, summary, len(chosen) - len(todo))
+        if not args.no_figures:
+            _figures(out, name, grid, episodes)
+    tables = paper_tables(rows)
+    written = write_tables(tables, out)
+    wall = time.perf_counter() - t0
+    (out / "summary.json").write_text(json.dumps(
+        {"label": label, "maps": per_map, "wall_s": round(wall, 3),
+         "config": config.to_json()}, indent=2, allow_nan=False) + "\n")
+    print("\n".join(t["title"] + "\n" + t["markdown"] for t in tables.values()))
+    print(f"wrote {out / 'summary.json'}, " + ", ".join(str(p) for p in written))
+    if args.json:
+        print(json.dumps(_json_line(per_map, wall, args, label), allow_nan=False))
+    sys.stdout.flush()
+    return 0
+
+
+def _print_map(name, args, label, low, s, reused) -> None:
+    extra = ""
+    if s.get("latency_p50_s") is not None:
+        extra = (f", latency p50 {1000 * s['latency_p50_s']:.1f} ms / p95 "
+                 f"{1000 * s['latency_p95_s']:.1f} ms")
+    print(f"{name}/{args.split} {label}: {s['episodes']} episodes ({reused} resumed), "
+          f"success {_pct(s['success_rate'])} (low level {_pct(low['success_rate'])}), "
+          f"recovery {_pct(s['recovery_rate'])}, failed recovery "
+          f"{_pct(s['failed_recovery_rate'])}, {s['queries_per_episode'] or 0:.2f} "
+          f"queries/episode, {s['parse_failures']} parse failures, {s['rejected']} rejected"
+          + extra)
+
+
+def _json_line(per_map: dict, wall: float, args, label: str) -> dict:
+    def pooled(num: str, den: str):
+        n = sum(s[num] for s in per_map.values())
+        d = sum(s[den] for s in per_map.values())
+        return n / d if d else None
+
+    episodes = sum(s["episodes"] for s in per_map.values())
+    success = None
+    if args.subset == "all" and episodes:
+        success = sum(s["success_rate"] * s["episodes"] for s in per_map.values()) / episodes
+    return {"success_rate": success, "episodes": episodes, "wall_s": round(wall, 3),
+            "recovery_rate": pooled("recovered", "low_level_failures"),
+            "failed_recovery_rate": None if args.subset != "all" else pooled(
+                "broken", "low_level_successes"),
+            "high_level": args.high_level, "label": label, "split": args.split,
+            "subset": args.subset, "maps": per_map}
+
+
+def _figures(out: Path, name: str, grid, episodes: list[dict]) -> None:
+    from wayfinder_jax.closedloop.figures import query_image, trajectory_figure
+    from wayfinder_jax.world.maps import load_map
+
+    if not episodes:
+        return
+    world = load_map(name)
+    fig_dir = out / "figures"
+    fig_dir.mkdir(exist_ok=True)
+    trajectory_figure(world, episodes).save(fig_dir / f"trajectories_{name}.png")
+    queried = [r for r in episodes if any(q["image_sha256"] for q in r["queries"])]
+    if queried:
+        rec = min(queried, key=lambda r: r["index"])
+        k = next(i for i, q in enumerate(rec["queries"]) if q["image_sha256"])
+        (fig_dir / f"state_map_{name}_episode{rec['index']}_query{k}.png").write_bytes(
+            query_image(grid, world, rec, k))

@@ -1,0 +1,86 @@
+"""A run directory: its configuration and the JSONL of finished episodes.
+
+Each finished episode is appended as one JSON line, flushed and fsynced, so an interrupted
+run loses nothing it finished; a torn last line (a crash mid-write) is dropped with a
+warning and cut off before the next append. `config.json` pins what the run is; resuming
+with a different configuration is refused rather than mixing two runs in one file.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import warnings
+from pathlib import Path
+
+EPISODES_FILE = "episodes.jsonl"
+CONFIG_FILE = "config.json"
+
+
+class RunLog:
+    """`RunLog(dir, config)`: creates the directory or checks that it holds the same run."""
+
+    def __init__(self, directory: str | os.PathLike, config: dict):
+        self.dir = Path(directory)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.episodes_path = self.dir / EPISODES_FILE
+        config_path = self.dir / CONFIG_FILE
+        config = json.loads(json.dumps(config))
+        if config_path.exists():
+            stored = json.loads(config_path.read_text())
+            if stored != config:
+                diff = sorted(k for k in set(stored) | set(config)
+                              if stored.get(k) != config.get(k))
+                raise ValueError(
+                    f"{self.dir} holds a run with a different configuration (differs in "
+                    f"{', '.join(diff)}); pass another --out, or delete the directory")
+        else:
+            config_path.write_text(json.dumps(config, indent=2, sort_keys=True) + "\n")
+        self.records = load_episodes(self.episodes_path, repair=True)
+
+    @staticmethod
+    def read(directory: str | os.PathLike) -> list[dict]:
+        """The finished episodes of a run directory (read only; e.g. a reference run)."""
+        path = Path(directory) / EPISODES_FILE
+        if not path.exists():
+            raise ValueError(f"{directory} holds no {EPISODES_FILE}")
+        return load_episodes(path)
+
+    def done_keys(self, map_name: str) -> set[str]:
+        return {r["path"] for r in self.records if r["map"] == map_name}
+
+    def of_map(self, map_name: str) -> list[dict]:
+        return [r for r in self.records if r["map"] == map_name]
+
+    def append(self, record: dict) -> None:
+        line = json.dumps(record, sort_keys=True, allow_nan=False) + "\n"
+        with open(self.episodes_path, "a") as f:
+            f.write(line)
+            f.flush()
+            os.fsync(f.fileno())
+        self.records.append(record)
+
+
+def load_episodes(path: Path, *, repair: bool = False) -> list[dict]:
+    """Records of an episodes JSONL. A torn last line is dropped with a warning (and cut
+    off the file when `repair`); a malformed line elsewhere raises ValueError."""
+    if not path.exists():
+        return []
+    data = path.read_bytes()
+    records, good = [], 0
+    for line in data.splitlines(keepends=True):
+        try:
+            if not line.endswith(b"\n"):
+                raise ValueError("no newline")
+            records.append(json.loads(line))
+        except ValueError:
+            if data[good + len(line):].strip():
+                raise ValueError(f"{path}: line {len(records) + 1} is not valid JSON") from None
+            warnings.warn(f"{path}: dropping a torn last line ({len(line)} bytes) from an "
+                          "interrupted run", stacklevel=3)
+            if repair:
+                with open(path, "r+b") as f:
+                    f.truncate(good)
+            break
+        good += len(line)
+    return records
