@@ -1,0 +1,137 @@
+"""Summary metrics of one closed-loop run on one map (paper section VI, Tables I-V).
+
+    summary = summarize_run(records)                     # low level as the length reference
+    summary = summarize_run(records, reference=default)  # Table V: relative to WayFinder (I)
+
+Records are the driver's episode dicts. Recovery pairs every episode with the same path
+flown by the low-level policy alone (`low_level_success`): the recovery rate is the share
+of low-level failures that succeed here, the failed recovery rate the share of low-level
+successes that fail here. Every value is JSON-serialisable; undefined ones are None.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+
+from wayfinder_jax.paths import BUCKETS
+
+DECISIONS = ("accepted", "parse_error", "rejected", "client_error")
+
+
+def config_label(record: dict) -> str:
+    """`backend/model/observed/ablation` of the run a record belongs to."""
+    return "/".join(str(record[k]) for k in ("backend", "model", "observed", "ablation"))
+
+
+def _rate(count: int, total: int) -> float | None:
+    return count / total if total else None
+
+
+def _mean(values) -> float | None:
+    return float(np.mean(values)) if len(values) else None
+
+
+def _percentile(values, q: float) -> float | None:
+    return float(np.percentile(values, q)) if len(values) else None
+
+
+def _sum_or_none(values) -> int | None:
+    return int(sum(values)) if values else None
+
+
+def _spl(success: bool, optimal: int, steps: int) -> float:
+    return optimal / max(steps, optimal) if success else 0.0
+
+
+def _outcomes(records: list[dict]) -> dict:
+    n = len(records)
+    recovered = sum(r["success"] and not r["low_level_success"] for r in records)
+    broken = sum(r["low_level_success"] and not r["success"] for r in records)
+    ll_successes = sum(bool(r["low_level_success"]) for r in records)
+    ll_failures = n - ll_successes
+    buckets = {}
+    for name, lo, hi in BUCKETS:
+        inside = [r["success"] for r in records if lo <= r["optimal"] <= hi]
+        buckets[name] = {"episodes": len(inside), "success_rate": _rate(sum(inside), len(inside))}
+    return {
+        "episodes": n,
+        "success_rate": _rate(sum(bool(r["success"]) for r in records), n),
+        "buckets": buckets,
+        "low_level_success_rate": _rate(ll_successes, n),
+        "recovery_rate": _rate(recovered, ll_failures),
+        "recovered": recovered,
+        "low_level_failures": ll_failures,
+        "failed_recovery_rate": _rate(broken, ll_successes),
+        "broken": broken,
+        "low_level_successes": ll_successes,
+        "spl": _mean([_spl(r["success"], r["optimal"], r["steps"]) for r in records]),
+        "low_level_spl": _mean([_spl(r["low_level_success"], r["optimal"], r["low_level_steps"])
+                                for r in records]),
+    }
+
+
+def _relative_length(records: list[dict], reference: list[dict] | None) -> dict:
+    if reference is None:
+        pairs = [(r["steps"], r["low_level_steps"]) for r in records
+                 if r["success"] and r["low_level_success"]]
+        label = "low-level"
+    else:
+        by_path = {}
+        for ref in reference:
+            if ref["path"] in by_path:
+                raise ValueError(f"reference has path {ref['path']!r} twice")
+            by_path[ref["path"]] = ref
+        pairs = [(r["steps"], by_path[r["path"]]["steps"]) for r in records
+                 if r["success"] and r["path"] in by_path and by_path[r["path"]]["success"]]
+        label = config_label(reference[0]) if reference else None
+    return {
+        "relative_path_length": _mean([steps / ref_steps for steps, ref_steps in pairs]),
+        "relative_path_length_episodes": len(pairs),
+        "reference": label,
+    }
+
+
+def _query_stats(records: list[dict]) -> dict:
+    queries = [q for r in records for q in r["queries"]]
+    decisions = Counter(q["decision"] for q in queries)
+    unknown = set(decisions) - set(DECISIONS)
+    if unknown:
+        raise ValueError(f"unknown query decisions {sorted(unknown)}; expected {DECISIONS}")
+    reasons = Counter(q["reason"] for q in queries if q["decision"] == "rejected")
+    latency = [q["latency_s"] for q in queries if q["latency_s"] is not None]
+    overhead = [q["overhead_s"] for q in queries]
+    return {
+        "queries": len(queries),
+        "queries_per_episode": _rate(len(queries), len(records)),
+        "reasks": sum(bool(q["reask"]) for q in queries),
+        "accepted": decisions["accepted"],
+        "parse_failures": decisions["parse_error"],
+        "client_errors": decisions["client_error"],
+        "rejected": decisions["rejected"],
+        "rejected_by_reason": {str(k): reasons[k] for k in sorted(reasons, key=str)},
+        "episodes_with_queries": sum(bool(r["queries"]) for r in records),
+        "latency_p50_s": _percentile(latency, 50),
+        "latency_p95_s": _percentile(latency, 95),
+        "overhead_p50_s": _percentile(overhead, 50),
+        "overhead_p95_s": _percentile(overhead, 95),
+        "overhead_mean_s": _mean(overhead),
+        "prompt_tokens": _sum_or_none(
+            [q["prompt_tokens"] for q in queries if q["prompt_tokens"] is not None]),
+        "completion_tokens": _sum_or_none(
+            [q["completion_tokens"] for q in queries if q["completion_tokens"] is not None]),
+    }
+
+
+def summarize_run(records: list[dict], reference: list[dict] | None = None) -> dict:
+    """Accuracy, recovery, path length, SPL and query statistics of one run on one map.
+
+    `reference`: records of another configuration (matched by `path`) for the relative path
+    length; without it the low-level policy on the same paths is the reference.
+    """
+    runs = {(r["map"], config_label(r)) for r in records}
+    if len(runs) > 1:
+        raise ValueError(f"records mix runs {sorted(runs)}; summarize one run on one map")
+    return {**_outcomes(records), **_relative_length(records, reference),
+            **_query_stats(records)}

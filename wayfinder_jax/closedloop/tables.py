@@ -1,0 +1,174 @@
+"""Markdown and CSV tables laid out like the paper's Tables I-V.
+
+    tables = paper_tables(rows)
+    write_tables(tables, "results/")   # tables.md + one <id>.csv per table
+
+A row is `{"label", "map", "observed", "ablation", "summary"}` with `summary` from
+`summarize_run` (or, for the low-level-only row labelled "none", at least `success_rate`).
+Tables I-IV take the ablation "I" rows of their observed map, and the "none" row is the
+baseline of the accuracy tables. Table V takes the partially observed rows of every
+ablation plus VIII (ground truth, recorded as observed "full") and pools each
+configuration over all maps. Markdown shows percentages and "-" for missing cells; CSV
+holds plain fractions and empty cells.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from pathlib import Path
+
+BASELINE = "none"
+PAPER_MAPS = {"neighborhood": "AirSimNH", "blocks": "Blocks", "coastline": "Coastline",
+              "city": "CityEnviron"}
+ABLATION_NAMES = {
+    "I": "WayFinder (default settings)",
+    "II": "Using {label}",
+    "III": "Using {label}",
+    "IV": "No Coordinates in Language",
+    "V": "No Waypoint History",
+    "VI": "No Visual Component",
+    "VII": "No Path History",
+    "VIII": "Ground Truth Occupancy Grid",
+}
+MODEL_ABLATIONS = ("II", "III")
+"""Model changes, named by the row's label."""
+MAP_TABLES = (
+    # id, title, observed, summary key, markdown format, with the baseline row
+    ("table1", "Navigation accuracy, fully observed map", "full", "success_rate", "{:.2%}",
+     True),
+    ("table2", "Recovery rate, fully observed map", "full", "recovery_rate", "+{:.2%}", False),
+    ("table3", "Failed recovery rate, fully observed map", "full", "failed_recovery_rate",
+     "-{:.2%}", False),
+    ("table4", "Recovery rate, partially observed map", "partial", "recovery_rate", "+{:.2%}",
+     False),
+    ("table4_accuracy", "Navigation accuracy, partially observed map", "partial",
+     "success_rate", "{:.2%}", True),
+)
+
+
+def map_order(maps) -> list[str]:
+    """The paper's four maps first (in its column order), then the others alphabetically."""
+    maps = set(maps)
+    return [m for m in PAPER_MAPS if m in maps] + sorted(maps - set(PAPER_MAPS))
+
+
+def _markdown(title: str, notes: list[str], header: list[str], body: list[list[str]]) -> str:
+    lines = [f"**{title}**", ""] + [f"_{note}_" for note in notes] + ([""] if notes else [])
+    lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(cells) + " |" for cells in body]
+    return "\n".join(lines) + "\n"
+
+
+def _csv(header: list[str], body: list[list]) -> str:
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(header)
+    writer.writerows([[_plain(v) for v in cells] for cells in body])
+    return out.getvalue()
+
+
+def _plain(value):
+    """CSV cell: floats rounded to six decimals, None empty."""
+    if value is None:
+        return ""
+    return round(value, 6) if isinstance(value, float) else value
+
+
+def _show(value: float | None, fmt: str) -> str:
+    return "-" if value is None else fmt.format(value)
+
+
+def _unique(rows: list[dict], key) -> dict:
+    cells = {}
+    for row in rows:
+        k = key(row)
+        if k in cells:
+            raise ValueError(f"two rows for {k}")
+        cells[k] = row
+    return cells
+
+
+def _map_table(rows: list[dict], title: str, observed: str, metric: str, fmt: str,
+               with_baseline: bool) -> dict | None:
+    own = [r for r in rows if r["label"] != BASELINE and r["observed"] == observed
+           and r["ablation"] == "I"]
+    if not own:
+        return None
+    chosen = own + ([r for r in rows if r["label"] == BASELINE] if with_baseline else [])
+    cells = _unique(chosen, lambda r: (r["label"], r["map"]))
+    labels = list(dict.fromkeys(r["label"] for r in chosen))
+    labels.sort(key=lambda label: label != BASELINE)
+    maps = map_order(r["map"] for r in chosen)
+    body = [[label] + [cells[(label, m)]["summary"].get(metric) if (label, m) in cells
+                       else None for m in maps] for label in labels]
+    paper = [f"{m} ~ {PAPER_MAPS[m]}" for m in maps if m in PAPER_MAPS]
+    notes = ["Paper maps: " + ", ".join(paper)] if paper else []
+    return {
+        "title": title,
+        "markdown": _markdown(title, notes, ["MLLM model"] + maps,
+                              [[label] + [_show(v, fmt) for v in vs] for label, *vs in body]),
+        "csv": _csv(["label"] + maps, body),
+    }
+
+
+def _pooled(summaries: list[dict]) -> tuple[float | None, float | None]:
+    """Recovery rate over all maps' low-level failures; length over all common successes."""
+    failures = sum(s["low_level_failures"] for s in summaries)
+    recovered = sum(s["recovered"] for s in summaries)
+    weighted = [(s["relative_path_length"], s["relative_path_length_episodes"])
+                for s in summaries if s["relative_path_length_episodes"]]
+    episodes = sum(n for _, n in weighted)
+    length = sum(v * n for v, n in weighted) / episodes if episodes else None
+    return (recovered / failures if failures else None), length
+
+
+def _ablation_table(rows: list[dict]) -> dict | None:
+    chosen = [r for r in rows if r["label"] != BASELINE and r["ablation"] in ABLATION_NAMES
+              and (r["observed"] == "partial" or r["ablation"] == "VIII")]
+    if not chosen:
+        return None
+    _unique(chosen, lambda r: (r["ablation"], r["label"], r["map"]))
+    configs = list(dict.fromkeys((r["ablation"], r["label"]) for r in chosen))
+    ablations_of = {label: {a for a, lab in configs if lab == label} for _, label in configs}
+    default = max(ablations_of, key=lambda label: len(ablations_of[label]))
+    order = list(ABLATION_NAMES)
+    configs.sort(key=lambda c: (order.index(c[0]), c[1] != default))
+    body = []
+    for ablation, label in configs:
+        name = ABLATION_NAMES[ablation].format(label=label)
+        if label != default and ablation not in MODEL_ABLATIONS:
+            name = label if ablation == "I" else f"{name}, {label}"
+        body.append([f"({ablation}) {name}", *_pooled(
+            [r["summary"] for r in chosen if (r["ablation"], r["label"]) == (ablation, label)])])
+    references = sorted({str(r["summary"].get("reference")) for r in chosen})
+    title = "Ablation: recovery rate and relative path length over all maps"
+    notes = [f"Rel. Length: steps relative to {', '.join(references)}; default model {default}"]
+    return {
+        "title": title,
+        "markdown": _markdown(title, notes, ["Configuration", "Recovery Rate", "Rel. Length"], [
+            [name, _show(rate, "{:.2%}"), _show(length, "{:.2f}")]
+            for name, rate, length in body]),
+        "csv": _csv(["configuration", "recovery_rate", "relative_path_length"], body),
+    }
+
+
+def paper_tables(rows: list[dict]) -> dict[str, dict]:
+    """Table id -> {"title", "markdown", "csv"}, for the tables that have data rows."""
+    tables = {tid: _map_table(rows, *spec) for tid, *spec in MAP_TABLES}
+    tables["table5"] = _ablation_table(rows)
+    return {tid: table for tid, table in tables.items() if table is not None}
+
+
+def write_tables(tables: dict[str, dict], out_dir: str | Path) -> list[Path]:
+    """Write `tables.md` (every table in order) and one `<id>.csv` per table."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    md = out_dir / "tables.md"
+    md.write_text("\n".join(table["markdown"] for table in tables.values()))
+    written = [md]
+    for tid, table in tables.items():
+        path = out_dir / f"{tid}.csv"
+        path.write_text(table["csv"])
+        written.append(path)
+    return written
