@@ -38,10 +38,10 @@ class Progress:
         elapsed = time.perf_counter() - self._start
         frac = self.done / self.total
         rate = self.done / elapsed if elapsed > 0 else 0.0
-        eta = (self.total - self.done) / rate if rate > 0 else float("nan")
+        eta = f"{(self.total - self.done) / rate:5.1f}s" if rate > 0 else "    -"
         filled = int(30 * frac)
         bar = "#" * filled + "-" * (30 - filled)
         line = (f"\r{self.label} [{bar}] {self.done}/{self.total} {self.unit} "
-                f"{rate:,.0f}/s elapsed {elapsed:5.1f}s eta {eta:5.1f}s")
+                f"{rate:,.0f}/s elapsed {elapsed:5.1f}s eta {eta}")
         self.stream.write(line + ("\n" if final else ""))
         self.stream.flush()

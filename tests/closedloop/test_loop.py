@@ -183,13 +183,13 @@ def test_fully_observed_uses_the_ground_truth(setup):
 def test_two_devices_give_the_same_trajectories(planner_run, tmp_path):
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
                PYTHONPATH=str(REPO))
+    here = str(Path(__file__).parent)
     script = (
-        "import json, sys, jax\n"
-        "sys.path.insert(0, %r)\n"
+        f"import sys, jax\nsys.path.insert(0, {here!r})\n"
         "from test_loop import setup_plain, fingerprint\n"
         "from wayfinder_jax.highlevel.planner import PlannerClient\n"
         "assert len(jax.local_devices()) == 2\n"
-        "print(fingerprint(setup_plain(PlannerClient())))\n" % str(Path(__file__).parent))
+        "print(fingerprint(setup_plain(PlannerClient())))\n")
     out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
                          text=True, timeout=300, check=True)
     assert out.stdout.strip().splitlines()[-1] == fingerprint(planner_run)

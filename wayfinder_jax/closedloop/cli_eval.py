@@ -284,7 +284,7 @@ def _eval_wayfinder(args) -> int:
     (out / "summary.json").write_text(json.dumps(
         {"label": label, "maps": per_map, "wall_s": round(wall, 3),
          "config": config.to_json()}, indent=2, allow_nan=False) + "\n")
-    print("\n".join(t["title"] + "\n" + t["markdown"] for t in tables.values()))
+    print("\n".join(t["markdown"] for t in tables.values()))
     print(f"wrote {out / 'summary.json'}, " + ", ".join(str(p) for p in written))
     if args.json:
         print(json.dumps(_json_line(per_map, wall, args, label), allow_nan=False))
