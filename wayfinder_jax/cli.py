@@ -11,6 +11,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     from wayfinder_jax import demo
     from wayfinder_jax.agent import cli_agent
+    from wayfinder_jax.closedloop import cli_show
     from wayfinder_jax.highlevel import llm_cli
     from wayfinder_jax.world import cli_world
 
@@ -18,6 +19,7 @@ def build_parser() -> argparse.ArgumentParser:
     cli_agent.register(sub)
     cli_world.register(sub)
     llm_cli.register(sub)
+    cli_show.register(sub)
     return parser
 
 

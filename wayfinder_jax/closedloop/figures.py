@@ -1,0 +1,331 @@
+"""Figures of closed-loop episode records, and exact replays of what the loop sent.
+
+    trajectory_figure(world, records).save("trajectories.png")
+    episode_figure(grid, world, record).save("episode.png")
+    png = query_image(grid, world, record, 0)  # sha256 == record["queries"][0]["image_sha256"]
+
+The replay rebuilds a query from the record alone: the ray-traced map is `raytrace_update`
+applied to the cached depth frame of every trajectory pose up to the query's step, and the
+context (pose, path, goal, start, attempted waypoints) comes from the trajectory, the path
+key and the earlier queries, so the PNG is byte for byte the one the model saw.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import astuple, replace
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from PIL import Image, ImageDraw, ImageFont
+
+from wayfinder_jax.closedloop.driver import ground_truth_region
+from wayfinder_jax.config import get_preset
+from wayfinder_jax.highlevel.llm import QueryContext
+from wayfinder_jax.highlevel.prompt import build_query_from_context, get_ablation
+from wayfinder_jax.highlevel.raytrace import UNKNOWN, raytrace_update
+from wayfinder_jax.world.grid import Region
+from wayfinder_jax.world.topview import render_top_view
+
+TARGET_SIDE_PX = 1000
+"""The automatic scale makes a figure's longer side about this long (whole pixels per
+metre, nearest upscaling)."""
+EPISODE_MARGIN_M = 10
+"""`episode_figure` crops to the episode's extent plus this margin."""
+SUCCESS_RGB = (40, 170, 60)
+FAILURE_RGB = (220, 40, 40)
+START_RGB = (30, 80, 230)
+GOAL_RGB = (255, 215, 0)
+TRIGGER_RGB = (255, 0, 255)
+WAYPOINT_RGB = (255, 0, 0)
+REJECTED_RGB = (200, 0, 0)
+OUTLINE_RGB = (0, 0, 0)
+PAPER_RGB = (255, 255, 255)
+LEGEND = (
+    ("success", "line_success"), ("failure", "line_failure"), ("start", "start"),
+    ("goal", "goal"), ("trigger (stall)", "trigger"), ("accepted waypoint", "waypoint"),
+    ("rejected waypoint", "rejected"),
+)
+LINE_PX = 12
+"""Height of one legend text line (Pillow's bitmap font)."""
+
+
+def _font() -> ImageFont.ImageFont:
+    loader = getattr(ImageFont, "load_default_imagefont", None)
+    return loader() if loader is not None else ImageFont.load_default()
+
+
+# ---------------------------------------------------------------- replay
+
+
+def _region_of(record: dict) -> Region:
+    if "region" not in record:
+        raise ValueError(f"episode {record.get('index')} has no region field")
+    return Region(*(int(v) for v in record["region"]))
+
+
+def _check_grid(grid, record: dict) -> None:
+    region = _region_of(record)
+    if grid.region != region:
+        raise ValueError(f"episode {record.get('index')} ran on region {list(record['region'])}"
+                         f" but the grid covers {grid.region}")
+    if record.get("map", grid.map_name) != grid.map_name:
+        raise ValueError(f"episode {record.get('index')} ran on map {record['map']!r} but the "
+                         f"grid is of map {grid.map_name!r}")
+
+
+def _goal_of(key: str) -> tuple[float, float]:
+    """The goal `(x, y)` of a path key `"sx,sy,heading->gx,gy"`."""
+    try:
+        gx, gy = (float(v) for v in key.split("->")[1].split(","))
+    except (IndexError, ValueError):
+        raise ValueError(f"path key {key!r} is not 'sx,sy,heading->gx,gy'") from None
+    return gx, gy
+
+
+@partial(jax.jit, static_argnames=("camera", "origin", "shape"))
+def _replay(depth: jax.Array, poses: jax.Array, count: jax.Array, camera,
+            origin: tuple[int, int], shape: tuple[int, int]) -> jax.Array:
+    """int8 `shape` map after the first `count` frames of depth `(T, H, W)` at poses
+    `(T, 3)` (T padded; frames past `count` are ignored)."""
+    def body(i, grid_map):
+        return raytrace_update(grid_map, depth[i], poses[i], camera, origin)
+
+    return jax.lax.fori_loop(0, count, body, jnp.full(shape, UNKNOWN, jnp.int8))
+
+
+def replay_global_map(grid, record: dict, step: int) -> np.ndarray:
+    """int8 `(NX, NY)` ray-traced map the loop held at `step` (0 = after the start frame):
+    every trajectory pose up to and including `step`, in order, from all-unknown."""
+    _check_grid(grid, record)
+    trajectory = np.asarray(record["trajectory"], np.float64).reshape(-1, 3)
+    if not 0 <= step < len(trajectory):
+        raise ValueError(f"step {step} is out of range: episode {record.get('index')} has "
+                         f"steps 0..{len(trajectory) - 1}")
+    poses = trajectory[:step + 1]
+    states = grid.states_of(poses[:, 0], poses[:, 1], poses[:, 2])
+    padded = max(8, 1 << (len(states) - 1).bit_length())  # few compiled lengths
+    depth = np.zeros((padded, *grid.depth.shape[1:]), grid.depth.dtype)
+    depth[:len(states)] = grid.depth[states]
+    pose_pad = np.zeros((padded, 3), np.float32)
+    pose_pad[:len(states)] = poses
+    r = grid.region
+    out = _replay(jnp.asarray(depth), jnp.asarray(pose_pad), jnp.int32(len(states)),
+                  get_preset(grid.preset).camera, (r.x0, r.y0),
+                  (r.x1 - r.x0 + 1, r.y1 - r.y0 + 1))
+    return np.asarray(out)
+
+
+def _image_query_index(record: dict, query_index: int) -> int:
+    """The query whose image `query_index` sent (a re-ask reuses the one before it)."""
+    queries = record["queries"]
+    if not 0 <= query_index < len(queries):
+        raise ValueError(f"query {query_index} is out of range: episode {record.get('index')} "
+                         f"has {len(queries)} queries")
+    if not get_ablation(record["ablation"]).sends_image:
+        raise ValueError(f"query {query_index} of episode {record.get('index')} sent no image "
+                         f"(ablation {record['ablation']} is text only)")
+    k = query_index
+    while k > 0 and queries[k]["reask"]:
+        k -= 1
+    return k
+
+
+def query_image(grid, world, record: dict, query_index: int) -> bytes:
+    """PNG bytes the loop sent with query `query_index` (0-based) of `record`, rebuilt from
+    the record; ValueError when the index is out of range or the query had no image."""
+    k = _image_query_index(record, query_index)
+    _check_grid(grid, record)
+    query = record["queries"][k]
+    step = int(query["step"])
+    r = grid.region
+    full = record["observed"] == "full"
+    grid_map = ground_truth_region(world, r) if full else replay_global_map(grid, record, step)
+    trajectory = np.asarray(record["trajectory"], np.float64).reshape(-1, 3)
+    goal = _goal_of(record["path"])
+    attempted = tuple(tuple(q["waypoint"]) for q in record["queries"][:k]
+                      if q["waypoint"] is not None)
+    ctx = QueryContext(grid=grid_map, origin=(r.x0, r.y0), pose=tuple(trajectory[step]),
+                       goal=goal, start=(float(trajectory[0, 0]), float(trajectory[0, 1])),
+                       path=trajectory[:step + 1], attempted=attempted,
+                       bounds=(r.x0, r.y0, r.x1, r.y1))
+    ablation = replace(get_ablation(record["ablation"]), ground_truth=full)
+    return build_query_from_context(ctx, ablation, size=int(record["image_size"])).image_png
+
+
+# ---------------------------------------------------------------- drawing
+
+
+class _Canvas:
+    """World metres -> pixels of a region drawn at `scale` px per metre (y up)."""
+
+    def __init__(self, world, box: Region, scale: int):
+        bx0, _, _, by1 = world.bounds
+        left, top = box.x0 - bx0, by1 - box.y1
+        crop = render_top_view(world, legend=False).crop(
+            (left, top, left + box.x1 - box.x0 + 1, top + box.y1 - box.y0 + 1))
+        self.image = crop.resize((crop.width * scale, crop.height * scale), Image.NEAREST)
+        self.draw = ImageDraw.Draw(self.image)
+        self.box, self.scale = box, scale
+        self.marker = min(10, max(3, scale // 3))
+        self.line = min(4, max(1, scale // 6))
+
+    def px(self, x: float, y: float) -> tuple[float, float]:
+        return (x - self.box.x0 + 0.5) * self.scale, (self.box.y1 - y + 0.5) * self.scale
+
+
+def _marker(draw: ImageDraw.ImageDraw, kind: str, u: float, v: float, r: int, line: int) -> None:
+    """One marker of `kind` (a LEGEND kind) centred at pixel `(u, v)`, size `r`."""
+    if kind.startswith("line_"):
+        fill = SUCCESS_RGB if kind == "line_success" else FAILURE_RGB
+        draw.line([(u - 2 * r, v), (u + 2 * r, v)], fill=fill, width=max(line, 2))
+    elif kind == "start":
+        s = max(2, 2 * r // 3)
+        draw.rectangle((u - s, v - s, u + s, v + s), fill=START_RGB, outline=OUTLINE_RGB)
+    elif kind == "goal":
+        draw.ellipse((u - r, v - r, u + r, v + r), fill=GOAL_RGB, outline=OUTLINE_RGB)
+    elif kind == "trigger":
+        draw.polygon([(u, v - r), (u + r, v), (u, v + r), (u - r, v)], fill=TRIGGER_RGB,
+                     outline=OUTLINE_RGB)
+    elif kind == "waypoint":
+        draw.polygon([(u, v - r), (u + r, v + 0.8 * r), (u - r, v + 0.8 * r)],
+                     fill=WAYPOINT_RGB, outline=OUTLINE_RGB)
+    else:  # rejected
+        s = max(2, 2 * r // 3)
+        w = max(1, line - 1)
+        draw.line([(u - s, v - s), (u + s, v + s)], fill=REJECTED_RGB, width=w)
+        draw.line([(u - s, v + s), (u + s, v - s)], fill=REJECTED_RGB, width=w)
+
+
+def _draw_episodes(canvas: _Canvas, records: Sequence[dict], label_triggers: bool) -> None:
+    """Trajectories first, then each marker kind over all of them (triggers on top)."""
+    draw, r, line = canvas.draw, canvas.marker, canvas.line
+    for rec in records:
+        pts = [canvas.px(x, y) for x, y, _ in rec["trajectory"]]
+        if len(pts) > 1:
+            draw.line(pts, fill=SUCCESS_RGB if rec["success"] else FAILURE_RGB, width=line,
+                      joint="curve")
+    layers = {
+        "start": [rec["trajectory"][0][:2] for rec in records],
+        "goal": [_goal_of(rec["path"]) for rec in records],
+        "rejected": [q["waypoint"] for rec in records for q in rec["queries"]
+                     if q["decision"] == "rejected"],
+        "waypoint": [w for rec in records for w in rec["waypoints"]],
+        "trigger": [rec["trajectory"][t][:2] for rec in records for t, kind in rec["events"]
+                    if kind == "trigger"],
+    }
+    for kind, points in layers.items():
+        for x, y in points:
+            _marker(draw, kind, *canvas.px(x, y), r, line)
+    if label_triggers:
+        for rec in records:
+            steps: dict[tuple[int, int], list[int]] = {}
+            for t, kind in rec["events"]:
+                if kind == "trigger":
+                    x, y, _ = rec["trajectory"][t]
+                    steps.setdefault((x, y), []).append(t)
+            for (x, y), ts in steps.items():
+                u, v = canvas.px(x, y)
+                _label(draw, (u + r + 2, v - LINE_PX // 2), ",".join(str(t) for t in ts))
+
+
+def _label(draw: ImageDraw.ImageDraw, xy: tuple[float, float], text: str) -> None:
+    """Black text on a white box."""
+    x0, y0, x1, y1 = draw.textbbox(xy, text, font=_font())
+    draw.rectangle((x0 - 1, y0 - 1, x1 + 1, y1 + 1), fill=PAPER_RGB)
+    draw.text(xy, text, fill=OUTLINE_RGB, font=_font())
+
+
+def _with_legend(figure: Image.Image, title: str) -> Image.Image:
+    """`figure` above a white strip: the title, then the markers (wrapped to the width)."""
+    font = _font()
+    measure = ImageDraw.Draw(figure)
+    width = max(figure.width, 320)
+    rows, x = [[]], 4
+    for text, kind in LEGEND:
+        item = 28 + round(measure.textlength(text, font=font)) + 14
+        if x + item > width and rows[-1]:
+            rows.append([])
+            x = 4
+        rows[-1].append((x, text, kind))
+        x += item
+    strip = 6 + LINE_PX * (1 + len(rows)) + 4 * len(rows)
+    out = Image.new("RGB", (width, figure.height + strip), PAPER_RGB)
+    out.paste(figure, (0, 0))
+    draw = ImageDraw.Draw(out)
+    y = figure.height + 4
+    draw.text((4, y), title, fill=OUTLINE_RGB, font=font)
+    for row in rows:
+        y += LINE_PX + 4
+        for x, text, kind in row:
+            _marker(draw, kind, x + 12, y + LINE_PX // 2, 5, 2)
+            draw.text((x + 28, y), text, fill=OUTLINE_RGB, font=font)
+    return out
+
+
+def _auto_scale(box: Region, scale: int | None) -> int:
+    if scale is not None:
+        if scale < 1:
+            raise ValueError(f"scale must be >= 1 pixel per metre, got {scale}")
+        return int(scale)
+    return max(1, round(TARGET_SIDE_PX / max(box.x1 - box.x0 + 1, box.y1 - box.y0 + 1)))
+
+
+def _spread(records: Sequence[dict], count: int) -> list[dict]:
+    """Up to `count` records evenly spread over the records sorted by `optimal`."""
+    ordered = sorted(records, key=lambda rec: rec["optimal"])
+    picks = np.floor(np.linspace(0, len(ordered) - 1, min(count, len(ordered))) + 0.5)
+    return [ordered[i] for i in np.unique(picks.astype(int))]
+
+
+def trajectory_figure(world, records: Sequence[dict], *, region=None, max_episodes: int = 16,
+                      scale: int | None = None) -> Image.Image:
+    """RGB top view of `world` cropped to `region` (default: the box around the records'
+    regions) at `scale` px per metre (default: about 1000 px on the longer side), with up
+    to `max_episodes` trajectories spread over difficulty and a legend strip below."""
+    records = list(records)
+    if not records:
+        raise ValueError("no episode records to draw")
+    if max_episodes < 1:
+        raise ValueError(f"max_episodes must be >= 1, got {max_episodes}")
+    if region is None:
+        boxes = np.array([astuple(_region_of(rec)) for rec in records])
+        region = (*boxes[:, :2].min(0), *boxes[:, 2:].max(0))
+    box = region if isinstance(region, Region) else Region(*(int(v) for v in region))
+    box.validate(world)
+    shown = _spread(records, max_episodes)
+    canvas = _Canvas(world, box, _auto_scale(box, scale))
+    _draw_episodes(canvas, shown, label_triggers=False)
+    won = sum(bool(rec["success"]) for rec in shown)
+    title = (f"{world.name} x [{box.x0}, {box.x1}] y [{box.y0}, {box.y1}]: {len(shown)} of "
+             f"{len(records)} episodes shown, {won} succeeded")
+    return _with_legend(canvas.image, title)
+
+
+def _episode_box(grid, record: dict) -> Region:
+    """The episode's extent (trajectory, goal, waypoints) plus a margin, inside its region."""
+    r = grid.region
+    points = [p[:2] for p in record["trajectory"]] + [_goal_of(record["path"])]
+    points += [q["waypoint"] for q in record["queries"] if q["waypoint"] is not None]
+    xy = np.array(points, np.float64)
+    inside = ((xy[:, 0] >= r.x0) & (xy[:, 0] <= r.x1) & (xy[:, 1] >= r.y0)
+              & (xy[:, 1] <= r.y1))
+    lo = np.floor(xy[inside].min(0)).astype(int) - EPISODE_MARGIN_M
+    hi = np.ceil(xy[inside].max(0)).astype(int) + EPISODE_MARGIN_M
+    return Region(max(r.x0, int(lo[0])), max(r.y0, int(lo[1])), min(r.x1, int(hi[0])),
+                  min(r.y1, int(hi[1])))
+
+
+def episode_figure(grid, world, record: dict, *, scale: int | None = None) -> Image.Image:
+    """One episode large: cropped to its extent, each trigger labelled with its step(s)."""
+    _check_grid(grid, record)
+    box = _episode_box(grid, record)
+    canvas = _Canvas(world, box, _auto_scale(box, scale))
+    _draw_episodes(canvas, [record], label_triggers=True)
+    decisions = [q["decision"] for q in record["queries"]]
+    title = (f"episode {record.get('index')} {record['path']} (optimal {record['optimal']}): "
+             f"{'success' if record['success'] else 'failure'} in {record['steps']} steps, "
+             f"{len(decisions)} queries, {decisions.count('accepted')} accepted")
+    return _with_legend(canvas.image, title)
