@@ -35,11 +35,16 @@ def test_bad_input_is_a_clear_error(capsys):
 
 @pytest.mark.slow
 def test_demo_on_a_small_crop(tmp_path):
-    summary = run_demo(tmp_path, region=(-120, -40, -81, -1), per_level=2, seed=0, max_level=6)
+    summary = run_demo(tmp_path, region=(-120, -20, -81, 19), per_level=2, seed=0, max_level=6,
+                       show_progress=False)
     assert summary["episodes"] == 2 * 5
-    for result in summary["policies"].values():
-        assert 0.0 <= result["success_rate"] <= 1.0
-        assert result["buckets"]["<=4"]["episodes"] == 6
-    assert (tmp_path / "trajectories.png").stat().st_size > 0
+    low, wf = summary["low_level"], summary["wayfinder_planner"]
+    assert low["buckets"]["<=4"]["episodes"] == 6 and wf["buckets"]["<=4"]["episodes"] == 6
+    episodes = [json.loads(line) for line in (tmp_path / "episodes.jsonl").open()]
+    success = np.array([e["success"] for e in episodes])
+    low_success = np.array([e["low_level_success"] for e in episodes])
+    assert wf["success_rate"] == success.mean() and low["success_rate"] == low_success.mean()
+    assert wf["recovered"] == int((success & ~low_success).sum())
+    for name in ("trajectories.png", "depth_examples.png"):
+        assert (tmp_path / name).stat().st_size > 0
     assert json.loads((tmp_path / "summary.json").read_text()) == summary
-    assert np.isfinite(summary["fly_s"])

@@ -76,7 +76,7 @@ def _check_grid(grid, record: dict) -> None:
                          f"grid is of map {grid.map_name!r}")
 
 
-def _goal_of(key: str) -> tuple[float, float]:
+def goal_of(key: str) -> tuple[float, float]:
     """The goal `(x, y)` of a path key `"sx,sy,heading->gx,gy"`."""
     try:
         gx, gy = (float(v) for v in key.split("->")[1].split(","))
@@ -133,25 +133,34 @@ def _image_query_index(record: dict, query_index: int) -> int:
     return k
 
 
-def query_image(grid, world, record: dict, query_index: int) -> bytes:
-    """PNG bytes the loop sent with query `query_index` (0-based) of `record`, rebuilt from
-    the record; ValueError when the index is out of range or the query had no image."""
-    k = _image_query_index(record, query_index)
+def query_context(grid, world, record: dict, query_index: int) -> QueryContext:
+    """The `QueryContext` of query `query_index` (0-based) of `record`, rebuilt from the
+    record (map replayed or ground truth, path, attempted waypoints)."""
+    queries = record["queries"]
+    if not 0 <= query_index < len(queries):
+        raise ValueError(f"query {query_index} is out of range: episode {record.get('index')} "
+                         f"has {len(queries)} queries")
     _check_grid(grid, record)
-    query = record["queries"][k]
-    step = int(query["step"])
+    step = int(queries[query_index]["step"])
     r = grid.region
     full = record["observed"] == "full"
     grid_map = ground_truth_region(world, r) if full else replay_global_map(grid, record, step)
     trajectory = np.asarray(record["trajectory"], np.float64).reshape(-1, 3)
-    goal = _goal_of(record["path"])
-    attempted = tuple(tuple(q["waypoint"]) for q in record["queries"][:k]
+    attempted = tuple(tuple(q["waypoint"]) for q in queries[:query_index]
                       if q["waypoint"] is not None)
-    ctx = QueryContext(grid=grid_map, origin=(r.x0, r.y0), pose=tuple(trajectory[step]),
-                       goal=goal, start=(float(trajectory[0, 0]), float(trajectory[0, 1])),
-                       path=trajectory[:step + 1], attempted=attempted,
-                       bounds=(r.x0, r.y0, r.x1, r.y1))
-    ablation = replace(get_ablation(record["ablation"]), ground_truth=full)
+    return QueryContext(grid=grid_map, origin=(r.x0, r.y0), pose=tuple(trajectory[step]),
+                        goal=goal_of(record["path"]),
+                        start=(float(trajectory[0, 0]), float(trajectory[0, 1])),
+                        path=trajectory[:step + 1], attempted=attempted,
+                        bounds=(r.x0, r.y0, r.x1, r.y1))
+
+
+def query_image(grid, world, record: dict, query_index: int) -> bytes:
+    """PNG bytes the loop sent with query `query_index` (0-based) of `record`, rebuilt from
+    the record; ValueError when the index is out of range or the query had no image."""
+    k = _image_query_index(record, query_index)
+    ctx = query_context(grid, world, record, k)
+    ablation = replace(get_ablation(record["ablation"]), ground_truth=record["observed"] == "full")
     return build_query_from_context(ctx, ablation, size=int(record["image_size"])).image_png
 
 
@@ -209,7 +218,7 @@ def _draw_episodes(canvas: _Canvas, records: Sequence[dict], label_triggers: boo
                       joint="curve")
     layers = {
         "start": [rec["trajectory"][0][:2] for rec in records],
-        "goal": [_goal_of(rec["path"]) for rec in records],
+        "goal": [goal_of(rec["path"]) for rec in records],
         "rejected": [q["waypoint"] for rec in records for q in rec["queries"]
                      if q["decision"] == "rejected"],
         "waypoint": [w for rec in records for w in rec["waypoints"]],
@@ -307,7 +316,7 @@ def trajectory_figure(world, records: Sequence[dict], *, region=None, max_episod
 def _episode_box(grid, record: dict) -> Region:
     """The episode's extent (trajectory, goal, waypoints) plus a margin, inside its region."""
     r = grid.region
-    points = [p[:2] for p in record["trajectory"]] + [_goal_of(record["path"])]
+    points = [p[:2] for p in record["trajectory"]] + [goal_of(record["path"])]
     points += [q["waypoint"] for q in record["queries"] if q["waypoint"] is not None]
     xy = np.array(points, np.float64)
     inside = ((xy[:, 0] >= r.x0) & (xy[:, 0] <= r.x1) & (xy[:, 1] >= r.y0)
