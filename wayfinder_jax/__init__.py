@@ -10,6 +10,8 @@ from wayfinder_jax.agent import (
     make_train,
     save_policy,
 )
+from wayfinder_jax.closedloop.driver import LoopAborted, WayFinderConfig, run_wayfinder
+from wayfinder_jax.closedloop.metrics import summarize_run
 from wayfinder_jax.config import PRESETS, Camera, Preset
 from wayfinder_jax.env import EnvParams, EnvState, Observation, WayFinderEnv
 from wayfinder_jax.highlevel.concurrency import query_many
@@ -41,5 +43,5 @@ __all__ = [
     "load_paths", "make_paths", "parse_waypoint", "query_many", "raytrace_update",
     "render_state_map", "sample_path", "stall_progress", "stall_trigger", "validate_waypoint",
     "Policy", "QNetwork", "TrainConfig", "act", "evaluate_records", "load_policy", "make_train",
-    "save_policy",
+    "save_policy", "LoopAborted", "WayFinderConfig", "run_wayfinder", "summarize_run",
 ]
