@@ -138,6 +138,15 @@ def shard_slots(slots: Slots, devices) -> Slots:
         lambda a: jax.device_put(a, split if a.ndim else whole), slots)
 
 
+def replicate(tree, devices):
+    """A full copy of `tree` on every device (the cache and the policy are read by every
+    slot); unchanged on one device."""
+    if len(devices) == 1:
+        return tree
+    whole = NamedSharding(Mesh(np.array(devices), ("slots",)), PartitionSpec())
+    return jax.tree_util.tree_map(lambda a: jax.device_put(a, whole), tree)
+
+
 def poses_of(state_xy: np.ndarray, states: np.ndarray) -> np.ndarray:
     """float `(T, 3)` world (x, y, heading_deg) of state indices `(T,)`."""
     xy = state_xy[states]
@@ -237,6 +246,7 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
     episodes = Episodes.make(start, goal, limit)
     devices = jax.local_devices()
     pool_size = -(-min(config.slots, n) // len(devices)) * len(devices)
+    env_params, q_params = replicate((env_params, policy.params), devices)
     slots, out = init_loop(st, env_params, episodes, pool_size)
     slots = shard_slots(slots, devices)
     state_xy = np.asarray(grid.state_xy())
@@ -276,8 +286,7 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
     with Progress(n, label, unit="episodes", enabled=show_progress) as bar, \
             ThreadPoolExecutor(max_workers=max(1, config.max_in_flight)) as pool:
         while True:
-            slots, out, _ = advance(policy.net, policy.params, env_params, episodes, slots,
-                                    out, st)
+            slots, out, _ = advance(policy.net, q_params, env_params, episodes, slots, out, st)
             finish(np.asarray(out.done), out)
             waiting = np.flatnonzero(np.asarray(slots.waiting))
             if not waiting.size:
