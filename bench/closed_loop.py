@@ -11,7 +11,8 @@ run; ratio = baseline / value.
 Overhead per query (target <= 20 ms): for up to 200 of the run's queries, the context is
 rebuilt (map replayed, untimed), then the state map render + prompt (`build_query_from_
 context`), the parse and the validation are timed one query at a time on one thread.
-`--quick`: 100 paths in the demo's 100 x 100 m crop. Ends with one JSON line.
+`--quick`: 100 paths in the demo's 100 x 100 m crop; `--devices N` runs the eval process on
+N CPU devices (default: one per core). Ends with one JSON line.
 """
 
 from __future__ import annotations
@@ -53,8 +54,10 @@ def cli_run(args, tmp: Path, paths_file: Path | None) -> dict:
     if paths_file is not None:
         cmd += ["--paths", str(paths_file), "--split", "all"]
     t0 = time.perf_counter()
-    out = subprocess.run(cmd, capture_output=True, text=True, check=True,
-                         env=dict(os.environ, PYTHONPATH=str(REPO)))
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    if args.devices:
+        env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={args.devices}"
+    out = subprocess.run(cmd, capture_output=True, text=True, check=True, env=env)
     wall = time.perf_counter() - t0
     summary = json.loads(out.stdout.strip().splitlines()[-1])
     summary["process_s"] = wall
@@ -103,6 +106,9 @@ def main() -> int:
     ap.add_argument("--map", default="neighborhood")
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--baseline-episodes", type=int, default=20)
+    ap.add_argument("--devices", type=int, default=0,
+                    help="CPU devices for the eval process (default: one per core, as the "
+                         "wayfinder command does)")
     args = ap.parse_args()
     world = load_map(args.map)
     with tempfile.TemporaryDirectory() as tmp_dir:
@@ -141,6 +147,7 @@ def main() -> int:
     print(json.dumps({"metric": "eval_planner_wall_s", "value": round(value, 3), "unit": "s",
                       "baseline": round(baseline, 3), "ratio": round(baseline / value, 3),
                       "episodes": n, "map": args.map, "quick": args.quick,
+                      "devices": args.devices or "one per core",
                       "success_rate": s["success_rate"],
                       "low_level_success_rate": s["low_level_success_rate"],
                       "recovery_rate": s["recovery_rate"],
