@@ -166,3 +166,14 @@ def test_show_cli(runs, tmp_path, capsys):
         assert main(["show", *argv]) == 2
         assert message in capsys.readouterr().err
     assert not (tmp_path / "none").exists()  # nothing written when the query is bad
+
+
+def test_show_finds_episodes_of_a_multi_map_run():
+    from wayfinder_jax.closedloop.cli_show import find_episode
+
+    records = [{"map": "blocks", "index": 3, "path": "0,0,0->5,5"},
+               {"map": "city", "index": 3, "path": "1,1,0->6,6"}]
+    with pytest.raises(ValueError, match="several maps.*pass --map"):
+        find_episode(records, "3")
+    assert find_episode(records, "1,1,0->6,6")["map"] == "city"
+    assert find_episode(records[1:], "3")["map"] == "city"

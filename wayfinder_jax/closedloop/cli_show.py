@@ -53,6 +53,9 @@ def find_episode(records: list[dict], episode: str) -> dict:
         found = [r for r in records if r.get("index") == int(episode)]
     else:
         found = [r for r in records if r.get("path") == episode.strip()]
+    if len({r.get("map") for r in found}) > 1:
+        raise ValueError(f"episode {episode!r} is in several maps' records "
+                         f"({sorted(str(r.get('map')) for r in found)}); pass --map")
     if not found:
         indices = sorted(r["index"] for r in records if "index" in r)
         span = f"indices {indices[0]}..{indices[-1]}" if indices else "no indices"
@@ -74,7 +77,10 @@ def summary_line(record: dict) -> str:
 
 def main(args) -> int:
     path = episodes_file(args.run_path)
-    record = find_episode(read_records(path), args.episode)
+    records = read_records(path)
+    if args.map is not None and any("map" in r for r in records):
+        records = [r for r in records if r.get("map") in (args.map, Path(args.map).stem)]
+    record = find_episode(records, args.episode)
     name = args.map or record.get("map")
     if name is None:
         raise ValueError(f"episode {record['index']} names no map; pass --map")
