@@ -86,3 +86,21 @@ def test_dead_server_stops_with_a_clear_error_and_keeps_episodes(paths_file, tmp
 def test_subset_without_a_high_level_is_refused(paths_file, tmp_path, capsys):
     assert main(eval_args(paths_file, tmp_path / "x", "--subset", "low-level-failures")) == 2
     assert "needs a high level" in capsys.readouterr().err
+
+
+def test_tables_merge_runs(paths_file, tmp_path, capsys):
+    for observed in ("partial", "full"):
+        assert main(eval_args(paths_file, tmp_path / observed, "--high-level", "planner",
+                              "--limit", "6", "--observed", observed, "--no-figures")) == 0
+    capsys.readouterr()
+    assert main(["tables", str(tmp_path / "partial"), str(tmp_path / "full"), "--out",
+                 str(tmp_path / "tables")]) == 0
+    text = (tmp_path / "tables" / "tables.md").read_text()
+    for title in ("Navigation accuracy, fully observed map", "Recovery rate, fully observed map",
+                  "Failed recovery rate, fully observed map",
+                  "Recovery rate, partially observed map"):
+        assert f"**{title}**" in text
+    table1 = text.split("**Navigation accuracy, fully observed map**")[1].split("**")[0]
+    assert table1.count("| none |") == 1 and table1.count("| planner |") == 1
+    assert (tmp_path / "tables" / "table1.csv").exists()
+    assert main(["tables", str(tmp_path / "missing")]) == 2

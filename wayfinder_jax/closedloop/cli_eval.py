@@ -70,6 +70,38 @@ def register(sub) -> None:
     p.set_defaults(run=_eval)
 
 
+def register_tables(sub) -> None:
+    p = sub.add_parser("tables", help="Tables I-V over several WayFinder run directories")
+    p.add_argument("runs", nargs="+", metavar="RUN", help="run directories (summary.json)")
+    p.add_argument("--out", default="runs/tables", help="where tables.md and the CSVs go")
+    p.set_defaults(run=_tables)
+
+
+def merged_rows(run_dirs) -> list[dict]:
+    """The table rows of several runs; the low-level ("none") row of a map is kept once."""
+    rows, seen = [], set()
+    for run in run_dirs:
+        path = Path(run) / "summary.json"
+        if not path.exists():
+            raise ValueError(f"{run} holds no summary.json (is it a finished eval run?)")
+        for row in json.loads(path.read_text()).get("rows", []):
+            key = (row["label"], row["map"], row["observed"], row["ablation"])
+            if row["label"] == "none" and key in seen:
+                continue
+            seen.add(key)
+            rows.append(row)
+    return rows
+
+
+def _tables(args) -> int:
+    from wayfinder_jax.closedloop.tables import paper_tables, write_tables
+
+    tables = paper_tables(merged_rows(args.runs))
+    print("\n".join(t["markdown"] for t in tables.values()))
+    print("wrote " + ", ".join(str(p) for p in write_tables(tables, Path(args.out))))
+    return 0
+
+
 def _select(records, limit: int | None):
     """A fixed random subset of `limit` paths (seed 0), in their original order."""
     import numpy as np
@@ -283,7 +315,7 @@ def _eval_wayfinder(args) -> int:
     wall = time.perf_counter() - t0
     (out / "summary.json").write_text(json.dumps(
         {"label": label, "maps": per_map, "wall_s": round(wall, 3),
-         "config": config.to_json()}, indent=2, allow_nan=False) + "\n")
+         "config": config.to_json(), "rows": rows}, indent=2, allow_nan=False) + "\n")
     print("\n".join(t["markdown"] for t in tables.values()))
     print(f"wrote {out / 'summary.json'}, " + ", ".join(str(p) for p in written))
     if args.json:
