@@ -104,3 +104,16 @@ def test_tables_merge_runs(paths_file, tmp_path, capsys):
     assert table1.count("| none |") == 1 and table1.count("| planner |") == 1
     assert (tmp_path / "tables" / "table1.csv").exists()
     assert main(["tables", str(tmp_path / "missing")]) == 2
+
+
+def test_subset_of_low_level_failures(paths_file, tmp_path, capsys):
+    out = tmp_path / "failures"
+    assert main(eval_args(paths_file, out, "--high-level", "planner", "--limit", "12",
+                          "--subset", "low-level-failures", "--no-figures")) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    episodes = lines(out / "episodes.jsonl")
+    assert episodes and all(not r["low_level_success"] for r in episodes)
+    low = [json.loads(s) for s in (tmp_path / "low.jsonl").read_text().splitlines()]
+    assert len(episodes) == sum(not r["success"] for r in low)  # every failure, only those
+    assert summary["success_rate"] is None and summary["failed_recovery_rate"] is None
+    assert summary["recovery_rate"] == sum(r["success"] for r in episodes) / len(episodes)
