@@ -32,6 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 from wayfinder_jax.agent.policy import load_policy  # noqa: E402
+from wayfinder_jax.closedloop.cli_eval import take  # noqa: E402
 from wayfinder_jax.closedloop.driver import WayFinderConfig, decide, run_wayfinder  # noqa: E402
 from wayfinder_jax.closedloop.figures import query_context  # noqa: E402
 from wayfinder_jax.demo import DEMO_REGION  # noqa: E402
@@ -66,15 +67,11 @@ def cli_run(args, tmp: Path, paths_file: Path | None) -> dict:
 
 def one_at_a_time(world, grid, records: PathRecords, n: int) -> float:
     """Seconds per episode of the closed loop with one slot (compile excluded)."""
-    idx = np.arange(min(n, len(records)))
-    sub = PathRecords(meta=records.meta, **{k: getattr(records, k)[idx] for k in (
-        "start_x", "start_y", "start_heading", "goal_x", "goal_y", "optimal")})
+    sub = take(records, np.arange(min(n, len(records))))
     policy = load_policy()
     params = WayFinderEnv.make_params(grid, sub.to_pathset(grid))
     config = WayFinderConfig(slots=1, query_batch=1, max_in_flight=1)
-    first = PathRecords(meta=sub.meta, **{k: getattr(sub, k)[:1] for k in (
-        "start_x", "start_y", "start_heading", "goal_x", "goal_y", "optimal")})
-    run_wayfinder(policy, params, grid, first, PlannerClient(), config, world=world,
+    run_wayfinder(policy, params, grid, take(sub, [0]), PlannerClient(), config, world=world,
                   show_progress=False)  # compile
     t0 = time.perf_counter()
     run_wayfinder(policy, params, grid, sub, PlannerClient(), config, world=world,
@@ -95,7 +92,7 @@ def overhead_per_query(world, grid, episodes: list[dict], limit: int = 200) -> n
             answer = LLMResponse(text=q["answer"], model="planner", latency_s=0.0)
             t0 = time.perf_counter()
             build_query_from_context(ctx, ablation, size=config.image_size)
-            decide(answer, ctx, ctx.grid, config.allow_unknown)
+            decide(answer, ctx, config.allow_unknown)
             times.append(time.perf_counter() - t0)
     return np.asarray(times)
 

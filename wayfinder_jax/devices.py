@@ -27,10 +27,31 @@ def use_all_cpu_cores() -> int:
     return int(cores or 1)
 
 
+def _sharding(spec: PartitionSpec) -> NamedSharding:
+    return NamedSharding(Mesh(np.array(jax.local_devices()), ("batch",)), spec)
+
+
 def shard_leading(*arrays):
     """Place arrays split along axis 0 over all local devices (unchanged on one device)."""
-    devices = jax.local_devices()
-    if len(devices) == 1:
+    if jax.local_device_count() == 1:
         return arrays
-    sharding = NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec("batch"))
-    return tuple(jax.device_put(a, sharding) for a in arrays)
+    split = _sharding(PartitionSpec("batch"))
+    return tuple(jax.device_put(a, split) for a in arrays)
+
+
+def shard_tree(tree):
+    """Every array of a pytree split along axis 0 over all local devices (scalars are
+    replicated; the leading size must be a multiple of the device count)."""
+    if jax.local_device_count() == 1:
+        return tree
+    split, whole = _sharding(PartitionSpec("batch")), _sharding(PartitionSpec())
+    return jax.tree_util.tree_map(lambda a: jax.device_put(a, split if a.ndim else whole),
+                                  tree)
+
+
+def replicate(tree):
+    """A full copy of every array of a pytree on every local device."""
+    if jax.local_device_count() == 1:
+        return tree
+    whole = _sharding(PartitionSpec())
+    return jax.tree_util.tree_map(lambda a: jax.device_put(a, whole), tree)

@@ -269,6 +269,7 @@ def _eval_wayfinder(args) -> int:
     per_map, rows = {}, []
     for name in maps:
         records, grid, env_params = _load_split(args, name, policy.preset)
+        world = load_map(name)
         low = evaluate_records(policy, env_params, grid, records, map_name=name,
                                split=args.split, store=store, slots=args.slots)
         keys = [path_key(records, i) for i in range(len(records))]
@@ -287,7 +288,7 @@ def _eval_wayfinder(args) -> int:
 
             try:
                 run_wayfinder(policy, env_params, grid, take(records, todo), client, config,
-                              world=load_map(name), on_episode=on_episode,
+                              world=world, on_episode=on_episode,
                               show_progress=not args.quiet, label=f"{name} {label}")
             except LoopAborted as err:
                 print(f"wayfinder eval: the high-level client failed: {err}\n"
@@ -309,7 +310,7 @@ def _eval_wayfinder(args) -> int:
                   "ablation": config.ablation, "summary": summary}]
         _print_map(name, args, label, low, summary, len(chosen) - len(todo))
         if not args.no_figures:
-            _figures(out, name, grid, episodes)
+            _figures(out, name, world, grid, episodes)
     tables = paper_tables(rows)
     written = write_tables(tables, out)
     wall = time.perf_counter() - t0
@@ -355,13 +356,11 @@ def _json_line(per_map: dict, wall: float, args, label: str) -> dict:
             "subset": args.subset, "maps": per_map}
 
 
-def _figures(out: Path, name: str, grid, episodes: list[dict]) -> None:
+def _figures(out: Path, name: str, world, grid, episodes: list[dict]) -> None:
     from wayfinder_jax.closedloop.figures import query_image, trajectory_figure
-    from wayfinder_jax.world.maps import load_map
 
     if not episodes:
         return
-    world = load_map(name)
     fig_dir = out / "figures"
     fig_dir.mkdir(exist_ok=True)
     trajectory_figure(world, episodes).save(fig_dir / f"trajectories_{name}.png")

@@ -24,7 +24,6 @@ from dataclasses import asdict, dataclass, replace
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from wayfinder_jax.agent.evaluate import EVAL_MULTIPLIER, path_key
 from wayfinder_jax.closedloop.rollout import (
@@ -32,12 +31,12 @@ from wayfinder_jax.closedloop.rollout import (
     EVENT_WAYPOINT_REACHED,
     Episodes,
     LoopStatics,
-    Slots,
     advance,
     apply_answers,
     init_loop,
 )
 from wayfinder_jax.config import NUM_HEADINGS, get_preset
+from wayfinder_jax.devices import replicate, shard_tree
 from wayfinder_jax.env import EnvParams
 from wayfinder_jax.highlevel.concurrency import query_many
 from wayfinder_jax.highlevel.llm import LLMBadResponse, LLMCutOff, LLMError, QueryContext
@@ -47,7 +46,12 @@ from wayfinder_jax.highlevel.parser import (
     parse_waypoint,
     validate_waypoint,
 )
-from wayfinder_jax.highlevel.prompt import Ablation, build_query_from_context, get_ablation
+from wayfinder_jax.highlevel.prompt import (
+    Ablation,
+    Query,
+    build_query_from_context,
+    get_ablation,
+)
 from wayfinder_jax.paths import PathRecords
 from wayfinder_jax.progress import Progress
 
@@ -126,36 +130,16 @@ def ground_truth_region(world, region) -> np.ndarray:
     return blocked.astype(np.int8)
 
 
-def shard_slots(slots: Slots, devices) -> Slots:
-    """Split the slot pool `(B, ...)` evenly over `devices` (B is a multiple of their count);
-    scalars are replicated. Unchanged on one device."""
-    if len(devices) == 1:
-        return slots
-    mesh = Mesh(np.array(devices), ("slots",))
-    split, whole = NamedSharding(mesh, PartitionSpec("slots")), NamedSharding(mesh,
-                                                                             PartitionSpec())
-    return jax.tree_util.tree_map(
-        lambda a: jax.device_put(a, split if a.ndim else whole), slots)
-
-
-def replicate(tree, devices):
-    """A full copy of `tree` on every device (the cache and the policy are read by every
-    slot); unchanged on one device."""
-    if len(devices) == 1:
-        return tree
-    whole = NamedSharding(Mesh(np.array(devices), ("slots",)), PartitionSpec())
-    return jax.tree_util.tree_map(lambda a: jax.device_put(a, whole), tree)
-
-
 def poses_of(state_xy: np.ndarray, states: np.ndarray) -> np.ndarray:
     """float `(T, 3)` world (x, y, heading_deg) of state indices `(T,)`."""
     xy = state_xy[states]
     return np.concatenate([xy, (90 * (states % NUM_HEADINGS))[:, None]], 1).astype(float)
 
 
-def decide(answer, ctx: QueryContext, grid_map: np.ndarray, allow_unknown: bool) -> dict:
-    """Parse and validate one answer: `{"decision", "waypoint", "reason"}` where decision is
-    accepted, parse_error, rejected or client_error (raises LoopAborted on fatal errors)."""
+def decide(answer, ctx: QueryContext, allow_unknown: bool) -> dict:
+    """Parse and validate one answer against the map the query showed (`ctx.grid`):
+    `{"decision", "waypoint", "reason"}` where decision is accepted, parse_error, rejected
+    or client_error (raises LoopAborted on fatal errors)."""
     if isinstance(answer, LLMError):
         if not isinstance(answer, RECOVERABLE):
             raise LoopAborted(f"{type(answer).__name__}: {answer}")
@@ -165,7 +149,7 @@ def decide(answer, ctx: QueryContext, grid_map: np.ndarray, allow_unknown: bool)
         xy = parse_waypoint(answer.text)
     except WaypointParseError as err:
         return {"decision": "parse_error", "waypoint": None, "reason": str(err)}
-    verdict = validate_waypoint(xy, grid_map, ctx.pose[:2], ctx.attempted,
+    verdict = validate_waypoint(xy, ctx.grid, ctx.pose[:2], ctx.attempted,
                                 bounds=ctx.grid_bounds(), origin=ctx.origin,
                                 allow_unknown=allow_unknown)
     if isinstance(verdict, Rejection):
@@ -244,11 +228,11 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
     goal = np.stack([records.goal_x, records.goal_y], 1).astype(np.float32)
     limit = np.ceil(config.multiplier * records.optimal).astype(np.int32)
     episodes = Episodes.make(start, goal, limit)
-    devices = jax.local_devices()
-    pool_size = -(-min(config.slots, n) // len(devices)) * len(devices)
-    env_params, q_params = replicate((env_params, policy.params), devices)
+    n_dev = jax.local_device_count()
+    pool_size = -(-min(config.slots, n) // n_dev) * n_dev  # a multiple of the devices
+    env_params, q_params = replicate((env_params, policy.params))  # read by every slot
     slots, out = init_loop(st, env_params, episodes, pool_size)
-    slots = shard_slots(slots, devices)
+    slots = shard_tree(slots)
     state_xy = np.asarray(grid.state_xy())
     host = _Host(n)
     results: list[dict | None] = [None] * n
@@ -343,42 +327,34 @@ def _answer(waiting, slots, out, client, config: WayFinderConfig, ablation: Abla
                                   zip(built, contexts, strict=True)], config.max_in_flight)
     accept = np.zeros(len(eps), bool)
     waypoint = np.zeros((len(eps), 2), np.float32)
-    retry = []
-    for w, ep in enumerate(eps):
-        (q, build_s), ctx = built[w], contexts[w]
+
+    def settle(w: int, q: Query, ctx: QueryContext, answer, extra_s: float,
+               reask: bool) -> dict:
+        """Decide one answer of slot `w`, log it, and keep its waypoint."""
         t0 = time.perf_counter()
-        result = decide(answers[w], ctx, ctx.grid, config.allow_unknown)
+        result = decide(answer, ctx, config.allow_unknown)
         left[w] -= 1
-        host.queries[ep].append(_query_log(times[w], ctx.pose, q, answers[w], result,
-                                           build_s + time.perf_counter() - t0, reask=False))
-        _settle(w, ep, result, host, accept, waypoint)
+        host.queries[eps[w]].append(_query_log(times[w], ctx.pose, q, answer, result,
+                                               extra_s + time.perf_counter() - t0, reask))
+        if result["waypoint"] is not None:
+            host.attempted[eps[w]].append(tuple(result["waypoint"]))
+        if result["decision"] == "accepted":
+            accept[w] = True
+            waypoint[w] = result["waypoint"]
+        return result
+
+    retry = []
+    for w, ((q, build_s), ctx) in enumerate(zip(built, contexts, strict=True)):
+        result = settle(w, q, ctx, answers[w], build_s, reask=False)
         if result["decision"] != "accepted" and config.retry == "reask" and left[w] > 0:
             retry.append(w)
     if retry:
-        follow = [(reask_prompt(built[w][0].prompt, host.queries[eps[w]][-1]),
-                   built[w][0].image_png, _with_attempted(contexts[w], host.attempted[eps[w]]))
+        follow = [(Query(reask_prompt(built[w][0].prompt, host.queries[eps[w]][-1]),
+                         built[w][0].image_png),
+                   replace(contexts[w], attempted=tuple(host.attempted[eps[w]])))
                   for w in retry]
-        again = query_many(client, follow, config.max_in_flight)
-        for (prompt, image, ctx), w, answer in zip(follow, retry, again, strict=True):
-            ep = eps[w]
-            t0 = time.perf_counter()
-            result = decide(answer, ctx, ctx.grid, config.allow_unknown)
-            left[w] -= 1
-            q = type(built[w][0])(prompt, image)
-            host.queries[ep].append(_query_log(times[w], ctx.pose, q, answer, result,
-                                               time.perf_counter() - t0, reask=True))
-            _settle(w, ep, result, host, accept, waypoint)
+        again = query_many(client, [(q.prompt, q.image_png, ctx) for q, ctx in follow],
+                           config.max_in_flight)
+        for w, (q, ctx), answer in zip(retry, follow, again, strict=True):
+            settle(w, q, ctx, answer, 0.0, reask=True)
     return accept, waypoint, left
-
-
-def _with_attempted(ctx: QueryContext, attempted) -> QueryContext:
-    return replace(ctx, attempted=tuple(attempted))
-
-
-def _settle(w: int, ep: int, result: dict, host: _Host, accept, waypoint) -> None:
-    if result["waypoint"] is not None:
-        host.attempted[ep].append(tuple(result["waypoint"]))
-    if result["decision"] == "accepted":
-        accept[w] = True
-        waypoint[w] = result["waypoint"]
-

@@ -13,19 +13,20 @@ key and the earlier queries, so the PNG is byte for byte the one the model saw.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import astuple, replace
+from dataclasses import astuple
 from functools import partial
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from PIL import Image, ImageDraw, ImageFont
+from PIL import Image, ImageDraw
 
-from wayfinder_jax.closedloop.driver import ground_truth_region
+from wayfinder_jax.closedloop.driver import WayFinderConfig, ground_truth_region
 from wayfinder_jax.config import get_preset
 from wayfinder_jax.highlevel.llm import QueryContext
 from wayfinder_jax.highlevel.prompt import build_query_from_context, get_ablation
 from wayfinder_jax.highlevel.raytrace import UNKNOWN, raytrace_update
+from wayfinder_jax.highlevel.statemap import bitmap_font
 from wayfinder_jax.world.grid import Region
 from wayfinder_jax.world.topview import render_top_view
 
@@ -50,11 +51,6 @@ LEGEND = (
 )
 LINE_PX = 12
 """Height of one legend text line (Pillow's bitmap font)."""
-
-
-def _font() -> ImageFont.ImageFont:
-    loader = getattr(ImageFont, "load_default_imagefont", None)
-    return loader() if loader is not None else ImageFont.load_default()
 
 
 # ---------------------------------------------------------------- replay
@@ -160,7 +156,8 @@ def query_image(grid, world, record: dict, query_index: int) -> bytes:
     the record; ValueError when the index is out of range or the query had no image."""
     k = _image_query_index(record, query_index)
     ctx = query_context(grid, world, record, k)
-    ablation = replace(get_ablation(record["ablation"]), ground_truth=record["observed"] == "full")
+    ablation = WayFinderConfig(observed=record["observed"],
+                               ablation=record["ablation"]).prompt_ablation()
     return build_query_from_context(ctx, ablation, size=int(record["image_size"])).image_png
 
 
@@ -242,14 +239,14 @@ def _draw_episodes(canvas: _Canvas, records: Sequence[dict], label_triggers: boo
 
 def _label(draw: ImageDraw.ImageDraw, xy: tuple[float, float], text: str) -> None:
     """Black text on a white box."""
-    x0, y0, x1, y1 = draw.textbbox(xy, text, font=_font())
+    x0, y0, x1, y1 = draw.textbbox(xy, text, font=bitmap_font())
     draw.rectangle((x0 - 1, y0 - 1, x1 + 1, y1 + 1), fill=PAPER_RGB)
-    draw.text(xy, text, fill=OUTLINE_RGB, font=_font())
+    draw.text(xy, text, fill=OUTLINE_RGB, font=bitmap_font())
 
 
 def _with_legend(figure: Image.Image, title: str) -> Image.Image:
     """`figure` above a white strip: the title, then the markers (wrapped to the width)."""
-    font = _font()
+    font = bitmap_font()
     measure = ImageDraw.Draw(figure)
     width = max(figure.width, 320)
     rows, x = [[]], 4

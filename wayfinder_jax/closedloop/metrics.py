@@ -15,7 +15,7 @@ from collections import Counter
 
 import numpy as np
 
-from wayfinder_jax.paths import BUCKETS
+from wayfinder_jax.agent.evaluate import summarize
 
 DECISIONS = ("accepted", "parse_error", "rejected", "client_error")
 
@@ -51,14 +51,10 @@ def _outcomes(records: list[dict]) -> dict:
     broken = sum(r["low_level_success"] and not r["success"] for r in records)
     ll_successes = sum(bool(r["low_level_success"]) for r in records)
     ll_failures = n - ll_successes
-    buckets = {}
-    for name, lo, hi in BUCKETS:
-        inside = [r["success"] for r in records if lo <= r["optimal"] <= hi]
-        buckets[name] = {"episodes": len(inside), "success_rate": _rate(sum(inside), len(inside))}
     return {
         "episodes": n,
         "success_rate": _rate(sum(bool(r["success"]) for r in records), n),
-        "buckets": buckets,
+        "buckets": summarize(records)["buckets"],
         "low_level_success_rate": _rate(ll_successes, n),
         "recovery_rate": _rate(recovered, ll_failures),
         "recovered": recovered,

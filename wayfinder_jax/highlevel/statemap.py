@@ -37,7 +37,8 @@ AXIS_RGB = (0, 0, 0)
 _PALETTE = [c for rgb in (UNKNOWN_RGB, FREE_RGB, OCCUPIED_RGB) for c in rgb]  # index = value + 1
 
 
-def _font() -> ImageFont.ImageFont:
+def bitmap_font() -> ImageFont.ImageFont:
+    """Pillow's bundled bitmap font (pixels independent of the FreeType build)."""
     loader = getattr(ImageFont, "load_default_imagefont", None)
     return loader() if loader is not None else ImageFont.load_default()
 
@@ -76,7 +77,7 @@ def _text(canvas: Image.Image, xy: tuple[float, float], s: str, anchor: str,
           scale: int) -> None:
     """Pillow's bitmap font, upscaled by `scale` (nearest); anchor 'n' (top centre) or 'e'
     (right middle)."""
-    font = _font()
+    font = bitmap_font()
     x0, y0, x1, y1 = font.getbbox(s)
     w, h = x1, y1
     stamp = Image.new("L", (w, h), 0)
