@@ -80,3 +80,18 @@ def test_train_cli_runs_and_resumes(small_config, tmp_path, capsys):
         "hidden": list(small_config.hidden)}
     args = parser.parse_args(["train", "--resume", str(tmp_path), "--quiet"])
     assert args.run(args) == 0
+
+
+def test_model_targets_and_decay_train_deterministically(small_config, mini_grid):
+    config = TrainConfig(**{**small_config.to_json(), "region": None,
+                            "hidden": tuple(small_config.hidden), "target_actions": 4,
+                            "final_learning_rate": 1e-5})
+    trainer = make_train(config, grid=mini_grid)
+    first = trainer(jax.random.key(0), max_chunks=2, show_progress=False)["state"]
+    again = trainer(jax.random.key(0), max_chunks=2, show_progress=False)["state"]
+    assert int(first.updates) > 0 and leaves_equal(first, again)
+    plain = make_train(small_config, grid=mini_grid)(jax.random.key(0), max_chunks=2,
+                                                     show_progress=False)["state"]
+    assert not leaves_equal(first.params, plain.params)
+    with pytest.raises(ValueError, match="target_actions"):
+        TrainConfig(map="mini", target_actions=21)

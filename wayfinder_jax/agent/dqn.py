@@ -13,7 +13,8 @@ import optax
 
 from wayfinder_jax.agent.network import QNetwork
 from wayfinder_jax.agent.replay import Transition, gather
-from wayfinder_jax.env import EnvParams
+from wayfinder_jax.config import NUM_ACTIONS
+from wayfinder_jax.env import EnvParams, observe
 
 
 def huber(x, delta: float = 1.0):
@@ -34,10 +35,17 @@ def q_learning_loss(q_tm1, a_tm1, r_t, discount_t, q_t_target, q_t_select=None):
     return huber(td), td
 
 
-def make_optimizer(learning_rate: float = 1e-4, max_grad_norm: float = 10.0):
-    """Global-norm clip then Adam (PyTorch defaults: betas 0.9 / 0.999, eps 1e-8)."""
+def make_optimizer(learning_rate: float = 1e-4, max_grad_norm: float = 10.0,
+                   final_learning_rate: float | None = None, decay_updates: int = 1):
+    """Global-norm clip then Adam (PyTorch defaults: betas 0.9 / 0.999, eps 1e-8).
+
+    With `final_learning_rate` the step size falls linearly from `learning_rate` to it over
+    `decay_updates` updates, then stays there (None = constant, as SB3).
+    """
+    lr = learning_rate if final_learning_rate is None else optax.linear_schedule(
+        learning_rate, final_learning_rate, max(decay_updates, 1))
     return optax.chain(optax.clip_by_global_norm(max_grad_norm),
-                       optax.adam(learning_rate, b1=0.9, b2=0.999, eps=1e-8))
+                       optax.adam(lr, b1=0.9, b2=0.999, eps=1e-8))
 
 
 def batch_loss(params, target_params, net: QNetwork, env_params: EnvParams, batch: Transition,
@@ -54,13 +62,79 @@ def batch_loss(params, target_params, net: QNetwork, env_params: EnvParams, batc
     return loss.mean(), (jnp.abs(td).mean(), q_tm1.mean())
 
 
+def model_rewards(env_params: EnvParams, state_tm1, target, reward_scale: float):
+    """What every action would have given from `state_tm1`, read off the cache's transition
+    table (the environment is deterministic): next states int32 `(A,)`, scaled rewards
+    float32 `(A,)` without the timeout penalty, and goal reached bool `(A,)` (in training the
+    target is the goal)."""
+    nxt = env_params.next_state[state_tm1]
+    dist = jnp.linalg.norm(env_params.state_xy[nxt] - target, axis=-1)
+    reached = dist <= env_params.reach_radius
+    reward = (-env_params.step_penalty - env_params.distance_weight * dist
+              + jnp.where(reached, env_params.reach_bonus, 0.0))
+    return nxt, reward_scale * reward, reached
+
+
+def model_targets(target_params, net: QNetwork, env_params: EnvParams, batch: Transition,
+                  actions, gamma: float, reward_scale: float):
+    """TD targets `(B, K)` of actions `(B, K)` at every sampled s_tm1, the taken one or not.
+
+    The next history of action a is `[next_state[s_tm1, a], s_tm1, s_tm2]`. The stored
+    reward of the taken action fixes the timeout penalty (stored minus model reward), which
+    then applies to every action that does not reach the goal.
+    """
+    state_tm1 = batch.states[:, 1]
+    nxt, reward, reached = jax.vmap(model_rewards, in_axes=(None, 0, 0, None))(
+        env_params, state_tm1, batch.target, reward_scale)  # (B, A) each
+    taken = jnp.take_along_axis(reward, batch.action.astype(jnp.int32)[:, None], 1)[:, 0]
+    timeout = batch.reward - taken  # (B,): 0, or the scaled timeout penalty
+    pick = lambda x: jnp.take_along_axis(x, actions, 1)
+    nxt, reward, reached = pick(nxt), pick(reward), pick(reached)  # (B, K)
+    reward = reward + jnp.where(reached, 0.0, timeout[:, None])
+    history = jnp.concatenate([nxt[..., None], jnp.broadcast_to(
+        batch.states[:, None, 1:3], (*nxt.shape, 2))], -1)  # (B, K, tau)
+    obs = jax.vmap(jax.vmap(observe, in_axes=(None, 0, None)), in_axes=(None, 0, 0))(
+        env_params, history, batch.target)
+    q_next = net.apply(target_params, obs.depth, obs.vector)  # (B, K, A)
+    discount = gamma * (1.0 - reached.astype(jnp.float32))
+    return jax.lax.stop_gradient(reward + discount * q_next.max(-1))
+
+
+def target_actions(key, taken, k: int):
+    """int32 `(B, k)`: the taken action first, then k - 1 distinct others drawn uniformly."""
+    scores = jax.random.uniform(key, (*taken.shape, NUM_ACTIONS))
+    scores = jnp.where(jnp.arange(NUM_ACTIONS) == taken[:, None], -1.0, scores)
+    return jnp.argsort(scores, axis=-1)[:, :k].astype(jnp.int32)
+
+
+def model_loss(params, target_params, net: QNetwork, env_params: EnvParams,
+               batch: Transition, actions, gamma: float, reward_scale: float):
+    """Mean Huber loss over the (sampled state, action) pairs of `actions` `(B, K)`, and
+    (mean |td|, mean Q)."""
+    obs_tm1 = jax.vmap(observe, in_axes=(None, 0, 0))(env_params, batch.history_tm1,
+                                                      batch.target)
+    q_tm1 = jnp.take_along_axis(net.apply(params, obs_tm1.depth, obs_tm1.vector), actions, 1)
+    td = model_targets(target_params, net, env_params, batch, actions, gamma,
+                       reward_scale) - q_tm1
+    return huber(td).mean(), (jnp.abs(td).mean(), q_tm1.mean())
+
+
 def update_step(params, target_params, opt_state, optimizer, net: QNetwork,
                 env_params: EnvParams, batch: Transition, gamma: float,
-                double_dqn: bool = False):
-    """One gradient step. Returns (params, opt_state, loss, mean |td|, mean Q)."""
-    grad_fn = jax.value_and_grad(batch_loss, has_aux=True)
-    (loss, (td, q)), grads = grad_fn(params, target_params, net, env_params, batch, gamma,
-                                     double_dqn)
+                double_dqn: bool = False, actions=None, reward_scale: float = 1.0):
+    """One gradient step. Returns (params, opt_state, loss, mean |td|, mean Q).
+
+    actions: None for the DQN loss of the taken action, or int32 `(B, K)` actions whose
+    Q-values regress on their model targets (`model_loss`; double_dqn does not apply).
+    """
+    if actions is not None:
+        grad_fn = jax.value_and_grad(model_loss, has_aux=True)
+        (loss, (td, q)), grads = grad_fn(params, target_params, net, env_params, batch,
+                                         actions, gamma, reward_scale)
+    else:
+        grad_fn = jax.value_and_grad(batch_loss, has_aux=True)
+        (loss, (td, q)), grads = grad_fn(params, target_params, net, env_params, batch,
+                                         gamma, double_dqn)
     updates, opt_state = optimizer.update(grads, opt_state, params)
     return optax.apply_updates(params, updates), opt_state, loss, td, q
 

@@ -36,7 +36,12 @@ from wayfinder_jax.agent.curriculum import (
     sample_episodes,
     schedule_level,
 )
-from wayfinder_jax.agent.dqn import linear_epsilon, make_optimizer, update_step
+from wayfinder_jax.agent.dqn import (
+    linear_epsilon,
+    make_optimizer,
+    target_actions,
+    update_step,
+)
 from wayfinder_jax.agent.evaluate import EVAL_MULTIPLIER, run_episodes
 from wayfinder_jax.agent.network import QNetwork, init_network
 from wayfinder_jax.agent.policy import save_policy
@@ -82,6 +87,9 @@ class TrainConfig:
     """Parallel envs stepped together (SB3: one DummyVecEnv env)."""
     learning_rate: float = 1e-4
     """Adam step size."""
+    final_learning_rate: float | None = None
+    """If set, the step size falls linearly to this value over the run's updates
+    (`total_timesteps`); None keeps it constant (SB3)."""
     buffer_size: int = 1_000_000
     """Replay capacity in transitions (30 bytes each)."""
     learning_starts: int = 100
@@ -109,6 +117,10 @@ class TrainConfig:
     the optimal policy unchanged)."""
     double_dqn: bool = False
     """Select the bootstrap action with the online network (SB3 DQN: False)."""
+    target_actions: int = 1
+    """Actions per sampled state whose Q-values get a TD target: 1 = the taken one (SB3
+    DQN); K > 1 adds K - 1 others drawn at random, their next state and reward read off
+    the cache's transition table (20 = every action; see docs/policy.md)."""
     feature_dim: int = 256
     """Released model's Linear + ReLU after the conv flatten; 0 = the paper's network."""
     hidden: tuple[int, ...] = (128, 128, 128)
@@ -146,6 +158,9 @@ class TrainConfig:
     def __post_init__(self):
         if self.num_envs < 1 or self.batch_size < 1 or self.train_freq < 1:
             raise ValueError("num_envs, batch_size and train_freq must be >= 1")
+        if not 1 <= self.target_actions <= NUM_ACTIONS:
+            raise ValueError(f"target_actions must be in [1, {NUM_ACTIONS}], got "
+                             f"{self.target_actions}")
         if self.num_envs > self.buffer_size:
             raise ValueError("buffer_size must hold at least one step of every env")
         Curriculum(**self.curriculum_kwargs())  # validates
@@ -204,6 +219,14 @@ def _distinct_buffers(tree):
     return jax.tree_util.tree_map(lambda x: jnp.array(x, copy=True), tree)
 
 
+def make_optimizer_of(config: TrainConfig):
+    """The clipped Adam of a run, its step-size decay spanning the run's updates."""
+    iterations = max(config.total_timesteps - config.learning_starts, 0) // (
+        config.env_steps_per_iteration)
+    return make_optimizer(config.learning_rate, config.max_grad_norm,
+                          config.final_learning_rate, iterations * config.gradient_steps)
+
+
 def make_network(config: TrainConfig) -> QNetwork:
     return QNetwork(feature_dim=config.feature_dim, hidden=tuple(config.hidden))
 
@@ -213,7 +236,7 @@ def build_chunk(config: TrainConfig):
     """The jitted `chunk(env_params, paths, state) -> (state, metrics)` (one per config, so
     trainers of an equal config share compiled code)."""
     net = make_network(config)
-    optimizer = make_optimizer(config.learning_rate, config.max_grad_norm)
+    optimizer = make_optimizer_of(config)
     curriculum = Curriculum(**config.curriculum_kwargs())
     n_envs = config.num_envs
     levels = config.max_level + 2
@@ -266,11 +289,13 @@ def build_chunk(config: TrainConfig):
     def grad_step(carry, _):
         learner, buffer, target_params, env_params = carry[0], carry[1], carry[2], carry[3]
         params, opt_state, key_data, updates, m = learner
-        key, k_sample = jax.random.split(jax.random.wrap_key_data(key_data))
+        key, k_sample, k_actions = jax.random.split(jax.random.wrap_key_data(key_data), 3)
         batch = replay_sample(k_sample, buffer, config.batch_size)
+        actions = None if config.target_actions == 1 else target_actions(
+            k_actions, batch.action.astype(jnp.int32), config.target_actions)
         params, opt_state, loss, td, q = update_step(
             params, target_params, opt_state, optimizer, net, env_params, batch,
-            config.gamma, config.double_dqn)
+            config.gamma, config.double_dqn, actions, config.reward_scale)
         m = {**m, "loss": m["loss"] + loss, "td": m["td"] + td, "q": m["q"] + q,
              "n_updates": m["n_updates"] + 1}
         learner = (params, opt_state, jax.random.key_data(key), updates + 1, m)
@@ -373,7 +398,7 @@ class Trainer:
         self.env_params = WayFinderEnv.make_params(self.grid, self.paths,
                                                    step_multiplier=config.step_multiplier)
         self.net = make_network(config)
-        self.optimizer = make_optimizer(config.learning_rate, config.max_grad_norm)
+        self.optimizer = make_optimizer_of(config)
         self._chunk = build_chunk(config)
         self.curriculum = Curriculum(**config.curriculum_kwargs())
         if self.val_records is not None:
