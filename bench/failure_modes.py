@@ -29,7 +29,7 @@ import numpy as np  # noqa: E402
 
 from wayfinder_jax.agent.evaluate import EVAL_MULTIPLIER  # noqa: E402
 from wayfinder_jax.agent.policy import load_policy  # noqa: E402
-from wayfinder_jax.closedloop.cli_eval import take  # noqa: E402
+from wayfinder_jax.closedloop.cli_eval import fixed_subset  # noqa: E402
 from wayfinder_jax.env import WayFinderEnv, observe, reset_to  # noqa: E402
 from wayfinder_jax.paths import load_paths, make_paths  # noqa: E402
 from wayfinder_jax.world.grid import load_grid  # noqa: E402
@@ -37,7 +37,6 @@ from wayfinder_jax.world.grid import load_grid  # noqa: E402
 
 def fly(policy, env_params, start, goal, limit, mask_blocked: bool) -> np.ndarray:
     """int32 `(T, P)`: the state after every step (frozen once an episode has ended)."""
-
     steps = int(limit.max())
 
     @jax.jit
@@ -91,10 +90,7 @@ def main() -> int:
     grid = load_grid(map_name, policy.preset, show_progress=False)
     records = (make_paths(map_name, "all", 12, levels=range(2, 7), show_progress=False)
                if args.quick else load_paths(map_name, "test"))
-    limit_n = args.limit
-    if limit_n:
-        records = take(records, np.sort(np.random.default_rng(0).permutation(
-            len(records))[:limit_n]))
+    records = fixed_subset(records, args.limit)
     env_params = WayFinderEnv.make_params(grid, records.to_pathset(grid))
     start = grid.states_of(records.start_x, records.start_y, records.start_heading)
     goal = np.stack([records.goal_x, records.goal_y], 1).astype(np.float32)

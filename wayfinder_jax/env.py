@@ -139,6 +139,17 @@ def pose(params: EnvParams, env_state: EnvState) -> jax.Array:
     return jnp.concatenate([xy, heading[None]])
 
 
+def move_reward(params: EnvParams, xy, target):
+    """The reward of arriving at `xy` (..., 2) with `target` (..., 2), before the timeout
+    penalty, and whether the target is reached: -step - weight x distance (+ bonus within
+    the reach radius)."""
+    to_target = jnp.linalg.norm(xy - target, axis=-1)
+    reached = to_target <= params.reach_radius
+    reward = (-params.step_penalty - params.distance_weight * to_target
+              + jnp.where(reached, params.reach_bonus, 0.0))
+    return reward, reached
+
+
 class WayFinderEnv:
     """Static configuration only; all arrays live in `EnvParams` and `EnvState`."""
 
@@ -172,13 +183,10 @@ class WayFinderEnv:
         history = jnp.concatenate([nxt[None], env_state.history[:-1]])
         time = env_state.time + 1
         xy = params.state_xy[nxt]
-        to_target = jnp.linalg.norm(xy - env_state.target)
-        reached_target = to_target <= params.reach_radius
         terminated = jnp.linalg.norm(xy - env_state.goal) <= params.reach_radius
         truncated = (time >= env_state.max_steps) & ~terminated
-        reward = (-params.step_penalty - params.distance_weight * to_target
-                  + jnp.where(reached_target, params.reach_bonus, 0.0)
-                  - jnp.where(truncated, params.timeout_penalty, 0.0))
+        reward, reached_target = move_reward(params, xy, env_state.target)
+        reward = reward - jnp.where(truncated, params.timeout_penalty, 0.0)
         new = env_state.replace(state=nxt, history=history, time=time)
         return new, reward.astype(jnp.float32), terminated, truncated, {
             "reached_target": reached_target}

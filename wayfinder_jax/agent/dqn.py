@@ -14,7 +14,7 @@ import optax
 from wayfinder_jax.agent.network import QNetwork
 from wayfinder_jax.agent.replay import Transition, gather
 from wayfinder_jax.config import NUM_ACTIONS
-from wayfinder_jax.env import EnvParams, observe
+from wayfinder_jax.env import EnvParams, move_reward, observe
 
 
 def huber(x, delta: float = 1.0):
@@ -68,10 +68,7 @@ def model_rewards(env_params: EnvParams, state_tm1, target, reward_scale: float)
     float32 `(A,)` without the timeout penalty, and goal reached bool `(A,)` (in training the
     target is the goal)."""
     nxt = env_params.next_state[state_tm1]
-    dist = jnp.linalg.norm(env_params.state_xy[nxt] - target, axis=-1)
-    reached = dist <= env_params.reach_radius
-    reward = (-env_params.step_penalty - env_params.distance_weight * dist
-              + jnp.where(reached, env_params.reach_bonus, 0.0))
+    reward, reached = move_reward(env_params, env_params.state_xy[nxt], target)
     return nxt, reward_scale * reward, reached
 
 

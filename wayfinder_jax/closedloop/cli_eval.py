@@ -102,7 +102,7 @@ def _tables(args) -> int:
     return 0
 
 
-def _select(records, limit: int | None):
+def fixed_subset(records, limit: int | None):
     """A fixed random subset of `limit` paths (seed 0), in their original order."""
     import numpy as np
 
@@ -169,7 +169,7 @@ def _load_split(args, name: str, preset: str):
     from wayfinder_jax.world.grid import load_grid
 
     records = PathRecords.load(args.paths) if args.paths else load_paths(name, args.split)
-    records = _select(records, args.limit)
+    records = fixed_subset(records, args.limit)
     grid = load_grid(records.meta.get("map", name) if args.paths else name, preset,
                      region=records.meta.get("region"))
     return records, grid, WayFinderEnv.make_params(grid, records.to_pathset(grid))
