@@ -6,11 +6,12 @@
 Flies the policy greedily on the map's test paths (step limit 8 x optimal) and classifies
 every failed episode by the second half of its states: `blocked repeat` (one state
 forever: a move into an obstacle leaves the state unchanged), `two headings` (two states of
-one cell), `two cells`, or `longer cycle` (more states, some repeated). value: success
-when, at evaluation only, actions whose next state equals the current one are masked out
-(privileged information, a diagnostic, not a policy); baseline: plain greedy success, same
-paths, same run; ratio = value / baseline. `--quick` flies 60 generated paths on `mini`
-(levels 2-6) instead. Ends with one JSON line.
+one cell), `two cells`, or `longer cycle` (more states, some repeated), and names the goals
+that hold most failures (a path set has few goals, each with up to 4 starts per level).
+value: success when, at evaluation only, actions whose next state equals the current one
+are masked out (privileged information, a diagnostic, not a policy); baseline: plain greedy
+success, same paths, same run; ratio = value / baseline. `--quick` flies 60 generated paths
+on `mini` (levels 2-6) instead. Ends with one JSON line.
 """
 
 from __future__ import annotations
@@ -78,6 +79,18 @@ def classify(states: np.ndarray, limit: np.ndarray, success: np.ndarray) -> coll
     return kinds
 
 
+def failures_by_goal(records, success: np.ndarray, top: int = 4) -> str:
+    """How concentrated the failures are: the `top` goals with the most failed paths."""
+    goals = collections.Counter(zip(records.goal_x[~success].tolist(),
+                                    records.goal_y[~success].tolist(), strict=True))
+    paths = collections.Counter(zip(records.goal_x.tolist(), records.goal_y.tolist(),
+                                    strict=True))
+    worst = goals.most_common(top)
+    share = 100 * sum(n for _, n in worst) / max(int((~success).sum()), 1)
+    return (f"{len(paths)} goals; the {len(worst)} with most failures hold {share:.0f}% of "
+            "them: " + ", ".join(f"({x}, {y}) {n}/{paths[(x, y)]}" for (x, y), n in worst))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
@@ -107,6 +120,8 @@ def main() -> int:
         print(f"{'blocked moves masked' if masked else 'greedy'}: success {rates[masked]:.2f}% "
               f"of {len(success)}; failures {int((~success).sum())}: "
               + ", ".join(f"{k} {v}" for k, v in kinds.most_common()))
+        if not masked:
+            print("failures by goal: " + failures_by_goal(records, success))
     print(json.dumps({"metric": "success_with_blocked_moves_masked",
                       "value": round(rates[True], 2), "unit": "%",
                       "baseline": round(rates[False], 2),

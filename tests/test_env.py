@@ -59,6 +59,21 @@ def test_target_switch_and_termination(mini_grid, params):
     np.testing.assert_allclose(float(reward), -1.0 - 2.0 + 40.0)
 
 
+def test_progress_reward(mini_grid, params):
+    """distance_weight 0, progress_weight 1: -1 + (metres gained toward the target)."""
+    env = WayFinderEnv()
+    progress = params.replace(distance_weight=0.0, progress_weight=1.0)
+    _, state = reset_to(progress, mini_grid.state_of(-9, 3, 90), (-9.0, -10.0), 20)
+    _, state, reward, *_ = env.step_env(None, state, FORWARD_8, progress)  # 13 m -> 16 m
+    np.testing.assert_allclose(float(reward), -1.0 + (13.0 - 16.0))
+    _, state, reward, *_ = env.step_env(None, state, ROT_CW, progress)  # a turn gains 0 m
+    np.testing.assert_allclose(float(reward), -1.0)
+    _, state = reset_to(progress, mini_grid.state_of(4, -1, 0), (10.0, -1.0), 50)
+    _, state, reward, term, *_ = env.step_env(None, state, FORWARD_4, progress)  # 6 m -> 2 m
+    assert bool(term)
+    np.testing.assert_allclose(float(reward), -1.0 + 4.0 + 40.0)
+
+
 def test_truncation_penalty(mini_grid, params):
     env = WayFinderEnv()
     _, state = reset_to(params, mini_grid.state_of(-9, 3, 90), (10.0, -1.0), 2)

@@ -64,6 +64,7 @@ class EnvParams:
     step_penalty: float = 1.0
     distance_weight: float = 1.0
     reach_bonus: float = 40.0
+    progress_weight: float = 0.0
     timeout_penalty: float = 10.0
     reach_radius: float = REACH_RADIUS_M
     step_multiplier: float = 4.0
@@ -139,13 +140,16 @@ def pose(params: EnvParams, env_state: EnvState) -> jax.Array:
     return jnp.concatenate([xy, heading[None]])
 
 
-def move_reward(params: EnvParams, xy, target):
-    """The reward of arriving at `xy` (..., 2) with `target` (..., 2), before the timeout
-    penalty, and whether the target is reached: -step - weight x distance (+ bonus within
-    the reach radius)."""
+def move_reward(params: EnvParams, prev_xy, xy, target):
+    """The reward of moving from `prev_xy` to `xy` (..., 2) with `target` (..., 2), before
+    the timeout penalty, and whether the target is reached: -step - distance_weight x
+    distance after the move + progress_weight x (distance before - distance after) (+ bonus
+    within the reach radius). Released: distance_weight 1, progress_weight 0."""
     to_target = jnp.linalg.norm(xy - target, axis=-1)
+    progress = jnp.linalg.norm(prev_xy - target, axis=-1) - to_target
     reached = to_target <= params.reach_radius
     reward = (-params.step_penalty - params.distance_weight * to_target
+              + params.progress_weight * progress
               + jnp.where(reached, params.reach_bonus, 0.0))
     return reward, reached
 
@@ -185,7 +189,8 @@ class WayFinderEnv:
         xy = params.state_xy[nxt]
         terminated = jnp.linalg.norm(xy - env_state.goal) <= params.reach_radius
         truncated = (time >= env_state.max_steps) & ~terminated
-        reward, reached_target = move_reward(params, xy, env_state.target)
+        reward, reached_target = move_reward(params, params.state_xy[env_state.state], xy,
+                                             env_state.target)
         reward = reward - jnp.where(truncated, params.timeout_penalty, 0.0)
         new = env_state.replace(state=nxt, history=history, time=time)
         return new, reward.astype(jnp.float32), terminated, truncated, {

@@ -47,14 +47,19 @@ def test_target_actions_start_with_the_taken_one_and_are_distinct():
     assert not np.array_equal(picked, np.asarray(target_actions(jax.random.key(4), taken, 5)))
 
 
-def test_model_targets_match_stepping_the_env_with_every_action(small_trainer):
+@pytest.mark.parametrize("distance_weight, progress_weight", [(1.0, 0.0), (0.0, 1.0)])
+def test_model_targets_match_stepping_the_env_with_every_action(small_trainer, distance_weight,
+                                                                progress_weight):
     """Each action's target equals r + gamma (1 - terminated) max_a' Q_target(s') with
-    (s', r, terminated) from `WayFinderEnv.transition`, including the timeout penalty."""
+    (s', r, terminated) from `WayFinderEnv.transition`, including the timeout penalty, for
+    the released reward and for the progress reward."""
     from wayfinder_jax.agent.dqn import model_targets
     from wayfinder_jax.agent.replay import Transition
     from wayfinder_jax.env import WayFinderEnv, observe
 
-    env_params, net = small_trainer.env_params, small_trainer.net
+    env_params = small_trainer.env_params.replace(distance_weight=distance_weight,
+                                                  progress_weight=progress_weight)
+    net = small_trainer.net
     params = small_trainer.init(jax.random.key(0)).params
     n_states = env_params.next_state.shape[0]
     rng = np.random.default_rng(0)

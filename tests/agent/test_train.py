@@ -82,10 +82,13 @@ def test_train_cli_runs_and_resumes(small_config, tmp_path, capsys):
     assert args.run(args) == 0
 
 
-def test_model_targets_and_decay_train_deterministically(small_config, mini_grid):
+@pytest.mark.parametrize("options", [
+    {"target_actions": 4, "final_learning_rate": 1e-5},
+    {"n_step": 3, "distance_weight": 0.0, "progress_weight": 1.0}])
+def test_training_options_run_deterministically(small_config, mini_grid, options):
+    """Model targets with a decaying step size; n-step returns with the progress reward."""
     config = TrainConfig(**{**small_config.to_json(), "region": None,
-                            "hidden": tuple(small_config.hidden), "target_actions": 4,
-                            "final_learning_rate": 1e-5})
+                            "hidden": tuple(small_config.hidden), **options})
     trainer = make_train(config, grid=mini_grid)
     first = trainer(jax.random.key(0), max_chunks=2, show_progress=False)["state"]
     again = trainer(jax.random.key(0), max_chunks=2, show_progress=False)["state"]
@@ -95,3 +98,5 @@ def test_model_targets_and_decay_train_deterministically(small_config, mini_grid
     assert not leaves_equal(first.params, plain.params)
     with pytest.raises(ValueError, match="target_actions"):
         TrainConfig(map="mini", target_actions=21)
+    with pytest.raises(ValueError, match="n_step"):
+        TrainConfig(map="mini", n_step=3, target_actions=2)

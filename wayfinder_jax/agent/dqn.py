@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import optax
 
 from wayfinder_jax.agent.network import QNetwork
-from wayfinder_jax.agent.replay import Transition, gather
+from wayfinder_jax.agent.replay import NStepBatch, Transition, gather
 from wayfinder_jax.config import NUM_ACTIONS
 from wayfinder_jax.env import EnvParams, move_reward, observe
 
@@ -48,14 +48,16 @@ def make_optimizer(learning_rate: float = 1e-4, max_grad_norm: float = 10.0,
                        optax.adam(lr, b1=0.9, b2=0.999, eps=1e-8))
 
 
-def batch_loss(params, target_params, net: QNetwork, env_params: EnvParams, batch: Transition,
-               gamma: float, double_dqn: bool = False):
-    """Mean Huber loss over a sampled batch and (mean |td|, mean Q) for logging."""
+def batch_loss(params, target_params, net: QNetwork, env_params: EnvParams,
+               batch: Transition | NStepBatch, gamma: float, double_dqn: bool = False):
+    """Mean Huber loss over a sampled batch and (mean |td|, mean Q) for logging; an
+    `NStepBatch` carries its own reward sum and discount."""
     obs_tm1, obs_t = gather(env_params, batch)
     q_tm1 = net.apply(params, obs_tm1.depth, obs_tm1.vector)
     q_t_target = net.apply(target_params, obs_t.depth, obs_t.vector)
     q_t_select = net.apply(params, obs_t.depth, obs_t.vector) if double_dqn else None
-    discount_t = gamma * (1.0 - batch.terminated.astype(jnp.float32))
+    discount_t = (batch.discount if isinstance(batch, NStepBatch)
+                  else gamma * (1.0 - batch.terminated.astype(jnp.float32)))
     loss, td = jax.vmap(q_learning_loss, in_axes=(0, 0, 0, 0, 0, None if q_t_select is None
                                                    else 0))(
         q_tm1, batch.action.astype(jnp.int32), batch.reward, discount_t, q_t_target, q_t_select)
@@ -68,7 +70,8 @@ def model_rewards(env_params: EnvParams, state_tm1, target, reward_scale: float)
     float32 `(A,)` without the timeout penalty, and goal reached bool `(A,)` (in training the
     target is the goal)."""
     nxt = env_params.next_state[state_tm1]
-    reward, reached = move_reward(env_params, env_params.state_xy[nxt], target)
+    reward, reached = move_reward(env_params, env_params.state_xy[state_tm1],
+                                  env_params.state_xy[nxt], target)
     return nxt, reward_scale * reward, reached
 
 
@@ -117,7 +120,7 @@ def model_loss(params, target_params, net: QNetwork, env_params: EnvParams,
 
 
 def update_step(params, target_params, opt_state, optimizer, net: QNetwork,
-                env_params: EnvParams, batch: Transition, gamma: float,
+                env_params: EnvParams, batch: Transition | NStepBatch, gamma: float,
                 double_dqn: bool = False, actions=None, reward_scale: float = 1.0):
     """One gradient step. Returns (params, opt_state, loss, mean |td|, mean Q).
 

@@ -12,6 +12,7 @@ reward float32 (4) + terminated bool (1) = 30 bytes, so 1,000,000 transitions ta
     buffer = replay_init(capacity)
     buffer = replay_add(buffer, batch)        # batch: Transition with leading axis (n,)
     batch = replay_sample(key, buffer, 32)
+    batch = replay_sample_nstep(key, buffer, 32, n_step=3, stride=num_envs, gamma=0.95)
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from wayfinder_jax.config import HISTORY_LEN
-from wayfinder_jax.env import EnvParams, Observation, observe
+from wayfinder_jax.env import NO_FRAME, EnvParams, Observation, observe
 
 BYTES_PER_TRANSITION = 4 * (HISTORY_LEN + 1) + 8 + 1 + 4 + 1
 
@@ -95,7 +96,52 @@ def replay_sample(key, buffer: ReplayBuffer, batch_size: int) -> Transition:
     return jax.tree_util.tree_map(lambda d: d[idx], buffer.data)
 
 
-def gather(params: EnvParams, batch: Transition) -> tuple[Observation, Observation]:
+@struct.dataclass
+class NStepBatch:
+    """Sampled transitions with their n-step returns. history_tm1 / history_t: int32
+    `(B, tau)` newest first (s_t is the state after the last step included); target `(B, 2)`;
+    action `(B,)`; reward: sum of gamma^k r_k over the m <= n steps included `(B,)`; discount:
+    gamma^m (1 - terminated of the last step) `(B,)`."""
+
+    history_tm1: jax.Array
+    history_t: jax.Array
+    target: jax.Array
+    action: jax.Array
+    reward: jax.Array
+    discount: jax.Array
+
+
+def replay_sample_nstep(key, buffer: ReplayBuffer, batch_size: int, n_step: int, stride: int,
+                        gamma: float) -> NStepBatch:
+    """`replay_sample`, each transition extended by up to n_step - 1 later steps of its env.
+
+    The buffer is written `stride` (= num_envs) transitions per vectorized env step, so the
+    k-th later step of the env of slot i sits at slot i + k x stride. A step is included
+    while it has been written after slot i and is not the first step of an episode
+    (`states[2]` is "no frame" only there), so the return stops at termination and at
+    truncation (which then bootstraps). n_step = 1 gives the one-step targets.
+    """
+    cap = buffer.capacity
+    idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(buffer.size, 1))
+    ks = jnp.arange(n_step, dtype=jnp.int32)
+    seq = jax.tree_util.tree_map(lambda d: d[(idx[:, None] + stride * ks) % cap], buffer.data)
+    written_after = (buffer.pos - 1 - idx) % cap  # (B,)
+    same_episode = (ks == 0) | (seq.states[..., 2] != NO_FRAME)
+    included = jnp.cumprod(same_episode & (stride * ks <= written_after[:, None]), axis=1)
+    steps = included.sum(1)  # (B,) >= 1
+    powers = gamma ** ks.astype(jnp.float32)
+    last = jax.tree_util.tree_map(lambda d: jnp.take_along_axis(
+        d, (steps - 1).reshape((-1,) + (1,) * (d.ndim - 1)), 1)[:, 0], seq)
+    return NStepBatch(
+        history_tm1=seq.states[:, 0, 1:], history_t=last.states[:, :-1],
+        target=seq.target[:, 0], action=seq.action[:, 0],
+        reward=(included * powers * seq.reward).sum(1),
+        discount=gamma ** steps.astype(jnp.float32) * (1.0 - last.terminated.astype(
+            jnp.float32)))
+
+
+def gather(params: EnvParams, batch: Transition | NStepBatch) -> tuple[Observation,
+                                                                      Observation]:
     """Observations `(B, tau, H, W)` / `(B, 12)` of s_tm1 and s_t, gathered from the cache."""
     obs = jax.vmap(observe, in_axes=(None, 0, 0))
     return obs(params, batch.history_tm1, batch.target), obs(params, batch.history_t,

@@ -51,6 +51,7 @@ from wayfinder_jax.agent.replay import (
     replay_add,
     replay_init,
     replay_sample,
+    replay_sample_nstep,
 )
 from wayfinder_jax.config import NUM_ACTIONS
 from wayfinder_jax.env import EnvParams, EnvState, WayFinderEnv, observe, reset_to
@@ -116,12 +117,20 @@ class TrainConfig:
     reward_scale: float = 1.0
     """Factor on every reward before it is stored (1 = released; any positive factor leaves
     the optimal policy unchanged)."""
+    distance_weight: float = 1.0
+    """Reward per metre of distance to the target after each step (released: 1)."""
+    progress_weight: float = 0.0
+    """Reward per metre the step brought the drone closer to the target (released: 0; with
+    distance_weight 0 this is the progress reward of docs/policy.md)."""
     double_dqn: bool = False
     """Select the bootstrap action with the online network (SB3 DQN: False)."""
     target_actions: int = 1
     """Actions per sampled state whose Q-values get a TD target: 1 = the taken one (SB3
     DQN); K > 1 adds K - 1 others drawn at random, their next state and reward read off
     the cache's transition table (20 = every action; see docs/policy.md)."""
+    n_step: int = 1
+    """Steps of reward summed before bootstrapping (1 = SB3 DQN; n > 1 stops early at an
+    episode's end); not combined with target_actions > 1."""
     feature_dim: int = 256
     """Released model's Linear + ReLU after the conv flatten; 0 = the paper's network."""
     hidden: tuple[int, ...] = (128, 128, 128)
@@ -161,6 +170,10 @@ class TrainConfig:
             raise ValueError("num_envs, batch_size and train_freq must be >= 1")
         if not 1 <= self.target_actions <= NUM_ACTIONS:
             raise ValueError(f"target_actions must be in [1, {NUM_ACTIONS}], got "
+                             f"{self.target_actions}")
+        if self.n_step < 1 or (self.n_step > 1 and self.target_actions > 1):
+            raise ValueError(f"n_step must be >= 1 and is not combined with target_actions > "
+                             f"1, got n_step {self.n_step}, target_actions "
                              f"{self.target_actions}")
         if self.num_envs > self.buffer_size:
             raise ValueError("buffer_size must hold at least one step of every env")
@@ -291,7 +304,9 @@ def build_chunk(config: TrainConfig):
         learner, buffer, target_params, env_params = carry[0], carry[1], carry[2], carry[3]
         params, opt_state, key_data, updates, m = learner
         key, k_sample, k_actions = jax.random.split(jax.random.wrap_key_data(key_data), 3)
-        batch = replay_sample(k_sample, buffer, config.batch_size)
+        batch = (replay_sample(k_sample, buffer, config.batch_size) if config.n_step == 1
+                 else replay_sample_nstep(k_sample, buffer, config.batch_size, config.n_step,
+                                          n_envs, config.gamma))
         actions = None if config.target_actions == 1 else target_actions(
             k_actions, batch.action.astype(jnp.int32), config.target_actions)
         params, opt_state, loss, td, q = update_step(
@@ -352,7 +367,8 @@ def _load_or_make_paths(config: TrainConfig, split: str, per_level: int, grid) -
         try:
             records = make_paths(config.map, split, per_level, levels=range(config.min_level,
                                                                             hi + 1),
-                                 seed=config.paths_seed, region=region, max_goals=512,
+                                 seed=config.paths_seed, region=region,
+                                 max_goals=max(512, per_level),
                                  show_progress=False)
             break
         except ValueError:
@@ -397,7 +413,9 @@ class Trainer:
             except ValueError:
                 self.val_records = None  # a region without validation paths
         self.env_params = WayFinderEnv.make_params(self.grid, self.paths,
-                                                   step_multiplier=config.step_multiplier)
+                                                   step_multiplier=config.step_multiplier,
+                                                   distance_weight=config.distance_weight,
+                                                   progress_weight=config.progress_weight)
         self.net = make_network(config)
         self.optimizer = make_optimizer_of(config)
         self._chunk = build_chunk(config)
