@@ -53,9 +53,9 @@ def _as_logged(results: list[dict]) -> list[dict]:
 
 @pytest.fixture(scope="module")
 def runs(mini_grid):
-    """Records of 20 mini paths: released retry with the planner, and re-ask with
+    """Records of 40 mini paths: released retry with the planner, and re-ask with
     `RejectEveryOther` (rejected waypoints in the attempted list)."""
-    records = make_paths("mini", "all", 4, levels=range(2, 7), show_progress=False)
+    records = make_paths("mini", "all", 8, levels=range(2, 7), show_progress=False)
     params = WayFinderEnv.make_params(mini_grid, records.to_pathset(mini_grid))
     policy = load_policy()
     plain = run_wayfinder(policy, params, mini_grid, records, PlannerClient(),

@@ -63,8 +63,9 @@ CHECKPOINT_FORMAT = 1
 CPU_HOUR = {
     "num_envs": 8, "batch_size": 32, "train_freq": 1, "gradient_steps": 1,
     "learning_rate": 5e-4, "final_learning_rate": 5e-5, "gamma": 0.95,
-    "reward_scale": 0.01, "target_update_interval": 2_000,
-    "learning_starts": 1_000, "total_timesteps": 3_400_000, "exploration_fraction": 0.1,
+    "reward_scale": 0.01, "target_update_interval": 2_000, "n_step": 3,
+    "train_paths_per_level": 8_000,
+    "learning_starts": 1_000, "total_timesteps": 3_200_000, "exploration_fraction": 0.1,
     "curriculum_mode": "both", "burn_in_episodes": 20_000, "episodes_per_level": 8_000,
     "advance_threshold": 0.8, "eval_interval_episodes": 5_000, "val_paths_per_level": 30,
     "chunk_iterations": 500,
