@@ -90,9 +90,14 @@ def replay_add(buffer: ReplayBuffer, batch: Transition) -> ReplayBuffer:
     return ReplayBuffer(data, (buffer.pos + n) % cap, jnp.minimum(buffer.size + n, cap))
 
 
+def sample_slots(key, buffer: ReplayBuffer, batch_size: int) -> jax.Array:
+    """int32 `(batch_size,)` filled slots drawn uniformly with replacement."""
+    return jax.random.randint(key, (batch_size,), 0, jnp.maximum(buffer.size, 1))
+
+
 def replay_sample(key, buffer: ReplayBuffer, batch_size: int) -> Transition:
     """Uniformly sample `batch_size` stored transitions (with replacement); size must be > 0."""
-    idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(buffer.size, 1))
+    idx = sample_slots(key, buffer, batch_size)
     return jax.tree_util.tree_map(lambda d: d[idx], buffer.data)
 
 
@@ -122,7 +127,7 @@ def replay_sample_nstep(key, buffer: ReplayBuffer, batch_size: int, n_step: int,
     truncation (which then bootstraps). n_step = 1 gives the one-step targets.
     """
     cap = buffer.capacity
-    idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(buffer.size, 1))
+    idx = sample_slots(key, buffer, batch_size)
     ks = jnp.arange(n_step, dtype=jnp.int32)
     seq = jax.tree_util.tree_map(lambda d: d[(idx[:, None] + stride * ks) % cap], buffer.data)
     written_after = (buffer.pos - 1 - idx) % cap  # (B,)
