@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from wayfinder_jax import WayFinderEnv, make_paths
-from wayfinder_jax.env import NO_FRAME, observe, reset_to, set_target
+from wayfinder_jax.env import NO_FRAME, body_frame_vector, observe, reset_to, set_target
 
 FORWARD_8, FORWARD_4, ROT_CW = 17, 16, 0
 
@@ -143,3 +143,54 @@ def test_observe_stack_order(mini_grid, params):
     np.testing.assert_allclose(obs.depth[0], mini_grid.depth[5] / 255.0, atol=1e-7)
     np.testing.assert_allclose(obs.depth[1], mini_grid.depth[9] / 255.0, atol=1e-7)
     assert float(obs.depth[2].sum()) == 0.0
+
+
+def test_body_frame_vector_hand_derived():
+    """Facing +y (heading code 1 -> 0.4): a target ahead is sin 0 / cos 1, one to the -x
+    side is 90 degrees to the left (sin 1 / cos 0); bearings +-180 give the same features."""
+    def released(bearing):
+        return [0.5, 0.1 + 0.9 * (bearing + np.pi) / (2 * np.pi), 0.3, 0.4]
+
+    vec = jnp.asarray(released(np.pi / 2) + released(np.pi) + [0.0] * 4, jnp.float32)
+    body = np.asarray(body_frame_vector(vec))
+    np.testing.assert_allclose(body[:4], [0.5, 0.55, 1.0, 0.3], atol=1e-6)
+    np.testing.assert_allclose(body[4:8], [0.5, 1.0, 0.55, 0.3], atol=1e-6)
+    assert (body[8:] == 0).all()
+    both_sides = jnp.asarray([released(np.pi), released(-np.pi)], jnp.float32)
+    out = np.asarray(body_frame_vector(both_sides))
+    np.testing.assert_allclose(out[0], out[1], atol=1e-6)
+
+
+def test_mirror_observation_hand_derived():
+    """Facing +x (code 0 -> 0.1): bearing +45 degrees mirrors to -45; facing +y a target
+    ahead stays ahead; depth columns reverse; mirroring twice is the identity; in the
+    drone's frame the mirror negates the sine and keeps the cosine."""
+    from wayfinder_jax.env import MIRRORED_ACTION, Observation, mirror_observation
+
+    scale = lambda b: 0.1 + 0.9 * (b + np.pi) / (2 * np.pi)
+    vec = jnp.asarray([0.5, scale(np.pi / 4), 0.3, 0.1,
+                       0.7, scale(np.pi / 2), 0.2, 0.4, 0, 0, 0, 0], jnp.float32)
+    depth = jnp.arange(3 * 2 * 4, dtype=jnp.float32).reshape(3, 2, 4)
+    out = mirror_observation(Observation(depth=depth, vector=vec))
+    np.testing.assert_allclose(out.vector, [0.5, scale(-np.pi / 4), 0.3, 0.1,
+                                            0.7, scale(np.pi / 2), 0.2, 0.4, 0, 0, 0, 0],
+                               atol=1e-6)
+    np.testing.assert_array_equal(out.depth[1, 0], [11, 10, 9, 8])
+    rng = np.random.default_rng(0)
+    batch = Observation(depth=jnp.asarray(rng.random((5, 3, 2, 4)), jnp.float32),
+                        vector=jnp.asarray(np.tile([0.5, 0.0, 0.3, 0.0], 15).reshape(5, 12)
+                                           + np.tile([0, 1, 0, 0], 15).reshape(5, 12)
+                                           * rng.uniform(0.2, 0.9, (5, 12))
+                                           + np.tile([0, 0, 0, 1], 15).reshape(5, 12)
+                                           * rng.choice([0.1, 0.4, 0.7, 1.0], (5, 12)),
+                                           jnp.float32))
+    twice = mirror_observation(mirror_observation(batch))
+    np.testing.assert_allclose(twice.vector, batch.vector, atol=1e-5)
+    np.testing.assert_array_equal(twice.depth, batch.depth)
+    body, body_m = (np.asarray(body_frame_vector(v)).reshape(5, 3, 4)
+                    for v in (batch.vector, mirror_observation(batch).vector))
+    np.testing.assert_allclose(body_m[..., 1] - 0.55, -(body[..., 1] - 0.55), atol=1e-5)
+    np.testing.assert_allclose(body_m[..., [0, 2, 3]], body[..., [0, 2, 3]], atol=1e-5)
+    assert (MIRRORED_ACTION[MIRRORED_ACTION] == np.arange(20)).all()
+    assert MIRRORED_ACTION[0] == 1 and MIRRORED_ACTION[2] == 8 and MIRRORED_ACTION[7] == 13
+    assert (MIRRORED_ACTION[14:] == np.arange(14, 20)).all()

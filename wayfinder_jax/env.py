@@ -30,6 +30,8 @@ from wayfinder_jax.world.grid import Grid
 
 NO_FRAME = -1
 FEATURES_PER_FRAME = 4
+MIRRORED_ACTION = np.array([1, 0, *range(8, 14), *range(2, 8), *range(14, 20)], np.int32)
+"""The action that mirrors each action across the heading axis (cw <-> ccw, right <-> left)."""
 
 
 @struct.dataclass
@@ -85,6 +87,37 @@ def frame_features(params: EnvParams, state, target) -> jax.Array:
         scale_feature(params.bound_distance[state], 0.0, DEPTH_MAX_M),
         scale_feature((state % NUM_HEADINGS).astype(jnp.float32), 0.0, NUM_HEADINGS - 1.0),
     ])
+
+
+def body_frame_vector(vector) -> jax.Array:
+    """float32 `(..., tau * 4)` released features -> the same size in the drone's frame.
+
+    Per frame: distance (kept), sin and cos of the target bearing relative to the heading
+    (each scaled to [0.1, 1]; the world bearing has a jump at +-180 degrees), distance to
+    the bound ahead (kept); the world heading is dropped. Empty frames (all 0) stay 0.
+    """
+    frames = vector.reshape((*vector.shape[:-1], -1, FEATURES_PER_FRAME))
+    bearing = (frames[..., 1] - 0.1) / 0.9 * (2 * jnp.pi) - jnp.pi
+    heading = (frames[..., 3] - 0.1) / 0.9 * (NUM_HEADINGS - 1.0) * (jnp.pi / 2)
+    relative = bearing - heading
+    body = jnp.stack([frames[..., 0], scale_feature(jnp.sin(relative), -1.0, 1.0),
+                      scale_feature(jnp.cos(relative), -1.0, 1.0), frames[..., 2]], axis=-1)
+    body = jnp.where(frames[..., :1] > 0, body, 0.0)
+    return body.reshape(vector.shape)
+
+
+def mirror_observation(obs: Observation) -> Observation:
+    """The observation of the world mirrored across the drone's heading axis (a data
+    augmentation): depth columns reversed, world bearing b -> 2 x heading - b; distances and
+    the heading stay. Works on single or batched observations; empty frames stay 0."""
+    frames = obs.vector.reshape((*obs.vector.shape[:-1], -1, FEATURES_PER_FRAME))
+    bearing = (frames[..., 1] - 0.1) / 0.9 * (2 * jnp.pi) - jnp.pi
+    heading = (frames[..., 3] - 0.1) / 0.9 * (NUM_HEADINGS - 1.0) * (jnp.pi / 2)
+    mirrored = jnp.mod(2 * heading - bearing + jnp.pi, 2 * jnp.pi) - jnp.pi
+    bearing_feature = jnp.where(frames[..., 0] > 0, scale_feature(mirrored, -jnp.pi, jnp.pi),
+                                0.0)
+    frames = frames.at[..., 1].set(bearing_feature)
+    return Observation(depth=obs.depth[..., ::-1], vector=frames.reshape(obs.vector.shape))
 
 
 def observe(params: EnvParams, history, target) -> Observation:

@@ -120,3 +120,42 @@ def test_learning_rate_falls_linearly_to_the_final_value():
     for _ in range(12):
         update, state = constant.update(jnp.float32(1.0), state, x)
     np.testing.assert_allclose(-float(update), 1e-2, rtol=1e-4)
+
+
+def test_mirrored_loss_is_the_loss_of_the_mirrored_network(small_trainer):
+    """Mirroring a transition (both observations and the action) gives the loss that the
+    network Q'(o)[a] = Q(mirror(o))[mirror(a)] has on the unmirrored one; mirror all-False
+    is the plain loss."""
+    from wayfinder_jax.agent.dqn import batch_loss
+    from wayfinder_jax.agent.replay import Transition, gather
+    from wayfinder_jax.env import MIRRORED_ACTION, mirror_observation
+
+    env_params, net = small_trainer.env_params, small_trainer.net
+    params = small_trainer.init(jax.random.key(0)).params
+    target_params = small_trainer.init(jax.random.key(1)).params
+    n_states = env_params.next_state.shape[0]
+    rng = np.random.default_rng(1)
+    states = np.stack([rng.integers(0, n_states, 6) for _ in range(3)] + [np.full(6, -1)], 1)
+    xy = np.asarray(env_params.state_xy)
+    batch = Transition(states=jnp.asarray(states, jnp.int32),
+                       target=jnp.asarray(xy[states[:, 0]] + rng.normal(0, 20, (6, 2)),
+                                          jnp.float32),
+                       action=jnp.asarray(rng.integers(0, 20, 6), jnp.uint8),
+                       reward=jnp.asarray(rng.normal(0, 1, 6), jnp.float32),
+                       terminated=jnp.asarray([False, True] * 3))
+    plain = batch_loss(params, target_params, net, env_params, batch, 0.9)[0]
+    none = batch_loss(params, target_params, net, env_params, batch, 0.9,
+                      mirror=jnp.zeros(6, bool))[0]
+    mirrored = batch_loss(params, target_params, net, env_params, batch, 0.9,
+                          mirror=jnp.ones(6, bool))[0]
+    obs_tm1, obs_t = gather(env_params, batch)
+    q_of = lambda p, o: net.apply(p, *jax.tree_util.tree_leaves(mirror_observation(o)))[
+        :, MIRRORED_ACTION]
+    q_tm1 = np.asarray(q_of(params, obs_tm1))[np.arange(6), np.asarray(batch.action)]
+    target = (np.asarray(batch.reward) + 0.9 * (1 - np.asarray(batch.terminated))
+              * np.asarray(q_of(target_params, obs_t)).max(1))
+    td = np.abs(target - q_tm1)
+    expected = np.where(td <= 1, 0.5 * td**2, td - 0.5).mean()
+    np.testing.assert_allclose(float(none), float(plain), rtol=1e-6)
+    np.testing.assert_allclose(float(mirrored), expected, rtol=1e-5)
+    assert abs(float(mirrored) - float(plain)) > 1e-4

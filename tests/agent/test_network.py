@@ -51,3 +51,16 @@ def test_patch_conv_matches_flax_conv():
         both = jax.jit(lambda p, x, conv=conv, ref=ref: (conv.apply(p, x), ref.apply(p, x)))
         got, want = both(params, x)
         np.testing.assert_allclose(got, want, atol=1e-4)
+
+
+def test_body_goal_frame_feeds_transformed_features():
+    """Same parameters; the body network equals the world one on body-frame features."""
+    from wayfinder_jax.env import body_frame_vector
+    world, body = QNetwork(), QNetwork(goal_frame="body")
+    params = init_network(jax.random.key(0), world, "cpu")
+    assert shapes(body, "cpu") == shapes(world, "cpu")
+    depth = jax.random.uniform(jax.random.key(1), (4, 3, 36, 64))
+    vec = jax.random.uniform(jax.random.key(2), (4, 12), minval=0.1, maxval=1.0)
+    np.testing.assert_allclose(body.apply(params, depth, vec),
+                               world.apply(params, depth, body_frame_vector(vec)), atol=1e-6)
+    assert not np.allclose(body.apply(params, depth, vec), world.apply(params, depth, vec))

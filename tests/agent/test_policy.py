@@ -35,3 +35,11 @@ def test_round_trip_and_batched_greedy_act(tmp_path):
     actions = act(policy, obs)
     assert actions.shape == (6,) and actions.dtype == jnp.int32
     assert (actions == expected).all()
+
+
+def test_policy_config_selects_goal_frame(tmp_path):
+    params = init_network(jax.random.key(3), QNetwork(), "cpu")
+    body = load_policy(save_policy(tmp_path / "b.msgpack", params,
+                                   {"feature_dim": 256, "preset": "cpu", "goal_frame": "body"}))
+    world = load_policy(save_policy(tmp_path / "w.msgpack", params, {"preset": "cpu"}))
+    assert body.net.goal_frame == "body" and world.net.goal_frame == "world"

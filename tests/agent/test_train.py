@@ -84,9 +84,11 @@ def test_train_cli_runs_and_resumes(small_config, tmp_path, capsys):
 
 @pytest.mark.parametrize("options", [
     {"target_actions": 4, "final_learning_rate": 1e-5},
-    {"n_step": 3, "distance_weight": 0.0, "progress_weight": 1.0}])
+    {"n_step": 3, "distance_weight": 0.0, "progress_weight": 1.0},
+    {"goal_frame": "body", "mirror_prob": 0.5}])
 def test_training_options_run_deterministically(small_config, mini_grid, options):
-    """Model targets with a decaying step size; n-step returns with the progress reward."""
+    """Model targets with a decaying step size; n-step returns with the progress reward;
+    body-frame vector features with mirrored transitions."""
     config = TrainConfig(**{**small_config.to_json(), "region": None,
                             "hidden": tuple(small_config.hidden), **options})
     trainer = make_train(config, grid=mini_grid)
@@ -100,3 +102,7 @@ def test_training_options_run_deterministically(small_config, mini_grid, options
         TrainConfig(map="mini", target_actions=21)
     with pytest.raises(ValueError, match="n_step"):
         TrainConfig(map="mini", n_step=3, target_actions=2)
+    with pytest.raises(ValueError, match="mirror_prob"):
+        TrainConfig(map="mini", mirror_prob=1.5)
+    with pytest.raises(ValueError, match="goal_frame"):
+        TrainConfig(map="mini", goal_frame="egocentric")

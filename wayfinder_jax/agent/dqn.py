@@ -14,7 +14,14 @@ import optax
 from wayfinder_jax.agent.network import QNetwork
 from wayfinder_jax.agent.replay import NStepBatch, Transition, gather
 from wayfinder_jax.config import NUM_ACTIONS
-from wayfinder_jax.env import EnvParams, move_reward, observe
+from wayfinder_jax.env import (
+    MIRRORED_ACTION,
+    EnvParams,
+    Observation,
+    mirror_observation,
+    move_reward,
+    observe,
+)
 
 
 def huber(x, delta: float = 1.0):
@@ -48,11 +55,25 @@ def make_optimizer(learning_rate: float = 1e-4, max_grad_norm: float = 10.0,
                        optax.adam(lr, b1=0.9, b2=0.999, eps=1e-8))
 
 
+def mirror_where(mirror, obs: Observation, action) -> tuple[Observation, jax.Array]:
+    """Batched `(B,)`: the mirrored observation and action where `mirror` is True."""
+    flipped = mirror_observation(obs)
+    pick = lambda a, b: jnp.where(mirror.reshape((-1,) + (1,) * (a.ndim - 1)), a, b)
+    return (jax.tree_util.tree_map(pick, flipped, obs),
+            jnp.where(mirror, jnp.asarray(MIRRORED_ACTION)[action], action))
+
+
 def batch_loss(params, target_params, net: QNetwork, env_params: EnvParams,
-               batch: Transition | NStepBatch, gamma: float, double_dqn: bool = False):
+               batch: Transition | NStepBatch, gamma: float, double_dqn: bool = False,
+               mirror=None):
     """Mean Huber loss over a sampled batch and (mean |td|, mean Q) for logging; an
-    `NStepBatch` carries its own reward sum and discount."""
+    `NStepBatch` carries its own reward sum and discount. mirror: None, or bool `(B,)`
+    transitions to mirror across the heading axis (both observations and the action)."""
     obs_tm1, obs_t = gather(env_params, batch)
+    action = batch.action.astype(jnp.int32)
+    if mirror is not None:
+        obs_tm1, action = mirror_where(mirror, obs_tm1, action)
+        obs_t, _ = mirror_where(mirror, obs_t, action)
     q_tm1 = net.apply(params, obs_tm1.depth, obs_tm1.vector)
     q_t_target = net.apply(target_params, obs_t.depth, obs_t.vector)
     q_t_select = net.apply(params, obs_t.depth, obs_t.vector) if double_dqn else None
@@ -60,7 +81,7 @@ def batch_loss(params, target_params, net: QNetwork, env_params: EnvParams,
                   else gamma * (1.0 - batch.terminated.astype(jnp.float32)))
     loss, td = jax.vmap(q_learning_loss, in_axes=(0, 0, 0, 0, 0, None if q_t_select is None
                                                    else 0))(
-        q_tm1, batch.action.astype(jnp.int32), batch.reward, discount_t, q_t_target, q_t_select)
+        q_tm1, action, batch.reward, discount_t, q_t_target, q_t_select)
     return loss.mean(), (jnp.abs(td).mean(), q_tm1.mean())
 
 
@@ -121,11 +142,13 @@ def model_loss(params, target_params, net: QNetwork, env_params: EnvParams,
 
 def update_step(params, target_params, opt_state, optimizer, net: QNetwork,
                 env_params: EnvParams, batch: Transition | NStepBatch, gamma: float,
-                double_dqn: bool = False, actions=None, reward_scale: float = 1.0):
+                double_dqn: bool = False, actions=None, reward_scale: float = 1.0,
+                mirror=None):
     """One gradient step. Returns (params, opt_state, loss, mean |td|, mean Q).
 
     actions: None for the DQN loss of the taken action, or int32 `(B, K)` actions whose
     Q-values regress on their model targets (`model_loss`; double_dqn does not apply).
+    mirror: None, or bool `(B,)` transitions of the DQN loss to mirror (`batch_loss`).
     """
     if actions is not None:
         grad_fn = jax.value_and_grad(model_loss, has_aux=True)
@@ -134,7 +157,7 @@ def update_step(params, target_params, opt_state, optimizer, net: QNetwork,
     else:
         grad_fn = jax.value_and_grad(batch_loss, has_aux=True)
         (loss, (td, q)), grads = grad_fn(params, target_params, net, env_params, batch,
-                                         gamma, double_dqn)
+                                         gamma, double_dqn, mirror)
     updates, opt_state = optimizer.update(grads, opt_state, params)
     return optax.apply_updates(params, updates), opt_state, loss, td, q
 

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 
 from wayfinder_jax.config import HISTORY_LEN, NUM_ACTIONS, get_preset
-from wayfinder_jax.env import FEATURES_PER_FRAME
+from wayfinder_jax.env import FEATURES_PER_FRAME, body_frame_vector
 
 CONV_LAYERS = ((32, 8, 4), (64, 4, 2), (64, 3, 1))  # (features, kernel, stride)
 VECTOR_SIZE = HISTORY_LEN * FEATURES_PER_FRAME
@@ -64,11 +64,14 @@ class QNetwork(nn.Module):
     """Q-values `(..., num_actions)` of depth `(..., tau, H, W)` and vector `(..., 12)`.
 
     feature_dim: width of the released model's Linear + ReLU after the flatten (256);
-    0 leaves it out (the paper's description). hidden: the MLP widths.
+    0 leaves it out (the paper's description). hidden: the MLP widths. goal_frame: "world"
+    feeds the released features as they are; "body" turns them into the drone's frame first
+    (`env.body_frame_vector`; no parameters change).
     """
 
     feature_dim: int = 256
     hidden: tuple[int, ...] = (128, 128, 128)
+    goal_frame: str = "world"
     num_actions: int = NUM_ACTIONS
 
     @nn.compact
@@ -80,6 +83,8 @@ class QNetwork(nn.Module):
         x = x.reshape((x.shape[0], -1))
         if self.feature_dim:
             x = nn.relu(nn.Dense(self.feature_dim)(x))
+        if self.goal_frame == "body":
+            vector = body_frame_vector(vector)
         x = jnp.concatenate([x, vector.reshape((-1, vector.shape[-1]))], axis=-1)
         for width in self.hidden:
             x = nn.relu(nn.Dense(width)(x))

@@ -44,7 +44,8 @@ class Policy:
 
 def network_from_config(config: dict) -> QNetwork:
     return QNetwork(feature_dim=int(config.get("feature_dim", 256)),
-                    hidden=tuple(config.get("hidden", (128, 128, 128))))
+                    hidden=tuple(config.get("hidden", (128, 128, 128))),
+                    goal_frame=str(config.get("goal_frame", "world")))
 
 
 def policy_bytes(params, config: dict) -> bytes:

@@ -64,7 +64,7 @@ CPU_HOUR = {
     "num_envs": 8, "batch_size": 32, "train_freq": 1, "gradient_steps": 1,
     "learning_rate": 5e-4, "final_learning_rate": 5e-5, "gamma": 0.95,
     "reward_scale": 0.01, "target_update_interval": 2_000, "n_step": 3,
-    "train_paths_per_level": 8_000,
+    "train_paths_per_level": 8_000, "goal_frame": "body", "mirror_prob": 0.5,
     "learning_starts": 1_000, "total_timesteps": 3_200_000, "exploration_fraction": 0.1,
     "curriculum_mode": "both", "burn_in_episodes": 20_000, "episodes_per_level": 8_000,
     "advance_threshold": 0.8, "eval_interval_episodes": 5_000, "val_paths_per_level": 30,
@@ -132,10 +132,16 @@ class TrainConfig:
     n_step: int = 1
     """Steps of reward summed before bootstrapping (1 = SB3 DQN; n > 1 stops early at an
     episode's end); not combined with target_actions > 1."""
+    mirror_prob: float = 0.0
+    """Probability that a sampled transition is mirrored across the heading axis (depth
+    columns reversed, bearing reflected, left <-> right actions; 0 = SB3, no augmentation)."""
     feature_dim: int = 256
     """Released model's Linear + ReLU after the conv flatten; 0 = the paper's network."""
     hidden: tuple[int, ...] = (128, 128, 128)
     """MLP widths after the concatenation with the vector features."""
+    goal_frame: str = "world"
+    """Vector features as released (`world`: world bearing and heading) or in the drone's
+    frame (`body`: sin/cos of the bearing relative to the heading; `env.body_frame_vector`)."""
     step_multiplier: float = 4.0
     """Training step limit = ceil(multiplier x optimal actions)."""
     min_level: int = 2
@@ -176,6 +182,11 @@ class TrainConfig:
             raise ValueError(f"n_step must be >= 1 and is not combined with target_actions > "
                              f"1, got n_step {self.n_step}, target_actions "
                              f"{self.target_actions}")
+        if not 0.0 <= self.mirror_prob <= 1.0 or (self.mirror_prob and self.target_actions > 1):
+            raise ValueError(f"mirror_prob must be in [0, 1] and is not combined with "
+                             f"target_actions > 1, got {self.mirror_prob}")
+        if self.goal_frame not in ("world", "body"):
+            raise ValueError(f"goal_frame must be 'world' or 'body', got {self.goal_frame!r}")
         if self.num_envs > self.buffer_size:
             raise ValueError("buffer_size must hold at least one step of every env")
         Curriculum(**self.curriculum_kwargs())  # validates
@@ -243,7 +254,8 @@ def make_optimizer_of(config: TrainConfig):
 
 
 def make_network(config: TrainConfig) -> QNetwork:
-    return QNetwork(feature_dim=config.feature_dim, hidden=tuple(config.hidden))
+    return QNetwork(feature_dim=config.feature_dim, hidden=tuple(config.hidden),
+                    goal_frame=config.goal_frame)
 
 
 @functools.lru_cache(maxsize=8)
@@ -310,9 +322,11 @@ def build_chunk(config: TrainConfig):
                                           n_envs, config.gamma))
         actions = None if config.target_actions == 1 else target_actions(
             k_actions, batch.action.astype(jnp.int32), config.target_actions)
+        mirror = None if config.mirror_prob == 0 else jax.random.bernoulli(
+            jax.random.fold_in(k_actions, 1), config.mirror_prob, (config.batch_size,))
         params, opt_state, loss, td, q = update_step(
             params, target_params, opt_state, optimizer, net, env_params, batch,
-            config.gamma, config.double_dqn, actions, config.reward_scale)
+            config.gamma, config.double_dqn, actions, config.reward_scale, mirror)
         m = {**m, "loss": m["loss"] + loss, "td": m["td"] + td, "q": m["q"] + q,
              "n_updates": m["n_updates"] + 1}
         learner = (params, opt_state, jax.random.key_data(key), updates + 1, m)
