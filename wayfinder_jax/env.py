@@ -89,6 +89,15 @@ def frame_features(params: EnvParams, state, target) -> jax.Array:
     ])
 
 
+def _frame_angles(vector):
+    """Undo `frame_features`' scaling of a vector `(..., tau * 4)`: the frames
+    `(..., tau, 4)`, the world bearing and the heading in radians `(..., tau)`."""
+    frames = vector.reshape((*vector.shape[:-1], -1, FEATURES_PER_FRAME))
+    bearing = (frames[..., 1] - 0.1) / 0.9 * (2 * jnp.pi) - jnp.pi
+    heading = (frames[..., 3] - 0.1) / 0.9 * (NUM_HEADINGS - 1.0) * (jnp.pi / 2)
+    return frames, bearing, heading
+
+
 def body_frame_vector(vector) -> jax.Array:
     """float32 `(..., tau * 4)` released features -> the same size in the drone's frame.
 
@@ -96,9 +105,7 @@ def body_frame_vector(vector) -> jax.Array:
     (each scaled to [0.1, 1]; the world bearing has a jump at +-180 degrees), distance to
     the bound ahead (kept); the world heading is dropped. Empty frames (all 0) stay 0.
     """
-    frames = vector.reshape((*vector.shape[:-1], -1, FEATURES_PER_FRAME))
-    bearing = (frames[..., 1] - 0.1) / 0.9 * (2 * jnp.pi) - jnp.pi
-    heading = (frames[..., 3] - 0.1) / 0.9 * (NUM_HEADINGS - 1.0) * (jnp.pi / 2)
+    frames, bearing, heading = _frame_angles(vector)
     relative = bearing - heading
     body = jnp.stack([frames[..., 0], scale_feature(jnp.sin(relative), -1.0, 1.0),
                       scale_feature(jnp.cos(relative), -1.0, 1.0), frames[..., 2]], axis=-1)
@@ -110,9 +117,7 @@ def mirror_observation(obs: Observation) -> Observation:
     """The observation of the world mirrored across the drone's heading axis (a data
     augmentation): depth columns reversed, world bearing b -> 2 x heading - b; distances and
     the heading stay. Works on single or batched observations; empty frames stay 0."""
-    frames = obs.vector.reshape((*obs.vector.shape[:-1], -1, FEATURES_PER_FRAME))
-    bearing = (frames[..., 1] - 0.1) / 0.9 * (2 * jnp.pi) - jnp.pi
-    heading = (frames[..., 3] - 0.1) / 0.9 * (NUM_HEADINGS - 1.0) * (jnp.pi / 2)
+    frames, bearing, heading = _frame_angles(obs.vector)
     mirrored = jnp.mod(2 * heading - bearing + jnp.pi, 2 * jnp.pi) - jnp.pi
     bearing_feature = jnp.where(frames[..., 0] > 0, scale_feature(mirrored, -jnp.pi, jnp.pi),
                                 0.0)
