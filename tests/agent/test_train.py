@@ -106,3 +106,31 @@ def test_training_options_run_deterministically(small_config, mini_grid, options
         TrainConfig(map="mini", mirror_prob=1.5)
     with pytest.raises(ValueError, match="goal_frame"):
         TrainConfig(map="mini", goal_frame="egocentric")
+
+
+def test_average_params_are_scored_and_leave_learning_alone(small_config, mini_grid):
+    """average_decay 0 keeps the online parameters; with d > 0 one update gives
+    d x init + (1 - d) x updated (hand-derived), the online parameters are unchanged, and
+    validation and the kept policy use the average."""
+    fields = {**small_config.to_json(), "hidden": tuple(small_config.hidden),
+              "learning_starts": 0, "chunk_iterations": 1}
+    plain, averaged = (make_train(TrainConfig(**{**fields, "average_decay": d}), grid=mini_grid)
+                       for d in (0.0, 0.75))
+    init = plain.init(jax.random.key(0))
+    p1, _ = plain.chunk(plain.init(jax.random.key(0)))
+    a1, _ = averaged.chunk(averaged.init(jax.random.key(0)))
+    assert int(p1.updates) == int(a1.updates) == 1
+    assert leaves_equal(p1.params, a1.params) and leaves_equal(p1.average_params, p1.params)
+    for got, start, new in zip(*(jax.tree_util.tree_leaves(t) for t in (
+            a1.average_params, init.params, a1.params)), strict=True):
+        np.testing.assert_allclose(got, 0.75 * np.asarray(start) + 0.25 * np.asarray(new),
+                                   rtol=1e-6, atol=1e-7)
+    assert not leaves_equal(a1.average_params, a1.params)
+    one_chunk = TrainConfig(**{**fields, "chunk_iterations": 8, "total_timesteps": 128,
+                               "average_decay": 0.75})
+    result = make_train(one_chunk, grid=mini_grid)(jax.random.key(0), show_progress=False)
+    assert int(result["state"].updates) > 1
+    assert leaves_equal(result["best_params"], result["state"].average_params)
+    assert not leaves_equal(result["best_params"], result["state"].params)
+    with pytest.raises(ValueError, match="average_decay"):
+        TrainConfig(map="mini", average_decay=1.0)

@@ -58,7 +58,8 @@ from wayfinder_jax.env import EnvParams, EnvState, WayFinderEnv, observe, reset_
 from wayfinder_jax.paths import PathRecords, PathSet
 from wayfinder_jax.progress import Progress
 
-CHECKPOINT_FORMAT = 1
+CHECKPOINT_FORMAT = 2
+"""2: `TrainState.average_params` added (format-1 run directories cannot be resumed)."""
 
 CPU_HOUR = {
     "num_envs": 8, "batch_size": 32, "train_freq": 1, "gradient_steps": 1,
@@ -115,6 +116,11 @@ class TrainConfig:
     """Epsilon after the decay."""
     max_grad_norm: float = 10.0
     """Global gradient-norm clip."""
+    average_decay: float = 0.0
+    """Decay d of the moving average of the online parameters, `avg <- d avg + (1 - d)
+    params` after every gradient step; validation scores the average (so it also drives a
+    validation-advanced curriculum) and the policy keeps it (0 = the online parameters
+    themselves, as SB3). Acting and the gradient steps never use it."""
     reward_scale: float = 1.0
     """Factor on every reward before it is stored (1 = released; any positive factor leaves
     the optimal policy unchanged)."""
@@ -185,6 +191,8 @@ class TrainConfig:
         if not 0.0 <= self.mirror_prob <= 1.0 or (self.mirror_prob and self.target_actions > 1):
             raise ValueError(f"mirror_prob must be in [0, 1] and is not combined with "
                              f"target_actions > 1, got {self.mirror_prob}")
+        if not 0.0 <= self.average_decay < 1.0:
+            raise ValueError(f"average_decay must be in [0, 1), got {self.average_decay}")
         if self.goal_frame not in ("world", "body"):
             raise ValueError(f"goal_frame must be 'world' or 'body', got {self.goal_frame!r}")
         if self.num_envs > self.buffer_size:
@@ -224,6 +232,7 @@ class TrainState:
 
     params: dict
     target_params: dict
+    average_params: dict  # moving average of params (config.average_decay); what is scored
     opt_state: optax.OptState
     buffer: ReplayBuffer
     env_state: EnvState  # leading axis (num_envs,)
@@ -315,7 +324,7 @@ def build_chunk(config: TrainConfig):
 
     def grad_step(carry, _):
         learner, buffer, target_params, env_params = carry[0], carry[1], carry[2], carry[3]
-        params, opt_state, key_data, updates, m = learner
+        params, average, opt_state, key_data, updates, m = learner
         key, k_sample, k_actions = jax.random.split(jax.random.wrap_key_data(key_data), 3)
         batch = (replay_sample(k_sample, buffer, config.batch_size) if config.n_step == 1
                  else replay_sample_nstep(k_sample, buffer, config.batch_size, config.n_step,
@@ -327,9 +336,10 @@ def build_chunk(config: TrainConfig):
         params, opt_state, loss, td, q = update_step(
             params, target_params, opt_state, optimizer, net, env_params, batch,
             config.gamma, config.double_dqn, actions, config.reward_scale, mirror)
+        average = optax.incremental_update(params, average, 1.0 - config.average_decay)
         m = {**m, "loss": m["loss"] + loss, "td": m["td"] + td, "q": m["q"] + q,
              "n_updates": m["n_updates"] + 1}
-        learner = (params, opt_state, jax.random.key_data(key), updates + 1, m)
+        learner = (params, average, opt_state, jax.random.key_data(key), updates + 1, m)
         return (learner, buffer, target_params, env_params), None
 
     def iteration(carry, _):
@@ -343,11 +353,12 @@ def build_chunk(config: TrainConfig):
                 length=config.gradient_steps)
             return learner
 
-        learner = (ts.params, ts.opt_state, ts.key, ts.updates, m)
+        learner = (ts.params, ts.average_params, ts.opt_state, ts.key, ts.updates, m)
         learner = jax.lax.cond(ts.env_steps > config.learning_starts, learn, lambda a: a,
                                learner)
-        params, opt_state, key_data, updates, m = learner
-        ts = ts.replace(params=params, opt_state=opt_state, key=key_data, updates=updates)
+        params, average, opt_state, key_data, updates, m = learner
+        ts = ts.replace(params=params, average_params=average, opt_state=opt_state,
+                        key=key_data, updates=updates)
         return (ts, env_params, paths, m), None
 
     def chunk(env_params: EnvParams, paths: PathSet, ts: TrainState):
@@ -455,6 +466,7 @@ class Trainer:
         env_state = jax.vmap(reset_to, in_axes=(None, 0, 0, 0))(self.env_params, start, goal,
                                                                limit)[1]
         return _distinct_buffers(TrainState(params=params, target_params=params,
+                          average_params=params,
                           opt_state=self.optimizer.init(params),
                           buffer=replay_init(c.buffer_size), env_state=env_state,
                           episode_optimal=optimal, key=jax.random.key_data(k_run),
@@ -502,7 +514,9 @@ class Trainer:
                                  f"(field: (saved, now)): {diff}")
         raw = serialization.msgpack_restore((run_dir / "state.msgpack").read_bytes())
         if raw.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(f"{run_dir}: unknown checkpoint format {raw.get('format')!r}")
+            raise ValueError(f"{run_dir}: checkpoint format {raw.get('format')!r} cannot be "
+                             f"resumed by this version (format {CHECKPOINT_FORMAT}); start a "
+                             f"new run")
         template = jax.eval_shape(self.init, key)
         state = serialization.from_state_dict(template, raw["state"])
         state = _distinct_buffers(state)
@@ -560,10 +574,10 @@ class Trainer:
                                                      or host["chunks"] == total_chunks):
                     while host["next_eval"] <= episodes:
                         host["next_eval"] += c.eval_interval_episodes
-                    val = self.validate(state.params)
+                    val = self.validate(state.average_params)
                     record["val_accuracy"] = val["accuracy"]
                     record["val_per_level"] = val["per_level"]
-                    record["val_best"] = best.update(val["accuracy"], state.params)
+                    record["val_best"] = best.update(val["accuracy"], state.average_params)
                     if c.curriculum_mode in ("validation", "both"):
                         lvl = int(state.level)
                         acc = val["per_level"].get(lvl, val["accuracy"])
@@ -580,7 +594,7 @@ class Trainer:
                     stopped = "patience"
                     break
         if best.params is None:
-            best.params = jax.device_get(state.params)
+            best.params = jax.device_get(state.average_params)
         if run_dir is not None:
             self.save(run_dir, state, host, best)
             try:
