@@ -336,7 +336,8 @@ def build_chunk(config: TrainConfig):
         params, opt_state, loss, td, q = update_step(
             params, target_params, opt_state, optimizer, net, env_params, batch,
             config.gamma, config.double_dqn, actions, config.reward_scale, mirror)
-        average = optax.incremental_update(params, average, 1.0 - config.average_decay)
+        average = params if config.average_decay == 0 else optax.incremental_update(
+            params, average, 1.0 - config.average_decay)
         m = {**m, "loss": m["loss"] + loss, "td": m["td"] + td, "q": m["q"] + q,
              "n_updates": m["n_updates"] + 1}
         learner = (params, average, opt_state, jax.random.key_data(key), updates + 1, m)
