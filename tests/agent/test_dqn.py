@@ -159,3 +159,27 @@ def test_mirrored_loss_is_the_loss_of_the_mirrored_network(small_trainer):
     np.testing.assert_allclose(float(none), float(plain), rtol=1e-6)
     np.testing.assert_allclose(float(mirrored), expected, rtol=1e-5)
     assert abs(float(mirrored) - float(plain)) > 1e-4
+    centred = batch_loss(params, target_params, net, env_params, batch, 0.9,
+                         shift=jnp.full((2, 6, 2), 2, jnp.int32), shift_pixels=2)[0]
+    shifted = batch_loss(params, target_params, net, env_params, batch, 0.9,
+                         shift=jnp.zeros((2, 6, 2), jnp.int32), shift_pixels=2)[0]
+    np.testing.assert_allclose(float(centred), float(plain), rtol=1e-6)
+    assert abs(float(shifted) - float(plain)) > 1e-4
+
+
+def test_shift_depth_matches_a_numpy_edge_padded_crop():
+    """Hand case: one 3 x 4 frame moved down one row and left one column (offsets (0, 2)
+    with pixels 1), then a random batch against np.pad(mode="edge") + slicing."""
+    from wayfinder_jax.agent.dqn import shift_depth
+
+    frame = jnp.arange(12, dtype=jnp.float32).reshape(1, 1, 3, 4)
+    moved = shift_depth(frame, jnp.array([[0, 2]], jnp.int32), 1)
+    np.testing.assert_array_equal(moved[0, 0], [[1, 2, 3, 3], [1, 2, 3, 3], [5, 6, 7, 7]])
+    rng = np.random.default_rng(0)
+    depth = rng.uniform(0, 1, (5, 3, 6, 8)).astype(np.float32)
+    offsets = rng.integers(0, 5, (5, 2)).astype(np.int32)
+    padded = np.pad(depth, ((0, 0), (0, 0), (2, 2), (2, 2)), mode="edge")
+    expected = np.stack([padded[b, :, dy:dy + 6, dx:dx + 8]
+                         for b, (dy, dx) in enumerate(offsets)])
+    np.testing.assert_array_equal(shift_depth(jnp.asarray(depth), jnp.asarray(offsets), 2),
+                                  expected)

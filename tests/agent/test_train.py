@@ -85,10 +85,10 @@ def test_train_cli_runs_and_resumes(small_config, tmp_path, capsys):
 @pytest.mark.parametrize("options", [
     {"target_actions": 4, "final_learning_rate": 1e-5},
     {"n_step": 3, "distance_weight": 0.0, "progress_weight": 1.0},
-    {"goal_frame": "body", "mirror_prob": 0.5}])
+    {"goal_frame": "body", "mirror_prob": 0.5, "shift_pixels": 2}])
 def test_training_options_run_deterministically(small_config, mini_grid, options):
     """Model targets with a decaying step size; n-step returns with the progress reward;
-    body-frame vector features with mirrored transitions."""
+    body-frame vector features with mirrored and shifted transitions."""
     config = TrainConfig(**{**small_config.to_json(), "region": None,
                             "hidden": tuple(small_config.hidden), **options})
     trainer = make_train(config, grid=mini_grid)
@@ -104,6 +104,8 @@ def test_training_options_run_deterministically(small_config, mini_grid, options
         TrainConfig(map="mini", n_step=3, target_actions=2)
     with pytest.raises(ValueError, match="mirror_prob"):
         TrainConfig(map="mini", mirror_prob=1.5)
+    with pytest.raises(ValueError, match="shift_pixels"):
+        TrainConfig(map="mini", shift_pixels=-1)
     with pytest.raises(ValueError, match="goal_frame"):
         TrainConfig(map="mini", goal_frame="egocentric")
 

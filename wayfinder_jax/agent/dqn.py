@@ -63,17 +63,32 @@ def mirror_where(mirror, obs: Observation, action) -> tuple[Observation, jax.Arr
             jnp.where(mirror, jnp.asarray(MIRRORED_ACTION)[action], action))
 
 
+def shift_depth(depth, offsets, pixels: int):
+    """DrQ's random shift: depth `(B, tau, H, W)` with transition b's frames moved by
+    `offsets[b] - pixels` rows and columns (int32 `(B, 2)` in [0, 2 pixels]), the border
+    replicated. Offsets of `pixels` give the frames back unchanged."""
+    _, tau, height, width = depth.shape
+    padded = jnp.pad(depth, ((0, 0), (0, 0), (pixels, pixels), (pixels, pixels)), mode="edge")
+    crop = lambda frames, o: jax.lax.dynamic_slice(frames, (0, o[0], o[1]), (tau, height, width))
+    return jax.vmap(crop)(padded, offsets)
+
+
 def batch_loss(params, target_params, net: QNetwork, env_params: EnvParams,
                batch: Transition | NStepBatch, gamma: float, double_dqn: bool = False,
-               mirror=None):
+               mirror=None, shift=None, shift_pixels: int = 0):
     """Mean Huber loss over a sampled batch and (mean |td|, mean Q) for logging; an
     `NStepBatch` carries its own reward sum and discount. mirror: None, or bool `(B,)`
-    transitions to mirror across the heading axis (both observations and the action)."""
+    transitions to mirror across the heading axis (both observations and the action).
+    shift: None, or int32 `(2, B, 2)` offsets of `shift_depth` for the depth of s_tm1 and
+    of s_t (drawn independently, as DrQ-v2), `shift_pixels` the largest shift."""
     obs_tm1, obs_t = gather(env_params, batch)
     action = batch.action.astype(jnp.int32)
     if mirror is not None:
         obs_tm1, action = mirror_where(mirror, obs_tm1, action)
         obs_t, _ = mirror_where(mirror, obs_t, action)
+    if shift is not None:
+        obs_tm1 = obs_tm1.replace(depth=shift_depth(obs_tm1.depth, shift[0], shift_pixels))
+        obs_t = obs_t.replace(depth=shift_depth(obs_t.depth, shift[1], shift_pixels))
     q_tm1 = net.apply(params, obs_tm1.depth, obs_tm1.vector)
     q_t_target = net.apply(target_params, obs_t.depth, obs_t.vector)
     q_t_select = net.apply(params, obs_t.depth, obs_t.vector) if double_dqn else None
@@ -143,12 +158,12 @@ def model_loss(params, target_params, net: QNetwork, env_params: EnvParams,
 def update_step(params, target_params, opt_state, optimizer, net: QNetwork,
                 env_params: EnvParams, batch: Transition | NStepBatch, gamma: float,
                 double_dqn: bool = False, actions=None, reward_scale: float = 1.0,
-                mirror=None):
+                mirror=None, shift=None, shift_pixels: int = 0):
     """One gradient step. Returns (params, opt_state, loss, mean |td|, mean Q).
 
     actions: None for the DQN loss of the taken action, or int32 `(B, K)` actions whose
     Q-values regress on their model targets (`model_loss`; double_dqn does not apply).
-    mirror: None, or bool `(B,)` transitions of the DQN loss to mirror (`batch_loss`).
+    mirror, shift, shift_pixels: augmentation of the DQN loss (`batch_loss`).
     """
     if actions is not None:
         grad_fn = jax.value_and_grad(model_loss, has_aux=True)
@@ -157,7 +172,7 @@ def update_step(params, target_params, opt_state, optimizer, net: QNetwork,
     else:
         grad_fn = jax.value_and_grad(batch_loss, has_aux=True)
         (loss, (td, q)), grads = grad_fn(params, target_params, net, env_params, batch,
-                                         gamma, double_dqn, mirror)
+                                         gamma, double_dqn, mirror, shift, shift_pixels)
     updates, opt_state = optimizer.update(grads, opt_state, params)
     return optax.apply_updates(params, updates), opt_state, loss, td, q
 

@@ -141,6 +141,10 @@ class TrainConfig:
     mirror_prob: float = 0.0
     """Probability that a sampled transition is mirrored across the heading axis (depth
     columns reversed, bearing reflected, left <-> right actions; 0 = SB3, no augmentation)."""
+    shift_pixels: int = 0
+    """Largest random shift, in pixels, of a sampled transition's depth frames (DrQ's random
+    shift, rows and columns drawn independently per observation, border replicated; 0 = SB3,
+    no augmentation)."""
     feature_dim: int = 256
     """Released model's Linear + ReLU after the conv flatten; 0 = the paper's network."""
     hidden: tuple[int, ...] = (128, 128, 128)
@@ -191,6 +195,9 @@ class TrainConfig:
         if not 0.0 <= self.mirror_prob <= 1.0 or (self.mirror_prob and self.target_actions > 1):
             raise ValueError(f"mirror_prob must be in [0, 1] and is not combined with "
                              f"target_actions > 1, got {self.mirror_prob}")
+        if self.shift_pixels < 0 or (self.shift_pixels and self.target_actions > 1):
+            raise ValueError(f"shift_pixels must be >= 0 and is not combined with "
+                             f"target_actions > 1, got {self.shift_pixels}")
         if not 0.0 <= self.average_decay < 1.0:
             raise ValueError(f"average_decay must be in [0, 1), got {self.average_decay}")
         if self.goal_frame not in ("world", "body"):
@@ -333,9 +340,13 @@ def build_chunk(config: TrainConfig):
             k_actions, batch.action.astype(jnp.int32), config.target_actions)
         mirror = None if config.mirror_prob == 0 else jax.random.bernoulli(
             jax.random.fold_in(k_actions, 1), config.mirror_prob, (config.batch_size,))
+        shift = None if config.shift_pixels == 0 else jax.random.randint(
+            jax.random.fold_in(k_actions, 2), (2, config.batch_size, 2), 0,
+            2 * config.shift_pixels + 1)
         params, opt_state, loss, td, q = update_step(
             params, target_params, opt_state, optimizer, net, env_params, batch,
-            config.gamma, config.double_dqn, actions, config.reward_scale, mirror)
+            config.gamma, config.double_dqn, actions, config.reward_scale, mirror, shift,
+            config.shift_pixels)
         average = params if config.average_decay == 0 else optax.incremental_update(
             params, average, 1.0 - config.average_decay)
         m = {**m, "loss": m["loss"] + loss, "td": m["td"] + td, "q": m["q"] + q,
