@@ -103,7 +103,7 @@ def main() -> int:
     chunks = [idx[i:i + s] for i in range(0, len(idx), s)]
 
     def chunked():
-        outs = [run_episodes(policy.net, policy.params, env_params, ps.start[c], ps.goal[c],
+        outs = [run_episodes(policy, env_params, ps.start[c], ps.goal[c],
                              jnp.asarray(limit[c]), slots=s) for c in chunks]
         return jax.block_until_ready(outs)
 

@@ -28,10 +28,10 @@ from wayfinder_jax.world.maps import (
 
 FREE_RANGES = {
     "mini": (0.75, 0.98),
-    "blocks": (0.85, 0.92),
+    "blocks": (0.88, 0.95),
     "neighborhood": (0.70, 0.80),
-    "city": (0.50, 0.65),
-    "coastline": (0.90, 0.99),
+    "city": (0.55, 0.67),
+    "coastline": (0.85, 0.95),
 }
 NAMES = sorted(REFERENCE_SPECS)
 
@@ -215,3 +215,70 @@ def test_top_view_is_north_up():
     img = np.asarray(render_top_view(m, scale=1, legend=False))
     assert img.shape == (3, 4, 3)
     assert (img[0, 3] != img[0, 0]).any() and (img[2, 0] == img[0, 0]).all()
+
+
+def test_neighborhood_and_mini_stay_bit_identical():
+    """The shipped policy was trained on these: the scene split must not change a bit."""
+    assert generate_map("neighborhood").sha256() == (
+        "a62f1477734dc0d52828196d5ab092e27b7ec49dd781e1864a9ef94382d312bd")
+    assert generate_map("mini").sha256() == (
+        "1e66c99b6966fdd3d8c743c6e07bdd44ce5ac2b35b44dc8cb3526276e0778855")
+
+
+def test_unseen_scenes_share_no_scene_function_with_neighborhood():
+    import inspect
+
+    from wayfinder_jax.world.scenes import blocks, city, coastline, neighborhood
+
+    own = {f for _, f in inspect.getmembers(neighborhood, inspect.isfunction)
+           if f.__module__ == neighborhood.__name__}
+    for scene in (blocks, city, coastline):
+        used = {f for _, f in inspect.getmembers(scene, inspect.isfunction)}
+        assert not own & used, f"{scene.__name__} uses neighborhood's scene functions"
+
+
+def test_rotated_box_and_sphere_cross_sections():
+    from wayfinder_jax.world.canvas import Canvas
+    from wayfinder_jax.world.scenes.blocks import _cone, _sphere
+
+    c = Canvas(9, 9)
+    diamond = c.box(4, 4, 2.2, 2.2, np.pi / 4)  # a square turned 45 degrees: a diamond
+    dx, dy = np.indices((9, 9)) - 4
+    assert np.array_equal(diamond, np.abs(dx) + np.abs(dy) <= 3)
+    c = Canvas(21, 21)
+    _sphere(c, 10, 10, 5.0, 9.0)  # floating sphere, radius 5, centre 9 m up
+    m = c.to_map("s", (0, 0), fill_pockets=False)
+    assert m.lo[10, 10, 1] == 4.0 and m.hi[10, 10, 1] == 14.0  # centre column: [z - r, z + r]
+    assert m.lo[14, 10, 1] == 6.0 and m.hi[14, 10, 1] == 12.0  # 4 cells out: half-chord 3
+    assert not m.blocked()[14, 10] and m.blocked()[10, 10]  # the rim floats above the band
+    c = Canvas(21, 21)
+    _cone(c, 10, 10, 8.0, 16.0, inverted=True)  # standing on its apex: [h d / r, h]
+    m = c.to_map("c", (0, 0), fill_pockets=False)
+    assert m.hi[10, 10, 0] == 16.0  # the stem
+    assert m.lo[12, 10, 1] == 4.0 and m.blocked()[12, 10]  # d = 2: lo 4 m, inside the band
+    assert m.lo[14, 10, 1] == 8.0 and not m.blocked()[14, 10]  # d = 4: flown under
+
+
+def test_each_unseen_world_has_its_features(maps):
+    band_lo, band_hi = 2.0, 6.0
+    for name in ("blocks", "city", "coastline"):
+        m = maps[name]
+        slot1 = m.hi[..., 1] > m.lo[..., 1]
+        floating_in_band = slot1 & (m.lo[..., 1] > band_lo) & (m.lo[..., 1] < band_hi) & (
+            m.hi[..., 0] <= band_lo)
+        assert floating_in_band.sum() > 50, f"{name}: nothing floats inside the flight band"
+    coast = maps["coastline"]
+    water = coast.terrain == 2
+    land = ~water
+    relief = land & (coast.hi[..., 0] > 0) & (coast.hi[..., 0] <= band_lo)
+    assert 0.3 < water.mean() < 0.7
+    assert relief.sum() > 0.3 * land.sum(), "coastline: no terrain relief below the band"
+    assert (coast.hi[..., 0][land] > 20).sum() > 1000, "coastline: no hills above the band"
+    islands = label_components(land)
+    assert islands.max() >= 3, "coastline: no islands"
+    city = maps["city"]
+    tall_vehicle = (city.terrain == 1) & (city.hi[..., 0] > band_lo) & (city.hi[..., 0] < 5)
+    assert tall_vehicle.sum() > 200, "city: no buses or trucks"
+    gate = (city.terrain == 0) & (city.hi[..., 0] == 0) & (city.lo[..., 1] >= band_hi) & (
+        city.hi[..., 1] >= 12)
+    assert gate.sum() > 20, "city: no courtyard gate passages"

@@ -15,7 +15,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-from PIL import Image
 
 from wayfinder_jax.agent.evaluate import evaluate_records
 from wayfinder_jax.agent.policy import DEFAULT_POLICY, load_policy
@@ -27,24 +26,13 @@ from wayfinder_jax.highlevel.planner import PlannerClient
 from wayfinder_jax.paths import make_paths
 from wayfinder_jax.world.grid import Region, load_grid
 from wayfinder_jax.world.maps import load_map
+from wayfinder_jax.world.topview import depth_strip
 
 DEMO_REGION = (-120, -40, -21, 59)  # a 100 x 100 m crop with cul-de-sacs and fenced yards
 LIVE_HINT = ("Point the same run at a live model: `ollama pull gemma3:27b`, then\n"
              "  wayfinder eval --map neighborhood --high-level ollama --model gemma3:27b "
              "--limit 100\n"
              "(or --high-level openai --url http://HOST:8000 for vLLM); see README.")
-
-
-def _depth_strip(grid, states: list[int]) -> Image.Image:
-    """Cached depth images side by side (near = bright), upscaled 4x."""
-    tiles = []
-    for s in states:
-        d = np.asarray(grid.depth[s], np.float32)
-        shade = (255 * (1 - np.log(d) / np.log(255))).astype(np.uint8)
-        tiles.append(np.pad(shade, 2))
-    strip = np.concatenate(tiles, axis=1)
-    return Image.fromarray(strip).resize((strip.shape[1] * 4, strip.shape[0] * 4),
-                                         Image.NEAREST)
 
 
 def run_demo(out: Path, region=DEMO_REGION, per_level: int = 8, seed: int = 0,
@@ -88,7 +76,8 @@ def run_demo(out: Path, region=DEMO_REGION, per_level: int = 8, seed: int = 0,
     sample = [int(s) for s in grid.states_of(records.start_x, records.start_y,
                                              records.start_heading)[::max(1, len(records)
                                                                           // 6)][:6]]
-    _depth_strip(grid, sample).save(out / "depth_examples.png")
+    depth_strip(np.stack([np.asarray(grid.depth[s]) for s in sample])).save(
+        out / "depth_examples.png")
     return summary
 
 

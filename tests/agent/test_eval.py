@@ -1,5 +1,6 @@
 import argparse
 import json
+import warnings
 
 import jax
 import numpy as np
@@ -29,7 +30,7 @@ def test_run_episodes_matches_a_plain_loop(setup, mini_grid):
     records, env_params, policy, *_ = setup
     ps = records.to_pathset(mini_grid)
     limit = np.ceil(8 * np.asarray(ps.optimal)).astype(np.int32)
-    out = run_episodes(policy.net, policy.params, env_params, ps.start, ps.goal, limit, slots=7)
+    out = run_episodes(policy, env_params, ps.start, ps.goal, limit, slots=7)
     step = jax.jit(WayFinderEnv.step_env)
     apply = jax.jit(policy.net.apply)
     for i in (0, len(limit) - 1):  # spot-check against a plain loop
@@ -71,3 +72,35 @@ def test_eval_cli_json(setup, capsys, tmp_path):
     assert summary["episodes"] == 10 and 0 <= summary["success_rate"] <= 1
     assert {"success_rate", "episodes", "wall_s", "buckets"} <= set(summary)
     assert lines[0].startswith("mini/test high-level none: 10 episodes")
+
+
+def test_store_keys_policy_map_version_region_and_limit(setup, mini_grid, tmp_path):
+    import dataclasses
+
+    from wayfinder_jax.agent.greedy import GreedyPolicy
+
+    records, env_params, policy, *_ = setup
+    store = OutcomeStore(tmp_path / "outcomes.jsonl")
+    kw = dict(map_name="mini", split="test", store=store)
+    dqn = evaluate_records(policy, env_params, mini_grid, records, **kw)
+    greedy = evaluate_records(GreedyPolicy(), env_params, mini_grid, records, **kw)
+    assert dqn["reused"] == 0 and greedy["reused"] == 0  # greedy and DQN kept apart
+    assert {o["policy"] for o in greedy["outcomes"]} == {"greedy-v1"}
+    assert greedy["outcomes"][0]["region"] == [-20, -20, 20, 20]
+    assert [o["limit"] for o in greedy["outcomes"]] == [8 * int(v) for v in records.optimal]
+    assert evaluate_records(GreedyPolicy(), env_params, mini_grid, records, **kw)[
+        "reused"] == 30
+    # the same map name under another content hash: flown again, with one warning
+    edited = dataclasses.replace(mini_grid, map_sha256="ab" * 32)
+    with pytest.warns(UserWarning) as caught:
+        again = evaluate_records(GreedyPolicy(), env_params, edited, records, **kw)
+    assert again["reused"] == 0 and len(caught) == 1
+    text = str(caught[0].message)
+    assert mini_grid.map_sha256[:12] in text and "abababababab" in text
+    assert evaluate_records(GreedyPolicy(), env_params, mini_grid, records, **kw)[
+        "reused"] == 30
+    # another step-limit multiplier is another key (no stale outcomes under it: no warning)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert evaluate_records(GreedyPolicy(), env_params, mini_grid, records,
+                                multiplier=4.0, **kw)["reused"] == 0

@@ -40,10 +40,7 @@ def scenario():
 
     world = load_map("mini")
     grid = load_grid(world, "cpu", show_progress=False)
-    col = lambda v: np.array([v], np.int32)
-    records = PathRecords(start_x=col(START[0]), start_y=col(START[1]),
-                          start_heading=col(START[2]), goal_x=col(GOAL[0]),
-                          goal_y=col(GOAL[1]), optimal=col(OPTIMAL), meta={"map": "mini"})
+    records = PathRecords.on_grid(grid, *START, *GOAL, OPTIMAL)
     params = WayFinderEnv.make_params(grid, records.to_pathset(grid))
     return world, grid, records, load_policy(), params
 

@@ -215,6 +215,21 @@ def test_partial_tables_and_summary_rows():
     assert tables["table4_accuracy"]["csv"] == "label,neighborhood\nnone,0.6\ngemma3:27b,0.6\n"
 
 
+def test_a_greedy_low_level_row_is_its_own_baseline_row():
+    rows = [row("planner+greedy", "m1", "partial", "I", summary(0.7, recovered=1, failures=4)),
+            row("greedy", "m1", None, None, {"success_rate": 0.25, "episodes": 4}),
+            row("planner", "m1", "partial", "I", summary(0.9, recovered=1, failures=2)),
+            row("none", "m1", None, None, {"success_rate": 0.5, "episodes": 4})]
+    tables = paper_tables(rows)
+    assert tables["table4_accuracy"]["csv"] == (
+        "label,m1\nnone,0.5\ngreedy,0.25\nplanner+greedy,0.7\nplanner,0.9\n")
+    assert "_greedy: the greedy low level alone_" in tables["table4_accuracy"]["markdown"]
+    assert "greedy low level" not in paper_tables(rows[2:])["table4_accuracy"]["markdown"]
+    assert tables["table4"]["csv"] == "label,m1\nplanner+greedy,0.25\nplanner,0.5\n"
+    configs = [r[0] for r in csv.reader(io.StringIO(tables["table5"]["csv"]))][1:]
+    assert len(configs) == 2 and not any(c.endswith(" greedy") for c in configs)
+
+
 def test_ablation_table_pools_over_maps():
     rows = [
         row("gemma3:4b", "m1", "partial", "I", summary(recovered=1, failures=4)),

@@ -1,13 +1,16 @@
-"""Batched low-level evaluation: greedy episodes under jit, with a fixed pool of slots.
+"""Batched low-level evaluation: episodes under jit, with a fixed pool of slots.
 
 Episodes queue hardest first; `slots` run at once inside one `lax.while_loop`, and a slot
 whose episode ends (goal reached or step limit = ceil(8 x optimal)) takes the next episode
 from the queue, so finished episodes stop costing work and the loop ends when the queue is
-empty. Greedy actions make every outcome independent of the slot schedule.
+empty. Deterministic actions make every outcome independent of the slot schedule. The low
+level is any policy `agent.lowlevel.low_level_actions` knows (the DQN `Policy`, the
+`GreedyPolicy` baseline).
 
-Per-episode outcomes are stored as JSONL (`OutcomeStore`), keyed by the policy's sha256,
-the map, the split and the path itself, so a later run (a larger `--limit`, another map)
-reuses what was already run.
+Per-episode outcomes are stored as JSONL (`OutcomeStore`), keyed by the policy's digest,
+the map's name and content sha256, the grid region, the split, the step-limit multiplier,
+the path and its step limit, so a later run (a larger `--limit`, another map) reuses what
+was already run and a regenerated map is flown again.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
+import warnings
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -23,17 +27,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wayfinder_jax.agent.network import QNetwork
-from wayfinder_jax.env import EnvParams, WayFinderEnv, observe, reset_to
+from wayfinder_jax.agent.greedy import GREEDY_DIGEST, GreedyPolicy
+from wayfinder_jax.agent.lowlevel import LowLevel, low_level_actions
+from wayfinder_jax.env import EnvParams, WayFinderEnv, reset_to
 from wayfinder_jax.paths import BUCKETS, PathRecords
 
 EVAL_MULTIPLIER = 8.0
 
 
-@partial(jax.jit, static_argnames=("net", "slots"))
-def run_episodes(net: QNetwork, q_params, env_params: EnvParams, start, goal, limit,
+@partial(jax.jit, static_argnames=("slots",))
+def run_episodes(policy: LowLevel, env_params: EnvParams, start, goal, limit,
                  slots: int = 256):
-    """Run every episode `(P,)` greedily to its end.
+    """Run every episode `(P,)` with the low level `policy` to its end.
 
     start: int32 `(P,)` states; goal: float32 `(P, 2)`; limit: int32 `(P,)` step limits.
     Returns a dict of `(P,)` arrays: success (bool), steps (int32), final_distance (float32).
@@ -50,13 +55,12 @@ def run_episodes(net: QNetwork, q_params, env_params: EnvParams, start, goal, li
     out = {"success": jnp.zeros(n, bool), "steps": jnp.zeros(n, jnp.int32),
            "final_distance": jnp.zeros(n, jnp.float32)}
     carry = (load(slot_ep), slot_ep, slot_ep < n, jnp.int32(slots), out)
-    step = jax.vmap(WayFinderEnv.step_env, in_axes=(None, 0, 0, None))
+    step = jax.vmap(WayFinderEnv.transition, in_axes=(0, 0, None))
 
     def body(carry):
         st, slot_ep, active, next_ep, out = carry
-        obs = jax.vmap(observe, in_axes=(None, 0, 0))(env_params, st.history, st.target)
-        action = jnp.argmax(net.apply(q_params, obs.depth, obs.vector), -1)
-        _, st, _, terminated, truncated, _ = step(None, st, action, env_params)
+        action = low_level_actions(policy, env_params, st)
+        st, _, terminated, truncated, _ = step(st, action, env_params)
         done = (terminated | truncated) & active
         ep = jnp.where(done, order[jnp.clip(slot_ep, 0, n - 1)], n)
         dist = jnp.linalg.norm(env_params.state_xy[st.state] - st.goal, axis=-1)
@@ -103,9 +107,20 @@ def path_key(records: PathRecords, i: int) -> str:
             f"{records.goal_x[i]},{records.goal_y[i]}")
 
 
+STORE_KEY = ("policy", "map", "map_sha256", "region", "split", "high_level", "multiplier",
+             "limit", "path")
+"""The fields of an outcome record that identify it (`OutcomeStore` keys)."""
+
+
+def store_key(record: dict) -> tuple:
+    """The lookup key of an outcome record (the region list becomes a tuple)."""
+    return tuple(tuple(record[k]) if k == "region" else record[k] for k in STORE_KEY)
+
+
 @dataclass
 class OutcomeStore:
-    """Append-only JSONL of episode outcomes; one line per episode with its lookup key."""
+    """Append-only JSONL of episode outcomes; one line per episode with its lookup key
+    (`STORE_KEY`). Lines written before a key field existed are never matched."""
 
     path: Path
 
@@ -116,10 +131,9 @@ class OutcomeStore:
         for line in self.path.read_text().splitlines():
             try:
                 rec = json.loads(line)
-                found[(rec["policy"], rec["map"], rec["split"], rec["high_level"],
-                       rec["multiplier"], rec["path"])] = rec
-            except (ValueError, KeyError):
-                continue  # a torn last line from an interrupted run
+                found[store_key(rec)] = rec
+            except (ValueError, KeyError, TypeError):
+                continue  # a torn last line from an interrupted run, or an older format
         return found
 
     def append(self, records: list[dict]) -> None:
@@ -129,8 +143,11 @@ class OutcomeStore:
             f.flush()
 
 
-def policy_digest(policy) -> str:
-    """sha256 of the policy's parameter bytes and config (the outcome cache key)."""
+def policy_digest(policy: LowLevel) -> str:
+    """The outcome-store key of a low level: `GREEDY_DIGEST` for the greedy rule, else the
+    sha256 of the DQN's parameter bytes and config."""
+    if isinstance(policy, GreedyPolicy):
+        return GREEDY_DIGEST
     from flax import serialization
 
     h = hashlib.sha256(serialization.to_bytes(policy.params))
@@ -138,39 +155,63 @@ def policy_digest(policy) -> str:
     return h.hexdigest()[:16]
 
 
-def evaluate_records(policy, env_params: EnvParams, grid, records: PathRecords, *,
+def _warn_other_map_versions(known: dict[tuple, dict], todo: list[dict],
+                             store: OutcomeStore) -> None:
+    """One warning when outcomes of the `todo` records are stored under another map sha256
+    (the map was regenerated or edited; every other key field equal): not reused."""
+    sha = STORE_KEY.index("map_sha256")
+    drop = lambda key: key[:sha] + key[sha + 1:]
+    other: dict[tuple, set[str]] = {}
+    for key in known:
+        other.setdefault(drop(key), set()).add(key[sha])
+    stale = sorted({h for w in todo for h in other.get(drop(store_key(w)), ())})
+    if stale:
+        warnings.warn(
+            f"outcome store {store.path}: outcomes of map {todo[0]['map']!r} stored under map "
+            f"sha256 {', '.join(h[:12] for h in stale)} do not match the current map sha256 "
+            f"{todo[0]['map_sha256'][:12]}; flying those paths again", stacklevel=3)
+
+
+def evaluate_records(policy: LowLevel, env_params: EnvParams, grid, records: PathRecords, *,
                      map_name: str, split: str, high_level: str = "none",
                      store: OutcomeStore | None = None, slots: int = 256,
                      multiplier: float = EVAL_MULTIPLIER) -> dict:
-    """Evaluate `policy` on every path of `records`, reusing stored outcomes.
+    """Evaluate the low level `policy` on every path of `records`, reusing stored outcomes.
 
-    Returns `summarize(...)` plus `wall_s`, `reused` and the per-episode `outcomes`.
+    `grid` is the `Grid` whose arrays `env_params` holds (its `map_sha256` and `region` key
+    the store). Returns `summarize(...)` plus `wall_s`, `reused` and the per-episode
+    `outcomes`.
     """
     t0 = time.perf_counter()
-    digest = policy_digest(policy)
     known = store.load() if store is not None else {}
-    base = {"policy": digest, "map": map_name, "split": split, "high_level": high_level,
-            "multiplier": multiplier}
+    r = grid.region
+    base = {"policy": policy_digest(policy), "map": map_name, "map_sha256": grid.map_sha256,
+            "region": [int(r.x0), int(r.y0), int(r.x1), int(r.y1)], "split": split,
+            "high_level": high_level, "multiplier": multiplier}
     keys = [path_key(records, i) for i in range(len(records))]
-    todo = [i for i, k in enumerate(keys) if (*base.values(), k) not in known]
-    fresh: list[dict] = []
+    limits = np.ceil(multiplier * records.optimal).astype(np.int32)
+    wanted = [{**base, "limit": int(limit), "path": k} for k, limit in zip(keys, limits,
+                                                                           strict=True)]
+    todo = [i for i, w in enumerate(wanted) if store_key(w) not in known]
+    if todo and store is not None:
+        _warn_other_map_versions(known, [wanted[i] for i in todo], store)
+    fresh: dict[int, dict] = {}
     if todo:
         idx = np.asarray(todo)
         start = grid.states_of(records.start_x[idx], records.start_y[idx],
                                records.start_heading[idx])
         goal = np.stack([records.goal_x[idx], records.goal_y[idx]], 1).astype(np.float32)
-        limit = np.ceil(multiplier * records.optimal[idx]).astype(np.int32)
-        out = jax.device_get(run_episodes(policy.net, policy.params, env_params,
-                                          jnp.asarray(start), jnp.asarray(goal),
-                                          jnp.asarray(limit), slots=min(slots, len(idx))))
+        out = jax.device_get(run_episodes(policy, env_params, jnp.asarray(start),
+                                          jnp.asarray(goal), jnp.asarray(limits[idx]),
+                                          slots=min(slots, len(idx))))
         for j, i in enumerate(idx):
-            fresh.append({**base, "path": keys[i], "optimal": int(records.optimal[i]),
-                          "success": bool(out["success"][j]), "steps": int(out["steps"][j]),
-                          "final_distance": round(float(out["final_distance"][j]), 3)})
+            fresh[int(i)] = {**wanted[i], "optimal": int(records.optimal[i]),
+                             "success": bool(out["success"][j]),
+                             "steps": int(out["steps"][j]),
+                             "final_distance": round(float(out["final_distance"][j]), 3)}
         if store is not None:
-            store.append(fresh)
-    by_key = {r["path"]: r for r in fresh}
-    outcomes = [by_key.get(k) or known[(*base.values(), k)] for k in keys]
+            store.append(list(fresh.values()))
+    outcomes = [fresh.get(i) or known[store_key(w)] for i, w in enumerate(wanted)]
     result = summarize(outcomes)
     result.update(wall_s=time.perf_counter() - t0, reused=len(keys) - len(todo),
                   outcomes=outcomes)

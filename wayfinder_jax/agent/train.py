@@ -44,7 +44,7 @@ from wayfinder_jax.agent.dqn import (
 )
 from wayfinder_jax.agent.evaluate import EVAL_MULTIPLIER, run_episodes
 from wayfinder_jax.agent.network import QNetwork, init_network
-from wayfinder_jax.agent.policy import save_policy
+from wayfinder_jax.agent.policy import Policy, save_policy
 from wayfinder_jax.agent.replay import (
     ReplayBuffer,
     Transition,
@@ -386,7 +386,12 @@ def build_chunk(config: TrainConfig):
 
 
 def _load_or_make_paths(config: TrainConfig, split: str, per_level: int, grid) -> PathRecords:
-    """The committed set when there is one (whole map), else a generated one (cached)."""
+    """The committed set when there is one (whole map), else a generated one (cached).
+
+    On neighborhood the committed `val` set is built like the test split (`val_cross`: paths
+    cross the quadrant border, one per goal, away from the test goals), so validation ranks
+    policies as the test set does; elsewhere `val` is generated inside the quadrant.
+    """
     from wayfinder_jax.cachedir import cache_dir
     from wayfinder_jax.paths import committed_path_file, make_paths
 
@@ -399,7 +404,9 @@ def _load_or_make_paths(config: TrainConfig, split: str, per_level: int, grid) -
             f"{config.max_level}-seed{config.paths_seed}.npz")
     file = cache_dir() / "paths" / name
     if file.exists():
-        return PathRecords.load(file)
+        cached = PathRecords.load(file)
+        if cached.meta.get("map_sha256") == grid.map_sha256:
+            return cached  # else made for an earlier version of the map: made afresh below
     hi = config.max_level
     while True:  # small maps or regions have no long paths: drop the levels they lack
         try:
@@ -493,8 +500,8 @@ class Trainer:
         if self.val_records is None:
             return None
         start, goal, limit, optimal = self._val
-        out = run_episodes(self.net, params, self.env_params, start, goal, limit,
-                           slots=min(256, len(optimal)))
+        out = run_episodes(Policy(params=params, net=self.net), self.env_params, start, goal,
+                           limit, slots=min(256, len(optimal)))
         success = np.asarray(out["success"])
         per_level = {int(lv): float(success[optimal == lv].mean()) for lv in np.unique(optimal)}
         return {"accuracy": float(success.mean()), "per_level": per_level}

@@ -1,5 +1,8 @@
-"""`wayfinder eval`: the low-level policy alone (`--high-level none`) or WayFinder with a
-high-level client (planner, ollama, openai, replay), on one or more maps.
+"""`wayfinder eval`: the low level alone (`--high-level none`) or WayFinder with a
+high-level client (planner, ollama, openai, replay), on one or more maps. The low level is
+the DQN policy (`--low-level dqn`, default) or the greedy baseline (`--low-level greedy`,
+which flies on the `cpu` grid); a greedy run's labels, rows and default directory name say
+so, so the two never overwrite or merge into each other.
 
 A WayFinder run lives in a directory (`--out`): `config.json`, `episodes.jsonl` (one line
 per finished episode, fsynced; rerunning the same command resumes), `summary.json`,
@@ -16,6 +19,7 @@ from pathlib import Path
 
 LARGE_MAPS = ("neighborhood", "blocks", "coastline", "city")
 HIGH_LEVELS = ("none", "planner", "ollama", "openai", "replay")
+LOW_LEVELS = ("dqn", "greedy")  # agent.lowlevel.LOW_LEVELS (kept here: no JAX import)
 DEFAULT_URLS = {"ollama": "http://127.0.0.1:11434", "openai": "http://127.0.0.1:8000"}
 DEFAULT_MODELS = {"ollama": "gemma3:27b", "openai": "google/gemma-3-27b-it"}
 
@@ -29,7 +33,10 @@ def register(sub) -> None:
                    help="none: the low-level policy alone; planner: the classical baseline; "
                         "ollama / openai: a live model; replay: answers from --recording")
     p.add_argument("--limit", type=int, help="evaluate a fixed random subset of N paths per map")
-    p.add_argument("--policy", help="policy file (default: the shipped one)")
+    p.add_argument("--low-level", default="dqn", choices=LOW_LEVELS,
+                   help="dqn: the Q-network policy (--policy); greedy: the memoryless "
+                        "greedy baseline (the move that most shortens the distance)")
+    p.add_argument("--policy", help="DQN policy file (default: the shipped one)")
     p.add_argument("--paths", help="path-set .npz to use instead of the committed split")
     p.add_argument("--store", help="low-level outcome JSONL (default: in the cache dir)")
     p.add_argument("--slots", type=int, default=256, help="episodes run at once")
@@ -78,7 +85,10 @@ def register_tables(sub) -> None:
 
 
 def merged_rows(run_dirs) -> list[dict]:
-    """The table rows of several runs; the low-level ("none") row of a map is kept once."""
+    """The table rows of several runs; each low-level row ("none", "greedy") of a map is kept
+    once."""
+    from wayfinder_jax.closedloop.tables import is_low_level
+
     rows, seen = [], set()
     for run in run_dirs:
         path = Path(run) / "summary.json"
@@ -86,7 +96,7 @@ def merged_rows(run_dirs) -> list[dict]:
             raise ValueError(f"{run} holds no summary.json (is it a finished eval run?)")
         for row in json.loads(path.read_text()).get("rows", []):
             key = (row["label"], row["map"], row["observed"], row["ablation"])
-            if row["label"] == "none" and key in seen:
+            if is_low_level(row) and key in seen:
                 continue
             seen.add(key)
             rows.append(row)
@@ -181,9 +191,20 @@ def _eval(args) -> int:
     return _eval_wayfinder(args)
 
 
+def low_level_label(low_level: str) -> str:
+    """The table label of the low level's own row: "none" for the DQN (the paper's Table I
+    layout), else the low level's name."""
+    return "none" if low_level == "dqn" else low_level
+
+
+def _low_level_tag(low_level: str) -> str:
+    """Console text naming a non-default low level ("" for the DQN)."""
+    return "" if low_level == "dqn" else f" low-level {low_level}"
+
+
 def _eval_low_level(args) -> int:
     from wayfinder_jax.agent.evaluate import OutcomeStore, evaluate_records, summarize
-    from wayfinder_jax.agent.policy import load_policy
+    from wayfinder_jax.agent.lowlevel import load_low_level
     from wayfinder_jax.cachedir import cache_dir
 
     t0 = time.perf_counter()
@@ -191,7 +212,7 @@ def _eval_low_level(args) -> int:
         raise ValueError("--subset low-level-failures needs a high level (e.g. --high-level "
                          "planner)")
     maps = _maps(args)
-    policy = load_policy(args.policy)
+    policy = load_low_level(args.low_level, args.policy)
     store = OutcomeStore(Path(args.store) if args.store else
                          cache_dir() / "eval" / "outcomes.jsonl")
     per_map, everything = {}, []
@@ -203,7 +224,8 @@ def _eval_low_level(args) -> int:
         per_map[name] = res
         buckets = ", ".join(f"{b} {_pct(v['success_rate'])} (n={v['episodes']})"
                             for b, v in res["buckets"].items())
-        print(f"{name}/{args.split} high-level none: {res['episodes']} episodes, "
+        print(f"{name}/{args.split} high-level none{_low_level_tag(args.low_level)}: "
+              f"{res['episodes']} episodes, "
               f"success {_pct(res['success_rate'])}  [{buckets}]  {res['wall_s']:.1f} s"
               f" ({res['reused']} reused)")
     total = summarize(everything)
@@ -213,13 +235,17 @@ def _eval_low_level(args) -> int:
     if args.json:
         print(json.dumps({"success_rate": total["success_rate"], "episodes": total["episodes"],
                           "wall_s": round(wall, 3), "buckets": total["buckets"],
-                          "split": args.split, "high_level": "none", "maps": per_map}))
+                          "split": args.split, "high_level": "none",
+                          "low_level": args.low_level, "label": low_level_label(args.low_level),
+                          "maps": per_map}))
     sys.stdout.flush()
     return 0
 
 
-def run_label(client, high_level: str) -> str:
-    return "planner" if high_level == "planner" else str(client.model)
+def run_label(client, high_level: str, low_level: str = "dqn") -> str:
+    """The WayFinder row's label: the planner or the model, + the low level unless DQN."""
+    label = "planner" if high_level == "planner" else str(client.model)
+    return label if low_level == "dqn" else f"{label}+{low_level}"
 
 
 def default_out(args, label: str) -> Path:
@@ -237,7 +263,7 @@ def _eval_wayfinder(args) -> int:
         path_key,
         policy_digest,
     )
-    from wayfinder_jax.agent.policy import load_policy
+    from wayfinder_jax.agent.lowlevel import load_low_level
     from wayfinder_jax.cachedir import cache_dir
     from wayfinder_jax.closedloop.driver import LoopAborted, WayFinderConfig, run_wayfinder
     from wayfinder_jax.closedloop.metrics import summarize_run
@@ -248,14 +274,14 @@ def _eval_wayfinder(args) -> int:
 
     t0 = time.perf_counter()
     maps = _maps(args)
-    policy = load_policy(args.policy)
+    policy = load_low_level(args.low_level, args.policy)
     config = WayFinderConfig(observed=args.observed, ablation=args.ablation.upper(),
                              window=args.window, epsilon_m=args.epsilon,
                              max_queries=args.max_queries, retry=args.retry,
                              allow_unknown=args.allow_unknown, slots=args.slots,
                              query_batch=args.query_batch, max_in_flight=args.max_in_flight)
     client = make_client(args)
-    label = run_label(client, args.high_level)
+    label = run_label(client, args.high_level, args.low_level)
     out = Path(args.out) if args.out else default_out(args, label)
     log = RunLog(out, {"split": args.split, "subset": args.subset, "paths": args.paths,
                        "high_level": args.high_level, "model": client.model,
@@ -282,6 +308,7 @@ def _eval_wayfinder(args) -> int:
             def on_episode(rec, todo=todo, name=name, low_by_key=low_by_key):
                 ll = low_by_key[rec["path"]]
                 rec.update(map=name, split=args.split, high_level=args.high_level,
+                           low_level=args.low_level,
                            index=int(todo[rec["index"]]), low_level_success=ll["success"],
                            low_level_steps=ll["steps"])
                 log.append(rec)
@@ -303,7 +330,8 @@ def _eval_wayfinder(args) -> int:
         if args.subset != "all":  # accuracy and failed recovery need every path
             summary.update(success_rate=None, failed_recovery_rate=None)
         per_map[name] = summary
-        rows += [{"label": "none", "map": name, "observed": None, "ablation": None,
+        rows += [{"label": low_level_label(args.low_level), "map": name, "observed": None,
+                  "ablation": None,
                   "summary": {"success_rate": low["success_rate"],
                               "episodes": low["episodes"]}},
                  {"label": label, "map": name, "observed": config.effective_observed,
@@ -315,8 +343,9 @@ def _eval_wayfinder(args) -> int:
     written = write_tables(tables, out)
     wall = time.perf_counter() - t0
     (out / "summary.json").write_text(json.dumps(
-        {"label": label, "maps": per_map, "wall_s": round(wall, 3),
-         "config": config.to_json(), "rows": rows}, indent=2, allow_nan=False) + "\n")
+        {"label": label, "low_level": args.low_level, "maps": per_map,
+         "wall_s": round(wall, 3), "config": config.to_json(), "rows": rows}, indent=2,
+        allow_nan=False) + "\n")
     print("\n".join(t["markdown"] for t in tables.values()))
     print(f"wrote {out / 'summary.json'}, " + ", ".join(str(p) for p in written))
     if args.json:
@@ -330,8 +359,9 @@ def _print_map(name, args, label, low, s, reused) -> None:
     if s.get("latency_p50_s") is not None:
         extra = (f", latency p50 {1000 * s['latency_p50_s']:.1f} ms / p95 "
                  f"{1000 * s['latency_p95_s']:.1f} ms")
+    alone = "low level" + ("" if args.low_level == "dqn" else f" {args.low_level}")
     print(f"{name}/{args.split} {label}: {s['episodes']} episodes ({reused} resumed), "
-          f"success {_pct(s['success_rate'])} (low level {_pct(low['success_rate'])}), "
+          f"success {_pct(s['success_rate'])} ({alone} {_pct(low['success_rate'])}), "
           f"recovery {_pct(s['recovery_rate'])}, failed recovery "
           f"{_pct(s['failed_recovery_rate'])}, {s['queries_per_episode'] or 0:.2f} "
           f"queries/episode, {s['parse_failures']} parse failures, {s['rejected']} rejected"
@@ -352,8 +382,8 @@ def _json_line(per_map: dict, wall: float, args, label: str) -> dict:
             "recovery_rate": pooled("recovered", "low_level_failures"),
             "failed_recovery_rate": None if args.subset != "all" else pooled(
                 "broken", "low_level_successes"),
-            "high_level": args.high_level, "label": label, "split": args.split,
-            "subset": args.subset, "maps": per_map}
+            "high_level": args.high_level, "low_level": args.low_level, "label": label,
+            "split": args.split, "subset": args.subset, "maps": per_map}
 
 
 def _figures(out: Path, name: str, world, grid, episodes: list[dict]) -> None:

@@ -196,8 +196,9 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
                   on_episode: Callable[[dict], None] | None = None,
                   show_progress: bool = True, label: str = "wayfinder",
                   final_maps: bool = False) -> list[dict]:
-    """Fly every path of `records` with WayFinder (policy + `client`) and return one record
-    per episode (in `records` order): success, steps, trajectory, events, queries.
+    """Fly every path of `records` with WayFinder (the low level `policy`, a DQN `Policy` or
+    `GreedyPolicy`, + `client`) and return one record per episode (in `records` order):
+    success, steps, trajectory, events, queries.
 
     `world` (the grid's `Map`) is needed for `observed="full"`. `env_params` must hold
     `grid`'s arrays. `final_maps` adds each episode's final ray-traced map (int8 `(NX, NY)`,
@@ -230,7 +231,7 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
     episodes = Episodes.make(start, goal, limit)
     n_dev = jax.local_device_count()
     pool_size = -(-min(config.slots, n) // n_dev) * n_dev  # a multiple of the devices
-    env_params, q_params = replicate((env_params, policy.params))  # read by every slot
+    env_params, policy = replicate((env_params, policy))  # read by every slot
     slots, out = init_loop(st, env_params, episodes, pool_size)
     slots = shard_tree(slots)
     state_xy = np.asarray(grid.state_xy())
@@ -270,7 +271,7 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
     with Progress(n, label, unit="episodes", enabled=show_progress) as bar, \
             ThreadPoolExecutor(max_workers=max(1, config.max_in_flight)) as pool:
         while True:
-            slots, out, _ = advance(policy.net, q_params, env_params, episodes, slots, out, st)
+            slots, out, _ = advance(policy, env_params, episodes, slots, out, st)
             finish(np.asarray(out.done), out)
             waiting = np.flatnonzero(np.asarray(slots.waiting))
             if not waiting.size:

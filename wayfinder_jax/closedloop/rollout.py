@@ -3,7 +3,8 @@
 A fixed pool of `B` slots runs episodes from a queue (hardest first). Each loop iteration,
 every slot that is running and not waiting for an answer:
 
-1. acts greedily with the low-level policy and takes the environment transition;
+1. acts with the low-level policy (`agent.lowlevel.low_level_actions`: the DQN's argmax or
+   the greedy rule) and takes the environment transition;
 2. writes its new state into the episode's trajectory;
 3. ends on the goal (success) or the step limit L (failure), or, flying to a waypoint and
    within 4 m of it, switches the target back to the goal (history cleared, window reset);
@@ -27,8 +28,9 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from wayfinder_jax.agent.lowlevel import LowLevel, low_level_actions
 from wayfinder_jax.config import Camera
-from wayfinder_jax.env import EnvParams, EnvState, WayFinderEnv, fresh_history, observe, pose
+from wayfinder_jax.env import EnvParams, EnvState, WayFinderEnv, fresh_history, pose
 from wayfinder_jax.highlevel.raytrace import UNKNOWN, raytrace_update
 from wayfinder_jax.highlevel.trigger import DEFAULT_EPSILON_M, DEFAULT_WINDOW, StallWindow
 
@@ -153,11 +155,12 @@ def init_loop(st: LoopStatics, env_params: EnvParams, episodes: Episodes, slots:
                  next_rank=jnp.int32(min(slots, n))), out
 
 
-@partial(jax.jit, static_argnames=("net", "st", "max_iterations"))
-def advance(net, q_params, env_params: EnvParams, episodes: Episodes, slots: Slots,
+@partial(jax.jit, static_argnames=("st", "max_iterations"))
+def advance(policy: LowLevel, env_params: EnvParams, episodes: Episodes, slots: Slots,
             out: Outcomes, st: LoopStatics, max_iterations: int = 1_000_000):
-    """Step every movable slot until `st.query_batch` slots wait, none can move, or
-    `max_iterations` iterations ran. Returns `(slots, outcomes, iterations)`."""
+    """Step every movable slot with the low level `policy` (a pytree: the DQN `Policy` or
+    `GreedyPolicy`) until `st.query_batch` slots wait, none can move, or `max_iterations`
+    iterations ran. Returns `(slots, outcomes, iterations)`."""
     n = episodes.size
 
     def movable(s: Slots):
@@ -170,8 +173,7 @@ def advance(net, q_params, env_params: EnvParams, episodes: Episodes, slots: Slo
     def body(c):
         s, o, it = c
         env = s.env
-        obs = jax.vmap(observe, in_axes=(None, 0, 0))(env_params, env.history, env.target)
-        action = jnp.argmax(net.apply(q_params, obs.depth, obs.vector), -1)
+        action = low_level_actions(policy, env_params, env)
         stepped, _, terminated, truncated, info = jax.vmap(
             WayFinderEnv.transition, in_axes=(0, 0, None))(env, action, env_params)
         moved = movable(s)

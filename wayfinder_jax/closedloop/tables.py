@@ -4,9 +4,11 @@
     write_tables(tables, "results/")   # tables.md + one <id>.csv per table
 
 A row is `{"label", "map", "observed", "ablation", "summary"}` with `summary` from
-`summarize_run` (or, for the low-level-only row labelled "none", at least `success_rate`).
-Tables I-IV take the ablation "I" rows of their observed map, and the "none" row is the
-baseline of the accuracy tables. Table V takes the partially observed rows of every
+`summarize_run` (or, for a low-level-only row, at least `success_rate`). A low-level row
+has observed and ablation None; it is labelled "none" for the DQN (the paper's layout) and
+by its low level otherwise ("greedy"). Tables I-IV take the ablation "I" rows of their
+observed map, and the low-level rows (first, "none" before the others) are the baseline of
+the accuracy tables. Table V takes the partially observed rows of every
 ablation plus VIII (ground truth, recorded as observed "full") and pools each
 configuration over all maps. Markdown shows percentages and "-" for missing cells; CSV
 holds plain fractions and empty cells.
@@ -19,6 +21,8 @@ import io
 from pathlib import Path
 
 BASELINE = "none"
+"""The label of the DQN low level's own row."""
+LOW_LEVEL_NOTES = {"greedy": "greedy: the greedy low level alone"}
 PAPER_MAPS = {"neighborhood": "AirSimNH", "blocks": "Blocks", "coastline": "Coastline",
               "city": "CityEnviron"}
 ABLATION_NAMES = {
@@ -45,6 +49,11 @@ MAP_TABLES = (
     ("table4_accuracy", "Navigation accuracy, partially observed map", "partial",
      "success_rate", "{:.2%}", True),
 )
+
+
+def is_low_level(row: dict) -> bool:
+    """A low-level-only row: the DQN's "none" row, or any row with no observed map."""
+    return row["label"] == BASELINE or row["observed"] is None
 
 
 def map_order(maps) -> list[str]:
@@ -91,19 +100,23 @@ def _unique(rows: list[dict], key) -> dict:
 
 def _map_table(rows: list[dict], title: str, observed: str, metric: str, fmt: str,
                with_baseline: bool) -> dict | None:
-    own = [r for r in rows if r["label"] != BASELINE and r["observed"] == observed
+    own = [r for r in rows if not is_low_level(r) and r["observed"] == observed
            and r["ablation"] == "I"]
     if not own:
         return None
-    chosen = own + ([r for r in rows if r["label"] == BASELINE] if with_baseline else [])
+    low = [r for r in rows if is_low_level(r)] if with_baseline else []
+    chosen = low + own
     cells = _unique(chosen, lambda r: (r["label"], r["map"]))
     labels = list(dict.fromkeys(r["label"] for r in chosen))
-    labels.sort(key=lambda label: label != BASELINE)
+    low_labels = {r["label"] for r in low}
+    labels.sort(key=lambda label: (label not in low_labels, label != BASELINE))
     maps = map_order(r["map"] for r in chosen)
     body = [[label] + [cells[(label, m)]["summary"].get(metric) if (label, m) in cells
                        else None for m in maps] for label in labels]
     paper = [f"{m} ~ {PAPER_MAPS[m]}" for m in maps if m in PAPER_MAPS]
     notes = ["Paper maps: " + ", ".join(paper)] if paper else []
+    notes += [LOW_LEVEL_NOTES[label] for label in labels if label in LOW_LEVEL_NOTES
+              and label in low_labels]
     return {
         "title": title,
         "markdown": _markdown(title, notes, ["MLLM model"] + maps,
@@ -124,7 +137,7 @@ def _pooled(summaries: list[dict]) -> tuple[float | None, float | None]:
 
 
 def _ablation_table(rows: list[dict]) -> dict | None:
-    chosen = [r for r in rows if r["label"] != BASELINE and r["ablation"] in ABLATION_NAMES
+    chosen = [r for r in rows if not is_low_level(r) and r["ablation"] in ABLATION_NAMES
               and (r["observed"] == "partial" or r["ablation"] == "VIII")]
     if not chosen:
         return None

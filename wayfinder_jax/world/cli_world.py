@@ -1,4 +1,4 @@
-"""`wayfinder maps`, `wayfinder cache build`, `wayfinder paths`."""
+"""`wayfinder maps` (`--stats`: difficulty figures), `wayfinder cache build`, `wayfinder paths`."""
 
 from __future__ import annotations
 
@@ -6,10 +6,20 @@ import json
 
 
 def register(sub) -> None:
-    p = sub.add_parser("maps", help="list the reference maps (or regenerate them)")
-    p.add_argument("--json", action="store_true", help="print the manifest as JSON")
+    p = sub.add_parser("maps", help="list the reference maps (or regenerate them, or print "
+                                    "their difficulty figures)")
+    p.add_argument("--json", action="store_true",
+                   help="print the manifest (with --stats: the figures) as JSON")
     p.add_argument("--generate", action="store_true",
                    help="regenerate reference_maps/*.npz, manifest.json and docs/maps/*.png")
+    p.add_argument("--stats", action="store_true",
+                   help="policy-free difficulty figures per map: free fraction, dead-end "
+                        "share, clearance, free run, route / Manhattan, greedy success")
+    p.add_argument("--map", action="append",
+                   help="with --stats: a reference map name or a .npz (repeatable; default: "
+                        "every reference map)")
+    p.add_argument("--paths", help="with --stats: a path-set .npz for the path figures of "
+                                   "the one --map (default: a reference map's test set)")
     p.set_defaults(run=_maps)
 
     p = sub.add_parser("cache", help="build or inspect grid caches (depth images + transitions)")
@@ -22,10 +32,17 @@ def register(sub) -> None:
     b.set_defaults(run=_cache_build)
 
     p = sub.add_parser("paths", help="optimal-path sets: summarize committed ones or make new")
-    p.add_argument("--map", default="neighborhood")
-    p.add_argument("--split", choices=["train", "val", "test", "all"],
+    p.add_argument("--map", help="map name or .npz (default: neighborhood; with "
+                                 "--write-reference: every map with committed sets)")
+    p.add_argument("--split", choices=["train", "val", "test", "all", "val_cross"],
                    help="make a new set of this split (default: summarize committed sets)")
     p.add_argument("--per-level", type=int, default=74, help="paths per difficulty level")
+    p.add_argument("--per-goal-level", type=int, default=4,
+                   help="starts one goal contributes per level")
+    p.add_argument("--max-per-goal", type=int,
+                   help="paths one goal contributes in all (the committed test layout: 5)")
+    p.add_argument("--land-only", action="store_true",
+                   help="goals and starts on land or shore only (not over open water)")
     p.add_argument("--levels", nargs=2, type=int, default=(2, 16), metavar=("MIN", "MAX"))
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", help="write the new set here (.npz); default: the cache dir")
@@ -34,9 +51,41 @@ def register(sub) -> None:
     p.set_defaults(run=_paths)
 
 
+def _map_stats(args) -> int:
+    from wayfinder_jax.world.maps import reference_names
+    from wayfinder_jax.world.stats import map_stats, stats_table
+
+    names = args.map or reference_names()
+    if args.paths and len(names) != 1:
+        raise ValueError("--paths names one path set; give a single --map with it")
+    paths = None
+    if args.paths:
+        from wayfinder_jax.paths import PathRecords
+
+        paths = PathRecords.load(args.paths)
+    rows = []
+    for name in names:
+        rows.append(map_stats(name, paths))
+        if args.json:
+            print(json.dumps(rows[-1]), flush=True)
+    if not args.json:
+        print(stats_table(rows))
+        print("dead-end: share of free cells closed within 20 m in >= 3 of 4 axis directions; "
+              "clear: distance to the nearest blocking cell; run: free cells ahead per "
+              "(cell, heading); route/manh: shortest 4-connected route over Manhattan "
+              "distance; greedy: greedy low level, 8 x optimal steps")
+    return 0
+
+
 def _maps(args) -> int:
     from wayfinder_jax.world.maps import MANIFEST, REFERENCE_DIR
 
+    if args.stats and args.generate:
+        raise ValueError("--stats and --generate do not go together; run them one at a time")
+    if (args.map or args.paths) and not args.stats:
+        raise ValueError("--map and --paths go with --stats")
+    if args.stats:
+        return _map_stats(args)
     if args.generate:
         from wayfinder_jax.world.generate import write_reference_maps
 
@@ -69,9 +118,10 @@ def _paths(args) -> int:
     from wayfinder_jax.paths import PATHS_DIR, PathRecords, make_paths, write_committed_sets
 
     if args.write_reference:
-        for f in write_committed_sets():
+        for f in write_committed_sets(None if args.map is None else [args.map]):
             print(f"wrote {f}")
         return 0
+    args.map = args.map or "neighborhood"
     if args.split is None:
         files = sorted(PATHS_DIR.glob(f"{args.map}-*.npz"))
         if not files:
@@ -83,7 +133,8 @@ def _paths(args) -> int:
         return 0
     lo, hi = args.levels
     records = make_paths(args.map, args.split, args.per_level, levels=range(lo, hi + 1),
-                         seed=args.seed)
+                         seed=args.seed, per_goal_level=args.per_goal_level,
+                         max_per_goal=args.max_per_goal, land_only=args.land_only)
     out = Path(args.out) if args.out else (
         cache_dir() / "paths" / f"{records.meta['map']}-{args.split}-seed{args.seed}.npz")
     out.parent.mkdir(parents=True, exist_ok=True)

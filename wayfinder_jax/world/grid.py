@@ -22,7 +22,14 @@ import jax
 import numpy as np
 
 from wayfinder_jax.cachedir import cache_dir
-from wayfinder_jax.config import MOVE_DISTANCES_M, NUM_ACTIONS, NUM_HEADINGS, Preset, get_preset
+from wayfinder_jax.config import (
+    MOVE_DISTANCES_M,
+    NUM_ACTIONS,
+    NUM_HEADINGS,
+    Camera,
+    Preset,
+    get_preset,
+)
 from wayfinder_jax.devices import shard_leading
 from wayfinder_jax.progress import Progress
 from wayfinder_jax.world.maps import Map, load_map
@@ -31,6 +38,8 @@ from wayfinder_jax.world.render import make_scene, render_batch
 CACHE_FORMAT_VERSION = 2  # bump whenever rendering or transitions change
 DIRECTIONS = np.array([(1, 0), (0, 1), (-1, 0), (0, -1)], np.int32)  # heading index -> (dx, dy)
 RENDER_BATCH = 256
+NO_DEPTH = Preset("no-depth", Camera(height=0, width=0))
+"""The preset of a `transition_grid`: no camera, empty `(N, 0, 0)` depth."""
 
 
 @dataclass(frozen=True)
@@ -180,6 +189,24 @@ def region_tables(world: Map, region: Region):
     """Free mask of the region and its state table: (free, cell_index, cells, next_state)."""
     free = ~world.blocked() & region.mask(world)
     return (free, *transitions(free))
+
+
+def transition_grid(world: Map | str,
+                    region: Region | tuple[int, int, int, int] | None = None) -> Grid:
+    """The grid of a map's transitions alone: no images are rendered, read or written.
+
+    Its `depth` is an empty uint8 `(N, 0, 0)` and its preset `NO_DEPTH`, so it serves
+    policies that never look at depth (the greedy low level) and the path tools; a
+    depth-reading policy or the ray-traced map needs `load_grid`.
+    """
+    world = load_map(world) if isinstance(world, str) else world
+    region = Region.whole(world) if region is None else (
+        region if isinstance(region, Region) else Region(*(int(v) for v in region)))
+    region.validate(world)
+    _, cell_index, cells, nxt = region_tables(world, region)
+    return Grid(world.name, world.sha256(), NO_DEPTH, region, world.origin,
+                depth=np.zeros((nxt.shape[0], 0, 0), np.uint8), next_state=nxt, cells=cells,
+                cell_index=cell_index, bound_distance=bound_distances(world, region, cells))
 
 
 def bound_distances(world: Map, region: Region, cells: np.ndarray) -> np.ndarray:

@@ -69,3 +69,15 @@ def render_top_view(m: Map, scale: int = 1, legend: bool = True) -> Image.Image:
         draw.rectangle((2, y + 1, 10, y + 9), fill=colour, outline=(0, 0, 0))
         draw.text((14, y), label, fill=(0, 0, 0))
     return out
+
+
+def depth_strip(images: np.ndarray, upscale: int = 4) -> Image.Image:
+    """uint8 depth images `(B, H, W)` (metres, 255 = no return) side by side, near = bright
+    on a log scale, each with a 2-pixel black border, upscaled `upscale` x."""
+    tiles = []
+    for d in np.asarray(images, np.float32):
+        shade = (255 * (1 - np.log(np.maximum(d, 1.0)) / np.log(255))).astype(np.uint8)
+        tiles.append(np.pad(shade, 2))
+    strip = np.concatenate(tiles, axis=1)
+    return Image.fromarray(strip).resize((strip.shape[1] * upscale, strip.shape[0] * upscale),
+                                         Image.NEAREST)

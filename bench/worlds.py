@@ -1,0 +1,135 @@
+"""The generalization regime: the shipped DQN and the greedy baseline on every large map, at
+the reference generator seed and a second one, with the conditions of the worlds issue.
+
+    PYTHONPATH=. python bench/worlds.py [--quick] [--maps neighborhood blocks coastline city]
+                                        [--second-seed-offset 1] [--no-second-seed]
+
+For each map and seed: the test set (the committed one at the reference seed; at the second
+seed a fresh set of the same `COMMITTED_SETS` spec on the regenerated map), the `cpu` grid
+cache (built into the user cache dir when missing: about 2-4 minutes per 481 x 481 map on 2
+cores), then `evaluate_records` with the shipped policy and with `GreedyPolicy`. Prints one
+row per (map, seed): DQN and greedy success, the share of the greedy's headroom the DQN
+closes ((dqn - greedy) / (1 - greedy)), and the DQN's failures; then whether the issue's
+conditions hold at each seed. `--quick` runs `mini` alone (its seed changes nothing) on a
+small set. Ends with one JSON line: value = low-level failures over the four test splits at
+the reference seed, baseline = the issue's 1,000, ratio = value / baseline.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+from wayfinder_jax.agent.evaluate import evaluate_records  # noqa: E402
+from wayfinder_jax.agent.greedy import GreedyPolicy  # noqa: E402
+from wayfinder_jax.agent.policy import load_policy  # noqa: E402
+from wayfinder_jax.cachedir import cache_dir  # noqa: E402
+from wayfinder_jax.env import WayFinderEnv  # noqa: E402
+from wayfinder_jax.paths import COMMITTED_SETS, load_paths, make_paths  # noqa: E402
+from wayfinder_jax.world.generate import REFERENCE_SPECS, generate_map  # noqa: E402
+from wayfinder_jax.world.grid import load_grid  # noqa: E402
+from wayfinder_jax.world.maps import load_map, save_map  # noqa: E402
+
+MAPS = ("neighborhood", "blocks", "coastline", "city")
+
+
+def test_set(name: str, seed: int, world):
+    """The committed test set at the reference seed, else one of the same spec on `world`."""
+    if seed == REFERENCE_SPECS[name]["seed"]:
+        return load_paths(name, "test")
+    spec = COMMITTED_SETS[(name, "test")]
+    return make_paths(world, spec.split, spec.per_level, levels=spec.levels, seed=0,
+                      per_goal_level=spec.per_goal_level, max_per_goal=spec.max_per_goal,
+                      land_only=spec.land_only, show_progress=False)
+
+
+def measure(name: str, seed: int, policy, quick: bool) -> dict:
+    t0 = time.perf_counter()
+    if seed == REFERENCE_SPECS[name]["seed"]:
+        world = load_map(name)
+        source = name
+    else:
+        world = generate_map(name, seed)
+        source = cache_dir() / "maps" / f"{name}-seed{seed}.npz"
+        source.parent.mkdir(parents=True, exist_ok=True)
+        save_map(world, source)
+    if quick:
+        records = make_paths(world, "all", 6, levels=range(2, 9), seed=0, per_goal_level=1,
+                             max_per_goal=3, show_progress=False)
+    else:
+        records = test_set(name, seed, world)
+    grid = load_grid(source if isinstance(source, str) else world, "cpu")
+    params = WayFinderEnv.make_params(grid, records.to_pathset(grid))
+    row = {"map": name, "seed": seed, "paths": len(records),
+           "goals": int(len(set(zip(records.goal_x.tolist(), records.goal_y.tolist(),
+                                            strict=True))))}
+    for label, low in (("dqn", policy), ("greedy", GreedyPolicy())):
+        res = evaluate_records(low, params, grid, records, map_name=name, split=f"seed{seed}")
+        row[label] = res["success_rate"]
+        row[f"{label}_buckets"] = {k: v["success_rate"] for k, v in res["buckets"].items()}
+    row["dqn_failures"] = int(round((1 - row["dqn"]) * len(records)))
+    row["closed_share"] = (row["dqn"] - row["greedy"]) / max(1 - row["greedy"], 1e-9)
+    row["wall_s"] = round(time.perf_counter() - t0, 1)
+    return row
+
+
+def conditions(rows: dict) -> dict:
+    """The worlds issue's four conditions at one seed (rows: map -> row)."""
+    nh, bl, co, ci = (rows[m] for m in MAPS)
+    unseen = (bl, co, ci)
+    return {
+        "blocks <= neighborhood + 5": bl["dqn"] <= nh["dqn"] + 0.05,
+        "coastline <= neighborhood - 10": co["dqn"] <= nh["dqn"] - 0.10,
+        "city < coastline": ci["dqn"] < co["dqn"],
+        "smaller closed share on every unseen map": all(
+            r["closed_share"] < nh["closed_share"] for r in unseen),
+        ">= 1000 failures in all": sum(r["dqn_failures"] for r in rows.values()) >= 1000,
+        ">= 100 failures on each unseen map": all(r["dqn_failures"] >= 100 for r in unseen),
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="mini alone, a small set (< 60 s)")
+    ap.add_argument("--maps", nargs="+", default=list(MAPS))
+    ap.add_argument("--second-seed-offset", type=int, default=1)
+    ap.add_argument("--no-second-seed", action="store_true")
+    ap.add_argument("--policy", help="DQN policy file (default: the shipped one)")
+    args = ap.parse_args()
+    policy = load_policy(args.policy)
+    maps = ["mini"] if args.quick else args.maps
+    seeds = {m: [REFERENCE_SPECS[m]["seed"]] for m in maps}
+    if not (args.quick or args.no_second_seed):
+        for m in maps:
+            seeds[m].append(REFERENCE_SPECS[m]["seed"] + args.second_seed_offset)
+    rows: dict[int, dict] = {}
+    print(f"{'map':13s} {'seed':>5s} {'paths':>6s} {'goals':>5s} {'dqn':>7s} {'greedy':>7s} "
+          f"{'closed':>7s} {'fails':>6s} {'wall s':>7s}")
+    for m in maps:
+        for k, seed in enumerate(seeds[m]):
+            r = measure(m, seed, policy, args.quick)
+            rows.setdefault(k, {})[m] = r
+            print(f"{m:13s} {seed:5d} {r['paths']:6d} {r['goals']:5d} {100 * r['dqn']:6.2f}% "
+                  f"{100 * r['greedy']:6.2f}% {r['closed_share']:7.3f} {r['dqn_failures']:6d} "
+                  f"{r['wall_s']:7.1f}", flush=True)
+    for k, by_map in rows.items():
+        if set(MAPS) <= set(by_map):
+            which = "reference seeds" if k == 0 else f"seeds + {args.second_seed_offset}"
+            for cond, ok in conditions(by_map).items():
+                print(f"{which}: {cond}: {'met' if ok else 'MISSED'}")
+    print(json.dumps({"rows": [r for by_map in rows.values() for r in by_map.values()]}))
+    failures = sum(r["dqn_failures"] for r in rows[0].values())
+    print(json.dumps({"metric": "low-level failures over the test splits (reference seeds)",
+                      "value": failures, "unit": "episodes", "baseline": 1000,
+                      "ratio": round(failures / 1000, 3)}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

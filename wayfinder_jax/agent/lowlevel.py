@@ -1,0 +1,49 @@
+"""The pluggable low level: one function that acts for every kind of low-level policy.
+
+    policy = load_low_level("dqn")            # or "greedy"; or load_policy(...) / GreedyPolicy()
+    action = low_level_actions(policy, env_params, env_states)    # int32 (B,)
+
+Both the low-level evaluation (`agent.evaluate.run_episodes`) and the closed loop
+(`closedloop.rollout.advance`) act through `low_level_actions`; it dispatches on the
+policy's Python type at trace time, so each kind compiles to its own program:
+
+- `Policy` (the DQN): observe the frame history from the cache, argmax of the Q-values;
+- `GreedyPolicy`: the greedy rule of `agent.greedy` (no observation, no depth).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from wayfinder_jax.agent.greedy import GreedyPolicy, greedy_actions
+from wayfinder_jax.agent.policy import Policy, load_policy
+from wayfinder_jax.env import EnvParams, EnvState, observe
+
+LOW_LEVELS = ("dqn", "greedy")
+LowLevel = Policy | GreedyPolicy
+
+
+def low_level_actions(policy: LowLevel, env_params: EnvParams, env: EnvState) -> jax.Array:
+    """int32 `(B,)` actions of the low level for batched env states `(B,)`."""
+    if isinstance(policy, GreedyPolicy):
+        return greedy_actions(env_params, env.state, env.target)
+    if isinstance(policy, Policy):
+        obs = jax.vmap(observe, in_axes=(None, 0, 0))(env_params, env.history, env.target)
+        q = policy.net.apply(policy.params, obs.depth, obs.vector)
+        return jnp.argmax(q, -1).astype(jnp.int32)
+    raise ValueError(f"unknown low-level policy type {type(policy).__name__}; expected "
+                     f"Policy (the DQN) or GreedyPolicy")
+
+
+def load_low_level(kind: str, policy_path=None) -> LowLevel:
+    """The low level named `kind` (one of `LOW_LEVELS`); `policy_path` is the DQN's file
+    (default: the shipped policy) and is refused for the greedy rule."""
+    if kind == "dqn":
+        return load_policy(policy_path)
+    if kind == "greedy":
+        if policy_path is not None:
+            raise ValueError("--policy names a DQN policy file; the greedy low level has "
+                             "none (drop --policy or use --low-level dqn)")
+        return GreedyPolicy()
+    raise ValueError(f"unknown low level {kind!r}; choose one of {LOW_LEVELS}")
