@@ -10,7 +10,8 @@ cache (built into the user cache dir when missing: about 2-4 minutes per 481 x 4
 cores), then `evaluate_records` with the shipped policy and with `GreedyPolicy`. Prints one
 row per (map, seed): DQN and greedy success, the share of the greedy's headroom the DQN
 closes ((dqn - greedy) / (1 - greedy)), and the DQN's failures; then whether the issue's
-conditions hold at each seed. `--quick` runs `mini` alone (its seed changes nothing) on a
+conditions hold at each seed (and for the unseen maps' second seeds against the training
+map as trained, seed 23). `--quick` runs `mini` alone (its seed changes nothing) on a
 small set. Ends with one JSON line: value = low-level failures over the four test splits at
 the reference seed, baseline = the issue's 1,000, ratio = value / baseline.
 """
@@ -118,11 +119,17 @@ def main() -> int:
             print(f"{m:13s} {seed:5d} {r['paths']:6d} {r['goals']:5d} {100 * r['dqn']:6.2f}% "
                   f"{100 * r['greedy']:6.2f}% {r['closed_share']:7.3f} {r['dqn_failures']:6d} "
                   f"{r['wall_s']:7.1f}", flush=True)
+    checks = []
     for k, by_map in rows.items():
         if set(MAPS) <= set(by_map):
-            which = "reference seeds" if k == 0 else f"seeds + {args.second_seed_offset}"
-            for cond, ok in conditions(by_map).items():
-                print(f"{which}: {cond}: {'met' if ok else 'MISSED'}")
+            checks.append(("reference seeds" if k == 0 else
+                           f"seeds + {args.second_seed_offset}", by_map))
+    if len(checks) == 2:  # the unseen maps' second seeds against the training map itself
+        checks.append((f"unseen maps at seeds + {args.second_seed_offset}, neighborhood as "
+                       "trained", {**checks[1][1], "neighborhood": rows[0]["neighborhood"]}))
+    for which, by_map in checks:
+        for cond, ok in conditions(by_map).items():
+            print(f"{which}: {cond}: {'met' if ok else 'MISSED'}")
     print(json.dumps({"rows": [r for by_map in rows.values() for r in by_map.values()]}))
     failures = sum(r["dqn_failures"] for r in rows[0].values())
     print(json.dumps({"metric": "low-level failures over the test splits (reference seeds)",
