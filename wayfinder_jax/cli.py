@@ -19,6 +19,7 @@ def build_parser() -> argparse.ArgumentParser:
     cli_agent.register(sub)
     cli_eval.register(sub)
     cli_eval.register_tables(sub)
+    cli_eval.register_ablations(sub)
     cli_world.register(sub)
     llm_cli.register(sub)
     cli_show.register(sub)

@@ -117,3 +117,130 @@ def test_subset_of_low_level_failures(paths_file, tmp_path, capsys):
     assert len(episodes) == sum(not r["success"] for r in low)  # every failure, only those
     assert summary["success_rate"] is None and summary["failed_recovery_rate"] is None
     assert summary["recovery_rate"] == sum(r["success"] for r in episodes) / len(episodes)
+
+
+@pytest.fixture()
+def two_maps(monkeypatch, mini_grid):
+    """`mini` and a second map `mini-b` (mini's grid with other paths), and `--map all`
+    naming both, so runs over two maps take seconds."""
+    from wayfinder_jax.closedloop import cli_eval
+    from wayfinder_jax.env import WayFinderEnv
+    from wayfinder_jax.world import maps
+
+    sets = {name: make_paths("mini", "all", 4, levels=range(2, 7), seed=seed,
+                             show_progress=False) for name, seed in (("mini", 5), ("mini-b", 6))}
+    real_load_map = maps.load_map
+
+    def load_split(args, name, preset):
+        records = cli_eval.fixed_subset(sets[name], args.limit)
+        return records, mini_grid, WayFinderEnv.make_params(mini_grid,
+                                                            records.to_pathset(mini_grid))
+
+    monkeypatch.setattr(cli_eval, "_load_split", load_split)
+    monkeypatch.setattr(cli_eval, "LARGE_MAPS", ("mini", "mini-b"))
+    monkeypatch.setattr(maps, "load_map", lambda n: real_load_map("mini" if n == "mini-b" else n))
+    return sets
+
+
+def map_args(out, *maps, extra=()):
+    return ["eval", *[a for m in maps for a in ("--map", m)], "--split", "all", "--out",
+            str(out), "--store", str(out.parent / "low.jsonl"), "--quiet", "--no-figures",
+            "--high-level", "planner", "--limit", "8", *extra]
+
+
+def test_a_run_made_map_by_map_equals_one_made_with_all(two_maps, tmp_path, capsys):
+    by_map = tmp_path / "by-map"
+    assert main(map_args(by_map, "mini")) == 0
+    assert main(map_args(by_map, "mini-b")) == 0
+    assert main(map_args(tmp_path / "all", "all")) == 0
+    summary = json.loads((by_map / "summary.json").read_text())
+    assert sorted(summary["maps"]) == ["mini", "mini-b"]
+    assert [(r["label"], r["map"]) for r in summary["rows"]] == [
+        ("none", "mini"), ("planner", "mini"), ("none", "mini-b"), ("planner", "mini-b")]
+    assert "| MLLM model | mini | mini-b |" in (by_map / "tables.md").read_text()
+    low = {k: v for k, v in json.loads((by_map / "low_level.json").read_text()).items()}
+    assert [len(v) for v in low.values()] == [8, 8]
+    n = summary["rows"][0]["summary"]
+    assert n == {"success_rate": sum(low["mini"].values()) / 8, "episodes": 8}
+    capsys.readouterr()
+    for run in ("by-map", "all"):
+        assert main(["tables", str(tmp_path / run), "--out", str(tmp_path / f"t-{run}")]) == 0
+    made = [(tmp_path / f"t-{run}" / "tables.md").read_text() for run in ("by-map", "all")]
+    assert made[0] == made[1] and "| (I) WayFinder (default settings) |" in made[0]
+    assert made[0] == (tmp_path / "all" / "tables.md").read_text()
+    row_i = [s for s in made[0].splitlines() if s.startswith("| (I) WayFinder")][0]
+    assert row_i.endswith(" | 1.00 |")  # relative to itself by construction
+
+
+def test_ablation_suite_runs_what_applies_and_resumes(two_maps, tmp_path, capsys):
+    args = ["ablations", "--map", "all", "--split", "all", "--out", str(tmp_path / "suite"),
+            "--store", str(tmp_path / "low.jsonl"), "--quiet", "--no-figures", "--limit", "4"]
+    assert main(args) == 0
+    suite = tmp_path / "suite"
+    assert sorted(p.name for p in suite.iterdir() if p.is_dir()) == [
+        "I-full", "I-partial", "VIII-full"]
+    text = (suite / "tables.md").read_text()
+    for title in ("Navigation accuracy, fully observed map", "Recovery rate, partially "
+                  "observed map", "Ablation: recovery rate and relative path length"):
+        assert f"**{title}" in text
+    t5 = text.split("**Ablation")[1]
+    assert [s.split(" | ")[0] for s in t5.splitlines() if s.startswith("| (")] == [
+        "| (I) WayFinder (default settings)", "| (II) Using a smaller model",
+        "| (III) Using a smaller model", "| (IV) No Coordinates in Language",
+        "| (V) No Waypoint History", "| (VI) No Visual Component", "| (VII) No Path History",
+        "| (VIII) Ground Truth Occupancy Grid"]
+    assert "| (V) No Waypoint History | n/a | n/a |" in t5
+    assert "the planner reads no prompt or image" in t5
+    config = json.loads((suite / "VIII-full" / "config.json").read_text())
+    assert config["wayfinder"]["ablation"] == "VIII" and config["wayfinder"]["reject_repeats"]
+    capsys.readouterr()
+    assert main(args) == 0
+    assert capsys.readouterr().out.count("(4 resumed)") == 6  # 3 runs x 2 maps
+    assert (suite / "tables.md").read_text() == text
+
+
+def test_repeat_rule_is_a_recorded_switch(paths_file, tmp_path, capsys):
+    import argparse
+
+    import numpy as np
+
+    from wayfinder_jax.closedloop.cli_eval import default_out, register
+    from wayfinder_jax.closedloop.driver import decide
+    from wayfinder_jax.highlevel.llm import LLMResponse, QueryContext
+
+    ctx = QueryContext(grid=np.zeros((21, 21), np.int8), origin=(-10, -10), pose=(0, 0, 0),
+                       goal=(9, 9), attempted=((6.0, 0.0),))
+    answer = LLMResponse("[WAYPOINT]: (7, 2)", "m", 0.1)  # 2.24 m from (6, 0), 7.28 m away
+    assert decide(answer, ctx, False)["reason"] == "within 4 m of an earlier waypoint"
+    assert decide(answer, ctx, False, reject_repeats=False) == {
+        "decision": "accepted", "waypoint": [7, 2], "reason": None}
+
+    sub = argparse.ArgumentParser().add_subparsers()
+    register(sub)
+    parsed = sub.choices["eval"].parse_args(["--map", "m", "--high-level", "planner",
+                                             "--no-reject-repeats"])
+    assert not parsed.reject_repeats
+    assert default_out(parsed, "planner").name == "planner-partial-I-test-repeats"
+
+    out = tmp_path / "run"
+    assert main(eval_args(paths_file, out, "--high-level", "planner", "--limit", "4",
+                          "--no-figures", "--no-reject-repeats")) == 0
+    assert json.loads((out / "config.json").read_text())["wayfinder"]["reject_repeats"] is False
+    assert main(eval_args(paths_file, out, "--high-level", "planner", "--limit", "4",
+                          "--no-figures")) == 2
+    assert "differs in wayfinder" in capsys.readouterr().err
+
+
+def test_a_run_directory_from_before_the_switch_resumes(paths_file, tmp_path, capsys):
+    out = tmp_path / "old"
+    assert main(eval_args(paths_file, out, "--high-level", "planner", "--limit", "4",
+                          "--no-figures")) == 0
+    config = json.loads((out / "config.json").read_text())
+    del config["wayfinder"]["reject_repeats"]
+    (out / "config.json").write_text(json.dumps(config))
+    (out / "low_level.json").unlink()  # nor had it low-level outcomes: its episodes serve
+    capsys.readouterr()
+    assert main(eval_args(paths_file, out, "--high-level", "planner", "--limit", "4",
+                          "--no-figures")) == 0
+    assert "(4 resumed)" in capsys.readouterr().out
+    assert json.loads((out / "config.json").read_text())["wayfinder"]["reject_repeats"]

@@ -230,40 +230,69 @@ def test_a_greedy_low_level_row_is_its_own_baseline_row():
     assert len(configs) == 2 and not any(c.endswith(" greedy") for c in configs)
 
 
+def ep(path, success, steps):
+    return {"path": path, "success": success, "steps": steps}
+
+
 def test_ablation_table_pools_over_maps():
     rows = [
         row("gemma3:4b", "m1", "partial", "I", summary(recovered=1, failures=4)),
-        row("gemma3:27b", "m1", "partial", "I",
-            summary(recovered=1, failures=2, length=1.0, length_episodes=1)),
-        row("gemma3:27b", "m2", "partial", "I",
-            summary(recovered=9, failures=10, length=2.0, length_episodes=3)),
+        row("gemma3:27b", "m1", "partial", "I", summary(recovered=1, failures=2, length=3.0)),
+        row("gemma3:27b", "m2", "partial", "I", summary(recovered=9, failures=10)),
         row("gemma3:27b", "m1", "full", "I", summary(recovered=0, failures=9)),  # Tables I-III
         row("gemma3:27b", "m1", "partial", "IV", summary(recovered=0, failures=4)),
-        row("gemma3:27b", "m2", "partial", "IV",
-            summary(recovered=1, failures=1, length=1.2, length_episodes=1)),
-        row("gemma3:27b", "m1", "full", "VIII",
-            summary(recovered=3, failures=4, length=0.9, length_episodes=2)),
+        row("gemma3:27b", "m2", "partial", "IV", summary(recovered=1, failures=1)),
+        row("gemma3:27b", "m1", "full", "VIII", summary(recovered=3, failures=4)),
         row("gemma3:12b", "m1", "partial", "II", summary()),
         row("none", "m1", None, None, {"success_rate": 0.5, "episodes": 4}),
     ]
-    t5 = paper_tables(rows)["table5"]
-    # Pooled (I): 10 of 12 failures, length (1*1 + 2*3) / 4; per-map means would be 70%, 1.5.
+    episodes = {
+        ("gemma3:27b", "m1", "partial", "I"): [ep("P1", True, 10), ep("P2", True, 20),
+                                               ep("P3", False, 40)],
+        ("gemma3:27b", "m2", "partial", "I"): [ep("Q1", True, 8)],
+        # P3 is solved only here, so it is not a pair; m1 gives 1.5, 1.5 and m2 0.5
+        ("gemma3:27b", "m1", "partial", "IV"): [ep("P1", True, 15), ep("P2", True, 30),
+                                                ep("P3", True, 7)],
+        ("gemma3:27b", "m2", "partial", "IV"): [ep("Q1", True, 4)],
+        ("gemma3:27b", "m1", "full", "VIII"): [ep("P1", True, 9), ep("P2", False, 40)],
+    }
+    t5 = paper_tables(rows, episodes)["table5"]
+    # Pooled (I): 10 of 12 failures (per-map means would give 70%); the summary's own
+    # length (3.0, against the low level) is not used. (IV): (1.5 + 1.5 + 0.5) / 3 pairs
+    # (per-map means would give 1.00).
     assert t5["markdown"].splitlines()[4:] == [
         "| Configuration | Recovery Rate | Rel. Length |",
         "|---|---|---|",
-        "| (I) WayFinder (default settings) | 83.33% | 1.75 |",
+        "| (I) WayFinder (default settings) | 83.33% | 1.00 |",
         "| (I) gemma3:4b | 25.00% | - |",
         "| (II) Using gemma3:12b | - | - |",
-        "| (IV) No Coordinates in Language | 20.00% | 1.20 |",
+        "| (IV) No Coordinates in Language | 20.00% | 1.17 |",
         "| (VIII) Ground Truth Occupancy Grid | 75.00% | 0.90 |",
     ]
-    assert "ollama/gemma3:27b/partial/I" in t5["markdown"]
+    assert "so (I) is 1.00 by construction; default model gemma3:27b" in t5["markdown"]
     cells = list(csv.reader(io.StringIO(t5["csv"])))
     assert cells[0] == ["configuration", "recovery_rate", "relative_path_length"]
     assert cells[1][0] == "(I) WayFinder (default settings)"
     assert float(cells[1][1]) == pytest.approx(10 / 12, abs=1e-6)
-    assert float(cells[1][2]) == pytest.approx(1.75)
+    assert float(cells[1][2]) == 1.0
     assert cells[2][2] == ""
+    assert float(cells[4][2]) == pytest.approx(3.5 / 3, abs=1e-6)
+    assert "| (IV) No Coordinates in Language | 20.00% | - |" in paper_tables(rows)[
+        "table5"]["markdown"]  # without episodes there is no length
+
+
+def test_ablation_table_lists_configurations_that_do_not_apply():
+    rows = [row("planner", "m1", "partial", "I", summary(recovered=1, failures=2))]
+    t5 = paper_tables(rows, {("planner", "m1", "partial", "I"): [ep("P1", True, 5)]},
+                      {"V": "the planner reads no prompt", "II": "no smaller model"})["table5"]
+    assert t5["markdown"].splitlines()[-3:] == [
+        "| (I) WayFinder (default settings) | 50.00% | 1.00 |",
+        "| (II) Using a smaller model | n/a | n/a |",
+        "| (V) No Waypoint History | n/a | n/a |"]
+    assert "_(V) n/a: the planner reads no prompt_" in t5["markdown"]
+    assert t5["csv"].splitlines()[-1] == "(V) No Waypoint History,n/a,n/a"
+    with pytest.raises(ValueError, match="unknown ablations"):
+        paper_tables(rows, None, {"IX": "?"})
 
 
 def test_duplicate_cells_and_empty_input():

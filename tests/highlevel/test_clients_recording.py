@@ -235,9 +235,28 @@ def test_replay_needs_model_when_store_mixes(tmp_path):
     assert ReplayClient(path, model=MODEL, options=opts).query("b", None).text
 
 
+GOLDEN_HEADER = {"comment": (
+    "Synthetic recording: these answers come from tests/highlevel/fake_llm_server.py's scripted "
+    "fake Ollama server (regenerate: python tests/highlevel/test_clients_recording.py), not "
+    "from a live model; no live-model run has been recorded yet.")}
+
+
+def test_golden_store_says_it_is_synthetic_and_comments_are_skipped(tmp_path):
+    first = GOLDEN.read_text().splitlines()[0]
+    assert json.loads(first) == GOLDEN_HEADER
+    assert [r["key"] for r in load_store(GOLDEN)[0]] == [
+        json.loads(s)["key"] for s in GOLDEN.read_text().splitlines()[1:]]
+    path = tmp_path / "c.jsonl"
+    path.write_text(GOLDEN.read_text() + json.dumps({"comment": "later"}) + "\n")
+    assert len(load_store(path)[0]) == 5
+    path.write_text(json.dumps({"comment": 3}) + "\n" + GOLDEN.read_text())
+    with pytest.raises(ValueError, match=":1: malformed recording line"):
+        load_store(path)
+
+
 if __name__ == "__main__":
     GOLDEN.parent.mkdir(parents=True, exist_ok=True)
-    GOLDEN.unlink(missing_ok=True)
+    GOLDEN.write_text(json.dumps(GOLDEN_HEADER, sort_keys=True) + "\n")
     with FakeLLMServer() as srv:
         record_session(GOLDEN, srv.url, srv)
     print(f"wrote {GOLDEN}")

@@ -5,12 +5,16 @@ which flies on the `cpu` grid); a greedy run's labels, rows and default director
 so, so the two never overwrite or merge into each other.
 
 A WayFinder run lives in a directory (`--out`): `config.json`, `episodes.jsonl` (one line
-per finished episode, fsynced; rerunning the same command resumes), `summary.json`,
-`tables.md` + one CSV per table (the paper's Tables I-V layout), and `figures/`.
+per finished episode, fsynced; rerunning the same command resumes), `low_level.json` (per
+map, the low level's outcome on every path considered), `summary.json`, `tables.md` + one
+CSV per table (the paper's Tables I-V layout), and `figures/`. The summary and tables cover
+every map in the directory, not only those of the latest command. `wayfinder ablations`
+runs the whole Table V suite (and I on both maps) into one directory per configuration.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import re
 import sys
@@ -26,10 +30,18 @@ DEFAULT_MODELS = {"ollama": "gemma3:27b", "openai": "google/gemma-3-27b-it"}
 
 def register(sub) -> None:
     p = sub.add_parser("eval", help="evaluate the low-level policy or WayFinder on path splits")
+    add_eval_arguments(p)
+    p.set_defaults(run=_eval)
+
+
+def add_eval_arguments(p, *, suite: bool = False) -> None:
+    """The arguments of `wayfinder eval` (`suite`: those of `wayfinder ablations`, which
+    sets the ablation, the observed map and the run directories itself)."""
     p.add_argument("--map", action="append", required=True,
                    help="map name (repeatable), or 'all' for the four large maps")
     p.add_argument("--split", default="test", choices=["train", "val", "test", "all"])
-    p.add_argument("--high-level", default="none", choices=HIGH_LEVELS,
+    p.add_argument("--high-level", default="planner" if suite else "none",
+                   choices=HIGH_LEVELS[1:] if suite else HIGH_LEVELS,
                    help="none: the low-level policy alone; planner: the classical baseline; "
                         "ollama / openai: a live model; replay: answers from --recording")
     p.add_argument("--limit", type=int, help="evaluate a fixed random subset of N paths per map")
@@ -40,11 +52,13 @@ def register(sub) -> None:
     p.add_argument("--paths", help="path-set .npz to use instead of the committed split")
     p.add_argument("--store", help="low-level outcome JSONL (default: in the cache dir)")
     p.add_argument("--slots", type=int, default=256, help="episodes run at once")
-    p.add_argument("--json", action="store_true", help="end with one JSON summary line")
+    if not suite:
+        p.add_argument("--json", action="store_true", help="end with one JSON summary line")
     g = p.add_argument_group("WayFinder (any --high-level but none)")
-    g.add_argument("--observed", default="partial", choices=["partial", "full"],
-                   help="partial: the ray-traced map; full: the ground-truth grid")
-    g.add_argument("--ablation", default="I", help="Table V configuration I..VIII")
+    if not suite:
+        g.add_argument("--observed", default="partial", choices=["partial", "full"],
+                       help="partial: the ray-traced map; full: the ground-truth grid")
+        g.add_argument("--ablation", default="I", help="Table V configuration I..VIII")
     g.add_argument("--subset", default="all", choices=["all", "low-level-failures"],
                    help="low-level-failures: only the paths the low level failed (the "
                         "recovery-rate protocol; reuses stored low-level outcomes)")
@@ -65,16 +79,22 @@ def register(sub) -> None:
     g.add_argument("--epsilon", type=float, default=1.0, help="stall threshold, metres")
     g.add_argument("--allow-unknown", action="store_true",
                    help="accept waypoints on unknown cells")
+    g.add_argument("--reject-repeats", action=argparse.BooleanOptionalAction, default=True,
+                   help="reject a waypoint within 4 m of an earlier one (default; the "
+                        "released code had no validator: --no-reject-repeats flies repeats "
+                        "again, see docs/tables.md on ablation V)")
     g.add_argument("--query-batch", type=int, default=32,
                    help="answer once this many episodes wait")
     g.add_argument("--max-in-flight", type=int, default=4, help="concurrent client calls")
-    g.add_argument("--reference", metavar="DIR",
-                   help="run directory whose episodes are the relative-path-length reference "
-                        "(default: the low-level policy on the same paths)")
-    g.add_argument("--out", metavar="DIR", help="run directory (default runs/eval/<run name>)")
+    if not suite:
+        g.add_argument("--reference", metavar="DIR",
+                       help="run directory whose episodes are the summary's relative-path-"
+                            "length reference (default: the low-level policy on the same "
+                            "paths; Table V always uses row I)")
+    g.add_argument("--out", metavar="DIR", help="run directory (default runs/eval/<run name>)"
+                   if not suite else "suite directory (default runs/ablations/<run name>)")
     g.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(run=_eval)
 
 
 def register_tables(sub) -> None:
@@ -82,6 +102,69 @@ def register_tables(sub) -> None:
     p.add_argument("runs", nargs="+", metavar="RUN", help="run directories (summary.json)")
     p.add_argument("--out", default="runs/tables", help="where tables.md and the CSVs go")
     p.set_defaults(run=_tables)
+
+
+SUITE = (("I", "partial"), ("I", "full"), ("II", "partial"), ("III", "partial"),
+         ("IV", "partial"), ("V", "partial"), ("VI", "partial"), ("VII", "partial"),
+         ("VIII", "full"))
+"""The runs of `wayfinder ablations`: Table V's eight configurations, and (I) on the fully
+observed map for Tables I-III."""
+PROMPT_ABLATIONS = ("IV", "V", "VI", "VII")
+
+
+def register_ablations(sub) -> None:
+    p = sub.add_parser("ablations", help="Tables I-V in one command: configuration I on both "
+                                         "maps and the Table V ablations II-VIII, same paths")
+    add_eval_arguments(p, suite=True)
+    p.add_argument("--model-ii", help="the smaller model of ablation II (e.g. gemma3:4b)")
+    p.add_argument("--model-iii", help="the smaller model of ablation III (e.g. gemma3:12b)")
+    p.set_defaults(run=_ablations)
+
+
+def suite_runs(args) -> tuple[list[tuple[str, str, str | None]], dict[str, str]]:
+    """`(ablation, observed, model)` of every run the suite makes, and the ablations that
+    do not apply (-> why)."""
+    runs, skipped = [], {}
+    for ablation, observed in SUITE:
+        model = args.model
+        if ablation in ("II", "III"):
+            model = args.model_ii if ablation == "II" else args.model_iii
+            if args.high_level == "planner":
+                skipped[ablation] = "the planner has no model size"
+                continue
+            if model is None:
+                skipped[ablation] = f"no --model-{ablation.lower()} given"
+                continue
+        if ablation in PROMPT_ABLATIONS and args.high_level == "planner":
+            skipped[ablation] = ("the planner reads no prompt or image, so the same as (I)")
+            continue
+        runs.append((ablation, observed, model))
+    return runs, skipped
+
+
+def _ablations(args) -> int:
+    from wayfinder_jax.closedloop.tables import paper_tables, write_tables
+
+    runs, skipped = suite_runs(args)
+    first = argparse.Namespace(**vars(args), ablation="I", observed="partial", reference=None)
+    first.record = None
+    base = Path(args.out) if args.out else default_out(
+        first, run_label(make_client(first), args.high_level, args.low_level), "ablations")
+    dirs = []
+    for ablation, observed, model in runs:
+        sub = argparse.Namespace(**vars(first))
+        sub.ablation, sub.observed, sub.model, sub.record = ablation, observed, model, args.record
+        sub.json, sub.out = False, str(base / f"{ablation}-{observed}")
+        print(f"wayfinder ablations: ({ablation}) {observed} map -> {sub.out}")
+        rc = _eval_wayfinder(sub)
+        if rc:
+            return rc
+        dirs.append(sub.out)
+    tables = paper_tables(merged_rows(dirs), merged_episodes(dirs), skipped)
+    written = write_tables(tables, base)
+    print("\n".join(t["markdown"] for t in tables.values()))
+    print("wrote " + ", ".join(str(p) for p in written))
+    return 0
 
 
 def merged_rows(run_dirs) -> list[dict]:
@@ -103,10 +186,25 @@ def merged_rows(run_dirs) -> list[dict]:
     return rows
 
 
+def merged_episodes(run_dirs) -> dict:
+    """`row_key` -> episode records of every WayFinder row of the runs (Table V's lengths)."""
+    from wayfinder_jax.closedloop.runlog import EPISODES_FILE, load_episodes
+    from wayfinder_jax.closedloop.tables import is_low_level, row_key
+
+    episodes = {}
+    for run in run_dirs:
+        rows = json.loads((Path(run) / "summary.json").read_text()).get("rows", [])
+        records = load_episodes(Path(run) / EPISODES_FILE)  # none when no path needed one
+        for row in rows:
+            if not is_low_level(row):
+                episodes[row_key(row)] = [r for r in records if r["map"] == row["map"]]
+    return episodes
+
+
 def _tables(args) -> int:
     from wayfinder_jax.closedloop.tables import paper_tables, write_tables
 
-    tables = paper_tables(merged_rows(args.runs))
+    tables = paper_tables(merged_rows(args.runs), merged_episodes(args.runs))
     print("\n".join(t["markdown"] for t in tables.values()))
     print("wrote " + ", ".join(str(p) for p in write_tables(tables, Path(args.out))))
     return 0
@@ -248,12 +346,16 @@ def run_label(client, high_level: str, low_level: str = "dqn") -> str:
     return label if low_level == "dqn" else f"{label}+{low_level}"
 
 
-def default_out(args, label: str) -> Path:
+def default_out(args, label: str, kind: str = "eval") -> Path:
     slug = re.sub(r"[^A-Za-z0-9.]+", "-", label).strip("-")
     name = f"{slug}-{args.observed}-{args.ablation}-{args.split}"
     if args.subset != "all":
         name += "-ll-failures"
-    return Path("runs") / "eval" / name
+    if not args.reject_repeats:
+        name += "-repeats"
+    if kind == "ablations":
+        name = name.replace(f"-{args.observed}-{args.ablation}-", "-")
+    return Path("runs") / kind / name
 
 
 def _eval_wayfinder(args) -> int:
@@ -268,7 +370,7 @@ def _eval_wayfinder(args) -> int:
     from wayfinder_jax.closedloop.driver import LoopAborted, WayFinderConfig, run_wayfinder
     from wayfinder_jax.closedloop.metrics import summarize_run
     from wayfinder_jax.closedloop.runlog import RunLog
-    from wayfinder_jax.closedloop.tables import paper_tables, write_tables
+    from wayfinder_jax.closedloop.tables import is_low_level, paper_tables, row_key, write_tables
     from wayfinder_jax.highlevel.recording import client_options
     from wayfinder_jax.world.maps import load_map
 
@@ -278,11 +380,13 @@ def _eval_wayfinder(args) -> int:
     config = WayFinderConfig(observed=args.observed, ablation=args.ablation.upper(),
                              window=args.window, epsilon_m=args.epsilon,
                              max_queries=args.max_queries, retry=args.retry,
-                             allow_unknown=args.allow_unknown, slots=args.slots,
+                             allow_unknown=args.allow_unknown,
+                             reject_repeats=args.reject_repeats, slots=args.slots,
                              query_batch=args.query_batch, max_in_flight=args.max_in_flight)
     client = make_client(args)
     label = run_label(client, args.high_level, args.low_level)
     out = Path(args.out) if args.out else default_out(args, label)
+    upgrade_config(out)
     log = RunLog(out, {"split": args.split, "subset": args.subset, "paths": args.paths,
                        "high_level": args.high_level, "model": client.model,
                        "client_options": client_options(client),
@@ -292,7 +396,7 @@ def _eval_wayfinder(args) -> int:
                          cache_dir() / "eval" / "outcomes.jsonl")
     print(f"WayFinder run {out} ({label}, {config.effective_observed} map, ablation "
           f"{config.ablation}); episodes go to {log.episodes_path} as they finish")
-    per_map, rows = {}, []
+    per_map = {}
     for name in maps:
         records, grid, env_params = _load_split(args, name, policy.preset)
         world = load_map(name)
@@ -300,6 +404,7 @@ def _eval_wayfinder(args) -> int:
                                split=args.split, store=store, slots=args.slots)
         keys = [path_key(records, i) for i in range(len(records))]
         low_by_key = {o["path"]: o for o in low["outcomes"]}
+        add_low_level(out, name, {k: bool(low_by_key[k]["success"]) for k in keys})
         chosen = [i for i, k in enumerate(keys)
                   if args.subset == "all" or not low_by_key[k]["success"]]
         done = log.done_keys(name)
@@ -323,27 +428,22 @@ def _eval_wayfinder(args) -> int:
                       f"{log.episodes_path}; run the same command again to resume.",
                       file=sys.stderr)
                 return 1
-        wanted = {keys[i] for i in chosen}
-        episodes = [r for r in log.of_map(name) if r["path"] in wanted]
         ref = [r for r in reference if r["map"] == name] if reference is not None else None
-        summary = summarize_run(episodes, reference=ref)
+        per_map[name] = summarize_run(log.of_map(name), reference=ref)
         if args.subset != "all":  # accuracy and failed recovery need every path
-            summary.update(success_rate=None, failed_recovery_rate=None)
-        per_map[name] = summary
-        rows += [{"label": low_level_label(args.low_level), "map": name, "observed": None,
-                  "ablation": None,
-                  "summary": {"success_rate": low["success_rate"],
-                              "episodes": low["episodes"]}},
-                 {"label": label, "map": name, "observed": config.effective_observed,
-                  "ablation": config.ablation, "summary": summary}]
-        _print_map(name, args, label, low, summary, len(chosen) - len(todo))
+            per_map[name].update(success_rate=None, failed_recovery_rate=None)
+        _print_map(name, args, label, low, per_map[name], len(chosen) - len(todo))
         if not args.no_figures:
-            _figures(out, name, world, grid, episodes)
-    tables = paper_tables(rows)
+            _figures(out, name, world, grid, log.of_map(name))
+    rows, everything = run_rows(log.records, read_low_level(out), label,
+                                low_level_label(args.low_level), config, args.subset,
+                                own=per_map)
+    episodes = {row_key(r): log.of_map(r["map"]) for r in rows if not is_low_level(r)}
+    tables = paper_tables(rows, episodes)
     written = write_tables(tables, out)
     wall = time.perf_counter() - t0
     (out / "summary.json").write_text(json.dumps(
-        {"label": label, "low_level": args.low_level, "maps": per_map,
+        {"label": label, "low_level": args.low_level, "maps": everything,
          "wall_s": round(wall, 3), "config": config.to_json(), "rows": rows}, indent=2,
         allow_nan=False) + "\n")
     print("\n".join(t["markdown"] for t in tables.values()))
@@ -352,6 +452,71 @@ def _eval_wayfinder(args) -> int:
         print(json.dumps(_json_line(per_map, wall, args, label), allow_nan=False))
     sys.stdout.flush()
     return 0
+
+
+LOW_LEVEL_FILE = "low_level.json"
+"""Per map, path key -> low-level success of every path a run considered."""
+
+
+def read_low_level(out: Path) -> dict[str, dict[str, bool]]:
+    path = Path(out) / LOW_LEVEL_FILE
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
+def add_low_level(out: Path, name: str, outcomes: dict[str, bool]) -> None:
+    """Merge one map's low-level outcomes into the run directory's `low_level.json`."""
+    merged = read_low_level(out)
+    merged[name] = {**merged.get(name, {}), **outcomes}
+    tmp = Path(out) / (LOW_LEVEL_FILE + ".tmp")
+    tmp.write_text(json.dumps(merged, sort_keys=True) + "\n")
+    tmp.replace(Path(out) / LOW_LEVEL_FILE)
+
+
+def upgrade_config(out: Path) -> None:
+    """A run directory written before `--reject-repeats` existed rejected repeats: say so
+    in its config.json, so that resuming it with the default is not refused."""
+    path = Path(out) / "config.json"
+    if path.exists():
+        stored = json.loads(path.read_text())
+        wayfinder = stored.get("wayfinder")
+        if isinstance(wayfinder, dict) and "reject_repeats" not in wayfinder:
+            wayfinder["reject_repeats"] = True
+            path.write_text(json.dumps(stored, indent=2, sort_keys=True) + "\n")
+
+
+def run_rows(records: list[dict], low_level: dict[str, dict[str, bool]], label: str,
+             low_label: str, config, subset: str,
+             own: dict | None = None) -> tuple[list[dict], dict]:
+    """The table rows and per-map summaries of a whole run directory: every map with
+    episodes or low-level outcomes in it (the run is the union of its episodes, whatever
+    maps each command named). `own`: summaries this command computed (kept as they are,
+    e.g. with a `--reference`). The low-level row covers the map's low-level outcomes."""
+    from wayfinder_jax.closedloop.metrics import summarize_run
+    from wayfinder_jax.closedloop.tables import map_order
+
+    own = own or {}
+    rows, per_map = [], {}
+    for name in map_order({r["map"] for r in records} | set(low_level) | set(own)):
+        episodes = [r for r in records if r["map"] == name]
+        outcomes = low_level.get(name)
+        if outcomes is None:  # a directory from before low_level.json: its episodes
+            if subset != "all":
+                raise ValueError(f"the run has no low-level outcomes for map {name!r} "
+                                 f"({LOW_LEVEL_FILE}); rerun its command to add them")
+            outcomes = {r["path"]: bool(r["low_level_success"]) for r in episodes}
+        summary = own.get(name)
+        if summary is None:
+            summary = summarize_run(episodes)
+            if subset != "all":
+                summary.update(success_rate=None, failed_recovery_rate=None)
+        per_map[name] = summary
+        n = len(outcomes)
+        rows += [{"label": low_label, "map": name, "observed": None, "ablation": None,
+                  "summary": {"success_rate": sum(outcomes.values()) / n if n else None,
+                              "episodes": n}},
+                 {"label": label, "map": name, "observed": config.effective_observed,
+                  "ablation": config.ablation, "summary": summary}]
+    return rows, per_map
 
 
 def _print_map(name, args, label, low, s, reused) -> None:

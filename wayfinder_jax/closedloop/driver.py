@@ -82,6 +82,9 @@ class WayFinderConfig:
     step) or `reask` once at once with the reason."""
     allow_unknown: bool = False
     """Accept waypoints on unknown cells."""
+    reject_repeats: bool = True
+    """Reject a waypoint within 4 m of an earlier one (ours); False flies repeats again, as
+    the released code, which had no validator (docs/tables.md: what ablation V measures)."""
     multiplier: float = EVAL_MULTIPLIER
     """Step limit L = ceil(multiplier x optimal)."""
     slots: int = 256
@@ -136,10 +139,11 @@ def poses_of(state_xy: np.ndarray, states: np.ndarray) -> np.ndarray:
     return np.concatenate([xy, (90 * (states % NUM_HEADINGS))[:, None]], 1).astype(float)
 
 
-def decide(answer, ctx: QueryContext, allow_unknown: bool) -> dict:
+def decide(answer, ctx: QueryContext, allow_unknown: bool, reject_repeats: bool = True) -> dict:
     """Parse and validate one answer against the map the query showed (`ctx.grid`):
     `{"decision", "waypoint", "reason"}` where decision is accepted, parse_error, rejected
-    or client_error (raises LoopAborted on fatal errors)."""
+    or client_error (raises LoopAborted on fatal errors). Without `reject_repeats` a
+    waypoint near an earlier one (`ctx.attempted`) is accepted."""
     if isinstance(answer, LLMError):
         if not isinstance(answer, RECOVERABLE):
             raise LoopAborted(f"{type(answer).__name__}: {answer}")
@@ -149,7 +153,8 @@ def decide(answer, ctx: QueryContext, allow_unknown: bool) -> dict:
         xy = parse_waypoint(answer.text)
     except WaypointParseError as err:
         return {"decision": "parse_error", "waypoint": None, "reason": str(err)}
-    verdict = validate_waypoint(xy, ctx.grid, ctx.pose[:2], ctx.attempted,
+    verdict = validate_waypoint(xy, ctx.grid, ctx.pose[:2],
+                                ctx.attempted if reject_repeats else (),
                                 bounds=ctx.grid_bounds(), origin=ctx.origin,
                                 allow_unknown=allow_unknown)
     if isinstance(verdict, Rejection):
@@ -333,7 +338,7 @@ def _answer(waiting, slots, out, client, config: WayFinderConfig, ablation: Abla
                reask: bool) -> dict:
         """Decide one answer of slot `w`, log it, and keep its waypoint."""
         t0 = time.perf_counter()
-        result = decide(answer, ctx, config.allow_unknown)
+        result = decide(answer, ctx, config.allow_unknown, config.reject_repeats)
         left[w] -= 1
         host.queries[eps[w]].append(_query_log(times[w], ctx.pose, q, answer, result,
                                                extra_s + time.perf_counter() - t0, reask))

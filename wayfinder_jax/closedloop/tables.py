@@ -10,8 +10,9 @@ by its low level otherwise ("greedy"). Tables I-IV take the ablation "I" rows of
 observed map, and the low-level rows (first, "none" before the others) are the baseline of
 the accuracy tables. Table V takes the partially observed rows of every
 ablation plus VIII (ground truth, recorded as observed "full") and pools each
-configuration over all maps. Markdown shows percentages and "-" for missing cells; CSV
-holds plain fractions and empty cells.
+configuration over all maps; its relative length is relative to row I of the default model
+on the paths both solved, from the rows' episodes. Markdown shows percentages and "-" for
+missing cells; CSV holds plain fractions and empty cells.
 """
 
 from __future__ import annotations
@@ -125,18 +126,28 @@ def _map_table(rows: list[dict], title: str, observed: str, metric: str, fmt: st
     }
 
 
-def _pooled(summaries: list[dict]) -> tuple[float | None, float | None]:
-    """Recovery rate over all maps' low-level failures; length over all common successes."""
-    failures = sum(s["low_level_failures"] for s in summaries)
-    recovered = sum(s["recovered"] for s in summaries)
-    weighted = [(s["relative_path_length"], s["relative_path_length_episodes"])
-                for s in summaries if s["relative_path_length_episodes"]]
-    episodes = sum(n for _, n in weighted)
-    length = sum(v * n for v, n in weighted) / episodes if episodes else None
-    return (recovered / failures if failures else None), length
+def row_key(row: dict) -> tuple:
+    """`(label, map, observed, ablation)`: what a row (and its episodes) is keyed by."""
+    return row["label"], row["map"], row["observed"], row["ablation"]
 
 
-def _ablation_table(rows: list[dict]) -> dict | None:
+def _length_ratios(records: list[dict], reference: list[dict]) -> list[float]:
+    """steps / reference steps on the paths both solved (matched by `path`)."""
+    solved = {r["path"]: r["steps"] for r in reference if r["success"]}
+    return [r["steps"] / solved[r["path"]] for r in records
+            if r["success"] and r["path"] in solved]
+
+
+def _ablation_table(rows: list[dict], episodes: dict | None = None,
+                    not_applicable: dict | None = None) -> dict | None:
+    """Table V: each configuration pooled over its maps. Rel. length is relative to row I
+    of the default model on the paths both solved (row I is 1.00 by construction); it needs
+    the rows' `episodes` (`row_key` -> records), else "-"."""
+    not_applicable = not_applicable or {}
+    unknown = set(not_applicable) - set(ABLATION_NAMES)
+    if unknown:
+        raise ValueError(f"not_applicable names unknown ablations {sorted(unknown)}; "
+                         f"expected some of {list(ABLATION_NAMES)}")
     chosen = [r for r in rows if not is_low_level(r) and r["ablation"] in ABLATION_NAMES
               and (r["observed"] == "partial" or r["ablation"] == "VIII")]
     if not chosen:
@@ -144,32 +155,61 @@ def _ablation_table(rows: list[dict]) -> dict | None:
     _unique(chosen, lambda r: (r["ablation"], r["label"], r["map"]))
     configs = list(dict.fromkeys((r["ablation"], r["label"]) for r in chosen))
     ablations_of = {label: {a for a, lab in configs if lab == label} for _, label in configs}
-    default = max(ablations_of, key=lambda label: len(ablations_of[label]))
+    default = max(ablations_of, key=lambda label: ("I" in ablations_of[label],
+                                                   len(ablations_of[label])))
     order = list(ABLATION_NAMES)
     configs.sort(key=lambda c: (order.index(c[0]), c[1] != default))
+    episodes = episodes or {}
+    base = {r["map"]: episodes.get(row_key(r)) for r in chosen
+            if (r["ablation"], r["label"]) == ("I", default)}
     body = []
     for ablation, label in configs:
         name = ABLATION_NAMES[ablation].format(label=label)
         if label != default and ablation not in MODEL_ABLATIONS:
             name = label if ablation == "I" else f"{name}, {label}"
-        body.append([f"({ablation}) {name}", *_pooled(
-            [r["summary"] for r in chosen if (r["ablation"], r["label"]) == (ablation, label)])])
-    references = sorted({str(r["summary"].get("reference")) for r in chosen})
+        own = [r for r in chosen if (r["ablation"], r["label"]) == (ablation, label)]
+        failures = sum(r["summary"]["low_level_failures"] for r in own)
+        recovered = sum(r["summary"]["recovered"] for r in own)
+        ratios = []
+        for r in own:
+            ref, mine = base.get(r["map"]), episodes.get(row_key(r))
+            if ref is not None and mine is not None:
+                ratios += _length_ratios(mine, ref)
+        body.append([f"({ablation}) {name}", recovered / failures if failures else None,
+                     sum(ratios) / len(ratios) if ratios else None])
+    for ablation, why in not_applicable.items():
+        if ablation not in {a for a, _ in configs}:
+            name = ABLATION_NAMES[ablation].format(label="a smaller model")
+            body.append([f"({ablation}) {name}", "n/a", "n/a", why])
+    body.sort(key=lambda cells: order.index(cells[0][1:cells[0].index(")")]))
     title = "Ablation: recovery rate and relative path length over all maps"
-    notes = [f"Rel. Length: steps relative to {', '.join(references)}; default model {default}"]
+    notes = [f"Recovery Rate: recovered / low-level failures, pooled over the maps. Rel. "
+             f"Length: mean of steps / steps of (I) {default} over the paths both solved, "
+             f"pooled over the maps, so (I) is 1.00 by construction; default model {default}"]
+    notes += [f"({a}) n/a: {why}" for a, why in not_applicable.items()
+              if a not in {c for c, _ in configs}]
+
+    def show(v, fmt):
+        return v if v == "n/a" else _show(v, fmt)
+
     return {
         "title": title,
         "markdown": _markdown(title, notes, ["Configuration", "Recovery Rate", "Rel. Length"], [
-            [name, _show(rate, "{:.2%}"), _show(length, "{:.2f}")]
-            for name, rate, length in body]),
-        "csv": _csv(["configuration", "recovery_rate", "relative_path_length"], body),
+            [cells[0], show(cells[1], "{:.2%}"), show(cells[2], "{:.2f}")] for cells in body]),
+        "csv": _csv(["configuration", "recovery_rate", "relative_path_length"],
+                    [cells[:3] for cells in body]),
     }
 
 
-def paper_tables(rows: list[dict]) -> dict[str, dict]:
-    """Table id -> {"title", "markdown", "csv"}, for the tables that have data rows."""
+def paper_tables(rows: list[dict], episodes: dict | None = None,
+                 not_applicable: dict | None = None) -> dict[str, dict]:
+    """Table id -> {"title", "markdown", "csv"}, for the tables that have data rows.
+
+    `episodes`: `row_key(row)` -> episode records, for Table V's relative length;
+    `not_applicable`: ablation id -> reason, listed in Table V as "n/a".
+    """
     tables = {tid: _map_table(rows, *spec) for tid, *spec in MAP_TABLES}
-    tables["table5"] = _ablation_table(rows)
+    tables["table5"] = _ablation_table(rows, episodes, not_applicable)
     return {tid: table for tid, table in tables.items() if table is not None}
 
 

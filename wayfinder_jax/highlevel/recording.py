@@ -87,7 +87,8 @@ def client_options(client: Any) -> dict:
 
 def load_store(path: str | os.PathLike) -> tuple[list[dict], int]:
     """Records of a store and the byte length of its intact part. A torn last line is
-    dropped with a warning; a malformed line elsewhere raises ValueError."""
+    dropped with a warning; a malformed line elsewhere raises ValueError. A comment line,
+    `{"comment": "..."}` (e.g. a header saying how the store was made), is skipped."""
     path = Path(path)
     if not path.exists():
         return [], 0
@@ -110,7 +111,7 @@ def load_store(path: str | os.PathLike) -> tuple[list[dict], int]:
                               TornRecordingWarning, stacklevel=2)
                 return records, pos
             raise ValueError(f"{path}:{lineno}: malformed recording line")
-        if rec is not None:
+        if rec is not None and not is_comment(rec):
             records.append(rec)
         pos = len(data) if last else end + 1
     return records, len(data)
@@ -119,8 +120,14 @@ def load_store(path: str | os.PathLike) -> tuple[list[dict], int]:
 _TORN = object()
 
 
+def is_comment(rec: Any) -> bool:
+    """A store line that only carries a text: `{"comment": str}`."""
+    return isinstance(rec, dict) and set(rec) == {"comment"} and isinstance(rec["comment"], str)
+
+
 def _valid(rec: Any) -> bool:
-    return isinstance(rec, dict) and isinstance(rec.get("key"), str) and "response" in rec
+    return is_comment(rec) or (isinstance(rec, dict) and isinstance(rec.get("key"), str)
+                               and "response" in rec)
 
 
 def _response_to_json(r: LLMResponse) -> dict:
