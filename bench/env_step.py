@@ -2,11 +2,13 @@
 
     python bench/env_step.py [--quick] [--map neighborhood] [--envs 1024 4096]
 
-Three figures, each over the same grid cache: (1) state-only stepping (transition, reward,
+Four figures, each over the same grid cache: (1) state-only stepping (transition, reward,
 termination; no observation), (2) full `WayFinderEnv.step` including the tau = 3 observation
-gathered from the cache and auto-reset, (3) the baseline: a plain NumPy loop stepping one
-env at a time with the same observation assembly. Outputs are summed into the scan carry so
-XLA cannot drop work. The last JSON line is the with-observation figure (ratio vs NumPy).
+gathered from the cache and auto-reset, with uint8 depth (the default) and (3) with float32
+depth (/ 255 in the env, the old path), (4) a plain NumPy loop stepping one env at a time
+with the float observation assembly. Outputs are summed into the scan carry so XLA cannot
+drop work. JSON lines: state-only vs NumPy, float32 observations vs NumPy, and last the
+uint8 rate as value with the float32 rate as baseline.
 Targets: >= 10,000,000 state-only steps/s and >= 500,000 with observations on 2 cores.
 """
 
@@ -38,7 +40,7 @@ def make_rollouts(env, params, n_envs: int, steps: int):
             actions = jax.random.randint(ks[0], (n_envs,), 0, 20)
             obs, states, reward, term, trunc, _ = jax.vmap(
                 env.step, in_axes=(0, 0, 0, None))(ks[1:], states, actions, params)
-            acc = acc + obs.depth.sum() + obs.vector.sum() + reward.sum()
+            acc = acc + obs.depth.sum(dtype=jnp.float32) + obs.vector.sum() + reward.sum()
             return (states, acc), None
 
         (_, acc), _ = jax.lax.scan(body, (states, 0.0), jax.random.split(key, steps))
@@ -113,27 +115,37 @@ def main() -> None:
     records = make_paths(grid.map_name if region is None else args.map, "all", 20,
                          levels=range(2, 9), region=grid.region, show_progress=False)
     paths = records.to_pathset(grid)
-    env = WayFinderEnv()
-    params = env.make_params(grid, paths)
+    params = WayFinderEnv.make_params(grid, paths)
+    envs = {dtype: WayFinderEnv(params, depth_dtype=dtype) for dtype in ("uint8", "float32")}
     steps = 50 if args.quick else 200
+    repeats = 2 if args.quick else 3
     key = jax.random.PRNGKey(0)
     results = {}
     for n in args.envs:
-        full, state_only = make_rollouts(env, params, n, steps)
-        results[n] = (best_rate(full, key, n * steps, 2 if args.quick else 3),
-                      best_rate(state_only, key, n * steps * 1, 3))
-        print(f"{n} envs: {results[n][0]:,.0f} steps/s with observations, "
-              f"{results[n][1]:,.0f} state-only", file=sys.stderr)
+        rates = {}
+        for dtype, env in envs.items():
+            full, state_only = make_rollouts(env, params, n, steps)
+            rates[dtype] = best_rate(full, key, n * steps, repeats)
+        rates["state"] = best_rate(state_only, key, n * steps, 3)
+        results[n] = rates
+        print(f"{n} envs: {rates['uint8']:,.0f} steps/s with uint8 observations, "
+              f"{rates['float32']:,.0f} with float32 observations, "
+              f"{rates['state']:,.0f} state-only", file=sys.stderr)
     baseline = numpy_loop(grid, paths, 2000 if args.quick else 10000)
-    print(f"NumPy one-env loop: {baseline:,.0f} steps/s", file=sys.stderr)
-    best_obs = max(r[0] for r in results.values())
-    best_state = max(r[1] for r in results.values())
-    print(json.dumps({"metric": "env_steps_per_s_state_only", "value": round(best_state),
+    print(f"NumPy one-env loop (float32 observations): {baseline:,.0f} steps/s",
+          file=sys.stderr)
+    best = {k: max(r[k] for r in results.values()) for k in ("uint8", "float32", "state")}
+    print(json.dumps({"metric": "env_steps_per_s_state_only", "value": round(best["state"]),
                       "unit": "steps/s", "baseline": round(baseline),
-                      "ratio": round(best_state / baseline, 1)}))
-    print(json.dumps({"metric": "env_steps_per_s_with_obs", "value": round(best_obs),
-                      "unit": "steps/s", "baseline": round(baseline),
-                      "ratio": round(best_obs / baseline, 1)}))
+                      "ratio": round(best["state"] / baseline, 1)}))
+    print(json.dumps({"metric": "env_steps_per_s_with_obs_float32",
+                      "value": round(best["float32"]), "unit": "steps/s",
+                      "baseline": round(baseline),
+                      "ratio": round(best["float32"] / baseline, 1)}))
+    print(json.dumps({"metric": "env_steps_per_s_with_obs", "value": round(best["uint8"]),
+                      "value_dtype": "uint8", "unit": "steps/s",
+                      "baseline": round(best["float32"]), "baseline_dtype": "float32",
+                      "ratio": round(best["uint8"] / best["float32"], 2)}))
 
 
 if __name__ == "__main__":

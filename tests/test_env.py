@@ -8,7 +8,15 @@ import numpy as np
 import pytest
 
 from wayfinder_jax import WayFinderEnv, make_paths
-from wayfinder_jax.env import NO_FRAME, body_frame_vector, observe, reset_to, set_target
+from wayfinder_jax.env import (
+    NO_FRAME,
+    body_frame_vector,
+    depth_to_float,
+    flat_observation,
+    observe,
+    reset_to,
+    set_target,
+)
 
 FORWARD_8, FORWARD_4, ROT_CW = 17, 16, 0
 
@@ -25,13 +33,16 @@ def test_reward_and_observation(mini_grid, params):
     obs, state = reset_to(params, start, (-9.0, -10.0), 20)
     assert obs.depth.shape == (3, 36, 64) and obs.vector.shape == (12,)
     np.testing.assert_array_equal(np.asarray(state.history), [start, NO_FRAME, NO_FRAME])
-    assert float(jnp.abs(obs.depth[1:]).sum()) == 0 and float(jnp.abs(obs.vector[4:]).sum()) == 0
-    np.testing.assert_allclose(obs.depth[0], mini_grid.depth[start] / 255.0, rtol=0, atol=1e-7)
+    assert obs.depth.dtype == jnp.uint8
+    assert int(obs.depth[1:].sum()) == 0 and float(jnp.abs(obs.vector[4:]).sum()) == 0
+    np.testing.assert_array_equal(obs.depth[0], mini_grid.depth[start])
     # features: distance 13 m -> 0.1 + 0.9 * 13 / 255; bearing -90 deg -> 0.1 + 0.9 * 0.25;
     # bound ahead (y max 20) 17 m; heading code 1 of 3
     np.testing.assert_allclose(obs.vector[:4], [0.1 + 0.9 * 13 / 255, 0.1 + 0.9 * 0.25,
                                                 0.1 + 0.9 * 17 / 255, 0.1 + 0.9 / 3], atol=1e-6)
-    obs, state, reward, term, trunc, info = env.step_env(None, state, FORWARD_8, params)
+    obs, state, reward, term, info = env.step_env(None, state, FORWARD_8, params)
+    trunc = env.transition(state, FORWARD_8, params)[3]
+    np.testing.assert_array_equal(obs.depth[1], mini_grid.depth[start])
     assert mini_grid.pose_of(int(state.state)) == (-9, 6, 90)  # halted by the wall
     np.testing.assert_allclose(float(reward), -1.0 - 16.0)
     assert not bool(term) and not bool(trunc) and not bool(info["reached_target"])
@@ -42,19 +53,19 @@ def test_target_switch_and_termination(mini_grid, params):
     env = WayFinderEnv()
     start = mini_grid.state_of(-9, 3, 90)
     _, state = reset_to(params, start, (10.0, -1.0), 50)
-    _, state, *_ = env.step_env(None, state, ROT_CW, params)
+    state, *_ = env.transition(state, ROT_CW, params)
     obs, state = set_target(params, state, (-9.0, 9.0))
     np.testing.assert_array_equal(np.asarray(state.history), [int(state.state), -1, -1])
     np.testing.assert_allclose(np.asarray(state.goal), [10.0, -1.0])
     # face north again and fly to the wall: 3 m from the waypoint -> reached, +40
-    _, state, *_ = env.step_env(None, state, 1, params)
-    _, state, reward, term, trunc, info = env.step_env(None, state, FORWARD_8, params)
+    state, *_ = env.transition(state, 1, params)
+    state, reward, term, trunc, info = env.transition(state, FORWARD_8, params)
     assert bool(info["reached_target"]) and not bool(term)
     np.testing.assert_allclose(float(reward), -1.0 - 3.0 + 40.0)
     # back to the goal: reaching it terminates
     _, state = set_target(params, state, state.goal)
     _, state = reset_to(params, mini_grid.state_of(4, -1, 0), (10.0, -1.0), 50)
-    _, state, reward, term, trunc, info = env.step_env(None, state, FORWARD_4, params)
+    state, reward, term, trunc, info = env.transition(state, FORWARD_4, params)
     assert bool(term) and bool(info["reached_target"]) and not bool(trunc)
     np.testing.assert_allclose(float(reward), -1.0 - 2.0 + 40.0)
 
@@ -64,12 +75,12 @@ def test_progress_reward(mini_grid, params):
     env = WayFinderEnv()
     progress = params.replace(distance_weight=0.0, progress_weight=1.0)
     _, state = reset_to(progress, mini_grid.state_of(-9, 3, 90), (-9.0, -10.0), 20)
-    _, state, reward, *_ = env.step_env(None, state, FORWARD_8, progress)  # 13 m -> 16 m
+    state, reward, *_ = env.transition(state, FORWARD_8, progress)  # 13 m -> 16 m
     np.testing.assert_allclose(float(reward), -1.0 + (13.0 - 16.0))
-    _, state, reward, *_ = env.step_env(None, state, ROT_CW, progress)  # a turn gains 0 m
+    state, reward, *_ = env.transition(state, ROT_CW, progress)  # a turn gains 0 m
     np.testing.assert_allclose(float(reward), -1.0)
     _, state = reset_to(progress, mini_grid.state_of(4, -1, 0), (10.0, -1.0), 50)
-    _, state, reward, term, *_ = env.step_env(None, state, FORWARD_4, progress)  # 6 m -> 2 m
+    state, reward, term, *_ = env.transition(state, FORWARD_4, progress)  # 6 m -> 2 m
     assert bool(term)
     np.testing.assert_allclose(float(reward), -1.0 + 4.0 + 40.0)
 
@@ -77,8 +88,8 @@ def test_progress_reward(mini_grid, params):
 def test_truncation_penalty(mini_grid, params):
     env = WayFinderEnv()
     _, state = reset_to(params, mini_grid.state_of(-9, 3, 90), (10.0, -1.0), 2)
-    _, state, r1, _, trunc1, _ = env.step_env(None, state, ROT_CW, params)
-    _, state, r2, term, trunc2, _ = env.step_env(None, state, ROT_CW, params)
+    state, r1, _, trunc1, _ = env.transition(state, ROT_CW, params)
+    state, r2, term, trunc2, _ = env.transition(state, ROT_CW, params)
     assert not bool(trunc1) and bool(trunc2) and not bool(term)
     dist = float(np.hypot(19.0, 4.0))
     np.testing.assert_allclose([float(r1), float(r2)], [-1 - dist, -1 - dist - 10], rtol=1e-6)
@@ -130,9 +141,17 @@ def test_no_retrace(params):
 
 
 def test_bad_action_raises(params):
-    _, state = WayFinderEnv.reset(jax.random.PRNGKey(0), params)
+    _, state = WayFinderEnv().reset(jax.random.PRNGKey(0), params)
     with pytest.raises(ValueError, match="action 20 is out of range"):
-        WayFinderEnv.step_env(None, state, 20, params)
+        WayFinderEnv().step_env(None, state, 20, params)
+    with pytest.raises(ValueError, match="action 20 is out of range"):
+        WayFinderEnv().step(jax.random.PRNGKey(0), state, 20, params)
+    with pytest.raises(ValueError, match="obs_mode 'pixels' is not one of"):
+        WayFinderEnv(obs_mode="pixels")
+    with pytest.raises(ValueError, match="depth_dtype 'float16' is not one of"):
+        observe(params, state.history, state.target, "float16")
+    with pytest.raises(ValueError, match="holds no params"):
+        WayFinderEnv().reset(jax.random.PRNGKey(0))
     with pytest.raises(ValueError, match="start state"):
         reset_to(params, -5, (0.0, 0.0), 10)
 
@@ -140,9 +159,20 @@ def test_bad_action_raises(params):
 def test_observe_stack_order(mini_grid, params):
     hist = jnp.asarray([5, 9, NO_FRAME])
     obs = observe(params, hist, jnp.zeros(2))
-    np.testing.assert_allclose(obs.depth[0], mini_grid.depth[5] / 255.0, atol=1e-7)
-    np.testing.assert_allclose(obs.depth[1], mini_grid.depth[9] / 255.0, atol=1e-7)
-    assert float(obs.depth[2].sum()) == 0.0
+    assert obs.depth.dtype == jnp.uint8
+    np.testing.assert_array_equal(obs.depth[0], mini_grid.depth[5])
+    np.testing.assert_array_equal(obs.depth[1], mini_grid.depth[9])
+    assert int(obs.depth[2].sum()) == 0
+    # the float path: exactly x.astype(float32) / 255, as the network scales uint8 depth
+    f32 = observe(params, hist, jnp.zeros(2), "float32")
+    assert f32.depth.dtype == jnp.float32
+    np.testing.assert_array_equal(f32.depth, depth_to_float(obs.depth))
+    np.testing.assert_allclose(f32.depth[0], mini_grid.depth[5] / 255.0, rtol=0, atol=1e-7)
+    np.testing.assert_array_equal(f32.vector, obs.vector)
+    flat = flat_observation(obs)
+    assert flat.shape == (3 * 36 * 64 + 12,) and flat.dtype == jnp.float32
+    np.testing.assert_array_equal(flat[:36 * 64], f32.depth[0].reshape(-1))
+    np.testing.assert_array_equal(flat[-12:], obs.vector)
 
 
 def test_body_frame_vector_hand_derived():

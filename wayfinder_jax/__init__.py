@@ -1,5 +1,6 @@
 """wayfinder-jax: a pure-JAX reference implementation of WayFinder (IROS 2026)."""
 
+from wayfinder_jax._gymnax_hook import install as _install_gymnax_hook
 from wayfinder_jax.agent import (
     Policy,
     QNetwork,
@@ -33,6 +34,8 @@ from wayfinder_jax.highlevel.trigger import StallWindow, stall_progress, stall_t
 from wayfinder_jax.paths import PathRecords, PathSet, load_paths, make_paths, sample_path
 from wayfinder_jax.world.grid import Grid, Region, load_grid
 from wayfinder_jax.world.maps import Map, load_map
+
+_install_gymnax_hook()
 
 __all__ = [
     "ABLATIONS", "PRESETS", "Ablation", "Camera", "EnvParams", "EnvState", "Grid", "LLMError",

@@ -2,16 +2,23 @@
 
 `EnvParams` carries the cache arrays (device arrays, so jit takes them as arguments rather
 than baking gigabytes into the program) and the reward constants; `EnvState` is one episode.
-Observations are gathered from the cache: the tau = 3 newest-first depth frames (float32,
-/ 255; empty history slots are 0) and the released code's 4 features per frame.
+Observations are gathered from the cache: the tau = 3 newest-first depth frames (uint8, the
+cache's own values; empty history slots are 0; the network scales them) and the released
+code's 4 features per frame.
 
-    env = WayFinderEnv()
-    params = env.make_params(load_grid("mini"), paths)
-    obs, state = env.reset(key, params)
-    obs, state, reward, terminated, truncated, info = env.step(key, state, action, params)
+    env = WayFinderEnv.from_grid(load_grid("mini"), paths)    # holds its default_params
+    obs, state = env.reset(key)
+    obs, state, reward, terminated, truncated, info = env.step(key, state, action)
+
+`WayFinderEnv` has gymnax 1.x's surface without subclassing it (gymnax is an optional
+extra; `wayfinder_jax.gymnax` registers `WayFinder-<map>` with `gymnax.make`). The
+project's own callers use the module functions: `observe(params, history, target)`,
+`reset_to`, `set_target` and `WayFinderEnv.transition` (the raw step without observation).
 """
 
 from __future__ import annotations
+
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -34,9 +41,14 @@ MIRRORED_ACTION = np.array([1, 0, *range(8, 14), *range(2, 8), *range(14, 20)], 
 """The action that mirrors each action across the heading axis (cw <-> ccw, right <-> left)."""
 
 
+DEPTH_DTYPES = ("uint8", "float32")
+OBS_MODES = ("structured", "flat")
+
+
 @struct.dataclass
 class Observation:
-    """depth: float32 `(tau, H, W)` in [0, 1]; vector: float32 `(tau * 4,)` in [0.1, 1] or 0."""
+    """depth: uint8 `(tau, H, W)` metres (0 = no frame), or float32 in [0, 1] (depth_dtype
+    "float32"); vector: float32 `(tau * 4,)` in [0.1, 1] or 0."""
 
     depth: jax.Array
     vector: jax.Array
@@ -125,15 +137,45 @@ def mirror_observation(obs: Observation) -> Observation:
     return Observation(depth=obs.depth[..., ::-1], vector=frames.reshape(obs.vector.shape))
 
 
-def observe(params: EnvParams, history, target) -> Observation:
-    """Gather the observation of a state history `(tau,)` (newest first) from the cache."""
+def depth_to_float(depth) -> jax.Array:
+    """float32 depth in [0, 1] of uint8 depth `(..., H, W)` (x / 255); float input passes
+    unchanged (it is already scaled)."""
+    if depth.dtype == jnp.uint8:
+        return depth.astype(jnp.float32) / 255.0
+    return depth
+
+
+def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise ValueError(f"{name} {value!r} is not one of {choices}")
+
+
+def observe(params: EnvParams, history, target, depth_dtype: str = "uint8") -> Observation:
+    """Gather the observation of a state history `(tau,)` (newest first) from the cache.
+
+    depth_dtype "uint8" (default) keeps the cache's values; "float32" divides by 255.
+    """
+    _check_choice("depth_dtype", depth_dtype, DEPTH_DTYPES)
     present = history != NO_FRAME
     safe = jnp.where(present, history, 0)
-    depth = params.depth[safe].astype(jnp.float32) / 255.0
-    depth = jnp.where(present[:, None, None], depth, 0.0)
+    depth = params.depth[safe]
+    if depth_dtype == "float32":
+        depth = depth_to_float(depth)
+    depth = jnp.where(present[:, None, None], depth, jnp.zeros((), depth.dtype))
     vec = jax.vmap(frame_features, in_axes=(None, 0, None))(params, safe, target)
     vec = jnp.where(present[:, None], vec, 0.0)
     return Observation(depth=depth, vector=vec.reshape(-1))
+
+
+observe_history = observe
+"""`observe` under the name `WayFinderEnv.observe_history` (the class's `observe` is gymnax's)."""
+
+
+def flat_observation(obs: Observation) -> jax.Array:
+    """float32 `(..., tau * H * W + tau * 4)`: depth / 255 (C order), then the vector."""
+    depth = depth_to_float(obs.depth)
+    batch = obs.vector.shape[:-1]
+    return jnp.concatenate([depth.reshape((*batch, -1)), obs.vector], axis=-1)
 
 
 def _check_concrete_range(name: str, value, size: int) -> None:
@@ -152,15 +194,19 @@ def fresh_history(state) -> jax.Array:
     return jnp.full((HISTORY_LEN,), NO_FRAME, jnp.int32).at[0].set(state)
 
 
-def reset_to(params: EnvParams, start_state, goal_xy, max_steps) -> tuple[Observation, EnvState]:
-    """Start an episode at a given state with a given goal (target = goal) and step limit."""
-    _check_concrete_range("start state", start_state, params.next_state.shape[0])
-    start_state = jnp.asarray(start_state, jnp.int32)
+def start_state(start, goal_xy, max_steps) -> EnvState:
+    """The first state of an episode (target = goal, empty history but the start)."""
+    start = jnp.asarray(start, jnp.int32)
     goal = jnp.asarray(goal_xy, jnp.float32)
-    env_state = EnvState(state=start_state, history=fresh_history(start_state), goal=goal,
-                         target=goal, time=jnp.int32(0), max_steps=jnp.asarray(max_steps,
-                                                                              jnp.int32))
-    return observe(params, env_state.history, goal), env_state
+    return EnvState(state=start, history=fresh_history(start), goal=goal, target=goal,
+                    time=jnp.int32(0), max_steps=jnp.asarray(max_steps, jnp.int32))
+
+
+def reset_to(params: EnvParams, start, goal_xy, max_steps) -> tuple[Observation, EnvState]:
+    """Start an episode at a given state with a given goal (target = goal) and step limit."""
+    _check_concrete_range("start state", start, params.next_state.shape[0])
+    env_state = start_state(start, goal_xy, max_steps)
+    return observe(params, env_state.history, env_state.goal), env_state
 
 
 def set_target(params: EnvParams, env_state: EnvState, target_xy) -> tuple[Observation,
@@ -192,10 +238,80 @@ def move_reward(params: EnvParams, prev_xy, xy, target):
     return reward, reached
 
 
+def _gymnax_spaces():
+    try:
+        from gymnax.environments import spaces
+    except ImportError as err:
+        raise ImportError("WayFinderEnv's spaces are gymnax spaces; install the extra: "
+                          "pip install 'wayfinder-jax[gymnax]'") from err
+    return spaces
+
+
+def _observation(params: EnvParams, env_state: EnvState, obs_mode: str, depth_dtype: str):
+    obs = observe(params, env_state.history, env_state.target, depth_dtype)
+    return flat_observation(obs) if obs_mode == "flat" else obs
+
+
+@functools.partial(jax.jit, static_argnames=("obs_mode", "depth_dtype"))
+def _reset(key, params: EnvParams, obs_mode: str, depth_dtype: str):
+    env_state = start_state(*sample_path(key, params.paths, params.step_multiplier))
+    return _observation(params, env_state, obs_mode, depth_dtype), env_state
+
+
+@functools.partial(jax.jit, static_argnames=("obs_mode", "depth_dtype"))
+def _auto_reset_step(key, env_state: EnvState, action, params: EnvParams, obs_mode: str,
+                     depth_dtype: str):
+    _, key_reset = jax.random.split(key)
+    new, reward, terminated, truncated, info = WayFinderEnv.transition(env_state, action,
+                                                                       params)
+    fresh = start_state(*sample_path(key_reset, params.paths, params.step_multiplier))
+    done = terminated | truncated
+    nxt = jax.tree_util.tree_map(lambda x, y: jnp.where(done, x, y), fresh, new)
+    obs = _observation(params, nxt, obs_mode, depth_dtype)  # after the auto-reset
+    info = {**info, "terminated": terminated, "truncated": truncated,
+            "final_observation": _observation(params, new, obs_mode, depth_dtype)}
+    return obs, nxt, reward, terminated, truncated, info
+
+
 class WayFinderEnv:
-    """Static configuration only; all arrays live in `EnvParams` and `EnvState`."""
+    """gymnax 1.x's `Environment` surface over a grid cache (gymnax is not needed to step).
+
+    params: the `default_params` used when a call passes none (`from_grid` builds them).
+    obs_mode: "structured" (an `Observation`) or "flat" (float32 `(tau * H * W + 12,)`,
+    `flat_observation`, for wrappers that need arrays). depth_dtype: "uint8" or "float32"
+    (structured mode only; flat is always float32 in [0, 1]).
+    """
 
     num_actions = NUM_ACTIONS
+
+    def __init__(self, params: EnvParams | None = None, *, obs_mode: str = "structured",
+                 depth_dtype: str = "uint8", name: str = "WayFinder"):
+        _check_choice("obs_mode", obs_mode, OBS_MODES)
+        _check_choice("depth_dtype", depth_dtype, DEPTH_DTYPES)
+        self._params, self.obs_mode, self.depth_dtype = params, obs_mode, depth_dtype
+        self._name = name
+
+    @classmethod
+    def from_grid(cls, grid: Grid, paths: PathSet, *, obs_mode: str = "structured",
+                  depth_dtype: str = "uint8", name: str | None = None,
+                  **constants) -> WayFinderEnv:
+        """An env holding `make_params(grid, paths, **constants)` as its default params."""
+        return cls(cls.make_params(grid, paths, **constants), obs_mode=obs_mode,
+                   depth_dtype=depth_dtype, name=name or f"WayFinder-{grid.map_name}")
+
+    @property
+    def name(self) -> str:
+        return self._name
+
+    @property
+    def default_params(self) -> EnvParams:
+        if self._params is None:
+            raise ValueError("this WayFinderEnv holds no params: build it with "
+                             "WayFinderEnv.from_grid(grid, paths) or pass params to each call")
+        return self._params
+
+    def _resolve(self, params: EnvParams | None) -> EnvParams:
+        return self.default_params if params is None else params
 
     @staticmethod
     def make_params(grid: Grid, paths: PathSet, **constants) -> EnvParams:
@@ -209,11 +325,73 @@ class WayFinderEnv:
             **constants,
         )
 
+    def reset(self, key, params: EnvParams | None = None):
+        """Draw a path from `params.paths` with the whole key (limit = ceil(multiplier x
+        optimal)) and start it: (obs, state)."""
+        return _reset(key, self._resolve(params), self.obs_mode, self.depth_dtype)
+
+    def reset_env(self, key, params: EnvParams):
+        return self.reset(key, params)
+
+    def step(self, key, env_state: EnvState, action, params: EnvParams | None = None):
+        """gymnax's step: (obs, state, reward, terminated, truncated, info) with auto-reset.
+
+        The key is split; its second half draws the next path. A finished episode restarts
+        and `obs` is the new episode's first; `info` adds `terminated`, `truncated` and
+        `final_observation` (the observation before the reset) to `reached_target`.
+        """
+        _check_concrete_range("action", action, NUM_ACTIONS)
+        return _auto_reset_step(key, env_state, action, self._resolve(params), self.obs_mode,
+                                self.depth_dtype)
+
+    def step_env(self, key, env_state: EnvState, action, params: EnvParams):
+        """gymnax's raw transition: (obs, state, reward, terminated, info); no reset, and
+        the step limit is not folded into `terminated` (the reward's timeout penalty is)."""
+        del key
+        new, reward, terminated, _, info = self.transition(env_state, action, params)
+        return (_observation(params, new, self.obs_mode, self.depth_dtype), new, reward,
+                terminated, info)
+
+    def observe(self, key, env_state: EnvState, action, params: EnvParams):
+        """gymnax's observation hook (this env's mode); key and action are unused."""
+        del key, action
+        return _observation(params, env_state, self.obs_mode, self.depth_dtype)
+
+    def get_obs(self, env_state: EnvState, params: EnvParams | None = None, key=None):
+        return self.observe(key, env_state, None, self._resolve(params))
+
     @staticmethod
-    def reset(key, params: EnvParams) -> tuple[Observation, EnvState]:
-        """Sample a path from `params.paths` and start it (limit = ceil(multiplier x optimal))."""
-        start, goal, limit = sample_path(key, params.paths, params.step_multiplier)
-        return reset_to(params, start, goal, limit)
+    def is_terminated(env_state: EnvState, params: EnvParams) -> jax.Array:
+        return jnp.linalg.norm(params.state_xy[env_state.state] - env_state.goal) \
+            <= params.reach_radius
+
+    def is_terminal(self, env_state: EnvState, params: EnvParams) -> jax.Array:
+        return self.is_terminated(env_state, params)
+
+    def is_truncated(self, env_state: EnvState, params: EnvParams) -> jax.Array:
+        """The episode's own limit `state.max_steps` (gymnax: params.max_steps_in_episode);
+        a step that reaches the goal is not truncated."""
+        return (env_state.time >= env_state.max_steps) & ~self.is_terminated(env_state, params)
+
+    def discount(self, env_state: EnvState, params: EnvParams) -> jax.Array:
+        return jnp.where(self.is_terminated(env_state, params), 0.0, 1.0)
+
+    def action_space(self, params: EnvParams | None = None):
+        return _gymnax_spaces().Discrete(NUM_ACTIONS)
+
+    def observation_space(self, params: EnvParams | None = None):
+        """Box (flat) or Dict(depth, vector) (structured) with the exact shapes and dtypes."""
+        spaces = _gymnax_spaces()
+        height, width = self._resolve(params).depth.shape[1:]
+        vec_size = HISTORY_LEN * FEATURES_PER_FRAME
+        if self.obs_mode == "flat":
+            return spaces.Box(0.0, 1.0, (HISTORY_LEN * height * width + vec_size,),
+                              jnp.float32)
+        depth = (spaces.Box(0, 255, (HISTORY_LEN, height, width), jnp.uint8)
+                 if self.depth_dtype == "uint8"
+                 else spaces.Box(0.0, 1.0, (HISTORY_LEN, height, width), jnp.float32))
+        return spaces.Dict({"depth": depth,
+                            "vector": spaces.Box(0.0, 1.0, (vec_size,), jnp.float32)})
 
     @staticmethod
     def transition(env_state: EnvState, action, params: EnvParams):
@@ -235,33 +413,10 @@ class WayFinderEnv:
             "reached_target": reached_target}
 
     @staticmethod
-    def step_env(key, env_state: EnvState, action, params: EnvParams):
-        """The raw transition: (obs, state, reward, terminated, truncated, info)."""
-        del key
-        new, reward, terminated, truncated, info = WayFinderEnv.transition(env_state, action,
-                                                                           params)
-        return (observe(params, new.history, new.target), new, reward, terminated, truncated,
-                info)
-
-    @staticmethod
-    def step(key, env_state: EnvState, action, params: EnvParams):
-        """`step_env` with gymnax's auto-reset: a finished episode restarts from a new path,
-        and the observation returned is the new episode's first."""
-        new, reward, terminated, truncated, info = WayFinderEnv.transition(env_state, action,
-                                                                           params)
-        start, goal, limit = sample_path(key, params.paths, params.step_multiplier)
-        fresh = EnvState(state=start, history=fresh_history(start), goal=goal, target=goal,
-                         time=jnp.int32(0), max_steps=limit)
-        done = terminated | truncated
-        new = jax.tree_util.tree_map(lambda x, y: jnp.where(done, x, y), fresh, new)
-        return (observe(params, new.history, new.target), new, reward, terminated, truncated,
-                info)
-
-    @staticmethod
     def state_index(env_state: EnvState) -> jax.Array:
         return env_state.state
 
     pose = staticmethod(pose)
     set_target = staticmethod(set_target)
     reset_to = staticmethod(reset_to)
-    observe = staticmethod(observe)
+    observe_history = staticmethod(observe_history)

@@ -30,7 +30,14 @@ from flax import struct
 from wayfinder_jax.config import NUM_HEADINGS, REACH_RADIUS_M
 from wayfinder_jax.progress import Progress
 from wayfinder_jax.world.grid import Grid, Region, region_tables
-from wayfinder_jax.world.maps import MANIFEST, REFERENCE_DIR, TERRAIN_WATER, Map, load_map
+from wayfinder_jax.world.maps import (
+    MANIFEST,
+    REFERENCE_DIR,
+    TERRAIN_WATER,
+    Map,
+    check_writable,
+    load_map,
+)
 
 PATHS_FORMAT_VERSION = 1
 SPLITS = ("train", "val", "test", "all", "val_cross")
@@ -424,6 +431,7 @@ def write_committed_sets(names=None, show_progress: bool = True) -> list[Path]:
     unknown = sorted(set(names) - set(known))
     if unknown:
         raise ValueError(f"no committed path sets for maps {unknown}; known: {known}")
+    check_writable(PATHS_DIR, "wayfinder paths --write-reference")
     PATHS_DIR.mkdir(parents=True, exist_ok=True)
     todo = [k for k in COMMITTED_SETS if k[0] in names]
     todo.sort(key=lambda k: COMMITTED_SETS[k].avoid is not None)  # avoided sets first

@@ -31,13 +31,15 @@ def test_run_episodes_matches_a_plain_loop(setup, mini_grid):
     ps = records.to_pathset(mini_grid)
     limit = np.ceil(8 * np.asarray(ps.optimal)).astype(np.int32)
     out = run_episodes(policy, env_params, ps.start, ps.goal, limit, slots=7)
-    step = jax.jit(WayFinderEnv.step_env)
+    step = jax.jit(WayFinderEnv.transition)
+    observe = jax.jit(WayFinderEnv.observe_history)
     apply = jax.jit(policy.net.apply)
     for i in (0, len(limit) - 1):  # spot-check against a plain loop
         obs, st = WayFinderEnv.reset_to(env_params, ps.start[i], ps.goal[i], limit[i])
         while True:
             a = int(np.argmax(apply(policy.params, obs.depth, obs.vector)))
-            obs, st, _, term, trunc, _ = step(None, st, a, env_params)
+            st, _, term, trunc, _ = step(st, a, env_params)
+            obs = observe(env_params, st.history, st.target)
             if term or trunc:
                 break
         assert bool(out["success"][i]) == bool(term) and int(out["steps"][i]) == int(st.time)

@@ -161,7 +161,7 @@ def test_eval_cli_low_level_greedy(paths_file, tmp_path, capsys, mini_grid):
 
 def test_labels_and_default_dirs_carry_the_low_level():
     class Args:
-        observed, ablation, split, subset = "partial", "I", "test", "all"
+        observed, ablation, split, subset, reject_repeats = "partial", "I", "test", "all", True
 
     assert run_label(None, "planner") == "planner"
     assert run_label(None, "planner", "greedy") == "planner+greedy"

@@ -64,3 +64,18 @@ def test_body_goal_frame_feeds_transformed_features():
     np.testing.assert_allclose(body.apply(params, depth, vec),
                                world.apply(params, depth, body_frame_vector(vec)), atol=1e-6)
     assert not np.allclose(body.apply(params, depth, vec), world.apply(params, depth, vec))
+
+
+def test_uint8_depth_is_scaled_in_the_network_bit_for_bit():
+    """uint8 depth gives exactly the Q-values of the old float path (x / 255 in the env)."""
+    net = QNetwork()
+    params = init_network(jax.random.key(1), net, "cpu")
+    rng = np.random.default_rng(0)
+    depth = jnp.asarray(rng.integers(0, 256, (4, 3, 36, 64)), jnp.uint8)
+    vector = jnp.asarray(rng.uniform(0.1, 1.0, (4, 12)), jnp.float32)
+    apply = jax.jit(net.apply)
+    q_uint8 = np.asarray(apply(params, depth, vector))
+    q_float = np.asarray(apply(params, depth.astype(jnp.float32) / 255.0, vector))
+    np.testing.assert_array_equal(q_uint8, q_float)
+    # float input is taken as already scaled, not divided again
+    assert not np.allclose(q_float, apply(params, depth.astype(jnp.float32), vector))

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 
 from wayfinder_jax.config import HISTORY_LEN, NUM_ACTIONS, get_preset
-from wayfinder_jax.env import FEATURES_PER_FRAME, body_frame_vector
+from wayfinder_jax.env import FEATURES_PER_FRAME, body_frame_vector, depth_to_float
 
 CONV_LAYERS = ((32, 8, 4), (64, 4, 2), (64, 3, 1))  # (features, kernel, stride)
 VECTOR_SIZE = HISTORY_LEN * FEATURES_PER_FRAME
@@ -63,6 +63,9 @@ class PatchConv(nn.Module):
 class QNetwork(nn.Module):
     """Q-values `(..., num_actions)` of depth `(..., tau, H, W)` and vector `(..., 12)`.
 
+    depth is the env's uint8 (scaled here, `x.astype(float32) / 255`) or float32 already in
+    [0, 1] (used as it is).
+
     feature_dim: width of the released model's Linear + ReLU after the flatten (256);
     0 leaves it out (the paper's description). hidden: the MLP widths. goal_frame: "world"
     feeds the released features as they are; "body" turns them into the drone's frame first
@@ -77,6 +80,7 @@ class QNetwork(nn.Module):
     @nn.compact
     def __call__(self, depth, vector):
         batch_shape = depth.shape[:-3]
+        depth = depth_to_float(depth)
         x = jnp.moveaxis(depth, -3, -1).reshape((-1, *depth.shape[-2:], depth.shape[-3]))
         for i, (features, kernel, stride) in enumerate(CONV_LAYERS):
             x = nn.relu(PatchConv(features, kernel, stride, name=f"Conv_{i}")(x))
@@ -94,7 +98,7 @@ class QNetwork(nn.Module):
 
 def dummy_inputs(preset: str, batch: int = 1):
     cam = get_preset(preset).camera
-    return (jnp.zeros((batch, HISTORY_LEN, cam.height, cam.width), jnp.float32),
+    return (jnp.zeros((batch, HISTORY_LEN, cam.height, cam.width), jnp.uint8),
             jnp.zeros((batch, VECTOR_SIZE), jnp.float32))
 
 

@@ -283,7 +283,7 @@ def build_chunk(config: TrainConfig):
     curriculum = Curriculum(**config.curriculum_kwargs())
     n_envs = config.num_envs
     levels = config.max_level + 2
-    step = jax.vmap(WayFinderEnv.step_env, in_axes=(None, 0, 0, None))
+    step = jax.vmap(WayFinderEnv.transition, in_axes=(0, 0, None))
     obs_fn = jax.vmap(observe, in_axes=(None, 0, 0))
     target_every = max(config.target_update_interval // n_envs, 1)
 
@@ -299,7 +299,7 @@ def build_chunk(config: TrainConfig):
         explore = jax.random.uniform(k_eps, (n_envs,)) < eps
         action = jnp.where(explore, jax.random.randint(k_act, (n_envs,), 0, NUM_ACTIONS),
                            greedy).astype(jnp.int32)
-        _, nxt, reward, terminated, truncated, _ = step(None, es, action, env_params)
+        nxt, reward, terminated, truncated, _ = step(es, action, env_params)
         trans = Transition(states=jnp.concatenate([nxt.state[:, None], es.history], 1),
                            target=es.target, action=action,
                            reward=reward * config.reward_scale,

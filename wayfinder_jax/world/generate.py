@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from wayfinder_jax.world.canvas import Canvas, label_components
-from wayfinder_jax.world.maps import MANIFEST, REFERENCE_DIR, Map, save_map
+from wayfinder_jax.world.maps import MANIFEST, REFERENCE_DIR, Map, check_writable, save_map
 from wayfinder_jax.world.scenes import blocks, city, coastline, mini, neighborhood
 
 __all__ = ["GENERATOR_VERSION", "REFERENCE_SPECS", "generate_map", "label_components",
@@ -103,6 +103,7 @@ def write_reference_maps(out_dir: str | Path = REFERENCE_DIR, png_dir: str | Pat
     from wayfinder_jax.world.topview import depth_strip, render_top_view
 
     out_dir, png_dir = Path(out_dir), Path(png_dir)
+    check_writable(out_dir, "wayfinder maps --generate")
     out_dir.mkdir(parents=True, exist_ok=True)
     png_dir.mkdir(parents=True, exist_ok=True)
     manifest_path = out_dir / MANIFEST

@@ -24,8 +24,44 @@ import numpy as np
 
 from wayfinder_jax.config import FLIGHT_BAND_M
 
-REFERENCE_DIR = Path(__file__).resolve().parents[2] / "reference_maps"
 MANIFEST = "manifest.json"
+PACKAGE_DIR = Path(__file__).resolve().parents[1]
+"""The installed `wayfinder_jax/` folder."""
+PACKAGED_REFERENCE = "_reference_maps"
+"""Where a wheel carries `reference_maps/` inside the package (setup.py copies it at build)."""
+
+
+def resolve_reference_dir(package_dir: str | Path = PACKAGE_DIR) -> tuple[Path, bool]:
+    """`(folder, read_only)` of the reference maps for the package folder `package_dir`.
+
+    In a checkout (the package sits beside `pyproject.toml` and `reference_maps/`, as in an
+    editable install) it is the repository's `reference_maps/`, the files git tracks and
+    `wayfinder maps --generate` / `wayfinder paths --write-reference` rewrite. Otherwise (a
+    wheel or any non-editable install) it is the read-only copy packed into
+    `wayfinder_jax/_reference_maps/` at build time.
+    """
+    package_dir = Path(package_dir)
+    root = package_dir.parent
+    if (root / "pyproject.toml").is_file() and (root / "reference_maps").is_dir():
+        return root / "reference_maps", False
+    return package_dir / PACKAGED_REFERENCE, True
+
+
+REFERENCE_DIR, REFERENCE_READ_ONLY = resolve_reference_dir()
+
+
+def check_writable(target: str | Path, command: str, *, reference_dir: str | Path | None = None,
+                   read_only: bool | None = None) -> None:
+    """Raise ValueError when `target` lies in the installed package's read-only copy of the
+    reference maps (`reference_dir`/`read_only` default to this install's)."""
+    reference_dir = Path(REFERENCE_DIR if reference_dir is None else reference_dir)
+    read_only = REFERENCE_READ_ONLY if read_only is None else read_only
+    if read_only and Path(target).resolve().is_relative_to(reference_dir.resolve()):
+        raise ValueError(
+            f"`{command}` would write into {reference_dir}, the read-only copy of the "
+            "reference maps installed with the package; it regenerates the files git tracks "
+            "in reference_maps/, so run it from a checkout of the repository "
+            "(`pip install -e .`)")
 
 TERRAIN_GROUND, TERRAIN_ROAD, TERRAIN_WATER, TERRAIN_GRASS, TERRAIN_SAND = range(5)
 TERRAIN_COLOURS = {
@@ -168,6 +204,12 @@ def load_map(name_or_path: str | Path) -> Map:
             raise ValueError(f"map file {candidate} does not exist")
         return read_map_file(candidate)
     name = str(name_or_path)
+    if not (REFERENCE_DIR / MANIFEST).is_file():
+        where = "the read-only copy installed with the package" if REFERENCE_READ_ONLY else (
+            "the checkout's reference_maps/")
+        raise ValueError(f"no reference maps: {REFERENCE_DIR / MANIFEST} ({where}) is missing; "
+                         "reinstall the package, or regenerate a checkout's maps with "
+                         "`wayfinder maps --generate`")
     names = reference_names()
     if name not in names:
         raise ValueError(f"unknown map {name!r}; reference maps are {names} "

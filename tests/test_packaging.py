@@ -1,0 +1,115 @@
+"""Packaging: where the reference maps are found (checkout vs installed package), the
+read-only guard on the installed copy, and that a built wheel carries maps, path sets and
+the policy."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+import wayfinder_jax
+import wayfinder_jax.paths as paths_mod
+from wayfinder_jax.paths import write_committed_sets
+from wayfinder_jax.world import maps
+from wayfinder_jax.world.generate import write_reference_maps
+
+REPO = Path(wayfinder_jax.__file__).resolve().parents[1]
+
+
+def make_checkout(root: Path) -> Path:
+    """A minimal checkout layout under `root`; returns its package folder."""
+    (root / "wayfinder_jax").mkdir(parents=True)
+    (root / "reference_maps" / "paths").mkdir(parents=True)
+    (root / "pyproject.toml").write_text("[project]\nname = 'wayfinder-jax'\n")
+    return root / "wayfinder_jax"
+
+
+def make_installed(site: Path) -> Path:
+    """An installed layout: `site/wayfinder_jax/_reference_maps/` beside other packages."""
+    (site / "wayfinder_jax" / "_reference_maps" / "paths").mkdir(parents=True)
+    (site / "numpy").mkdir()
+    return site / "wayfinder_jax"
+
+
+def test_checkout_uses_the_repository_reference_maps(tmp_path):
+    package = make_checkout(tmp_path / "repo")
+    assert maps.resolve_reference_dir(package) == (tmp_path / "repo" / "reference_maps", False)
+
+
+def test_installed_package_uses_its_packaged_copy(tmp_path):
+    package = make_installed(tmp_path / "venv" / "lib" / "site-packages")
+    assert maps.resolve_reference_dir(package) == (package / "_reference_maps", True)
+
+
+def test_a_reference_maps_folder_without_pyproject_is_not_a_checkout(tmp_path):
+    site = tmp_path / "site-packages"
+    package = make_installed(site)
+    (site / "reference_maps").mkdir()  # e.g. some other distribution's data folder
+    assert maps.resolve_reference_dir(package) == (package / "_reference_maps", True)
+
+
+def test_this_checkout_resolves_to_its_tracked_reference_maps():
+    assert maps.REFERENCE_DIR == REPO / "reference_maps"
+    assert maps.REFERENCE_READ_ONLY is False
+    assert (maps.REFERENCE_DIR / maps.MANIFEST).is_file()
+    assert paths_mod.PATHS_DIR == REPO / "reference_maps" / "paths"
+
+
+def test_check_writable_refuses_the_packaged_copy_only(tmp_path):
+    packaged = make_installed(tmp_path / "site") / "_reference_maps"
+    with pytest.raises(ValueError, match=r"`wayfinder maps --generate` would write into .*"
+                                         r"_reference_maps, the read-only copy"):
+        maps.check_writable(packaged, "wayfinder maps --generate", reference_dir=packaged,
+                            read_only=True)
+    with pytest.raises(ValueError, match="read-only copy"):
+        maps.check_writable(packaged / "paths", "wayfinder paths --write-reference",
+                            reference_dir=packaged, read_only=True)
+    maps.check_writable(tmp_path / "elsewhere", "x", reference_dir=packaged, read_only=True)
+    maps.check_writable(packaged, "x", reference_dir=packaged, read_only=False)
+
+
+@pytest.fixture
+def installed_layout(tmp_path, monkeypatch):
+    """Pretend this process runs from an installed package under `tmp_path`."""
+    packaged = make_installed(tmp_path / "site") / "_reference_maps"
+    monkeypatch.setattr(maps, "REFERENCE_DIR", packaged)
+    monkeypatch.setattr(maps, "REFERENCE_READ_ONLY", True)
+    monkeypatch.setattr(paths_mod, "PATHS_DIR", packaged / "paths")
+    return packaged
+
+
+def test_generating_into_the_installed_copy_fails_before_writing(installed_layout, tmp_path):
+    with pytest.raises(ValueError, match="run it from a checkout of the repository"):
+        write_reference_maps(installed_layout, tmp_path / "png", names=["mini"])
+    with pytest.raises(ValueError, match="`wayfinder paths --write-reference` would write"):
+        write_committed_sets(["neighborhood"], show_progress=False)
+    assert not (tmp_path / "png").exists()
+    assert list(installed_layout.rglob("*")) == [installed_layout / "paths"]
+
+
+def test_missing_packaged_maps_name_the_folder(installed_layout):
+    with pytest.raises(ValueError, match=r"no reference maps: .*_reference_maps/manifest.json "
+                                         r"\(the read-only copy installed with the package\)"):
+        maps.load_map("mini")
+
+
+@pytest.mark.slow
+def test_built_wheel_carries_maps_path_sets_and_policy(tmp_path):
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w",
+                    str(tmp_path), str(REPO)], check=True, timeout=120)
+    (wheel,) = tmp_path.glob("wayfinder_jax-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    source = REPO / "reference_maps"
+    expected = {f"wayfinder_jax/_reference_maps/{f.relative_to(source).as_posix()}"
+                for pattern in ("manifest.json", "*.npz", "paths/*.npz")
+                for f in source.glob(pattern)}
+    assert {"wayfinder_jax/_reference_maps/manifest.json",
+            "wayfinder_jax/_reference_maps/mini.npz",
+            "wayfinder_jax/_reference_maps/paths/neighborhood-test.npz"} <= expected
+    assert expected <= names
+    assert "wayfinder_jax/data/policy.msgpack" in names
+    assert not any(n.startswith("reference_maps/") for n in names)  # only inside the package
