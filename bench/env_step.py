@@ -7,8 +7,9 @@ termination; no observation), (2) full `WayFinderEnv.step` including the tau = 3
 gathered from the cache and auto-reset, with uint8 depth (the default) and (3) with float32
 depth (/ 255 in the env, the old path), (4) a plain NumPy loop stepping one env at a time
 with the float observation assembly. Outputs are summed into the scan carry so XLA cannot
-drop work. JSON lines: state-only vs NumPy, float32 observations vs NumPy, and last the
-uint8 rate as value with the float32 rate as baseline.
+drop work. JSON lines: state-only vs NumPy, float32 observations vs NumPy (best env count),
+and last the uint8 rate as value with the float32 rate as baseline, both at the first
+`--envs` count.
 Targets: >= 10,000,000 state-only steps/s and >= 500,000 with observations on 2 cores.
 """
 
@@ -142,10 +143,11 @@ def main() -> None:
                       "value": round(best["float32"]), "unit": "steps/s",
                       "baseline": round(baseline),
                       "ratio": round(best["float32"] / baseline, 1)}))
-    print(json.dumps({"metric": "env_steps_per_s_with_obs", "value": round(best["uint8"]),
-                      "value_dtype": "uint8", "unit": "steps/s",
-                      "baseline": round(best["float32"]), "baseline_dtype": "float32",
-                      "ratio": round(best["uint8"] / best["float32"], 2)}))
+    at = results[args.envs[0]]  # both dtypes at the same env count (the target's: 1,024)
+    print(json.dumps({"metric": "env_steps_per_s_with_obs", "value": round(at["uint8"]),
+                      "value_dtype": "uint8", "envs": args.envs[0], "unit": "steps/s",
+                      "baseline": round(at["float32"]), "baseline_dtype": "float32",
+                      "ratio": round(at["uint8"] / at["float32"], 2)}))
 
 
 if __name__ == "__main__":
