@@ -1,50 +1,85 @@
-"""wayfinder-jax: a pure-JAX reference implementation of WayFinder (IROS 2026)."""
+"""wayfinder-jax: a pure-JAX reference implementation of WayFinder (IROS 2026).
+
+The names below are imported on first use (PEP 562), so `import wayfinder_jax.config` or
+`wayfinder --help` does not pay for jax, flax, optax and the clients.
+"""
+
+from __future__ import annotations
+
+import importlib
 
 from wayfinder_jax._gymnax_hook import install as _install_gymnax_hook
-from wayfinder_jax.agent import (
-    Policy,
-    QNetwork,
-    TrainConfig,
-    act,
-    evaluate_records,
-    load_policy,
-    make_train,
-    save_policy,
-)
-from wayfinder_jax.closedloop.driver import LoopAborted, WayFinderConfig, run_wayfinder
-from wayfinder_jax.closedloop.metrics import summarize_run
-from wayfinder_jax.config import PRESETS, Camera, Preset
-from wayfinder_jax.env import EnvParams, EnvState, Observation, WayFinderEnv
-from wayfinder_jax.highlevel.concurrency import query_many
-from wayfinder_jax.highlevel.llm import LLMError, LLMResponse, QueryContext
-from wayfinder_jax.highlevel.ollama import OllamaClient
-from wayfinder_jax.highlevel.openai_compat import OpenAIClient
-from wayfinder_jax.highlevel.parser import (
-    Rejection,
-    WaypointParseError,
-    parse_waypoint,
-    validate_waypoint,
-)
-from wayfinder_jax.highlevel.planner import PlannerClient
-from wayfinder_jax.highlevel.prompt import ABLATIONS, Ablation, build_prompt, build_query
-from wayfinder_jax.highlevel.raytrace import empty_map, ground_truth_map, raytrace_update
-from wayfinder_jax.highlevel.recording import MissingRecording, RecordingClient, ReplayClient
-from wayfinder_jax.highlevel.statemap import render_state_map
-from wayfinder_jax.highlevel.trigger import StallWindow, stall_progress, stall_trigger
-from wayfinder_jax.paths import PathRecords, PathSet, load_paths, make_paths, sample_path
-from wayfinder_jax.world.grid import Grid, Region, load_grid
-from wayfinder_jax.world.maps import Map, load_map
+
+_EXPORTS = {  # public name -> the module that defines it
+    "Policy": "wayfinder_jax.agent",
+    "QNetwork": "wayfinder_jax.agent",
+    "TrainConfig": "wayfinder_jax.agent",
+    "act": "wayfinder_jax.agent",
+    "evaluate_records": "wayfinder_jax.agent",
+    "load_policy": "wayfinder_jax.agent",
+    "make_train": "wayfinder_jax.agent",
+    "save_policy": "wayfinder_jax.agent",
+    "LoopAborted": "wayfinder_jax.closedloop.driver",
+    "WayFinderConfig": "wayfinder_jax.closedloop.driver",
+    "run_wayfinder": "wayfinder_jax.closedloop.driver",
+    "summarize_run": "wayfinder_jax.closedloop.metrics",
+    "Camera": "wayfinder_jax.config",
+    "PRESETS": "wayfinder_jax.config",
+    "Preset": "wayfinder_jax.config",
+    "EnvParams": "wayfinder_jax.env",
+    "EnvState": "wayfinder_jax.env",
+    "Observation": "wayfinder_jax.env",
+    "WayFinderEnv": "wayfinder_jax.env",
+    "query_many": "wayfinder_jax.highlevel.concurrency",
+    "LLMError": "wayfinder_jax.highlevel.llm",
+    "LLMResponse": "wayfinder_jax.highlevel.llm",
+    "QueryContext": "wayfinder_jax.highlevel.llm",
+    "OllamaClient": "wayfinder_jax.highlevel.ollama",
+    "OpenAIClient": "wayfinder_jax.highlevel.openai_compat",
+    "Rejection": "wayfinder_jax.highlevel.parser",
+    "WaypointParseError": "wayfinder_jax.highlevel.parser",
+    "parse_waypoint": "wayfinder_jax.highlevel.parser",
+    "validate_waypoint": "wayfinder_jax.highlevel.parser",
+    "PlannerClient": "wayfinder_jax.highlevel.planner",
+    "ABLATIONS": "wayfinder_jax.highlevel.prompt",
+    "Ablation": "wayfinder_jax.highlevel.prompt",
+    "build_prompt": "wayfinder_jax.highlevel.prompt",
+    "build_query": "wayfinder_jax.highlevel.prompt",
+    "empty_map": "wayfinder_jax.highlevel.raytrace",
+    "ground_truth_map": "wayfinder_jax.highlevel.raytrace",
+    "raytrace_update": "wayfinder_jax.highlevel.raytrace",
+    "MissingRecording": "wayfinder_jax.highlevel.recording",
+    "RecordingClient": "wayfinder_jax.highlevel.recording",
+    "ReplayClient": "wayfinder_jax.highlevel.recording",
+    "render_state_map": "wayfinder_jax.highlevel.statemap",
+    "StallWindow": "wayfinder_jax.highlevel.trigger",
+    "stall_progress": "wayfinder_jax.highlevel.trigger",
+    "stall_trigger": "wayfinder_jax.highlevel.trigger",
+    "PathRecords": "wayfinder_jax.paths",
+    "PathSet": "wayfinder_jax.paths",
+    "load_paths": "wayfinder_jax.paths",
+    "make_paths": "wayfinder_jax.paths",
+    "sample_path": "wayfinder_jax.paths",
+    "Grid": "wayfinder_jax.world.grid",
+    "Region": "wayfinder_jax.world.grid",
+    "load_grid": "wayfinder_jax.world.grid",
+    "Map": "wayfinder_jax.world.maps",
+    "load_map": "wayfinder_jax.world.maps",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'wayfinder_jax' has no attribute {name!r}")
+    value = getattr(importlib.import_module(_EXPORTS[name]), name)
+    globals()[name] = value  # later lookups skip __getattr__
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))
+
 
 _install_gymnax_hook()
-
-__all__ = [
-    "ABLATIONS", "PRESETS", "Ablation", "Camera", "EnvParams", "EnvState", "Grid", "LLMError",
-    "LLMResponse", "Map", "MissingRecording", "Observation", "OllamaClient", "OpenAIClient",
-    "PathRecords", "PathSet", "PlannerClient", "Preset", "QueryContext", "RecordingClient",
-    "Region", "Rejection", "ReplayClient", "StallWindow", "WayFinderEnv", "WaypointParseError",
-    "build_prompt", "build_query", "empty_map", "ground_truth_map", "load_grid", "load_map",
-    "load_paths", "make_paths", "parse_waypoint", "query_many", "raytrace_update",
-    "render_state_map", "sample_path", "stall_progress", "stall_trigger", "validate_waypoint",
-    "Policy", "QNetwork", "TrainConfig", "act", "evaluate_records", "load_policy", "make_train",
-    "save_policy", "LoopAborted", "WayFinderConfig", "run_wayfinder", "summarize_run",
-]

@@ -27,10 +27,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)  # --help ends here, before JAX is set up
     from wayfinder_jax.devices import use_all_cpu_cores
 
     use_all_cpu_cores()
-    args = build_parser().parse_args(argv)
     try:
         return int(args.run(args) or 0)
     except ValueError as err:

@@ -14,20 +14,6 @@ import json
 import time
 from pathlib import Path
 
-import numpy as np
-
-from wayfinder_jax.agent.evaluate import evaluate_records
-from wayfinder_jax.agent.policy import DEFAULT_POLICY, load_policy
-from wayfinder_jax.closedloop.driver import WayFinderConfig, run_wayfinder
-from wayfinder_jax.closedloop.figures import query_image, trajectory_figure
-from wayfinder_jax.closedloop.metrics import summarize_run
-from wayfinder_jax.env import WayFinderEnv
-from wayfinder_jax.highlevel.planner import PlannerClient
-from wayfinder_jax.paths import make_paths
-from wayfinder_jax.world.grid import Region, load_grid
-from wayfinder_jax.world.maps import load_map
-from wayfinder_jax.world.topview import depth_strip
-
 DEMO_REGION = (-120, -40, -21, 59)  # a 100 x 100 m crop with cul-de-sacs and fenced yards
 LIVE_HINT = ("Point the same run at a live model: `ollama pull gemma3:27b`, then\n"
              "  wayfinder eval --map neighborhood --high-level ollama --model gemma3:27b "
@@ -39,6 +25,20 @@ def run_demo(out: Path, region=DEMO_REGION, per_level: int = 8, seed: int = 0,
              max_level: int = 16, policy_path: Path | None = None,
              show_progress: bool = True) -> dict:
     """Run the demo and return its summary (also written to `out/summary.json`)."""
+    import numpy as np
+
+    from wayfinder_jax.agent.evaluate import evaluate_records
+    from wayfinder_jax.agent.policy import DEFAULT_POLICY, load_policy
+    from wayfinder_jax.closedloop.driver import WayFinderConfig, run_wayfinder
+    from wayfinder_jax.closedloop.figures import query_image, trajectory_figure
+    from wayfinder_jax.closedloop.metrics import summarize_run
+    from wayfinder_jax.env import WayFinderEnv
+    from wayfinder_jax.highlevel.planner import PlannerClient
+    from wayfinder_jax.paths import make_paths
+    from wayfinder_jax.world.grid import Region, load_grid
+    from wayfinder_jax.world.maps import load_map
+    from wayfinder_jax.world.topview import depth_strip
+
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     world = load_map("neighborhood")

@@ -1,26 +1,47 @@
 """Low-level policy: Q-network, replay buffer, DQN update, curriculum, training; the greedy
-baseline and the pluggable `low_level_actions`."""
+baseline and the pluggable `low_level_actions`. Names are imported on first use (PEP 562)."""
 
-from wayfinder_jax.agent.curriculum import Curriculum, sample_episodes
-from wayfinder_jax.agent.dqn import q_learning_loss
-from wayfinder_jax.agent.evaluate import OutcomeStore, evaluate_records, run_episodes
-from wayfinder_jax.agent.greedy import GreedyPolicy, greedy_actions
-from wayfinder_jax.agent.lowlevel import load_low_level, low_level_actions
-from wayfinder_jax.agent.network import QNetwork
-from wayfinder_jax.agent.policy import Policy, act, load_policy, q_values, save_policy
-from wayfinder_jax.agent.replay import (
-    ReplayBuffer,
-    Transition,
-    replay_add,
-    replay_init,
-    replay_sample,
-)
-from wayfinder_jax.agent.train import TrainConfig, TrainState, make_train
+from __future__ import annotations
 
-__all__ = [
-    "Curriculum", "GreedyPolicy", "OutcomeStore", "Policy", "QNetwork", "ReplayBuffer",
-    "TrainConfig", "TrainState", "Transition", "act", "evaluate_records", "greedy_actions",
-    "load_low_level", "load_policy", "low_level_actions", "make_train", "q_learning_loss",
-    "q_values", "replay_add", "replay_init", "replay_sample", "run_episodes", "sample_episodes",
-    "save_policy",
-]
+import importlib
+
+_EXPORTS = {  # public name -> the module that defines it
+    "Curriculum": "wayfinder_jax.agent.curriculum",
+    "GreedyPolicy": "wayfinder_jax.agent.greedy",
+    "OutcomeStore": "wayfinder_jax.agent.evaluate",
+    "Policy": "wayfinder_jax.agent.policy",
+    "QNetwork": "wayfinder_jax.agent.network",
+    "ReplayBuffer": "wayfinder_jax.agent.replay",
+    "TrainConfig": "wayfinder_jax.agent.train",
+    "TrainState": "wayfinder_jax.agent.train",
+    "Transition": "wayfinder_jax.agent.replay",
+    "act": "wayfinder_jax.agent.policy",
+    "evaluate_records": "wayfinder_jax.agent.evaluate",
+    "greedy_actions": "wayfinder_jax.agent.greedy",
+    "load_low_level": "wayfinder_jax.agent.lowlevel",
+    "load_policy": "wayfinder_jax.agent.policy",
+    "low_level_actions": "wayfinder_jax.agent.lowlevel",
+    "make_train": "wayfinder_jax.agent.train",
+    "q_learning_loss": "wayfinder_jax.agent.dqn",
+    "q_values": "wayfinder_jax.agent.policy",
+    "replay_add": "wayfinder_jax.agent.replay",
+    "replay_init": "wayfinder_jax.agent.replay",
+    "replay_sample": "wayfinder_jax.agent.replay",
+    "run_episodes": "wayfinder_jax.agent.evaluate",
+    "sample_episodes": "wayfinder_jax.agent.curriculum",
+    "save_policy": "wayfinder_jax.agent.policy",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'wayfinder_jax.agent' has no attribute {name!r}")
+    value = getattr(importlib.import_module(_EXPORTS[name]), name)
+    globals()[name] = value  # later lookups skip __getattr__
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))

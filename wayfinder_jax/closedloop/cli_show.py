@@ -16,10 +16,6 @@ import re
 from collections import Counter
 from pathlib import Path
 
-from wayfinder_jax.closedloop.figures import episode_figure, query_image
-from wayfinder_jax.world.grid import load_grid
-from wayfinder_jax.world.maps import load_map
-
 EPISODES_FILE = "episodes.jsonl"
 DECISIONS = ("accepted", "rejected", "parse_error", "client_error")
 
@@ -76,6 +72,10 @@ def summary_line(record: dict) -> str:
 
 
 def main(args) -> int:
+    from wayfinder_jax.closedloop.figures import episode_figure, query_image
+    from wayfinder_jax.world.grid import load_grid
+    from wayfinder_jax.world.maps import load_map
+
     path = episodes_file(args.run_path)
     records = read_records(path)
     if args.map is not None and any("map" in r for r in records):
