@@ -6,9 +6,8 @@ The names below are imported on first use (PEP 562), so `import wayfinder_jax.co
 
 from __future__ import annotations
 
-import importlib
-
 from wayfinder_jax._gymnax_hook import install as _install_gymnax_hook
+from wayfinder_jax._lazy import lazy_exports
 
 _EXPORTS = {  # public name -> the module that defines it
     "Policy": "wayfinder_jax.agent",
@@ -70,16 +69,7 @@ _EXPORTS = {  # public name -> the module that defines it
 __all__ = sorted(_EXPORTS)
 
 
-def __getattr__(name: str):
-    if name not in _EXPORTS:
-        raise AttributeError(f"module 'wayfinder_jax' has no attribute {name!r}")
-    value = getattr(importlib.import_module(_EXPORTS[name]), name)
-    globals()[name] = value  # later lookups skip __getattr__
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_EXPORTS))
+__getattr__, __dir__ = lazy_exports(__name__, globals(), _EXPORTS)
 
 
 _install_gymnax_hook()

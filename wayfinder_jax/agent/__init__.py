@@ -3,7 +3,7 @@ baseline and the pluggable `low_level_actions`. Names are imported on first use 
 
 from __future__ import annotations
 
-import importlib
+from wayfinder_jax._lazy import lazy_exports
 
 _EXPORTS = {  # public name -> the module that defines it
     "Curriculum": "wayfinder_jax.agent.curriculum",
@@ -35,13 +35,4 @@ _EXPORTS = {  # public name -> the module that defines it
 __all__ = sorted(_EXPORTS)
 
 
-def __getattr__(name: str):
-    if name not in _EXPORTS:
-        raise AttributeError(f"module 'wayfinder_jax.agent' has no attribute {name!r}")
-    value = getattr(importlib.import_module(_EXPORTS[name]), name)
-    globals()[name] = value  # later lookups skip __getattr__
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_EXPORTS))
+__getattr__, __dir__ = lazy_exports(__name__, globals(), _EXPORTS)
