@@ -2,18 +2,17 @@
 
 from __future__ import annotations
 
+import gymnax  # the test extra installs it
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from gymnax import wrappers
 
-gymnax = pytest.importorskip("gymnax")
-from gymnax import wrappers  # noqa: E402
-
-import wayfinder_jax.gymnax  # noqa: E402, F401  (registers WayFinder-<map>)
-from wayfinder_jax import WayFinderEnv, make_paths  # noqa: E402
-from wayfinder_jax.env import flat_observation, observe, reset_to, start_state  # noqa: E402
-from wayfinder_jax.paths import sample_path  # noqa: E402
+import wayfinder_jax.gymnax  # noqa: F401  (registers WayFinder-<map>)
+from wayfinder_jax import WayFinderEnv, make_paths
+from wayfinder_jax.env import flat_observation, observe, reset_to, start_state
+from wayfinder_jax.paths import sample_path
 
 HW = 36 * 64
 FLAT = 3 * HW + 12

@@ -32,9 +32,11 @@ from wayfinder_jax.config import (
     NUM_HEADINGS,
     REACH_RADIUS_M,
 )
-from wayfinder_jax.paths import PathSet, sample_path
-from wayfinder_jax.world.grid import Grid
+from wayfinder_jax.paths import LEVELS, PathSet, make_paths, sample_path
+from wayfinder_jax.world.grid import Grid, load_grid
 
+MINI_LEVELS = range(2, 7)
+"""`WayFinderEnv.for_map`'s default levels on `mini` (2-16 elsewhere, `paths.LEVELS`)."""
 NO_FRAME = -1
 FEATURES_PER_FRAME = 4
 MIRRORED_ACTION = np.array([1, 0, *range(8, 14), *range(2, 8), *range(14, 20)], np.int32)
@@ -298,6 +300,21 @@ class WayFinderEnv:
         """An env holding `make_params(grid, paths, **constants)` as its default params."""
         return cls(cls.make_params(grid, paths, **constants), obs_mode=obs_mode,
                    depth_dtype=depth_dtype, name=name or f"WayFinder-{grid.map_name}")
+
+    @classmethod
+    def for_map(cls, map_name: str, *, preset: str = "cpu", obs_mode: str = "structured",
+                depth_dtype: str = "uint8", per_level: int = 10, levels=None, seed: int = 0,
+                **constants) -> WayFinderEnv:
+        """The env of a reference map (or `.npz` file) with a whole-map path set (split `all`,
+        `per_level` paths per level; levels 2-6 on `mini`, else 2-16) as default params;
+        builds the map's cache once, into the user cache dir."""
+        grid = load_grid(map_name, preset)
+        if levels is None:
+            levels = MINI_LEVELS if grid.map_name == "mini" else LEVELS
+        records = make_paths(map_name, "all", per_level, levels=levels, seed=seed,
+                             show_progress=False)
+        return cls.from_grid(grid, records.to_pathset(grid), obs_mode=obs_mode,
+                             depth_dtype=depth_dtype, **constants)
 
     @property
     def name(self) -> str:

@@ -28,7 +28,13 @@ from wayfinder_jax.highlevel.prompt import build_query_from_context, get_ablatio
 from wayfinder_jax.highlevel.raytrace import UNKNOWN, raytrace_update
 from wayfinder_jax.highlevel.statemap import bitmap_font
 from wayfinder_jax.world.grid import Region
-from wayfinder_jax.world.topview import render_top_view
+from wayfinder_jax.world.topview import (
+    GOAL_RGB,
+    OUTLINE_RGB,
+    START_RGB,
+    WAYPOINT_RGB,
+    crop_top_view,
+)
 
 TARGET_SIDE_PX = 1000
 """The automatic scale makes a figure's longer side about this long (whole pixels per
@@ -37,12 +43,8 @@ EPISODE_MARGIN_M = 10
 """`episode_figure` crops to the episode's extent plus this margin."""
 SUCCESS_RGB = (40, 170, 60)
 FAILURE_RGB = (220, 40, 40)
-START_RGB = (30, 80, 230)
-GOAL_RGB = (255, 215, 0)
 TRIGGER_RGB = (255, 0, 255)
-WAYPOINT_RGB = (255, 0, 0)
 REJECTED_RGB = (200, 0, 0)
-OUTLINE_RGB = (0, 0, 0)
 PAPER_RGB = (255, 255, 255)
 LEGEND = (
     ("success", "line_success"), ("failure", "line_failure"), ("start", "start"),
@@ -168,11 +170,7 @@ class _Canvas:
     """World metres -> pixels of a region drawn at `scale` px per metre (y up)."""
 
     def __init__(self, world, box: Region, scale: int):
-        bx0, _, _, by1 = world.bounds
-        left, top = box.x0 - bx0, by1 - box.y1
-        crop = render_top_view(world, legend=False).crop(
-            (left, top, left + box.x1 - box.x0 + 1, top + box.y1 - box.y0 + 1))
-        self.image = crop.resize((crop.width * scale, crop.height * scale), Image.NEAREST)
+        self.image = crop_top_view(world, box, scale)
         self.draw = ImageDraw.Draw(self.image)
         self.box, self.scale = box, scale
         self.marker = min(10, max(3, scale // 3))

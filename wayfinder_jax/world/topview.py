@@ -11,6 +11,13 @@ BLOCK_LOW = np.array((120, 40, 30), np.float32)  # blocking, 2 m tall
 BLOCK_HIGH = np.array((255, 235, 200), np.float32)  # blocking, >= 120 m tall
 LOW_TINT = np.array((240, 200, 60), np.float32)  # non-blocking, below the flight band
 OVER_TINT = np.array((40, 200, 200), np.float32)  # non-blocking, above the flight band
+START_RGB = (30, 80, 230)
+GOAL_RGB = (255, 215, 0)
+WAYPOINT_RGB = (255, 0, 0)
+OUTLINE_RGB = (0, 0, 0)
+PATH_RGB = (40, 170, 60)
+DRONE_RGB = (255, 255, 255)
+"""Marker colours shared by every episode drawing (`episode_frame`, closedloop.figures)."""
 LEGEND = (
     ("blocks flight (dark = low, light = tall)", (180, 100, 70)),
     ("overhang above 6 m (does not block)", tuple(OVER_TINT.astype(int))),
@@ -69,6 +76,50 @@ def render_top_view(m: Map, scale: int = 1, legend: bool = True) -> Image.Image:
         draw.rectangle((2, y + 1, 10, y + 9), fill=colour, outline=(0, 0, 0))
         draw.text((14, y), label, fill=(0, 0, 0))
     return out
+
+
+def crop_top_view(m: Map, box, scale: int) -> Image.Image:
+    """The top view (no legend) of the inclusive world box `box` (x0, y0, x1, y1 attributes,
+    a `Region`), `scale` px per metre, nearest upscaling."""
+    bx0, _, _, by1 = m.bounds
+    left, top = box.x0 - bx0, by1 - box.y1
+    crop = render_top_view(m, legend=False).crop(
+        (left, top, left + box.x1 - box.x0 + 1, top + box.y1 - box.y0 + 1))
+    return crop.resize((crop.width * scale, crop.height * scale), Image.NEAREST)
+
+
+def episode_frame(view: Image.Image, box, scale: int, trajectory, goal, target) -> np.ndarray:
+    """uint8 `(H, W, 3)`: `view` (a `crop_top_view` of `box` at `scale`) with the flown path
+    (`trajectory` float `(T, 3)` x, y, heading_deg, oldest first; the first pose is the
+    start), the goal, the target (when it is not the goal) and the drone, a triangle
+    pointing along its heading."""
+    image = view.copy()
+    draw = ImageDraw.Draw(image)
+
+    def px(x, y):
+        return (x - box.x0 + 0.5) * scale, (box.y1 - y + 0.5) * scale
+
+    r = max(3, scale)
+    points = [px(x, y) for x, y, _ in trajectory]
+    if len(points) > 1:
+        draw.line(points, fill=PATH_RGB, width=max(1, scale // 2))
+    u, v = points[0]
+    draw.rectangle((u - r, v - r, u + r, v + r), fill=START_RGB, outline=OUTLINE_RGB)
+    u, v = px(*goal)
+    draw.ellipse((u - r, v - r, u + r, v + r), fill=GOAL_RGB, outline=OUTLINE_RGB)
+    if not np.allclose(goal, target):
+        u, v = px(*target)
+        draw.polygon([(u, v - r), (u + r, v + r), (u - r, v + r)], fill=WAYPOINT_RGB,
+                     outline=OUTLINE_RGB)
+    x, y, heading = trajectory[-1]
+    u, v = px(x, y)
+    angle = np.deg2rad(heading)
+    ahead = np.array([np.cos(angle), -np.sin(angle)])  # image rows grow southwards
+    side = np.array([-ahead[1], ahead[0]])
+    tip, base = np.array([u, v]) + 2 * r * ahead, np.array([u, v]) - r * ahead
+    draw.polygon([tuple(tip), tuple(base + r * side), tuple(base - r * side)], fill=DRONE_RGB,
+                 outline=OUTLINE_RGB)
+    return np.asarray(image, np.uint8)
 
 
 def depth_strip(images: np.ndarray, upscale: int = 4) -> Image.Image:

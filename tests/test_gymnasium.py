@@ -1,0 +1,181 @@
+"""Gymnasium 1.x and SB3: both env checkers, seeding, reset options, render, the vector env."""
+
+from __future__ import annotations
+
+import math
+import warnings
+from pathlib import Path
+
+import gymnasium
+import jax
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from PIL import Image
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+from wayfinder_jax import WayFinderEnv, make_paths
+from wayfinder_jax.env import observe, reset_to
+from wayfinder_jax.gymnasium import ENV_ID, MAX_EPISODE_STEPS, WayFinderGymEnv
+from wayfinder_jax.world.topview import DRONE_RGB, GOAL_RGB, START_RGB
+
+GOLDEN_FRAME = Path(__file__).resolve().parents[1] / "golden" / "gym_render_mini.png"
+FLAT = 3 * 36 * 64 + 12
+
+
+@pytest.fixture(scope="module")
+def env(mini_grid):
+    made = gymnasium.make(ENV_ID, map="mini", preset="cpu", render_mode="rgb_array")
+    yield made
+    made.close()
+
+
+def _checked(checker, target) -> list[str]:
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        checker(target)
+    return [str(w.message) for w in caught]
+
+
+def test_both_env_checkers_pass_without_warnings(env):
+    assert env.spec.max_episode_steps == MAX_EPISODE_STEPS == 64
+    assert _checked(check_env, env.unwrapped) == []
+    assert _checked(sb3_check_env, env.unwrapped) == []
+    flat = gymnasium.make(ENV_ID, map="mini", obs_mode="flat")
+    assert flat.observation_space.shape == (FLAT,)
+    assert _checked(check_env, flat.unwrapped) == []
+    assert _checked(sb3_check_env, flat.unwrapped) == []
+
+
+def test_spaces_and_numpy_outputs(env):
+    space = env.observation_space
+    assert space["depth"].dtype == np.uint8 and space["depth"].shape == (3, 36, 64)
+    assert space["vector"].dtype == np.float32 and space["vector"].shape == (12,)
+    obs, info = env.reset(seed=5)
+    assert space.contains(obs) and isinstance(obs["depth"], np.ndarray)
+    for _ in range(6):
+        obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        assert space.contains(obs) and type(reward) is float and type(terminated) is bool
+    assert set(info) == {"reached_target", "pose", "time", "max_steps"}
+    assert isinstance(info["pose"], np.ndarray) and info["time"] == 6
+
+
+def test_seeding_same_seed_same_path_different_seeds_differ(env):
+    starts = {}
+    for seed in (0, 0, 1, 2, 3):
+        obs, info = env.reset(seed=seed)
+        starts.setdefault(seed, []).append((info["pose"].tolist(), info["max_steps"],
+                                            obs["depth"].tobytes()))
+    assert starts[0][0] == starts[0][1]
+    assert len({str(v[0][:2]) for k, v in starts.items()}) > 1
+    # the draw is WayFinderEnv.reset's with a key from np_random
+    obs, _ = env.reset(seed=7)
+    key = jax.random.PRNGKey(int(np.random.default_rng(7).integers(0, 2**31 - 1)))
+    jax_obs, _ = env.unwrapped.jax_env.reset(key)
+    np.testing.assert_array_equal(obs["depth"], np.asarray(jax_obs.depth))
+
+
+def test_reset_options_start_goal_and_the_optimal_limit(env, mini_grid):
+    records = make_paths("mini", "all", 3, levels=range(2, 7), seed=3, show_progress=False)
+    i = int(np.argmax(records.optimal))
+    start = (records.start_x[i], records.start_y[i], records.start_heading[i])
+    goal = (records.goal_x[i], records.goal_y[i])
+    obs, info = env.reset(options={"start": start, "goal": goal})
+    # the limit is ceil(4 x the optimal count make_paths labelled)
+    assert info["max_steps"] == math.ceil(4 * int(records.optimal[i]))
+    np.testing.assert_array_equal(info["pose"], np.float32(start))
+    state = mini_grid.state_of(*start)
+    want, _ = reset_to(env.unwrapped.params, state, goal, info["max_steps"])
+    np.testing.assert_array_equal(obs["depth"], np.asarray(want.depth))
+    obs, info = env.reset(options={"start": state, "goal": goal, "max_steps": 3})
+    assert info["max_steps"] == 3
+    for _ in range(3):
+        *_, truncated, info = env.step(0)
+    assert truncated and info["time"] == 3
+
+
+@pytest.mark.parametrize("options, message", [
+    ({"start": 0}, "need both 'start' and 'goal'"),
+    ({"start": 0, "goal": (0, 0), "speed": 2}, r"unknown reset options \['speed'\]"),
+    ({"start": 10**7, "goal": (0, 0)}, "out of range"),
+    ({"start": (0.5, 0, 90), "goal": (0, 0)}, "not a free cell"),
+    ({"start": 0, "goal": (float("nan"), 0)}, "must be finite"),
+    ({"start": 0, "goal": (0, 0), "max_steps": 0}, "must be >= 1"),
+])
+def test_reset_options_errors_name_the_problem(env, options, message):
+    with pytest.raises(ValueError, match=message):
+        env.reset(options=options)
+
+
+def test_steps_match_the_jax_env(env, mini_grid):
+    params = env.unwrapped.params
+    state = mini_grid.state_of(-9, 3, 90)
+    obs, _ = env.reset(options={"start": state, "goal": (10, -1), "max_steps": 40})
+    _, jax_state = reset_to(params, state, (10.0, -1.0), 40)
+    for action in (17, 0, 16, 3, 17):
+        obs, reward, terminated, truncated, _ = env.step(action)
+        jax_state, jax_reward, *_ = WayFinderEnv.transition(jax_state, action, params)
+        want = observe(params, jax_state.history, jax_state.target)
+        np.testing.assert_array_equal(obs["depth"], np.asarray(want.depth))
+        np.testing.assert_allclose(obs["vector"], np.asarray(want.vector), rtol=1e-6)
+        assert reward == float(jax_reward)
+    with pytest.raises(ValueError, match="action 20 is out of range"):
+        env.step(20)
+
+
+def test_render_frame_pixels_and_golden(env, mini_grid):
+    env.reset(options={"start": (-9, 3, 90), "goal": (10, -1), "max_steps": 40})
+    for action in (0, 17, 17):  # turn clockwise (to heading 0, east), then fly east
+        *_, info = env.step(action)
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.shape == (451, 451, 3)
+    box, scale = env.unwrapped._view[1:]
+
+    def pixel(x, y):
+        return tuple(frame[int((box.y1 - y + 0.5) * scale), int((x - box.x0 + 0.5) * scale)])
+
+    assert pixel(-9, 3) == START_RGB and pixel(10, -1) == GOAL_RGB
+    x, y, heading = info["pose"]
+    assert heading == 0.0 and x > -9
+    assert pixel(x + 1, y) == DRONE_RGB  # the triangle points east
+    golden = np.asarray(Image.open(GOLDEN_FRAME).convert("RGB"))
+    np.testing.assert_array_equal(frame, golden)
+    plain = gymnasium.make(ENV_ID, map="mini")
+    plain.reset(seed=0)
+    assert plain.render() is None
+
+
+def test_vector_env_same_step_autoreset_keeps_the_final_observation(mini_grid):
+    envs = gymnasium.make_vec(ENV_ID, num_envs=4, vectorization_mode="vector_entry_point",
+                              map="mini", max_episode_steps=3)
+    assert envs.metadata["autoreset_mode"] == gymnasium.vector.AutoresetMode.SAME_STEP
+    assert envs.single_observation_space["depth"].shape == (3, 36, 64)
+    obs, _ = envs.reset(seed=0)
+    assert obs["depth"].shape == (4, 3, 36, 64) and envs.observation_space.contains(obs)
+    again, _ = envs.reset(seed=0)
+    np.testing.assert_array_equal(obs["depth"], again["depth"])
+    previous = obs
+    for step in range(1, 4):
+        obs, reward, terminated, truncated, infos = envs.step(np.zeros(4, np.int64))
+        assert reward.shape == (4,) and reward.dtype == np.float32
+        if step < 3:
+            assert not (terminated | truncated).any() and "final_obs" not in infos
+            previous = obs
+    done = terminated | truncated
+    assert truncated.all() and infos["_final_obs"].all()  # capped at 3 steps
+    for i in range(4):
+        final = infos["final_obs"][i]
+        # the last frame of the old episode is rotate-in-place of the previous newest one
+        np.testing.assert_array_equal(final["depth"][1], previous["depth"][i][0])
+        assert (obs["depth"][i][1:] == 0).all()  # the new episode has one frame
+    assert done.all()
+    with pytest.raises(ValueError, match="actions must be 4 integers"):
+        envs.step(np.full(4, 20))
+    envs.close()
+
+
+def test_constructor_errors():
+    with pytest.raises(ValueError, match="obs_mode 'pixels'"):
+        WayFinderGymEnv(map="mini", obs_mode="pixels")
+    with pytest.raises(ValueError, match="render_mode 'human'"):
+        WayFinderGymEnv(map="mini", render_mode="human")

@@ -1,0 +1,341 @@
+"""Gymnasium 1.x (and Stable-Baselines3) adapters: one env and a jitted, vmapped vector env.
+
+    import gymnasium, wayfinder_jax.gymnasium           # registers WayFinder-v0
+    env = gymnasium.make("WayFinder-v0", map="mini", preset="cpu", render_mode="rgb_array")
+    obs, info = env.reset(seed=0)                       # {"depth": uint8, "vector": float32}
+    obs, info = env.reset(options={"start": (-9, 3, 90), "goal": (10, -1)})
+    envs = gymnasium.make_vec("WayFinder-v0", num_envs=64, map="mini",
+                              vectorization_mode="vector_entry_point")
+
+`WayFinderGymEnv` steps the same jitted transition as `WayFinderEnv` and returns numpy;
+its episodes end by the env's own per-path limit (`truncated`), which is never above the
+registered `max_episode_steps` (64) for the shipped path sets (levels <= 16 x multiplier 4);
+`gymnasium.make`'s TimeLimit cuts longer ones, so a longer `options["max_steps"]` (the
+evaluation multiplier 8 gives up to 128) needs `gymnasium.make(..., max_episode_steps=N)`.
+`WayFinderVectorEnv` runs `WayFinderEnv.step` under `jax.vmap` (same-step auto-reset:
+`infos["final_obs"]` holds each finished env's last observation, Gymnasium's SAME_STEP mode).
+Gymnasium is the optional extra `[gym]`.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import gymnasium
+import jax
+import jax.numpy as jnp
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from wayfinder_jax.config import HISTORY_LEN, NUM_ACTIONS, NUM_HEADINGS
+from wayfinder_jax.env import FEATURES_PER_FRAME, WayFinderEnv, reset_to
+from wayfinder_jax.paths import LEVELS, optimal_counts
+from wayfinder_jax.world.grid import Region
+from wayfinder_jax.world.maps import load_map
+from wayfinder_jax.world.topview import crop_top_view, episode_frame
+
+ENV_ID = "WayFinder-v0"
+TRAIN_MULTIPLIER = 4.0
+MAX_EPISODE_STEPS = math.ceil(TRAIN_MULTIPLIER * max(LEVELS))
+"""The registered step limit (64): the longest per-path limit of the shipped path sets."""
+OPTIMAL_SEARCH_ACTIONS = 128
+"""`reset(options=...)` without `max_steps` looks this many actions deep for the optimal."""
+OBS_MODES = ("dict", "flat")
+RESET_OPTIONS = ("start", "goal", "max_steps")
+FRAME_SIDE_PX = 480
+"""`render()` scales the map's region to about this many pixels on its longer side."""
+
+
+def observation_space(env: WayFinderEnv, height: int, width: int) -> spaces.Space:
+    """Dict(depth uint8 `(3, H, W)` in [0, 255], vector float32 `(12,)` in [0, 1]), or the
+    flat float32 Box `(3 H W + 12,)` in [0, 1] (`env.obs_mode == "flat"`)."""
+    vector = HISTORY_LEN * FEATURES_PER_FRAME
+    if env.obs_mode == "flat":
+        return spaces.Box(0.0, 1.0, (HISTORY_LEN * height * width + vector,), np.float32)
+    return spaces.Dict({
+        "depth": spaces.Box(0, 255, (HISTORY_LEN, height, width), np.uint8),
+        "vector": spaces.Box(0.0, 1.0, (vector,), np.float32),
+    })
+
+
+def to_numpy(obs):
+    """An `Observation` (or a flat array), single or batched, as Gymnasium's numpy obs."""
+    if isinstance(obs, jax.Array):
+        return np.asarray(obs)
+    return {"depth": np.asarray(obs.depth), "vector": np.asarray(obs.vector)}
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _step_no_reset(env: WayFinderEnv, env_state, action, params):
+    new, reward, terminated, truncated, info = env.transition(env_state, action, params)
+    return env.get_obs(new, params), new, reward, terminated, truncated, info
+
+
+def _capped(env_state, cap):
+    return env_state.replace(max_steps=jnp.minimum(env_state.max_steps, cap))
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _vector_reset(env: WayFinderEnv, keys, params, cap):
+    obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
+    return obs, _capped(env_state, cap)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _vector_step(env: WayFinderEnv, key, env_state, actions, params, cap):
+    keys = jax.random.split(key, actions.shape[0])
+    obs, env_state, *rest = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
+        keys, env_state, actions, params)
+    return (obs, _capped(env_state, cap), *rest)
+
+
+def _key_from(rng: np.random.Generator) -> jax.Array:
+    return jax.random.PRNGKey(int(rng.integers(0, 2**31 - 1)))
+
+
+def _jax_env(map, preset: str, obs_mode: str, per_level: int, levels, path_seed: int,
+             constants: dict) -> WayFinderEnv:
+    if obs_mode not in OBS_MODES:
+        raise ValueError(f"obs_mode {obs_mode!r} is not one of {OBS_MODES}")
+    return WayFinderEnv.for_map(map, preset=preset,
+                                obs_mode="flat" if obs_mode == "flat" else "structured",
+                                per_level=per_level, levels=levels, seed=path_seed,
+                                **{"step_multiplier": TRAIN_MULTIPLIER, **constants})
+
+
+class WayFinderGymEnv(gymnasium.Env):
+    """One WayFinder episode at a time, numpy in and out.
+
+    map: a reference map name or `.npz` file; preset: `cpu` (36 x 64) or `paper`;
+    obs_mode: `dict` (uint8 depth + float32 vector) or `flat` (one float32 array, depth /
+    255); paths: `per_level` whole-map paths per level of `levels` (default 2-6 on `mini`,
+    else 2-16) drawn with `path_seed`; `constants` go to `EnvParams` (rewards, reach radius,
+    `step_multiplier`). `env` instead: a `WayFinderEnv` holding its params (your own grid and
+    path set; `map` then names the map file or reference map to draw `render` from).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+
+    def __init__(self, map="mini", preset: str = "cpu", obs_mode: str = "dict",
+                 render_mode: str | None = None, per_level: int = 10, levels=None,
+                 path_seed: int = 0, env: WayFinderEnv | None = None, **constants):
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"render_mode {render_mode!r} is not None or one of "
+                             f"{self.metadata['render_modes']}")
+        if env is not None and obs_mode not in OBS_MODES:
+            raise ValueError(f"obs_mode {obs_mode!r} is not one of {OBS_MODES}")
+        self.jax_env = env or _jax_env(map, preset, obs_mode, per_level, levels, path_seed,
+                                       constants)
+        self.params = self.jax_env.default_params
+        n, height, width = self.params.depth.shape
+        self.num_states = n
+        self.observation_space = observation_space(self.jax_env, height, width)
+        self.action_space = spaces.Discrete(NUM_ACTIONS)
+        self.render_mode = render_mode
+        self._state_xy = np.asarray(self.params.state_xy)
+        self._map = map
+        self._view = None
+        self._env_state = None
+        self._trajectory: list[tuple[float, float, float]] = []
+
+    # ------------------------------------------------------------ gymnasium API
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Draw a path from the env's path set with a key from `np_random` (seeded by
+        `seed`), or start `options["start"]` (a state index or (x, y, heading_deg)) towards
+        `options["goal"]` (x, y) with `options["max_steps"]` (default ceil(multiplier x the
+        optimal action count)). Returns (obs, info)."""
+        super().reset(seed=seed)
+        options = dict(options or {})
+        unknown = sorted(set(options) - set(RESET_OPTIONS))
+        if unknown:
+            raise ValueError(f"unknown reset options {unknown}; known: {list(RESET_OPTIONS)}")
+        if options:
+            obs, self._env_state = self._reset_to_options(options)
+        else:
+            obs, self._env_state = self.jax_env.reset(_key_from(self.np_random), self.params)
+        self._trajectory = [self._pose()]
+        return to_numpy(obs), self._info({})
+
+    def step(self, action):
+        if self._env_state is None:
+            raise RuntimeError("call reset() before step()")
+        action = int(action)
+        if not 0 <= action < NUM_ACTIONS:
+            raise ValueError(f"action {action} is out of range [0, {NUM_ACTIONS})")
+        obs, self._env_state, reward, terminated, truncated, info = _step_no_reset(
+            self.jax_env, self._env_state, action, self.params)
+        self._trajectory.append(self._pose())
+        return (to_numpy(obs), float(reward), bool(terminated), bool(truncated),
+                self._info(info))
+
+    def render(self):
+        """uint8 `(H, W, 3)` top view: the flown path, start, goal, target and the drone
+        (`render_mode="rgb_array"`); None without a render mode."""
+        if self.render_mode is None:
+            return None
+        if self._env_state is None:
+            raise RuntimeError("call reset() before render()")
+        if self._view is None:
+            self._view = self._make_view()
+        view, box, scale = self._view
+        goal = np.asarray(self._env_state.goal, np.float64)
+        target = np.asarray(self._env_state.target, np.float64)
+        return episode_frame(view, box, scale, self._trajectory, goal, target)
+
+    # ------------------------------------------------------------ helpers
+
+    def _pose(self) -> tuple[float, float, float]:
+        state = int(self._env_state.state)
+        x, y = self._state_xy[state]
+        return float(x), float(y), float(state % NUM_HEADINGS) * 90.0
+
+    def _info(self, step_info: dict) -> dict:
+        """numpy/Python values: reached_target, pose (x, y, heading_deg), time, max_steps."""
+        return {"reached_target": bool(step_info.get("reached_target", False)),
+                "pose": np.asarray(self._trajectory[-1], np.float32),
+                "time": int(self._env_state.time),
+                "max_steps": int(self._env_state.max_steps)}
+
+    def _start_index(self, start) -> int:
+        if np.ndim(start) == 0:
+            index = int(start)
+        elif np.shape(start) == (3,):
+            x, y, heading = (float(v) for v in start)
+            matches = np.flatnonzero(np.all(self._state_xy == (x, y), axis=1))
+            if heading % 90 or not len(matches):
+                raise ValueError(f"options['start'] {tuple(start)} is not a free cell and a "
+                                 f"heading in 0/90/180/270 of this grid")
+            index = int(matches[0] - matches[0] % NUM_HEADINGS) + int(heading // 90) % 4
+        else:
+            raise ValueError(f"options['start'] must be a state index or (x, y, heading_deg), "
+                             f"got {start!r}")
+        if not 0 <= index < self.num_states:
+            raise ValueError(f"options['start'] state {index} is out of range "
+                             f"[0, {self.num_states})")
+        return index
+
+    def _reset_to_options(self, options: dict):
+        if "start" not in options or "goal" not in options:
+            raise ValueError("reset options need both 'start' and 'goal' (and optionally "
+                             "'max_steps')")
+        start = self._start_index(options["start"])
+        goal = np.asarray(options["goal"], np.float32)
+        if goal.shape != (2,) or not np.isfinite(goal).all():
+            raise ValueError(f"options['goal'] must be finite (x, y), got {options['goal']!r}")
+        max_steps = options.get("max_steps")
+        if max_steps is None:
+            optimal = self.optimal_actions(start, goal)
+            max_steps = math.ceil(float(self.params.step_multiplier) * optimal)
+        if int(max_steps) < 1:
+            raise ValueError(f"options['max_steps'] must be >= 1, got {max_steps}")
+        return reset_to(self.params, start, goal, int(max_steps))
+
+    def optimal_actions(self, start: int, goal) -> int:
+        """Fewest actions from state `start` to within the reach radius of `goal` (x, y);
+        ValueError when it is already there or farther than 128 actions."""
+        near = np.linalg.norm(self._state_xy - goal, axis=1) <= float(self.params.reach_radius)
+        counts = optimal_counts(self.params.next_state, jnp.asarray(near)[None],
+                                jnp.ones((1, self.num_states), bool), OPTIMAL_SEARCH_ACTIONS)
+        optimal = int(counts[0, start])
+        if optimal == 0 or optimal > OPTIMAL_SEARCH_ACTIONS:
+            where = "already within the reach radius of" if optimal == 0 else \
+                f"more than {OPTIMAL_SEARCH_ACTIONS} actions from"
+            raise ValueError(f"options['start'] state {start} is {where} goal "
+                             f"{tuple(goal.tolist())}; pass options['max_steps'] yourself")
+        return optimal
+
+    def _make_view(self):
+        world = load_map(self._map) if isinstance(self._map, str) else self._map
+        xy = self._state_xy
+        box = Region(int(xy[:, 0].min()), int(xy[:, 1].min()), int(xy[:, 0].max()),
+                     int(xy[:, 1].max()))
+        scale = max(1, FRAME_SIDE_PX // max(box.x1 - box.x0 + 1, box.y1 - box.y0 + 1))
+        return crop_top_view(world, box, scale), box, scale
+
+
+class WayFinderVectorEnv(VectorEnv):
+    """`num_envs` episodes stepped by one jitted, vmapped `WayFinderEnv.step`.
+
+    Episodes end at their path's own limit, or at `max_episode_steps` (what
+    `gymnasium.make_vec` passes from the spec) when that is sooner.
+    Same-step auto-reset (`metadata["autoreset_mode"] == AutoresetMode.SAME_STEP`): a
+    finished env's returned obs is its next episode's first, `infos["final_obs"][i]` (an
+    object array, None elsewhere; mask `infos["_final_obs"]`) its last, and
+    `infos["final_info"]` that step's info. Arguments as `WayFinderGymEnv` (no render).
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+
+    def __init__(self, num_envs: int = 8, map="mini", preset: str = "cpu",
+                 obs_mode: str = "dict", per_level: int = 10, levels=None,
+                 path_seed: int = 0, env: WayFinderEnv | None = None,
+                 render_mode: str | None = None, max_episode_steps: int | None = None,
+                 **constants):
+        if render_mode is not None:
+            raise ValueError("WayFinderVectorEnv does not render; use WayFinderGymEnv")
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.jax_env = env or _jax_env(map, preset, obs_mode, per_level, levels, path_seed,
+                                       constants)
+        self.params = self.jax_env.default_params
+        _, height, width = self.params.depth.shape
+        self.num_envs = num_envs
+        if max_episode_steps is not None and max_episode_steps < 1:
+            raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps}")
+        self._cap = jnp.int32(max_episode_steps or np.iinfo(np.int32).max)
+        self.single_observation_space = observation_space(self.jax_env, height, width)
+        self.single_action_space = spaces.Discrete(NUM_ACTIONS)
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self.render_mode = None
+        self._env_state = None
+        self._key = None
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Draw `num_envs` paths; `seed` seeds `np_random` and the JAX key stream."""
+        super().reset(seed=seed)
+        if options:
+            raise ValueError(f"WayFinderVectorEnv.reset takes no options, got "
+                             f"{sorted(options)}")
+        self._key, k_reset = jax.random.split(_key_from(self.np_random))
+        obs, self._env_state = _vector_reset(
+            self.jax_env, jax.random.split(k_reset, self.num_envs), self.params, self._cap)
+        return to_numpy(obs), {}
+
+    def step(self, actions):
+        if self._env_state is None:
+            raise RuntimeError("call reset() before step()")
+        actions = np.asarray(actions)
+        if actions.shape != (self.num_envs,) or actions.min() < 0 or \
+                actions.max() >= NUM_ACTIONS:
+            raise ValueError(f"actions must be {self.num_envs} integers in [0, {NUM_ACTIONS})"
+                             f", got {actions!r}")
+        self._key, k_step = jax.random.split(self._key)
+        obs, self._env_state, reward, terminated, truncated, info = _vector_step(
+            self.jax_env, k_step, self._env_state, jnp.asarray(actions, jnp.int32),
+            self.params, self._cap)
+        terminated, truncated = np.asarray(terminated), np.asarray(truncated)
+        reached = np.asarray(info["reached_target"])
+        infos = {"reached_target": reached, "_reached_target": np.ones(self.num_envs, bool)}
+        done = terminated | truncated
+        if done.any():
+            final = to_numpy(info["final_observation"])
+            final_obs = np.full(self.num_envs, None, dtype=object)
+            for i in np.flatnonzero(done):  # finished envs only (a handful per step)
+                final_obs[i] = (final[i] if isinstance(final, np.ndarray)
+                                else {k: v[i] for k, v in final.items()})
+            infos.update(final_obs=final_obs, _final_obs=done,
+                         final_info={"reached_target": np.where(done, reached, False),
+                                     "_reached_target": done},
+                         _final_info=done)
+        return to_numpy(obs), np.asarray(reward), terminated, truncated, infos
+
+
+if ENV_ID not in gymnasium.registry:
+    gymnasium.register(ENV_ID, entry_point=WayFinderGymEnv,
+                       vector_entry_point=WayFinderVectorEnv,
+                       max_episode_steps=MAX_EPISODE_STEPS)
