@@ -36,6 +36,10 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         print(f"wayfinder: error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("\nwayfinder: interrupted; what was already written is kept (an eval run keeps "
+              "every finished episode: rerun the same command to go on)", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -36,7 +36,10 @@ class Fault:
     an error body and optional `retry_after` header), "reset" (abort the TCP connection
     with RST after reading the request), "malformed" (200 with broken JSON), "empty"
     (200 with an empty body), "cutoff" (a truncated answer with the length stop reason),
-    "unsupported" (the server's "image input is not supported" error as `status`).
+    "unsupported" (the server's "image input is not supported" error as `status`),
+    "trickle" (a normal answer, status line and headers included, sent one byte every
+    `interval_s`: a slowloris), "huge" (200 with a valid answer of `size` bytes), "raw" (200
+    with exactly `body`, `content_type` as given: NaN counts, HTML, `{}`, nesting bombs).
     """
 
     kind: str
@@ -44,6 +47,10 @@ class Fault:
     delay_s: float = 0.0
     retry_after: str | None = None
     message: str | None = None
+    interval_s: float = 0.05
+    size: int = 0
+    body: bytes = b""
+    content_type: str = "application/json"
 
 
 def default_answer(prompt: str) -> str:
@@ -255,6 +262,28 @@ class _Handler(BaseHTTPRequestHandler):
             self._send(200, b"")
         elif fault.kind == "cutoff":
             self._chat(body, openai=openai, cutoff=True)
+        elif fault.kind == "trickle":
+            reply = json.dumps({"model": "gemma3:27b", "message": {
+                "role": "assistant", "content": "[WAYPOINT]: (1, 2)"}, "done": True}).encode()
+            wire = (b"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\n"
+                    b"Content-Length: " + str(len(reply)).encode() + b"\r\n\r\n" + reply)
+            for i in range(len(wire)):
+                if self.fake._stop.is_set():
+                    break
+                self.wfile.write(wire[i:i + 1])
+                self.wfile.flush()
+                self.fake.sleep(fault.interval_s)
+            self.close_connection = True
+        elif fault.kind == "huge":
+            filler = "x" * max(fault.size, 0)
+            self._send(200, json.dumps({"model": "gemma3:27b", "message": {
+                "role": "assistant", "content": filler}, "done": True}).encode())
+        elif fault.kind == "raw":
+            self.send_response(200)
+            self.send_header("Content-Type", fault.content_type)
+            self.send_header("Content-Length", str(len(fault.body)))
+            self.end_headers()
+            self.wfile.write(fault.body)
         else:
             raise ValueError(f"unknown fault {fault.kind!r}")
 

@@ -122,15 +122,6 @@ def test_slow_reply_times_out_without_retry(server, backend):
     assert server.count(CHAT_PATH[backend]) == 1
 
 
-def test_read_timeout_retry_is_opt_in(server):
-    server.push(Fault("slow", delay_s=0.6))
-    client = OllamaClient(server.url, MODEL, **FAST)
-    client.policy = RetryPolicy(max_retries=1, backoff_s=0.01, retry_read_timeout=True)
-    client._http.policy = client.policy
-    assert "[WAYPOINT]" in client.query("x", PNG).text
-    assert server.count("/api/chat") == 2
-
-
 @pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("status", [503, 429, 502, 504])
 def test_retry_after_then_success(server, backend, status):
@@ -157,10 +148,21 @@ def test_retries_are_bounded(server, backend):
 
 def test_retry_after_is_capped(server):
     server.push(Fault("status", status=503, retry_after="3600"))
-    client = OllamaClient(server.url, MODEL, **FAST)
+    client = OllamaClient(server.url, MODEL, **{**FAST, "timeout_s": 2.0})
     t0 = time.perf_counter()
     client.query("x", PNG)
     assert time.perf_counter() - t0 < 1.0
+
+
+def test_a_wait_past_the_deadline_is_not_taken(server):
+    server.push(Fault("status", status=503, retry_after="5"))
+    client = OllamaClient(server.url, MODEL, **{**FAST, "timeout_s": 1.0,
+                                                "retry_after_max_s": 5.0})
+    t0 = time.perf_counter()
+    with pytest.raises(LLMHTTPError) as info:
+        client.query("x", PNG)
+    assert info.value.status == 503 and time.perf_counter() - t0 < 0.5
+    assert server.count("/api/chat") == 1
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -287,9 +289,11 @@ def test_retry_after_parsing():
     assert p.delay(0, 7.0) == 7.0 and p.delay(0, 99.0) == 10.0 and p.delay(3, 0.1) == 4.0
 
 
-def test_keep_alive_reuses_connection(server):
+def test_each_query_has_its_own_connection(server):
+    """An exchange abandoned at its deadline can never leave a half-read reply on a
+    connection the next query would reuse."""
     client = OllamaClient(server.url, MODEL, **FAST)
     for _ in range(3):
         client.query("x", PNG)
-    assert len({r["peer"] for r in server.requests}) == 1
+    assert len({r["peer"] for r in server.requests}) == 3
     assert json.dumps(server.problems) == "[]"

@@ -529,7 +529,8 @@ def _print_map(name, args, label, low, s, reused) -> None:
           f"success {_pct(s['success_rate'])} ({alone} {_pct(low['success_rate'])}), "
           f"recovery {_pct(s['recovery_rate'])}, failed recovery "
           f"{_pct(s['failed_recovery_rate'])}, {s['queries_per_episode'] or 0:.2f} "
-          f"queries/episode, {s['parse_failures']} parse failures, {s['rejected']} rejected"
+          f"queries/episode, {s['parse_failures']} parse failures, {s['rejected']} rejected, "
+          f"{s['client_errors']} client errors"
           + extra)
 
 

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, wait
 
+from wayfinder_jax.highlevel.http_common import WAIT_SLICE_S, cancel_all
 from wayfinder_jax.highlevel.llm import LLMClient, LLMError, LLMResponse, QueryContext
 
 Request = tuple | Mapping
@@ -36,7 +37,10 @@ def query_many(client: LLMClient, requests: Sequence[Request],
     """Run `client.query` over `requests` (each `(prompt, image_png)`,
     `(prompt, image_png, context)` or a mapping with those keys) with at most
     `max_in_flight` concurrent calls. Returns, in request order, an `LLMResponse` or the
-    `LLMError` that request ended in (other exceptions are wrapped in `LLMError`)."""
+    `LLMError` that request ended in (other exceptions are wrapped in `LLMError`).
+
+    Ctrl-C (or any exception in the caller's thread) cancels the queries in flight
+    (`http_common.cancel_all`) and returns at once, re-raising it."""
     if max_in_flight < 1:
         raise ValueError(f"max_in_flight must be >= 1, got {max_in_flight}")
     reqs = list(requests)
@@ -45,5 +49,14 @@ def query_many(client: LLMClient, requests: Sequence[Request],
     workers = min(int(max_in_flight), len(reqs))
     if workers == 1:
         return [_one(client, r) for r in reqs]
-    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="llm") as pool:
-        return list(pool.map(lambda r: _one(client, r), reqs))
+    pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="llm")
+    try:
+        futures = [pool.submit(_one, client, r) for r in reqs]
+        while wait(futures, timeout=WAIT_SLICE_S).not_done:
+            pass  # short waits, so the main thread sees Ctrl-C at once
+        return [f.result() for f in futures]
+    except BaseException:
+        cancel_all()
+        raise
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)

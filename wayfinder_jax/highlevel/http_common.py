@@ -1,10 +1,19 @@
-"""Retry, backoff, Retry-After and timeout policy shared by the Ollama and OpenAI clients.
+"""Deadline, size cap, retry, backoff and Retry-After policy shared by the Ollama and OpenAI
+clients.
 
-Retried (bounded, exponential backoff, `Retry-After` honoured up to a cap): connection
-errors (refused, reset, dropped mid-reply), connect timeouts, HTTP 429/502/503/504, and
-a 500 whose message marks it transient. Never retried: 400/401/403/404, other 500s,
-capability errors ("image input is not supported", HTTP 500 included), read timeouts
-(unless `retry_read_timeout`), and malformed or empty success bodies.
+A query has one deadline, `timeout_s` of wall time from its start, that covers connecting,
+the headers, the body, every retry and every backoff wait, however slowly the server sends:
+each exchange runs in a daemon thread the caller waits on, and the caller gives up at the
+deadline (`LLMTimeout`) and closes the exchange's connection. Answers are cut at
+`max_response_bytes` (default 1 MiB; `LLMBadResponse` says so). `cancel_all()` (what
+`query_many` calls on Ctrl-C) makes every waiting query raise `LLMCancelled` at once.
+
+Retried (bounded, exponential backoff, `Retry-After` honoured up to a cap, all within the
+deadline): connection errors (refused, reset, dropped mid-reply), connect timeouts, HTTP
+429/502/503/504, and a 500 whose message marks it transient. Never retried: the deadline
+(a reply not complete within `timeout_s`), 400/401/403/404, other 500s,
+capability errors ("image input is not supported", HTTP 500 included), and malformed, empty
+or oversized success bodies.
 """
 
 from __future__ import annotations
@@ -22,11 +31,24 @@ import requests
 
 from wayfinder_jax.highlevel.llm import (
     LLMBadResponse,
+    LLMCancelled,
     LLMConnectionError,
     LLMHTTPError,
     LLMTimeout,
     LLMUnsupported,
 )
+
+MAX_RESPONSE_BYTES = 1 << 20
+WAIT_SLICE_S = 0.05
+"""How often a waiting query looks at the deadline and `cancel_all`."""
+_cancellations = [0]  # bumped by cancel_all; a query started before a bump is cancelled
+
+
+def cancel_all() -> None:
+    """Make every query now waiting (in any thread) raise `LLMCancelled`; queries started
+    afterwards run normally."""
+    _cancellations[0] += 1
+
 
 RETRY_STATUSES = frozenset({429, 502, 503, 504})
 UNSUPPORTED_MARKERS = (
@@ -57,7 +79,6 @@ class RetryPolicy:
     backoff_s: float = 0.5
     backoff_max_s: float = 8.0
     retry_after_max_s: float = 30.0
-    retry_read_timeout: bool = False
 
     def delay(self, attempt: int, retry_after_s: float | None = None) -> float:
         d = min(self.backoff_s * (2.0 ** attempt), self.backoff_max_s)
@@ -101,73 +122,114 @@ def error_message(body: str) -> str:
     return body.strip()[:BODY_EXCERPT]
 
 
-class JSONTransport:
-    """JSON over HTTP with the shared policy. One `requests.Session` per thread, so a
-    client may be used from `query_many`'s worker threads. Extra headers (an API key)
-    are kept private and never appear in errors or reprs."""
+@dataclass(frozen=True)
+class _Reply:
+    status: int
+    headers: dict
+    body: bytes
+    over_cap: bool
 
-    def __init__(self, *, connect_timeout_s: float, read_timeout_s: float,
-                 policy: RetryPolicy, headers: dict[str, str] | None = None,
-                 pool_size: int = 16, sleep: Callable[[float], None] = time.sleep):
-        self.timeout = (float(connect_timeout_s), float(read_timeout_s))
+
+class JSONTransport:
+    """JSON over HTTP with the shared policy; safe to use from `query_many`'s worker threads
+    (each exchange has its own connection). Extra headers (an API key) are kept private and
+    never appear in errors or reprs."""
+
+    def __init__(self, *, timeout_s: float, connect_timeout_s: float, policy: RetryPolicy,
+                 headers: dict[str, str] | None = None,
+                 max_response_bytes: int = MAX_RESPONSE_BYTES,
+                 sleep: Callable[[float], None] = time.sleep):
+        self.timeout_s, self.connect_timeout_s = float(timeout_s), float(connect_timeout_s)
         self.policy = policy
+        self.max_response_bytes = int(max_response_bytes)
         self._headers = {"Content-Type": "application/json", **(headers or {})}
-        self._pool_size = int(pool_size)
         self._sleep = sleep
-        self._local = threading.local()
 
     def __repr__(self) -> str:
-        return f"JSONTransport(timeout={self.timeout}, policy={self.policy})"
-
-    def _session(self) -> requests.Session:
-        s = getattr(self._local, "session", None)
-        if s is None:
-            s = requests.Session()
-            s.trust_env = False  # no proxies or netrc: talk to exactly the URL given
-            adapter = requests.adapters.HTTPAdapter(pool_connections=2,
-                                                    pool_maxsize=self._pool_size)
-            s.mount("http://", adapter)
-            s.mount("https://", adapter)
-            self._local.session = s
-        return s
+        return (f"JSONTransport(timeout_s={self.timeout_s}, connect_timeout_s="
+                f"{self.connect_timeout_s}, max_response_bytes={self.max_response_bytes}, "
+                f"policy={self.policy})")
 
     def request(self, method: str, url: str, payload: Any | None = None) -> dict:
-        """Send, retry by the policy, and return the decoded JSON object."""
+        """Send, retry by the policy within the deadline, and return the decoded object."""
         data = None if payload is None else json.dumps(payload).encode()
-        policy = self.policy
+        deadline = time.monotonic() + self.timeout_s
         attempt = 0
         while True:
             retry_after = None
             try:
-                resp = self._session().request(method, url, data=data, headers=self._headers,
-                                               timeout=self.timeout)
+                reply = self._exchange(method, url, data, deadline)
             except requests.exceptions.ConnectTimeout as err:
                 failure: Exception = LLMTimeout(
-                    f"connect to {url} timed out after {self.timeout[0]} s "
+                    f"connect to {url} timed out after {self.connect_timeout_s} s "
                     f"({attempt + 1} attempts)")
                 failure.__cause__ = err
-            except requests.exceptions.ReadTimeout as err:
-                failure = LLMTimeout(f"no reply from {url} within {self.timeout[1]} s "
-                                     f"({attempt + 1} attempts)")
-                failure.__cause__ = err
-                if not policy.retry_read_timeout:
-                    raise failure from err
             except (requests.exceptions.ConnectionError,
                     requests.exceptions.ChunkedEncodingError) as err:
-                failure = LLMConnectionError(f"connection to {url} failed "
-                                             f"({attempt + 1} attempts): {_short(err)}")
+                if time.monotonic() >= deadline:  # a read timed out at the deadline
+                    raise self._timeout(url, attempt) from err
+                failure = LLMConnectionError(
+                    f"connection to {url} failed ({attempt + 1} attempts): {_short(err)}")
                 failure.__cause__ = err
+            except requests.exceptions.Timeout as err:
+                raise self._timeout(url, attempt) from err
             else:
-                if 200 <= resp.status_code < 300:
-                    return _decode(resp, url)
-                failure = _status_error(resp, url)
-                if not _retryable_status(resp.status_code, failure):
+                if 200 <= reply.status < 300:
+                    return _decode(reply, url, self.max_response_bytes)
+                failure = _status_error(reply, url)
+                if not _retryable_status(reply.status, failure):
                     raise failure
-                retry_after = parse_retry_after(resp.headers.get("Retry-After"))
-            if attempt >= policy.max_retries:
+                retry_after = parse_retry_after(reply.headers.get("Retry-After"))
+            wait = self.policy.delay(attempt, retry_after)
+            if attempt >= self.policy.max_retries or time.monotonic() + wait >= deadline:
                 raise failure
-            self._sleep(policy.delay(attempt, retry_after))
+            self._sleep(wait)
             attempt += 1
+
+    def _timeout(self, url: str, attempt: int) -> LLMTimeout:
+        return LLMTimeout(f"no complete reply from {url} within {self.timeout_s} s "
+                          f"({attempt + 1} attempts)")
+
+    def _exchange(self, method: str, url: str, data: bytes | None, deadline: float) -> _Reply:
+        """One request and its whole body, in a daemon thread the caller waits on until
+        `deadline` (monotonic seconds) or `cancel_all`."""
+        cancellations = _cancellations[0]
+        session = requests.Session()
+        session.trust_env = False  # no proxies or netrc: talk to exactly the URL given
+        box: dict = {}
+
+        def run():
+            try:
+                left = max(deadline - time.monotonic(), 1e-3)
+                with session.request(method, url, data=data, headers=self._headers,
+                                     timeout=(min(self.connect_timeout_s, left), left),
+                                     stream=True) as resp:
+                    body, over = bytearray(), False
+                    for chunk in resp.iter_content(1 << 16):
+                        body += chunk
+                        if len(body) > self.max_response_bytes:
+                            over = True
+                            break
+                    box["reply"] = _Reply(resp.status_code, dict(resp.headers),
+                                          bytes(body[:self.max_response_bytes]), over)
+            except BaseException as err:  # handed to the caller
+                box["error"] = err
+
+        worker = threading.Thread(target=run, daemon=True, name="wayfinder-http")
+        worker.start()
+        try:
+            while worker.is_alive():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise requests.exceptions.Timeout("deadline")
+                if _cancellations[0] != cancellations:
+                    raise LLMCancelled(f"query to {url} cancelled")
+                worker.join(min(WAIT_SLICE_S, left))
+        finally:
+            session.close()  # an abandoned exchange fails on its next read and ends
+        if "error" in box:
+            raise box["error"]
+        return box["reply"]
 
 
 def _short(err: Exception) -> str:
@@ -175,12 +237,17 @@ def _short(err: Exception) -> str:
     return text if len(text) <= 300 else text[:300] + "..."
 
 
-def _decode(resp: requests.Response, url: str) -> dict:
-    body = resp.content
+def _decode(reply: _Reply, url: str, cap: int) -> dict:
+    if reply.over_cap:
+        raise LLMBadResponse(f"reply from {url} is over max_response_bytes ({cap:,} bytes); "
+                             f"cut there and not parsed")
+    body = reply.body
     if not body or not body.strip():
-        raise LLMBadResponse(f"empty body from {url} (HTTP {resp.status_code})")
+        raise LLMBadResponse(f"empty body from {url} (HTTP {reply.status})")
     try:
         obj = json.loads(body)
+    except RecursionError as err:
+        raise LLMBadResponse(f"JSON from {url} is nested too deeply to parse") from err
     except ValueError as err:
         raise LLMBadResponse(f"malformed JSON from {url}: {body[:200]!r}") from err
     if not isinstance(obj, dict):
@@ -188,10 +255,10 @@ def _decode(resp: requests.Response, url: str) -> dict:
     return obj
 
 
-def _status_error(resp: requests.Response, url: str) -> Exception:
-    body = resp.text[:BODY_EXCERPT]
+def _status_error(reply: _Reply, url: str) -> Exception:
+    body = reply.body.decode("utf-8", "replace")[:BODY_EXCERPT]
     msg = error_message(body)
-    status = resp.status_code
+    status = reply.status
     if any(m in msg.lower() for m in UNSUPPORTED_MARKERS):
         return LLMUnsupported(f"HTTP {status} from {url}: {msg}", status=status, body=body)
     return LLMHTTPError(status, body, f"HTTP {status} from {url}: {msg}")
@@ -205,6 +272,21 @@ def _retryable_status(status: int, failure: Exception) -> bool:
     if status == 500 and isinstance(failure, LLMHTTPError):
         return any(m in error_message(failure.body).lower() for m in TRANSIENT_500_MARKERS)
     return False
+
+
+def token_count(value) -> int | None:
+    """A server's token count as an int, or None unless it is a finite count in
+    [0, 2**53) (servers have sent NaN, 1e999 and strings)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return None
+    if value != value or not 0 <= value < 2**53:
+        return None
+    return int(value)
+
+
+def text_field(value) -> str | None:
+    """A server's short string field (a finish reason, a model name), or None."""
+    return value[:200] if isinstance(value, str) else None
 
 
 def encode_image(image_png: bytes) -> str:

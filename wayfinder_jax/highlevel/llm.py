@@ -72,6 +72,10 @@ class LLMTimeout(LLMError):
     """The server did not connect or answer within the configured timeout."""
 
 
+class LLMCancelled(LLMError):
+    """The query was abandoned because the run is stopping (Ctrl-C)."""
+
+
 class LLMConnectionError(LLMError):
     """Connection refused, reset or dropped before a full reply."""
 

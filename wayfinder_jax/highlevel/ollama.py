@@ -5,7 +5,14 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
-from wayfinder_jax.highlevel.http_common import JSONTransport, RetryPolicy, encode_image
+from wayfinder_jax.highlevel.http_common import (
+    MAX_RESPONSE_BYTES,
+    JSONTransport,
+    RetryPolicy,
+    encode_image,
+    text_field,
+    token_count,
+)
 from wayfinder_jax.highlevel.llm import (
     LLMBadResponse,
     LLMCutOff,
@@ -29,7 +36,7 @@ class OllamaClient:
                  max_retries: int = 3, backoff_s: float = 0.5, backoff_max_s: float = 8.0,
                  retry_after_max_s: float = 30.0, seed: int = 777,
                  num_ctx: int | None = 8192, num_predict: int | None = 512,
-                 keep_alive: str | None = "5m", pool_size: int = 16,
+                 keep_alive: str | None = "5m", max_response_bytes: int = MAX_RESPONSE_BYTES,
                  sleep: Callable[[float], None] = time.sleep):
         self.base_url = base_url.rstrip("/")
         self.model = model
@@ -38,9 +45,9 @@ class OllamaClient:
         self.policy = RetryPolicy(max_retries=max_retries, backoff_s=backoff_s,
                                   backoff_max_s=backoff_max_s,
                                   retry_after_max_s=retry_after_max_s)
-        self._http = JSONTransport(connect_timeout_s=connect_timeout_s,
-                                   read_timeout_s=timeout_s, policy=self.policy,
-                                   pool_size=pool_size, sleep=sleep)
+        self._http = JSONTransport(timeout_s=timeout_s, connect_timeout_s=connect_timeout_s,
+                                   policy=self.policy, max_response_bytes=max_response_bytes,
+                                   sleep=sleep)
 
     def __repr__(self) -> str:
         return f"OllamaClient({self.base_url!r}, {self.model!r}, options={self.options()})"
@@ -81,10 +88,10 @@ class OllamaClient:
                 raise LLMBadResponse(f"error from {url}: {obj['error']}")
             raise LLMBadResponse(f"reply from {url} has no message.content: {str(obj)[:200]}")
         resp = LLMResponse(
-            text=message["content"], model=str(obj.get("model", self.model)),
-            latency_s=latency, prompt_tokens=_int_or_none(obj.get("prompt_eval_count")),
-            completion_tokens=_int_or_none(obj.get("eval_count")),
-            finish_reason=obj.get("done_reason"), raw=obj)
+            text=message["content"], model=text_field(obj.get("model")) or self.model,
+            latency_s=latency, prompt_tokens=token_count(obj.get("prompt_eval_count")),
+            completion_tokens=token_count(obj.get("eval_count")),
+            finish_reason=text_field(obj.get("done_reason")), raw=obj)
         if resp.finish_reason == "length":
             raise LLMCutOff(resp)
         return resp
@@ -120,10 +127,6 @@ class OllamaClient:
                 f"model {self.model!r} on {self.base_url} lacks vision (capabilities: "
                 f"{', '.join(map(str, caps))}); the state map cannot be sent to it")
         return info
-
-
-def _int_or_none(v) -> int | None:
-    return int(v) if isinstance(v, int | float) else None
 
 
 def _not_found(err: LLMHTTPError, model: str, base_url: str) -> LLMHTTPError:

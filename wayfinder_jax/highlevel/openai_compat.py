@@ -6,7 +6,14 @@ import os
 import time
 from collections.abc import Callable
 
-from wayfinder_jax.highlevel.http_common import JSONTransport, RetryPolicy, encode_image
+from wayfinder_jax.highlevel.http_common import (
+    MAX_RESPONSE_BYTES,
+    JSONTransport,
+    RetryPolicy,
+    encode_image,
+    text_field,
+    token_count,
+)
 from wayfinder_jax.highlevel.llm import (
     LLMBadResponse,
     LLMCutOff,
@@ -32,7 +39,8 @@ class OpenAIClient:
                  backoff_s: float = 0.5, backoff_max_s: float = 8.0,
                  retry_after_max_s: float = 30.0, seed: int = 777,
                  max_tokens: int | None = 512, token_param: str = "max_tokens",
-                 pool_size: int = 16, sleep: Callable[[float], None] = time.sleep):
+                 max_response_bytes: int = MAX_RESPONSE_BYTES,
+                 sleep: Callable[[float], None] = time.sleep):
         base = base_url.rstrip("/")
         self.api_base = base if base.endswith("/v1") else base + "/v1"
         self.base_url = base
@@ -44,9 +52,9 @@ class OpenAIClient:
                                   backoff_max_s=backoff_max_s,
                                   retry_after_max_s=retry_after_max_s)
         headers = {"Authorization": f"Bearer {key}"} if key else {}
-        self._http = JSONTransport(connect_timeout_s=connect_timeout_s,
-                                   read_timeout_s=timeout_s, policy=self.policy,
-                                   headers=headers, pool_size=pool_size, sleep=sleep)
+        self._http = JSONTransport(timeout_s=timeout_s, connect_timeout_s=connect_timeout_s,
+                                   policy=self.policy, headers=headers,
+                                   max_response_bytes=max_response_bytes, sleep=sleep)
 
     def __repr__(self) -> str:
         key = "set" if self.has_api_key else "none"
@@ -91,10 +99,10 @@ class OpenAIClient:
         text = _text_of(message["content"])
         usage = obj.get("usage") if isinstance(obj.get("usage"), dict) else {}
         resp = LLMResponse(
-            text=text, model=str(obj.get("model", self.model)), latency_s=latency,
-            prompt_tokens=_int_or_none(usage.get("prompt_tokens")),
-            completion_tokens=_int_or_none(usage.get("completion_tokens")),
-            finish_reason=choices[0].get("finish_reason"), raw=obj)
+            text=text, model=text_field(obj.get("model")) or self.model, latency_s=latency,
+            prompt_tokens=token_count(usage.get("prompt_tokens")),
+            completion_tokens=token_count(usage.get("completion_tokens")),
+            finish_reason=text_field(choices[0].get("finish_reason")), raw=obj)
         if resp.finish_reason == "length":
             raise LLMCutOff(resp)
         return resp
@@ -125,7 +133,3 @@ def _text_of(content) -> str:
     if isinstance(content, list):
         return "".join(p.get("text", "") for p in content if isinstance(p, dict))
     raise LLMBadResponse(f"unexpected message.content type {type(content).__name__}")
-
-
-def _int_or_none(v) -> int | None:
-    return int(v) if isinstance(v, int | float) else None

@@ -186,7 +186,11 @@ class RecordingClient:
         rec = {"v": STORE_VERSION, "key": key, "model": self.model, "options": options,
                "prompt": prompt, "image": image, "cut_off": cut_off,
                "response": _response_to_json(resp)}
-        line = (json.dumps(rec, sort_keys=True, ensure_ascii=False) + "\n").encode()
+        text = json.dumps(rec, sort_keys=True, ensure_ascii=False)
+        try:
+            line = (text + "\n").encode()
+        except UnicodeEncodeError:  # a lone surrogate in the answer: escape it, losslessly
+            line = (json.dumps(rec, sort_keys=True) + "\n").encode()
         with self._lock, open(self.path, "ab") as f:
             f.write(line)
             f.flush()
