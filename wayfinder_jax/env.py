@@ -183,7 +183,8 @@ def flat_observation(obs: Observation) -> jax.Array:
 def _check_concrete_range(name: str, value, size: int) -> None:
     """Raise ValueError for a concrete (not traced) value outside [0, size).
 
-    Under jit the value is a tracer and cannot be checked; JAX then clamps the index.
+    Under jit the value is a tracer and cannot be checked: JAX wraps a negative index once
+    and clamps the rest; `checkify.checkify(fn, errors=checkify.index_checks)` reports it.
     """
     if isinstance(value, jax.core.Tracer):
         return

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+import zipfile
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -86,6 +87,9 @@ def sample_path_at_level(key, paths: PathSet, level, multiplier: float):
     return paths.start[i], paths.goal[i], limit
 
 
+COLUMNS = ("start_x", "start_y", "start_heading", "goal_x", "goal_y", "optimal")
+
+
 @dataclass(frozen=True, eq=False)
 class PathRecords:
     """Host-side paths in world coordinates (what is committed), int32 arrays `(P,)`."""
@@ -139,13 +143,22 @@ class PathRecords:
 
     @classmethod
     def load(cls, path: str | Path) -> PathRecords:
+        """A path-set `.npz`; ValueError naming what is wrong (unreadable, a missing or
+        ragged column, a meta that is not an object, optimal counts below 1)."""
         try:
             with np.load(path, allow_pickle=False) as z:
-                cols = {k: z[k].astype(np.int32) for k in (
-                    "start_x", "start_y", "start_heading", "goal_x", "goal_y", "optimal")}
-                meta = json.loads(str(z["meta"]))
-        except (OSError, KeyError, ValueError) as err:
+                cols = {k: z[k].astype(np.int32).reshape(-1) for k in COLUMNS}
+                meta = json.loads(str(z["meta"][()]))
+        except (OSError, KeyError, ValueError, TypeError, zipfile.BadZipFile) as err:
             raise ValueError(f"{path}: not a readable path set ({err})") from err
+        lengths = {k: len(v) for k, v in cols.items()}
+        if len(set(lengths.values())) != 1:
+            raise ValueError(f"{path}: the path-set columns differ in length: {lengths}")
+        if not isinstance(meta, dict):
+            raise ValueError(f"{path}: its meta is a {type(meta).__name__}, not an object")
+        if lengths["optimal"] and cols["optimal"].min() < 1:
+            raise ValueError(f"{path}: optimal action counts must be >= 1 (a step limit of 0 "
+                             f"would end every episode at once)")
         return cls(meta=meta, **cols)
 
     def bucket_counts(self) -> dict[str, int]:
@@ -277,6 +290,11 @@ def make_paths(world: Map | str, split: str, per_level: int, *, levels=LEVELS, s
     """
     if split not in SPLITS:
         raise ValueError(f"unknown split {split!r}; choose one of {SPLITS}")
+    levels = tuple(int(lv) for lv in levels)
+    if not levels or min(levels) < 1:
+        raise ValueError(f"levels must be one or more optimal counts >= 1, got {list(levels)}")
+    if per_level < 1:
+        raise ValueError(f"per_level must be >= 1, got {per_level}")
     if per_goal_level < 1 or (max_per_goal is not None and max_per_goal < 1):
         raise ValueError(f"per_goal_level and max_per_goal must be >= 1, got "
                          f"{per_goal_level} and {max_per_goal}")
@@ -305,6 +323,7 @@ def make_paths(world: Map | str, split: str, per_level: int, *, levels=LEVELS, s
     max_level = max(levels)
     quota = {lv: per_level for lv in levels}
     chosen: list[tuple[int, int, int]] = []  # (start_state, goal_cell, level)
+    taken: dict[int, set[int]] = {}  # goal cell -> starts chosen (a goal drawn twice)
     nxt_dev = jnp.asarray(nxt)
     goals_used = 0
     with Progress(per_level * len(levels), f"paths {world.name}/{split}", unit="paths",
@@ -349,11 +368,14 @@ def make_paths(world: Map | str, split: str, per_level: int, *, levels=LEVELS, s
                     if not quota[lv]:
                         continue
                     candidates = pool[pool_level == lv]
+                    if goal_cell in taken:  # never the same (start, goal) twice
+                        candidates = candidates[~np.isin(candidates, list(taken[goal_cell]))]
                     if len(candidates) == 0:
                         continue
                     take = int(min(quota[lv], per_goal_level, len(candidates), budget))
                     for s in rng.choice(candidates, take, replace=False):
                         chosen.append((int(s), int(goal_cell), int(lv)))
+                        taken.setdefault(int(goal_cell), set()).add(int(s))
                     quota[lv] -= take
                     budget -= take
                     bar.update(take)

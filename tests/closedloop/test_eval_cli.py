@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
@@ -75,7 +76,8 @@ def test_planner_run_writes_resumes_and_refuses_another_config(paths_file, tmp_p
 def test_dead_server_stops_with_a_clear_error_and_keeps_episodes(paths_file, tmp_path, capsys):
     out = tmp_path / "dead"
     rc = main(eval_args(paths_file, out, "--high-level", "ollama", "--url",
-                        "http://127.0.0.1:9", "--timeout", "2", "--limit", "20"))
+                        "http://127.0.0.1:9", "--timeout", "2", "--limit", "20",
+                        "--no-check"))
     err = capsys.readouterr().err
     assert rc == 1
     assert "the high-level client failed" in err and "run the same command again" in err
@@ -133,8 +135,9 @@ def two_maps(monkeypatch, mini_grid):
 
     def load_split(args, name, preset):
         records = cli_eval.fixed_subset(sets[name], args.limit)
-        return records, mini_grid, WayFinderEnv.make_params(mini_grid,
-                                                            records.to_pathset(mini_grid))
+        world = dataclasses.replace(real_load_map("mini"), name=name)
+        return world, records, mini_grid, WayFinderEnv.make_params(
+            mini_grid, records.to_pathset(mini_grid))
 
     monkeypatch.setattr(cli_eval, "_load_split", load_split)
     monkeypatch.setattr(cli_eval, "LARGE_MAPS", ("mini", "mini-b"))

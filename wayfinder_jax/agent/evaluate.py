@@ -107,9 +107,11 @@ def path_key(records: PathRecords, i: int) -> str:
             f"{records.goal_x[i]},{records.goal_y[i]}")
 
 
-STORE_KEY = ("policy", "map", "map_sha256", "region", "split", "high_level", "multiplier",
-             "limit", "path")
-"""The fields of an outcome record that identify it (`OutcomeStore` keys)."""
+STORE_KEY = ("policy", "map", "map_sha256", "region", "preset", "split", "high_level",
+             "multiplier", "limit", "path")
+"""The fields of an outcome record that identify it (`OutcomeStore` keys): everything the
+outcome depends on (the low level's digest, the map's content and region, the sensor
+preset, the start, goal and step limit); lines written before a field existed never match."""
 
 
 def store_key(record: dict) -> tuple:
@@ -186,7 +188,8 @@ def evaluate_records(policy: LowLevel, env_params: EnvParams, grid, records: Pat
     known = store.load() if store is not None else {}
     r = grid.region
     base = {"policy": policy_digest(policy), "map": map_name, "map_sha256": grid.map_sha256,
-            "region": [int(r.x0), int(r.y0), int(r.x1), int(r.y1)], "split": split,
+            "region": [int(r.x0), int(r.y0), int(r.x1), int(r.y1)],
+            "preset": grid.preset.name, "split": split,
             "high_level": high_level, "multiplier": multiplier}
     keys = [path_key(records, i) for i in range(len(records))]
     limits = np.ceil(multiplier * records.optimal).astype(np.int32)

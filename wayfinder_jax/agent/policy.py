@@ -14,6 +14,7 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import serialization, struct
 
 from wayfinder_jax.agent.network import QNetwork, init_network
@@ -42,10 +43,42 @@ class Policy:
         return self.config.get("preset", "cpu")
 
 
-def network_from_config(config: dict) -> QNetwork:
-    return QNetwork(feature_dim=int(config.get("feature_dim", 256)),
-                    hidden=tuple(config.get("hidden", (128, 128, 128))),
-                    goal_frame=str(config.get("goal_frame", "world")))
+GOAL_FRAMES = ("world", "body")
+
+
+def network_from_config(config: dict, source: str = "policy config") -> QNetwork:
+    """The QNetwork a policy config describes; ValueError naming the first bad field."""
+    if not isinstance(config, dict):
+        raise ValueError(f"{source}: the config is a {type(config).__name__}, not an object")
+    feature_dim = config.get("feature_dim", 256)
+    hidden = config.get("hidden", (128, 128, 128))
+    goal_frame = config.get("goal_frame", "world")
+    if isinstance(feature_dim, bool) or not isinstance(feature_dim, int) or feature_dim < 0:
+        raise ValueError(f"{source}: feature_dim must be an integer >= 0, got {feature_dim!r}")
+    if not isinstance(hidden, list | tuple) or not hidden or not all(
+            isinstance(h, int) and not isinstance(h, bool) and h > 0 for h in hidden):
+        raise ValueError(f"{source}: hidden must be a list of positive integers, got "
+                         f"{hidden!r}")
+    if goal_frame not in GOAL_FRAMES:
+        raise ValueError(f"{source}: goal_frame must be one of {GOAL_FRAMES}, got "
+                         f"{goal_frame!r}")
+    if config.get("preset", "cpu") not in ("cpu", "paper"):
+        raise ValueError(f"{source}: preset must be 'cpu' or 'paper', got "
+                         f"{config.get('preset')!r}")
+    return QNetwork(feature_dim=feature_dim, hidden=tuple(hidden), goal_frame=goal_frame)
+
+
+def _check_parameters(stored, source: str) -> None:
+    """ValueError unless every parameter is a finite floating-point array."""
+    for key, value in jax.tree_util.tree_flatten_with_path(stored)[0]:
+        arr = np.asarray(value)
+        name = jax.tree_util.keystr(key)
+        if arr.dtype.kind != "f":
+            raise ValueError(f"{source}: parameter {name} has dtype {arr.dtype}; a policy "
+                             f"holds floating-point parameters")
+        if not np.isfinite(arr).all():
+            raise ValueError(f"{source}: parameter {name} holds NaN or infinite values; the "
+                             f"training that wrote it diverged or the file was altered")
 
 
 def policy_bytes(params, config: dict) -> bytes:
@@ -86,7 +119,7 @@ def load_policy(path: str | Path | None = None) -> Policy:
     if fmt != POLICY_FORMAT:
         raise ValueError(f"{path} has policy format {fmt!r}; this version reads "
                          f"{POLICY_FORMAT}")
-    net = network_from_config(config)
+    net = network_from_config(config, str(path))
     preset = config.get("preset", "cpu")
     template = jax.eval_shape(lambda: init_network(jax.random.key(0), net, preset))
     want, got = _shapes(template), _shapes(stored)
@@ -97,6 +130,7 @@ def load_policy(path: str | Path | None = None) -> Policy:
             f"describes (preset {preset!r}, feature_dim {net.feature_dim}, hidden "
             f"{net.hidden}); first differences (name, shape): {diff}. The file was saved by "
             f"a different network or its config was edited; retrain or fix the config.")
+    _check_parameters(stored, str(path))
     params = serialization.from_state_dict(template, stored)
     params = jax.tree_util.tree_map(jnp.asarray, params)
     return Policy(params=params, net=net, config_json=json.dumps(config, sort_keys=True))

@@ -58,8 +58,11 @@ from wayfinder_jax.env import EnvParams, EnvState, WayFinderEnv, observe, reset_
 from wayfinder_jax.paths import PathRecords, PathSet
 from wayfinder_jax.progress import Progress
 
-CHECKPOINT_FORMAT = 2
-"""2: `TrainState.average_params` added (format-1 run directories cannot be resumed)."""
+CHECKPOINT_FORMAT = 3
+"""2: `TrainState.average_params` added (format-1 run directories cannot be resumed); 3: the
+checkpoint holds the config it was trained with, which a resume must match (format 2 still
+resumes, unchecked)."""
+RESUMABLE_FORMATS = (2, 3)
 
 CPU_HOUR = {
     "num_envs": 8, "batch_size": 32, "train_freq": 1, "gradient_steps": 1,
@@ -217,20 +220,63 @@ class TrainConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_json(cls, data: dict) -> TrainConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
+    def from_json(cls, data: dict, source: str = "TrainConfig") -> TrainConfig:
+        """A config from its JSON object; ValueError naming the first unknown field or
+        value of the wrong type (an int field takes an integer, a float field a finite
+        number, `region` four integers, `hidden` positive integers)."""
+        if not isinstance(data, dict):
+            raise ValueError(f"{source}: a TrainConfig is a JSON object, got "
+                             f"{type(data).__name__}")
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - set(fields))
         if unknown:
-            raise ValueError(f"unknown TrainConfig fields {unknown}")
+            raise ValueError(f"{source}: unknown TrainConfig fields {unknown}")
         data = dict(data)
-        for name in ("region", "hidden"):
-            if data.get(name) is not None:
-                data[name] = tuple(data[name])
+        for name, value in data.items():
+            data[name] = _checked_field(name, fields[name].default, value, source)
         return cls(**data)
 
     @property
     def env_steps_per_iteration(self) -> int:
         return self.num_envs * self.train_freq
+
+
+def _checked_field(name: str, default, value, source: str):
+    """`value` for the TrainConfig field `name` (default `default`), tuples for lists."""
+    def bad(what: str):
+        return ValueError(f"{source}: field {name!r} must be {what}, got {value!r}")
+
+    def is_int(v):
+        return isinstance(v, int) and not isinstance(v, bool)
+
+    if name == "region":
+        if value is None:
+            return None
+        if not isinstance(value, list | tuple) or len(value) != 4 or not all(map(is_int, value)):
+            raise bad("null or four integers (x0, y0, x1, y1)")
+        return tuple(value)
+    if name == "hidden":
+        if not isinstance(value, list | tuple) or not value or not all(
+                is_int(h) and h > 0 for h in value):
+            raise bad("a list of positive integers")
+        return tuple(value)
+    if name == "final_learning_rate":
+        default = 0.0 if value is not None else None
+    if default is None:
+        return value
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise bad("true or false")
+    elif isinstance(default, int):
+        if not is_int(value):
+            raise bad("an integer")
+    elif isinstance(default, float):
+        if not (is_int(value) or isinstance(value, float)) or not math.isfinite(value):
+            raise bad("a finite number")
+        return float(value)
+    elif isinstance(default, str) and not isinstance(value, str):
+        raise bad("a string")
+    return value
 
 
 @struct.dataclass
@@ -394,14 +440,16 @@ def _load_or_make_paths(config: TrainConfig, split: str, per_level: int, grid) -
     """
     from wayfinder_jax.cachedir import cache_dir
     from wayfinder_jax.paths import committed_path_file, make_paths
+    from wayfinder_jax.world.maps import path_slug, reference_names
 
-    if config.region is None and committed_path_file(config.map, split).exists():
+    if (config.region is None and config.map in reference_names()
+            and committed_path_file(config.map, split).exists()):
         from wayfinder_jax.paths import load_paths
 
         return load_paths(config.map, split)
     region = grid.region
-    name = (f"{grid.map_name}-{region.key()}-{split}-pl{per_level}-L{config.min_level}_"
-            f"{config.max_level}-seed{config.paths_seed}.npz")
+    name = (f"{path_slug(grid.map_name)}-{grid.map_sha256[:12]}-{region.key()}-{split}-"
+            f"pl{per_level}-L{config.min_level}_{config.max_level}-seed{config.paths_seed}.npz")
     file = cache_dir() / "paths" / name
     if file.exists():
         cached = PathRecords.load(file)
@@ -511,7 +559,7 @@ class Trainer:
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / "config.json").write_text(json.dumps(self.config.to_json(), indent=2))
         blob = serialization.msgpack_serialize({
-            "format": CHECKPOINT_FORMAT,
+            "format": CHECKPOINT_FORMAT, "config": json.dumps(self.config.to_json()),
             "state": serialization.to_state_dict(jax.device_get(state))})
         tmp = run_dir / "state.msgpack.tmp"
         tmp.write_bytes(blob)
@@ -523,23 +571,19 @@ class Trainer:
             save_policy(run_dir / "policy.msgpack", best.params, self.config.to_json())
 
     def load(self, run_dir: Path, key) -> tuple[TrainState, dict, BestKeeper]:
-        saved = TrainConfig.from_json(json.loads((run_dir / "config.json").read_text()))
-        if saved != self.config:
-            diff = {k: (v, getattr(self.config, k)) for k, v in saved.to_json().items()
-                    if getattr(self.config, k) != getattr(saved, k)
-                    and k != "total_timesteps"}
-            if diff:
-                raise ValueError(f"{run_dir}: the checkpoint's config differs from this run's "
-                                 f"(field: (saved, now)): {diff}")
-        raw = serialization.msgpack_restore((run_dir / "state.msgpack").read_bytes())
-        if raw.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(f"{run_dir}: checkpoint format {raw.get('format')!r} cannot be "
-                             f"resumed by this version (format {CHECKPOINT_FORMAT}); start a "
-                             f"new run")
+        """The checkpoint of `run_dir`; ValueError when it is unreadable or was trained with
+        another config than this trainer's (`check_resume`)."""
+        raw = read_checkpoint(run_dir)
+        check_resume(run_dir, self.config, raw)
         template = jax.eval_shape(self.init, key)
-        state = serialization.from_state_dict(template, raw["state"])
+        try:
+            state = serialization.from_state_dict(template, raw["state"])
+            host = json.loads((run_dir / "progress.json").read_text())
+        except (ValueError, KeyError, TypeError, OSError) as err:
+            raise ValueError(f"{run_dir}: the checkpoint does not fit this config's training "
+                             f"state or progress.json is unreadable ({err}); start a new "
+                             f"run") from err
         state = _distinct_buffers(state)
-        host = json.loads((run_dir / "progress.json").read_text())
         best = BestKeeper(self.config.patience,
                           host.get("best_accuracy") if host.get("best_accuracy") is not None
                           else -np.inf, host.get("since_best", 0))
@@ -565,7 +609,10 @@ class Trainer:
         if run_dir is not None and resume is None:
             run_dir.mkdir(parents=True, exist_ok=True)
             (run_dir / "metrics.jsonl").write_text("")
-        deadline = time.perf_counter() + 60 * minutes if minutes else math.inf
+        if minutes is not None and not (math.isfinite(minutes) and minutes > 0):
+            raise ValueError(f"minutes must be a positive number (None: no limit), got "
+                             f"{minutes!r}")
+        deadline = time.perf_counter() + 60 * minutes if minutes is not None else math.inf
         history: list[dict] = []
         per_chunk = c.chunk_iterations * c.env_steps_per_iteration
         total_chunks = math.ceil(c.total_timesteps / per_chunk)
@@ -640,6 +687,37 @@ class Trainer:
                 "reward_per_step": float(m["reward"]) / (self.config.chunk_iterations
                                                          * self.config.env_steps_per_iteration),
                 "wall_s": round(host["wall_s"], 3)}
+
+
+def read_checkpoint(run_dir: Path) -> dict:
+    """The raw checkpoint of a run directory; ValueError when it is missing, unreadable or
+    of a format this version cannot resume."""
+    path = Path(run_dir) / "state.msgpack"
+    try:
+        raw = serialization.msgpack_restore(path.read_bytes())
+    except Exception as err:  # msgpack raises several unrelated types on garbage
+        raise ValueError(f"{path} is not a readable checkpoint ({type(err).__name__}: "
+                         f"{err}); start a new run") from err
+    fmt = raw.get("format") if isinstance(raw, dict) else None
+    if fmt not in RESUMABLE_FORMATS:
+        raise ValueError(f"{run_dir}: checkpoint format {fmt!r} cannot be resumed by this "
+                         f"version (formats {RESUMABLE_FORMATS}); start a new run")
+    return raw
+
+
+def check_resume(run_dir: Path, config: TrainConfig, raw: dict | None = None) -> None:
+    """ValueError naming every field (but `total_timesteps`, which may grow) in which
+    `config` differs from the config the checkpoint of `run_dir` was trained with."""
+    raw = read_checkpoint(run_dir) if raw is None else raw
+    if "config" not in raw:
+        return  # format 2 predates stored configs: nothing to check against
+    trained = TrainConfig.from_json(json.loads(raw["config"]), f"{run_dir}/state.msgpack")
+    diff = {k: (v, getattr(config, k)) for k, v in trained.to_json().items()
+            if getattr(config, k) != getattr(trained, k) and k != "total_timesteps"}
+    if diff:
+        raise ValueError(f"{run_dir}: this run's config differs from the one its checkpoint "
+                         f"was trained with (field: (trained, now)): {diff}; undo the change "
+                         f"or start a new run")
 
 
 def make_train(config: TrainConfig, grid=None) -> Trainer:

@@ -21,6 +21,8 @@ import sys
 import time
 from pathlib import Path
 
+from wayfinder_jax.cli_types import http_url, non_negative_float, positive_float, positive_int
+
 LARGE_MAPS = ("neighborhood", "blocks", "coastline", "city")
 HIGH_LEVELS = ("none", "planner", "ollama", "openai", "replay")
 LOW_LEVELS = ("dqn", "greedy")  # agent.lowlevel.LOW_LEVELS (kept here: no JAX import)
@@ -44,14 +46,15 @@ def add_eval_arguments(p, *, suite: bool = False) -> None:
                    choices=HIGH_LEVELS[1:] if suite else HIGH_LEVELS,
                    help="none: the low-level policy alone; planner: the classical baseline; "
                         "ollama / openai: a live model; replay: answers from --recording")
-    p.add_argument("--limit", type=int, help="evaluate a fixed random subset of N paths per map")
+    p.add_argument("--limit", type=positive_int,
+                   help="evaluate a fixed random subset of N paths per map")
     p.add_argument("--low-level", default="dqn", choices=LOW_LEVELS,
                    help="dqn: the Q-network policy (--policy); greedy: the memoryless "
                         "greedy baseline (the move that most shortens the distance)")
     p.add_argument("--policy", help="DQN policy file (default: the shipped one)")
     p.add_argument("--paths", help="path-set .npz to use instead of the committed split")
     p.add_argument("--store", help="low-level outcome JSONL (default: in the cache dir)")
-    p.add_argument("--slots", type=int, default=256, help="episodes run at once")
+    p.add_argument("--slots", type=positive_int, default=256, help="episodes run at once")
     if not suite:
         p.add_argument("--json", action="store_true", help="end with one JSON summary line")
     g = p.add_argument_group("WayFinder (any --high-level but none)")
@@ -64,28 +67,34 @@ def add_eval_arguments(p, *, suite: bool = False) -> None:
                         "recovery-rate protocol; reuses stored low-level outcomes)")
     g.add_argument("--model", help="model name (ollama: gemma3:27b; openai: "
                                    "google/gemma-3-27b-it)")
-    g.add_argument("--url", help="server base URL (ollama: http://127.0.0.1:11434; openai: "
-                                 "http://127.0.0.1:8000)")
+    g.add_argument("--url", type=http_url,
+                   help="server base URL (ollama: http://127.0.0.1:11434; openai: "
+                        "http://127.0.0.1:8000)")
+    g.add_argument("--no-check", action="store_true",
+                   help="ollama / openai: skip asking the server for the model before the "
+                        "run starts")
     g.add_argument("--api-key-env", default="OPENAI_API_KEY",
                    help="environment variable holding the API key (openai)")
-    g.add_argument("--timeout", type=float, default=120.0, help="read timeout per query, s")
+    g.add_argument("--timeout", type=positive_float, default=120.0,
+                   help="wall-time limit of each query (connect, reply, retries), s")
     g.add_argument("--recording", help="replay: the JSONL store to answer from")
     g.add_argument("--record", metavar="FILE", help="record every exchange to this JSONL store")
     g.add_argument("--retry", default="next-step", choices=["next-step", "reask"],
                    help="after a bad answer: ask again at the next trigger (released) or "
                         "re-ask once at once with the reason (NavGPT style)")
-    g.add_argument("--max-queries", type=int, default=10, help="queries per episode")
-    g.add_argument("--window", type=int, default=8, help="stall window N")
-    g.add_argument("--epsilon", type=float, default=1.0, help="stall threshold, metres")
+    g.add_argument("--max-queries", type=positive_int, default=10, help="queries per episode")
+    g.add_argument("--window", type=positive_int, default=8, help="stall window N")
+    g.add_argument("--epsilon", type=non_negative_float, default=1.0,
+                   help="stall threshold, metres")
     g.add_argument("--allow-unknown", action="store_true",
                    help="accept waypoints on unknown cells")
     g.add_argument("--reject-repeats", action=argparse.BooleanOptionalAction, default=True,
                    help="reject a waypoint within 4 m of an earlier one (default; the "
                         "released code had no validator: --no-reject-repeats flies repeats "
                         "again, see docs/tables.md on ablation V)")
-    g.add_argument("--query-batch", type=int, default=32,
+    g.add_argument("--query-batch", type=positive_int, default=32,
                    help="answer once this many episodes wait")
-    g.add_argument("--max-in-flight", type=int, default=4, help="concurrent client calls")
+    g.add_argument("--max-in-flight", type=positive_int, default=4, help="concurrent client calls")
     if not suite:
         g.add_argument("--reference", metavar="DIR",
                        help="run directory whose episodes are the summary's relative-path-"
@@ -254,14 +263,36 @@ def make_client(args):
         if not args.recording:
             raise ValueError("--high-level replay needs --recording FILE (a store written "
                              "with --record)")
+        if not Path(args.recording).is_file():
+            raise ValueError(f"--recording {args.recording} is not a file (a JSONL store "
+                             f"written with --record)")
         client = ReplayClient(args.recording, model=args.model)
     else:
         raise ValueError(f"no client for --high-level {hl}")
+    if hl in ("ollama", "openai") and not args.no_check:
+        _check_server(client, hl)
     if args.record:
         from wayfinder_jax.highlevel.recording import RecordingClient
 
+        record = Path(args.record)
+        if record.is_dir() or not record.parent.is_dir():
+            raise ValueError(f"--record {record}: must name a file in an existing directory")
+
         client = RecordingClient(client, args.record)
     return client
+
+
+def _check_server(client, backend: str) -> None:
+    """ValueError (one line, before any episode is flown) unless the server answers and
+    serves the model with vision."""
+    from wayfinder_jax.highlevel.llm import LLMError
+
+    try:
+        client.check()
+    except LLMError as err:
+        raise ValueError(f"the {backend} server is not ready ({type(err).__name__}: {err}); "
+                         f"start it, fix --url / --model, or pass --no-check to go on "
+                         f"without this check") from err
 
 
 def _maps(args) -> list[str]:
@@ -272,15 +303,34 @@ def _maps(args) -> list[str]:
 
 
 def _load_split(args, name: str, preset: str):
+    """`(world, records, grid, env_params)` of one `--map` (a reference name or a `.npz`)
+    and its path set (`--paths`, else the committed `--split`); ValueError when the path
+    set was made for another map (content hash) or region."""
     from wayfinder_jax.env import WayFinderEnv
     from wayfinder_jax.paths import PathRecords, load_paths
     from wayfinder_jax.world.grid import load_grid
+    from wayfinder_jax.world.maps import load_map, reference_names
 
+    world = load_map(name)
+    if not args.paths and name not in reference_names():
+        raise ValueError(f"--map {name} is not a reference map, so it has no committed "
+                         f"--split {args.split!r}; make one with `wayfinder paths --map {name} "
+                         f"--split test --out SET.npz` and pass --paths SET.npz")
     records = PathRecords.load(args.paths) if args.paths else load_paths(name, args.split)
+    made_for = records.meta.get("map_sha256")
+    if args.paths and made_for != world.sha256():
+        raise ValueError(f"--paths {args.paths} was made for map {records.meta.get('map')!r} "
+                         f"(sha256 {str(made_for)[:12]}...), not for --map {name} (sha256 "
+                         f"{world.sha256()[:12]}...); pass the map the set was made on")
     records = fixed_subset(records, args.limit)
-    grid = load_grid(records.meta.get("map", name) if args.paths else name, preset,
-                     region=records.meta.get("region"))
-    return records, grid, WayFinderEnv.make_params(grid, records.to_pathset(grid))
+    grid = load_grid(world, preset, region=records.meta.get("region"))
+    try:
+        pathset = records.to_pathset(grid)
+    except ValueError as err:
+        if not args.paths:
+            raise
+        raise ValueError(f"--paths {args.paths} does not belong to --map {name}: {err}") from err
+    return world, records, grid, WayFinderEnv.make_params(grid, pathset)
 
 
 def _eval(args) -> int:
@@ -314,8 +364,9 @@ def _eval_low_level(args) -> int:
     store = OutcomeStore(Path(args.store) if args.store else
                          cache_dir() / "eval" / "outcomes.jsonl")
     per_map, everything = {}, []
-    for name in maps:
-        records, grid, env_params = _load_split(args, name, policy.preset)
+    for arg in maps:
+        world, records, grid, env_params = _load_split(args, arg, policy.preset)
+        name = world.name
         res = evaluate_records(policy, env_params, grid, records, map_name=name,
                                split=args.split, store=store, slots=args.slots)
         everything += res.pop("outcomes")
@@ -372,7 +423,6 @@ def _eval_wayfinder(args) -> int:
     from wayfinder_jax.closedloop.runlog import RunLog
     from wayfinder_jax.closedloop.tables import is_low_level, paper_tables, row_key, write_tables
     from wayfinder_jax.highlevel.recording import client_options
-    from wayfinder_jax.world.maps import load_map
 
     t0 = time.perf_counter()
     maps = _maps(args)
@@ -397,9 +447,9 @@ def _eval_wayfinder(args) -> int:
     print(f"WayFinder run {out} ({label}, {config.effective_observed} map, ablation "
           f"{config.ablation}); episodes go to {log.episodes_path} as they finish")
     per_map = {}
-    for name in maps:
-        records, grid, env_params = _load_split(args, name, policy.preset)
-        world = load_map(name)
+    for arg in maps:
+        world, records, grid, env_params = _load_split(args, arg, policy.preset)
+        name = world.name
         low = evaluate_records(policy, env_params, grid, records, map_name=name,
                                split=args.split, store=store, slots=args.slots)
         keys = [path_key(records, i) for i in range(len(records))]
@@ -554,11 +604,13 @@ def _json_line(per_map: dict, wall: float, args, label: str) -> dict:
 
 def _figures(out: Path, name: str, world, grid, episodes: list[dict]) -> None:
     from wayfinder_jax.closedloop.figures import query_image, trajectory_figure
+    from wayfinder_jax.world.maps import path_slug
 
     if not episodes:
         return
     fig_dir = out / "figures"
     fig_dir.mkdir(exist_ok=True)
+    name = path_slug(name)
     trajectory_figure(world, episodes).save(fig_dir / f"trajectories_{name}.png")
     queried = [r for r in episodes if any(q["image_sha256"] for q in r["queries"])]
     if queried:

@@ -3,31 +3,81 @@
 Each finished episode is appended as one JSON line, flushed and fsynced, so an interrupted
 run loses nothing it finished; a torn last line (a crash mid-write) is dropped with a
 warning and cut off before the next append. `config.json` pins what the run is; resuming
-with a different configuration is refused rather than mixing two runs in one file.
+with a different configuration is refused rather than mixing two runs in one file. One
+process at a time writes a directory: `run.lock` is held with `flock` for the life of the
+process (the kernel drops it when the process dies, kill -9 included), and a second writer
+is refused with the first one's pid and command.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import sys
 import warnings
 from pathlib import Path
 
 EPISODES_FILE = "episodes.jsonl"
 CONFIG_FILE = "config.json"
+LOCK_FILE = "run.lock"
+EPISODE_FIELDS = ("map", "path", "success")
+"""Fields every episode line must hold (a valid JSON line without them is not an episode)."""
+_held_locks: dict[Path, int] = {}  # run dirs this process holds: path -> open lock fd
+
+
+def lock_run_dir(directory: Path) -> None:
+    """Hold `directory/run.lock` for the rest of this process; ValueError naming the
+    process that holds it. Without `fcntl` (Windows) nothing is locked."""
+    try:
+        import fcntl
+    except ImportError:
+        return
+    key = directory.resolve()
+    if key in _held_locks:
+        return
+    fd = os.open(directory / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = os.read(fd, 4096).decode("utf-8", "replace").strip() or "another process"
+        os.close(fd)
+        raise ValueError(f"{directory} is being written by {holder}; wait for it to finish "
+                         f"or pass another --out") from None
+    os.ftruncate(fd, 0)
+    os.write(fd, f"pid {os.getpid()} ({' '.join(sys.argv)[:300]})\n".encode())
+    _held_locks[key] = fd
+
+
+def _usable_dir(directory: Path) -> Path:
+    if directory.exists() and not directory.is_dir():
+        raise ValueError(f"--out {directory} is a file, not a directory")
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ValueError(f"--out {directory}: cannot create it ({err.strerror})") from err
+    if not os.access(directory, os.W_OK | os.X_OK):
+        raise ValueError(f"--out {directory}: not writable")
+    return directory
 
 
 class RunLog:
     """`RunLog(dir, config)`: creates the directory or checks that it holds the same run."""
 
     def __init__(self, directory: str | os.PathLike, config: dict):
-        self.dir = Path(directory)
-        self.dir.mkdir(parents=True, exist_ok=True)
+        self.dir = _usable_dir(Path(directory))
+        lock_run_dir(self.dir)
         self.episodes_path = self.dir / EPISODES_FILE
         config_path = self.dir / CONFIG_FILE
         config = json.loads(json.dumps(config))
         if config_path.exists():
-            stored = json.loads(config_path.read_text())
+            try:
+                stored = json.loads(config_path.read_text())
+            except ValueError as err:
+                raise ValueError(f"{config_path} is not JSON ({err}); delete the directory "
+                                 f"or pass another --out") from err
+            if not isinstance(stored, dict):
+                raise ValueError(f"{config_path} holds a {type(stored).__name__}, not a run "
+                                 f"configuration; delete the directory or pass another --out")
             if stored != config:
                 diff = sorted(k for k in set(stored) | set(config)
                               if stored.get(k) != config.get(k))
@@ -63,7 +113,8 @@ class RunLog:
 
 def load_episodes(path: Path, *, repair: bool = False) -> list[dict]:
     """Records of an episodes JSONL. A torn last line is dropped with a warning (and cut
-    off the file when `repair`); a malformed line elsewhere raises ValueError."""
+    off the file when `repair`); a malformed line elsewhere, or valid JSON that is not an
+    episode (an object with `EPISODE_FIELDS`), raises ValueError naming the line."""
     if not path.exists():
         return []
     data = path.read_bytes()
@@ -72,7 +123,7 @@ def load_episodes(path: Path, *, repair: bool = False) -> list[dict]:
         try:
             if not line.endswith(b"\n"):
                 raise ValueError("no newline")
-            records.append(json.loads(line))
+            record = json.loads(line)
         except ValueError:
             if data[good + len(line):].strip():
                 raise ValueError(f"{path}: line {len(records) + 1} is not valid JSON") from None
@@ -82,5 +133,10 @@ def load_episodes(path: Path, *, repair: bool = False) -> list[dict]:
                 with open(path, "r+b") as f:
                     f.truncate(good)
             break
+        if not isinstance(record, dict) or not all(k in record for k in EPISODE_FIELDS):
+            raise ValueError(f"{path}: line {len(records) + 1} is valid JSON but not an "
+                             f"episode record (an object with {list(EPISODE_FIELDS)}); the "
+                             f"file was edited or is not an episodes file")
+        records.append(record)
         good += len(line)
     return records

@@ -26,6 +26,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
+from urllib.parse import urlsplit, urlunsplit
 
 import requests
 
@@ -154,6 +155,7 @@ class JSONTransport:
         """Send, retry by the policy within the deadline, and return the decoded object."""
         data = None if payload is None else json.dumps(payload).encode()
         deadline = time.monotonic() + self.timeout_s
+        shown = redact_url(url)
         attempt = 0
         while True:
             retry_after = None
@@ -161,22 +163,22 @@ class JSONTransport:
                 reply = self._exchange(method, url, data, deadline)
             except requests.exceptions.ConnectTimeout as err:
                 failure: Exception = LLMTimeout(
-                    f"connect to {url} timed out after {self.connect_timeout_s} s "
+                    f"connect to {shown} timed out after {self.connect_timeout_s} s "
                     f"({attempt + 1} attempts)")
                 failure.__cause__ = err
             except (requests.exceptions.ConnectionError,
                     requests.exceptions.ChunkedEncodingError) as err:
                 if time.monotonic() >= deadline:  # a read timed out at the deadline
-                    raise self._timeout(url, attempt) from err
+                    raise self._timeout(shown, attempt) from err
                 failure = LLMConnectionError(
-                    f"connection to {url} failed ({attempt + 1} attempts): {_short(err)}")
+                    f"connection to {shown} failed ({attempt + 1} attempts): {_short(err)}")
                 failure.__cause__ = err
             except requests.exceptions.Timeout as err:
-                raise self._timeout(url, attempt) from err
+                raise self._timeout(shown, attempt) from err
             else:
                 if 200 <= reply.status < 300:
-                    return _decode(reply, url, self.max_response_bytes)
-                failure = _status_error(reply, url)
+                    return _decode(reply, shown, self.max_response_bytes)
+                failure = _status_error(reply, shown)
                 if not _retryable_status(reply.status, failure):
                     raise failure
                 retry_after = parse_retry_after(reply.headers.get("Retry-After"))
@@ -223,7 +225,7 @@ class JSONTransport:
                 if left <= 0:
                     raise requests.exceptions.Timeout("deadline")
                 if _cancellations[0] != cancellations:
-                    raise LLMCancelled(f"query to {url} cancelled")
+                    raise LLMCancelled(f"query to {redact_url(url)} cancelled")
                 worker.join(min(WAIT_SLICE_S, left))
         finally:
             session.close()  # an abandoned exchange fails on its next read and ends
@@ -272,6 +274,19 @@ def _retryable_status(status: int, failure: Exception) -> bool:
     if status == 500 and isinstance(failure, LLMHTTPError):
         return any(m in error_message(failure.body).lower() for m in TRANSIENT_500_MARKERS)
     return False
+
+
+def redact_url(url: str) -> str:
+    """`url` with any password replaced by `***` (what errors and reprs show)."""
+    try:
+        parts = urlsplit(url)
+    except ValueError:
+        return url.split("@")[-1] if "@" in url else url
+    if parts.password is None:
+        return url
+    netloc = parts.netloc.rpartition("@")
+    user = netloc[0].split(":")[0]
+    return urlunsplit(parts._replace(netloc=f"{user}:***@{netloc[2]}"))
 
 
 def token_count(value) -> int | None:

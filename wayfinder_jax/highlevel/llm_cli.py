@@ -6,15 +6,19 @@ import io
 import json
 import sys
 
+from wayfinder_jax.cli_types import http_url, positive_float
+
 
 def register(sub) -> None:
     llm = sub.add_parser("llm", help="live MLLM server tools")
     llm_sub = llm.add_subparsers(dest="llm_command", required=True)
     p = llm_sub.add_parser("check", help="check a server's model and time one image query")
     p.add_argument("--backend", choices=("ollama", "openai"), required=True)
-    p.add_argument("--url", required=True, help="server base URL, e.g. http://127.0.0.1:11434")
+    p.add_argument("--url", type=http_url, required=True,
+                   help="server base URL, e.g. http://127.0.0.1:11434")
     p.add_argument("--model", required=True, help="model name, e.g. gemma3:27b")
-    p.add_argument("--timeout", type=float, default=120.0, help="read timeout in seconds")
+    p.add_argument("--timeout", type=positive_float, default=120.0,
+                   help="wall-time limit of each query (connect, reply, retries), s")
     p.add_argument("--api-key-env", default="OPENAI_API_KEY",
                    help="environment variable holding the API key (openai backend)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -54,7 +58,9 @@ def _check(args) -> int:
     from wayfinder_jax.highlevel.llm import LLMCutOff, LLMError
 
     client = make_client(args)
-    out: dict = {"backend": args.backend, "url": args.url, "model": args.model}
+    from wayfinder_jax.highlevel.http_common import redact_url
+
+    out: dict = {"backend": args.backend, "url": redact_url(args.url), "model": args.model}
     try:
         out.update(client.check())
     except LLMError as err:

@@ -10,6 +10,7 @@ from wayfinder_jax.highlevel.http_common import (
     JSONTransport,
     RetryPolicy,
     encode_image,
+    redact_url,
     text_field,
     token_count,
 )
@@ -38,7 +39,8 @@ class OllamaClient:
                  num_ctx: int | None = 8192, num_predict: int | None = 512,
                  keep_alive: str | None = "5m", max_response_bytes: int = MAX_RESPONSE_BYTES,
                  sleep: Callable[[float], None] = time.sleep):
-        self.base_url = base_url.rstrip("/")
+        self._base_url = base_url.rstrip("/")
+        self.base_url = redact_url(self._base_url)  # what messages show (no password)
         self.model = model
         self.seed, self.num_ctx, self.num_predict = seed, num_ctx, num_predict
         self.keep_alive = keep_alive
@@ -74,7 +76,7 @@ class OllamaClient:
     def query(self, prompt: str, image_png: bytes | None, *,
               context: QueryContext | None = None) -> LLMResponse:
         t0 = time.perf_counter()
-        url = f"{self.base_url}/api/chat"
+        url = f"{self._base_url}/api/chat"
         try:
             obj = self._http.request("POST", url, self.payload(prompt, image_png))
         except LLMHTTPError as err:
@@ -99,7 +101,7 @@ class OllamaClient:
     def check(self) -> dict:
         """Ask `/api/show`; raise `LLMHTTPError` (404) when the model is missing and
         `LLMUnsupported` when it lacks vision. Returns a summary of its capabilities."""
-        url = f"{self.base_url}/api/show"
+        url = f"{self._base_url}/api/show"
         try:
             obj = self._http.request("POST", url, {"model": self.model})
         except LLMHTTPError as err:

@@ -11,6 +11,7 @@ from wayfinder_jax.highlevel.http_common import (
     JSONTransport,
     RetryPolicy,
     encode_image,
+    redact_url,
     text_field,
     token_count,
 )
@@ -42,8 +43,9 @@ class OpenAIClient:
                  max_response_bytes: int = MAX_RESPONSE_BYTES,
                  sleep: Callable[[float], None] = time.sleep):
         base = base_url.rstrip("/")
-        self.api_base = base if base.endswith("/v1") else base + "/v1"
-        self.base_url = base
+        self._api_base = base if base.endswith("/v1") else base + "/v1"
+        self.api_base = redact_url(self._api_base)  # what messages show (no password)
+        self.base_url = redact_url(base)
         self.model = model
         self.seed, self.max_tokens, self.token_param = seed, max_tokens, token_param
         key = api_key if api_key is not None else os.environ.get(api_key_env)
@@ -81,7 +83,7 @@ class OpenAIClient:
     def query(self, prompt: str, image_png: bytes | None, *,
               context: QueryContext | None = None) -> LLMResponse:
         t0 = time.perf_counter()
-        url = f"{self.api_base}/chat/completions"
+        url = f"{self._api_base}/chat/completions"
         try:
             obj = self._http.request("POST", url, self.payload(prompt, image_png))
         except LLMHTTPError as err:
@@ -111,7 +113,7 @@ class OpenAIClient:
         """`GET {base}/v1/models`; raise `LLMHTTPError` (404) when the model is not served.
         Vision cannot be read from this endpoint (`vision: None`); the CLI's image query
         settles it."""
-        url = f"{self.api_base}/models"
+        url = f"{self._api_base}/models"
         obj = self._http.request("GET", url)
         data = obj.get("data") if isinstance(obj.get("data"), list) else []
         ids = [str(m.get("id")) for m in data if isinstance(m, dict)]

@@ -13,7 +13,9 @@ headings that are multiples of 90 degrees and integer positions; see docs/fideli
    view is closed, `|l| <= f` at 90 degrees) and has depth `f`, so cell `i` covers
    `[i - 0.5, i + 0.5]` m; only `0.5 < f < 255.5` is in range.
 4. A seen cell is occupied when `|f - obstacle| <= 1.5`, else free when `f < obstacle - 1`, else
-   unknown. Occupied wins where both hold (`obstacle - 1.5 <= f < obstacle - 1`).
+   unknown. Occupied wins where both hold (`obstacle - 1.5 <= f < obstacle - 1`). A column
+   holding any NaN, infinite or negative depth (never in a cache; garbage from elsewhere) has
+   no obstacle depth at all (NaN): its cells stay unknown instead of being marked free.
 5. Known cells overwrite the global map; unknown cells leave it untouched.
 
 The update is a gather from each global cell to its column (no scatter, so no two samples of
@@ -68,7 +70,8 @@ def camera_rays(camera: Camera | Preset | str) -> tuple[np.ndarray, np.ndarray, 
 
 
 def column_obstacles(depth: jax.Array, camera: Camera | Preset | str) -> jax.Array:
-    """Nearest obstacle planar depth per image column, float32 `(W,)`; `inf` where none.
+    """Nearest obstacle planar depth per image column, float32 `(W,)`; `inf` where none,
+    NaN where the column holds a NaN, infinite or negative depth (no usable measurement).
 
     `depth`: perspective depth in metres `(H, W)` (uint8 or float); 255 = no return.
     """
@@ -80,7 +83,9 @@ def column_obstacles(depth: jax.Array, camera: Camera | Preset | str) -> jax.Arr
     height = yn * z
     lo, hi = HEIGHT_RANGE_M
     keep = valid & (z > 0.0) & (z < HORIZON_M) & (height > lo) & (height < hi)
-    return jnp.min(jnp.where(keep, z, jnp.inf), axis=0)
+    nearest = jnp.min(jnp.where(keep, z, jnp.inf), axis=0)
+    garbage = jnp.any(~jnp.isfinite(d) | (d < 0.0), axis=0)
+    return jnp.where(garbage, jnp.nan, nearest)
 
 
 def _axis_snap(v: jax.Array) -> jax.Array:

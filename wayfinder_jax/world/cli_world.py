@@ -116,6 +116,7 @@ def _paths(args) -> int:
 
     from wayfinder_jax.cachedir import cache_dir
     from wayfinder_jax.paths import PATHS_DIR, PathRecords, make_paths, write_committed_sets
+    from wayfinder_jax.world.maps import path_slug
 
     if args.write_reference:
         for f in write_committed_sets(None if args.map is None else [args.map]):
@@ -132,11 +133,14 @@ def _paths(args) -> int:
                   f"levels {r.optimal.min()}-{r.optimal.max()}")
         return 0
     lo, hi = args.levels
+    if not 1 <= lo <= hi:
+        raise ValueError(f"--levels {lo} {hi}: need 1 <= MIN <= MAX")
     records = make_paths(args.map, args.split, args.per_level, levels=range(lo, hi + 1),
                          seed=args.seed, per_goal_level=args.per_goal_level,
                          max_per_goal=args.max_per_goal, land_only=args.land_only)
     out = Path(args.out) if args.out else (
-        cache_dir() / "paths" / f"{records.meta['map']}-{args.split}-seed{args.seed}.npz")
+        cache_dir() / "paths" / f"{path_slug(records.meta['map'])}-"
+                                f"{records.meta['map_sha256'][:12]}-{args.split}-seed{args.seed}.npz")
     out.parent.mkdir(parents=True, exist_ok=True)
     records.save(out)
     print(f"{len(records)} {args.split} paths on {records.meta['map']} -> {out}  "

@@ -32,7 +32,7 @@ from wayfinder_jax.config import (
 )
 from wayfinder_jax.devices import shard_leading
 from wayfinder_jax.progress import Progress
-from wayfinder_jax.world.maps import Map, load_map
+from wayfinder_jax.world.maps import Map, load_map, path_slug
 from wayfinder_jax.world.render import make_scene, render_batch
 
 CACHE_FORMAT_VERSION = 2  # bump whenever rendering or transitions change
@@ -224,7 +224,7 @@ def _cache_key(world: Map, preset: Preset, region: Region) -> str:
 
 def grid_path(world: Map, preset: Preset, region: Region) -> Path:
     key = _cache_key(world, preset, region)
-    return cache_dir() / "grids" / f"{world.name}-{preset.name}-{region.key()}-{key}"
+    return cache_dir() / "grids" / f"{path_slug(world.name)}-{preset.name}-{region.key()}-{key}"
 
 
 def _crc_file(path: Path, chunk: int = 1 << 24) -> int:
@@ -238,9 +238,34 @@ def _crc_file(path: Path, chunk: int = 1 << 24) -> int:
 ARRAYS = ("depth", "next_state", "cells", "cell_index", "bound_distance")
 
 
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # someone else's live process
+    return True
+
+
+def remove_dead_builds(folder: Path) -> list[Path]:
+    """Delete the `<cache>.tmp<PID>` folders in `folder` whose building process is gone (an
+    interrupted build leaves one, hundreds of MB); the removed paths."""
+    removed = []
+    for tmp in folder.glob("*.tmp*"):
+        pid = tmp.name.rpartition(".tmp")[2]
+        if tmp.is_dir() and pid.isdigit() and not _pid_alive(int(pid)):
+            shutil.rmtree(tmp, ignore_errors=True)
+            removed.append(tmp)
+    return removed
+
+
 def build_grid(world: Map, preset: Preset, region: Region, out: Path,
                show_progress: bool = True) -> None:
-    """Render every state and write the cache to `out` (atomically: temp dir, then rename)."""
+    """Render every state and write the cache to `out` (atomically: temp dir, then rename;
+    the temp dirs of dead builds in the same folder are removed first)."""
+    if out.parent.is_dir():
+        remove_dead_builds(out.parent)
     _, cell_index, cells, nxt = region_tables(world, region)
     h, w = preset.camera.height, preset.camera.width
     tmp = out.with_name(out.name + f".tmp{os.getpid()}")
@@ -296,6 +321,9 @@ def _verify(path: Path, world: Map, preset: Preset, region: Region) -> str | Non
         meta = json.loads((path / "meta.json").read_text())
     except (OSError, ValueError) as err:
         return f"unreadable meta.json ({err})"
+    if not isinstance(meta, dict) or not isinstance(meta.get("crc32"), dict) or not isinstance(
+            meta.get("num_states"), int):
+        return "meta.json is not a cache description (an object with num_states and crc32)"
     expected = {"format_version": CACHE_FORMAT_VERSION, "map_sha256": world.sha256(),
                 "preset": preset.name, "region": [region.x0, region.y0, region.x1, region.y1],
                 "image_shape": [preset.camera.height, preset.camera.width]}

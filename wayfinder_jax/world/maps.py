@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -62,6 +64,32 @@ def check_writable(target: str | Path, command: str, *, reference_dir: str | Pat
             "reference maps installed with the package; it regenerates the files git tracks "
             "in reference_maps/, so run it from a checkout of the repository "
             "(`pip install -e .`)")
+
+MAX_MAP_SIDE = 4096
+"""Largest map side in cells that a map file may have (checked before it is inflated)."""
+MAX_MAP_VALUES = 1 << 26
+"""Largest NX x NY x K (obstacle slots) per array of a map file (256 MB as float32)."""
+MAX_NAME_LENGTH = 200
+
+
+def check_map_name(name: str, source: str) -> str:
+    """`name` unless it is empty, longer than 200 characters or holds control characters
+    (ValueError naming `source`). A valid name may still hold `/` or `..`: every file name
+    made from it goes through `path_slug`."""
+    if not name or len(name) > MAX_NAME_LENGTH or any(ord(c) < 32 or ord(c) == 127
+                                                       for c in name):
+        shown = repr(name[:60]) + ("..." if len(name) > 60 else "")
+        raise ValueError(f"{source}: the map name {shown} ({len(name)} characters) must be "
+                         f"1-{MAX_NAME_LENGTH} printable characters")
+    return name
+
+
+def path_slug(name: str) -> str:
+    """A file-name-safe form of a map name: runs of anything but letters, digits, `_` and
+    `-` become one `-`, at most 40 characters, never empty; the cache and run directories
+    add the map's content hash, so two maps whose slugs meet still get their own files."""
+    return re.sub(r"[^A-Za-z0-9_-]+", "-", name).strip("-")[:40] or "map"
+
 
 TERRAIN_GROUND, TERRAIN_ROAD, TERRAIN_WATER, TERRAIN_GRASS, TERRAIN_SAND = range(5)
 TERRAIN_COLOURS = {
@@ -160,10 +188,47 @@ def save_map(m: Map, path: str | Path) -> None:
     )
 
 
+def _npz_headers(path: Path) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+    """Shape and dtype of every array of an `.npz`, read from the `.npy` headers alone."""
+    headers = {}
+    with zipfile.ZipFile(path) as archive:
+        for info in archive.infolist():
+            if not info.filename.endswith(".npy"):
+                continue
+            with archive.open(info) as f:
+                version = np.lib.format.read_magic(f)
+                read = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                        else np.lib.format.read_array_header_2_0)
+                shape, _, dtype = read(f)
+            headers[info.filename[:-4]] = (tuple(int(v) for v in shape), dtype)
+    return headers
+
+
+def _check_sizes(path: Path, headers: dict) -> None:
+    for key in ("lo", "hi", "terrain"):
+        if key not in headers:
+            continue
+        shape, dtype = headers[key]
+        if dtype.hasobject:
+            raise ValueError(f"{path}: '{key}' holds Python objects (dtype {dtype}); a map "
+                             f"holds numbers only")
+        if len(shape) >= 2 and max(shape[:2]) > MAX_MAP_SIDE:
+            raise ValueError(f"{path}: '{key}' has shape {shape}; a map side may be at most "
+                             f"{MAX_MAP_SIDE} cells")
+        if int(np.prod(shape, dtype=np.float64)) > MAX_MAP_VALUES:
+            raise ValueError(f"{path}: '{key}' has shape {shape}, more than {MAX_MAP_VALUES:,} "
+                             f"values")
+    if "name" in headers and (headers["name"][0] != () or headers["name"][1].kind not in "US"):
+        raise ValueError(f"{path}: 'name' must be one string (a 0-d unicode array), got "
+                         f"shape {headers['name'][0]} of {headers['name'][1]}")
+
+
 def read_map_file(path: str | Path, name: str | None = None) -> Map:
-    """Load a map `.npz`; a malformed file raises ValueError naming the problem."""
+    """Load a map `.npz`; a malformed file raises ValueError naming the problem. Array
+    shapes are checked from the `.npy` headers before anything is inflated."""
     path = Path(path)
     try:
+        _check_sizes(path, _npz_headers(path))
         with np.load(path, allow_pickle=False) as z:
             missing = {"lo", "hi"} - set(z.files)
             if missing:
@@ -174,15 +239,15 @@ def read_map_file(path: str | Path, name: str | None = None) -> Map:
                 lo.shape[:2], np.uint8)
             origin = tuple(int(v) for v in z["origin"]) if "origin" in z.files else (
                 -(lo.shape[0] // 2), -(lo.shape[1] // 2))
-            stored_name = str(z["name"]) if "name" in z.files else path.stem
-    except (OSError, EOFError) as err:
+            stored_name = str(z["name"][()]) if "name" in z.files else path.stem
+    except (OSError, EOFError, zipfile.BadZipFile) as err:
         raise ValueError(f"{path}: not a readable .npz map ({err})") from err
-    except ValueError as err:  # numpy's pickle / object-array refusals do not name the file
+    except (ValueError, TypeError) as err:  # numpy's refusals do not name the file
         if str(path) in str(err):
             raise
         raise ValueError(f"{path}: not a valid .npz map ({err})") from err
     validate_arrays(lo, hi, terrain, origin, str(path))
-    return Map(name or stored_name, lo, hi, terrain, origin)
+    return Map(check_map_name(name or stored_name, str(path)), lo, hi, terrain, origin)
 
 
 def reference_names() -> list[str]:
