@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from wayfinder_jax import WayFinderEnv, make_paths
+from wayfinder_jax.config import FORWARD, ROTATE_CW
 from wayfinder_jax.env import (
     NO_FRAME,
     body_frame_vector,
@@ -18,7 +19,7 @@ from wayfinder_jax.env import (
     set_target,
 )
 
-FORWARD_8, FORWARD_4, ROT_CW = 17, 16, 0
+FORWARD_8, FORWARD_4, ROT_CW = FORWARD[8], FORWARD[4], ROTATE_CW
 
 
 @pytest.fixture(scope="module")

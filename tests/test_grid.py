@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from wayfinder_jax import load_grid
+from wayfinder_jax.config import ROTATE_CCW, ROTATE_CW
 from wayfinder_jax.world.grid import Region, free_runs, grid_path, transitions
 
-ROT_CW, ROT_CCW = 0, 1
+ROT_CW, ROT_CCW = ROTATE_CW, ROTATE_CCW
 RIGHT = {d: 2 + i for i, d in enumerate((1, 2, 4, 8, 16, 32))}
 LEFT = {d: 8 + i for i, d in enumerate((1, 2, 4, 8, 16, 32))}
 FORWARD = {d: 14 + i for i, d in enumerate((1, 2, 4, 8, 16, 32))}
@@ -141,3 +142,15 @@ def test_two_cpu_devices_build_the_same_cache(mini_map, tmp_path):
     single = load_grid(mini_map, "cpu", region=(-20, -20, 0, 0), show_progress=False)
     assert result["devices"] == 2
     assert result["crc"] == json.loads((single.path / "meta.json").read_text())["crc32"]["depth"]
+
+
+def test_named_actions_are_the_released_order():
+    from wayfinder_jax.config import FORWARD, STRAFE_LEFT, STRAFE_RIGHT, action_name
+
+    assert (ROTATE_CW, ROTATE_CCW) == (0, 1)
+    assert list(STRAFE_RIGHT.values()) == [2, 3, 4, 5, 6, 7]
+    assert list(STRAFE_LEFT.values()) == [8, 9, 10, 11, 12, 13]
+    assert FORWARD == {1: 14, 2: 15, 4: 16, 8: 17, 16: 18, 32: 19}
+    assert action_name(17) == "forward 8 m" and action_name(9) == "strafe left 2 m"
+    with pytest.raises(ValueError, match="action 20 is out of range"):
+        action_name(20)

@@ -32,6 +32,23 @@ MOVE_DISTANCES_M = (1, 2, 4, 8, 16, 32)
 """Action order (released): 0 rotate clockwise 90, 1 rotate counter-clockwise 90,
 2-7 strafe right, 8-13 strafe left, 14-19 forward, each by MOVE_DISTANCES_M."""
 
+ROTATE_CW, ROTATE_CCW = 0, 1
+STRAFE_RIGHT = {d: 2 + i for i, d in enumerate(MOVE_DISTANCES_M)}
+STRAFE_LEFT = {d: 8 + i for i, d in enumerate(MOVE_DISTANCES_M)}
+FORWARD = {d: 14 + i for i, d in enumerate(MOVE_DISTANCES_M)}
+"""Named actions: `FORWARD[8]` is 17 (fly 8 m ahead), `STRAFE_LEFT[1]` 8, `ROTATE_CW` 0."""
+
+
+def action_name(action: int) -> str:
+    """`"rotate cw"`, `"forward 8 m"`, ... of an action index in [0, 20)."""
+    names = {ROTATE_CW: "rotate cw", ROTATE_CCW: "rotate ccw"}
+    for label, table in (("strafe right", STRAFE_RIGHT), ("strafe left", STRAFE_LEFT),
+                         ("forward", FORWARD)):
+        names.update({a: f"{label} {d} m" for d, a in table.items()})
+    if action not in names:
+        raise ValueError(f"action {action} is out of range [0, {NUM_ACTIONS})")
+    return names[action]
+
 HISTORY_LEN = 3
 """tau: frames in the observation stack, newest first."""
 

@@ -27,10 +27,15 @@ from flax import struct
 
 from wayfinder_jax.config import (
     DEPTH_MAX_M,
+    FORWARD,
     HISTORY_LEN,
     NUM_ACTIONS,
     NUM_HEADINGS,
     REACH_RADIUS_M,
+    ROTATE_CCW,
+    ROTATE_CW,
+    STRAFE_LEFT,
+    STRAFE_RIGHT,
 )
 from wayfinder_jax.paths import LEVELS, PathSet, make_paths, sample_path
 from wayfinder_jax.world.grid import Grid, load_grid
@@ -39,7 +44,8 @@ MINI_LEVELS = range(2, 7)
 """`WayFinderEnv.for_map`'s default levels on `mini` (2-16 elsewhere, `paths.LEVELS`)."""
 NO_FRAME = -1
 FEATURES_PER_FRAME = 4
-MIRRORED_ACTION = np.array([1, 0, *range(8, 14), *range(2, 8), *range(14, 20)], np.int32)
+MIRRORED_ACTION = np.array([ROTATE_CCW, ROTATE_CW, *STRAFE_LEFT.values(),
+                            *STRAFE_RIGHT.values(), *FORWARD.values()], np.int32)
 """The action that mirrors each action across the heading axis (cw <-> ccw, right <-> left)."""
 
 

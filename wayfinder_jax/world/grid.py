@@ -23,9 +23,14 @@ import numpy as np
 
 from wayfinder_jax.cachedir import cache_dir
 from wayfinder_jax.config import (
+    FORWARD,
     MOVE_DISTANCES_M,
     NUM_ACTIONS,
     NUM_HEADINGS,
+    ROTATE_CCW,
+    ROTATE_CW,
+    STRAFE_LEFT,
+    STRAFE_RIGHT,
     Camera,
     Preset,
     get_preset,
@@ -109,16 +114,16 @@ def transitions(free: np.ndarray):
     cy = np.repeat(cells[:, 1], NUM_HEADINGS)
     base = np.repeat(np.arange(len(cells), dtype=np.int32) * NUM_HEADINGS, NUM_HEADINGS)
     nxt = np.empty((n_states, NUM_ACTIONS), np.int32)
-    nxt[:, 0] = base + (heading - 1) % NUM_HEADINGS  # rotate clockwise
-    nxt[:, 1] = base + (heading + 1) % NUM_HEADINGS  # rotate counter-clockwise
-    for group, turn in ((0, -1), (1, 1), (2, 0)):  # strafe right, strafe left, forward
+    nxt[:, ROTATE_CW] = base + (heading - 1) % NUM_HEADINGS
+    nxt[:, ROTATE_CCW] = base + (heading + 1) % NUM_HEADINGS
+    for actions, turn in ((STRAFE_RIGHT, -1), (STRAFE_LEFT, 1), (FORWARD, 0)):
         direction = (heading + turn) % NUM_HEADINGS
         run = runs[direction, cx, cy]
-        for j, dist in enumerate(MOVE_DISTANCES_M):
+        for dist, action in actions.items():
             moved = np.minimum(dist, run)
             tx = cx + DIRECTIONS[direction, 0] * moved
             ty = cy + DIRECTIONS[direction, 1] * moved
-            nxt[:, 2 + 6 * group + j] = cell_index[tx, ty] * NUM_HEADINGS + heading
+            nxt[:, action] = cell_index[tx, ty] * NUM_HEADINGS + heading
     return cell_index, cells, nxt
 
 
