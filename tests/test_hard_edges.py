@@ -452,3 +452,18 @@ def test_llm_check_ends_within_its_timeout_on_a_trickling_server(server, capsys)
                "--timeout", "1", "--json"])
     assert rc == 1 and time.monotonic() - t0 < 3.0
     assert "LLMTimeout" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--map", "nowhere"], "--map nowhere: not a reference map"),
+    (["--map", "mini", "--paths", "missing.npz"], "--paths missing.npz is not a file"),
+    (["--map", "mini", "--map", "blocks", "--paths", __file__], "give a single --map"),
+    (["--map", "mini", "--high-level", "planner", "--ablation", "IX"], "--ablation IX"),
+    (["--map", "mini", "--high-level", "replay"], "needs --recording FILE"),
+    (["--map", "mini", "--out", __file__], "is a file, not a directory"),
+    (["--map", "mini", "--policy", "missing.msgpack"], "--policy missing.msgpack is not"),
+])
+def test_eval_options_are_checked_as_a_whole_before_any_work(extra, message, capsys):
+    t0 = time.monotonic()
+    assert main(["eval", *extra]) == 2
+    assert message in capsys.readouterr().err and time.monotonic() - t0 < 5

@@ -125,7 +125,7 @@ def test_subset_of_low_level_failures(paths_file, tmp_path, capsys):
 def two_maps(monkeypatch, mini_grid):
     """`mini` and a second map `mini-b` (mini's grid with other paths), and `--map all`
     naming both, so runs over two maps take seconds."""
-    from wayfinder_jax.closedloop import cli_eval
+    from wayfinder_jax.closedloop import cli_eval, eval_options
     from wayfinder_jax.env import WayFinderEnv
     from wayfinder_jax.world import maps
 
@@ -140,7 +140,9 @@ def two_maps(monkeypatch, mini_grid):
             mini_grid, records.to_pathset(mini_grid))
 
     monkeypatch.setattr(cli_eval, "_load_split", load_split)
-    monkeypatch.setattr(cli_eval, "LARGE_MAPS", ("mini", "mini-b"))
+    monkeypatch.setattr(eval_options, "LARGE_MAPS", ("mini", "mini-b"))
+    real_names = maps.reference_names
+    monkeypatch.setattr(maps, "reference_names", lambda: [*real_names(), "mini-b"])
     monkeypatch.setattr(maps, "load_map", lambda n: real_load_map("mini" if n == "mini-b" else n))
     return sets
 

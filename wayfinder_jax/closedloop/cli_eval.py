@@ -22,8 +22,8 @@ import time
 from pathlib import Path
 
 from wayfinder_jax.cli_types import http_url, non_negative_float, positive_float, positive_int
+from wayfinder_jax.closedloop.eval_options import EvalOptions
 
-LARGE_MAPS = ("neighborhood", "blocks", "coastline", "city")
 HIGH_LEVELS = ("none", "planner", "ollama", "openai", "replay")
 LOW_LEVELS = ("dqn", "greedy")  # agent.lowlevel.LOW_LEVELS (kept here: no JAX import)
 DEFAULT_URLS = {"ollama": "http://127.0.0.1:11434", "openai": "http://127.0.0.1:8000"}
@@ -130,21 +130,22 @@ def register_ablations(sub) -> None:
     p.set_defaults(run=_ablations)
 
 
-def suite_runs(args) -> tuple[list[tuple[str, str, str | None]], dict[str, str]]:
+def suite_runs(options: EvalOptions) -> tuple[list[tuple[str, str, str | None]],
+                                               dict[str, str]]:
     """`(ablation, observed, model)` of every run the suite makes, and the ablations that
     do not apply (-> why)."""
     runs, skipped = [], {}
     for ablation, observed in SUITE:
-        model = args.model
+        model = options.model
         if ablation in ("II", "III"):
-            model = args.model_ii if ablation == "II" else args.model_iii
-            if args.high_level == "planner":
+            model = options.model_ii if ablation == "II" else options.model_iii
+            if options.high_level == "planner":
                 skipped[ablation] = "the planner has no model size"
                 continue
             if model is None:
                 skipped[ablation] = f"no --model-{ablation.lower()} given"
                 continue
-        if ablation in PROMPT_ABLATIONS and args.high_level == "planner":
+        if ablation in PROMPT_ABLATIONS and options.high_level == "planner":
             skipped[ablation] = ("the planner reads no prompt or image, so the same as (I)")
             continue
         runs.append((ablation, observed, model))
@@ -154,16 +155,17 @@ def suite_runs(args) -> tuple[list[tuple[str, str, str | None]], dict[str, str]]
 def _ablations(args) -> int:
     from wayfinder_jax.closedloop.tables import paper_tables, write_tables
 
-    runs, skipped = suite_runs(args)
-    first = argparse.Namespace(**vars(args), ablation="I", observed="partial", reference=None)
-    first.record = None
-    base = Path(args.out) if args.out else default_out(
-        first, run_label(make_client(first), args.high_level, args.low_level), "ablations")
+    options = EvalOptions.from_args(args)
+    runs, skipped = suite_runs(options)
+    first = options.replace(ablation="I", observed="partial", reference=None, record=None)
+    base = Path(options.out) if options.out else default_out(
+        first, run_label(make_client(first), options.high_level, options.low_level),
+        "ablations")
     dirs = []
     for ablation, observed, model in runs:
-        sub = argparse.Namespace(**vars(first))
-        sub.ablation, sub.observed, sub.model, sub.record = ablation, observed, model, args.record
-        sub.json, sub.out = False, str(base / f"{ablation}-{observed}")
+        sub = first.replace(ablation=ablation, observed=observed, model=model,
+                            record=options.record, json=False,
+                            out=str(base / f"{ablation}-{observed}"))
         print(f"wayfinder ablations: ({ablation}) {observed} map -> {sub.out}")
         rc = _eval_wayfinder(sub)
         if rc:
@@ -240,9 +242,9 @@ def _pct(v) -> str:
     return "-" if v is None else f"{100 * v:.2f}%"
 
 
-def make_client(args):
-    """The high-level client the arguments name (wrapped for recording with --record)."""
-    hl = args.high_level
+def make_client(options: EvalOptions):
+    """The high-level client the options name (wrapped for recording with --record)."""
+    hl = options.high_level
     if hl == "planner":
         from wayfinder_jax.highlevel.planner import PlannerClient
 
@@ -250,35 +252,25 @@ def make_client(args):
     elif hl == "ollama":
         from wayfinder_jax.highlevel.ollama import OllamaClient
 
-        client = OllamaClient(args.url or DEFAULT_URLS[hl], args.model or DEFAULT_MODELS[hl],
-                              timeout_s=args.timeout)
+        client = OllamaClient(options.url or DEFAULT_URLS[hl], options.model or DEFAULT_MODELS[hl],
+                              timeout_s=options.timeout)
     elif hl == "openai":
         from wayfinder_jax.highlevel.openai_compat import OpenAIClient
 
-        client = OpenAIClient(args.url or DEFAULT_URLS[hl], args.model or DEFAULT_MODELS[hl],
-                              api_key_env=args.api_key_env, timeout_s=args.timeout)
+        client = OpenAIClient(options.url or DEFAULT_URLS[hl], options.model or DEFAULT_MODELS[hl],
+                              api_key_env=options.api_key_env, timeout_s=options.timeout)
     elif hl == "replay":
         from wayfinder_jax.highlevel.recording import ReplayClient
 
-        if not args.recording:
-            raise ValueError("--high-level replay needs --recording FILE (a store written "
-                             "with --record)")
-        if not Path(args.recording).is_file():
-            raise ValueError(f"--recording {args.recording} is not a file (a JSONL store "
-                             f"written with --record)")
-        client = ReplayClient(args.recording, model=args.model)
+        client = ReplayClient(options.recording, model=options.model)
     else:
         raise ValueError(f"no client for --high-level {hl}")
-    if hl in ("ollama", "openai") and not args.no_check:
+    if hl in ("ollama", "openai") and not options.no_check:
         _check_server(client, hl)
-    if args.record:
+    if options.record:
         from wayfinder_jax.highlevel.recording import RecordingClient
 
-        record = Path(args.record)
-        if record.is_dir() or not record.parent.is_dir():
-            raise ValueError(f"--record {record}: must name a file in an existing directory")
-
-        client = RecordingClient(client, args.record)
+        client = RecordingClient(client, options.record)
     return client
 
 
@@ -295,14 +287,7 @@ def _check_server(client, backend: str) -> None:
                          f"without this check") from err
 
 
-def _maps(args) -> list[str]:
-    maps = [m for name in args.map for m in (LARGE_MAPS if name == "all" else [name])]
-    if args.paths and len(maps) > 1:
-        raise ValueError("--paths names one path set; give a single --map with it")
-    return maps
-
-
-def _load_split(args, name: str, preset: str):
+def _load_split(options: EvalOptions, name: str, preset: str):
     """`(world, records, grid, env_params)` of one `--map` (a reference name or a `.npz`)
     and its path set (`--paths`, else the committed `--split`); ValueError when the path
     set was made for another map (content hash) or region."""
@@ -312,31 +297,32 @@ def _load_split(args, name: str, preset: str):
     from wayfinder_jax.world.maps import load_map, reference_names
 
     world = load_map(name)
-    if not args.paths and name not in reference_names():
+    if not options.paths and name not in reference_names():
         raise ValueError(f"--map {name} is not a reference map, so it has no committed "
-                         f"--split {args.split!r}; make one with `wayfinder paths --map {name} "
+                         f"--split {options.split!r}; make one with `wayfinder paths --map {name} "
                          f"--split test --out SET.npz` and pass --paths SET.npz")
-    records = PathRecords.load(args.paths) if args.paths else load_paths(name, args.split)
+    records = PathRecords.load(options.paths) if options.paths else load_paths(name, options.split)
     made_for = records.meta.get("map_sha256")
-    if args.paths and made_for != world.sha256():
-        raise ValueError(f"--paths {args.paths} was made for map {records.meta.get('map')!r} "
+    if options.paths and made_for != world.sha256():
+        raise ValueError(f"--paths {options.paths} was made for map {records.meta.get('map')!r} "
                          f"(sha256 {str(made_for)[:12]}...), not for --map {name} (sha256 "
                          f"{world.sha256()[:12]}...); pass the map the set was made on")
-    records = fixed_subset(records, args.limit)
+    records = fixed_subset(records, options.limit)
     grid = load_grid(world, preset, region=records.meta.get("region"))
     try:
         pathset = records.to_pathset(grid)
     except ValueError as err:
-        if not args.paths:
+        if not options.paths:
             raise
-        raise ValueError(f"--paths {args.paths} does not belong to --map {name}: {err}") from err
+        raise ValueError(f"--paths {options.paths} does not belong to --map {name}: {err}") from err
     return world, records, grid, WayFinderEnv.make_params(grid, pathset)
 
 
-def _eval(args) -> int:
-    if args.high_level == "none":
-        return _eval_low_level(args)
-    return _eval_wayfinder(args)
+def _eval(options) -> int:
+    options = EvalOptions.from_args(options)  # everything checked before any work
+    if options.high_level == "none":
+        return _eval_low_level(options)
+    return _eval_wayfinder(options)
 
 
 def low_level_label(low_level: str) -> str:
@@ -350,30 +336,27 @@ def _low_level_tag(low_level: str) -> str:
     return "" if low_level == "dqn" else f" low-level {low_level}"
 
 
-def _eval_low_level(args) -> int:
+def _eval_low_level(options: EvalOptions) -> int:
     from wayfinder_jax.agent.evaluate import OutcomeStore, evaluate_records, summarize
     from wayfinder_jax.agent.lowlevel import load_low_level
     from wayfinder_jax.cachedir import cache_dir
 
     t0 = time.perf_counter()
-    if args.subset != "all":
-        raise ValueError("--subset low-level-failures needs a high level (e.g. --high-level "
-                         "planner)")
-    maps = _maps(args)
-    policy = load_low_level(args.low_level, args.policy)
-    store = OutcomeStore(Path(args.store) if args.store else
+    maps = options.maps
+    policy = load_low_level(options.low_level, options.policy)
+    store = OutcomeStore(Path(options.store) if options.store else
                          cache_dir() / "eval" / "outcomes.jsonl")
     per_map, everything = {}, []
     for arg in maps:
-        world, records, grid, env_params = _load_split(args, arg, policy.preset)
+        world, records, grid, env_params = _load_split(options, arg, policy.preset)
         name = world.name
         res = evaluate_records(policy, env_params, grid, records, map_name=name,
-                               split=args.split, store=store, slots=args.slots)
+                               split=options.split, store=store, slots=options.slots)
         everything += res.pop("outcomes")
         per_map[name] = res
         buckets = ", ".join(f"{b} {_pct(v['success_rate'])} (n={v['episodes']})"
                             for b, v in res["buckets"].items())
-        print(f"{name}/{args.split} high-level none{_low_level_tag(args.low_level)}: "
+        print(f"{name}/{options.split} high-level none{_low_level_tag(options.low_level)}: "
               f"{res['episodes']} episodes, "
               f"success {_pct(res['success_rate'])}  [{buckets}]  {res['wall_s']:.1f} s"
               f" ({res['reused']} reused)")
@@ -381,11 +364,12 @@ def _eval_low_level(args) -> int:
     wall = time.perf_counter() - t0
     if len(maps) > 1:
         print(f"overall: {total['episodes']} episodes, success {_pct(total['success_rate'])}")
-    if args.json:
+    if options.json:
         print(json.dumps({"success_rate": total["success_rate"], "episodes": total["episodes"],
                           "wall_s": round(wall, 3), "buckets": total["buckets"],
-                          "split": args.split, "high_level": "none",
-                          "low_level": args.low_level, "label": low_level_label(args.low_level),
+                          "split": options.split, "high_level": "none",
+                          "low_level": options.low_level,
+                          "label": low_level_label(options.low_level),
                           "maps": per_map}))
     sys.stdout.flush()
     return 0
@@ -397,19 +381,19 @@ def run_label(client, high_level: str, low_level: str = "dqn") -> str:
     return label if low_level == "dqn" else f"{label}+{low_level}"
 
 
-def default_out(args, label: str, kind: str = "eval") -> Path:
+def default_out(options: EvalOptions, label: str, kind: str = "eval") -> Path:
     slug = re.sub(r"[^A-Za-z0-9.]+", "-", label).strip("-")
-    name = f"{slug}-{args.observed}-{args.ablation}-{args.split}"
-    if args.subset != "all":
+    name = f"{slug}-{options.observed}-{options.ablation}-{options.split}"
+    if options.subset != "all":
         name += "-ll-failures"
-    if not args.reject_repeats:
+    if not options.reject_repeats:
         name += "-repeats"
     if kind == "ablations":
-        name = name.replace(f"-{args.observed}-{args.ablation}-", "-")
+        name = name.replace(f"-{options.observed}-{options.ablation}-", "-")
     return Path("runs") / kind / name
 
 
-def _eval_wayfinder(args) -> int:
+def _eval_wayfinder(options: EvalOptions) -> int:
     from wayfinder_jax.agent.evaluate import (
         OutcomeStore,
         evaluate_records,
@@ -425,45 +409,45 @@ def _eval_wayfinder(args) -> int:
     from wayfinder_jax.highlevel.recording import client_options
 
     t0 = time.perf_counter()
-    maps = _maps(args)
-    policy = load_low_level(args.low_level, args.policy)
-    config = WayFinderConfig(observed=args.observed, ablation=args.ablation.upper(),
-                             window=args.window, epsilon_m=args.epsilon,
-                             max_queries=args.max_queries, retry=args.retry,
-                             allow_unknown=args.allow_unknown,
-                             reject_repeats=args.reject_repeats, slots=args.slots,
-                             query_batch=args.query_batch, max_in_flight=args.max_in_flight)
-    client = make_client(args)
-    label = run_label(client, args.high_level, args.low_level)
-    out = Path(args.out) if args.out else default_out(args, label)
+    maps = options.maps
+    policy = load_low_level(options.low_level, options.policy)
+    config = WayFinderConfig(observed=options.observed, ablation=options.ablation.upper(),
+                             window=options.window, epsilon_m=options.epsilon,
+                             max_queries=options.max_queries, retry=options.retry,
+                             allow_unknown=options.allow_unknown,
+                             reject_repeats=options.reject_repeats, slots=options.slots,
+                             query_batch=options.query_batch, max_in_flight=options.max_in_flight)
+    client = make_client(options)
+    label = run_label(client, options.high_level, options.low_level)
+    out = Path(options.out) if options.out else default_out(options, label)
     upgrade_config(out)
-    log = RunLog(out, {"split": args.split, "subset": args.subset, "paths": args.paths,
-                       "high_level": args.high_level, "model": client.model,
+    log = RunLog(out, {"split": options.split, "subset": options.subset, "paths": options.paths,
+                       "high_level": options.high_level, "model": client.model,
                        "client_options": client_options(client),
                        "policy": policy_digest(policy), "wayfinder": config.to_json()})
-    reference = RunLog.read(Path(args.reference)) if args.reference else None
-    store = OutcomeStore(Path(args.store) if args.store else
+    reference = RunLog.read(Path(options.reference)) if options.reference else None
+    store = OutcomeStore(Path(options.store) if options.store else
                          cache_dir() / "eval" / "outcomes.jsonl")
     print(f"WayFinder run {out} ({label}, {config.effective_observed} map, ablation "
           f"{config.ablation}); episodes go to {log.episodes_path} as they finish")
     per_map = {}
     for arg in maps:
-        world, records, grid, env_params = _load_split(args, arg, policy.preset)
+        world, records, grid, env_params = _load_split(options, arg, policy.preset)
         name = world.name
         low = evaluate_records(policy, env_params, grid, records, map_name=name,
-                               split=args.split, store=store, slots=args.slots)
+                               split=options.split, store=store, slots=options.slots)
         keys = [path_key(records, i) for i in range(len(records))]
         low_by_key = {o["path"]: o for o in low["outcomes"]}
         add_low_level(out, name, {k: bool(low_by_key[k]["success"]) for k in keys})
         chosen = [i for i, k in enumerate(keys)
-                  if args.subset == "all" or not low_by_key[k]["success"]]
+                  if options.subset == "all" or not low_by_key[k]["success"]]
         done = log.done_keys(name)
         todo = [i for i in chosen if keys[i] not in done]
         if todo:
             def on_episode(rec, todo=todo, name=name, low_by_key=low_by_key):
                 ll = low_by_key[rec["path"]]
-                rec.update(map=name, split=args.split, high_level=args.high_level,
-                           low_level=args.low_level,
+                rec.update(map=name, split=options.split, high_level=options.high_level,
+                           low_level=options.low_level,
                            index=int(todo[rec["index"]]), low_level_success=ll["success"],
                            low_level_steps=ll["steps"])
                 log.append(rec)
@@ -471,7 +455,7 @@ def _eval_wayfinder(args) -> int:
             try:
                 run_wayfinder(policy, env_params, grid, take(records, todo), client, config,
                               world=world, on_episode=on_episode,
-                              show_progress=not args.quiet, label=f"{name} {label}")
+                              show_progress=not options.quiet, label=f"{name} {label}")
             except LoopAborted as err:
                 print(f"wayfinder eval: the high-level client failed: {err}\n"
                       f"{len(log.records)} finished episodes are saved in "
@@ -480,26 +464,26 @@ def _eval_wayfinder(args) -> int:
                 return 1
         ref = [r for r in reference if r["map"] == name] if reference is not None else None
         per_map[name] = summarize_run(log.of_map(name), reference=ref)
-        if args.subset != "all":  # accuracy and failed recovery need every path
+        if options.subset != "all":  # accuracy and failed recovery need every path
             per_map[name].update(success_rate=None, failed_recovery_rate=None)
-        _print_map(name, args, label, low, per_map[name], len(chosen) - len(todo))
-        if not args.no_figures:
+        _print_map(name, options, label, low, per_map[name], len(chosen) - len(todo))
+        if not options.no_figures:
             _figures(out, name, world, grid, log.of_map(name))
     rows, everything = run_rows(log.records, read_low_level(out), label,
-                                low_level_label(args.low_level), config, args.subset,
+                                low_level_label(options.low_level), config, options.subset,
                                 own=per_map)
     episodes = {row_key(r): log.of_map(r["map"]) for r in rows if not is_low_level(r)}
     tables = paper_tables(rows, episodes)
     written = write_tables(tables, out)
     wall = time.perf_counter() - t0
     (out / "summary.json").write_text(json.dumps(
-        {"label": label, "low_level": args.low_level, "maps": everything,
+        {"label": label, "low_level": options.low_level, "maps": everything,
          "wall_s": round(wall, 3), "config": config.to_json(), "rows": rows}, indent=2,
         allow_nan=False) + "\n")
     print("\n".join(t["markdown"] for t in tables.values()))
     print(f"wrote {out / 'summary.json'}, " + ", ".join(str(p) for p in written))
-    if args.json:
-        print(json.dumps(_json_line(per_map, wall, args, label), allow_nan=False))
+    if options.json:
+        print(json.dumps(_json_line(per_map, wall, options, label), allow_nan=False))
     sys.stdout.flush()
     return 0
 
@@ -569,13 +553,13 @@ def run_rows(records: list[dict], low_level: dict[str, dict[str, bool]], label: 
     return rows, per_map
 
 
-def _print_map(name, args, label, low, s, reused) -> None:
+def _print_map(name, options: EvalOptions, label, low, s, reused) -> None:
     extra = ""
     if s.get("latency_p50_s") is not None:
         extra = (f", latency p50 {1000 * s['latency_p50_s']:.1f} ms / p95 "
                  f"{1000 * s['latency_p95_s']:.1f} ms")
-    alone = "low level" + ("" if args.low_level == "dqn" else f" {args.low_level}")
-    print(f"{name}/{args.split} {label}: {s['episodes']} episodes ({reused} resumed), "
+    alone = "low level" + ("" if options.low_level == "dqn" else f" {options.low_level}")
+    print(f"{name}/{options.split} {label}: {s['episodes']} episodes ({reused} resumed), "
           f"success {_pct(s['success_rate'])} ({alone} {_pct(low['success_rate'])}), "
           f"recovery {_pct(s['recovery_rate'])}, failed recovery "
           f"{_pct(s['failed_recovery_rate'])}, {s['queries_per_episode'] or 0:.2f} "
@@ -584,7 +568,7 @@ def _print_map(name, args, label, low, s, reused) -> None:
           + extra)
 
 
-def _json_line(per_map: dict, wall: float, args, label: str) -> dict:
+def _json_line(per_map: dict, wall: float, options: EvalOptions, label: str) -> dict:
     def pooled(num: str, den: str):
         n = sum(s[num] for s in per_map.values())
         d = sum(s[den] for s in per_map.values())
@@ -592,14 +576,14 @@ def _json_line(per_map: dict, wall: float, args, label: str) -> dict:
 
     episodes = sum(s["episodes"] for s in per_map.values())
     success = None
-    if args.subset == "all" and episodes:
+    if options.subset == "all" and episodes:
         success = sum(s["success_rate"] * s["episodes"] for s in per_map.values()) / episodes
     return {"success_rate": success, "episodes": episodes, "wall_s": round(wall, 3),
             "recovery_rate": pooled("recovered", "low_level_failures"),
-            "failed_recovery_rate": None if args.subset != "all" else pooled(
+            "failed_recovery_rate": None if options.subset != "all" else pooled(
                 "broken", "low_level_successes"),
-            "high_level": args.high_level, "low_level": args.low_level, "label": label,
-            "split": args.split, "subset": args.subset, "maps": per_map}
+            "high_level": options.high_level, "low_level": options.low_level, "label": label,
+            "split": options.split, "subset": options.subset, "maps": per_map}
 
 
 def _figures(out: Path, name: str, world, grid, episodes: list[dict]) -> None:

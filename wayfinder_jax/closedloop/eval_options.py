@@ -1,0 +1,108 @@
+"""`wayfinder eval` / `ablations` options: parsed once into a typed, checked, frozen record.
+
+    options = EvalOptions.from_args(args)     # every value checked before any work
+
+argparse's value types (`cli_types`) check each value on its own (finite, in range, a URL);
+`from_args` checks what only the whole command can: maps that exist, files that exist, a
+`--paths` with one map, a replay with its recording, a `--record` file that can be written,
+the ablation's name. The run code reads the record, never the argparse namespace.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+LARGE_MAPS = ("neighborhood", "blocks", "coastline", "city")
+ABLATION_NAMES = ("I", "II", "III", "IV", "V", "VI", "VII", "VIII")
+
+
+@dataclass(frozen=True)
+class EvalOptions:
+    """One evaluation command (see `wayfinder eval --help` for each option)."""
+
+    maps: tuple[str, ...]
+    split: str = "test"
+    high_level: str = "none"
+    low_level: str = "dqn"
+    limit: int | None = None
+    policy: str | None = None
+    paths: str | None = None
+    store: str | None = None
+    slots: int = 256
+    json: bool = False
+    observed: str = "partial"
+    ablation: str = "I"
+    subset: str = "all"
+    model: str | None = None
+    url: str | None = None
+    no_check: bool = False
+    api_key_env: str = "OPENAI_API_KEY"
+    timeout: float = 120.0
+    recording: str | None = None
+    record: str | None = None
+    retry: str = "next-step"
+    max_queries: int = 10
+    window: int = 8
+    epsilon: float = 1.0
+    allow_unknown: bool = False
+    reject_repeats: bool = True
+    query_batch: int = 32
+    max_in_flight: int = 4
+    reference: str | None = None
+    out: str | None = None
+    no_figures: bool = False
+    quiet: bool = False
+    model_ii: str | None = None
+    model_iii: str | None = None
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> EvalOptions:
+        """The options of a parsed command line; ValueError (one line) for what is wrong."""
+        known = {f.name for f in dataclasses.fields(cls)} - {"maps"}
+        values = {k: v for k, v in vars(args).items() if k in known}
+        maps = tuple(m for name in args.map for m in (LARGE_MAPS if name == "all" else [name]))
+        options = cls(maps=maps, **values)
+        options.check()
+        return options
+
+    def replace(self, **changes) -> EvalOptions:
+        return dataclasses.replace(self, **changes)
+
+    def check(self) -> None:
+        from wayfinder_jax.world.maps import reference_names
+
+        names = reference_names()
+        for name in self.maps:
+            if name not in names and not Path(name).is_file():
+                raise ValueError(f"--map {name}: not a reference map ({', '.join(names)}, "
+                                 f"or all) nor a map file")
+        if self.paths is not None:
+            if len(self.maps) > 1:
+                raise ValueError("--paths names one path set; give a single --map with it")
+            if not Path(self.paths).is_file():
+                raise ValueError(f"--paths {self.paths} is not a file")
+        policy = self.policy if self.low_level == "dqn" else None  # greedy: refused later
+        for flag, value in (("--policy", policy), ("--recording", self.recording)):
+            if value is not None and not Path(value).is_file():
+                raise ValueError(f"{flag} {value} is not a file")
+        if self.reference is not None and not Path(self.reference).is_dir():
+            raise ValueError(f"--reference {self.reference} is not a run directory")
+        if self.ablation.upper() not in ABLATION_NAMES:
+            raise ValueError(f"--ablation {self.ablation}: choose one of "
+                             f"{', '.join(ABLATION_NAMES)}")
+        if self.high_level == "none" and self.subset != "all":
+            raise ValueError("--subset low-level-failures needs a high level (e.g. "
+                             "--high-level planner)")
+        if self.high_level == "replay" and self.recording is None:
+            raise ValueError("--high-level replay needs --recording FILE (a store written "
+                             "with --record)")
+        if self.record is not None:
+            record = Path(self.record)
+            if record.is_dir() or not record.parent.is_dir():
+                raise ValueError(f"--record {record}: must name a file in an existing "
+                                 f"directory")
+        if self.out is not None and Path(self.out).exists() and not Path(self.out).is_dir():
+            raise ValueError(f"--out {self.out} is a file, not a directory")
