@@ -30,12 +30,22 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from wayfinder_jax.agent.evaluate import evaluate_records, run_episodes  # noqa: E402
+from wayfinder_jax.agent.evaluate import (  # noqa: E402
+    EVAL_MULTIPLIER,
+    evaluate_records,
+    run_episodes,
+)
 from wayfinder_jax.agent.network import QNetwork, init_network  # noqa: E402
 from wayfinder_jax.agent.policy import Policy, load_policy  # noqa: E402
 from wayfinder_jax.config import get_preset  # noqa: E402
 from wayfinder_jax.env import WayFinderEnv  # noqa: E402
-from wayfinder_jax.paths import PathRecords, committed_path_file, load_paths, make_paths  # noqa: E402
+from wayfinder_jax.paths import (  # noqa: E402
+    PathRecords,
+    committed_path_file,
+    load_paths,
+    make_paths,
+    step_limit,
+)
 from wayfinder_jax.world.grid import Region, grid_path, load_grid  # noqa: E402
 from wayfinder_jax.world.maps import load_map  # noqa: E402
 
@@ -96,7 +106,7 @@ def main() -> int:
     warm = time.perf_counter() - t0
 
     ps = records.to_pathset(grid)
-    limit = np.ceil(8 * np.asarray(ps.optimal)).astype(np.int32)
+    limit = step_limit(np.asarray(ps.optimal), EVAL_MULTIPLIER)
     n, s = len(limit), min(args.slots, len(limit))
     pad = (-n) % s
     idx = np.concatenate([np.arange(n), np.full(pad, n - 1)])

@@ -32,7 +32,7 @@ from wayfinder_jax.agent.evaluate import EVAL_MULTIPLIER  # noqa: E402
 from wayfinder_jax.agent.policy import load_policy  # noqa: E402
 from wayfinder_jax.closedloop.cli_eval import fixed_subset  # noqa: E402
 from wayfinder_jax.env import WayFinderEnv, observe, reset_to  # noqa: E402
-from wayfinder_jax.paths import load_paths, make_paths  # noqa: E402
+from wayfinder_jax.paths import load_paths, make_paths, step_limit  # noqa: E402
 from wayfinder_jax.world.grid import load_grid  # noqa: E402
 
 
@@ -107,7 +107,7 @@ def main() -> int:
     env_params = WayFinderEnv.make_params(grid, records.to_pathset(grid))
     start = grid.states_of(records.start_x, records.start_y, records.start_heading)
     goal = np.stack([records.goal_x, records.goal_y], 1).astype(np.float32)
-    limit = np.ceil(EVAL_MULTIPLIER * records.optimal).astype(np.int32)
+    limit = step_limit(records.optimal, EVAL_MULTIPLIER)
     xy = grid.state_xy()
     rates = {}
     for masked in (False, True):

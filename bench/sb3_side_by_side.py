@@ -92,6 +92,7 @@ def run_sb3(args) -> dict:
     from wayfinder_jax.agent.train import TrainConfig, make_train
     from wayfinder_jax.env import WayFinderEnv
     from wayfinder_jax.gymnasium import WayFinderGymEnv
+    from wayfinder_jax.paths import step_limit
 
     if not args.sequential:
         torch.set_num_threads(1)
@@ -174,7 +175,7 @@ def run_sb3(args) -> dict:
     for i in range(len(records)):  # SB3 acts on the host, one observation at a time
         obs, _ = test_env.reset(options={
             "start": int(starts[i]), "goal": (records.goal_x[i], records.goal_y[i]),
-            "max_steps": math.ceil(EVAL_MULTIPLIER * int(records.optimal[i]))})
+            "max_steps": step_limit(int(records.optimal[i]), EVAL_MULTIPLIER)})
         terminated = truncated = False
         while not (terminated or truncated):
             action, _ = model.predict(obs, deterministic=True)

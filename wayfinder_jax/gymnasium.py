@@ -20,7 +20,6 @@ Gymnasium is the optional extra `[gym]`.
 from __future__ import annotations
 
 import functools
-import math
 
 import gymnasium
 import jax
@@ -32,14 +31,14 @@ from gymnasium.vector.utils import batch_space
 
 from wayfinder_jax.config import HISTORY_LEN, NUM_ACTIONS, NUM_HEADINGS
 from wayfinder_jax.env import FEATURES_PER_FRAME, WayFinderEnv, reset_to
-from wayfinder_jax.paths import LEVELS, optimal_counts
+from wayfinder_jax.paths import LEVELS, optimal_counts, step_limit
 from wayfinder_jax.world.grid import Region
 from wayfinder_jax.world.maps import load_map
 from wayfinder_jax.world.topview import crop_top_view, episode_frame
 
 ENV_ID = "WayFinder-v0"
 TRAIN_MULTIPLIER = 4.0
-MAX_EPISODE_STEPS = math.ceil(TRAIN_MULTIPLIER * max(LEVELS))
+MAX_EPISODE_STEPS = step_limit(max(LEVELS), TRAIN_MULTIPLIER)
 """The registered step limit (64): the longest per-path limit of the shipped path sets."""
 OPTIMAL_SEARCH_ACTIONS = 128
 """`reset(options=...)` without `max_steps` looks this many actions deep for the optimal."""
@@ -229,7 +228,7 @@ class WayFinderGymEnv(gymnasium.Env):
         max_steps = options.get("max_steps")
         if max_steps is None:
             optimal = self.optimal_actions(start, goal)
-            max_steps = math.ceil(float(self.params.step_multiplier) * optimal)
+            max_steps = step_limit(optimal, float(self.params.step_multiplier))
         if int(max_steps) < 1:
             raise ValueError(f"options['max_steps'] must be >= 1, got {max_steps}")
         return reset_to(self.params, start, goal, int(max_steps))

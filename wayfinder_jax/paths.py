@@ -72,8 +72,7 @@ class PathSet:
 def sample_path(key, paths: PathSet, multiplier: float):
     """Uniformly draw `(start_state, goal_xy, step_limit)`; pure and vmappable over keys."""
     i = jax.random.randint(key, (), 0, paths.start.shape[0])
-    limit = jnp.ceil(multiplier * paths.optimal[i]).astype(jnp.int32)
-    return paths.start[i], paths.goal[i], limit
+    return paths.start[i], paths.goal[i], step_limit(paths.optimal[i], multiplier)
 
 
 def sample_path_at_level(key, paths: PathSet, level, multiplier: float):
@@ -83,8 +82,7 @@ def sample_path_at_level(key, paths: PathSet, level, multiplier: float):
     i_level = lo + jax.random.randint(key, (), 0, jnp.maximum(hi - lo, 1))
     i_any = jax.random.randint(key, (), 0, paths.start.shape[0])
     i = jnp.where(hi > lo, i_level, i_any)
-    limit = jnp.ceil(multiplier * paths.optimal[i]).astype(jnp.int32)
-    return paths.start[i], paths.goal[i], limit
+    return paths.start[i], paths.goal[i], step_limit(paths.optimal[i], multiplier)
 
 
 COLUMNS = ("start_x", "start_y", "start_heading", "goal_x", "goal_y", "optimal")
@@ -491,8 +489,13 @@ def load_paths(map_name: str, split: str) -> PathRecords:
     return records
 
 
-def step_limit(optimal, multiplier: float) -> int:
-    return int(math.ceil(multiplier * optimal))
+def step_limit(optimal, multiplier):
+    """The released step limit ceil(multiplier x optimal), int32: a JAX array for JAX input
+    (traced or not), else a NumPy array, or an int for a Python number."""
+    if isinstance(optimal, jax.Array) or isinstance(multiplier, jax.Array):
+        return jnp.ceil(multiplier * jnp.asarray(optimal, jnp.float32)).astype(jnp.int32)
+    limit = np.ceil(multiplier * np.asarray(optimal, np.float64)).astype(np.int32)
+    return int(limit) if limit.ndim == 0 else limit
 
 
 def average_ranks(x) -> np.ndarray:

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wayfinder_jax.paths import PathSet, sample_path, sample_path_at_level
+from wayfinder_jax.paths import PathSet, sample_path, sample_path_at_level, step_limit
 
 
 @dataclass(frozen=True)
@@ -63,7 +63,7 @@ def sample_episode(key, paths: PathSet, level, curriculum: Curriculum, multiplie
     start = jnp.where(finished, s_all, s_lvl)
     goal = jnp.where(finished, g_all, g_lvl)
     optimal = jnp.where(finished, opt_all, opt_lvl)
-    limit = jnp.ceil(multiplier * optimal.astype(jnp.float32)).astype(jnp.int32)
+    limit = step_limit(optimal, multiplier)
     return start, goal, limit, optimal
 
 

@@ -30,7 +30,7 @@ import numpy as np
 from wayfinder_jax.agent.greedy import GREEDY_DIGEST, GreedyPolicy
 from wayfinder_jax.agent.lowlevel import LowLevel, low_level_actions
 from wayfinder_jax.env import EnvParams, WayFinderEnv, reset_to
-from wayfinder_jax.paths import BUCKETS, PathRecords
+from wayfinder_jax.paths import BUCKETS, PathRecords, step_limit
 
 EVAL_MULTIPLIER = 8.0
 
@@ -192,7 +192,7 @@ def evaluate_records(policy: LowLevel, env_params: EnvParams, grid, records: Pat
             "preset": grid.preset.name, "split": split,
             "high_level": high_level, "multiplier": multiplier}
     keys = [path_key(records, i) for i in range(len(records))]
-    limits = np.ceil(multiplier * records.optimal).astype(np.int32)
+    limits = step_limit(records.optimal, multiplier)
     wanted = [{**base, "limit": int(limit), "path": k} for k, limit in zip(keys, limits,
                                                                            strict=True)]
     todo = [i for i, w in enumerate(wanted) if store_key(w) not in known]

@@ -55,7 +55,7 @@ from wayfinder_jax.agent.replay import (
 )
 from wayfinder_jax.config import NUM_ACTIONS
 from wayfinder_jax.env import EnvParams, EnvState, WayFinderEnv, observe, reset_to
-from wayfinder_jax.paths import PathRecords, PathSet
+from wayfinder_jax.paths import PathRecords, PathSet, step_limit
 from wayfinder_jax.progress import Progress
 
 CHECKPOINT_FORMAT = 3
@@ -517,9 +517,8 @@ class Trainer:
             v = self.val_records
             self._val = (jnp.asarray(v.to_pathset(self.grid).start),
                          jnp.asarray(v.to_pathset(self.grid).goal),
-                         jnp.asarray(np.ceil(EVAL_MULTIPLIER * np.sort(v.optimal,
-                                                                       kind="stable"))
-                                     .astype(np.int32)),
+                         jnp.asarray(step_limit(np.sort(v.optimal, kind="stable"),
+                                                EVAL_MULTIPLIER)),
                          np.sort(v.optimal, kind="stable"))
 
     # -- pure pieces --------------------------------------------------------------------

@@ -52,7 +52,7 @@ from wayfinder_jax.highlevel.prompt import (
     build_query_from_context,
     get_ablation,
 )
-from wayfinder_jax.paths import PathRecords
+from wayfinder_jax.paths import PathRecords, step_limit
 from wayfinder_jax.progress import Progress
 
 OBSERVED = ("partial", "full")
@@ -232,7 +232,7 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
                          f"episodes (got {n} episodes, {config.slots} slots, {observed} map)")
     start = grid.states_of(records.start_x, records.start_y, records.start_heading)
     goal = np.stack([records.goal_x, records.goal_y], 1).astype(np.float32)
-    limit = np.ceil(config.multiplier * records.optimal).astype(np.int32)
+    limit = step_limit(records.optimal, config.multiplier)
     episodes = Episodes.make(start, goal, limit)
     n_dev = jax.local_device_count()
     pool_size = -(-min(config.slots, n) // n_dev) * n_dev  # a multiple of the devices

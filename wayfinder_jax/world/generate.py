@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from wayfinder_jax.config import FLIGHT_BAND_M
 from wayfinder_jax.world.canvas import Canvas, label_components
 from wayfinder_jax.world.maps import MANIFEST, REFERENCE_DIR, Map, check_writable, save_map
 from wayfinder_jax.world.scenes import blocks, city, coastline, mini, neighborhood
@@ -67,12 +68,12 @@ def generate_map(name: str, seed: int | None = None) -> Map:
 
 def overhang_cells(m: Map) -> np.ndarray:
     """bool (NX, NY): a non-empty interval above the flight band, cell not blocked."""
-    return ((m.hi > m.lo) & (m.lo >= 6.0)).any(-1) & ~m.blocked()
+    return ((m.hi > m.lo) & (m.lo >= FLIGHT_BAND_M[1])).any(-1) & ~m.blocked()
 
 
 def low_obstacle_cells(m: Map) -> np.ndarray:
     """bool (NX, NY): a non-empty interval below the flight band, cell not blocked."""
-    return ((m.hi > m.lo) & (m.hi <= 2.0)).any(-1) & ~m.blocked()
+    return ((m.hi > m.lo) & (m.hi <= FLIGHT_BAND_M[0])).any(-1) & ~m.blocked()
 
 
 def depth_examples(m: Map, count: int = 6, candidates: int = 256, seed: int = 0) -> np.ndarray:

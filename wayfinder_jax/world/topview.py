@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 from PIL import Image, ImageDraw
 
+from wayfinder_jax.config import FLIGHT_BAND_M
 from wayfinder_jax.world.maps import TERRAIN_COLOURS, Map
 
 BLOCK_LOW = np.array((120, 40, 30), np.float32)  # blocking, 2 m tall
@@ -33,8 +34,8 @@ def top_view_rgb(m: Map) -> np.ndarray:
     rgb = lut[m.terrain]
     nonempty = m.hi > m.lo
     blocked = m.blocked()
-    low = (nonempty & (m.hi <= 2.0)).any(-1) & ~blocked
-    over = (nonempty & (m.lo >= 6.0)).any(-1) & ~blocked
+    low = (nonempty & (m.hi <= FLIGHT_BAND_M[0])).any(-1) & ~blocked
+    over = (nonempty & (m.lo >= FLIGHT_BAND_M[1])).any(-1) & ~blocked
     rgb[low] = 0.35 * rgb[low] + 0.65 * LOW_TINT
     # overhangs: tint, with a checker so they read as "see-through" next to solids
     ix, iy = np.indices(m.shape)
