@@ -21,8 +21,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from tests.highlevel.bfs_reference import bfs_reference  # noqa: E402
 from wayfinder_jax.highlevel.llm import QueryContext  # noqa: E402
-from wayfinder_jax.highlevel.planner import PlannerClient, bfs_reference  # noqa: E402
+from wayfinder_jax.highlevel.planner import PlannerClient  # noqa: E402
 
 N = 481
 ORIGIN = (-240, -240)

@@ -7,9 +7,10 @@ import time
 
 import numpy as np
 import pytest
+from bfs_reference import bfs_reference
 
 from wayfinder_jax.highlevel.llm import LLMUnsupported, QueryContext
-from wayfinder_jax.highlevel.planner import PlannerClient, bfs_reference
+from wayfinder_jax.highlevel.planner import PlannerClient
 
 ANSWER = re.compile(r"^\[STRATEGY\]: .+ \[WAYPOINT\]: \((-?\d+), (-?\d+)\)$")
 

@@ -44,7 +44,7 @@ from wayfinder_jax.agent.dqn import (
 )
 from wayfinder_jax.agent.evaluate import EVAL_MULTIPLIER, run_episodes
 from wayfinder_jax.agent.network import QNetwork, init_network
-from wayfinder_jax.agent.policy import Policy, save_policy
+from wayfinder_jax.agent.policy import Policy, network_from_config, save_policy
 from wayfinder_jax.agent.replay import (
     ReplayBuffer,
     Transition,
@@ -316,8 +316,8 @@ def make_optimizer_of(config: TrainConfig):
 
 
 def make_network(config: TrainConfig) -> QNetwork:
-    return QNetwork(feature_dim=config.feature_dim, hidden=tuple(config.hidden),
-                    goal_frame=config.goal_frame)
+    """The run's Q-network, built as a policy file's config builds it."""
+    return network_from_config(config.to_json(), "TrainConfig")
 
 
 @functools.lru_cache(maxsize=8)

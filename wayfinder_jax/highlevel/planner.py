@@ -17,7 +17,6 @@ nearest the goal in Euclidean distance, then to the order +x, -x, +y, -y.
 
 from __future__ import annotations
 
-import collections
 import math
 import time
 from dataclasses import dataclass
@@ -252,22 +251,3 @@ class PlannerClient:
             path.append(best)
             cur = best
         return path
-
-
-def bfs_reference(trav: np.ndarray, src: tuple[int, int]) -> np.ndarray:
-    """Plain-Python 4-connected BFS distances from `src` over bool `(NX, NY)` (-1 where
-    unreachable). A baseline for tests and benchmarks, not for use."""
-    nx, ny = trav.shape
-    dist = [[-1] * ny for _ in range(nx)]
-    t = trav.tolist()
-    dist[src[0]][src[1]] = 0
-    q = collections.deque([src])
-    while q:
-        x, y = q.popleft()
-        d = dist[x][y] + 1
-        for dx, dy in _NEIGHBOURS:
-            a, b = x + dx, y + dy
-            if 0 <= a < nx and 0 <= b < ny and t[a][b] and dist[a][b] < 0:
-                dist[a][b] = d
-                q.append((a, b))
-    return np.asarray(dist, dtype=np.int32)
