@@ -136,13 +136,6 @@ def test_a_lone_surrogate_answer_is_recorded_losslessly(server, tmp_path):
 
 # ---------------------------------------------------------------- the command line
 
-@pytest.fixture(scope="module")
-def mini_paths_file(tmp_path_factory, mini_grid):
-    path = tmp_path_factory.mktemp("paths") / "mini_all.npz"
-    make_paths("mini", "all", 12, levels=range(2, 7), show_progress=False).save(path)
-    return path
-
-
 def eval_argv(paths_file, out, *extra):
     return ["eval", "--map", "mini", "--paths", str(paths_file), "--split", "all",
             "--out", str(out), "--store", str(out.parent / "low.jsonl"), "--quiet",

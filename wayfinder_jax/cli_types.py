@@ -22,32 +22,22 @@ def _number(text: str, kind: type):
     return value
 
 
-def positive_int(text: str) -> int:
-    value = _number(text, int)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} is not >= 1")
-    return value
+def _at_least(kind: type, low: float, strict: bool):
+    """An argparse type: a `kind` number >= `low` (> `low` when `strict`)."""
+    def parse(text: str):
+        value = _number(text, kind)
+        if value < low or (strict and value == low):
+            raise argparse.ArgumentTypeError(f"{value:g} is not {'>' if strict else '>='} "
+                                             f"{low:g}")
+        return value
+
+    return parse
 
 
-def non_negative_int(text: str) -> int:
-    value = _number(text, int)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{value} is not >= 0")
-    return value
-
-
-def positive_float(text: str) -> float:
-    value = _number(text, float)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"{value:g} is not > 0")
-    return value
-
-
-def non_negative_float(text: str) -> float:
-    value = _number(text, float)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{value:g} is not >= 0")
-    return value
+positive_int = _at_least(int, 1, strict=False)
+non_negative_int = _at_least(int, 0, strict=False)
+positive_float = _at_least(float, 0.0, strict=True)
+non_negative_float = _at_least(float, 0.0, strict=False)
 
 
 def http_url(text: str) -> str:

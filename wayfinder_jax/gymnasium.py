@@ -48,9 +48,10 @@ FRAME_SIDE_PX = 480
 """`render()` scales the map's region to about this many pixels on its longer side."""
 
 
-def observation_space(env: WayFinderEnv, height: int, width: int) -> spaces.Space:
+def observation_space(env: WayFinderEnv) -> spaces.Space:
     """Dict(depth uint8 `(3, H, W)` in [0, 255], vector float32 `(12,)` in [0, 1]), or the
     flat float32 Box `(3 H W + 12,)` in [0, 1] (`env.obs_mode == "flat"`)."""
+    _, height, width = env.default_params.depth.shape
     vector = HISTORY_LEN * FEATURES_PER_FRAME
     if env.obs_mode == "flat":
         return spaces.Box(0.0, 1.0, (HISTORY_LEN * height * width + vector,), np.float32)
@@ -95,10 +96,13 @@ def _key_from(rng: np.random.Generator) -> jax.Array:
     return jax.random.PRNGKey(int(rng.integers(0, 2**31 - 1)))
 
 
-def _jax_env(map, preset: str, obs_mode: str, per_level: int, levels, path_seed: int,
-             constants: dict) -> WayFinderEnv:
+def _jax_env(env: WayFinderEnv | None, map, preset: str, obs_mode: str, per_level: int,
+             levels, path_seed: int, constants: dict) -> WayFinderEnv:
+    """`env` itself, or the env of a reference map (or map file) with a whole-map path set."""
     if obs_mode not in OBS_MODES:
         raise ValueError(f"obs_mode {obs_mode!r} is not one of {OBS_MODES}")
+    if env is not None:
+        return env
     return WayFinderEnv.for_map(map, preset=preset,
                                 obs_mode="flat" if obs_mode == "flat" else "structured",
                                 per_level=per_level, levels=levels, seed=path_seed,
@@ -124,14 +128,11 @@ class WayFinderGymEnv(gymnasium.Env):
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode {render_mode!r} is not None or one of "
                              f"{self.metadata['render_modes']}")
-        if env is not None and obs_mode not in OBS_MODES:
-            raise ValueError(f"obs_mode {obs_mode!r} is not one of {OBS_MODES}")
-        self.jax_env = env or _jax_env(map, preset, obs_mode, per_level, levels, path_seed,
-                                       constants)
+        self.jax_env = _jax_env(env, map, preset, obs_mode, per_level, levels, path_seed,
+                                constants)
         self.params = self.jax_env.default_params
-        n, height, width = self.params.depth.shape
-        self.num_states = n
-        self.observation_space = observation_space(self.jax_env, height, width)
+        self.num_states = self.params.next_state.shape[0]
+        self.observation_space = observation_space(self.jax_env)
         self.action_space = spaces.Discrete(NUM_ACTIONS)
         self.render_mode = render_mode
         self._state_xy = np.asarray(self.params.state_xy)
@@ -278,15 +279,14 @@ class WayFinderVectorEnv(VectorEnv):
             raise ValueError("WayFinderVectorEnv does not render; use WayFinderGymEnv")
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-        self.jax_env = env or _jax_env(map, preset, obs_mode, per_level, levels, path_seed,
-                                       constants)
+        self.jax_env = _jax_env(env, map, preset, obs_mode, per_level, levels, path_seed,
+                                constants)
         self.params = self.jax_env.default_params
-        _, height, width = self.params.depth.shape
         self.num_envs = num_envs
         if max_episode_steps is not None and max_episode_steps < 1:
             raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps}")
         self._cap = jnp.int32(max_episode_steps or np.iinfo(np.int32).max)
-        self.single_observation_space = observation_space(self.jax_env, height, width)
+        self.single_observation_space = observation_space(self.jax_env)
         self.single_action_space = spaces.Discrete(NUM_ACTIONS)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)

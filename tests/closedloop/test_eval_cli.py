@@ -12,10 +12,8 @@ from wayfinder_jax.paths import make_paths
 
 
 @pytest.fixture(scope="module")
-def paths_file(tmp_path_factory, mini_grid):
-    path = tmp_path_factory.mktemp("paths") / "mini_all.npz"
-    make_paths("mini", "all", 12, levels=range(2, 7), show_progress=False).save(path)
-    return path
+def paths_file(mini_paths_file):
+    return mini_paths_file
 
 
 def eval_args(paths_file, out, *extra):
