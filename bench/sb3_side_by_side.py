@@ -18,9 +18,9 @@ on every core. Each side's final parameters are then scored on the map's committ
 
 SB3's replay buffer keeps each observation twice (obs and next_obs, ~13.9 kB per transition),
 so the released 1M transitions would need ~14 GB; `--buffer-size` (default 200,000, ~2.8 GB)
-is said in the output, and is larger than the steps SB3 reaches in an hour, so it never wraps
-and acts as the released one. The fused trainer stores state indices (30 bytes each) and keeps
-the released 1M.
+is said in the output. SB3 makes ~500,000 steps in the hour on one core, so that buffer
+wraps (it learns from the newest 200,000); that changes what it learns, not its throughput.
+The fused trainer stores state indices (30 bytes each) and keeps the released 1M.
 
 `--quick`: 25 s per side on `mini` (both at once) and a 20-path evaluation, under a minute.
 Ends with one JSON line: value = the fused trainer's env steps/s, baseline = SB3's, ratio.
