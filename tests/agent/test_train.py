@@ -83,12 +83,11 @@ def test_train_cli_runs_and_resumes(small_config, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("options", [
-    {"target_actions": 4, "final_learning_rate": 1e-5},
-    {"n_step": 3, "distance_weight": 0.0, "progress_weight": 1.0},
-    {"goal_frame": "body", "mirror_prob": 0.5, "shift_pixels": 2}])
+    {"n_step": 3, "final_learning_rate": 1e-5},
+    {"goal_frame": "body", "mirror_prob": 0.5}])
 def test_training_options_run_deterministically(small_config, mini_grid, options):
-    """Model targets with a decaying step size; n-step returns with the progress reward;
-    body-frame vector features with mirrored and shifted transitions."""
+    """n-step returns with a decaying step size; body-frame vector features with mirrored
+    transitions (the shipped profile's options)."""
     config = TrainConfig(**{**small_config.to_json(), "region": None,
                             "hidden": tuple(small_config.hidden), **options})
     trainer = make_train(config, grid=mini_grid)
@@ -98,41 +97,23 @@ def test_training_options_run_deterministically(small_config, mini_grid, options
     plain = make_train(small_config, grid=mini_grid)(jax.random.key(0), max_chunks=2,
                                                      show_progress=False)["state"]
     assert not leaves_equal(first.params, plain.params)
-    with pytest.raises(ValueError, match="target_actions"):
-        TrainConfig(map="mini", target_actions=21)
     with pytest.raises(ValueError, match="n_step"):
-        TrainConfig(map="mini", n_step=3, target_actions=2)
+        TrainConfig(map="mini", n_step=0)
     with pytest.raises(ValueError, match="mirror_prob"):
         TrainConfig(map="mini", mirror_prob=1.5)
-    with pytest.raises(ValueError, match="shift_pixels"):
-        TrainConfig(map="mini", shift_pixels=-1)
     with pytest.raises(ValueError, match="goal_frame"):
         TrainConfig(map="mini", goal_frame="egocentric")
 
 
-def test_average_params_are_scored_and_leave_learning_alone(small_config, mini_grid):
-    """average_decay 0 keeps the online parameters; with d > 0 one update gives
-    d x init + (1 - d) x updated (hand-derived), the online parameters are unchanged, and
-    validation and the kept policy use the average."""
-    fields = {**small_config.to_json(), "hidden": tuple(small_config.hidden),
-              "learning_starts": 0, "chunk_iterations": 1}
-    plain, averaged = (make_train(TrainConfig(**{**fields, "average_decay": d}), grid=mini_grid)
-                       for d in (0.0, 0.75))
-    init = plain.init(jax.random.key(0))
-    p1, _ = plain.chunk(plain.init(jax.random.key(0)))
-    a1, _ = averaged.chunk(averaged.init(jax.random.key(0)))
-    assert int(p1.updates) == int(a1.updates) == 1
-    assert leaves_equal(p1.params, a1.params) and leaves_equal(p1.average_params, p1.params)
-    for got, start, new in zip(*(jax.tree_util.tree_leaves(t) for t in (
-            a1.average_params, init.params, a1.params)), strict=True):
-        np.testing.assert_allclose(got, 0.75 * np.asarray(start) + 0.25 * np.asarray(new),
-                                   rtol=1e-6, atol=1e-7)
-    assert not leaves_equal(a1.average_params, a1.params)
-    one_chunk = TrainConfig(**{**fields, "chunk_iterations": 8, "total_timesteps": 128,
-                               "average_decay": 0.75})
-    result = make_train(one_chunk, grid=mini_grid)(jax.random.key(0), show_progress=False)
-    assert int(result["state"].updates) > 1
-    assert leaves_equal(result["best_params"], result["state"].average_params)
-    assert not leaves_equal(result["best_params"], result["state"].params)
-    with pytest.raises(ValueError, match="average_decay"):
-        TrainConfig(map="mini", average_decay=1.0)
+def test_removed_options_load_only_at_their_old_defaults():
+    """Configs of older runs and policies still load when they hold a removed field at its
+    old default; any other value is refused, naming the field."""
+    from wayfinder_jax.agent.train import REMOVED_FIELDS
+
+    old = {**TrainConfig(map="mini").to_json(), **REMOVED_FIELDS}
+    assert TrainConfig.from_json(old) == TrainConfig(map="mini")
+    with pytest.raises(ValueError, match="field 'average_decay' = 0.9998 was removed"):
+        TrainConfig.from_json({**old, "average_decay": 0.9998})
+    with pytest.raises(ValueError, match="field 'target_actions' = 4 was removed"):
+        TrainConfig.from_json({**old, "target_actions": 4})
+

@@ -22,7 +22,7 @@ _EXPORTS = {  # public name -> the module that defines it
     "load_policy": "wayfinder_jax.agent.policy",
     "low_level_actions": "wayfinder_jax.agent.lowlevel",
     "make_train": "wayfinder_jax.agent.train",
-    "q_learning_loss": "wayfinder_jax.agent.dqn",
+    "q_learning": "wayfinder_jax.agent.dqn",
     "q_values": "wayfinder_jax.agent.policy",
     "replay_add": "wayfinder_jax.agent.replay",
     "replay_init": "wayfinder_jax.agent.replay",

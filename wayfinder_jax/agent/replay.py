@@ -13,6 +13,8 @@ reward float32 (4) + terminated bool (1) = 30 bytes, so 1,000,000 transitions ta
     buffer = replay_add(buffer, batch)        # batch: Transition with leading axis (n,)
     batch = replay_sample(key, buffer, 32)
     batch = replay_sample_nstep(key, buffer, 32, n_step=3, stride=num_envs, gamma=0.95)
+    batch = sample_batch(key, augment_key, buffer, env_params, 32, n_step=3,
+                         stride=num_envs, gamma=0.95, mirror_prob=0.5)  # observations
 """
 
 from __future__ import annotations
@@ -22,7 +24,14 @@ import jax.numpy as jnp
 from flax import struct
 
 from wayfinder_jax.config import HISTORY_LEN
-from wayfinder_jax.env import NO_FRAME, EnvParams, Observation, observe
+from wayfinder_jax.env import (
+    MIRRORED_ACTION,
+    NO_FRAME,
+    EnvParams,
+    Observation,
+    mirror_observation,
+    observe,
+)
 
 BYTES_PER_TRANSITION = 4 * (HISTORY_LEN + 1) + 8 + 1 + 4 + 1
 
@@ -151,3 +160,47 @@ def gather(params: EnvParams, batch: Transition | NStepBatch) -> tuple[Observati
     obs = jax.vmap(observe, in_axes=(None, 0, 0))
     return obs(params, batch.history_tm1, batch.target), obs(params, batch.history_t,
                                                             batch.target)
+
+
+@struct.dataclass
+class ObservedBatch:
+    """What one DQN update reads: observations of s_tm1 and s_t (`(B, tau, H, W)` depth,
+    `(B, 12)` vector), action int32 `(B,)`, reward `(B,)` and bootstrap discount `(B,)`."""
+
+    obs_tm1: Observation
+    action: jax.Array
+    reward: jax.Array
+    discount: jax.Array
+    obs_t: Observation
+
+
+def mirror_where(mirror, obs: Observation, action) -> tuple[Observation, jax.Array]:
+    """Batched `(B,)`: the mirrored observation and action where `mirror` is True."""
+    flipped = mirror_observation(obs)
+    pick = lambda a, b: jnp.where(mirror.reshape((-1,) + (1,) * (a.ndim - 1)), a, b)
+    return (jax.tree_util.tree_map(pick, flipped, obs),
+            jnp.where(mirror, jnp.asarray(MIRRORED_ACTION)[action], action))
+
+
+def sample_batch(key, augment_key, buffer: ReplayBuffer, env_params: EnvParams,
+                 batch_size: int, *, n_step: int, stride: int, gamma: float,
+                 mirror_prob: float) -> ObservedBatch:
+    """Sample `batch_size` transitions with `key` (n-step returns when `n_step > 1`), gather
+    their observations from the cache and, with `augment_key`, mirror each with probability
+    `mirror_prob` across the heading axis (both observations and the action; 0 = no
+    augmentation, as SB3)."""
+    if n_step == 1:
+        batch = replay_sample(key, buffer, batch_size)
+        discount = gamma * (1.0 - batch.terminated.astype(jnp.float32))
+    else:
+        batch = replay_sample_nstep(key, buffer, batch_size, n_step, stride, gamma)
+        discount = batch.discount
+    obs_tm1, obs_t = gather(env_params, batch)
+    action = batch.action.astype(jnp.int32)
+    if mirror_prob:
+        mirror = jax.random.bernoulli(jax.random.fold_in(augment_key, 1), mirror_prob,
+                                      (batch_size,))
+        obs_tm1, action = mirror_where(mirror, obs_tm1, action)
+        obs_t, _ = mirror_where(mirror, obs_t, action)
+    return ObservedBatch(obs_tm1=obs_tm1, action=action, reward=batch.reward,
+                         discount=discount, obs_t=obs_t)

@@ -39,7 +39,6 @@ from wayfinder_jax.agent.curriculum import (
 from wayfinder_jax.agent.dqn import (
     linear_epsilon,
     make_optimizer,
-    target_actions,
     update_step,
 )
 from wayfinder_jax.agent.evaluate import EVAL_MULTIPLIER, run_episodes
@@ -50,19 +49,18 @@ from wayfinder_jax.agent.replay import (
     Transition,
     replay_add,
     replay_init,
-    replay_sample,
-    replay_sample_nstep,
+    sample_batch,
 )
 from wayfinder_jax.config import NUM_ACTIONS
 from wayfinder_jax.env import EnvParams, EnvState, WayFinderEnv, observe, reset_to
 from wayfinder_jax.paths import PathRecords, PathSet, step_limit
 from wayfinder_jax.progress import Progress
 
-CHECKPOINT_FORMAT = 3
-"""2: `TrainState.average_params` added (format-1 run directories cannot be resumed); 3: the
-checkpoint holds the config it was trained with, which a resume must match (format 2 still
-resumes, unchecked)."""
-RESUMABLE_FORMATS = (2, 3)
+CHECKPOINT_FORMAT = 4
+"""3: the checkpoint holds the config it was trained with, which a resume must match; 4:
+`TrainState.average_params` removed with the `average_decay` option (earlier run directories
+cannot be resumed)."""
+RESUMABLE_FORMATS = (4,)
 
 CPU_HOUR = {
     "num_envs": 8, "batch_size": 32, "train_freq": 1, "gradient_steps": 1,
@@ -76,6 +74,12 @@ CPU_HOUR = {
 }
 """`--profile cpu-hour`: the configuration recommended for a 60-minute run on 2 CPU cores
 (see docs/policy.md and docs/fidelity.md for the measured reasons)."""
+
+
+REMOVED_FIELDS = {"average_decay": 0.0, "distance_weight": 1.0, "progress_weight": 0.0,
+                  "double_dqn": False, "target_actions": 1, "shift_pixels": 0}
+"""TrainConfig fields of experiments measured not to help and not shipped (docs/policy.md):
+a config that holds one at its old default still loads (older run directories, policies)."""
 
 
 @dataclass(frozen=True)
@@ -119,35 +123,15 @@ class TrainConfig:
     """Epsilon after the decay."""
     max_grad_norm: float = 10.0
     """Global gradient-norm clip."""
-    average_decay: float = 0.0
-    """Decay d of the moving average of the online parameters, `avg <- d avg + (1 - d)
-    params` after every gradient step; validation scores the average (so it also drives a
-    validation-advanced curriculum) and the policy keeps it (0 = the online parameters
-    themselves, as SB3). Acting and the gradient steps never use it."""
     reward_scale: float = 1.0
     """Factor on every reward before it is stored (1 = released; any positive factor leaves
     the optimal policy unchanged)."""
-    distance_weight: float = 1.0
-    """Reward per metre of distance to the target after each step (released: 1)."""
-    progress_weight: float = 0.0
-    """Reward per metre the step brought the drone closer to the target (released: 0; with
-    distance_weight 0 this is the progress reward of docs/policy.md)."""
-    double_dqn: bool = False
-    """Select the bootstrap action with the online network (SB3 DQN: False)."""
-    target_actions: int = 1
-    """Actions per sampled state whose Q-values get a TD target: 1 = the taken one (SB3
-    DQN); K > 1 adds K - 1 others drawn at random, their next state and reward read off
-    the cache's transition table (20 = every action; see docs/policy.md)."""
     n_step: int = 1
     """Steps of reward summed before bootstrapping (1 = SB3 DQN; n > 1 stops early at an
-    episode's end); not combined with target_actions > 1."""
+    episode's end)."""
     mirror_prob: float = 0.0
     """Probability that a sampled transition is mirrored across the heading axis (depth
     columns reversed, bearing reflected, left <-> right actions; 0 = SB3, no augmentation)."""
-    shift_pixels: int = 0
-    """Largest random shift, in pixels, of a sampled transition's depth frames (DrQ's random
-    shift, rows and columns drawn independently per observation, border replicated; 0 = SB3,
-    no augmentation)."""
     feature_dim: int = 256
     """Released model's Linear + ReLU after the conv flatten; 0 = the paper's network."""
     hidden: tuple[int, ...] = (128, 128, 128)
@@ -188,21 +172,10 @@ class TrainConfig:
     def __post_init__(self):
         if self.num_envs < 1 or self.batch_size < 1 or self.train_freq < 1:
             raise ValueError("num_envs, batch_size and train_freq must be >= 1")
-        if not 1 <= self.target_actions <= NUM_ACTIONS:
-            raise ValueError(f"target_actions must be in [1, {NUM_ACTIONS}], got "
-                             f"{self.target_actions}")
-        if self.n_step < 1 or (self.n_step > 1 and self.target_actions > 1):
-            raise ValueError(f"n_step must be >= 1 and is not combined with target_actions > "
-                             f"1, got n_step {self.n_step}, target_actions "
-                             f"{self.target_actions}")
-        if not 0.0 <= self.mirror_prob <= 1.0 or (self.mirror_prob and self.target_actions > 1):
-            raise ValueError(f"mirror_prob must be in [0, 1] and is not combined with "
-                             f"target_actions > 1, got {self.mirror_prob}")
-        if self.shift_pixels < 0 or (self.shift_pixels and self.target_actions > 1):
-            raise ValueError(f"shift_pixels must be >= 0 and is not combined with "
-                             f"target_actions > 1, got {self.shift_pixels}")
-        if not 0.0 <= self.average_decay < 1.0:
-            raise ValueError(f"average_decay must be in [0, 1), got {self.average_decay}")
+        if self.n_step < 1:
+            raise ValueError(f"n_step must be >= 1, got {self.n_step}")
+        if not 0.0 <= self.mirror_prob <= 1.0:
+            raise ValueError(f"mirror_prob must be in [0, 1], got {self.mirror_prob}")
         if self.goal_frame not in ("world", "body"):
             raise ValueError(f"goal_frame must be 'world' or 'body', got {self.goal_frame!r}")
         if self.num_envs > self.buffer_size:
@@ -228,10 +201,18 @@ class TrainConfig:
             raise ValueError(f"{source}: a TrainConfig is a JSON object, got "
                              f"{type(data).__name__}")
         fields = {f.name: f for f in dataclasses.fields(cls)}
+        data = dict(data)
+        for name, default in REMOVED_FIELDS.items():
+            if name in data:
+                if data[name] != default:
+                    raise ValueError(f"{source}: field {name!r} = {data[name]!r} was removed "
+                                     f"(measured not to help; docs/policy.md keeps the "
+                                     f"results, git the code); only its default {default!r} "
+                                     f"is accepted")
+                del data[name]
         unknown = sorted(set(data) - set(fields))
         if unknown:
             raise ValueError(f"{source}: unknown TrainConfig fields {unknown}")
-        data = dict(data)
         for name, value in data.items():
             data[name] = _checked_field(name, fields[name].default, value, source)
         return cls(**data)
@@ -285,7 +266,6 @@ class TrainState:
 
     params: dict
     target_params: dict
-    average_params: dict  # moving average of params (config.average_decay); what is scored
     opt_state: optax.OptState
     buffer: ReplayBuffer
     env_state: EnvState  # leading axis (num_envs,)
@@ -377,27 +357,16 @@ def build_chunk(config: TrainConfig):
 
     def grad_step(carry, _):
         learner, buffer, target_params, env_params = carry[0], carry[1], carry[2], carry[3]
-        params, average, opt_state, key_data, updates, m = learner
-        key, k_sample, k_actions = jax.random.split(jax.random.wrap_key_data(key_data), 3)
-        batch = (replay_sample(k_sample, buffer, config.batch_size) if config.n_step == 1
-                 else replay_sample_nstep(k_sample, buffer, config.batch_size, config.n_step,
-                                          n_envs, config.gamma))
-        actions = None if config.target_actions == 1 else target_actions(
-            k_actions, batch.action.astype(jnp.int32), config.target_actions)
-        mirror = None if config.mirror_prob == 0 else jax.random.bernoulli(
-            jax.random.fold_in(k_actions, 1), config.mirror_prob, (config.batch_size,))
-        shift = None if config.shift_pixels == 0 else jax.random.randint(
-            jax.random.fold_in(k_actions, 2), (2, config.batch_size, 2), 0,
-            2 * config.shift_pixels + 1)
-        params, opt_state, loss, td, q = update_step(
-            params, target_params, opt_state, optimizer, net, env_params, batch,
-            config.gamma, config.double_dqn, actions, config.reward_scale, mirror, shift,
-            config.shift_pixels)
-        average = params if config.average_decay == 0 else optax.incremental_update(
-            params, average, 1.0 - config.average_decay)
+        params, opt_state, key_data, updates, m = learner
+        key, k_sample, k_augment = jax.random.split(jax.random.wrap_key_data(key_data), 3)
+        batch = sample_batch(k_sample, k_augment, buffer, env_params, config.batch_size,
+                             n_step=config.n_step, stride=n_envs, gamma=config.gamma,
+                             mirror_prob=config.mirror_prob)
+        params, opt_state, loss, td, q = update_step(params, target_params, opt_state,
+                                                     optimizer, net, batch)
         m = {**m, "loss": m["loss"] + loss, "td": m["td"] + td, "q": m["q"] + q,
              "n_updates": m["n_updates"] + 1}
-        learner = (params, average, opt_state, jax.random.key_data(key), updates + 1, m)
+        learner = (params, opt_state, jax.random.key_data(key), updates + 1, m)
         return (learner, buffer, target_params, env_params), None
 
     def iteration(carry, _):
@@ -411,11 +380,11 @@ def build_chunk(config: TrainConfig):
                 length=config.gradient_steps)
             return learner
 
-        learner = (ts.params, ts.average_params, ts.opt_state, ts.key, ts.updates, m)
+        learner = (ts.params, ts.opt_state, ts.key, ts.updates, m)
         learner = jax.lax.cond(ts.env_steps > config.learning_starts, learn, lambda a: a,
                                learner)
-        params, average, opt_state, key_data, updates, m = learner
-        ts = ts.replace(params=params, average_params=average, opt_state=opt_state,
+        params, opt_state, key_data, updates, m = learner
+        ts = ts.replace(params=params, opt_state=opt_state,
                         key=key_data, updates=updates)
         return (ts, env_params, paths, m), None
 
@@ -506,9 +475,7 @@ class Trainer:
             except ValueError:
                 self.val_records = None  # a region without validation paths
         self.env_params = WayFinderEnv.make_params(self.grid, self.paths,
-                                                   step_multiplier=config.step_multiplier,
-                                                   distance_weight=config.distance_weight,
-                                                   progress_weight=config.progress_weight)
+                                                   step_multiplier=config.step_multiplier)
         self.net = make_network(config)
         self.optimizer = make_optimizer_of(config)
         self._chunk = build_chunk(config)
@@ -532,7 +499,6 @@ class Trainer:
         env_state = jax.vmap(reset_to, in_axes=(None, 0, 0, 0))(self.env_params, start, goal,
                                                                limit)[1]
         return _distinct_buffers(TrainState(params=params, target_params=params,
-                          average_params=params,
                           opt_state=self.optimizer.init(params),
                           buffer=replay_init(c.buffer_size), env_state=env_state,
                           episode_optimal=optimal, key=jax.random.key_data(k_run),
@@ -639,10 +605,10 @@ class Trainer:
                                                      or host["chunks"] == total_chunks):
                     while host["next_eval"] <= episodes:
                         host["next_eval"] += c.eval_interval_episodes
-                    val = self.validate(state.average_params)
+                    val = self.validate(state.params)
                     record["val_accuracy"] = val["accuracy"]
                     record["val_per_level"] = val["per_level"]
-                    record["val_best"] = best.update(val["accuracy"], state.average_params)
+                    record["val_best"] = best.update(val["accuracy"], state.params)
                     if c.curriculum_mode in ("validation", "both"):
                         lvl = int(state.level)
                         acc = val["per_level"].get(lvl, val["accuracy"])
@@ -659,7 +625,7 @@ class Trainer:
                     stopped = "patience"
                     break
         if best.params is None:
-            best.params = jax.device_get(state.average_params)
+            best.params = jax.device_get(state.params)
         if run_dir is not None:
             self.save(run_dir, state, host, best)
             try:
@@ -708,8 +674,6 @@ def check_resume(run_dir: Path, config: TrainConfig, raw: dict | None = None) ->
     """ValueError naming every field (but `total_timesteps`, which may grow) in which
     `config` differs from the config the checkpoint of `run_dir` was trained with."""
     raw = read_checkpoint(run_dir) if raw is None else raw
-    if "config" not in raw:
-        return  # format 2 predates stored configs: nothing to check against
     trained = TrainConfig.from_json(json.loads(raw["config"]), f"{run_dir}/state.msgpack")
     diff = {k: (v, getattr(config, k)) for k, v in trained.to_json().items()
             if getattr(config, k) != getattr(trained, k) and k != "total_timesteps"}
