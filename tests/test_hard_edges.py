@@ -343,10 +343,12 @@ def test_a_train_override_of_the_wrong_type_is_one_line(capsys):
 def _fake_run_dir(path: Path, config: dict) -> Path:
     from flax import serialization
 
+    from wayfinder_jax.agent.train import CHECKPOINT_FORMAT
+
     path.mkdir()
     (path / "config.json").write_text(json.dumps(config))
     (path / "state.msgpack").write_bytes(serialization.msgpack_serialize(
-        {"format": 3, "config": json.dumps(config), "state": {}}))
+        {"format": CHECKPOINT_FORMAT, "config": json.dumps(config), "state": {}}))
     return path
 
 
