@@ -32,7 +32,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 from wayfinder_jax.agent.policy import load_policy  # noqa: E402
-from wayfinder_jax.closedloop.cli_eval import take  # noqa: E402
 from wayfinder_jax.closedloop.driver import WayFinderConfig, decide, run_wayfinder  # noqa: E402
 from wayfinder_jax.closedloop.figures import query_context  # noqa: E402
 from wayfinder_jax.demo import DEMO_REGION  # noqa: E402
@@ -67,11 +66,11 @@ def cli_run(args, tmp: Path, paths_file: Path | None) -> dict:
 
 def one_at_a_time(world, grid, records: PathRecords, n: int) -> float:
     """Seconds per episode of the closed loop with one slot (compile excluded)."""
-    sub = take(records, np.arange(min(n, len(records))))
+    sub = records.take(np.arange(min(n, len(records))))
     policy = load_policy()
     params = WayFinderEnv.make_params(grid, sub.to_pathset(grid))
     config = WayFinderConfig(slots=1, query_batch=1, max_in_flight=1)
-    run_wayfinder(policy, params, grid, take(sub, [0]), PlannerClient(), config, world=world,
+    run_wayfinder(policy, params, grid, sub.take([0]), PlannerClient(), config, world=world,
                   show_progress=False)  # compile
     t0 = time.perf_counter()
     run_wayfinder(policy, params, grid, sub, PlannerClient(), config, world=world,

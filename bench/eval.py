@@ -37,10 +37,10 @@ from wayfinder_jax.agent.evaluate import (  # noqa: E402
 )
 from wayfinder_jax.agent.network import QNetwork, init_network  # noqa: E402
 from wayfinder_jax.agent.policy import Policy, load_policy  # noqa: E402
+from wayfinder_jax.closedloop.cli_eval import fixed_subset  # noqa: E402
 from wayfinder_jax.config import get_preset  # noqa: E402
 from wayfinder_jax.env import WayFinderEnv  # noqa: E402
 from wayfinder_jax.paths import (  # noqa: E402
-    PathRecords,
     committed_path_file,
     load_paths,
     make_paths,
@@ -50,13 +50,6 @@ from wayfinder_jax.world.grid import Region, grid_path, load_grid  # noqa: E402
 from wayfinder_jax.world.maps import load_map  # noqa: E402
 
 QUICK_REGION = (-60, -60, 19, 19)
-
-
-def take(records: PathRecords, n: int) -> PathRecords:
-    idx = np.sort(np.random.default_rng(0).permutation(len(records))[:n])
-    cols = {k: getattr(records, k)[idx] for k in (
-        "start_x", "start_y", "start_heading", "goal_x", "goal_y", "optimal")}
-    return PathRecords(meta=records.meta, **cols)
 
 
 def main() -> int:
@@ -93,7 +86,7 @@ def main() -> int:
                 break
             except ValueError:
                 levels = range(2, levels.stop - 1)
-    records = take(records, args.episodes)
+    records = fixed_subset(records, args.episodes)
     env_params = WayFinderEnv.make_params(grid, records.to_pathset(grid))
 
     t0 = time.perf_counter()

@@ -38,6 +38,8 @@ from wayfinder_jax.world.maps import (
     Map,
     check_writable,
     load_map,
+    path_slug,
+    reference_names,
 )
 
 PATHS_FORMAT_VERSION = 1
@@ -111,6 +113,10 @@ class PathRecords:
         cols = (np.asarray(v, np.int32).reshape(-1) for v in (
             start_x, start_y, start_heading, goal_x, goal_y, optimal))
         return cls(*cols, meta={**grid_meta(grid), **meta})
+
+    def take(self, idx) -> PathRecords:
+        """The paths `idx` (an index array or a boolean mask), same meta."""
+        return PathRecords(meta=self.meta, **{k: getattr(self, k)[idx] for k in COLUMNS})
 
     def check_grid(self, grid: Grid) -> None:
         """ValueError unless these paths were labelled on `grid`'s map (sha256) and region."""
@@ -487,6 +493,52 @@ def load_paths(map_name: str, split: str) -> PathRecords:
                          f"`wayfinder paths --write-reference` (or "
                          f"`write_committed_sets([{map_name!r}])`)")
     return records
+
+
+def training_paths(map_name: str, split: str, per_level: int, grid: Grid, *,
+                   levels: tuple[int, int], seed: int, whole_map: bool) -> PathRecords:
+    """A trainer's `train` / `val` paths: the committed set of a reference map (whole map
+    only), else a generated one, cached in the user cache dir under the map's slug and hash.
+
+    On neighborhood the committed `val` set is built like the test split (`val_cross`: paths
+    cross the quadrant border, one per goal, away from the test goals), so validation ranks
+    policies as the test set does; elsewhere `val` is generated inside the quadrant. Small
+    maps or regions without the longest levels get the levels they have (`levels` is the
+    inclusive (min, max) wanted).
+    """
+    from wayfinder_jax.cachedir import cache_dir
+
+    if whole_map and map_name in reference_names() and committed_path_file(map_name,
+                                                                            split).exists():
+        return load_paths(map_name, split)
+    lo, hi = levels
+    name = (f"{path_slug(grid.map_name)}-{grid.map_sha256[:12]}-{grid.region.key()}-{split}-"
+            f"pl{per_level}-L{lo}_{hi}-seed{seed}.npz")
+    file = cache_dir() / "paths" / name
+    if file.exists():
+        cached = PathRecords.load(file)
+        if cached.meta.get("map_sha256") == grid.map_sha256:
+            return cached  # else made for an earlier version of the map: made afresh below
+    while True:
+        try:
+            records = make_paths(map_name, split, per_level, levels=range(lo, hi + 1),
+                                 seed=seed, region=grid.region, max_goals=max(512, per_level),
+                                 show_progress=False)
+            break
+        except ValueError:
+            if hi <= lo:
+                raise
+            hi -= 1
+    file.parent.mkdir(parents=True, exist_ok=True)
+    records.save(file)
+    return records
+
+
+def subset_per_level(records: PathRecords, per_level: int) -> PathRecords:
+    """The first `per_level` paths of every level of `records`."""
+    keep = np.concatenate([np.flatnonzero(records.optimal == lv)[:per_level]
+                           for lv in np.unique(records.optimal)])
+    return records.take(keep)
 
 
 def step_limit(optimal, multiplier):

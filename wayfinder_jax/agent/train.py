@@ -53,7 +53,13 @@ from wayfinder_jax.agent.replay import (
 )
 from wayfinder_jax.config import NUM_ACTIONS
 from wayfinder_jax.env import EnvParams, EnvState, WayFinderEnv, observe, reset_to
-from wayfinder_jax.paths import PathRecords, PathSet, step_limit
+from wayfinder_jax.paths import (
+    PathRecords,
+    PathSet,
+    step_limit,
+    subset_per_level,
+    training_paths,
+)
 from wayfinder_jax.progress import Progress
 
 CHECKPOINT_FORMAT = 4
@@ -400,56 +406,6 @@ def build_chunk(config: TrainConfig):
     return jax.jit(chunk, donate_argnums=(2,))
 
 
-def _load_or_make_paths(config: TrainConfig, split: str, per_level: int, grid) -> PathRecords:
-    """The committed set when there is one (whole map), else a generated one (cached).
-
-    On neighborhood the committed `val` set is built like the test split (`val_cross`: paths
-    cross the quadrant border, one per goal, away from the test goals), so validation ranks
-    policies as the test set does; elsewhere `val` is generated inside the quadrant.
-    """
-    from wayfinder_jax.cachedir import cache_dir
-    from wayfinder_jax.paths import committed_path_file, make_paths
-    from wayfinder_jax.world.maps import path_slug, reference_names
-
-    if (config.region is None and config.map in reference_names()
-            and committed_path_file(config.map, split).exists()):
-        from wayfinder_jax.paths import load_paths
-
-        return load_paths(config.map, split)
-    region = grid.region
-    name = (f"{path_slug(grid.map_name)}-{grid.map_sha256[:12]}-{region.key()}-{split}-"
-            f"pl{per_level}-L{config.min_level}_{config.max_level}-seed{config.paths_seed}.npz")
-    file = cache_dir() / "paths" / name
-    if file.exists():
-        cached = PathRecords.load(file)
-        if cached.meta.get("map_sha256") == grid.map_sha256:
-            return cached  # else made for an earlier version of the map: made afresh below
-    hi = config.max_level
-    while True:  # small maps or regions have no long paths: drop the levels they lack
-        try:
-            records = make_paths(config.map, split, per_level, levels=range(config.min_level,
-                                                                            hi + 1),
-                                 seed=config.paths_seed, region=region,
-                                 max_goals=max(512, per_level),
-                                 show_progress=False)
-            break
-        except ValueError:
-            if hi <= config.min_level:
-                raise
-            hi -= 1
-    file.parent.mkdir(parents=True, exist_ok=True)
-    records.save(file)
-    return records
-
-
-def subset_per_level(records: PathRecords, per_level: int) -> PathRecords:
-    keep = np.concatenate([np.flatnonzero(records.optimal == lv)[:per_level]
-                           for lv in np.unique(records.optimal)])
-    cols = {k: getattr(records, k)[keep] for k in (
-        "start_x", "start_y", "start_heading", "goal_x", "goal_y", "optimal")}
-    return PathRecords(meta=records.meta, **cols)
-
-
 class Trainer:
     """`make_train(config)`'s result: `train(key, run_dir=None, resume=None, minutes=None)`.
 
@@ -464,13 +420,12 @@ class Trainer:
         self.grid = grid if grid is not None else load_grid(config.map, config.preset,
                                                              region=config.region,
                                                              show_progress=False)
-        train_records = _load_or_make_paths(config, "train", config.train_paths_per_level,
-                                            self.grid)
+        train_records = self._paths("train", config.train_paths_per_level)
         self.paths = train_records.to_pathset(self.grid)
         self.val_records = None
         if config.val_paths_per_level > 0:
             try:
-                val = _load_or_make_paths(config, "val", config.val_paths_per_level, self.grid)
+                val = self._paths("val", config.val_paths_per_level)
                 self.val_records = subset_per_level(val, config.val_paths_per_level)
             except ValueError:
                 self.val_records = None  # a region without validation paths
@@ -487,6 +442,11 @@ class Trainer:
                          jnp.asarray(step_limit(np.sort(v.optimal, kind="stable"),
                                                 EVAL_MULTIPLIER)),
                          np.sort(v.optimal, kind="stable"))
+
+    def _paths(self, split: str, per_level: int) -> PathRecords:
+        c = self.config
+        return training_paths(c.map, split, per_level, self.grid, levels=(c.min_level,
+                              c.max_level), seed=c.paths_seed, whole_map=c.region is None)
 
     # -- pure pieces --------------------------------------------------------------------
     def init(self, key) -> TrainState:
@@ -629,6 +589,8 @@ class Trainer:
         if run_dir is not None:
             self.save(run_dir, state, host, best)
             try:
+                from wayfinder_jax.agent.learning_curve import plot_curve
+
                 plot_curve(run_dir / "metrics.jsonl", run_dir / "learning_curve.png")
             except ValueError:
                 pass
@@ -686,59 +648,3 @@ def check_resume(run_dir: Path, config: TrainConfig, raw: dict | None = None) ->
 def make_train(config: TrainConfig, grid=None) -> Trainer:
     """PureJaxRL-style constructor: `train = make_train(config); result = train(key)`."""
     return Trainer(config, grid)
-
-
-def plot_curve(metrics_file: Path, out: Path, width: int = 900, height: int = 600) -> Path:
-    """Learning-curve PNG (Pillow): success per level, validation, loss, epsilon vs steps."""
-    from PIL import Image, ImageDraw
-
-    rows = [json.loads(line) for line in Path(metrics_file).read_text().splitlines() if line]
-    if not rows:
-        raise ValueError(f"{metrics_file} has no metrics")
-    img = Image.new("RGB", (width, height), "white")
-    draw = ImageDraw.Draw(img)
-    steps = np.array([r["env_steps"] for r in rows], float)
-    x0, x1 = 60, width - 20
-    panels = [("success rate (per level, thin; overall, black; validation, red)", 0, 1),
-              ("loss (log10)", None, None), ("epsilon / level", 0, 1)]
-    ph = (height - 40) // len(panels)
-    sx = lambda s: x0 + (x1 - x0) * (s / max(steps.max(), 1))
-
-    def line(points, color, w=1):
-        pts = [(sx(s), y) for s, y in points if y is not None and np.isfinite(y)]
-        if len(pts) >= 2:
-            draw.line(pts, fill=color, width=w)
-
-    for i, (title, lo, hi) in enumerate(panels):
-        top, bottom = 20 + i * ph + 15, 20 + (i + 1) * ph - 10
-        draw.rectangle([x0, top, x1, bottom], outline="black")
-        draw.text((x0 + 4, top - 14), title, fill="black")
-        if i == 1:
-            vals = [np.log10(r["loss"]) if r.get("loss") else None for r in rows]
-            finite = [v for v in vals if v is not None and np.isfinite(v)]
-            lo, hi = (min(finite), max(finite) + 1e-6) if finite else (0, 1)
-            draw.text((4, top), f"{hi:.1f}", fill="black")
-            draw.text((4, bottom - 10), f"{lo:.1f}", fill="black")
-        sy = lambda v, lo=lo, hi=hi, top=top, bottom=bottom: None if v is None else (
-            bottom - (bottom - top) * (v - lo) / (hi - lo))
-        if i == 0:
-            levels = sorted({int(k) for r in rows for k in r["success_per_level"]})
-            for j, lv in enumerate(levels):
-                hue = int(255 * j / max(len(levels) - 1, 1))
-                line([(s, sy(r["success_per_level"].get(str(lv), r["success_per_level"].get(
-                    lv)))) for s, r in zip(steps, rows, strict=True)], (hue, 160, 255 - hue))
-            line([(s, sy(r["success_rate"])) for s, r in zip(steps, rows, strict=True)],
-                 "black", 2)
-            line([(s, sy(r.get("val_accuracy"))) for s, r in zip(steps, rows, strict=True)
-                  if r.get("val_accuracy") is not None], "red", 2)
-        elif i == 1:
-            line([(s, sy(v)) for s, v in zip(steps, vals, strict=True)], "blue", 2)
-        else:
-            line([(s, sy(r["epsilon"])) for s, r in zip(steps, rows, strict=True)], "green", 2)
-            top_level = max(max(r["level"] for r in rows), 1)
-            line([(s, sy(r["level"] / top_level)) for s, r in zip(steps, rows, strict=True)],
-                 "orange", 2)
-    draw.text((x0, height - 16), f"env steps 0 .. {int(steps.max()):,}", fill="black")
-    out = Path(out)
-    img.save(out)
-    return out

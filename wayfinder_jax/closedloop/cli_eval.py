@@ -227,15 +227,8 @@ def fixed_subset(records, limit: int | None):
 
     if limit is None or limit >= len(records):
         return records
-    return take(records, np.sort(np.random.default_rng(0).permutation(len(records))[:limit]))
+    return records.take(np.sort(np.random.default_rng(0).permutation(len(records))[:limit]))
 
-
-def take(records, idx):
-    from wayfinder_jax.paths import PathRecords
-
-    cols = {k: getattr(records, k)[idx] for k in (
-        "start_x", "start_y", "start_heading", "goal_x", "goal_y", "optimal")}
-    return PathRecords(meta=records.meta, **cols)
 
 
 def _pct(v) -> str:
@@ -453,7 +446,7 @@ def _eval_wayfinder(options: EvalOptions) -> int:
                 log.append(rec)
 
             try:
-                run_wayfinder(policy, env_params, grid, take(records, todo), client, config,
+                run_wayfinder(policy, env_params, grid, records.take(todo), client, config,
                               world=world, on_episode=on_episode,
                               show_progress=not options.quiet, label=f"{name} {label}")
             except LoopAborted as err:
