@@ -199,6 +199,14 @@ def _check_concrete_range(name: str, value, size: int) -> None:
         raise ValueError(f"{name} {arr.tolist()} is out of range [0, {size})")
 
 
+def tree_where(mask, a, b):
+    """`a` where `mask` else `b`, leaf by leaf; `mask` `(B,)` (or `()`) selects along the
+    leaves' leading axes."""
+    return jax.tree_util.tree_map(
+        lambda x, y: jnp.where(mask.reshape(mask.shape + (1,) * (x.ndim - mask.ndim)), x, y),
+        a, b)
+
+
 def fresh_history(state) -> jax.Array:
     return jnp.full((HISTORY_LEN,), NO_FRAME, jnp.int32).at[0].set(state)
 
@@ -275,7 +283,7 @@ def _auto_reset_step(key, env_state: EnvState, action, params: EnvParams, obs_mo
                                                                        params)
     fresh = start_state(*sample_path(key_reset, params.paths, params.step_multiplier))
     done = terminated | truncated
-    nxt = jax.tree_util.tree_map(lambda x, y: jnp.where(done, x, y), fresh, new)
+    nxt = tree_where(done, fresh, new)
     obs = _observation(params, nxt, obs_mode, depth_dtype)  # after the auto-reset
     info = {**info, "terminated": terminated, "truncated": truncated,
             "final_observation": _observation(params, new, obs_mode, depth_dtype)}

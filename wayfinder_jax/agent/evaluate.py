@@ -29,7 +29,7 @@ import numpy as np
 
 from wayfinder_jax.agent.greedy import GREEDY_DIGEST, GreedyPolicy
 from wayfinder_jax.agent.lowlevel import LowLevel, low_level_actions
-from wayfinder_jax.env import EnvParams, WayFinderEnv, reset_to
+from wayfinder_jax.env import EnvParams, WayFinderEnv, reset_to, tree_where
 from wayfinder_jax.paths import BUCKETS, PathRecords, step_limit
 
 EVAL_MULTIPLIER = 8.0
@@ -71,8 +71,7 @@ def run_episodes(policy: LowLevel, env_params: EnvParams, start, goal, limit,
         slot_ep = jnp.where(done, new_ep, slot_ep)
         active = jnp.where(done, new_ep < n, active)
         fresh = load(slot_ep)
-        st = jax.tree_util.tree_map(lambda a, b: jnp.where(
-            done.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), fresh, st)
+        st = tree_where(done, fresh, st)
         return st, slot_ep, active, next_ep + done.sum(dtype=jnp.int32), out
 
     *_, out = jax.lax.while_loop(lambda c: c[2].any(), body, carry)

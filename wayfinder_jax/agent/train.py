@@ -52,7 +52,7 @@ from wayfinder_jax.agent.replay import (
     sample_batch,
 )
 from wayfinder_jax.config import NUM_ACTIONS
-from wayfinder_jax.env import EnvParams, EnvState, WayFinderEnv, observe, reset_to
+from wayfinder_jax.env import EnvParams, EnvState, WayFinderEnv, observe, reset_to, tree_where
 from wayfinder_jax.paths import (
     PathRecords,
     PathSet,
@@ -283,11 +283,6 @@ class TrainState:
     level: jax.Array
 
 
-def _where_tree(mask, a, b):
-    return jax.tree_util.tree_map(
-        lambda x, y: jnp.where(mask.reshape((-1,) + (1,) * (x.ndim - 1)), x, y), a, b)
-
-
 def _distinct_buffers(tree):
     """A copy whose leaves are separate device buffers (the chunk donates its state)."""
     return jax.tree_util.tree_map(lambda x: jnp.array(x, copy=True), tree)
@@ -355,7 +350,7 @@ def build_chunk(config: TrainConfig):
         calls = env_steps // n_envs
         target = jax.lax.cond(calls % target_every == 0, lambda: ts.params,
                               lambda: ts.target_params)
-        ts = ts.replace(env_state=_where_tree(done, fresh, nxt), buffer=buffer,
+        ts = ts.replace(env_state=tree_where(done, fresh, nxt), buffer=buffer,
                         episode_optimal=jnp.where(done, optimal, ts.episode_optimal),
                         key=jax.random.key_data(key), env_steps=env_steps, episodes=episodes,
                         level=level, target_params=target)
