@@ -189,9 +189,8 @@ class WayFinderGymEnv(gymnasium.Env):
     # ------------------------------------------------------------ helpers
 
     def _pose(self) -> tuple[float, float, float]:
-        state = int(self._env_state.state)
-        x, y = self._state_xy[state]
-        return float(x), float(y), float(state % NUM_HEADINGS) * 90.0
+        x, y, heading = np.asarray(WayFinderEnv.pose(self.params, self._env_state))
+        return float(x), float(y), float(heading)
 
     def _info(self, step_info: dict) -> dict:
         """numpy/Python values: reached_target, pose (x, y, heading_deg), time, max_steps."""
