@@ -57,23 +57,24 @@ def run_fused(args) -> dict:
 
     from wayfinder_jax.agent.evaluate import evaluate_records
     from wayfinder_jax.agent.policy import Policy
-    from wayfinder_jax.agent.train import TrainConfig, make_train
+    from wayfinder_jax.agent.config import TrainConfig
+    from wayfinder_jax.agent.runner import TrainingRun
     from wayfinder_jax.env import WayFinderEnv
 
     config = TrainConfig(map=args.map, preset="cpu")
-    trainer = make_train(config)
+    trainer = TrainingRun(config)
     t0 = time.perf_counter()
-    result = trainer(jax.random.PRNGKey(args.seed), minutes=args.minutes,
-                     show_progress=not args.quiet)
+    result = trainer([args.seed], minutes=args.minutes, show_progress=not args.quiet)[0]
     train_s = time.perf_counter() - t0
     state = result["state"]
-    policy = Policy(jax.device_get(state.params), trainer.net, json.dumps(config.to_json()))
+    policy = Policy(jax.device_get(state.learner.params), trainer.net,
+                    json.dumps(config.to_json()))
     records = test_records(args.map)
     params = WayFinderEnv.make_params(trainer.grid, records.to_pathset(trainer.grid))
     scored = evaluate_records(policy, params, trainer.grid, records, map_name=args.map,
                               split="test", multiplier=EVAL_MULTIPLIER)
     return {"side": "fused", "train_s": train_s, "env_steps": int(state.env_steps),
-            "updates": int(state.updates), "episodes": int(state.episodes),
+            "updates": int(state.learner.step), "episodes": int(state.episodes),
             "level": int(state.level), "buffer_size": config.buffer_size,
             "test_success": scored["success_rate"], "test_paths": len(records)}
 
@@ -89,7 +90,8 @@ def run_sb3(args) -> dict:
     from torch import nn
 
     from wayfinder_jax.agent.curriculum import Curriculum, sample_episode, schedule_level
-    from wayfinder_jax.agent.train import TrainConfig, make_train
+    from wayfinder_jax.agent.config import TrainConfig
+    from wayfinder_jax.agent.runner import TrainingRun
     from wayfinder_jax.env import WayFinderEnv
     from wayfinder_jax.gymnasium import WayFinderGymEnv
     from wayfinder_jax.paths import step_limit
@@ -97,7 +99,7 @@ def run_sb3(args) -> dict:
     if not args.sequential:
         torch.set_num_threads(1)
     config = TrainConfig(map=args.map, preset="cpu")
-    trainer = make_train(config)  # the same grid, training paths and env constants
+    trainer = TrainingRun(config)  # the same grid, training paths and env constants
     curriculum = Curriculum(**config.curriculum_kwargs())
     draw = jax.jit(sample_episode, static_argnums=3)
 
@@ -110,7 +112,7 @@ def run_sb3(args) -> dict:
             if seed is not None:
                 self.env.reset(seed=seed)
             key = jax.random.PRNGKey(int(self.env.unwrapped.np_random.integers(2**31 - 1)))
-            start, goal, limit, _ = draw(key, trainer.paths, self.level, curriculum,
+            start, goal, limit, _ = draw(key, trainer.env_params.paths, self.level, curriculum,
                                          config.step_multiplier)
             return self.env.reset(options={"start": int(start), "goal": np.asarray(goal),
                                            "max_steps": int(limit)})

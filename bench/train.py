@@ -2,12 +2,18 @@
 
     PYTHONPATH=. python bench/train.py [--quick] [--map mini] [--profile cpu-hour|released]
                                        [--region X0 Y0 X1 Y1] [--set FIELD=VALUE ...]
+                                       [--vmap-seeds N]
 
-value: env steps per second of `Trainer.chunk` (a `lax.scan` of `chunk_iterations`
+value: env steps per second of `TrainingRun.chunk` (a `lax.scan` of `chunk_iterations`
 iterations, each = `train_freq` vectorized env steps + `gradient_steps` updates), timed
 after one compiling call; baseline: the same iteration dispatched from a Python loop one
 iteration per call (`chunk_iterations=1`, the unfused shape of a CleanRL-style loop), same
-run. ratio = value / baseline. Ends with one JSON line.
+run. ratio = value / baseline.
+
+With `--vmap-seeds N`: value = env steps/s of all N seeds together through
+`jax.vmap(make_train(config).chunk)`; baseline = the runner's way, the N seeds in turn
+through the one compiled single-seed chunk (bit-identical to separate runs); it also
+reports the largest parameter difference between the two. Ends with one JSON line.
 """
 
 from __future__ import annotations
@@ -23,25 +29,55 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
 
 from wayfinder_jax.agent.cli_agent import parse_overrides  # noqa: E402
-from wayfinder_jax.agent.train import CPU_HOUR, TrainConfig, make_train  # noqa: E402
+from wayfinder_jax.agent.config import CPU_HOUR, TrainConfig  # noqa: E402
+from wayfinder_jax.agent.runner import TrainingRun  # noqa: E402
 
 
-def measure(trainer, seconds: float, key) -> tuple[float, float, float]:
+def measure(run: TrainingRun, seconds: float, seed: int = 0) -> tuple[float, float, float]:
     """(env steps/s, updates/s, compile s) over at least `seconds` of chunks."""
-    state = trainer.init(key)
+    state = run.init(seed)
     t0 = time.perf_counter()
-    state, _ = trainer.chunk(state)
+    state, _ = run.chunk(state)
     jax.block_until_ready(state)
     compile_s = time.perf_counter() - t0
-    steps0, upd0 = int(state.env_steps), int(state.updates)
+    steps0, upd0 = int(state.env_steps), int(state.learner.step)
     t0 = time.perf_counter()
     while time.perf_counter() - t0 < seconds:
-        state, m = trainer.chunk(state)
+        state, m = run.chunk(state)
         jax.block_until_ready(m)
     dt = time.perf_counter() - t0
-    return (int(state.env_steps) - steps0) / dt, (int(state.updates) - upd0) / dt, compile_s
+    return (int(state.env_steps) - steps0) / dt, (int(state.learner.step) - upd0) / dt, compile_s
+
+
+def vmap_versus_in_turn(run: TrainingRun, n_seeds: int, chunks: int) -> dict:
+    """Env steps/s of `n_seeds` seeds vmapped and in turn (each after one compiling chunk),
+    and the largest |parameter difference| between the two after `chunks` chunks."""
+    vmapped = jax.jit(jax.vmap(run.functions.chunk, in_axes=(None, 0)), donate_argnums=(1,))
+    stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[run.init(s)
+                                                               for s in range(n_seeds)])
+    in_turn = [run.init(s) for s in range(n_seeds)]
+    steps = chunks * n_seeds * run.config.chunk_iterations * run.config.env_steps_per_iteration
+
+    def timed(step, state):
+        state = step(state)
+        jax.block_until_ready(state)
+        t0 = time.perf_counter()
+        for _ in range(chunks - 1):
+            state = step(state)
+        jax.block_until_ready(state)
+        return state, steps * (chunks - 1) / chunks / (time.perf_counter() - t0)
+
+    stacked, v_rate = timed(lambda s: vmapped(run.env_params, s)[0], stacked)
+    in_turn, t_rate = timed(lambda ss: [run.chunk(s)[0] for s in ss], in_turn)
+    diff = max(float(np.max(np.abs(np.asarray(a)[i] - np.asarray(b))))
+               for i, state in enumerate(in_turn)
+               for a, b in zip(jax.tree_util.tree_leaves(stacked.learner.params),
+                               jax.tree_util.tree_leaves(state.learner.params), strict=True))
+    return {"vmap": v_rate, "in_turn": t_rate, "max_param_diff": diff}
 
 
 def main() -> int:
@@ -51,6 +87,8 @@ def main() -> int:
     ap.add_argument("--region", nargs=4, type=int)
     ap.add_argument("--profile", choices=["cpu-hour", "released"], default="cpu-hour")
     ap.add_argument("--set", action="append", default=[])
+    ap.add_argument("--vmap-seeds", type=int, metavar="N",
+                    help="compare N vmapped seeds with N seeds in turn instead")
     args = ap.parse_args()
     os.environ.setdefault("WAYFINDER_CACHE", "/tmp/wf-bench-cache")
     fields = {"map": args.map, "region": tuple(args.region) if args.region else None,
@@ -63,11 +101,23 @@ def main() -> int:
         fields["chunk_iterations"] = min(fields["chunk_iterations"], 50)
     config = TrainConfig.from_json({**fields, "learning_starts": 0})
     window = 5.0 if args.quick else 30.0
-    fused = make_train(config)
-    value, updates, compile_s = measure(fused, window, jax.random.key(0))
+    fused = TrainingRun(config)
+    if args.vmap_seeds:
+        out = vmap_versus_in_turn(fused, args.vmap_seeds, 3 if args.quick else 8)
+        print(f"{args.vmap_seeds} seeds, chunk_iterations={config.chunk_iterations}: vmapped "
+              f"{out['vmap']:,.0f} env steps/s, in turn {out['in_turn']:,.0f}; largest "
+              f"parameter difference {out['max_param_diff']:.3g}")
+        print(json.dumps({"metric": "train_vmap_seeds_env_steps_per_s",
+                          "value": round(out["vmap"], 1), "unit": "env steps/s",
+                          "baseline": round(out["in_turn"], 1),
+                          "ratio": round(out["vmap"] / out["in_turn"], 3),
+                          "seeds": args.vmap_seeds,
+                          "max_param_diff": out["max_param_diff"]}))
+        return 0
+    value, updates, compile_s = measure(fused, window)
     base_cfg = dataclasses.replace(config, chunk_iterations=1)
-    base = make_train(base_cfg, grid=fused.grid)
-    baseline, base_updates, _ = measure(base, window / 2, jax.random.key(0))
+    base = TrainingRun(base_cfg, grid=fused.grid)
+    baseline, base_updates, _ = measure(base, window / 2)
     print(f"config: num_envs={config.num_envs} batch={config.batch_size} "
           f"train_freq={config.train_freq} gradient_steps={config.gradient_steps} "
           f"chunk_iterations={config.chunk_iterations} map={config.map} "

@@ -343,7 +343,7 @@ def test_a_train_override_of_the_wrong_type_is_one_line(capsys):
 def _fake_run_dir(path: Path, config: dict) -> Path:
     from flax import serialization
 
-    from wayfinder_jax.agent.train import CHECKPOINT_FORMAT
+    from wayfinder_jax.agent.runner import CHECKPOINT_FORMAT
 
     path.mkdir()
     (path / "config.json").write_text(json.dumps(config))
@@ -353,7 +353,7 @@ def _fake_run_dir(path: Path, config: dict) -> Path:
 
 
 def test_resume_refuses_an_edited_config_before_any_work(tmp_path, capsys):
-    from wayfinder_jax.agent.train import TrainConfig
+    from wayfinder_jax.agent.config import TrainConfig
 
     trained = TrainConfig(map="mini").to_json()
     run = _fake_run_dir(tmp_path / "run", trained)

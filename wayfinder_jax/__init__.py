@@ -13,6 +13,7 @@ _EXPORTS = {  # public name -> the module that defines it
     "Policy": "wayfinder_jax.agent",
     "QNetwork": "wayfinder_jax.agent",
     "TrainConfig": "wayfinder_jax.agent",
+    "TrainingRun": "wayfinder_jax.agent",
     "act": "wayfinder_jax.agent",
     "evaluate_records": "wayfinder_jax.agent",
     "load_policy": "wayfinder_jax.agent",

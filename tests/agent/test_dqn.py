@@ -63,7 +63,7 @@ def test_learning_rate_falls_linearly_to_the_final_value():
     np.testing.assert_allclose(-float(update), 1e-2, rtol=1e-4)
 
 
-def test_mirrored_loss_is_the_loss_of_the_mirrored_network(small_trainer):
+def test_mirrored_loss_is_the_loss_of_the_mirrored_network(small_run):
     """Mirroring a transition (both observations and the action) gives the loss that the
     network Q'(o)[a] = Q(mirror(o))[mirror(a)] has on the unmirrored one; mirror all-False
     is the plain loss."""
@@ -71,9 +71,9 @@ def test_mirrored_loss_is_the_loss_of_the_mirrored_network(small_trainer):
     from wayfinder_jax.agent.replay import ObservedBatch, Transition, gather, mirror_where
     from wayfinder_jax.env import MIRRORED_ACTION, mirror_observation
 
-    env_params, net = small_trainer.env_params, small_trainer.net
-    params = small_trainer.init(jax.random.key(0)).params
-    target_params = small_trainer.init(jax.random.key(1)).params
+    env_params, net = small_run.env_params, small_run.net
+    params = small_run.init(0).learner.params
+    target_params = small_run.init(1).learner.params
     n_states = env_params.next_state.shape[0]
     rng = np.random.default_rng(1)
     states = np.stack([rng.integers(0, n_states, 6) for _ in range(3)] + [np.full(6, -1)], 1)
@@ -91,10 +91,10 @@ def test_mirrored_loss_is_the_loss_of_the_mirrored_network(small_trainer):
     def loss_of(mirror):
         o_tm1, a = mirror_where(mirror, obs_tm1, action)
         o_t, _ = mirror_where(mirror, obs_t, action)
-        return batch_loss(params, target_params, net,
+        return batch_loss(params, target_params, net.apply,
                           ObservedBatch(o_tm1, a, batch.reward, discount, o_t))[0]
 
-    plain = batch_loss(params, target_params, net,
+    plain = batch_loss(params, target_params, net.apply,
                        ObservedBatch(obs_tm1, action, batch.reward, discount, obs_t))[0]
     q_of = lambda p, o: net.apply(p, *jax.tree_util.tree_leaves(mirror_observation(o)))[
         :, MIRRORED_ACTION]

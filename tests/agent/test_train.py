@@ -4,8 +4,9 @@ import jax
 import numpy as np
 import pytest
 
+from wayfinder_jax.agent.config import TrainConfig
 from wayfinder_jax.agent.policy import load_policy
-from wayfinder_jax.agent.train import TrainConfig, make_train
+from wayfinder_jax.agent.runner import TrainingRun
 
 
 def leaves_equal(a, b) -> bool:
@@ -14,19 +15,61 @@ def leaves_equal(a, b) -> bool:
 
 
 @pytest.fixture(scope="module")
-def full_run(small_trainer, tmp_path_factory):
+def full_run(small_run, tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("run-full")
-    return small_trainer(jax.random.key(0), run_dir=run_dir, show_progress=False), run_dir
+    return small_run([0], run_dirs=[run_dir], show_progress=False)[0], run_dir
 
 
-def test_same_seed_identical_different_seed_differs(small_trainer, full_run):
+@pytest.fixture(scope="module")
+def seed_one(small_run):
+    return small_run([1], show_progress=False)[0]
+
+
+def test_same_seed_identical_different_seed_differs(small_run, full_run, seed_one):
     first, _ = full_run
-    again = small_trainer(jax.random.key(0), show_progress=False)
-    other = small_trainer(jax.random.key(1), show_progress=False)
-    assert int(first["state"].updates) > 0
-    assert leaves_equal(first["state"].params, again["state"].params)
+    again = small_run([0], show_progress=False)[0]
+    assert int(first["state"].learner.step) > 0
+    assert leaves_equal(first["state"].learner.params, again["state"].learner.params)
     assert leaves_equal(first["state"].buffer, again["state"].buffer)
-    assert not leaves_equal(first["state"].params, other["state"].params)
+    assert not leaves_equal(first["state"].learner.params, seed_one["state"].learner.params)
+
+
+def test_two_seeds_in_one_call_equal_two_separate_calls(small_run, full_run, seed_one,
+                                                        tmp_path):
+    """`wayfinder train --seeds 0 1` gives each seed exactly what it gets alone: the whole
+    state (parameters, target, Adam moments, buffer, envs, key), the best parameters and
+    every metrics line (wall time aside)."""
+    both = small_run([0, 1], run_dirs=[tmp_path / "s0", tmp_path / "s1"],
+                     show_progress=False)
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
+    for got, alone in zip(both, [full_run[0], seed_one], strict=True):
+        assert got["seed"] == alone["seed"]
+        assert leaves_equal(got["state"], alone["state"])
+        assert leaves_equal(got["best_params"], alone["best_params"])
+        assert strip(got["metrics"]) == strip(alone["metrics"]) and got["metrics"]
+        assert got["stopped"] == alone["stopped"] == "total_timesteps"
+    assert not leaves_equal(both[0]["state"].learner.params, both[1]["state"].learner.params)
+    rows = (tmp_path / "s1" / "metrics.jsonl").read_text().splitlines()
+    assert strip([json.loads(r) for r in rows]) == strip(json.loads(json.dumps(
+        seed_one["metrics"])))
+    with pytest.raises(ValueError, match="distinct"):
+        small_run([3, 3], show_progress=False)
+
+
+def test_a_seed_stopped_by_its_patience_is_kept_as_it_was(small_config, mini_grid):
+    """With patience 1 a seed stops at its second evaluation unless it improved; in a
+    several-seed call it keeps the state, metrics and stop reason it has alone."""
+    run = TrainingRun(TrainConfig(**{**small_config.to_json(), "region": None,
+                                     "hidden": tuple(small_config.hidden), "patience": 1}),
+                      grid=mini_grid)
+    together = run([0, 1, 2], show_progress=False)
+    for got in together:
+        alone = run([got["seed"]], show_progress=False)[0]
+        assert got["stopped"] == alone["stopped"]
+        assert leaves_equal(got["state"], alone["state"])
+        assert len(got["metrics"]) == len(alone["metrics"])
+    assert {r["stopped"] for r in together} == {"patience"}
+    assert sorted(len(r["metrics"]) for r in together) == [2, 2, 3]  # two wait for one
 
 
 def test_run_dir_artifacts_and_curve(full_run, small_config):
@@ -43,11 +86,12 @@ def test_run_dir_artifacts_and_curve(full_run, small_config):
     assert leaves_equal(policy.params, result["best_params"])
 
 
-def test_resume_continues_the_same_curve(small_trainer, full_run, tmp_path):
+def test_resume_continues_the_same_curve(small_run, full_run, tmp_path):
     full, full_dir = full_run
-    small_trainer(jax.random.key(0), run_dir=tmp_path, max_chunks=1, show_progress=False)
-    resumed = small_trainer(jax.random.key(0), resume=tmp_path, show_progress=False)
+    small_run([0], run_dirs=[tmp_path], max_chunks=1, show_progress=False)
+    resumed = small_run.resume([tmp_path], show_progress=False)[0]
     assert leaves_equal(full["state"], resumed["state"])
+    assert leaves_equal(full["best_params"], resumed["best_params"])
     a = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     b = [json.loads(x) for x in (full_dir / "metrics.jsonl").read_text().splitlines()]
     strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
@@ -56,13 +100,13 @@ def test_resume_continues_the_same_curve(small_trainer, full_run, tmp_path):
 
 def test_resume_rejects_another_config(small_config, mini_grid, full_run):
     _, run_dir = full_run
-    other = make_train(TrainConfig(**{**small_config.to_json(), "hidden": (64, 64, 64),
-                                      "region": None}), grid=mini_grid)
+    other = TrainingRun(TrainConfig(**{**small_config.to_json(), "hidden": (64, 64, 64),
+                                       "region": None}), grid=mini_grid)
     with pytest.raises(ValueError, match="hidden"):
-        other(jax.random.key(0), resume=run_dir, show_progress=False)
+        other.resume([run_dir], show_progress=False)
 
 
-def test_train_cli_runs_and_resumes(small_config, tmp_path, capsys):
+def test_train_cli_runs_several_seeds_and_resumes(small_config, tmp_path, capsys):
     import argparse
 
     from wayfinder_jax.agent import cli_agent
@@ -73,13 +117,30 @@ def test_train_cli_runs_and_resumes(small_config, tmp_path, capsys):
     sets = [f"--set={k}={json.dumps(v)}" for k, v in small_config.to_json().items()
             if k not in ("map", "preset", "region")]
     args = parser.parse_args(["train", "--map", "mini", "--preset", "cpu", "--quiet",
-                              "--out", str(tmp_path), *sets])
+                              "--seeds", "0", "1", "--out", str(tmp_path), *sets])
     assert args.run(args) == 0
-    assert "stopped (total_timesteps)" in capsys.readouterr().out
-    assert load_policy(tmp_path / "policy.msgpack").config == small_config.to_json() | {
-        "hidden": list(small_config.hidden)}
+    out = capsys.readouterr().out
+    assert "seed 0: stopped (total_timesteps)" in out and "seed 1: stopped" in out
+    for seed in (0, 1):
+        assert load_policy(tmp_path / f"seed{seed}" / "policy.msgpack").config == (
+            small_config.to_json() | {"hidden": list(small_config.hidden)})
+    assert not (tmp_path / "seed0" / ".state.msgpack.tmp").exists()
     args = parser.parse_args(["train", "--resume", str(tmp_path), "--quiet"])
-    assert args.run(args) == 0
+    assert args.run(args) == 0  # the parent directory resumes both seeds
+    assert capsys.readouterr().out.count("stopped (total_timesteps)") == 2
+
+
+def test_train_help_lists_every_field_with_its_default(capsys):
+    from wayfinder_jax.agent.config import field_docs
+    from wayfinder_jax.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    text = capsys.readouterr().out
+    for name, default, _ in field_docs():
+        assert f"  {name} = {json.dumps(default)}\n" in text
+    assert "  learning_rate = 0.0001\n      Adam step size." in text
+    assert len(field_docs()) == 38
 
 
 @pytest.mark.parametrize("options", [
@@ -90,13 +151,13 @@ def test_training_options_run_deterministically(small_config, mini_grid, options
     transitions (the shipped profile's options)."""
     config = TrainConfig(**{**small_config.to_json(), "region": None,
                             "hidden": tuple(small_config.hidden), **options})
-    trainer = make_train(config, grid=mini_grid)
-    first = trainer(jax.random.key(0), max_chunks=2, show_progress=False)["state"]
-    again = trainer(jax.random.key(0), max_chunks=2, show_progress=False)["state"]
-    assert int(first.updates) > 0 and leaves_equal(first, again)
-    plain = make_train(small_config, grid=mini_grid)(jax.random.key(0), max_chunks=2,
-                                                     show_progress=False)["state"]
-    assert not leaves_equal(first.params, plain.params)
+    run = TrainingRun(config, grid=mini_grid)
+    first = run([0], max_chunks=2, show_progress=False)[0]["state"]
+    again = run([0], max_chunks=2, show_progress=False)[0]["state"]
+    assert int(first.learner.step) > 0 and leaves_equal(first, again)
+    plain = TrainingRun(small_config, grid=mini_grid)([0], max_chunks=2,
+                                                      show_progress=False)[0]["state"]
+    assert not leaves_equal(first.learner.params, plain.learner.params)
     with pytest.raises(ValueError, match="n_step"):
         TrainConfig(map="mini", n_step=0)
     with pytest.raises(ValueError, match="mirror_prob"):
@@ -108,7 +169,7 @@ def test_training_options_run_deterministically(small_config, mini_grid, options
 def test_removed_options_load_only_at_their_old_defaults():
     """Configs of older runs and policies still load when they hold a removed field at its
     old default; any other value is refused, naming the field."""
-    from wayfinder_jax.agent.train import REMOVED_FIELDS
+    from wayfinder_jax.agent.config import REMOVED_FIELDS
 
     old = {**TrainConfig(map="mini").to_json(), **REMOVED_FIELDS}
     assert TrainConfig.from_json(old) == TrainConfig(map="mini")

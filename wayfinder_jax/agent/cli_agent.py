@@ -2,29 +2,51 @@
 
 from __future__ import annotations
 
+import argparse
 import json
+import textwrap
 from pathlib import Path
 
 from wayfinder_jax.cli_types import non_negative_int, positive_float
 
 
+def fields_epilog() -> str:
+    """`train --help`'s list of every TrainConfig field with its default and meaning."""
+    from wayfinder_jax.agent.config import field_docs
+
+    lines = ["TrainConfig fields (--set FIELD=VALUE, a JSON value; defaults = the released "
+             "SB3 run, --profile cpu-hour changes some):"]
+    for name, default, doc in field_docs():
+        lines.append(f"  {name} = {json.dumps(default)}")
+        lines += textwrap.wrap(doc, 88, initial_indent=" " * 6, subsequent_indent=" " * 6)
+    return "\n".join(lines)
+
+
 def register(sub) -> None:
-    p = sub.add_parser("train", help="train the low-level DQN policy (fused JAX loop)")
+    p = sub.add_parser("train", help="train the low-level DQN policy (fused JAX loop)",
+                       epilog=fields_epilog(),
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--map", default="neighborhood", help="map to train on")
     p.add_argument("--preset", default="cpu", choices=["cpu", "paper"])
     p.add_argument("--minutes", type=positive_float,
                    help="stop (and checkpoint) after this wall time (default: no limit)")
-    p.add_argument("--resume", metavar="DIR", help="continue the run saved in DIR")
-    p.add_argument("--out", metavar="DIR", help="run directory (default runs/<map>-seed<S>)")
+    p.add_argument("--resume", metavar="DIR", nargs="+",
+                   help="continue the runs saved in these directories (one seed each, or the "
+                        "--out directory of a several-seed run)")
+    p.add_argument("--out", metavar="DIR",
+                   help="run directory (default runs/<map>-seed<S>); with several seeds, "
+                        "one subdirectory seed<S> per seed")
     p.add_argument("--region", nargs=4, type=int, metavar=("X0", "Y0", "X1", "Y1"),
                    help="train inside this world box only (a smaller cache)")
-    p.add_argument("--seed", type=non_negative_int, default=0)
+    p.add_argument("--seeds", "--seed", type=non_negative_int, nargs="+", default=[0],
+                   metavar="S", help="seeds to train together in one process, each "
+                                     "bit-identical to a run of it alone (default 0)")
     p.add_argument("--profile", choices=["released", "cpu-hour"], default="released",
                    help="released: the SB3 defaults; cpu-hour: the one-hour CPU config "
                         "(docs/policy.md and docs/fidelity.md)")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                   help="override a TrainConfig field (JSON value), e.g. --set num_envs=16; "
-                        "with --resume only total_timesteps may change")
+                   help="override a TrainConfig field (listed below), e.g. --set "
+                        "num_envs=16; with --resume only total_timesteps may change")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_train)
 
@@ -42,38 +64,69 @@ def parse_overrides(items: list[str]) -> dict:
     return out
 
 
-def _train(args) -> int:
-    import jax
+def resume_dirs(given: list[str]) -> list[Path]:
+    """The run directories of `--resume`: each given directory, or the seed* directories
+    inside a several-seed `--out` directory."""
+    dirs = []
+    for d in map(Path, given):
+        if not (d / "state.msgpack").exists() and sorted(d.glob("seed*/state.msgpack")):
+            dirs += [p.parent for p in sorted(d.glob("seed*/state.msgpack"))]
+        else:
+            dirs.append(d)
+    return dirs
 
-    from wayfinder_jax.agent.train import CPU_HOUR, TrainConfig, check_resume, make_train
+
+def _stored_config(run_dir: Path, overrides: dict):
+    from wayfinder_jax.agent.config import TrainConfig
+
+    try:
+        stored = json.loads((run_dir / "config.json").read_text())
+    except (OSError, ValueError) as err:
+        raise ValueError(f"--resume {run_dir}: config.json is missing or not JSON "
+                         f"({err})") from err
+    if not isinstance(stored, dict):
+        raise ValueError(f"--resume {run_dir}: config.json holds a "
+                         f"{type(stored).__name__}, not a TrainConfig object")
+    return TrainConfig.from_json({**stored, **overrides}, f"{run_dir}/config.json")
+
+
+def _train(args) -> int:
+    from wayfinder_jax.agent.config import CPU_HOUR, TrainConfig
+    from wayfinder_jax.agent.runner import TrainingRun, check_resume
     from wayfinder_jax.world.maps import path_slug
 
+    overrides = parse_overrides(args.set)
     if args.resume:
-        run_dir = Path(args.resume)
-        try:
-            stored = json.loads((run_dir / "config.json").read_text())
-        except (OSError, ValueError) as err:
-            raise ValueError(f"--resume {run_dir}: config.json is missing or not JSON "
-                             f"({err})") from err
-        if not isinstance(stored, dict):
-            raise ValueError(f"--resume {run_dir}: config.json holds a "
-                             f"{type(stored).__name__}, not a TrainConfig object")
-        config = TrainConfig.from_json({**stored, **parse_overrides(args.set)},
-                                       f"{run_dir}/config.json")
-        check_resume(run_dir, config)  # before any cache is loaded or built
+        dirs = resume_dirs(args.resume)
+        configs = [_stored_config(d, overrides) for d in dirs]
+        if any(cfg != configs[0] for cfg in configs):
+            raise ValueError(f"--resume: the runs {[str(d) for d in dirs]} hold different "
+                             f"configs; resume them one at a time")
+        config = configs[0]
+        for d in dirs:
+            check_resume(d, config)  # before any cache is loaded or built
+        results = TrainingRun(config).resume(dirs, minutes=args.minutes,
+                                             show_progress=not args.quiet)
     else:
         fields = {"map": args.map, "preset": args.preset,
                   "region": tuple(args.region) if args.region else None,
-                  **(CPU_HOUR if args.profile == "cpu-hour" else {}),
-                  **parse_overrides(args.set)}
+                  **(CPU_HOUR if args.profile == "cpu-hour" else {}), **overrides}
         config = TrainConfig.from_json(fields)
-        run_dir = Path(args.out or f"runs/{path_slug(Path(config.map).stem)}-seed{args.seed}")
-    train = make_train(config)
-    result = train(jax.random.key(args.seed), run_dir=None if args.resume else run_dir,
-                   resume=args.resume, minutes=args.minutes, show_progress=not args.quiet)
-    last = result["metrics"][-1] if result["metrics"] else {}
-    print(f"stopped ({result['stopped']}) at {last.get('env_steps', 0):,} env steps, "
-          f"{last.get('updates', 0):,} updates; best validation accuracy "
-          f"{result['best_accuracy']:.3f}; run directory {run_dir} (policy.msgpack, "
-          f"metrics.jsonl, learning_curve.png)")
+        seeds = args.seeds
+        if len(set(seeds)) != len(seeds):
+            raise ValueError(f"--seeds must be distinct, got {seeds}")
+        stem = path_slug(Path(config.map).stem)
+        if len(seeds) == 1:
+            dirs = [Path(args.out or f"runs/{stem}-seed{seeds[0]}")]
+        else:
+            dirs = [Path(args.out) / f"seed{s}" if args.out else Path(f"runs/{stem}-seed{s}")
+                    for s in seeds]
+        results = TrainingRun(config)(seeds, run_dirs=dirs, minutes=args.minutes,
+                                      show_progress=not args.quiet)
+    for result in results:
+        last = result["metrics"][-1] if result["metrics"] else {}
+        print(f"seed {result['seed']}: stopped ({result['stopped']}) at "
+              f"{last.get('env_steps', 0):,} env steps, {last.get('updates', 0):,} updates; "
+              f"best validation accuracy {result['best_accuracy']:.3f}; run directory "
+              f"{result['run_dir']} (policy.msgpack, metrics.jsonl, learning_curve.png)")
     return 0

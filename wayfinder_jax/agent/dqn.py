@@ -10,12 +10,27 @@ gathering observations and augmentation live with the replay buffer (`replay.sam
 
 from __future__ import annotations
 
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 import optax
+from flax.training import train_state
 
-from wayfinder_jax.agent.network import QNetwork
 from wayfinder_jax.agent.replay import ObservedBatch
+
+
+class DQNTrainState(train_state.TrainState):
+    """flax's `TrainState` (step = updates made, params, Adam state; `apply_fn` and `tx` are
+    static) plus the target network's parameters."""
+
+    target_params: Any
+
+
+def create_learner(apply_fn, params, optimizer) -> DQNTrainState:
+    """A learner at step 0 whose target network is a copy of `params`."""
+    return DQNTrainState(step=jnp.int32(0), apply_fn=apply_fn, params=params, tx=optimizer,
+                         opt_state=optimizer.init(params), target_params=params)
 
 
 def _check_ranks(**arrays_and_ranks) -> None:
@@ -62,22 +77,20 @@ def make_optimizer(learning_rate: float = 1e-4, max_grad_norm: float = 10.0,
                        optax.adam(lr, b1=0.9, b2=0.999, eps=1e-8))
 
 
-def batch_loss(params, target_params, net: QNetwork, batch: ObservedBatch):
+def batch_loss(params, target_params, apply_fn, batch: ObservedBatch):
     """Mean Huber loss of `vmap(q_learning)` over a sampled batch, and (mean |td|, mean Q)
-    for logging."""
-    q_tm1 = net.apply(params, batch.obs_tm1.depth, batch.obs_tm1.vector)
-    q_t = net.apply(target_params, batch.obs_t.depth, batch.obs_t.vector)
+    for logging. apply_fn: the Q-network's `(params, depth, vector) -> (B, A)`."""
+    q_tm1 = apply_fn(params, batch.obs_tm1.depth, batch.obs_tm1.vector)
+    q_t = apply_fn(target_params, batch.obs_t.depth, batch.obs_t.vector)
     td = jax.vmap(q_learning)(q_tm1, batch.action, batch.reward, batch.discount, q_t)
     return optax.huber_loss(td).mean(), (jnp.abs(td).mean(), q_tm1.mean())
 
 
-def update_step(params, target_params, opt_state, optimizer, net: QNetwork,
-                batch: ObservedBatch):
-    """One gradient step on `batch_loss`: (params, opt_state, loss, mean |td|, mean Q)."""
+def update_step(learner: DQNTrainState, batch: ObservedBatch):
+    """One gradient step on `batch_loss`: (learner, loss, mean |td|, mean Q)."""
     (loss, (td, q)), grads = jax.value_and_grad(batch_loss, has_aux=True)(
-        params, target_params, net, batch)
-    updates, opt_state = optimizer.update(grads, opt_state, params)
-    return optax.apply_updates(params, updates), opt_state, loss, td, q
+        learner.params, learner.target_params, learner.apply_fn, batch)
+    return learner.apply_gradients(grads=grads), loss, td, q
 
 
 def linear_epsilon(step, total_steps: int, fraction: float, start: float, end: float):

@@ -1,0 +1,349 @@
+"""The host side of training: data, validation, early stopping, checkpoints, the loop.
+
+    run = TrainingRun(TrainConfig(map="mini", total_timesteps=20_000))
+    results = run([0, 1, 2], run_dirs=["runs/s0", "runs/s1", "runs/s2"])  # one per seed
+    results = run([0])                                                  # in memory
+    results = run.resume(["runs/s0"])                                   # continue
+
+Several seeds train together, each chunk of each seed in turn through the one compiled
+`train.make_train(config).chunk`, so seed s ends bit-identical to a run of seed s alone
+(`jax.vmap` over seeds batches their gradient reductions, which then round differently in
+the last bits, and was only ~10% faster on 2 cores; docs/fidelity.md). Between chunks the
+host evaluates each seed on the validation paths, advances its curriculum on validation,
+keeps its best parameters (`BestKeeper`), stops it when its patience runs out (its state is
+kept as it was then), writes its metrics line and, at every evaluation and at the end, an
+atomic checkpoint into its run directory.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import math
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import serialization
+
+from wayfinder_jax.agent.config import TrainConfig
+from wayfinder_jax.agent.curriculum import BestKeeper, Curriculum, advance_on_validation
+from wayfinder_jax.agent.evaluate import EVAL_MULTIPLIER, run_episodes
+from wayfinder_jax.agent.policy import Policy, policy_bytes
+from wayfinder_jax.agent.train import RunnerState, TrainFunctions, make_train
+from wayfinder_jax.env import WayFinderEnv
+from wayfinder_jax.paths import PathRecords, step_limit, subset_per_level, training_paths
+from wayfinder_jax.progress import Progress
+
+CHECKPOINT_FORMAT = 5
+"""3: the checkpoint holds the config it was trained with, which a resume must match; 4:
+`average_params` removed with the `average_decay` option; 5: `RunnerState` (the learner a
+flax `TrainState`), the host progress and the best parameters inside the one atomic file.
+Earlier run directories cannot be resumed."""
+RESUMABLE_FORMATS = (5,)
+
+
+HOST_ONLY_FIELDS = {"patience": 0, "eval_interval_episodes": 1, "val_paths_per_level": 0}
+"""TrainConfig fields the chunk never reads: runs that differ only in them share its
+compiled code."""
+
+
+def compiled_train(config: TrainConfig) -> tuple[TrainFunctions, Callable]:
+    """`make_train(config)` and its jitted `chunk(env_params, state) -> (state, metrics)`
+    (donating `state`), one pair per config but its host-only fields: the states' static
+    parts (the network's `apply`, the optimizer) are then the same objects, so a later run
+    of an equal config reuses the compiled chunk."""
+    return _compiled_train(dataclasses.replace(config, **HOST_ONLY_FIELDS))
+
+
+@functools.lru_cache(maxsize=8)
+def _compiled_train(config: TrainConfig):
+    functions = make_train(config)
+    return functions, jax.jit(functions.chunk, donate_argnums=(1,))
+
+
+def _distinct_buffers(tree):
+    """A copy whose leaves are separate device buffers (the chunk donates its state)."""
+    return jax.tree_util.tree_map(lambda x: jnp.array(x, copy=True), tree)
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    """Write `path` through a temporary file and a rename (readers never see half a file)."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_bytes(data)
+    tmp.replace(path)
+
+
+class TrainingRun:
+    """The grid, training and validation paths and compiled chunk of one config; calling it
+    trains seeds (see the module docstring)."""
+
+    def __init__(self, config: TrainConfig, grid=None):
+        from wayfinder_jax.world.grid import load_grid
+
+        self.config = config
+        self.grid = grid if grid is not None else load_grid(config.map, config.preset,
+                                                             region=config.region,
+                                                             show_progress=False)
+        paths = self._paths("train", config.train_paths_per_level).to_pathset(self.grid)
+        self.env_params = WayFinderEnv.make_params(self.grid, paths,
+                                                   step_multiplier=config.step_multiplier)
+        self.functions, self._chunk = compiled_train(config)
+        self.net = self.functions.network
+        self.curriculum = Curriculum(**config.curriculum_kwargs())
+        self.val_records = None
+        if config.val_paths_per_level > 0:
+            try:
+                val = self._paths("val", config.val_paths_per_level)
+                self.val_records = subset_per_level(val, config.val_paths_per_level)
+            except ValueError:
+                self.val_records = None  # a region without validation paths
+        if self.val_records is not None:
+            pathset = self.val_records.to_pathset(self.grid)  # sorted by optimal (stable)
+            optimal = np.sort(self.val_records.optimal, kind="stable")
+            self._val = (jnp.asarray(pathset.start), jnp.asarray(pathset.goal),
+                         jnp.asarray(step_limit(optimal, EVAL_MULTIPLIER)), optimal)
+
+    def _paths(self, split: str, per_level: int) -> PathRecords:
+        c = self.config
+        return training_paths(c.map, split, per_level, self.grid, levels=(c.min_level,
+                              c.max_level), seed=c.paths_seed, whole_map=c.region is None)
+
+    # -- the pure pieces -------------------------------------------------------------
+    def init(self, seed: int) -> RunnerState:
+        """The first state of a seed (key `jax.random.key(seed)`)."""
+        return _distinct_buffers(self.functions.init(jax.random.key(seed), self.env_params))
+
+    def chunk(self, state: RunnerState):
+        """`chunk_iterations` iterations of one seed: (state, metrics); donates `state`."""
+        return self._chunk(self.env_params, state)
+
+    def validate(self, params) -> dict | None:
+        """Greedy success of one seed's `params` on the validation subset, overall and per
+        level (None without validation paths)."""
+        if self.val_records is None:
+            return None
+        start, goal, limit, optimal = self._val
+        out = run_episodes(Policy(params=params, net=self.net), self.env_params, start, goal,
+                           limit, slots=min(256, len(optimal)))
+        success = np.asarray(out["success"])
+        per_level = {int(lv): float(success[optimal == lv].mean()) for lv in np.unique(optimal)}
+        return {"accuracy": float(success.mean()), "per_level": per_level}
+
+    # -- checkpoints ----------------------------------------------------------------------
+    def save(self, run_dir: Path, state: RunnerState, host: dict, best: BestKeeper) -> None:
+        """One seed's checkpoint: `state.msgpack` (state, progress, best parameters, config)
+        is the one file a resume reads; config.json, progress.json and policy.msgpack are
+        written beside it for people and `wayfinder eval`. Every file is replaced atomically."""
+        run_dir.mkdir(parents=True, exist_ok=True)
+        host = {**host, "best_accuracy": best.best if math.isfinite(best.best) else None,
+                "since_best": best.since_best}
+        config = self.config.to_json()
+        blob = {"format": CHECKPOINT_FORMAT, "config": json.dumps(config),
+                "host": json.dumps(host),
+                "state": serialization.to_state_dict(jax.device_get(state))}
+        if best.params is not None:
+            blob["best_params"] = serialization.to_state_dict(best.params)
+        _write_atomic(run_dir / "state.msgpack", serialization.msgpack_serialize(blob))
+        _write_atomic(run_dir / "config.json", json.dumps(config, indent=2).encode())
+        _write_atomic(run_dir / "progress.json", json.dumps(host, indent=2).encode())
+        if best.params is not None:
+            _write_atomic(run_dir / "policy.msgpack", policy_bytes(best.params, config))
+
+    def load(self, run_dir: Path) -> tuple[RunnerState, dict, BestKeeper]:
+        """One seed's checkpoint; ValueError when it is unreadable or was trained with another
+        config than this run's (`check_resume`)."""
+        raw = read_checkpoint(run_dir)
+        check_resume(run_dir, self.config, raw)
+        template = jax.eval_shape(self.functions.init, jax.random.key(0), self.env_params)
+        try:
+            state = serialization.from_state_dict(template, raw["state"])
+            host = json.loads(raw["host"])
+            best_params = (serialization.from_state_dict(state.learner.params,
+                                                         raw["best_params"])
+                           if "best_params" in raw else None)
+        except (ValueError, KeyError, TypeError) as err:
+            raise ValueError(f"{run_dir}: the checkpoint does not fit this config's training "
+                             f"state ({err}); start a new run") from err
+        best = BestKeeper(self.config.patience,
+                          host["best_accuracy"] if host.get("best_accuracy") is not None
+                          else -np.inf, host.get("since_best", 0))
+        best.params = jax.device_get(best_params)
+        return jax.device_get(state), host, best
+
+    # -- the host loop --------------------------------------------------------------------
+    def resume(self, run_dirs: Sequence[str | Path], **kwargs) -> list[dict]:
+        """Continue the runs saved in `run_dirs` (one seed each, saved at the same chunk)."""
+        return self(None, resume=run_dirs, **kwargs)
+
+    def __call__(self, seeds: Sequence[int] | None, *,
+                 run_dirs: Sequence[str | Path | None] | None = None,
+                 resume: Sequence[str | Path] | None = None, minutes: float | None = None,
+                 max_chunks: int | None = None, show_progress: bool = True) -> list[dict]:
+        """Train `seeds` (or continue `resume`'s run directories) until `total_timesteps`,
+        `minutes` of wall time, `max_chunks` chunks or every seed's patience; one result per
+        seed: {seed, state, best_params, best_accuracy, metrics, stopped, run_dir}."""
+        c = self.config
+        if minutes is not None and not (math.isfinite(minutes) and minutes > 0):
+            raise ValueError(f"minutes must be a positive number (None: no limit), got "
+                             f"{minutes!r}")
+        if resume is not None:
+            dirs = [Path(d) for d in resume]
+            loaded = [self.load(d) for d in dirs]
+            if len({host["chunks"] for _, host, _ in loaded}) > 1:
+                raise ValueError(f"the runs {[str(d) for d in dirs]} were saved at different "
+                                 f"chunks; resume them one at a time")
+            states = [_distinct_buffers(s) for s, _, _ in loaded]
+            hosts = [host for _, host, _ in loaded]
+            bests = [best for _, _, best in loaded]
+        else:
+            seeds = list(seeds)
+            if not seeds or len(set(seeds)) != len(seeds):
+                raise ValueError(f"seeds must be distinct and at least one, got {seeds}")
+            dirs = [Path(d) if d is not None else None
+                    for d in (run_dirs if run_dirs is not None else [None] * len(seeds))]
+            if len(dirs) != len(seeds):
+                raise ValueError(f"{len(seeds)} seeds but {len(dirs)} run directories")
+            states = [self.init(s) for s in seeds]
+            hosts = [{"seed": s, "chunks": 0, "wall_s": 0.0,
+                      "next_eval": c.eval_interval_episodes} for s in seeds]
+            bests = [BestKeeper(c.patience) for _ in seeds]
+            for d in dirs:
+                if d is not None:
+                    d.mkdir(parents=True, exist_ok=True)
+                    (d / "metrics.jsonl").write_text("")
+        n = len(hosts)
+        deadline = time.perf_counter() + 60 * minutes if minutes is not None else math.inf
+        history: list[list[dict]] = [[] for _ in range(n)]
+        finished: list[str | None] = [None] * n
+        per_chunk = c.chunk_iterations * c.env_steps_per_iteration
+        total_chunks = math.ceil(c.total_timesteps / per_chunk)
+        chunks, done_chunks, stopped = hosts[0]["chunks"], 0, "total_timesteps"
+        label = "train" if n == 1 else f"train x{n} seeds"
+        with Progress(total_chunks * per_chunk * n, label, unit="steps",
+                      enabled=show_progress) as bar:
+            bar.update(chunks * per_chunk * n)
+            while chunks < total_chunks and any(f is None for f in finished):
+                if max_chunks is not None and done_chunks >= max_chunks:
+                    stopped = "max_chunks"
+                    break
+                if time.perf_counter() >= deadline:
+                    stopped = "minutes"
+                    break
+                chunks += 1
+                done_chunks += 1
+                for i in range(n):
+                    if finished[i] is not None:
+                        continue  # stopped by its patience: kept as it was then
+                    t0 = time.perf_counter()
+                    states[i], metrics = self.chunk(states[i])
+                    metrics = jax.device_get(metrics)
+                    hosts[i]["chunks"] += 1
+                    hosts[i]["wall_s"] += time.perf_counter() - t0
+                    states[i] = self._after_chunk(states[i], metrics, hosts[i], bests[i],
+                                                  dirs[i], history[i], total_chunks)
+                    if bests[i].should_stop:
+                        finished[i] = "patience"
+                    bar.update(per_chunk)
+        results = []
+        for i in range(n):
+            reason, state, best = finished[i] or stopped, states[i], bests[i]
+            if best.params is None:
+                best.params = jax.device_get(state.learner.params)
+            if dirs[i] is not None:
+                if finished[i] is None:
+                    self.save(dirs[i], state, hosts[i], best)
+                _plot(dirs[i])
+            results.append({"seed": hosts[i].get("seed"), "state": state,
+                            "best_params": best.params, "best_accuracy": best.best,
+                            "metrics": history[i], "stopped": reason, "run_dir": dirs[i]})
+        return results
+
+    def _after_chunk(self, state: RunnerState, m: dict, host: dict, best: BestKeeper,
+                     run_dir: Path | None, history: list[dict],
+                     total_chunks: int) -> RunnerState:
+        """A seed's host work after a chunk: its metrics line, and when due its validation
+        (curriculum level, best parameters, checkpoint); returns its state."""
+        c = self.config
+        record = self._record(state, m, host)
+        episodes = int(state.episodes)
+        if self.val_records is not None and (episodes >= host["next_eval"]
+                                             or host["chunks"] == total_chunks):
+            while host["next_eval"] <= episodes:
+                host["next_eval"] += c.eval_interval_episodes
+            val = self.validate(state.learner.params)
+            record["val_accuracy"] = val["accuracy"]
+            record["val_per_level"] = val["per_level"]
+            record["val_best"] = best.update(val["accuracy"], state.learner.params)
+            if c.curriculum_mode in ("validation", "both"):
+                level = int(state.level)
+                acc = val["per_level"].get(level, val["accuracy"])
+                state = state.replace(level=jnp.int32(advance_on_validation(
+                    level, acc, self.curriculum)))
+            if run_dir is not None:
+                self.save(run_dir, state, host, best)
+        history.append(record)
+        if run_dir is not None:
+            with open(run_dir / "metrics.jsonl", "a") as f:
+                f.write(json.dumps(record) + "\n")
+        return state
+
+    def _record(self, state: RunnerState, m: dict, host: dict) -> dict:
+        n = max(int(m["n_updates"]), 1)
+        eps_lv, succ_lv = np.asarray(m["level_episodes"]), np.asarray(m["level_successes"])
+        finished = int(eps_lv.sum())
+        return {"chunk": host["chunks"], "env_steps": int(state.env_steps),
+                "updates": int(state.learner.step), "episodes": int(state.episodes),
+                "level": int(state.level), "epsilon": float(m["epsilon"]),
+                "loss": float(m["loss"]) / n if m["n_updates"] else None,
+                "mean_abs_td": float(m["td"]) / n if m["n_updates"] else None,
+                "mean_q": float(m["q"]) / n if m["n_updates"] else None,
+                "chunk_episodes": finished,
+                "success_rate": float(succ_lv.sum()) / finished if finished else None,
+                "success_per_level": {int(lv): float(succ_lv[lv] / eps_lv[lv])
+                                      for lv in np.flatnonzero(eps_lv)},
+                "reward_per_step": float(m["reward"]) / (self.config.chunk_iterations
+                                                         * self.config.env_steps_per_iteration),
+                "wall_s": round(host["wall_s"], 3)}
+
+
+def _plot(run_dir: Path) -> None:
+    from wayfinder_jax.agent.learning_curve import plot_curve
+
+    try:
+        plot_curve(run_dir / "metrics.jsonl", run_dir / "learning_curve.png")
+    except ValueError:
+        pass  # no rows yet
+
+
+def read_checkpoint(run_dir: Path) -> dict:
+    """The raw checkpoint of a run directory; ValueError when it is missing, unreadable or
+    of a format this version cannot resume."""
+    path = Path(run_dir) / "state.msgpack"
+    try:
+        raw = serialization.msgpack_restore(path.read_bytes())
+    except Exception as err:  # msgpack raises several unrelated types on garbage
+        raise ValueError(f"{path} is not a readable checkpoint ({type(err).__name__}: "
+                         f"{err}); start a new run") from err
+    fmt = raw.get("format") if isinstance(raw, dict) else None
+    if fmt not in RESUMABLE_FORMATS:
+        raise ValueError(f"{run_dir}: checkpoint format {fmt!r} cannot be resumed by this "
+                         f"version (formats {RESUMABLE_FORMATS}); start a new run")
+    return raw
+
+
+def check_resume(run_dir: Path, config: TrainConfig, raw: dict | None = None) -> None:
+    """ValueError naming every field (but `total_timesteps`, which may grow) in which
+    `config` differs from the config the checkpoint of `run_dir` was trained with."""
+    raw = read_checkpoint(run_dir) if raw is None else raw
+    trained = TrainConfig.from_json(json.loads(raw["config"]), f"{run_dir}/state.msgpack")
+    diff = {k: (v, getattr(config, k)) for k, v in trained.to_json().items()
+            if getattr(config, k) != getattr(trained, k) and k != "total_timesteps"}
+    if diff:
+        raise ValueError(f"{run_dir}: this run's config differs from the one its checkpoint "
+                         f"was trained with (field: (trained, now)): {diff}; undo the change "
+                         f"or start a new run")
