@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import functools
 import json
 import sys
 from pathlib import Path
@@ -45,7 +46,8 @@ def fly(policy, env_params, start, goal, limit, mask_blocked: bool) -> np.ndarra
         st = jax.vmap(reset_to, in_axes=(None, 0, 0, 0))(env_params, start, goal, limit)[1]
 
         def body(st, _):
-            obs = jax.vmap(observe, in_axes=(None, 0, 0))(env_params, st.history, st.target)
+            obs = jax.vmap(functools.partial(observe, goal_frame=policy.goal_frame),
+                           in_axes=(None, 0, 0))(env_params, st.history, st.target)
             q = policy.net.apply(policy.params, obs.depth, obs.vector)
             if mask_blocked:
                 q = jnp.where(env_params.next_state[st.state] == st.state[:, None], -jnp.inf, q)

@@ -225,3 +225,23 @@ def test_mirror_observation_hand_derived():
     assert (MIRRORED_ACTION[MIRRORED_ACTION] == np.arange(20)).all()
     assert MIRRORED_ACTION[0] == 1 and MIRRORED_ACTION[2] == 8 and MIRRORED_ACTION[7] == 13
     assert (MIRRORED_ACTION[14:] == np.arange(14, 20)).all()
+
+
+def test_env_goal_frame_is_a_static_choice(params):
+    """`WayFinderEnv(goal_frame="body")` emits the body-frame vector from reset, step and
+    the final observation, with the same episode as the world-frame env; a bad name is
+    refused."""
+    world, body = WayFinderEnv(params), WayFinderEnv(params, goal_frame="body")
+    key = jax.random.key(4)
+    (ow, sw), (ob, sb) = world.reset(key), body.reset(key)
+    np.testing.assert_allclose(ob.vector, body_frame_vector(ow.vector), atol=1e-6)
+    step_w = world.step(key, sw, FORWARD_8)
+    step_b = body.step(key, sb, FORWARD_8)
+    np.testing.assert_allclose(step_b[0].vector, body_frame_vector(step_w[0].vector),
+                               atol=1e-6)
+    np.testing.assert_allclose(step_b[5]["final_observation"].vector,
+                               body_frame_vector(step_w[5]["final_observation"].vector),
+                               atol=1e-6)
+    assert int(step_b[1].state) == int(step_w[1].state) and float(step_b[2]) == float(step_w[2])
+    with pytest.raises(ValueError, match="goal_frame 'egocentric'"):
+        WayFinderEnv(params, goal_frame="egocentric")

@@ -51,12 +51,15 @@ MIRRORED_ACTION = np.array([ROTATE_CCW, ROTATE_CW, *STRAFE_LEFT.values(),
 
 DEPTH_DTYPES = ("uint8", "float32")
 OBS_MODES = ("structured", "flat")
+GOAL_FRAMES = ("world", "body")
+"""The vector features' frame: `world` (released: world bearing and heading) or `body`
+(the bearing relative to the heading, `body_frame_vector`)."""
 
 
 @struct.dataclass
 class Observation:
     """depth: uint8 `(tau, H, W)` metres (0 = no frame), or float32 in [0, 1] (depth_dtype
-    "float32"); vector: float32 `(tau * 4,)` in [0.1, 1] or 0."""
+    "float32"); vector: float32 `(tau * 4,)` in [0.1, 1] or 0, in the goal frame asked for."""
 
     depth: jax.Array
     vector: jax.Array
@@ -133,6 +136,13 @@ def body_frame_vector(vector) -> jax.Array:
     return body.reshape(vector.shape)
 
 
+def to_goal_frame(vector, goal_frame: str) -> jax.Array:
+    """Released features `(..., tau * 4)` in `goal_frame` (`GOAL_FRAMES`): unchanged for
+    `world`, `body_frame_vector` for `body`."""
+    _check_choice("goal_frame", goal_frame, GOAL_FRAMES)
+    return body_frame_vector(vector) if goal_frame == "body" else vector
+
+
 def mirror_observation(obs: Observation) -> Observation:
     """The observation of the world mirrored across the drone's heading axis (a data
     augmentation): depth columns reversed, world bearing b -> 2 x heading - b; distances and
@@ -158,10 +168,13 @@ def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
         raise ValueError(f"{name} {value!r} is not one of {choices}")
 
 
-def observe(params: EnvParams, history, target, depth_dtype: str = "uint8") -> Observation:
-    """Gather the observation of a state history `(tau,)` (newest first) from the cache.
+def observe(params: EnvParams, history, target, depth_dtype: str = "uint8",
+            goal_frame: str = "world") -> Observation:
+    """Gather the observation of a state history `(tau,)` (newest first) from the cache, as
+    the network consumes it.
 
     depth_dtype "uint8" (default) keeps the cache's values; "float32" divides by 255.
+    goal_frame: the vector's frame (`GOAL_FRAMES`; a policy's is `Policy.goal_frame`).
     """
     _check_choice("depth_dtype", depth_dtype, DEPTH_DTYPES)
     present = history != NO_FRAME
@@ -172,7 +185,7 @@ def observe(params: EnvParams, history, target, depth_dtype: str = "uint8") -> O
     depth = jnp.where(present[:, None, None], depth, jnp.zeros((), depth.dtype))
     vec = jax.vmap(frame_features, in_axes=(None, 0, None))(params, safe, target)
     vec = jnp.where(present[:, None], vec, 0.0)
-    return Observation(depth=depth, vector=vec.reshape(-1))
+    return Observation(depth=depth, vector=to_goal_frame(vec.reshape(-1), goal_frame))
 
 
 observe_history = observe
@@ -219,19 +232,20 @@ def start_state(start, goal_xy, max_steps) -> EnvState:
                     time=jnp.int32(0), max_steps=jnp.asarray(max_steps, jnp.int32))
 
 
-def reset_to(params: EnvParams, start, goal_xy, max_steps) -> tuple[Observation, EnvState]:
+def reset_to(params: EnvParams, start, goal_xy, max_steps,
+             goal_frame: str = "world") -> tuple[Observation, EnvState]:
     """Start an episode at a given state with a given goal (target = goal) and step limit."""
     _check_concrete_range("start state", start, params.next_state.shape[0])
     env_state = start_state(start, goal_xy, max_steps)
-    return observe(params, env_state.history, env_state.goal), env_state
+    return observe(params, env_state.history, env_state.goal, goal_frame=goal_frame), env_state
 
 
-def set_target(params: EnvParams, env_state: EnvState, target_xy) -> tuple[Observation,
-                                                                            EnvState]:
+def set_target(params: EnvParams, env_state: EnvState, target_xy,
+               goal_frame: str = "world") -> tuple[Observation, EnvState]:
     """Switch the target (a waypoint, or back to the goal); clears the frame history."""
     target = jnp.asarray(target_xy, jnp.float32)
     new = env_state.replace(target=target, history=fresh_history(env_state.state))
-    return observe(params, new.history, target), new
+    return observe(params, new.history, target, goal_frame=goal_frame), new
 
 
 def pose(params: EnvParams, env_state: EnvState) -> jax.Array:
@@ -264,29 +278,31 @@ def _gymnax_spaces():
     return spaces
 
 
-def _observation(params: EnvParams, env_state: EnvState, obs_mode: str, depth_dtype: str):
-    obs = observe(params, env_state.history, env_state.target, depth_dtype)
+def _observation(params: EnvParams, env_state: EnvState, view: tuple[str, str, str]):
+    """The observation in `view` = (obs_mode, depth_dtype, goal_frame)."""
+    obs_mode, depth_dtype, goal_frame = view
+    obs = observe(params, env_state.history, env_state.target, depth_dtype, goal_frame)
     return flat_observation(obs) if obs_mode == "flat" else obs
 
 
-@functools.partial(jax.jit, static_argnames=("obs_mode", "depth_dtype"))
-def _reset(key, params: EnvParams, obs_mode: str, depth_dtype: str):
+@functools.partial(jax.jit, static_argnames=("view",))
+def _reset(key, params: EnvParams, view: tuple[str, str, str]):
     env_state = start_state(*sample_path(key, params.paths, params.step_multiplier))
-    return _observation(params, env_state, obs_mode, depth_dtype), env_state
+    return _observation(params, env_state, view), env_state
 
 
-@functools.partial(jax.jit, static_argnames=("obs_mode", "depth_dtype"))
-def _auto_reset_step(key, env_state: EnvState, action, params: EnvParams, obs_mode: str,
-                     depth_dtype: str):
+@functools.partial(jax.jit, static_argnames=("view",))
+def _auto_reset_step(key, env_state: EnvState, action, params: EnvParams,
+                     view: tuple[str, str, str]):
     _, key_reset = jax.random.split(key)
     new, reward, terminated, truncated, info = WayFinderEnv.transition(env_state, action,
                                                                        params)
     fresh = start_state(*sample_path(key_reset, params.paths, params.step_multiplier))
     done = terminated | truncated
     nxt = tree_where(done, fresh, new)
-    obs = _observation(params, nxt, obs_mode, depth_dtype)  # after the auto-reset
+    obs = _observation(params, nxt, view)  # after the auto-reset
     info = {**info, "terminated": terminated, "truncated": truncated,
-            "final_observation": _observation(params, new, obs_mode, depth_dtype)}
+            "final_observation": _observation(params, new, view)}
     return obs, nxt, reward, terminated, truncated, info
 
 
@@ -296,30 +312,38 @@ class WayFinderEnv:
     params: the `default_params` used when a call passes none (`from_grid` builds them).
     obs_mode: "structured" (an `Observation`) or "flat" (float32 `(tau * H * W + 12,)`,
     `flat_observation`, for wrappers that need arrays). depth_dtype: "uint8" or "float32"
-    (structured mode only; flat is always float32 in [0, 1]).
+    (structured mode only; flat is always float32 in [0, 1]). goal_frame: the vector's frame,
+    "world" (released) or "body" (`GOAL_FRAMES`; a policy's is `Policy.goal_frame`).
     """
 
     num_actions = NUM_ACTIONS
 
     def __init__(self, params: EnvParams | None = None, *, obs_mode: str = "structured",
-                 depth_dtype: str = "uint8", name: str = "WayFinder"):
+                 depth_dtype: str = "uint8", goal_frame: str = "world",
+                 name: str = "WayFinder"):
         _check_choice("obs_mode", obs_mode, OBS_MODES)
         _check_choice("depth_dtype", depth_dtype, DEPTH_DTYPES)
+        _check_choice("goal_frame", goal_frame, GOAL_FRAMES)
         self._params, self.obs_mode, self.depth_dtype = params, obs_mode, depth_dtype
-        self._name = name
+        self.goal_frame, self._name = goal_frame, name
+
+    @property
+    def _view(self) -> tuple[str, str, str]:
+        return self.obs_mode, self.depth_dtype, self.goal_frame
 
     @classmethod
     def from_grid(cls, grid: Grid, paths: PathSet, *, obs_mode: str = "structured",
-                  depth_dtype: str = "uint8", name: str | None = None,
-                  **constants) -> WayFinderEnv:
+                  depth_dtype: str = "uint8", goal_frame: str = "world",
+                  name: str | None = None, **constants) -> WayFinderEnv:
         """An env holding `make_params(grid, paths, **constants)` as its default params."""
         return cls(cls.make_params(grid, paths, **constants), obs_mode=obs_mode,
-                   depth_dtype=depth_dtype, name=name or f"WayFinder-{grid.map_name}")
+                   depth_dtype=depth_dtype, goal_frame=goal_frame,
+                   name=name or f"WayFinder-{grid.map_name}")
 
     @classmethod
     def for_map(cls, map_name: str, *, preset: str = "cpu", obs_mode: str = "structured",
-                depth_dtype: str = "uint8", per_level: int = 10, levels=None, seed: int = 0,
-                **constants) -> WayFinderEnv:
+                depth_dtype: str = "uint8", goal_frame: str = "world", per_level: int = 10,
+                levels=None, seed: int = 0, **constants) -> WayFinderEnv:
         """The env of a reference map (or `.npz` file) with a whole-map path set (split `all`,
         `per_level` paths per level; levels 2-6 on `mini`, else 2-16) as default params;
         builds the map's cache once, into the user cache dir."""
@@ -329,7 +353,7 @@ class WayFinderEnv:
         records = make_paths(map_name, "all", per_level, levels=levels, seed=seed,
                              show_progress=False)
         return cls.from_grid(grid, records.to_pathset(grid), obs_mode=obs_mode,
-                             depth_dtype=depth_dtype, **constants)
+                             depth_dtype=depth_dtype, goal_frame=goal_frame, **constants)
 
     @property
     def name(self) -> str:
@@ -360,7 +384,7 @@ class WayFinderEnv:
     def reset(self, key, params: EnvParams | None = None):
         """Draw a path from `params.paths` with the whole key (limit = ceil(multiplier x
         optimal)) and start it: (obs, state)."""
-        return _reset(key, self._resolve(params), self.obs_mode, self.depth_dtype)
+        return _reset(key, self._resolve(params), self._view)
 
     def reset_env(self, key, params: EnvParams):
         return self.reset(key, params)
@@ -373,21 +397,19 @@ class WayFinderEnv:
         `final_observation` (the observation before the reset) to `reached_target`.
         """
         _check_concrete_range("action", action, NUM_ACTIONS)
-        return _auto_reset_step(key, env_state, action, self._resolve(params), self.obs_mode,
-                                self.depth_dtype)
+        return _auto_reset_step(key, env_state, action, self._resolve(params), self._view)
 
     def step_env(self, key, env_state: EnvState, action, params: EnvParams):
         """gymnax's raw transition: (obs, state, reward, terminated, info); no reset, and
         the step limit is not folded into `terminated` (the reward's timeout penalty is)."""
         del key
         new, reward, terminated, _, info = self.transition(env_state, action, params)
-        return (_observation(params, new, self.obs_mode, self.depth_dtype), new, reward,
-                terminated, info)
+        return _observation(params, new, self._view), new, reward, terminated, info
 
     def observe(self, key, env_state: EnvState, action, params: EnvParams):
         """gymnax's observation hook (this env's mode); key and action are unused."""
         del key, action
-        return _observation(params, env_state, self.obs_mode, self.depth_dtype)
+        return _observation(params, env_state, self._view)
 
     def get_obs(self, env_state: EnvState, params: EnvParams | None = None, key=None):
         return self.observe(key, env_state, None, self._resolve(params))

@@ -1,3 +1,5 @@
+import dataclasses
+
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
@@ -53,17 +55,29 @@ def test_patch_conv_matches_flax_conv():
         np.testing.assert_allclose(got, want, atol=1e-4)
 
 
-def test_body_goal_frame_feeds_transformed_features():
-    """Same parameters; the body network equals the world one on body-frame features."""
-    from wayfinder_jax.env import body_frame_vector
-    world, body = QNetwork(), QNetwork(goal_frame="body")
-    params = init_network(jax.random.key(0), world, "cpu")
-    assert shapes(body, "cpu") == shapes(world, "cpu")
-    depth = jax.random.uniform(jax.random.key(1), (4, 3, 36, 64))
-    vec = jax.random.uniform(jax.random.key(2), (4, 12), minval=0.1, maxval=1.0)
-    np.testing.assert_allclose(body.apply(params, depth, vec),
-                               world.apply(params, depth, body_frame_vector(vec)), atol=1e-6)
-    assert not np.allclose(body.apply(params, depth, vec), world.apply(params, depth, vec))
+def test_observe_emits_the_goal_frame_the_network_consumes(mini_grid):
+    """`observe(goal_frame="body")` is `body_frame_vector` of the released world features
+    (to float32 rounding: XLA fuses it with the gather here; in the jitted policy programs
+    the bits are those of the network-side transform it replaced, which the golden tests
+    check); the network takes the vector as given and has no frame of its own."""
+    from wayfinder_jax.env import WayFinderEnv, body_frame_vector, observe
+    from wayfinder_jax.paths import make_paths
+
+    params = WayFinderEnv.make_params(mini_grid, make_paths("mini", "all", 2, levels=range(2, 4),
+                                                            show_progress=False
+                                                            ).to_pathset(mini_grid))
+    history = jnp.asarray([[5, 9, 13], [40, -1, -1], [101, 97, 93]], jnp.int32)
+    target = jnp.asarray([[3.0, -4.0], [-9.0, 6.0], [0.0, 0.0]], jnp.float32)
+    both = jax.jit(jax.vmap(lambda h, t: (observe(params, h, t),
+                                          observe(params, h, t, goal_frame="body"))))
+    world, body = both(history, target)
+    np.testing.assert_allclose(body.vector, body_frame_vector(world.vector), atol=1e-6)
+    np.testing.assert_array_equal(body.depth, world.depth)
+    assert not np.allclose(body.vector, world.vector)
+    assert (body.vector[1, 4:] == 0).all()  # empty frames stay 0
+    assert "goal_frame" not in {f.name for f in dataclasses.fields(QNetwork)}
+    with pytest.raises(ValueError, match="goal_frame 'ego'"):
+        observe(params, history[0], target[0], goal_frame="ego")
 
 
 def test_uint8_depth_is_scaled_in_the_network_bit_for_bit():

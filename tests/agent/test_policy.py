@@ -42,4 +42,5 @@ def test_policy_config_selects_goal_frame(tmp_path):
     body = load_policy(save_policy(tmp_path / "b.msgpack", params,
                                    {"feature_dim": 256, "preset": "cpu", "goal_frame": "body"}))
     world = load_policy(save_policy(tmp_path / "w.msgpack", params, {"preset": "cpu"}))
-    assert body.net.goal_frame == "body" and world.net.goal_frame == "world"
+    assert body.goal_frame == "body" and world.goal_frame == "world"
+    assert body.net == world.net  # the frame is the observation's, not the network's

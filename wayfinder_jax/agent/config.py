@@ -86,7 +86,7 @@ class TrainConfig:
         "MLP widths after the concatenation with the vector features.")
     goal_frame: str = _field("world",
         "Vector features as released (`world`: world bearing and heading) or in the drone's frame "
-        "(`body`: sin/cos of the bearing relative to the heading; `env.body_frame_vector`).")
+        "(`body`: sin/cos of the bearing relative to the heading); `env.observe` emits them.")
     step_multiplier: float = _field(4.0,
         "Training step limit = ceil(multiplier x optimal actions).")
     min_level: int = _field(2, "First curriculum level (optimal action count).")
@@ -120,8 +120,11 @@ class TrainConfig:
             raise ValueError(f"n_step must be >= 1, got {self.n_step}")
         if not 0.0 <= self.mirror_prob <= 1.0:
             raise ValueError(f"mirror_prob must be in [0, 1], got {self.mirror_prob}")
-        if self.goal_frame not in ("world", "body"):
-            raise ValueError(f"goal_frame must be 'world' or 'body', got {self.goal_frame!r}")
+        from wayfinder_jax.env import GOAL_FRAMES
+
+        if self.goal_frame not in GOAL_FRAMES:
+            raise ValueError(f"goal_frame must be one of {GOAL_FRAMES}, got "
+                             f"{self.goal_frame!r}")
         if self.num_envs > self.buffer_size:
             raise ValueError("buffer_size must hold at least one step of every env")
         from wayfinder_jax.agent.curriculum import Curriculum  # (jax: not on `--help`)

@@ -7,11 +7,14 @@ Both the low-level evaluation (`agent.evaluate.run_episodes`) and the closed loo
 (`closedloop.rollout.advance`) act through `low_level_actions`; it dispatches on the
 policy's Python type at trace time, so each kind compiles to its own program:
 
-- `Policy` (the DQN): observe the frame history from the cache, argmax of the Q-values;
+- `Policy` (the DQN): observe the frame history from the cache in the policy's goal frame,
+  argmax of the Q-values;
 - `GreedyPolicy`: the greedy rule of `agent.greedy` (no observation, no depth).
 """
 
 from __future__ import annotations
+
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -29,7 +32,8 @@ def low_level_actions(policy: LowLevel, env_params: EnvParams, env: EnvState) ->
     if isinstance(policy, GreedyPolicy):
         return greedy_actions(env_params, env.state, env.target)
     if isinstance(policy, Policy):
-        obs = jax.vmap(observe, in_axes=(None, 0, 0))(env_params, env.history, env.target)
+        obs = jax.vmap(functools.partial(observe, goal_frame=policy.goal_frame),
+                       in_axes=(None, 0, 0))(env_params, env.history, env.target)
         q = policy.net.apply(policy.params, obs.depth, obs.vector)
         return jnp.argmax(q, -1).astype(jnp.int32)
     raise ValueError(f"unknown low-level policy type {type(policy).__name__}; expected "

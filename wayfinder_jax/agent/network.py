@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 
 from wayfinder_jax.config import HISTORY_LEN, NUM_ACTIONS, get_preset
-from wayfinder_jax.env import FEATURES_PER_FRAME, body_frame_vector, depth_to_float
+from wayfinder_jax.env import FEATURES_PER_FRAME, depth_to_float
 
 CONV_LAYERS = ((32, 8, 4), (64, 4, 2), (64, 3, 1))  # (features, kernel, stride)
 VECTOR_SIZE = HISTORY_LEN * FEATURES_PER_FRAME
@@ -64,17 +64,15 @@ class QNetwork(nn.Module):
     """Q-values `(..., num_actions)` of depth `(..., tau, H, W)` and vector `(..., 12)`.
 
     depth is the env's uint8 (scaled here, `x.astype(float32) / 255`) or float32 already in
-    [0, 1] (used as it is).
+    [0, 1] (used as it is); vector is taken as `env.observe` emits it, in the frame the
+    policy was trained in (`Policy.goal_frame`).
 
     feature_dim: width of the released model's Linear + ReLU after the flatten (256);
-    0 leaves it out (the paper's description). hidden: the MLP widths. goal_frame: "world"
-    feeds the released features as they are; "body" turns them into the drone's frame first
-    (`env.body_frame_vector`; no parameters change).
+    0 leaves it out (the paper's description). hidden: the MLP widths.
     """
 
     feature_dim: int = 256
     hidden: tuple[int, ...] = (128, 128, 128)
-    goal_frame: str = "world"
     num_actions: int = NUM_ACTIONS
 
     @nn.compact
@@ -87,8 +85,6 @@ class QNetwork(nn.Module):
         x = x.reshape((x.shape[0], -1))
         if self.feature_dim:
             x = nn.relu(nn.Dense(self.feature_dim)(x))
-        if self.goal_frame == "body":
-            vector = body_frame_vector(vector)
         x = jnp.concatenate([x, vector.reshape((-1, vector.shape[-1]))], axis=-1)
         for width in self.hidden:
             x = nn.relu(nn.Dense(width)(x))

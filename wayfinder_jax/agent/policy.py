@@ -18,7 +18,7 @@ import numpy as np
 from flax import serialization, struct
 
 from wayfinder_jax.agent.network import QNetwork, init_network
-from wayfinder_jax.env import Observation
+from wayfinder_jax.env import GOAL_FRAMES, Observation
 
 POLICY_FORMAT = 1
 DEFAULT_POLICY = Path(__file__).resolve().parents[1] / "data" / "policy.msgpack"
@@ -42,8 +42,11 @@ class Policy:
     def preset(self) -> str:
         return self.config.get("preset", "cpu")
 
-
-GOAL_FRAMES = ("world", "body")
+    @property
+    def goal_frame(self) -> str:
+        """The frame of the vector features the network was trained on (`env.GOAL_FRAMES`):
+        observe with `env.observe(..., goal_frame=policy.goal_frame)`."""
+        return self.config.get("goal_frame", "world")
 
 
 def network_from_config(config: dict, source: str = "policy config") -> QNetwork:
@@ -65,7 +68,7 @@ def network_from_config(config: dict, source: str = "policy config") -> QNetwork
     if config.get("preset", "cpu") not in ("cpu", "paper"):
         raise ValueError(f"{source}: preset must be 'cpu' or 'paper', got "
                          f"{config.get('preset')!r}")
-    return QNetwork(feature_dim=feature_dim, hidden=tuple(hidden), goal_frame=goal_frame)
+    return QNetwork(feature_dim=feature_dim, hidden=tuple(hidden))
 
 
 def _check_parameters(stored, source: str) -> None:

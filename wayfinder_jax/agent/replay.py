@@ -31,6 +31,7 @@ from wayfinder_jax.env import (
     Observation,
     mirror_observation,
     observe,
+    to_goal_frame,
 )
 
 BYTES_PER_TRANSITION = 4 * (HISTORY_LEN + 1) + 8 + 1 + 4 + 1
@@ -184,11 +185,12 @@ def mirror_where(mirror, obs: Observation, action) -> tuple[Observation, jax.Arr
 
 def sample_batch(key, augment_key, buffer: ReplayBuffer, env_params: EnvParams,
                  batch_size: int, *, n_step: int, stride: int, gamma: float,
-                 mirror_prob: float) -> ObservedBatch:
+                 mirror_prob: float, goal_frame: str = "world") -> ObservedBatch:
     """Sample `batch_size` transitions with `key` (n-step returns when `n_step > 1`), gather
     their observations from the cache and, with `augment_key`, mirror each with probability
     `mirror_prob` across the heading axis (both observations and the action; 0 = no
-    augmentation, as SB3)."""
+    augmentation, as SB3); the vectors are then put in `goal_frame` (the mirror reflects the
+    world bearing, so it acts before the frame change, as `observe` would make them)."""
     if n_step == 1:
         batch = replay_sample(key, buffer, batch_size)
         discount = gamma * (1.0 - batch.terminated.astype(jnp.float32))
@@ -202,5 +204,7 @@ def sample_batch(key, augment_key, buffer: ReplayBuffer, env_params: EnvParams,
                                       (batch_size,))
         obs_tm1, action = mirror_where(mirror, obs_tm1, action)
         obs_t, _ = mirror_where(mirror, obs_t, action)
+    obs_tm1, obs_t = (o.replace(vector=to_goal_frame(o.vector, goal_frame))
+                      for o in (obs_tm1, obs_t))
     return ObservedBatch(obs_tm1=obs_tm1, action=action, reward=batch.reward,
                          discount=discount, obs_t=obs_t)

@@ -18,6 +18,7 @@ the loop) is `agent.runner`.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -121,7 +122,8 @@ def make_train(config: TrainConfig) -> TrainFunctions:
 
     def chunk(env_params: EnvParams, state: RunnerState):
         step = jax.vmap(WayFinderEnv.transition, in_axes=(0, 0, None))
-        obs_fn = jax.vmap(observe, in_axes=(None, 0, 0))
+        obs_fn = jax.vmap(functools.partial(observe, goal_frame=config.goal_frame),
+                          in_axes=(None, 0, 0))
 
         def env_step(carry, _):
             rs, m = carry
@@ -172,7 +174,8 @@ def make_train(config: TrainConfig) -> TrainFunctions:
                                                             3)
                 batch = sample_batch(k_sample, k_augment, buffer, env_params,
                                      config.batch_size, n_step=config.n_step, stride=n_envs,
-                                     gamma=config.gamma, mirror_prob=config.mirror_prob)
+                                     gamma=config.gamma, mirror_prob=config.mirror_prob,
+                                     goal_frame=config.goal_frame)
                 learner, loss, td, q = update_step(learner, batch)
                 m = {**m, "loss": m["loss"] + loss, "td": m["td"] + td, "q": m["q"] + q,
                      "n_updates": m["n_updates"] + 1}
