@@ -24,6 +24,8 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from wayfinder_jax.highlevel import statemap as sm  # noqa: E402
 from wayfinder_jax.highlevel.prompt import build_prompt  # noqa: E402
 
+ORIGIN = (-240, -240)  # the scenario map's cell [0, 0]
+
 
 def scenario(rng):
     g = np.full((481, 481), -1, np.int8)
@@ -38,7 +40,7 @@ def scenario(rng):
 
 
 def naive_render(grid, *, robot, target, start, path, waypoints, size=896):
-    frame = sm._Frame(grid.shape, (-240, -240), size)
+    frame = sm._Frame(grid.shape, ORIGIN, size)
     lut = np.array([sm.UNKNOWN_RGB, sm.FREE_RGB, sm.OCCUPIED_RGB], np.uint8)
     img = lut[(grid.astype(np.int16) + 1).T[::-1]]
     cols = ((2 * np.arange(frame.pw) + 1) * frame.nx) // (2 * frame.pw)
@@ -81,7 +83,7 @@ def main(argv=None):
     grid, kw = scenario(np.random.default_rng(0))
 
     def query():
-        png = sm.render_state_map(grid, size=args.size, **kw)
+        png = sm.render_state_map(grid, size=args.size, origin=ORIGIN, **kw)
         text = build_prompt(**kw)
         return len(png) + len(text)
 
@@ -90,7 +92,7 @@ def main(argv=None):
 
     ms = per_query_ms(query, seconds)
     base = per_query_ms(baseline, seconds)
-    png = sm.render_state_map(grid, size=args.size, **kw)
+    png = sm.render_state_map(grid, size=args.size, origin=ORIGIN, **kw)
     print(f"state map {args.size}x{args.size} ({len(png)} bytes PNG) + prompt "
           f"({len(build_prompt(**kw))} chars, {len(kw['path'])} path points)")
     print(f"render_state_map + build_prompt: {ms:7.2f} ms/query (target <= 20 ms)")

@@ -25,6 +25,9 @@ DEPTH_MAX_M = 255.0
 REACH_RADIUS_M = 4.0
 """A target or goal counts as reached within this 2D distance."""
 
+STATE_MAP_SIZE_PX = 896
+"""Side of the square state map sent to the model (Gemma 3's fixed input size)."""
+
 HEADINGS_DEG = (0, 90, 180, 270)
 NUM_HEADINGS = 4
 NUM_ACTIONS = 20

@@ -38,7 +38,7 @@ from wayfinder_jax.config import (
     STRAFE_RIGHT,
 )
 from wayfinder_jax.paths import LEVELS, PathSet, make_paths, sample_path
-from wayfinder_jax.world.grid import Grid, load_grid
+from wayfinder_jax.world.grid import Grid, load_grid, poses_of_states
 
 MINI_LEVELS = range(2, 7)
 """`WayFinderEnv.for_map`'s default levels on `mini` (2-16 elsewhere, `paths.LEVELS`)."""
@@ -250,9 +250,7 @@ def set_target(params: EnvParams, env_state: EnvState, target_xy,
 
 def pose(params: EnvParams, env_state: EnvState) -> jax.Array:
     """float32 `(3,)`: world (x, y, heading_deg) of the current state."""
-    xy = params.state_xy[env_state.state]
-    heading = (env_state.state % NUM_HEADINGS).astype(jnp.float32) * 90.0
-    return jnp.concatenate([xy, heading[None]])
+    return poses_of_states(params.state_xy, env_state.state)
 
 
 def move_reward(params: EnvParams, prev_xy, xy, target):

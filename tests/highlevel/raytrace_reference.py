@@ -25,7 +25,7 @@ from wayfinder_jax.highlevel.raytrace import (
 HORIZON_CELLS = int(HORIZON_M)
 
 
-def raytrace_update_reference(global_map, depth, pose, camera, origin=(-240, -240)):
+def raytrace_update_reference(global_map, depth, pose, camera, origin):
     cam = as_camera(camera)
     _, yn, inv_ray = camera_rays(cam)
     d = np.asarray(depth, dtype=np.float32)

@@ -92,15 +92,17 @@ def test_ablation_lookup_and_invalid_combination():
 
 def test_build_query_applies_the_ablation_to_image_and_text():
     g = scenario.scenario_map()
-    q = build_query(g, **scenario.kwargs())
+    q = build_query(g, origin=scenario.ORIGIN, **scenario.kwargs())
     assert q.image_png is not None and q.image_png[:8] == b"\x89PNG\r\n\x1a\n"
     assert q.prompt == build_prompt(**scenario.kwargs())
-    assert build_query(g, **scenario.kwargs(), ablation="VI").image_png is None
-    no_wp = build_query(g, **scenario.kwargs(), ablation="V")
+    assert build_query(g, origin=scenario.ORIGIN, **scenario.kwargs(),
+                       ablation="VI").image_png is None
+    no_wp = build_query(g, origin=scenario.ORIGIN, **scenario.kwargs(), ablation="V")
     from wayfinder_jax.highlevel.statemap import render_state_map
     kw = {**scenario.kwargs(), "waypoints": ()}
     decode = lambda png: np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
-    assert np.array_equal(decode(no_wp.image_png), decode(render_state_map(g, **kw)))
+    assert np.array_equal(decode(no_wp.image_png),
+                          decode(render_state_map(g, origin=scenario.ORIGIN, **kw)))
 
 
 def test_query_from_a_clients_query_context():

@@ -1,3 +1,5 @@
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -15,6 +17,7 @@ from wayfinder_jax.highlevel.raytrace import (
 from wayfinder_jax.world.maps import Map
 
 ORIGIN = (-240, -240)
+SHAPE = (481, 481)  # the reference maps' extent: cell [0, 0] at ORIGIN
 DIRS = {0: (1, 0), 90: (0, 1), 180: (-1, 0), 270: (0, -1)}
 
 
@@ -34,7 +37,7 @@ def _update(grid, depth, pose, camera, origin=ORIGIN):
 @pytest.mark.parametrize("heading", [0, 90, 180, 270])
 def test_flat_wall_20m_ahead(cpu_camera, heading):
     pose = (13, -7, heading)
-    out = _update(empty_map(), wall_depth(cpu_camera, 20.0), pose, cpu_camera)
+    out = _update(empty_map(SHAPE), wall_depth(cpu_camera, 20.0), pose, cpu_camera)
     f, r = _local(out.shape, pose)
     seen = (np.abs(r) <= f) & (f >= 1)
     want = np.full(out.shape, -1, np.int8)
@@ -58,7 +61,7 @@ def test_asymmetric_scene_left_wall_only(cpu_camera, heading):
     w = cpu_camera.width
     depth = wall_depth(cpu_camera, 10.0, no_return_cols=np.arange(w // 2, w))
     pose = (0, 0, heading)
-    out = _update(empty_map(), depth, pose, cpu_camera)
+    out = _update(empty_map(SHAPE), depth, pose, cpu_camera)
     dx, dy = DIRS[heading]
     left = (-dy, dx)  # 90 degrees counter-clockwise of the heading
     at = lambda k, side: (k * dx + side * left[0] + 240, k * dy + side * left[1] + 240)
@@ -71,7 +74,7 @@ def test_asymmetric_scene_left_wall_only(cpu_camera, heading):
 
 def test_no_return_is_free_to_the_horizon(cpu_camera):
     pose = (-240, 0, 0)
-    out = _update(empty_map(), np.full((cpu_camera.height, cpu_camera.width), 255.0), pose,
+    out = _update(empty_map(SHAPE), np.full((cpu_camera.height, cpu_camera.width), 255.0), pose,
                   cpu_camera)
     assert int(out[255, 240]) == 0  # x = 15: 255 m ahead
     assert int(out[256, 240]) == -1  # beyond the 255 m horizon
@@ -108,16 +111,16 @@ def test_only_known_cells_overwrite(cpu_camera):
 
 
 def test_occupied_wins_where_free_and_occupied_overlap(cpu_camera):
-    out = _update(empty_map(), wall_depth(cpu_camera, 20.3), (0, 0, 0), cpu_camera)
+    out = _update(empty_map(SHAPE), wall_depth(cpu_camera, 20.3), (0, 0, 0), cpu_camera)
     # cell 19: 19 < 20.3 - 1 (free) and |19 - 20.3| <= 1.5 (occupied) -> occupied
     assert [int(out[240 + k, 240]) for k in (18, 19, 20, 21, 22)] == [0, 1, 1, 1, -1]
 
 
 def test_accepts_preset_name_and_uint8_depth(cpu_camera):
     depth = wall_depth(cpu_camera, 20.0)
-    a = _update(empty_map(), depth, (0, 0, 90), cpu_camera)
-    b = _update(empty_map(), np.rint(depth).astype(np.uint8), (0, 0, 90), "cpu")
-    c = _update(empty_map(), depth, (0, 0, 90), PRESETS["cpu"])
+    a = _update(empty_map(SHAPE), depth, (0, 0, 90), cpu_camera)
+    b = _update(empty_map(SHAPE), np.rint(depth).astype(np.uint8), (0, 0, 90), "cpu")
+    c = _update(empty_map(SHAPE), depth, (0, 0, 90), PRESETS["cpu"])
     np.testing.assert_array_equal(a, c)
     assert (a != b).sum() < 0.01 * a.size
 
@@ -144,12 +147,13 @@ def test_matches_released_style_numpy_reference(preset):
     depths = np.stack([_random_scene(rng, camera) for _ in range(b)])
     poses = np.stack([rng.integers(-260, 261, b), rng.integers(-260, 261, b),
                       rng.integers(0, 4, b) * 90], axis=1)
-    batched = jax.jit(jax.vmap(raytrace_update, in_axes=(0, 0, 0, None)), static_argnums=3)
+    batched = jax.jit(jax.vmap(functools.partial(raytrace_update, origin=ORIGIN),
+                               in_axes=(0, 0, 0, None)), static_argnums=3)
     got = np.asarray(batched(jnp.asarray(grids), jnp.asarray(depths),
                              jnp.asarray(poses, jnp.float32), camera))
     changed = 0
     for k in range(b):
-        want = raytrace_update_reference(grids[k], depths[k], tuple(poses[k]), camera)
+        want = raytrace_update_reference(grids[k], depths[k], tuple(poses[k]), camera, ORIGIN)
         np.testing.assert_array_equal(got[k], want, err_msg=f"pose {poses[k]}")
         changed += int((want != grids[k]).sum())
     assert changed > 1000
@@ -161,9 +165,10 @@ def test_vmap_equals_single_calls(cpu_camera):
     depths = jnp.asarray(np.stack([wall_depth(cpu_camera, rng.uniform(5, 60, 64))
                                    for _ in range(3)]))
     poses = jnp.asarray([[0, 0, 0], [10.0, -20.0, 90.0], [-100, 40, 270]], jnp.float32)
-    batch = jax.vmap(lambda g, d, p: raytrace_update(g, d, p, cpu_camera))(grids, depths, poses)
+    batch = jax.vmap(lambda g, d, p: raytrace_update(g, d, p, cpu_camera, ORIGIN))(grids, depths,
+                                                                                  poses)
     for k in range(3):
-        single = raytrace_update(grids[k], depths[k], poses[k], cpu_camera)
+        single = raytrace_update(grids[k], depths[k], poses[k], cpu_camera, ORIGIN)
         np.testing.assert_array_equal(np.asarray(batch[k]), np.asarray(single))
 
 

@@ -17,7 +17,7 @@ def _decode(png: bytes) -> np.ndarray:
 
 
 def test_golden_state_map_pixel_by_pixel():
-    png = render_state_map(scenario.scenario_map(), **scenario.kwargs())
+    png = render_state_map(scenario.scenario_map(), origin=scenario.ORIGIN, **scenario.kwargs())
     path = GOLDEN / "state_map.png"
     if REGEN:
         path.write_bytes(png)
@@ -29,8 +29,8 @@ def test_golden_state_map_pixel_by_pixel():
 
 
 def test_deterministic_bytes():
-    a = render_state_map(scenario.scenario_map(), **scenario.kwargs())
-    b = render_state_map(scenario.scenario_map(), **scenario.kwargs())
+    a = render_state_map(scenario.scenario_map(), origin=scenario.ORIGIN, **scenario.kwargs())
+    b = render_state_map(scenario.scenario_map(), origin=scenario.ORIGIN, **scenario.kwargs())
     assert a == b
 
 
@@ -43,7 +43,8 @@ def test_colours_and_y_up():
     g = np.full((481, 481), -1, np.int8)
     g[240 + 100, 240 + 150] = 1  # (100, 150): north-east
     g[240 - 100, 240 - 150] = 0  # (-100, -150): south-west
-    png = render_state_map(g, robot=(0, 0, 0), target=(5, 5), start=(-5, -5), axes=True)
+    png = render_state_map(g, robot=(0, 0, 0), target=(5, 5), start=(-5, -5), axes=True,
+                           origin=scenario.ORIGIN)
     img = _decode(png)
     assert tuple(img[_px(g.shape, 100, 150)]) == sm.OCCUPIED_RGB
     assert tuple(img[_px(g.shape, -100, -150)]) == sm.FREE_RGB
@@ -61,7 +62,7 @@ def test_draw_order_target_over_robot_over_start_over_waypoint_over_path():
     g = np.zeros((481, 481), np.int8)
     p = (30.0, 30.0)
     kw = dict(path=[(0, 0, 0), p + (0,)], waypoints=[p])
-    colour = lambda **extra: tuple(_decode(render_state_map(g, **{**dict(
+    colour = lambda **extra: tuple(_decode(render_state_map(g, origin=scenario.ORIGIN, **{**dict(
         robot=(-100, -100), target=(-120, -100), start=(-140, -100)), **kw, **extra}))[
         _px(g.shape, *p)])
     assert colour() == sm.WAYPOINT_RGB
@@ -73,10 +74,12 @@ def test_draw_order_target_over_robot_over_start_over_waypoint_over_path():
 
 @pytest.mark.parametrize("size", [448, 512])
 def test_other_sizes_are_square(size):
-    img = _decode(render_state_map(scenario.scenario_map(), size=size, **scenario.kwargs()))
+    img = _decode(render_state_map(scenario.scenario_map(), size=size, origin=scenario.ORIGIN,
+                                 **scenario.kwargs()))
     assert img.shape == (size, size, 3)
 
 
 def test_rejects_non_2d_map():
     with pytest.raises(ValueError, match="2-D"):
-        render_state_map(np.zeros((3, 4, 5)), robot=(0, 0), target=(0, 0), start=(0, 0))
+        render_state_map(np.zeros((3, 4, 5)), robot=(0, 0), target=(0, 0), start=(0, 0),
+                         origin=(0, 0))

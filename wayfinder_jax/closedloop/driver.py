@@ -35,7 +35,7 @@ from wayfinder_jax.closedloop.rollout import (
     apply_answers,
     init_loop,
 )
-from wayfinder_jax.config import NUM_HEADINGS, get_preset
+from wayfinder_jax.config import STATE_MAP_SIZE_PX, get_preset
 from wayfinder_jax.devices import replicate, shard_tree
 from wayfinder_jax.env import EnvParams
 from wayfinder_jax.highlevel.concurrency import query_many
@@ -54,6 +54,7 @@ from wayfinder_jax.highlevel.prompt import (
 )
 from wayfinder_jax.paths import PathRecords, step_limit
 from wayfinder_jax.progress import Progress
+from wayfinder_jax.world.grid import poses_of_states
 
 OBSERVED = ("partial", "full")
 RETRY = ("next-step", "reask")
@@ -93,7 +94,7 @@ class WayFinderConfig:
     """Return to the host once this many episodes wait for an answer."""
     max_in_flight: int = 4
     """Concurrent client calls."""
-    image_size: int = 896
+    image_size: int = STATE_MAP_SIZE_PX
     """State map side in pixels (Gemma 3's input)."""
 
     def __post_init__(self):
@@ -131,12 +132,6 @@ def ground_truth_region(world, region) -> np.ndarray:
     blocked = np.asarray(world.blocked())[ix0:ix0 + region.x1 - region.x0 + 1,
                                           iy0:iy0 + region.y1 - region.y0 + 1]
     return blocked.astype(np.int8)
-
-
-def poses_of(state_xy: np.ndarray, states: np.ndarray) -> np.ndarray:
-    """float `(T, 3)` world (x, y, heading_deg) of state indices `(T,)`."""
-    xy = state_xy[states]
-    return np.concatenate([xy, (90 * (states % NUM_HEADINGS))[:, None]], 1).astype(float)
 
 
 def decide(answer, ctx: QueryContext, allow_unknown: bool, reject_repeats: bool = True) -> dict:
@@ -263,7 +258,7 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
             results[i] = {**base, "path": path_key(records, i), "index": int(i),
                           "optimal": int(records.optimal[i]), "success": bool(success[j]),
                           "steps": k, "final_distance": round(float(final[j]), 3),
-                          "trajectory": poses_of(state_xy, traj[j][:k + 1]).astype(int)
+                          "trajectory": poses_of_states(state_xy, traj[j][:k + 1]).astype(int)
                           .tolist(),
                           "events": ev, "queries": host.queries[i],
                           "waypoints": [q["waypoint"] for q in host.queries[i]
@@ -315,7 +310,7 @@ def _answer(waiting, slots, out, client, config: WayFinderConfig, ablation: Abla
 
     contexts = []
     for w, ep in enumerate(eps):
-        path = poses_of(state_xy, traj[w][:times[w] + 1])
+        path = poses_of_states(state_xy, traj[w][:times[w] + 1]).astype(float)
         grid_map = truth if truth is not None else maps[w]
         contexts.append(QueryContext(
             grid=grid_map, origin=origin, pose=tuple(path[-1]),

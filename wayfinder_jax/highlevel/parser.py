@@ -85,8 +85,7 @@ class Rejection(enum.Enum):
 
 
 def validate_waypoint(xy: Sequence[float], global_map, robot_xy: Sequence[float],
-                      attempted: Sequence[Sequence[float]] = (),
-                      bounds: Sequence[int] = (-240, -240, 240, 240), *,
+                      attempted: Sequence[Sequence[float]], bounds: Sequence[int], *,
                       origin: Sequence[int] | None = None, allow_unknown: bool = False,
                       min_separation_m: float = REACH_RADIUS_M) -> tuple[int, int] | Rejection:
     """Round `xy` to its cell (`floor(v + 0.5)`) and return the cell's world `(x, y)`, or the

@@ -12,6 +12,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from wayfinder_jax.config import STATE_MAP_SIZE_PX
+
 
 @dataclass(frozen=True)
 class Ablation:
@@ -164,8 +166,8 @@ class Query:
 def build_query(global_map, *, robot: Sequence[float], target: Sequence[float],
                 start: Sequence[float] | None, path: Sequence[Sequence[float]] | None = (),
                 waypoints: Sequence[Sequence[float]] | None = (),
-                ablation: Ablation | str | None = None, origin: tuple[int, int] = (-240, -240),
-                size: int = 896) -> Query:
+                ablation: Ablation | str | None = None, origin: tuple[int, int],
+                size: int = STATE_MAP_SIZE_PX) -> Query:
     """Prompt plus state map with the ablation applied to both (path / waypoints drawn only
     when listed; no image for VI). For VIII pass the ground-truth map as `global_map`."""
     from wayfinder_jax.highlevel.statemap import render_state_map
@@ -183,7 +185,7 @@ def build_query(global_map, *, robot: Sequence[float], target: Sequence[float],
 
 
 def build_query_from_context(ctx, ablation: Ablation | str | None = None,
-                             size: int = 896) -> Query:
+                             size: int = STATE_MAP_SIZE_PX) -> Query:
     """`build_query` from a clients `QueryContext` (grid, origin, pose, goal, start, path,
     attempted): robot = pose, target = goal, waypoints = attempted. For VIII put the
     ground-truth grid in the context."""

@@ -41,7 +41,6 @@ FREE_MARGIN_M = 1.0
 """A cell is free when its depth < obstacle - FREE_MARGIN_M."""
 OCCUPIED_TOLERANCE_M = 1.5
 """A cell is occupied when |depth - obstacle| <= OCCUPIED_TOLERANCE_M."""
-DEFAULT_ORIGIN = (-240, -240)
 FOV_TOLERANCE_PX = 1e-3
 """Cells whose centre projects this close outside the image edge still count (closed FOV)."""
 
@@ -53,8 +52,8 @@ def as_camera(camera: Camera | Preset | str) -> Camera:
     return get_preset(camera).camera
 
 
-def empty_map(shape: tuple[int, int] = (481, 481)) -> jax.Array:
-    """An all-unknown ternary map, int8 `(NX, NY)`."""
+def empty_map(shape: tuple[int, int]) -> jax.Array:
+    """An all-unknown ternary map, int8 `shape` = `(NX, NY)` (a map's `shape`)."""
     return jnp.full(shape, UNKNOWN, jnp.int8)
 
 
@@ -96,7 +95,7 @@ def _axis_snap(v: jax.Array) -> jax.Array:
 
 @partial(jax.jit, static_argnames=("camera", "origin"))
 def raytrace_update(global_map: jax.Array, depth: jax.Array, pose, camera,
-                    origin: tuple[int, int] = DEFAULT_ORIGIN) -> jax.Array:
+                    origin: tuple[int, int]) -> jax.Array:
     """Write one depth image into the ternary global map.
 
     `global_map`: int8 `(NX, NY)` (-1 unknown, 0 free, 1 occupied), indexed `[x - x0, y - y0]`

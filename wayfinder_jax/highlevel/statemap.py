@@ -19,7 +19,8 @@ from collections.abc import Sequence
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-DEFAULT_SIZE = 896
+from wayfinder_jax.config import STATE_MAP_SIZE_PX
+
 TICK_SPACING_M = 40
 PNG_COMPRESS_LEVEL = 1
 
@@ -129,7 +130,7 @@ def _star(cx: float, cy: float, r_out: float, r_in: float) -> list[tuple[float, 
 def render_state_map(global_map, *, robot: Sequence[float], target: Sequence[float],
                      start: Sequence[float] | None, path: Sequence[Sequence[float]] | None = (),
                      waypoints: Sequence[Sequence[float]] | None = (),
-                     origin: tuple[int, int] = (-240, -240), size: int = DEFAULT_SIZE,
+                     origin: tuple[int, int], size: int = STATE_MAP_SIZE_PX,
                      axes: bool = True) -> bytes:
     """PNG bytes of the state map.
 

@@ -127,6 +127,16 @@ def transitions(free: np.ndarray):
     return cell_index, cells, nxt
 
 
+def poses_of_states(state_xy, states):
+    """World `(x, y, heading_deg)` `(..., 3)` of state indices `(...)`, NumPy or JAX (the one
+    state-to-pose rule): the state's cell position (`state_xy` `(N, 2)`: `Grid.state_xy()`
+    or `EnvParams.state_xy`) and heading 90 x (state mod 4); the dtype is `state_xy`'s."""
+    xp = jax.numpy if isinstance(state_xy, jax.Array) or isinstance(states, jax.Array) else np
+    xy = state_xy[states]
+    heading = (xp.asarray(states) % NUM_HEADINGS * 90).astype(xy.dtype)
+    return xp.concatenate([xy, heading[..., None]], axis=-1)
+
+
 @dataclass(frozen=True, eq=False)
 class Grid:
     """A loaded grid cache (NumPy; `depth` may be a read-only memory map).
@@ -185,9 +195,7 @@ class Grid:
         """World `(x, y, heading_deg)` of a state index."""
         if not 0 <= state < self.num_states:
             raise ValueError(f"state {state} is out of range [0, {self.num_states})")
-        ix, iy = self.cells[state // NUM_HEADINGS]
-        return (int(ix) + self.origin[0], int(iy) + self.origin[1],
-                90 * (state % NUM_HEADINGS))
+        return tuple(int(v) for v in poses_of_states(self.state_xy(), int(state)))
 
 
 def region_tables(world: Map, region: Region):
