@@ -8,7 +8,7 @@
 Several seeds train together, each chunk of each seed in turn through the one compiled
 `train.make_train(config).chunk`, so seed s ends bit-identical to a run of seed s alone
 (`jax.vmap` over seeds batches their gradient reductions, which then round differently in
-the last bits, and was only ~10% faster on 2 cores; docs/fidelity.md). Between chunks the
+the last bits, and was only 6% faster on 2 cores; docs/fidelity.md). Between chunks the
 host evaluates each seed on the validation paths, advances its curriculum on validation,
 keeps its best parameters (`BestKeeper`), stops it when its patience runs out (its state is
 kept as it was then), writes its metrics line and, at every evaluation and at the end, an
