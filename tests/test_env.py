@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from wayfinder_jax import WayFinderEnv, make_paths
-from wayfinder_jax.config import FORWARD, ROTATE_CW
+from wayfinder_jax.config import FORWARD, ROTATE_CCW, ROTATE_CW
 from wayfinder_jax.env import (
     NO_FRAME,
     body_frame_vector,
@@ -59,7 +59,7 @@ def test_target_switch_and_termination(mini_grid, params):
     np.testing.assert_array_equal(np.asarray(state.history), [int(state.state), -1, -1])
     np.testing.assert_allclose(np.asarray(state.goal), [10.0, -1.0])
     # face north again and fly to the wall: 3 m from the waypoint -> reached, +40
-    state, *_ = env.transition(state, 1, params)
+    state, *_ = env.transition(state, ROTATE_CCW, params)
     state, reward, term, trunc, info = env.transition(state, FORWARD_8, params)
     assert bool(info["reached_target"]) and not bool(term)
     np.testing.assert_allclose(float(reward), -1.0 - 3.0 + 40.0)

@@ -15,6 +15,7 @@ from PIL import Image
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from wayfinder_jax import WayFinderEnv, make_paths
+from wayfinder_jax.config import FORWARD, ROTATE_CW, STRAFE_RIGHT
 from wayfinder_jax.env import observe, reset_to
 from wayfinder_jax.gymnasium import ENV_ID, MAX_EPISODE_STEPS, WayFinderGymEnv
 from wayfinder_jax.world.topview import DRONE_RGB, GOAL_RGB, START_RGB
@@ -90,7 +91,7 @@ def test_reset_options_start_goal_and_the_optimal_limit(env, mini_grid):
     obs, info = env.reset(options={"start": state, "goal": goal, "max_steps": 3})
     assert info["max_steps"] == 3
     for _ in range(3):
-        *_, truncated, info = env.step(0)
+        *_, truncated, info = env.step(ROTATE_CW)
     assert truncated and info["time"] == 3
 
 
@@ -112,7 +113,7 @@ def test_steps_match_the_jax_env(env, mini_grid):
     state = mini_grid.state_of(-9, 3, 90)
     obs, _ = env.reset(options={"start": state, "goal": (10, -1), "max_steps": 40})
     _, jax_state = reset_to(params, state, (10.0, -1.0), 40)
-    for action in (17, 0, 16, 3, 17):
+    for action in (FORWARD[8], ROTATE_CW, FORWARD[4], STRAFE_RIGHT[2], FORWARD[8]):
         obs, reward, terminated, truncated, _ = env.step(action)
         jax_state, jax_reward, *_ = WayFinderEnv.transition(jax_state, action, params)
         want = observe(params, jax_state.history, jax_state.target)
@@ -125,7 +126,7 @@ def test_steps_match_the_jax_env(env, mini_grid):
 
 def test_render_frame_pixels_and_golden(env, mini_grid):
     env.reset(options={"start": (-9, 3, 90), "goal": (10, -1), "max_steps": 40})
-    for action in (0, 17, 17):  # turn clockwise (to heading 0, east), then fly east
+    for action in (ROTATE_CW, FORWARD[8], FORWARD[8]):  # turn to heading 0 (east), fly east
         *_, info = env.step(action)
     frame = env.render()
     assert frame.dtype == np.uint8 and frame.shape == (451, 451, 3)

@@ -11,6 +11,7 @@ from gymnax import wrappers
 
 import wayfinder_jax.gymnax  # noqa: F401  (registers WayFinder-<map>)
 from wayfinder_jax import WayFinderEnv, make_paths
+from wayfinder_jax.config import ROTATE_CW, STRAFE_RIGHT
 from wayfinder_jax.env import flat_observation, observe, reset_to, start_state
 from wayfinder_jax.paths import sample_path
 
@@ -50,7 +51,7 @@ def test_step_contract_split_key_and_final_observation(mini_grid, params):
     start = mini_grid.state_of(-9, 3, 90)
     _, state = reset_to(params, start, (10.0, -1.0), 1)  # truncates on the first step
     key = jax.random.PRNGKey(7)
-    obs, new, reward, term, trunc, info = env.step(key, state, 0, params)
+    obs, new, reward, term, trunc, info = env.step(key, state, ROTATE_CW, params)
     assert bool(trunc) and not bool(term) and bool(info["truncated"])
     assert not bool(info["terminated"]) and not bool(info["reached_target"])
     # the reset draws with the second half of the split key, not the whole key
@@ -70,7 +71,7 @@ def test_step_contract_split_key_and_final_observation(mini_grid, params):
                                                                             params)) == 1.0
     # an episode that goes on: obs == final_observation
     _, state = reset_to(params, start, (10.0, -1.0), 50)
-    obs, _, _, _, trunc, info = env.step(key, state, 0, params)
+    obs, _, _, _, trunc, info = env.step(key, state, ROTATE_CW, params)
     assert not bool(trunc)
     np.testing.assert_array_equal(obs.depth, info["final_observation"].depth)
 
@@ -119,7 +120,7 @@ def test_every_wrapper_runs_unchanged(params, flat_env):
     _, sstate, *_ = sticky.step(key, sstate, 17, params)
     assert int(sstate.last_action) == 0
     _, plain = flat_env.reset(key, params)
-    moved, *_ = WayFinderEnv.transition(plain, 0, params)
+    moved, *_ = WayFinderEnv.transition(plain, ROTATE_CW, params)
     assert int(sstate.env_state.state) == int(moved.state)
     # GymnaxToDmEnvWrapper: discount 1 - terminated
     dm = wrappers.GymnaxToDmEnvWrapper(WayFinderEnv(params))
@@ -129,7 +130,7 @@ def test_every_wrapper_runs_unchanged(params, flat_env):
     gym_env = wrappers.GymnaxToGymWrapper(flat_env, seed=0)
     obs, _ = gym_env.reset(seed=0)
     assert gym_env.observation_space.contains(np.asarray(obs))
-    obs, reward, term, trunc, info = gym_env.step(4)
+    obs, reward, term, trunc, info = gym_env.step(STRAFE_RIGHT[4])
     assert np.asarray(obs).shape == (FLAT,) and "final_observation" in info
     vec = wrappers.GymnaxToVectorGymWrapper(flat_env, num_envs=4, seed=0)
     obs, _ = vec.reset(seed=0)
