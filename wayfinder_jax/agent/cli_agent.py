@@ -14,8 +14,8 @@ def fields_epilog() -> str:
     """`train --help`'s list of every TrainConfig field with its default and meaning."""
     from wayfinder_jax.agent.config import field_docs
 
-    lines = ["TrainConfig fields (--set FIELD=VALUE, a JSON value; defaults = the released "
-             "SB3 run, --profile cpu-hour changes some):"]
+    lines = textwrap.wrap("TrainConfig fields (--set FIELD=VALUE, a JSON value; defaults = "
+                          "the released SB3 run, --profile cpu-hour changes some):", 88)
     for name, default, doc in field_docs():
         lines.append(f"  {name} = {json.dumps(default)}")
         lines += textwrap.wrap(doc, 88, initial_indent=" " * 6, subsequent_indent=" " * 6)
