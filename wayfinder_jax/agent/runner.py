@@ -52,18 +52,19 @@ HOST_ONLY_FIELDS = {"patience": 0, "eval_interval_episodes": 1, "val_paths_per_l
 compiled code."""
 
 
-def compiled_train(config: TrainConfig) -> tuple[TrainFunctions, Callable]:
-    """`make_train(config)` and its jitted `chunk(env_params, state) -> (state, metrics)`
-    (donating `state`), one pair per config but its host-only fields: the states' static
-    parts (the network's `apply`, the optimizer) are then the same objects, so a later run
-    of an equal config reuses the compiled chunk."""
+def compiled_train(config: TrainConfig) -> tuple[TrainFunctions, Callable, Callable]:
+    """`make_train(config)`, its jitted `init(key, env_params)` and its jitted
+    `chunk(env_params, state) -> (state, metrics)` (donating `state`), one triple per config
+    but its host-only fields: the states' static parts (the network's `apply`, the optimizer)
+    are then the same objects, so a later run of an equal config reuses the compiled code."""
     return _compiled_train(dataclasses.replace(config, **HOST_ONLY_FIELDS))
 
 
 @functools.lru_cache(maxsize=8)
 def _compiled_train(config: TrainConfig):
     functions = make_train(config)
-    return functions, jax.jit(functions.chunk, donate_argnums=(1,))
+    return (functions, jax.jit(functions.init),
+            jax.jit(functions.chunk, donate_argnums=(1,)))
 
 
 def _distinct_buffers(tree):
@@ -92,7 +93,7 @@ class TrainingRun:
         paths = self._paths("train", config.train_paths_per_level).to_pathset(self.grid)
         self.env_params = WayFinderEnv.make_params(self.grid, paths,
                                                    step_multiplier=config.step_multiplier)
-        self.functions, self._chunk = compiled_train(config)
+        self.functions, self._init, self._chunk = compiled_train(config)
         self.net = self.functions.network
         self.curriculum = Curriculum(**config.curriculum_kwargs())
         self.val_records = None
@@ -116,7 +117,7 @@ class TrainingRun:
     # -- the pure pieces -------------------------------------------------------------
     def init(self, seed: int) -> RunnerState:
         """The first state of a seed (key `jax.random.key(seed)`)."""
-        return _distinct_buffers(self.functions.init(jax.random.key(seed), self.env_params))
+        return _distinct_buffers(self._init(jax.random.key(seed), self.env_params))
 
     def chunk(self, state: RunnerState):
         """`chunk_iterations` iterations of one seed: (state, metrics); donates `state`."""
