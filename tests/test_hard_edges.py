@@ -83,13 +83,21 @@ def test_cancel_all_ends_waiting_queries_at_once(server):
 
 
 def test_ctrl_c_in_query_many_returns_at_once(server):
-    server.push(*[Fault("trickle", interval_s=0.05)] * 2)
+    server.push(*[Fault("trickle", interval_s=0.05)] * 2)  # ~10 s each
     client = OllamaClient(server.url, MODEL, timeout_s=30, **QUICK)
-    threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT)).start()  # a real Ctrl-C
-    t0 = time.monotonic()
+    sent = []
+
+    def ctrl_c_once_both_are_in_flight():  # (a fixed timer could fire too early under load)
+        deadline = time.monotonic() + 10
+        while server.count("/api/chat") < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        sent.append(time.monotonic())
+        os.kill(os.getpid(), signal.SIGINT)  # a real Ctrl-C
+
+    threading.Thread(target=ctrl_c_once_both_are_in_flight, daemon=True).start()
     with pytest.raises(KeyboardInterrupt):
         query_many(client, [("a", PNG), ("b", PNG)], max_in_flight=2)
-    assert time.monotonic() - t0 < 1.0
+    assert time.monotonic() - sent[0] < 1.0
 
 
 # ---------------------------------------------------------------- 5. answers capped, sanitised
