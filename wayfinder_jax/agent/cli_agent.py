@@ -69,8 +69,9 @@ def resume_dirs(given: list[str]) -> list[Path]:
     inside a several-seed `--out` directory."""
     dirs = []
     for d in map(Path, given):
-        if not (d / "state.msgpack").exists() and sorted(d.glob("seed*/state.msgpack")):
-            dirs += [p.parent for p in sorted(d.glob("seed*/state.msgpack"))]
+        inside = sorted(d.glob("seed*/state.msgpack"))
+        if not (d / "state.msgpack").exists() and inside:
+            dirs += [p.parent for p in inside]
         else:
             dirs.append(d)
     return dirs

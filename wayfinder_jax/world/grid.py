@@ -9,6 +9,7 @@ rebuilt with a warning, never used.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -163,9 +164,15 @@ class Grid:
         return self.next_state.shape[0]
 
     def state_xy(self) -> np.ndarray:
-        """float32 `(N, 2)` world position of each state."""
+        """float32 `(N, 2)` world position of each state (computed once, read-only)."""
+        return self._state_xy
+
+    @functools.cached_property
+    def _state_xy(self) -> np.ndarray:
         xy = self.cells + np.asarray(self.origin, np.int32)
-        return np.repeat(xy, NUM_HEADINGS, axis=0).astype(np.float32)
+        table = np.repeat(xy, NUM_HEADINGS, axis=0).astype(np.float32)
+        table.flags.writeable = False
+        return table
 
     def state_of(self, x: float, y: float, heading_deg: float) -> int:
         """The state index of a pose; ValueError when it is off the grid or blocked."""
