@@ -4,8 +4,9 @@ Builds (or loads) the `cpu` grid cache of a 100 x 100 m crop, labels a fixed set
 paths in it (the test split's rule, seed 0), flies them all with the shipped low-level
 policy alone and with WayFinder + `PlannerClient` (the classical stand-in for the MLLM,
 answering in the MLLM's format from the ray-traced map), and prints the accuracy and
-recovery table. Writes `summary.json`, `episodes.jsonl`, the trajectories with their
-triggers and waypoints, a state map exactly as a model would receive it, and depth images.
+recovery table, every rate with its 95% Wilson interval. Writes `summary.json`,
+`episodes.jsonl`, the trajectories with their triggers and waypoints, a state map exactly as
+a model would receive it, and depth images.
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
+
+from wayfinder_jax.intervals import format_rate
 
 DEMO_REGION = (-120, -40, -21, 59)  # a 100 x 100 m crop with cul-de-sacs and fenced yards
 LIVE_HINT = ("Point the same run at a live model: `ollama pull gemma3:27b`, then\n"
@@ -64,7 +67,7 @@ def run_demo(out: Path, region=DEMO_REGION, per_level: int = 8, seed: int = 0,
     wf = summarize_run(episodes)
     summary = {"map": "neighborhood", "region": list(region), "states": grid.num_states,
                "episodes": len(records), "low_level": {k: low[k] for k in (
-                   "success_rate", "buckets")}, "wayfinder_planner": wf,
+                   "success_rate", "success_rate_ci95", "buckets")}, "wayfinder_planner": wf,
                "cache_s": round(t_cache, 1), "low_level_s": round(t_low, 2),
                "wayfinder_s": round(t_wf, 2)}
     (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
@@ -82,9 +85,10 @@ def run_demo(out: Path, region=DEMO_REGION, per_level: int = 8, seed: int = 0,
 
 
 def _row(name: str, low, wf) -> str:
-    fmt = lambda v: "-" if v is None else f"{100 * v:.1f}%"
-    return f"{name:8s} {low['episodes']:8d} {fmt(low['success_rate']):>12s} " \
-           f"{fmt(wf['success_rate']):>20s}"
+    def rate(s):
+        return format_rate(s["success_rate"], s["success_rate_ci95"])
+
+    return f"{name:8s} {low['episodes']:8d} {rate(low):>24s} {rate(wf):>26s}"
 
 
 def main(args) -> int:
@@ -94,14 +98,15 @@ def main(args) -> int:
     print(f"\nWayFinder demo: {s['episodes']} test paths in a {s['region']} crop of "
           f"neighborhood ({s['states']} states); cache {s['cache_s']} s, low level "
           f"{s['low_level_s']} s, WayFinder {s['wayfinder_s']} s")
-    print(f"{'bucket':8s} {'episodes':>8s} {'low level':>12s} {'WayFinder + planner':>20s}")
+    print(f"{'bucket':8s} {'episodes':>8s} {'low level':>24s} {'WayFinder + planner':>26s}")
     for bucket, b in low["buckets"].items():
         print(_row(bucket, b, wf["buckets"][bucket]))
-    print(_row("all", {"episodes": s["episodes"], "success_rate": low["success_rate"]}, wf))
-    pct = lambda v: "-" if v is None else f"{100 * v:.1f}%"
-    print(f"recovery rate {pct(wf['recovery_rate'])} ({wf['recovered']} of "
-          f"{wf['low_level_failures']} low-level failures), failed recovery rate "
-          f"{pct(wf['failed_recovery_rate'])} ({wf['broken']} of {wf['low_level_successes']}"
+    print(_row("all", {"episodes": s["episodes"], **low}, wf))
+    print(f"recovery rate {format_rate(wf['recovery_rate'], wf['recovery_rate_ci95'])} "
+          f"({wf['recovered']} of {wf['low_level_failures']} low-level failures), failed "
+          f"recovery rate "
+          f"{format_rate(wf['failed_recovery_rate'], wf['failed_recovery_rate_ci95'])} "
+          f"({wf['broken']} of {wf['low_level_successes']}"
           f" successes); {wf['queries']} queries ({wf['queries_per_episode']:.2f} per "
           f"episode), {wf['rejected']} rejected, {wf['parse_failures']} unparsable")
     print(f"wrote {out / 'summary.json'}, {out / 'episodes.jsonl'}, {out / 'trajectories.png'}"

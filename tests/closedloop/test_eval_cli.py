@@ -8,6 +8,7 @@ import json
 import pytest
 
 from wayfinder_jax.cli import main
+from wayfinder_jax.intervals import ci95
 from wayfinder_jax.paths import make_paths
 
 
@@ -164,7 +165,8 @@ def test_a_run_made_map_by_map_equals_one_made_with_all(two_maps, tmp_path, caps
     low = {k: v for k, v in json.loads((by_map / "low_level.json").read_text()).items()}
     assert [len(v) for v in low.values()] == [8, 8]
     n = summary["rows"][0]["summary"]
-    assert n == {"success_rate": sum(low["mini"].values()) / 8, "episodes": 8}
+    wins = sum(low["mini"].values())
+    assert n == {"success_rate": wins / 8, "success_rate_ci95": ci95(wins, 8), "episodes": 8}
     capsys.readouterr()
     for run in ("by-map", "all"):
         assert main(["tables", str(tmp_path / run), "--out", str(tmp_path / f"t-{run}")]) == 0

@@ -8,6 +8,7 @@ import pytest
 
 from wayfinder_jax.closedloop.metrics import summarize_run
 from wayfinder_jax.closedloop.tables import paper_tables, write_tables
+from wayfinder_jax.intervals import ci95
 
 RUN = {"map": "neighborhood", "split": "test", "backend": "ollama", "model": "gemma3:27b",
        "observed": "partial", "ablation": "I"}
@@ -51,9 +52,17 @@ def test_accuracy_recovery_and_buckets():
     assert s["recovery_rate"] == pytest.approx(1 / 2)
     assert (s["broken"], s["low_level_successes"]) == (1, 3)
     assert s["failed_recovery_rate"] == pytest.approx(1 / 3)
-    assert s["buckets"] == {"<=4": {"episodes": 2, "success_rate": 0.5},
-                            "5-13": {"episodes": 2, "success_rate": 0.5},
-                            ">=14": {"episodes": 1, "success_rate": 1.0}}
+    # Wilson by hand: 1 of 2 -> [0.5 - 0.40547, 0.5 + 0.40547]; 1 of 3 -> 0.42691 -+ 0.36543
+    assert s["recovery_rate_ci95"] == pytest.approx([0.094531, 0.905469], abs=1e-6)
+    assert s["failed_recovery_rate_ci95"] == pytest.approx([0.061490, 0.792340], abs=1e-5)
+    # Wilson by hand (z = 1.96): 1 of 2 -> 0.5 -+ 0.40547; 1 of 1 -> lo 0.60327 - 0.39672
+    half = pytest.approx([0.094531, 0.905469], abs=1e-6)
+    assert s["buckets"] == {"<=4": {"episodes": 2, "success_rate": 0.5, "success_rate_ci95": half},
+                            "5-13": {"episodes": 2, "success_rate": 0.5,
+                                     "success_rate_ci95": half},
+                            ">=14": {"episodes": 1, "success_rate": 1.0,
+                                     "success_rate_ci95": pytest.approx([0.206549, 1.0],
+                                                                        abs=1e-6)}}
     dumps(s)
 
 
@@ -124,11 +133,14 @@ def test_undefined_values_are_none():
     empty = summarize_run([])
     assert empty["episodes"] == 0 and empty["queries"] == 0
     for key in ("success_rate", "low_level_success_rate", "recovery_rate",
-                "failed_recovery_rate", "relative_path_length", "spl", "low_level_spl",
+                "failed_recovery_rate", "success_rate_ci95", "low_level_success_rate_ci95",
+                "recovery_rate_ci95", "failed_recovery_rate_ci95", "relative_path_length",
+                "spl", "low_level_spl",
                 "queries_per_episode", "latency_p50_s", "latency_p95_s", "overhead_p50_s",
                 "overhead_p95_s", "overhead_mean_s", "prompt_tokens", "completion_tokens"):
         assert empty[key] is None, key
-    assert empty["buckets"]["<=4"] == {"episodes": 0, "success_rate": None}
+    assert empty["buckets"]["<=4"] == {"episodes": 0, "success_rate": None,
+                                       "success_rate_ci95": None}
     assert empty["rejected_by_reason"] == {}
     dumps(empty)
 
@@ -151,14 +163,25 @@ def test_rejects_mixed_runs_and_unknown_decisions():
 
 
 def summary(success_rate=None, recovered=0, failures=0, broken=0, successes=0,
-            length=None, length_episodes=0, reference="ollama/gemma3:27b/partial/I"):
-    return {"success_rate": success_rate, "recovered": recovered,
-            "low_level_failures": failures,
-            "recovery_rate": recovered / failures if failures else None, "broken": broken,
+            length=None, length_episodes=0, reference="ollama/gemma3:27b/partial/I",
+            episodes=10000):
+    wins = None if success_rate is None else round(success_rate * episodes)
+    return {"success_rate": success_rate,
+            "success_rate_ci95": None if wins is None else ci95(wins, episodes),
+            "recovered": recovered, "low_level_failures": failures,
+            "recovery_rate": recovered / failures if failures else None,
+            "recovery_rate_ci95": ci95(recovered, failures), "broken": broken,
             "low_level_successes": successes,
             "failed_recovery_rate": broken / successes if successes else None,
+            "failed_recovery_rate_ci95": ci95(broken, successes),
             "relative_path_length": length, "relative_path_length_episodes": length_episodes,
             "reference": reference}
+
+
+def low_row(label, map_name, success_rate, episodes):
+    return row(label, map_name, None, None, {
+        "success_rate": success_rate, "episodes": episodes,
+        "success_rate_ci95": ci95(round(success_rate * episodes), episodes)})
 
 
 def row(label, map_name, observed, ablation, summ):
@@ -170,8 +193,8 @@ def map_rows():
     return [
         row("gemma3:4b", "alpha", "full", "I", summary(0.5)),
         row("gemma3:4b", "blocks", "full", "I", summary(0.8957, 5964, 10000, 0, 7)),
-        row("none", "blocks", None, None, {"success_rate": 0.8371, "episodes": 10}),
-        row("none", "city", None, None, {"success_rate": 0.4455, "episodes": 10}),
+        low_row("none", "blocks", 0.8371, 10000),
+        low_row("none", "city", 0.4455, 10000),
         row("planner", "city", "full", "I", summary(1.0, 1, 8, 118, 10000)),
         row("planner", "zeta", "full", "IV", summary(0.1)),  # an ablation: not in Table I
     ]
@@ -184,48 +207,62 @@ def test_accuracy_table_layout():
     assert t1["title"] == "Navigation accuracy, fully observed map"
     assert t1["markdown"] == (
         "**Navigation accuracy, fully observed map**\n\n"
-        "_Paper maps: blocks ~ Blocks, city ~ CityEnviron_\n\n"
+        "_Paper maps: blocks ~ Blocks, city ~ CityEnviron_\n"
+        "_[lo, hi]: 95% Wilson interval over the episodes, in points_\n\n"
         "| MLLM model | blocks | city | alpha |\n"
         "|---|---|---|---|\n"
-        "| none | 83.71% | 44.55% | - |\n"
-        "| gemma3:4b | 89.57% | - | 50.00% |\n"
-        "| planner | - | 100.00% | - |\n")
-    assert t1["csv"] == ("label,blocks,city,alpha\nnone,0.8371,0.4455,\n"
-                         "gemma3:4b,0.8957,,0.5\nplanner,,1.0,\n")
+        "| none | 83.71% [82.97, 84.42] | 44.55% [43.58, 45.53] | - |\n"
+        "| gemma3:4b | 89.57% [88.96, 90.15] | - | 50.00% [49.02, 50.98] |\n"
+        "| planner | - | 100.00% [99.96, 100.00] | - |\n")
+    assert t1["csv"] == (
+        "label,blocks,blocks_lo,blocks_hi,city,city_lo,city_hi,alpha,alpha_lo,alpha_hi\n"
+        "none,0.8371,0.829733,0.844208,0.4455,0.435781,0.455261,,,\n"
+        "gemma3:4b,0.8957,0.889557,0.901539,,,,0.5,0.490202,0.509798\n"
+        "planner,,,,1.0,0.999616,1.0,,,\n")
 
 
 def test_recovery_tables_signs_and_csv():
     tables = paper_tables(map_rows())
-    assert tables["table2"]["markdown"].splitlines()[4:] == [
+    # 1 of 8 recovered, by hand: centre 0.24666, half 0.22424 -> [2.24, 47.09]
+    assert tables["table2"]["markdown"].splitlines()[5:] == [
         "| MLLM model | blocks | city | alpha |", "|---|---|---|---|",
-        "| gemma3:4b | +59.64% | - | - |", "| planner | - | +12.50% | - |"]
-    assert tables["table3"]["markdown"].splitlines()[6:] == [
-        "| gemma3:4b | -0.00% | - | - |", "| planner | - | -1.18% | - |"]
+        "| gemma3:4b | +59.64% [58.67, 60.60] | - | - |",
+        "| planner | - | +12.50% [2.24, 47.09] | - |"]
+    # 0 of 7 broken: [0, 0.17716 + 0.17717]
+    assert tables["table3"]["markdown"].splitlines()[7:] == [
+        "| gemma3:4b | -0.00% [0.00, 35.43] | - | - |",
+        "| planner | - | -1.18% [0.99, 1.41] | - |"]
     cells = list(csv.reader(io.StringIO(tables["table3"]["csv"])))
-    assert cells == [["label", "blocks", "city", "alpha"], ["gemma3:4b", "0.0", "", ""],
-                     ["planner", "", "0.0118", ""]]
+    assert cells == [["label", "blocks", "blocks_lo", "blocks_hi", "city", "city_lo",
+                      "city_hi", "alpha", "alpha_lo", "alpha_hi"],
+                     ["gemma3:4b", "0.0", "0.0", "0.35433", "", "", "", "", "", ""],
+                     ["planner", "", "", "", "0.0118", "0.009863", "0.014112", "", "", ""]]
 
 def test_partial_tables_and_summary_rows():
     summ = summarize_run(paired_records())
     rows = [row("gemma3:27b", "neighborhood", "partial", "I", summ),
-            row("none", "neighborhood", None, None, {"success_rate": 0.6, "episodes": 5})]
+            low_row("none", "neighborhood", 0.6, 5)]
     tables = paper_tables(rows)
     assert list(tables) == ["table4", "table4_accuracy", "table5"]
-    assert "| gemma3:27b | +50.00% |" in tables["table4"]["markdown"]
-    assert tables["table4_accuracy"]["csv"] == "label,neighborhood\nnone,0.6\ngemma3:27b,0.6\n"
+    assert "| gemma3:27b | +50.00% [9.45, 90.55] |" in tables["table4"]["markdown"]
+    assert tables["table4_accuracy"]["csv"] == (
+        "label,neighborhood,neighborhood_lo,neighborhood_hi\n"
+        "none,0.6,0.230724,0.882379\ngemma3:27b,0.6,0.230724,0.882379\n")
 
 
 def test_a_greedy_low_level_row_is_its_own_baseline_row():
     rows = [row("planner+greedy", "m1", "partial", "I", summary(0.7, recovered=1, failures=4)),
-            row("greedy", "m1", None, None, {"success_rate": 0.25, "episodes": 4}),
+            low_row("greedy", "m1", 0.25, 4),
             row("planner", "m1", "partial", "I", summary(0.9, recovered=1, failures=2)),
-            row("none", "m1", None, None, {"success_rate": 0.5, "episodes": 4})]
+            low_row("none", "m1", 0.5, 4)]
     tables = paper_tables(rows)
     assert tables["table4_accuracy"]["csv"] == (
-        "label,m1\nnone,0.5\ngreedy,0.25\nplanner+greedy,0.7\nplanner,0.9\n")
+        "label,m1,m1_lo,m1_hi\nnone,0.5,0.150039,0.849961\ngreedy,0.25,0.045587,0.699358\n"
+        "planner+greedy,0.7,0.690943,0.708903\nplanner,0.9,0.893966,0.905727\n")
     assert "_greedy: the greedy low level alone_" in tables["table4_accuracy"]["markdown"]
     assert "greedy low level" not in paper_tables(rows[2:])["table4_accuracy"]["markdown"]
-    assert tables["table4"]["csv"] == "label,m1\nplanner+greedy,0.25\nplanner,0.5\n"
+    assert tables["table4"]["csv"] == ("label,m1,m1_lo,m1_hi\nplanner+greedy,0.25,0.045587,"
+                                       "0.699358\nplanner,0.5,0.094531,0.905469\n")
     configs = [r[0] for r in csv.reader(io.StringIO(tables["table5"]["csv"]))][1:]
     assert len(configs) == 2 and not any(c.endswith(" greedy") for c in configs)
 
@@ -244,7 +281,7 @@ def test_ablation_table_pools_over_maps():
         row("gemma3:27b", "m2", "partial", "IV", summary(recovered=1, failures=1)),
         row("gemma3:27b", "m1", "full", "VIII", summary(recovered=3, failures=4)),
         row("gemma3:12b", "m1", "partial", "II", summary()),
-        row("none", "m1", None, None, {"success_rate": 0.5, "episodes": 4}),
+        low_row("none", "m1", 0.5, 4),
     ]
     episodes = {
         ("gemma3:27b", "m1", "partial", "I"): [ep("P1", True, 10), ep("P2", True, 20),
@@ -260,24 +297,26 @@ def test_ablation_table_pools_over_maps():
     # Pooled (I): 10 of 12 failures (per-map means would give 70%); the summary's own
     # length (3.0, against the low level) is not used. (IV): (1.5 + 1.5 + 0.5) / 3 pairs
     # (per-map means would give 1.00).
-    assert t5["markdown"].splitlines()[4:] == [
+    assert t5["markdown"].splitlines()[5:] == [
         "| Configuration | Recovery Rate | Rel. Length |",
         "|---|---|---|",
-        "| (I) WayFinder (default settings) | 83.33% | 1.00 |",
-        "| (I) gemma3:4b | 25.00% | - |",
+        "| (I) WayFinder (default settings) | 83.33% [55.20, 95.30] | 1.00 |",
+        "| (I) gemma3:4b | 25.00% [4.56, 69.94] | - |",
         "| (II) Using gemma3:12b | - | - |",
-        "| (IV) No Coordinates in Language | 20.00% | 1.17 |",
-        "| (VIII) Ground Truth Occupancy Grid | 75.00% | 0.90 |",
+        "| (IV) No Coordinates in Language | 20.00% [3.62, 62.45] | 1.17 |",
+        "| (VIII) Ground Truth Occupancy Grid | 75.00% [30.06, 95.44] | 0.90 |",
     ]
     assert "so (I) is 1.00 by construction; default model gemma3:27b" in t5["markdown"]
     cells = list(csv.reader(io.StringIO(t5["csv"])))
-    assert cells[0] == ["configuration", "recovery_rate", "relative_path_length"]
+    assert cells[0] == ["configuration", "recovery_rate", "recovery_rate_lo",
+                        "recovery_rate_hi", "relative_path_length"]
     assert cells[1][0] == "(I) WayFinder (default settings)"
     assert float(cells[1][1]) == pytest.approx(10 / 12, abs=1e-6)
-    assert float(cells[1][2]) == 1.0
-    assert cells[2][2] == ""
-    assert float(cells[4][2]) == pytest.approx(3.5 / 3, abs=1e-6)
-    assert "| (IV) No Coordinates in Language | 20.00% | - |" in paper_tables(rows)[
+    assert [float(c) for c in cells[1][2:4]] == pytest.approx([0.551969, 0.953035], abs=1e-6)
+    assert float(cells[1][4]) == 1.0
+    assert cells[2][4] == ""
+    assert float(cells[4][4]) == pytest.approx(3.5 / 3, abs=1e-6)
+    assert "| (IV) No Coordinates in Language | 20.00% [3.62, 62.45] | - |" in paper_tables(rows)[
         "table5"]["markdown"]  # without episodes there is no length
 
 
@@ -286,11 +325,11 @@ def test_ablation_table_lists_configurations_that_do_not_apply():
     t5 = paper_tables(rows, {("planner", "m1", "partial", "I"): [ep("P1", True, 5)]},
                       {"V": "the planner reads no prompt", "II": "no smaller model"})["table5"]
     assert t5["markdown"].splitlines()[-3:] == [
-        "| (I) WayFinder (default settings) | 50.00% | 1.00 |",
+        "| (I) WayFinder (default settings) | 50.00% [9.45, 90.55] | 1.00 |",
         "| (II) Using a smaller model | n/a | n/a |",
         "| (V) No Waypoint History | n/a | n/a |"]
     assert "_(V) n/a: the planner reads no prompt_" in t5["markdown"]
-    assert t5["csv"].splitlines()[-1] == "(V) No Waypoint History,n/a,n/a"
+    assert t5["csv"].splitlines()[-1] == "(V) No Waypoint History,n/a,,,n/a"
     with pytest.raises(ValueError, match="unknown ablations"):
         paper_tables(rows, None, {"IX": "?"})
 

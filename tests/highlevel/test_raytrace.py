@@ -7,8 +7,9 @@ import pytest
 from hl_support import wall_depth
 from raytrace_reference import raytrace_update_reference
 
-from wayfinder_jax.config import PRESETS
+from wayfinder_jax.config import FLIGHT_BAND_M, PRESETS
 from wayfinder_jax.highlevel.raytrace import (
+    SENSED_BAND_M,
     column_obstacles,
     empty_map,
     ground_truth_map,
@@ -179,16 +180,23 @@ def test_custom_origin_and_shape(cpu_camera):
     assert int(out[5 + 19 + 10, 3 + 20]) == 1 and int(out[5 + 18 + 10, 3 + 20]) == 0
 
 
-def test_ground_truth_map_uses_the_blocking_rule():
+def test_ground_truth_map_uses_the_ray_tracers_band():
     lo = np.zeros((5, 4, 1), np.float32)
     hi = np.zeros((5, 4, 1), np.float32)
-    hi[1, 2, 0] = 10.0  # tall building: blocks
-    hi[3, 1, 0] = 1.5  # low wall under the 2-6 m band: free
-    lo[4, 3, 0], hi[4, 3, 0] = 7.0, 9.0  # overhang above the band: free
-    lo[0, 0, 0], hi[0, 0, 0] = 5.0, 8.0  # overlaps the band: blocks
+    hi[1, 2, 0] = 10.0  # tall building: in both bands
+    hi[3, 1, 0] = 1.5  # low wall: under the 2-6 m flight band, inside the (1, 7) m sensed band
+    hi[2, 0, 0] = 1.0  # kerb touching 1 m: in neither (open bands)
+    lo[4, 3, 0], hi[4, 3, 0] = 7.0, 9.0  # overhang above 7 m: in neither
+    lo[2, 3, 0], hi[2, 3, 0] = 6.5, 9.0  # canopy from 6.5 m: sensed, not blocking
+    lo[0, 0, 0], hi[0, 0, 0] = 5.0, 8.0  # overlaps both
     m = Map("t", lo, hi, np.zeros((5, 4), np.uint8), (-2, -2))
+    assert SENSED_BAND_M == (1.0, 7.0)
     gt = np.asarray(ground_truth_map(m))
     assert gt.dtype == np.int8
     want = np.zeros((5, 4), np.int8)
-    want[1, 2] = want[0, 0] = 1
+    want[1, 2] = want[0, 0] = want[3, 1] = want[2, 3] = 1
     np.testing.assert_array_equal(gt, want)
+    flight = np.asarray(ground_truth_map(m, band=FLIGHT_BAND_M))
+    want[3, 1] = want[2, 3] = 0  # the flight-blocking grid
+    np.testing.assert_array_equal(flight, want)
+    np.testing.assert_array_equal(flight, m.blocked())

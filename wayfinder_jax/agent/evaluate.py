@@ -30,6 +30,7 @@ import numpy as np
 from wayfinder_jax.agent.greedy import GREEDY_DIGEST, GreedyPolicy
 from wayfinder_jax.agent.lowlevel import LowLevel, low_level_actions
 from wayfinder_jax.env import EnvParams, WayFinderEnv, reset_to, tree_where
+from wayfinder_jax.intervals import ci95
 from wayfinder_jax.paths import BUCKETS, PathRecords, step_limit
 
 EVAL_MULTIPLIER = 8.0
@@ -86,14 +87,17 @@ def bucket_of(optimal: int) -> str:
 
 
 def summarize(outcomes: list[dict]) -> dict:
-    """Success rate per bucket (<= 4, 5-13, >= 14) and overall."""
+    """Success rate per bucket (<= 4, 5-13, >= 14) and overall, each with its 95% Wilson
+    interval (`success_rate_ci95`, [lo, hi]; None without episodes)."""
+    wins = sum(bool(o["success"]) for o in outcomes)
     result = {"episodes": len(outcomes),
-              "success_rate": float(np.mean([o["success"] for o in outcomes])) if outcomes
-              else float("nan"), "buckets": {}}
+              "success_rate": wins / len(outcomes) if outcomes else float("nan"),
+              "success_rate_ci95": ci95(wins, len(outcomes)), "buckets": {}}
     for name, _, _ in BUCKETS:
-        sel = [o["success"] for o in outcomes if bucket_of(o["optimal"]) == name]
-        result["buckets"][name] = {"episodes": len(sel), "success_rate": float(np.mean(sel))
-                                   if sel else None}
+        sel = [bool(o["success"]) for o in outcomes if bucket_of(o["optimal"]) == name]
+        result["buckets"][name] = {"episodes": len(sel),
+                                   "success_rate": sum(sel) / len(sel) if sel else None,
+                                   "success_rate_ci95": ci95(sum(sel), len(sel))}
     return result
 
 

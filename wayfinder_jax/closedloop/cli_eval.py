@@ -51,7 +51,10 @@ def add_eval_arguments(p, *, suite: bool = False) -> None:
     p.add_argument("--low-level", default="dqn", choices=LOW_LEVELS,
                    help="dqn: the Q-network policy (--policy); greedy: the memoryless "
                         "greedy baseline (the move that most shortens the distance)")
-    p.add_argument("--policy", help="DQN policy file (default: the shipped one)")
+    p.add_argument("--policy", nargs="+" if not suite else None,
+                   help="DQN policy file (default: the shipped one)" + ("" if suite else
+                        "; with --high-level none several files (one per seed) are each "
+                        "flown and then summarised as a mean with its interval over seeds"))
     p.add_argument("--paths", help="path-set .npz to use instead of the committed split")
     p.add_argument("--store", help="low-level outcome JSONL (default: in the cache dir)")
     p.add_argument("--slots", type=positive_int, default=256, help="episodes run at once")
@@ -119,6 +122,9 @@ SUITE = (("I", "partial"), ("I", "full"), ("II", "partial"), ("III", "partial"),
 """The runs of `wayfinder ablations`: Table V's eight configurations, and (I) on the fully
 observed map for Tables I-III."""
 PROMPT_ABLATIONS = ("IV", "V", "VI", "VII")
+NEEDS_EVERY_PATH = {"success_rate": None, "success_rate_ci95": None,
+                    "failed_recovery_rate": None, "failed_recovery_rate_ci95": None}
+"""Summary values a `--subset low-level-failures` run cannot know (they need every path)."""
 
 
 def register_ablations(sub) -> None:
@@ -330,42 +336,73 @@ def _low_level_tag(low_level: str) -> str:
 
 
 def _eval_low_level(options: EvalOptions) -> int:
-    from wayfinder_jax.agent.evaluate import OutcomeStore, evaluate_records, summarize
+    """Fly the low level on each map; with several `--policy` files (seeds), each in turn
+    and then their mean over seeds with its interval (`intervals.over_seeds`)."""
+    from wayfinder_jax.agent.evaluate import OutcomeStore, policy_digest
     from wayfinder_jax.agent.lowlevel import load_low_level
     from wayfinder_jax.cachedir import cache_dir
+    from wayfinder_jax.intervals import format_over_seeds, over_seeds
 
     t0 = time.perf_counter()
-    maps = options.maps
-    policy = load_low_level(options.low_level, options.policy)
     store = OutcomeStore(Path(options.store) if options.store else
                          cache_dir() / "eval" / "outcomes.jsonl")
+    files = options.policies or (None,)
+    runs = []
+    for file in files:
+        policy = load_low_level(options.low_level, file)
+        if len(files) > 1:
+            print(f"policy {file} ({policy_digest(policy)[:12]}):")
+        runs.append({"policy": file, "digest": policy_digest(policy),
+                     **_low_level_run(options, policy, store)})
+    wall = time.perf_counter() - t0
+    line = {k: runs[0][k] for k in ("success_rate", "success_rate_ci95", "episodes",
+                                    "buckets", "maps")}
+    if len(runs) > 1:
+        over = {name: over_seeds([r["maps"][name]["success_rate"] for r in runs])
+                for name in runs[0]["maps"]}
+        over["overall"] = over_seeds([r["success_rate"] for r in runs])
+        for name, summary in over.items():
+            print(f"{name}/{options.split} over {len(runs)} policies: success "
+                  f"{format_over_seeds(summary)}; per policy "
+                  + ", ".join(_pct(r["maps"][name]["success_rate"] if name != "overall"
+                                   else r["success_rate"]) for r in runs))
+        line = {"success_rate": over["overall"]["mean"],
+                "success_rate_ci95": [over["overall"]["lo"], over["overall"]["hi"]],
+                "interval": over["overall"]["method"], "over_seeds": over,
+                "episodes": runs[0]["episodes"], "per_policy": runs}
+    if options.json:
+        print(json.dumps({**line, "wall_s": round(wall, 3), "split": options.split,
+                          "high_level": "none", "low_level": options.low_level,
+                          "label": low_level_label(options.low_level)}, allow_nan=False))
+    sys.stdout.flush()
+    return 0
+
+
+def _low_level_run(options: EvalOptions, policy, store) -> dict:
+    """One low level on every map of `options`: its per-map results (printed as they come)
+    and the pooled success over all maps, each rate with its Wilson interval."""
+    from wayfinder_jax.agent.evaluate import evaluate_records, summarize
+    from wayfinder_jax.intervals import format_rate
+
     per_map, everything = {}, []
-    for arg in maps:
+    for arg in options.maps:
         world, records, grid, env_params = _load_split(options, arg, policy.preset)
         name = world.name
         res = evaluate_records(policy, env_params, grid, records, map_name=name,
                                split=options.split, store=store, slots=options.slots)
         everything += res.pop("outcomes")
         per_map[name] = res
-        buckets = ", ".join(f"{b} {_pct(v['success_rate'])} (n={v['episodes']})"
-                            for b, v in res["buckets"].items())
+        buckets = ", ".join(f"{b} {format_rate(v['success_rate'], v['success_rate_ci95'])} "
+                            f"(n={v['episodes']})" for b, v in res["buckets"].items())
         print(f"{name}/{options.split} high-level none{_low_level_tag(options.low_level)}: "
-              f"{res['episodes']} episodes, "
-              f"success {_pct(res['success_rate'])}  [{buckets}]  {res['wall_s']:.1f} s"
-              f" ({res['reused']} reused)")
+              f"{res['episodes']} episodes, success "
+              f"{format_rate(res['success_rate'], res['success_rate_ci95'])}  [{buckets}]  "
+              f"{res['wall_s']:.1f} s ({res['reused']} reused)")
     total = summarize(everything)
-    wall = time.perf_counter() - t0
-    if len(maps) > 1:
-        print(f"overall: {total['episodes']} episodes, success {_pct(total['success_rate'])}")
-    if options.json:
-        print(json.dumps({"success_rate": total["success_rate"], "episodes": total["episodes"],
-                          "wall_s": round(wall, 3), "buckets": total["buckets"],
-                          "split": options.split, "high_level": "none",
-                          "low_level": options.low_level,
-                          "label": low_level_label(options.low_level),
-                          "maps": per_map}))
-    sys.stdout.flush()
-    return 0
+    if len(options.maps) > 1:
+        print(f"overall: {total['episodes']} episodes, success "
+              f"{format_rate(total['success_rate'], total['success_rate_ci95'])}")
+    return {**total, "maps": per_map}
 
 
 def run_label(client, high_level: str, low_level: str = "dqn") -> str:
@@ -458,7 +495,7 @@ def _eval_wayfinder(options: EvalOptions) -> int:
         ref = [r for r in reference if r["map"] == name] if reference is not None else None
         per_map[name] = summarize_run(log.of_map(name), reference=ref)
         if options.subset != "all":  # accuracy and failed recovery need every path
-            per_map[name].update(success_rate=None, failed_recovery_rate=None)
+            per_map[name].update(NEEDS_EVERY_PATH)
         _print_map(name, options, label, low, per_map[name], len(chosen) - len(todo))
         if not options.no_figures:
             _figures(out, name, world, grid, log.of_map(name))
@@ -520,6 +557,7 @@ def run_rows(records: list[dict], low_level: dict[str, dict[str, bool]], label: 
     e.g. with a `--reference`). The low-level row covers the map's low-level outcomes."""
     from wayfinder_jax.closedloop.metrics import summarize_run
     from wayfinder_jax.closedloop.tables import map_order
+    from wayfinder_jax.intervals import ci95
 
     own = own or {}
     rows, per_map = [], {}
@@ -535,46 +573,58 @@ def run_rows(records: list[dict], low_level: dict[str, dict[str, bool]], label: 
         if summary is None:
             summary = summarize_run(episodes)
             if subset != "all":
-                summary.update(success_rate=None, failed_recovery_rate=None)
+                summary.update(NEEDS_EVERY_PATH)
         per_map[name] = summary
-        n = len(outcomes)
+        n, wins = len(outcomes), sum(outcomes.values())
         rows += [{"label": low_label, "map": name, "observed": None, "ablation": None,
-                  "summary": {"success_rate": sum(outcomes.values()) / n if n else None,
-                              "episodes": n}},
+                  "summary": {"success_rate": wins / n if n else None,
+                              "success_rate_ci95": ci95(wins, n), "episodes": n}},
                  {"label": label, "map": name, "observed": config.effective_observed,
                   "ablation": config.ablation, "summary": summary}]
     return rows, per_map
 
 
 def _print_map(name, options: EvalOptions, label, low, s, reused) -> None:
+    from wayfinder_jax.intervals import format_rate
+
+    def rate(key, summary=s):
+        return format_rate(summary[key], summary.get(f"{key}_ci95"))
+
     extra = ""
     if s.get("latency_p50_s") is not None:
         extra = (f", latency p50 {1000 * s['latency_p50_s']:.1f} ms / p95 "
                  f"{1000 * s['latency_p95_s']:.1f} ms")
     alone = "low level" + ("" if options.low_level == "dqn" else f" {options.low_level}")
     print(f"{name}/{options.split} {label}: {s['episodes']} episodes ({reused} resumed), "
-          f"success {_pct(s['success_rate'])} ({alone} {_pct(low['success_rate'])}), "
-          f"recovery {_pct(s['recovery_rate'])}, failed recovery "
-          f"{_pct(s['failed_recovery_rate'])}, {s['queries_per_episode'] or 0:.2f} "
+          f"success {rate('success_rate')} ({alone} {rate('success_rate', low)}), "
+          f"recovery {rate('recovery_rate')}, failed recovery "
+          f"{rate('failed_recovery_rate')}, {s['queries_per_episode'] or 0:.2f} "
           f"queries/episode, {s['parse_failures']} parse failures, {s['rejected']} rejected, "
           f"{s['client_errors']} client errors"
           + extra)
 
 
 def _json_line(per_map: dict, wall: float, options: EvalOptions, label: str) -> dict:
-    def pooled(num: str, den: str):
-        n = sum(s[num] for s in per_map.values())
-        d = sum(s[den] for s in per_map.values())
-        return n / d if d else None
+    """The `--json` line: rates pooled over the maps' episodes, each with its Wilson
+    interval (`<rate>_ci95`)."""
+    from wayfinder_jax.intervals import ci95
+
+    def counts(num: str, den: str) -> tuple[int, int]:
+        return (sum(s[num] for s in per_map.values()), sum(s[den] for s in per_map.values()))
 
     episodes = sum(s["episodes"] for s in per_map.values())
-    success = None
-    if options.subset == "all" and episodes:
-        success = sum(s["success_rate"] * s["episodes"] for s in per_map.values()) / episodes
-    return {"success_rate": success, "episodes": episodes, "wall_s": round(wall, 3),
-            "recovery_rate": pooled("recovered", "low_level_failures"),
-            "failed_recovery_rate": None if options.subset != "all" else pooled(
-                "broken", "low_level_successes"),
+    wins = sum(round(s["success_rate"] * s["episodes"]) for s in per_map.values()
+               if s["success_rate"] is not None)
+    full = options.subset == "all" and episodes
+    rec, broken = counts("recovered", "low_level_failures"), counts("broken",
+                                                                   "low_level_successes")
+    return {"success_rate": wins / episodes if full else None,
+            "success_rate_ci95": ci95(wins, episodes) if full else None,
+            "episodes": episodes, "wall_s": round(wall, 3),
+            "recovery_rate": rec[0] / rec[1] if rec[1] else None,
+            "recovery_rate_ci95": ci95(*rec),
+            "failed_recovery_rate": broken[0] / broken[1] if full and broken[1] else None,
+            "failed_recovery_rate_ci95": ci95(*broken) if options.subset == "all" else None,
             "high_level": options.high_level, "low_level": options.low_level, "label": label,
             "split": options.split, "subset": options.subset, "maps": per_map}
 

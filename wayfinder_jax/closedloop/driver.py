@@ -52,6 +52,7 @@ from wayfinder_jax.highlevel.prompt import (
     build_query_from_context,
     get_ablation,
 )
+from wayfinder_jax.highlevel.raytrace import ground_truth_map
 from wayfinder_jax.paths import PathRecords, step_limit
 from wayfinder_jax.progress import Progress
 from wayfinder_jax.world.grid import poses_of_states
@@ -127,11 +128,11 @@ RECOVERABLE = (LLMBadResponse, LLMCutOff)
 
 
 def ground_truth_region(world, region) -> np.ndarray:
-    """int8 `(NX, NY)` fully observed map of a grid region (0 free, 1 occupied)."""
+    """int8 `(NX, NY)` fully observed map of a grid region (0 free, 1 occupied; obstacles
+    in the ray tracer's height band, `raytrace.ground_truth_map`)."""
     ix0, iy0 = region.x0 - world.origin[0], region.y0 - world.origin[1]
-    blocked = np.asarray(world.blocked())[ix0:ix0 + region.x1 - region.x0 + 1,
-                                          iy0:iy0 + region.y1 - region.y0 + 1]
-    return blocked.astype(np.int8)
+    full = np.asarray(ground_truth_map(world))
+    return full[ix0:ix0 + region.x1 - region.x0 + 1, iy0:iy0 + region.y1 - region.y0 + 1]
 
 
 def decide(answer, ctx: QueryContext, allow_unknown: bool, reject_repeats: bool = True) -> dict:

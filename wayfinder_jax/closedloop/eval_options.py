@@ -28,7 +28,7 @@ class EvalOptions:
     high_level: str = "none"
     low_level: str = "dqn"
     limit: int | None = None
-    policy: str | None = None
+    policies: tuple[str, ...] = ()
     paths: str | None = None
     store: str | None = None
     slots: int = 256
@@ -61,15 +61,22 @@ class EvalOptions:
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> EvalOptions:
         """The options of a parsed command line; ValueError (one line) for what is wrong."""
-        known = {f.name for f in dataclasses.fields(cls)} - {"maps"}
+        known = {f.name for f in dataclasses.fields(cls)} - {"maps", "policies"}
         values = {k: v for k, v in vars(args).items() if k in known}
         maps = tuple(m for name in args.map for m in (LARGE_MAPS if name == "all" else [name]))
-        options = cls(maps=maps, **values)
+        given = getattr(args, "policy", None)
+        policies = tuple([given] if isinstance(given, str) else given or ())
+        options = cls(maps=maps, policies=policies, **values)
         options.check()
         return options
 
     def replace(self, **changes) -> EvalOptions:
         return dataclasses.replace(self, **changes)
+
+    @property
+    def policy(self) -> str | None:
+        """The one DQN policy file of a WayFinder run (None: the shipped policy)."""
+        return self.policies[0] if self.policies else None
 
     def check(self) -> None:
         from wayfinder_jax.world.maps import reference_names
@@ -84,10 +91,16 @@ class EvalOptions:
                 raise ValueError("--paths names one path set; give a single --map with it")
             if not Path(self.paths).is_file():
                 raise ValueError(f"--paths {self.paths} is not a file")
-        policy = self.policy if self.low_level == "dqn" else None  # greedy: refused later
-        for flag, value in (("--policy", policy), ("--recording", self.recording)):
+        policies = self.policies if self.low_level == "dqn" else ()  # greedy: refused later
+        checked = [("--policy", p) for p in policies] + [("--recording", self.recording)]
+        for flag, value in checked:
             if value is not None and not Path(value).is_file():
                 raise ValueError(f"{flag} {value} is not a file")
+        if len(set(policies)) != len(policies):
+            raise ValueError(f"--policy names a file twice: {list(policies)}")
+        if len(policies) > 1 and self.high_level != "none":
+            raise ValueError(f"--policy with {len(policies)} files is for --high-level none "
+                             f"(the low level over seeds); a WayFinder run flies one policy")
         if self.reference is not None and not Path(self.reference).is_dir():
             raise ValueError(f"--reference {self.reference} is not a run directory")
         if self.ablation.upper() not in ABLATION_NAMES:

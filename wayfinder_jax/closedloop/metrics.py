@@ -6,7 +6,9 @@
 Records are the driver's episode dicts. Recovery pairs every episode with the same path
 flown by the low-level policy alone (`low_level_success`): the recovery rate is the share
 of low-level failures that succeed here, the failed recovery rate the share of low-level
-successes that fail here. Every value is JSON-serialisable; undefined ones are None.
+successes that fail here. Each rate `<name>_rate` has its 95% Wilson interval over the
+episodes beside it, `<name>_rate_ci95` ([lo, hi]). Every value is JSON-serialisable;
+undefined ones are None.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from collections import Counter
 import numpy as np
 
 from wayfinder_jax.agent.evaluate import summarize
+from wayfinder_jax.intervals import ci95
 
 DECISIONS = ("accepted", "parse_error", "rejected", "client_error")
 
@@ -51,15 +54,20 @@ def _outcomes(records: list[dict]) -> dict:
     broken = sum(r["low_level_success"] and not r["success"] for r in records)
     ll_successes = sum(bool(r["low_level_success"]) for r in records)
     ll_failures = n - ll_successes
+    successes = sum(bool(r["success"]) for r in records)
     return {
         "episodes": n,
-        "success_rate": _rate(sum(bool(r["success"]) for r in records), n),
+        "success_rate": _rate(successes, n),
+        "success_rate_ci95": ci95(successes, n),
         "buckets": summarize(records)["buckets"],
         "low_level_success_rate": _rate(ll_successes, n),
+        "low_level_success_rate_ci95": ci95(ll_successes, n),
         "recovery_rate": _rate(recovered, ll_failures),
+        "recovery_rate_ci95": ci95(recovered, ll_failures),
         "recovered": recovered,
         "low_level_failures": ll_failures,
         "failed_recovery_rate": _rate(broken, ll_successes),
+        "failed_recovery_rate_ci95": ci95(broken, ll_successes),
         "broken": broken,
         "low_level_successes": ll_successes,
         "spl": _mean([_spl(r["success"], r["optimal"], r["steps"]) for r in records]),

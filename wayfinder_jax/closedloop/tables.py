@@ -12,7 +12,9 @@ the accuracy tables. Table V takes the partially observed rows of every
 ablation plus VIII (ground truth, recorded as observed "full") and pools each
 configuration over all maps; its relative length is relative to row I of the default model
 on the paths both solved, from the rows' episodes. Markdown shows percentages and "-" for
-missing cells; CSV holds plain fractions and empty cells.
+missing cells; CSV holds plain fractions and empty cells. Every rate carries its 95% Wilson
+interval over the episodes (the summary's `<rate>_ci95`): in Markdown as "82.79% [80.46,
+84.90]" (points), in CSV as two more columns `<column>_lo`, `<column>_hi` beside each rate.
 """
 
 from __future__ import annotations
@@ -21,6 +23,9 @@ import csv
 import io
 from pathlib import Path
 
+from wayfinder_jax.intervals import ci95, format_rate
+
+INTERVAL_NOTE = "[lo, hi]: 95% Wilson interval over the episodes, in points"
 BASELINE = "none"
 """The label of the DQN low level's own row."""
 LOW_LEVEL_NOTES = {"greedy": "greedy: the greedy low level alone"}
@@ -39,16 +44,15 @@ ABLATION_NAMES = {
 MODEL_ABLATIONS = ("II", "III")
 """Model changes, named by the row's label."""
 MAP_TABLES = (
-    # id, title, observed, summary key, markdown format, with the baseline row
-    ("table1", "Navigation accuracy, fully observed map", "full", "success_rate", "{:.2%}",
-     True),
-    ("table2", "Recovery rate, fully observed map", "full", "recovery_rate", "+{:.2%}", False),
+    # id, title, observed, summary key, markdown sign, with the baseline row
+    ("table1", "Navigation accuracy, fully observed map", "full", "success_rate", "", True),
+    ("table2", "Recovery rate, fully observed map", "full", "recovery_rate", "+", False),
     ("table3", "Failed recovery rate, fully observed map", "full", "failed_recovery_rate",
-     "-{:.2%}", False),
-    ("table4", "Recovery rate, partially observed map", "partial", "recovery_rate", "+{:.2%}",
+     "-", False),
+    ("table4", "Recovery rate, partially observed map", "partial", "recovery_rate", "+",
      False),
     ("table4_accuracy", "Navigation accuracy, partially observed map", "partial",
-     "success_rate", "{:.2%}", True),
+     "success_rate", "", True),
 )
 
 
@@ -89,6 +93,16 @@ def _show(value: float | None, fmt: str) -> str:
     return "-" if value is None else fmt.format(value)
 
 
+def _with_bounds(names: list[str]) -> list[str]:
+    """CSV header of rate columns: each name, then its interval's `_lo` and `_hi`."""
+    return [col for name in names for col in (name, f"{name}_lo", f"{name}_hi")]
+
+
+def _cells_with_bounds(cells: list[tuple]) -> list:
+    """CSV cells of `(rate, ci)` pairs: rate, lo, hi each (None when unknown)."""
+    return [v for rate, ci in cells for v in (rate, *(ci if ci else (None, None)))]
+
+
 def _unique(rows: list[dict], key) -> dict:
     cells = {}
     for row in rows:
@@ -99,7 +113,7 @@ def _unique(rows: list[dict], key) -> dict:
     return cells
 
 
-def _map_table(rows: list[dict], title: str, observed: str, metric: str, fmt: str,
+def _map_table(rows: list[dict], title: str, observed: str, metric: str, sign: str,
                with_baseline: bool) -> dict | None:
     own = [r for r in rows if not is_low_level(r) and r["observed"] == observed
            and r["ablation"] == "I"]
@@ -112,17 +126,23 @@ def _map_table(rows: list[dict], title: str, observed: str, metric: str, fmt: st
     low_labels = {r["label"] for r in low}
     labels.sort(key=lambda label: (label not in low_labels, label != BASELINE))
     maps = map_order(r["map"] for r in chosen)
-    body = [[label] + [cells[(label, m)]["summary"].get(metric) if (label, m) in cells
-                       else None for m in maps] for label in labels]
+    def cell(label, m):
+        summary = cells[(label, m)]["summary"] if (label, m) in cells else {}
+        return summary.get(metric), summary.get(f"{metric}_ci95")
+
+    body = [[label] + [cell(label, m) for m in maps] for label in labels]
     paper = [f"{m} ~ {PAPER_MAPS[m]}" for m in maps if m in PAPER_MAPS]
     notes = ["Paper maps: " + ", ".join(paper)] if paper else []
     notes += [LOW_LEVEL_NOTES[label] for label in labels if label in LOW_LEVEL_NOTES
               and label in low_labels]
+    notes.append(INTERVAL_NOTE)
     return {
         "title": title,
         "markdown": _markdown(title, notes, ["MLLM model"] + maps,
-                              [[label] + [_show(v, fmt) for v in vs] for label, *vs in body]),
-        "csv": _csv(["label"] + maps, body),
+                              [[label] + [format_rate(v, ci, sign) for v, ci in vs]
+                               for label, *vs in body]),
+        "csv": _csv(["label"] + _with_bounds(maps),
+                    [[label] + _cells_with_bounds(vs) for label, *vs in body]),
     }
 
 
@@ -176,11 +196,11 @@ def _ablation_table(rows: list[dict], episodes: dict | None = None,
             if ref is not None and mine is not None:
                 ratios += _length_ratios(mine, ref)
         body.append([f"({ablation}) {name}", recovered / failures if failures else None,
-                     sum(ratios) / len(ratios) if ratios else None])
-    for ablation, why in not_applicable.items():
+                     sum(ratios) / len(ratios) if ratios else None, ci95(recovered, failures)])
+    for ablation in not_applicable:
         if ablation not in {a for a, _ in configs}:
             name = ABLATION_NAMES[ablation].format(label="a smaller model")
-            body.append([f"({ablation}) {name}", "n/a", "n/a", why])
+            body.append([f"({ablation}) {name}", "n/a", "n/a", None])
     body.sort(key=lambda cells: order.index(cells[0][1:cells[0].index(")")]))
     title = "Ablation: recovery rate and relative path length over all maps"
     notes = [f"Recovery Rate: recovered / low-level failures, pooled over the maps. Rel. "
@@ -188,16 +208,20 @@ def _ablation_table(rows: list[dict], episodes: dict | None = None,
              f"pooled over the maps, so (I) is 1.00 by construction; default model {default}"]
     notes += [f"({a}) n/a: {why}" for a, why in not_applicable.items()
               if a not in {c for c, _ in configs}]
+    notes.append(INTERVAL_NOTE.replace("the episodes", "the pooled low-level failures"))
 
-    def show(v, fmt):
-        return v if v == "n/a" else _show(v, fmt)
+    def na_or(v, show):
+        return v if v == "n/a" else show(v)
 
     return {
         "title": title,
         "markdown": _markdown(title, notes, ["Configuration", "Recovery Rate", "Rel. Length"], [
-            [cells[0], show(cells[1], "{:.2%}"), show(cells[2], "{:.2f}")] for cells in body]),
-        "csv": _csv(["configuration", "recovery_rate", "relative_path_length"],
-                    [cells[:3] for cells in body]),
+            [name, na_or(rate, lambda v, ci=ci: format_rate(v, ci)),
+             na_or(length, lambda v: _show(v, "{:.2f}"))] for name, rate, length, ci in body]),
+        "csv": _csv(["configuration", *_with_bounds(["recovery_rate"]), "relative_path_length"],
+                    [[name, *(_cells_with_bounds([(rate, ci)]) if rate != "n/a"
+                              else ["n/a", "", ""]), length]
+                     for name, rate, length, ci in body]),
     }
 
 

@@ -1,4 +1,4 @@
-"""Ray-traced global occupancy map (paper section V-D, eqs. 8-9) and its fully observed variant.
+"""Ray-traced global occupancy map (paper section V-D, eqs. 6-7) and its fully observed variant.
 
 Semantics of one `raytrace_update` (identical to the released local-grid-then-rotate code for
 headings that are multiples of 90 degrees and integer positions; see docs/fidelity.md):
@@ -30,11 +30,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wayfinder_jax.config import DEPTH_MAX_M, Camera, Preset, get_preset
+from wayfinder_jax.config import DEPTH_MAX_M, FLIGHT_ALTITUDE_M, Camera, Preset, get_preset
+from wayfinder_jax.world.maps import Map, blocked_cells
 
 UNKNOWN, FREE, OCCUPIED = -1, 0, 1
 HEIGHT_RANGE_M = (-3.0, 3.0)
 """Camera-frame height filter (y down), open interval: ignores the ground 4 m below."""
+SENSED_BAND_M = (FLIGHT_ALTITUDE_M - HEIGHT_RANGE_M[1], FLIGHT_ALTITUDE_M - HEIGHT_RANGE_M[0])
+"""The world heights (open interval, m) whose obstacles the ray tracer marks: (1, 7) m from
+the 4 m camera (uint8 depth moves a point's height by up to about 0.5 m)."""
 HORIZON_M = DEPTH_MAX_M
 """Planar depth horizon: points at or beyond it are no obstacle; cells beyond it stay unknown."""
 FREE_MARGIN_M = 1.0
@@ -128,10 +132,14 @@ def raytrace_update(global_map: jax.Array, depth: jax.Array, pose, camera,
     return jnp.where(occupied, jnp.int8(OCCUPIED), out)
 
 
-def ground_truth_map(world_map) -> jax.Array:
-    """The fully observed ternary map of a `Map` (0 free, 1 occupied), int8 `(NX, NY)`.
+def ground_truth_map(world_map: Map, band=SENSED_BAND_M) -> jax.Array:
+    """The fully observed ternary map of a `Map` (0 free, 1 occupied), int8 `(NX, NY)`;
+    index with `world_map.origin`.
 
-    Uses the foundation's flight-blocking rule (`Map.blocked()`); index with `world_map.origin`.
+    A cell is occupied when an obstacle interval overlaps the open height `band` (m). The
+    default is `SENSED_BAND_M`, the heights the ray tracer marks, so the fully observed map
+    (Tables I-III, ablation VIII) and the ray-traced one mean the same by "obstacle";
+    `band=FLIGHT_BAND_M` gives the flight-blocking grid (`Map.blocked()`) instead.
     """
-    blocked = world_map.blocked() if hasattr(world_map, "blocked") else np.asarray(world_map)
+    blocked = blocked_cells(world_map.lo, world_map.hi, band)
     return jnp.asarray(np.where(blocked, OCCUPIED, FREE).astype(np.int8))

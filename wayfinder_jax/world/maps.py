@@ -152,9 +152,10 @@ class Map:
         return ix, iy
 
 
-def blocked_cells(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """bool `(NX, NY)`: some non-empty interval overlaps the open flight band."""
-    band_lo, band_hi = FLIGHT_BAND_M
+def blocked_cells(lo: np.ndarray, hi: np.ndarray, band=FLIGHT_BAND_M) -> np.ndarray:
+    """bool `(NX, NY)`: some non-empty interval overlaps the open height `band` (m; default
+    the flight band, the cells that block flight)."""
+    band_lo, band_hi = band
     overlap = (hi > lo) & (lo < band_hi) & (hi > band_lo)
     return overlap.any(axis=-1)
 
