@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from wayfinder_jax.agent.config import TrainConfig
+from wayfinder_jax.agent.evaluate import run_episodes
 from wayfinder_jax.agent.policy import load_policy
 from wayfinder_jax.agent.runner import TrainingRun
 
@@ -164,6 +165,22 @@ def test_training_options_run_deterministically(small_config, mini_grid, options
         TrainConfig(map="mini", mirror_prob=1.5)
     with pytest.raises(ValueError, match="goal_frame"):
         TrainConfig(map="mini", goal_frame="egocentric")
+
+
+def test_validation_flies_the_policy_its_file_holds(small_config, mini_grid, tmp_path):
+    """Validation (the kept checkpoint, the curriculum) scores the network in the goal frame
+    it is trained on, as `wayfinder eval` flies the saved file (issue 24: it once scored a
+    body-frame network on world-frame features)."""
+    config = TrainConfig(**{**small_config.to_json(), "region": None,
+                            "hidden": tuple(small_config.hidden), "goal_frame": "body"})
+    run = TrainingRun(config, grid=mini_grid)
+    best = run([0], run_dirs=[tmp_path], max_chunks=2, show_progress=False)[0]["best_params"]
+    saved = load_policy(tmp_path / "policy.msgpack")
+    assert run.policy(best).goal_frame == "body" == saved.goal_frame
+    assert run.policy(best).config == saved.config
+    start, goal, limit, _ = run._val
+    flown = run_episodes(saved, run.env_params, start, goal, limit)
+    assert run.validate(best)["accuracy"] == float(np.mean(np.asarray(flown["success"])))
 
 
 def test_removed_options_load_only_at_their_old_defaults():

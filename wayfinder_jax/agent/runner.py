@@ -123,14 +123,20 @@ class TrainingRun:
         """`chunk_iterations` iterations of one seed: (state, metrics); donates `state`."""
         return self._chunk(self.env_params, state)
 
+    def policy(self, params) -> Policy:
+        """One seed's `params` as the `Policy` its file will hold: this run's network and
+        config, so it observes in the goal frame the network is trained on."""
+        return Policy(params=params, net=self.net,
+                      config_json=json.dumps(self.config.to_json(), sort_keys=True))
+
     def validate(self, params) -> dict | None:
         """Greedy success of one seed's `params` on the validation subset, overall and per
         level (None without validation paths)."""
         if self.val_records is None:
             return None
         start, goal, limit, optimal = self._val
-        out = run_episodes(Policy(params=params, net=self.net), self.env_params, start, goal,
-                           limit, slots=min(256, len(optimal)))
+        out = run_episodes(self.policy(params), self.env_params, start, goal, limit,
+                           slots=min(256, len(optimal)))
         success = np.asarray(out["success"])
         per_level = {int(lv): float(success[optimal == lv].mean()) for lv in np.unique(optimal)}
         return {"accuracy": float(success.mean()), "per_level": per_level}

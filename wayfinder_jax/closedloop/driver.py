@@ -74,9 +74,9 @@ class WayFinderConfig:
     ablation: str = "I"
     """Table V configuration (prompt and image parts sent); VIII implies observed=full."""
     window: int = 8
-    """N of eq. 6 (the window spans N + 1 distances)."""
+    """N of eq. 4 (the window spans N + 1 distances)."""
     epsilon_m: float = 1.0
-    """Stall threshold of eq. 7."""
+    """Stall threshold of eq. 5."""
     max_queries: int = 10
     """Queries per episode, re-asks included; then the low level flies on alone."""
     retry: str = "next-step"

@@ -8,7 +8,7 @@ every slot that is running and not waiting for an answer:
 2. writes its new state into the episode's trajectory;
 3. ends on the goal (success) or the step limit L (failure), or, flying to a waypoint and
    within 4 m of it, switches the target back to the goal (history cleared, window reset);
-4. pushes its distance to the goal into the stall window; a trigger (eq. 7) with queries
+4. pushes its distance to the goal into the stall window; a trigger (eq. 5) with queries
    left freezes the slot (`waiting`) until the host answers;
 5. with a partially observed map, ray-traces its new depth frame into its global map.
 

@@ -1,4 +1,4 @@
-"""Stall trigger (paper eqs. 6-7): progress toward the goal over a rolling window.
+"""Stall trigger (paper eqs. 4-5): progress toward the goal over a rolling window.
 
 `stall_progress(d) = d[0] - min(d)`; the trigger fires when at least `n + 1` distances exist
 since the last reset and the progress over the last `n + 1` of them is below `epsilon`.
@@ -14,7 +14,7 @@ import jax.numpy as jnp
 from flax import struct
 
 DEFAULT_WINDOW = 8
-"""N in eq. 6: the window spans steps t - N .. t, i.e. N + 1 distances."""
+"""N in eq. 4: the window spans steps t - N .. t, i.e. N + 1 distances."""
 DEFAULT_EPSILON_M = 1.0
 
 
