@@ -3,17 +3,21 @@ the reference generator seed and a second one, with the conditions of the worlds
 
     PYTHONPATH=. python bench/worlds.py [--quick] [--maps neighborhood blocks coastline city]
                                         [--second-seed-offset 1] [--no-second-seed]
+                                        [--policy A.msgpack B.msgpack C.msgpack]
 
 For each map and seed: the test set (the committed one at the reference seed; at the second
 seed a fresh set of the same `COMMITTED_SETS` spec on the regenerated map), the `cpu` grid
 cache (built into the user cache dir when missing: about 2-4 minutes per 481 x 481 map on 2
 cores), then `evaluate_records` with the shipped policy and with `GreedyPolicy`. Prints one
 row per (map, seed): DQN and greedy success, the share of the greedy's headroom the DQN
-closes ((dqn - greedy) / (1 - greedy)), and the DQN's failures; then whether the issue's
-conditions hold at each seed (and for the unseen maps' second seeds against the training
-map as trained, seed 23). `--quick` runs `mini` alone (its seed changes nothing) on a
-small set. Ends with one JSON line: value = low-level failures over the four test splits at
-the reference seed, baseline = the issue's 1,000, ratio = value / baseline.
+closes ((dqn - greedy) / (1 - greedy)), and the DQN's failures, each rate with its 95%
+Wilson interval; with several `--policy` files (training seeds) each policy's row and their
+mean over seeds (Student's t interval from 3 seeds, else min-max); then whether the issue's
+conditions hold at each seed, per policy and for the mean (and for the unseen maps' second
+seeds against the training map as trained, seed 23). `--quick` runs `mini` alone (its seed
+changes nothing) on a small set. Ends with one JSON line: value = low-level failures over
+the four test splits at the reference seed (mean over the policies), baseline = the issue's
+1,000, ratio = value / baseline.
 """
 
 from __future__ import annotations
@@ -27,11 +31,14 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
+import numpy as np  # noqa: E402
+
 from wayfinder_jax.agent.evaluate import evaluate_records  # noqa: E402
 from wayfinder_jax.agent.greedy import GreedyPolicy  # noqa: E402
 from wayfinder_jax.agent.policy import load_policy  # noqa: E402
 from wayfinder_jax.cachedir import cache_dir  # noqa: E402
 from wayfinder_jax.env import WayFinderEnv  # noqa: E402
+from wayfinder_jax.intervals import format_over_seeds, format_rate, over_seeds  # noqa: E402
 from wayfinder_jax.paths import COMMITTED_SETS, load_paths, make_paths  # noqa: E402
 from wayfinder_jax.world.generate import REFERENCE_SPECS, generate_map  # noqa: E402
 from wayfinder_jax.world.grid import load_grid  # noqa: E402
@@ -50,7 +57,9 @@ def test_set(name: str, seed: int, world):
                       land_only=spec.land_only, show_progress=False)
 
 
-def measure(name: str, seed: int, policy, quick: bool) -> dict:
+def measure(name: str, seed: int, policies: list, quick: bool) -> dict:
+    """One (map, seed): the greedy baseline and every DQN policy on its test set, each rate
+    with its Wilson interval; per policy its closed share and failures."""
     t0 = time.perf_counter()
     if seed == REFERENCE_SPECS[name]["seed"]:
         world = load_map(name)
@@ -61,7 +70,7 @@ def measure(name: str, seed: int, policy, quick: bool) -> dict:
         source.parent.mkdir(parents=True, exist_ok=True)
         save_map(world, source)
     if quick:
-        records = make_paths(world, "all", 6, levels=range(2, 9), seed=0, per_goal_level=1,
+        records = make_paths(world, "all", 6, levels=range(2, 7), seed=0, per_goal_level=1,
                              max_per_goal=3, show_progress=False)
     else:
         records = test_set(name, seed, world)
@@ -70,14 +79,36 @@ def measure(name: str, seed: int, policy, quick: bool) -> dict:
     row = {"map": name, "seed": seed, "paths": len(records),
            "goals": int(len(set(zip(records.goal_x.tolist(), records.goal_y.tolist(),
                                             strict=True))))}
-    for label, low in (("dqn", policy), ("greedy", GreedyPolicy())):
+
+    def fly(low):
         res = evaluate_records(low, params, grid, records, map_name=name, split=f"seed{seed}")
-        row[label] = res["success_rate"]
-        row[f"{label}_buckets"] = {k: v["success_rate"] for k, v in res["buckets"].items()}
-    row["dqn_failures"] = int(round((1 - row["dqn"]) * len(records)))
-    row["closed_share"] = (row["dqn"] - row["greedy"]) / max(1 - row["greedy"], 1e-9)
+        return res["success_rate"], res["success_rate_ci95"]
+
+    row["greedy"], row["greedy_ci95"] = fly(GreedyPolicy())
+    flown = [fly(policy) for policy in policies]
+    row["dqn"] = [rate for rate, _ in flown]
+    row["dqn_ci95"] = [ci for _, ci in flown]
+    row["dqn_failures"] = [int(round((1 - rate) * len(records))) for rate in row["dqn"]]
+    row["closed_share"] = [closed_share(rate, row["greedy"]) for rate in row["dqn"]]
     row["wall_s"] = round(time.perf_counter() - t0, 1)
     return row
+
+
+def closed_share(dqn: float, greedy: float) -> float:
+    """The share of the greedy baseline's headroom the DQN closes."""
+    return (dqn - greedy) / max(1 - greedy, 1e-9)
+
+
+def one_policy(by_map: dict, i: int | None) -> dict:
+    """map -> {dqn, greedy, closed_share, dqn_failures} of policy `i` (None: the mean over
+    the policies), the shape `conditions` reads."""
+    out = {}
+    for m, r in by_map.items():
+        pick = (lambda v: float(np.mean(v))) if i is None else (lambda v: v[i])
+        dqn = pick(r["dqn"])
+        out[m] = {"dqn": dqn, "greedy": r["greedy"], "closed_share": closed_share(dqn, r["greedy"]),
+                  "dqn_failures": pick(r["dqn_failures"])}
+    return out
 
 
 def conditions(rows: dict) -> dict:
@@ -101,24 +132,31 @@ def main() -> int:
     ap.add_argument("--maps", nargs="+", default=list(MAPS))
     ap.add_argument("--second-seed-offset", type=int, default=1)
     ap.add_argument("--no-second-seed", action="store_true")
-    ap.add_argument("--policy", help="DQN policy file (default: the shipped one)")
+    ap.add_argument("--policy", nargs="+", default=[None],
+                    help="DQN policy files, e.g. one per training seed (default: the shipped "
+                         "one); several are also summarised as their mean over seeds")
     args = ap.parse_args()
-    policy = load_policy(args.policy)
+    policies = [load_policy(p) for p in args.policy]
     maps = ["mini"] if args.quick else args.maps
     seeds = {m: [REFERENCE_SPECS[m]["seed"]] for m in maps}
     if not (args.quick or args.no_second_seed):
         for m in maps:
             seeds[m].append(REFERENCE_SPECS[m]["seed"] + args.second_seed_offset)
     rows: dict[int, dict] = {}
-    print(f"{'map':13s} {'seed':>5s} {'paths':>6s} {'goals':>5s} {'dqn':>7s} {'greedy':>7s} "
-          f"{'closed':>7s} {'fails':>6s} {'wall s':>7s}")
+    for i, file in enumerate(args.policy):
+        print(f"policy {i}: {file or 'the shipped policy'}")
     for m in maps:
         for k, seed in enumerate(seeds[m]):
-            r = measure(m, seed, policy, args.quick)
+            r = measure(m, seed, policies, args.quick)
             rows.setdefault(k, {})[m] = r
-            print(f"{m:13s} {seed:5d} {r['paths']:6d} {r['goals']:5d} {100 * r['dqn']:6.2f}% "
-                  f"{100 * r['greedy']:6.2f}% {r['closed_share']:7.3f} {r['dqn_failures']:6d} "
-                  f"{r['wall_s']:7.1f}", flush=True)
+            print(f"{m} seed {seed}: {r['paths']} paths, {r['goals']} goals, greedy "
+                  f"{format_rate(r['greedy'], r['greedy_ci95'])} ({r['wall_s']:.1f} s)")
+            for i, (rate, ci) in enumerate(zip(r["dqn"], r["dqn_ci95"], strict=True)):
+                print(f"  policy {i}: dqn {format_rate(rate, ci)}, closed "
+                      f"{r['closed_share'][i]:.3f}, {r['dqn_failures'][i]} failures")
+            if len(policies) > 1:
+                print(f"  mean over seeds: dqn {format_over_seeds(over_seeds(r['dqn']))}, "
+                      f"closed {np.mean(r['closed_share']):.3f}", flush=True)
     checks = []
     for k, by_map in rows.items():
         if set(MAPS) <= set(by_map):
@@ -127,12 +165,17 @@ def main() -> int:
     if len(checks) == 2:  # the unseen maps' second seeds against the training map itself
         checks.append((f"unseen maps at seeds + {args.second_seed_offset}, neighborhood as "
                        "trained", {**checks[1][1], "neighborhood": rows[0]["neighborhood"]}))
+    which_policies = list(range(len(policies))) + ([None] if len(policies) > 1 else [])
     for which, by_map in checks:
-        for cond, ok in conditions(by_map).items():
-            print(f"{which}: {cond}: {'met' if ok else 'MISSED'}")
+        for i in which_policies:
+            label = "mean over seeds" if i is None else f"policy {i}"
+            for cond, ok in conditions(one_policy(by_map, i)).items():
+                print(f"{which}, {label}: {cond}: {'met' if ok else 'MISSED'}")
     print(json.dumps({"rows": [r for by_map in rows.values() for r in by_map.values()]}))
-    failures = sum(r["dqn_failures"] for r in rows[0].values())
-    print(json.dumps({"metric": "low-level failures over the test splits (reference seeds)",
+    failures = float(np.mean([sum(r["dqn_failures"][i] for r in rows[0].values())
+                              for i in range(len(policies))]))
+    print(json.dumps({"metric": "low-level failures over the test splits (reference seeds, "
+                                "mean over policies)",
                       "value": failures, "unit": "episodes", "baseline": 1000,
                       "ratio": round(failures / 1000, 3)}))
     return 0

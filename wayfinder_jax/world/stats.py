@@ -35,6 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from wayfinder_jax.intervals import format_rate
 from wayfinder_jax.world.grid import Region, transition_grid
 from wayfinder_jax.world.maps import MANIFEST, REFERENCE_DIR, Map, load_map, reference_names
 
@@ -224,8 +225,9 @@ def path_stats(world: Map, paths: PathRecords) -> dict:
     if route is not None:
         route["paths"] = int(used.sum())
     return {"paths": len(paths), "route_over_manhattan": route,
-            "greedy": {"success_rate": res["success_rate"], "episodes": res["episodes"],
-                       "buckets": res["buckets"]}}
+            "greedy": {"success_rate": res["success_rate"],
+                       "success_rate_ci95": res["success_rate_ci95"],
+                       "episodes": res["episodes"], "buckets": res["buckets"]}}
 
 
 def map_stats(world: Map | str, paths: PathRecords | None = None) -> dict:
@@ -272,17 +274,24 @@ STATS_COLUMNS = (
     ("paths", lambda s: s["paths"], "{}"),
     ("route/manh p50", lambda s: (s["route_over_manhattan"] or {}).get("p50"), "{:.2f}"),
     ("route/manh p99", lambda s: (s["route_over_manhattan"] or {}).get("p99"), "{:.2f}"),
-    ("greedy", lambda s: (s["greedy"] or {}).get("success_rate"), "{:.1%}"),
-    ("greedy <=4", lambda s: _bucket(s, "<=4"), "{:.1%}"),
-    ("greedy 5-13", lambda s: _bucket(s, "5-13"), "{:.1%}"),
-    ("greedy >=14", lambda s: _bucket(s, ">=14"), "{:.1%}"),
+    ("greedy [95% CI]", lambda s: _greedy_rate(s["greedy"]), "{}"),
+    ("greedy <=4", lambda s: _greedy_rate(_bucket(s, "<=4")), "{}"),
+    ("greedy 5-13", lambda s: _greedy_rate(_bucket(s, "5-13")), "{}"),
+    ("greedy >=14", lambda s: _greedy_rate(_bucket(s, ">=14")), "{}"),
     ("time s", lambda s: s["wall_s"], "{:.1f}"),
 )
 
 
-def _bucket(stats: dict, name: str):
+def _bucket(stats: dict, name: str) -> dict | None:
     greedy = stats["greedy"]
-    return None if greedy is None else greedy["buckets"][name]["success_rate"]
+    return None if greedy is None else greedy["buckets"][name]
+
+
+def _greedy_rate(result: dict | None) -> str | None:
+    """'44.86% [41.96, 47.80]' of a greedy result (overall or a bucket), None without one."""
+    if result is None or result["success_rate"] is None:
+        return None
+    return format_rate(result["success_rate"], result["success_rate_ci95"])
 
 
 def stats_table(rows: list[dict]) -> str:
