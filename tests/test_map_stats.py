@@ -8,6 +8,7 @@ import json
 
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from wayfinder_jax.cli import main
 from wayfinder_jax.paths import PathRecords, make_paths
@@ -100,10 +101,14 @@ def test_u_shaped_dead_end():
     # greedy: forward 4 to (29, 30), 7 m from the goal behind the wall, and stuck; the open
     # path flies forward 8 north, to 2 m from its goal (optimal counts: 6 and 1)
     assert s["greedy"]["success_rate"] == 0.5 and s["greedy"]["episodes"] == 2
+    # Wilson of 1 of 2 by hand: 0.5 -+ 0.405469; of 1 of 1: lo 0.603275 - 0.396725
+    assert s["greedy"]["success_rate_ci95"] == pytest.approx([0.094531, 0.905469], abs=1e-6)
     buckets = s["greedy"]["buckets"]
-    assert buckets["<=4"] == {"episodes": 1, "success_rate": 1.0}
-    assert buckets["5-13"] == {"episodes": 1, "success_rate": 0.0}
-    assert buckets[">=14"] == {"episodes": 0, "success_rate": None}
+    assert buckets["<=4"] == {"episodes": 1, "success_rate": 1.0,
+                              "success_rate_ci95": pytest.approx([0.206549, 1.0], abs=1e-6)}
+    assert buckets["5-13"] == {"episodes": 1, "success_rate": 0.0,
+                               "success_rate_ci95": pytest.approx([0.0, 0.793451], abs=1e-6)}
+    assert buckets[">=14"] == {"episodes": 0, "success_rate": None, "success_rate_ci95": None}
 
 
 def walk_runs(blocked):
@@ -213,7 +218,9 @@ def test_maps_stats_cli(tmp_path, capsys):
                  str(tmp_path / "u-paths.npz")]) == 0
     table = capsys.readouterr().out.splitlines()
     assert table[0].startswith("| map | free | dead-end | clear p10 m |")
-    assert table[2].startswith("| u | 0.991 |") and "| 50.0% | 100.0% | 0.0% | - |" in table[2]
+    assert table[2].startswith("| u | 0.991 |") and (
+        "| 50.00% [9.45, 90.55] | 100.00% [20.65, 100.00] | 0.00% [0.00, 79.35] | - |"
+        in table[2])
     assert main(["maps", "--stats", "--map", "mini", "--map", "u.npz", "--paths", "x"]) == 2
     assert "single --map" in capsys.readouterr().err
     assert main(["maps", "--map", "mini"]) == 2

@@ -177,8 +177,11 @@ def test_fully_observed_uses_the_ground_truth(setup):
         return "[WAYPOINT]: (0, 0)"
 
     results = run(setup, FunctionClient(answer), observed="full", max_queries=1)
-    truth = np.where(setup[0].blocked(), 1, 0)
-    assert seen and all(np.array_equal(g, truth) for g in seen)
+    world = setup[0]
+    # the ray tracer's (1, 7) m band: anything in it is an obstacle, as on the traced map
+    truth = ((world.hi > world.lo) & (world.lo < 7.0) & (world.hi > 1.0)).any(-1)
+    assert (truth & ~world.blocked()).any()  # mini has low obstacles the flight band ignores
+    assert seen and all(np.array_equal(g, truth.astype(np.int8)) for g in seen)
     assert all("fully observed" in q["prompt"] for r in results for q in r["queries"])
 
 

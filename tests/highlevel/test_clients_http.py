@@ -126,13 +126,14 @@ def test_slow_reply_times_out_without_retry(server, backend):
 @pytest.mark.parametrize("status", [503, 429, 502, 504])
 def test_retry_after_then_success(server, backend, status):
     server.push(Fault("status", status=status, retry_after="0.15"))
-    client = make(backend, server.url)
+    # a deadline that two loaded cores cannot miss: 0.3 s (FAST) left 0.15 s for two exchanges
+    client = make(backend, server.url, timeout_s=5.0)
     t0 = time.perf_counter()
     resp = client.query("x", PNG)
     elapsed = time.perf_counter() - t0
     assert "[WAYPOINT]" in resp.text
     assert server.count(CHAT_PATH[backend]) == 2
-    assert 0.14 <= elapsed < 1.0
+    assert 0.14 <= elapsed < 5.0
     assert resp.latency_s >= 0.14
 
 
