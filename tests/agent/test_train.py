@@ -99,6 +99,93 @@ def test_resume_continues_the_same_curve(small_run, full_run, tmp_path):
     assert strip(a) == strip(b)
 
 
+def metric_rows(run_dir):
+    return [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
+
+
+def strip_wall(rows):
+    return [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
+
+
+def test_a_new_run_refuses_a_directory_holding_one(small_run, full_run, tmp_path):
+    _, run_dir = full_run
+    before = (run_dir / "metrics.jsonl").read_bytes()
+    with pytest.raises(ValueError, match=r"holds a training run \(3 chunks.*--resume.*"
+                                         r"--overwrite"):
+        small_run([0], run_dirs=[run_dir], show_progress=False)
+    assert (run_dir / "metrics.jsonl").read_bytes() == before  # nothing truncated
+    small_run([0], run_dirs=[tmp_path], max_chunks=1, show_progress=False)
+    assert len(metric_rows(tmp_path)) == 1
+    again = small_run([0], run_dirs=[tmp_path], overwrite=True, show_progress=False)[0]
+    assert strip_wall(metric_rows(tmp_path)) == strip_wall(metric_rows(run_dir))
+    assert again["stopped"] == "total_timesteps"
+
+
+def test_a_resume_after_a_kill_writes_no_chunk_twice(small_run, full_run, tmp_path):
+    """A run killed after its last checkpoint left metrics lines past it (and a torn one):
+    the resume drops them before training those chunks again."""
+    full, full_dir = full_run
+    small_run([0], run_dirs=[tmp_path], max_chunks=1, show_progress=False)  # checkpoint: 1
+    rows = metric_rows(full_dir)
+    with open(tmp_path / "metrics.jsonl", "a") as f:
+        f.write(json.dumps(rows[1]) + "\n" + json.dumps(rows[2])[:40])  # as a kill leaves
+    resumed = small_run.resume([tmp_path], show_progress=False)[0]
+    assert [r["chunk"] for r in metric_rows(tmp_path)] == [1, 2, 3]
+    assert strip_wall(metric_rows(tmp_path)) == strip_wall(rows)
+    assert leaves_equal(full["state"], resumed["state"])
+
+
+def test_ctrl_c_checkpoints_and_the_resume_is_bit_identical(small_run, full_run, tmp_path,
+                                                            monkeypatch):
+    import signal
+
+    full, full_dir = full_run
+    after_chunk = TrainingRun._after_chunk
+
+    def interrupt_at_chunk_one(self, state, m, host, *args):
+        state = after_chunk(self, state, m, host, *args)
+        if host["chunks"] == 1:
+            signal.raise_signal(signal.SIGINT)  # as a Ctrl-C during chunk 2's round
+        return state
+
+    monkeypatch.setattr(TrainingRun, "_after_chunk", interrupt_at_chunk_one)
+    got = small_run([0], run_dirs=[tmp_path], show_progress=False)[0]
+    monkeypatch.undo()
+    assert got["stopped"] == "interrupted"
+    assert [r["chunk"] for r in metric_rows(tmp_path)] == [1]
+    assert json.loads((tmp_path / "progress.json").read_text())["chunks"] == 1
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+    resumed = small_run.resume([tmp_path], show_progress=False)[0]
+    assert leaves_equal(full["state"], resumed["state"])
+    assert strip_wall(metric_rows(tmp_path)) == strip_wall(metric_rows(full_dir))
+
+
+def test_a_run_directory_has_one_writer(small_run, tmp_path):
+    import subprocess
+    import sys
+
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import time; from pathlib import Path; "
+         "from wayfinder_jax.rundir import lock_run_dir; "
+         f"lock_run_dir(Path({str(tmp_path)!r})); print('held', flush=True); time.sleep(60)"],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(ValueError, match=f"is being written by pid {holder.pid}"):
+            small_run([0], run_dirs=[tmp_path], show_progress=False)
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+@pytest.mark.parametrize("field", ["eval_interval_episodes", "chunk_iterations",
+                                   "total_timesteps", "target_update_interval"])
+def test_zero_intervals_and_sizes_are_refused(small_config, field):
+    with pytest.raises(ValueError, match=f"{field} must be >= 1"):
+        TrainConfig(**{**small_config.to_json(), "hidden": tuple(small_config.hidden),
+                       "region": None, field: 0})
+
+
 def test_resume_rejects_another_config(small_config, mini_grid, full_run):
     _, run_dir = full_run
     other = TrainingRun(TrainConfig(**{**small_config.to_json(), "hidden": (64, 64, 64),
@@ -128,7 +215,13 @@ def test_train_cli_runs_several_seeds_and_resumes(small_config, tmp_path, capsys
     assert not (tmp_path / "seed0" / ".state.msgpack.tmp").exists()
     args = parser.parse_args(["train", "--resume", str(tmp_path), "--quiet"])
     assert args.run(args) == 0  # the parent directory resumes both seeds
-    assert capsys.readouterr().out.count("stopped (total_timesteps)") == 2
+    out = capsys.readouterr().out
+    assert out.count("stopped (total_timesteps)") == 2  # a finished run stays finished
+    assert f"at {small_config.total_timesteps:,} env steps" in out  # not "0 env steps"
+    args = parser.parse_args(["train", "--map", "mini", "--preset", "cpu", "--quiet",
+                              "--seeds", "0", "1", "--out", str(tmp_path), *sets])
+    with pytest.raises(ValueError, match="--resume .*seed0.*--overwrite"):
+        args.run(args)  # the same command again does not replace the runs
 
 
 def test_train_help_lists_every_field_with_its_default(capsys):

@@ -47,6 +47,9 @@ def register(sub) -> None:
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a TrainConfig field (listed below), e.g. --set "
                         "num_envs=16; with --resume only total_timesteps may change")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the run an --out directory holds (without it a directory "
+                        "with a run is refused: continue it with --resume)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_train)
 
@@ -93,7 +96,7 @@ def _stored_config(run_dir: Path, overrides: dict):
 
 def _train(args) -> int:
     from wayfinder_jax.agent.config import CPU_HOUR, TrainConfig
-    from wayfinder_jax.agent.runner import TrainingRun, check_resume
+    from wayfinder_jax.agent.runner import TrainingRun, check_resume, describe_run, holds_run
     from wayfinder_jax.world.maps import path_slug
 
     overrides = parse_overrides(args.set)
@@ -122,12 +125,23 @@ def _train(args) -> int:
         else:
             dirs = [Path(args.out) / f"seed{s}" if args.out else Path(f"runs/{stem}-seed{s}")
                     for s in seeds]
+        if not args.overwrite:
+            for d in dirs:
+                if holds_run(d):  # before any cache is loaded or built
+                    raise ValueError(f"{d} holds a training run ({describe_run(d)}); continue "
+                                     f"it with `wayfinder train --resume {d}`, or pass "
+                                     f"--overwrite to replace it")
         results = TrainingRun(config)(seeds, run_dirs=dirs, minutes=args.minutes,
-                                      show_progress=not args.quiet)
+                                      show_progress=not args.quiet, overwrite=args.overwrite)
     for result in results:
-        last = result["metrics"][-1] if result["metrics"] else {}
+        state = result["state"]
         print(f"seed {result['seed']}: stopped ({result['stopped']}) at "
-              f"{last.get('env_steps', 0):,} env steps, {last.get('updates', 0):,} updates; "
+              f"{int(state.env_steps):,} env steps, {int(state.learner.step):,} updates; "
               f"best validation accuracy {result['best_accuracy']:.3f}; run directory "
               f"{result['run_dir']} (policy.msgpack, metrics.jsonl, learning_curve.png)")
+    if any(r["stopped"] == "interrupted" for r in results):
+        dirs = " ".join(str(r["run_dir"]) for r in results)
+        print(f"interrupted: every seed is checkpointed; continue with `wayfinder train "
+              f"--resume {dirs}`")
+        return 130
     return 0

@@ -41,6 +41,14 @@ REMOVED_FIELDS = {"average_decay": 0.0, "distance_weight": 1.0, "progress_weight
 a config that holds one at its old default still loads (older run directories, policies)."""
 
 
+AT_LEAST_ONE = ("total_timesteps", "num_envs", "buffer_size", "batch_size", "train_freq",
+                "gradient_steps", "target_update_interval", "eval_interval_episodes",
+                "train_paths_per_level", "chunk_iterations", "min_level")
+"""TrainConfig fields that set a loop, an interval or a size: zero would hang or be empty."""
+AT_LEAST_ZERO = ("learning_starts", "burn_in_episodes", "episodes_per_level",
+                 "val_paths_per_level", "patience", "paths_seed", "feature_dim")
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Every knob of a training run; defaults = the released SB3 2.3.2 DQN run."""
@@ -114,8 +122,16 @@ class TrainConfig:
     paths_seed: int = _field(0, "Seed of generated training/validation path sets.")
 
     def __post_init__(self):
-        if self.num_envs < 1 or self.batch_size < 1 or self.train_freq < 1:
-            raise ValueError("num_envs, batch_size and train_freq must be >= 1")
+        for name in AT_LEAST_ONE:
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1 (a zero or negative value would loop "
+                                 f"or size nothing), got {getattr(self, name)!r}")
+        for name in AT_LEAST_ZERO:
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if not 0 < self.step_multiplier <= 1000:
+            raise ValueError(f"step_multiplier must be in (0, 1000], got "
+                             f"{self.step_multiplier!r}")
         if self.n_step < 1:
             raise ValueError(f"n_step must be >= 1, got {self.n_step}")
         if not 0.0 <= self.mirror_prob <= 1.0:

@@ -21,8 +21,11 @@ import dataclasses
 import functools
 import json
 import math
+import signal
+import threading
 import time
 from collections.abc import Callable, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 
 import jax
@@ -38,6 +41,7 @@ from wayfinder_jax.agent.train import RunnerState, TrainFunctions, make_train
 from wayfinder_jax.env import WayFinderEnv
 from wayfinder_jax.paths import PathRecords, step_limit, subset_per_level, training_paths
 from wayfinder_jax.progress import Progress
+from wayfinder_jax.rundir import lock_run_dir
 
 CHECKPOINT_FORMAT = 5
 """3: the checkpoint holds the config it was trained with, which a resume must match; 4:
@@ -45,6 +49,11 @@ CHECKPOINT_FORMAT = 5
 flax `TrainState`), the host progress and the best parameters inside the one atomic file.
 Earlier run directories cannot be resumed."""
 RESUMABLE_FORMATS = (5,)
+
+
+RUN_FILES = ("state.msgpack", "metrics.jsonl", "policy.msgpack", "progress.json",
+             "config.json", "learning_curve.png")
+"""What a training run directory holds (besides `run.lock`): `--overwrite` removes these."""
 
 
 HOST_ONLY_FIELDS = {"patience": 0, "eval_interval_episodes": 1, "val_paths_per_level": 0}
@@ -190,20 +199,30 @@ class TrainingRun:
     def __call__(self, seeds: Sequence[int] | None, *,
                  run_dirs: Sequence[str | Path | None] | None = None,
                  resume: Sequence[str | Path] | None = None, minutes: float | None = None,
-                 max_chunks: int | None = None, show_progress: bool = True) -> list[dict]:
+                 max_chunks: int | None = None, show_progress: bool = True,
+                 overwrite: bool = False) -> list[dict]:
         """Train `seeds` (or continue `resume`'s run directories) until `total_timesteps`,
-        `minutes` of wall time, `max_chunks` chunks or every seed's patience; one result per
-        seed: {seed, state, best_params, best_accuracy, metrics, stopped, run_dir}."""
+        `minutes` of wall time, `max_chunks` chunks, every seed's patience or a Ctrl-C (which
+        ends the current round of chunks, checkpoints every seed and stops with "interrupted";
+        a second Ctrl-C aborts at once); one result per seed: {seed, state, best_params,
+        best_accuracy, metrics, stopped, run_dir}. Each run directory is locked for the
+        process (`rundir.lock_run_dir`); a new run refuses a directory that holds one unless
+        `overwrite`; a resume first drops the metrics lines after its checkpoint's chunk
+        (they are trained again, bit for bit), so no chunk is ever written twice."""
         c = self.config
         if minutes is not None and not (math.isfinite(minutes) and minutes > 0):
             raise ValueError(f"minutes must be a positive number (None: no limit), got "
                              f"{minutes!r}")
         if resume is not None:
             dirs = [Path(d) for d in resume]
+            for d in dirs:
+                lock_run_dir(d)
             loaded = [self.load(d) for d in dirs]
             if len({host["chunks"] for _, host, _ in loaded}) > 1:
                 raise ValueError(f"the runs {[str(d) for d in dirs]} were saved at different "
                                  f"chunks; resume them one at a time")
+            for d, (_, host, _) in zip(dirs, loaded, strict=True):
+                keep_metrics_until(d / "metrics.jsonl", host["chunks"])
             states = [_distinct_buffers(s) for s, _, _ in loaded]
             hosts = [host for _, host, _ in loaded]
             bests = [best for _, _, best in loaded]
@@ -221,8 +240,7 @@ class TrainingRun:
             bests = [BestKeeper(c.patience) for _ in seeds]
             for d in dirs:
                 if d is not None:
-                    d.mkdir(parents=True, exist_ok=True)
-                    (d / "metrics.jsonl").write_text("")
+                    start_run_dir(d, overwrite)
         n = len(hosts)
         deadline = time.perf_counter() + 60 * minutes if minutes is not None else math.inf
         history: list[list[dict]] = [[] for _ in range(n)]
@@ -232,9 +250,12 @@ class TrainingRun:
         chunks, done_chunks, stopped = hosts[0]["chunks"], 0, "total_timesteps"
         label = "train" if n == 1 else f"train x{n} seeds"
         with Progress(total_chunks * per_chunk * n, label, unit="steps",
-                      enabled=show_progress) as bar:
+                      enabled=show_progress) as bar, _deferred_interrupt() as interrupted:
             bar.update(chunks * per_chunk * n)
             while chunks < total_chunks and any(f is None for f in finished):
+                if interrupted.is_set():
+                    stopped = "interrupted"
+                    break
                 if max_chunks is not None and done_chunks >= max_chunks:
                     stopped = "max_chunks"
                     break
@@ -316,6 +337,90 @@ class TrainingRun:
                 "reward_per_step": float(m["reward"]) / (self.config.chunk_iterations
                                                          * self.config.env_steps_per_iteration),
                 "wall_s": round(host["wall_s"], 3)}
+
+
+def holds_run(run_dir: Path) -> bool:
+    """Whether `run_dir` holds (part of) a training run: a checkpoint, a policy or metrics."""
+    metrics = run_dir / "metrics.jsonl"
+    return ((run_dir / "state.msgpack").exists() or (run_dir / "policy.msgpack").exists()
+            or (metrics.exists() and metrics.stat().st_size > 0))
+
+
+def start_run_dir(run_dir: Path, overwrite: bool) -> None:
+    """Make and lock a new run's directory, with an empty `metrics.jsonl`; ValueError when it
+    holds a run, naming `--resume` and `--overwrite` (which removes the run's files)."""
+    if run_dir.exists() and not run_dir.is_dir():
+        raise ValueError(f"--out {run_dir} is a file, not a directory")
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ValueError(f"--out {run_dir}: cannot create it ({err.strerror})") from err
+    lock_run_dir(run_dir)
+    if holds_run(run_dir):
+        if not overwrite:
+            raise ValueError(f"{run_dir} holds a training run ({describe_run(run_dir)}); "
+                             f"continue it with `wayfinder train --resume {run_dir}`, or pass "
+                             f"--overwrite to replace it")
+        for name in RUN_FILES:
+            (run_dir / name).unlink(missing_ok=True)
+    (run_dir / "metrics.jsonl").write_text("")
+
+
+def describe_run(run_dir: Path) -> str:
+    """'12 chunks, 48,000 env steps' from a run's metrics, or what it holds."""
+    rows = _metrics_rows(run_dir / "metrics.jsonl")
+    if rows:
+        return f"{len(rows)} chunks, {rows[-1].get('env_steps', 0):,} env steps"
+    return "a checkpoint" if (run_dir / "state.msgpack").exists() else "a policy file"
+
+
+def _metrics_rows(path: Path) -> list[dict]:
+    """The whole JSON lines of a metrics file (a torn last line is not one)."""
+    if not path.exists():
+        return []
+    rows = []
+    for line in path.read_bytes().splitlines(keepends=True):
+        try:
+            row = json.loads(line) if line.endswith(b"\n") else None
+        except ValueError:
+            row = None
+        if isinstance(row, dict) and isinstance(row.get("chunk"), int):
+            rows.append(row)
+    return rows
+
+
+def keep_metrics_until(path: Path, chunks: int) -> None:
+    """Cut a metrics file back to its lines of chunks 1..`chunks` (a checkpoint's chunk):
+    a run killed after its last checkpoint wrote lines that its resume trains again."""
+    if not path.exists():
+        return
+    kept = [row for row in _metrics_rows(path) if row["chunk"] <= chunks]
+    text = "".join(json.dumps(row) + "\n" for row in kept)
+    if text.encode() != path.read_bytes():
+        _write_atomic(path, text.encode())
+
+
+@contextmanager
+def _deferred_interrupt():
+    """Within: the first Ctrl-C (SIGINT) only sets the yielded event, so the loop can end its
+    round of chunks and checkpoint; a second one raises KeyboardInterrupt as usual. Outside
+    the main thread (no signal handlers there) the event never fires."""
+    event = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield event
+        return
+
+    def first(signum, frame):
+        event.set()
+        signal.signal(signal.SIGINT, previous)
+        print("\nwayfinder train: interrupted; checkpointing after this round of chunks "
+              "(Ctrl-C again to abort without it)", flush=True)
+
+    previous = signal.signal(signal.SIGINT, first) or signal.default_int_handler
+    try:
+        yield event
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _plot(run_dir: Path) -> None:

@@ -13,39 +13,15 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 import warnings
 from pathlib import Path
 
+from wayfinder_jax.rundir import lock_run_dir
+
 EPISODES_FILE = "episodes.jsonl"
 CONFIG_FILE = "config.json"
-LOCK_FILE = "run.lock"
 EPISODE_FIELDS = ("map", "path", "success")
 """Fields every episode line must hold (a valid JSON line without them is not an episode)."""
-_held_locks: dict[Path, int] = {}  # run dirs this process holds: path -> open lock fd
-
-
-def lock_run_dir(directory: Path) -> None:
-    """Hold `directory/run.lock` for the rest of this process; ValueError naming the
-    process that holds it. Without `fcntl` (Windows) nothing is locked."""
-    try:
-        import fcntl
-    except ImportError:
-        return
-    key = directory.resolve()
-    if key in _held_locks:
-        return
-    fd = os.open(directory / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        holder = os.read(fd, 4096).decode("utf-8", "replace").strip() or "another process"
-        os.close(fd)
-        raise ValueError(f"{directory} is being written by {holder}; wait for it to finish "
-                         f"or pass another --out") from None
-    os.ftruncate(fd, 0)
-    os.write(fd, f"pid {os.getpid()} ({' '.join(sys.argv)[:300]})\n".encode())
-    _held_locks[key] = fd
 
 
 def _usable_dir(directory: Path) -> Path:

@@ -1,0 +1,41 @@
+"""One writer per run directory: `run.lock`, held with `flock` for the life of the process.
+
+    lock_run_dir(Path("runs/x"))   # ValueError naming the holder when another process has it
+
+Eval (`closedloop.runlog.RunLog`) and training (`agent.runner.TrainingRun`) directories take
+the same lock. The kernel drops it when the process dies (kill -9 included), so a stale
+file never blocks; a second writer is refused with the first one's pid and command.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+LOCK_FILE = "run.lock"
+_held_locks: dict[Path, int] = {}  # run dirs this process holds: path -> open lock fd
+
+
+def lock_run_dir(directory: Path) -> None:
+    """Hold `directory/run.lock` for the rest of this process; ValueError naming the
+    process that holds it. Without `fcntl` (Windows) nothing is locked."""
+    try:
+        import fcntl
+    except ImportError:
+        return
+    key = directory.resolve()
+    if key in _held_locks:
+        return
+    fd = os.open(directory / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = os.read(fd, 4096).decode("utf-8", "replace").strip() or "another process"
+        os.close(fd)
+        raise ValueError(f"{directory} is being written by {holder}; wait for it to finish "
+                         f"or pass another --out") from None
+    os.ftruncate(fd, 0)
+    os.write(fd, f"pid {os.getpid()} ({' '.join(sys.argv)[:300]})\n".encode())
+    _held_locks[key] = fd
+
