@@ -10,6 +10,7 @@ import pytest
 from wayfinder_jax.cli import main
 from wayfinder_jax.intervals import ci95
 from wayfinder_jax.paths import make_paths
+from wayfinder_jax.world.maps import load_map
 
 
 @pytest.fixture(scope="module")
@@ -38,6 +39,8 @@ def test_planner_run_writes_resumes_and_refuses_another_config(paths_file, tmp_p
     first = lines(out / "episodes.jsonl")
     assert len(first) == 12 and len({r["path"] for r in first}) == 12
     assert all(r["map"] == "mini" and "low_level_success" in r for r in first)
+    sha = load_map("mini").sha256()  # what each episode was flown on: map content, region
+    assert all(r["map_sha256"] == sha and r["region"] == [-20, -20, 20, 20] for r in first)
     for name in ("config.json", "summary.json", "tables.md", "table4.csv"):
         assert (out / name).exists(), name
     assert list((out / "figures").glob("trajectories_mini.png"))

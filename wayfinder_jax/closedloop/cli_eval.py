@@ -471,12 +471,17 @@ def _eval_wayfinder(options: EvalOptions) -> int:
         add_low_level(out, name, {k: bool(low_by_key[k]["success"]) for k in keys})
         chosen = [i for i, k in enumerate(keys)
                   if options.subset == "all" or not low_by_key[k]["success"]]
+        sha256 = world.sha256()
+        region = [grid.region.x0, grid.region.y0, grid.region.x1, grid.region.y1]
+        log.keep_map_version(name, sha256, region)
         done = log.done_keys(name)
         todo = [i for i in chosen if keys[i] not in done]
         if todo:
-            def on_episode(rec, todo=todo, name=name, low_by_key=low_by_key):
+            def on_episode(rec, todo=todo, name=name, low_by_key=low_by_key, sha256=sha256,
+                           region=region):
                 ll = low_by_key[rec["path"]]
-                rec.update(map=name, split=options.split, high_level=options.high_level,
+                rec.update(map=name, map_sha256=sha256, region=region,
+                           split=options.split, high_level=options.high_level,
                            low_level=options.low_level,
                            index=int(todo[rec["index"]]), low_level_success=ll["success"],
                            low_level_steps=ll["steps"])

@@ -22,6 +22,17 @@ EPISODES_FILE = "episodes.jsonl"
 CONFIG_FILE = "config.json"
 EPISODE_FIELDS = ("map", "path", "success")
 """Fields every episode line must hold (a valid JSON line without them is not an episode)."""
+VERSION_FIELDS = ("map_sha256", "region")
+"""What an episode's outcome depends on beyond `config.json` (policy digest, high-level
+settings, split) and its path: the map's content and the grid region it was flown on."""
+
+
+def episode_key(record: dict) -> tuple:
+    """(map, map sha256, region, path): one episode of a run directory (None for a field a
+    line written before it existed lacks)."""
+    region = record.get("region")
+    return (record["map"], record.get("map_sha256"),
+            tuple(region) if isinstance(region, list) else region, record["path"])
 
 
 def _usable_dir(directory: Path) -> Path:
@@ -72,6 +83,21 @@ class RunLog:
             raise ValueError(f"{directory} holds no {EPISODES_FILE}")
         return load_episodes(path)
 
+    def keep_map_version(self, map_name: str, sha256: str, region) -> None:
+        """Set aside (in memory; the file keeps them) the episodes of `map_name` flown on
+        another version of it (content hash or region), with a warning naming how many:
+        a map changed under the same name is flown again, not resumed."""
+        want = (sha256, tuple(region) if region is not None else None)
+        stale = [r for r in self.records if r["map"] == map_name
+                 and episode_key(r)[1:3] != want]
+        if stale:
+            seen = sorted({str(episode_key(r)[1])[:12] for r in stale})
+            warnings.warn(f"{self.episodes_path}: {len(stale)} episodes of map {map_name!r} "
+                          f"were flown on another version of it (map sha256 {', '.join(seen)}"
+                          f"..., now {sha256[:12]}..., or another region); they are ignored "
+                          f"and those paths are flown again", stacklevel=2)
+            self.records = [r for r in self.records if not any(r is x for x in stale)]
+
     def done_keys(self, map_name: str) -> set[str]:
         return {r["path"] for r in self.records if r["map"] == map_name}
 
@@ -90,11 +116,13 @@ class RunLog:
 def load_episodes(path: Path, *, repair: bool = False) -> list[dict]:
     """Records of an episodes JSONL. A torn last line is dropped with a warning (and cut
     off the file when `repair`); a malformed line elsewhere, or valid JSON that is not an
-    episode (an object with `EPISODE_FIELDS`), raises ValueError naming the line."""
+    episode (an object with `EPISODE_FIELDS`), raises ValueError naming the line; a line
+    repeating an earlier episode (`episode_key`) is counted once, with a warning."""
     if not path.exists():
         return []
     data = path.read_bytes()
-    records, good = [], 0
+    records, good, number = [], 0, 0
+    first_line: dict[tuple, int] = {}
     for line in data.splitlines(keepends=True):
         try:
             if not line.endswith(b"\n"):
@@ -102,17 +130,25 @@ def load_episodes(path: Path, *, repair: bool = False) -> list[dict]:
             record = json.loads(line)
         except ValueError:
             if data[good + len(line):].strip():
-                raise ValueError(f"{path}: line {len(records) + 1} is not valid JSON") from None
+                raise ValueError(f"{path}: line {number + 1} is not valid JSON") from None
             warnings.warn(f"{path}: dropping a torn last line ({len(line)} bytes) from an "
                           "interrupted run", stacklevel=3)
             if repair:
                 with open(path, "r+b") as f:
                     f.truncate(good)
             break
+        number += 1
         if not isinstance(record, dict) or not all(k in record for k in EPISODE_FIELDS):
-            raise ValueError(f"{path}: line {len(records) + 1} is valid JSON but not an "
+            raise ValueError(f"{path}: line {number} is valid JSON but not an "
                              f"episode record (an object with {list(EPISODE_FIELDS)}); the "
                              f"file was edited or is not an episodes file")
-        records.append(record)
+        key = episode_key(record)
+        if key in first_line:
+            warnings.warn(f"{path}: line {number} repeats the episode of line "
+                          f"{first_line[key]} (map {key[0]!r}, path {key[3]}); it is counted "
+                          f"once", stacklevel=3)
+        else:
+            first_line[key] = number
+            records.append(record)
         good += len(line)
     return records

@@ -1,0 +1,49 @@
+"""Run-directory episodes: one count per episode, and only those of the map version flown."""
+
+import json
+
+import pytest
+
+from wayfinder_jax.closedloop.runlog import RunLog, episode_key, load_episodes
+
+
+def episode(path, success=True, map_name="mini", sha="a" * 64, region=(-20, -20, 20, 20)):
+    return {"map": map_name, "path": path, "success": success, "map_sha256": sha,
+            "region": list(region)}
+
+
+def write(path, records):
+    path.write_text("".join(json.dumps(r) + "\n" for r in records))
+
+
+def test_a_repeated_episode_line_counts_once(tmp_path):
+    file = tmp_path / "episodes.jsonl"
+    records = [episode(f"p{i}", success=i % 2 == 0) for i in range(20)]
+    write(file, records + [records[3]])  # a line appended twice (e.g. two writers)
+    with pytest.warns(UserWarning, match=r"line 21 repeats the episode of line 4 .*p3"):
+        got = load_episodes(file)
+    assert got == records
+    # the same path on another map version or region is another episode, not a repeat
+    other = [episode("p3", sha="b" * 64), episode("p3", region=(0, 0, 10, 10))]
+    write(file, records + other)
+    assert len(load_episodes(file)) == 22
+    assert episode_key(other[1]) == ("mini", "a" * 64, (0, 0, 10, 10), "p3")
+
+
+def test_episodes_of_another_map_version_are_set_aside(tmp_path):
+    log_dir = tmp_path / "run"
+    log = RunLog(log_dir, {"split": "test"})
+    for i in range(4):
+        log.append(episode(f"old{i}", sha="b" * 64))  # the map before a one-cell change
+    log.append({"map": "mini", "path": "legacy", "success": True})  # written before hashes
+    log.append(episode("city-0", map_name="city", sha="c" * 64))
+    log.append(episode("new0"))
+    again = RunLog(log_dir, {"split": "test"})
+    with pytest.warns(UserWarning, match=r"5 episodes of map 'mini' were flown on another "
+                                         r"version.*bbbbbbbbbbbb.*now aaaaaaaaaaaa"):
+        again.keep_map_version("mini", "a" * 64, [-20, -20, 20, 20])
+    assert again.done_keys("mini") == {"new0"}
+    assert [r["path"] for r in again.of_map("city")] == ["city-0"]  # other maps untouched
+    assert len((log_dir / "episodes.jsonl").read_text().splitlines()) == 7  # nothing deleted
+    with pytest.warns(UserWarning, match="6 episodes of map 'mini' .*or another region"):
+        RunLog(log_dir, {"split": "test"}).keep_map_version("mini", "a" * 64, [0, 0, 9, 9])
