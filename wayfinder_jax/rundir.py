@@ -10,6 +10,7 @@ file never blocks; a second writer is refused with the first one's pid and comma
 from __future__ import annotations
 
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -36,6 +37,12 @@ def lock_run_dir(directory: Path) -> None:
         raise ValueError(f"{directory} is being written by {holder}; wait for it to finish "
                          f"or pass another --out") from None
     os.ftruncate(fd, 0)
-    os.write(fd, f"pid {os.getpid()} ({' '.join(sys.argv)[:300]})\n".encode())
+    os.write(fd, f"pid {os.getpid()} ({redact_command(' '.join(sys.argv))[:300]})\n".encode())
     _held_locks[key] = fd
+
+
+def redact_command(command: str) -> str:
+    """`command` with the password of every URL in it replaced by `***` (the lock file is
+    read by other processes and printed in their refusal)."""
+    return re.sub(r"(://[^/\s:@]*):[^/\s@]*@", r"\1:***@", command)
 

@@ -103,6 +103,17 @@ def test_openai_wire_format_and_key_from_env(monkeypatch):
         assert info.value.status == 401
 
 
+@pytest.mark.parametrize("key", ["sk-abc\r\n", "sk-a\nX-Evil: 1", "sk-\x7f"])
+def test_an_api_key_with_control_characters_is_refused_unechoed(monkeypatch, key):
+    monkeypatch.setenv("WF_TEST_KEY", key)
+    with pytest.raises(ValueError, match=r"from \$WF_TEST_KEY holds control characters") as info:
+        OpenAIClient("http://127.0.0.1:9", MODEL, api_key_env="WF_TEST_KEY")
+    assert "sk-" not in str(info.value)
+    with pytest.raises(ValueError, match="from api_key= holds control") as info:
+        OpenAIClient("http://127.0.0.1:9", MODEL, api_key=key)
+    assert "sk-" not in str(info.value)
+
+
 def test_openai_token_param_for_vllm(server):
     client = OpenAIClient(server.url, MODEL, token_param="max_completion_tokens",
                           max_tokens=99, **FAST)

@@ -49,6 +49,10 @@ class OpenAIClient:
         self.model = model
         self.seed, self.max_tokens, self.token_param = seed, max_tokens, token_param
         key = api_key if api_key is not None else os.environ.get(api_key_env)
+        if key and any(ord(c) < 32 or ord(c) == 127 for c in key):
+            source = "api_key=" if api_key is not None else f"${api_key_env}"
+            raise ValueError(f"the API key from {source} holds control characters (a "
+                             f"newline read from a file?); strip them and try again")
         self.has_api_key = bool(key)
         self.policy = RetryPolicy(max_retries=max_retries, backoff_s=backoff_s,
                                   backoff_max_s=backoff_max_s,
