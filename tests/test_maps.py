@@ -156,6 +156,31 @@ def test_malformed_user_maps_raise(tmp_path):
         load_map(tmp_path / "absent.npz")
 
 
+def test_a_map_member_without_the_npy_suffix_is_size_checked(tmp_path):
+    """np.load serves `lo` for a member named `lo` too: the header check covers it."""
+    import io
+    import zipfile
+
+    big = np.lib.stride_tricks.as_strided(np.zeros(1, np.float32), (6000, 6000, 1),
+                                          (0, 0, 0))
+    path = tmp_path / "bypass.npz"
+    with zipfile.ZipFile(path, "w") as out:
+        for key, value in (("lo", big), ("hi", big)):
+            buf = io.BytesIO()
+            np.lib.format.write_array(buf, np.ascontiguousarray(value[:1, :1]),
+                                      allow_pickle=False)
+            header = io.BytesIO()  # a header that claims 6000 x 6000 cells
+            np.lib.format.write_array_header_1_0(header, {"descr": "<f4", "fortran_order":
+                                                          False, "shape": big.shape})
+            out.writestr(key, header.getvalue() + b"\0" * 16)
+    with pytest.raises(ValueError, match=r"'lo' has shape \(6000, 6000, 1\); a map side"):
+        load_map(path)
+    with zipfile.ZipFile(tmp_path / "junk.npz", "w") as out:
+        out.writestr("lo", b"this is not an npy array")
+    with pytest.raises(ValueError, match="member 'lo' is not an .npy array"):
+        load_map(tmp_path / "junk.npz")
+
+
 def test_user_map_round_trip(tmp_path):
     rng = np.random.default_rng(0)
     lo = rng.uniform(0, 3, (7, 9, 2)).astype(np.float32)

@@ -139,6 +139,48 @@ def test_save_load_and_pathset(tmp_path, mini_grid, mini_all):
         PathRecords.load(tmp_path / "bad.npz")
 
 
+def _rewrite(src, dst, **changes):
+    """A copy of the path set `src` with some members replaced or added."""
+    with np.load(src, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    np.savez(dst, **{**arrays, **changes})
+    return dst
+
+
+def test_a_path_set_column_is_never_cast_silently(tmp_path, mini_all):
+    src = tmp_path / "p.npz"
+    mini_all.save(src)
+    goal = np.asarray(mini_all.goal_x, np.float64)
+    goal[3] = np.nan  # a NaN goal became INT_MIN, a silent failure
+    with pytest.raises(ValueError, match=r"column 'goal_x' holds nan at row 3"):
+        PathRecords.load(_rewrite(src, tmp_path / "nan.npz", goal_x=goal))
+    wrapped = np.asarray(mini_all.start_x, np.int64) + 2 ** 32  # aliased to another path
+    with pytest.raises(ValueError, match="'start_x' holds values outside int32"):
+        PathRecords.load(_rewrite(src, tmp_path / "wrap.npz", start_x=wrapped))
+    half = np.asarray(mini_all.goal_y, np.float32) + 0.5
+    with pytest.raises(ValueError, match="whole numbers"):
+        PathRecords.load(_rewrite(src, tmp_path / "half.npz", goal_y=half))
+    exact = np.asarray(mini_all.goal_y, np.float64)  # whole floats are fine
+    np.testing.assert_array_equal(
+        PathRecords.load(_rewrite(src, tmp_path / "f.npz", goal_y=exact)).goal_y,
+        mini_all.goal_y)
+
+
+def test_a_path_set_is_checked_before_it_is_inflated(tmp_path, mini_all):
+    src = tmp_path / "p.npz"
+    mini_all.save(src)
+    huge = np.ones((1 << 22) + 1, np.uint8)  # 4 MB on disk, one row too many
+    with pytest.raises(ValueError, match=r"'optimal' must be a column of at most 4,194,304"):
+        PathRecords.load(_rewrite(src, tmp_path / "huge.npz", optimal=huge))
+    grid_member = np.zeros((3, 3), np.int32)
+    with pytest.raises(ValueError, match=r"member 'extra' must be a column"):
+        PathRecords.load(_rewrite(src, tmp_path / "2d.npz", extra=grid_member))
+    optimal = np.asarray(mini_all.optimal).copy()
+    optimal[0] = 10 ** 6  # an episode of 8 million steps
+    with pytest.raises(ValueError, match="optimal action counts must be <= 1024"):
+        PathRecords.load(_rewrite(src, tmp_path / "long.npz", optimal=optimal))
+
+
 def test_bad_split_and_missing_set():
     with pytest.raises(ValueError, match="unknown split"):
         make_paths("mini", "nope", 1)

@@ -29,6 +29,7 @@ import numpy as np
 from flax import struct
 
 from wayfinder_jax.config import NUM_HEADINGS, REACH_RADIUS_M
+from wayfinder_jax.npzfile import npz_headers, values
 from wayfinder_jax.progress import Progress
 from wayfinder_jax.world.grid import Grid, Region, region_tables
 from wayfinder_jax.world.maps import (
@@ -88,6 +89,41 @@ def sample_path_at_level(key, paths: PathSet, level, multiplier: float):
 
 
 COLUMNS = ("start_x", "start_y", "start_heading", "goal_x", "goal_y", "optimal")
+
+
+MAX_PATHS = 1 << 22
+"""Rows a path-set file may hold (the largest generated set has 120,000)."""
+MAX_OPTIMAL = 1024
+"""The largest optimal action count a loaded path set may hold (labels stop at 16)."""
+
+
+def check_path_set_headers(path, headers: dict) -> None:
+    """A path set's members from their `.npy` headers, before anything is inflated: each
+    column 1-D (or a scalar), numbers, at most `MAX_PATHS` rows; `meta` one string."""
+    for key, (shape, dtype) in headers.items():
+        if key == "meta":
+            if shape != () or dtype.kind not in "US" or dtype.itemsize > 1 << 20:
+                raise ValueError(f"{path}: 'meta' must be one JSON string of at most 256 K "
+                                 f"characters, got shape {shape} of {dtype}")
+        elif dtype.kind not in "iuf" or len(shape) > 1 or values(shape) > MAX_PATHS:
+            raise ValueError(f"{path}: member {key!r} must be a column of at most "
+                             f"{MAX_PATHS:,} numbers, got shape {shape} of {dtype}")
+
+
+def exact_int32(column: np.ndarray, what: str) -> np.ndarray:
+    """`column` as int32 when every value is a finite integer in int32's range; ValueError
+    naming `what` otherwise (a cast would turn NaN into INT_MIN and wrap 2^32 + v to v)."""
+    if column.dtype.kind == "f":
+        bad = ~np.isfinite(column) | (column != np.round(column))
+        if bad.any():
+            row = int(np.flatnonzero(bad)[0])
+            raise ValueError(f"{what} holds {float(column[row])} at row {row}; path-set values "
+                             f"are whole numbers (cells, headings, counts)")
+    info = np.iinfo(np.int32)
+    if column.size and (column.min() < info.min or column.max() > info.max):
+        raise ValueError(f"{what} holds values outside int32's range "
+                         f"[{column.min()}, {column.max()}]")
+    return column.astype(np.int32)
 
 
 @dataclass(frozen=True, eq=False)
@@ -150,10 +186,14 @@ class PathRecords:
         """A path-set `.npz`; ValueError naming what is wrong (unreadable, a missing or
         ragged column, a meta that is not an object, optimal counts below 1)."""
         try:
+            check_path_set_headers(path, npz_headers(path))
             with np.load(path, allow_pickle=False) as z:
-                cols = {k: z[k].astype(np.int32).reshape(-1) for k in COLUMNS}
+                cols = {k: exact_int32(z[k].reshape(-1), f"{path}: column {k!r}")
+                        for k in COLUMNS}
                 meta = json.loads(str(z["meta"][()]))
         except (OSError, KeyError, ValueError, TypeError, zipfile.BadZipFile) as err:
+            if str(path) in str(err):
+                raise
             raise ValueError(f"{path}: not a readable path set ({err})") from err
         lengths = {k: len(v) for k, v in cols.items()}
         if len(set(lengths.values())) != 1:
@@ -163,6 +203,10 @@ class PathRecords:
         if lengths["optimal"] and cols["optimal"].min() < 1:
             raise ValueError(f"{path}: optimal action counts must be >= 1 (a step limit of 0 "
                              f"would end every episode at once)")
+        if lengths["optimal"] and cols["optimal"].max() > MAX_OPTIMAL:
+            raise ValueError(f"{path}: optimal action counts must be <= {MAX_OPTIMAL} (got "
+                             f"{int(cols['optimal'].max())}; the step limit is 8 x optimal "
+                             f"and every episode runs to it)")
         return cls(meta=meta, **cols)
 
     def bucket_counts(self) -> dict[str, int]:

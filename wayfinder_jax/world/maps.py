@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from wayfinder_jax.config import FLIGHT_BAND_M
+from wayfinder_jax.npzfile import npz_headers, values
 
 MANIFEST = "manifest.json"
 PACKAGE_DIR = Path(__file__).resolve().parents[1]
@@ -189,37 +190,23 @@ def save_map(m: Map, path: str | Path) -> None:
     )
 
 
-def _npz_headers(path: Path) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
-    """Shape and dtype of every array of an `.npz`, read from the `.npy` headers alone."""
-    headers = {}
-    with zipfile.ZipFile(path) as archive:
-        for info in archive.infolist():
-            if not info.filename.endswith(".npy"):
-                continue
-            with archive.open(info) as f:
-                version = np.lib.format.read_magic(f)
-                read = (np.lib.format.read_array_header_1_0 if version == (1, 0)
-                        else np.lib.format.read_array_header_2_0)
-                shape, _, dtype = read(f)
-            headers[info.filename[:-4]] = (tuple(int(v) for v in shape), dtype)
-    return headers
-
-
 def _check_sizes(path: Path, headers: dict) -> None:
-    for key in ("lo", "hi", "terrain"):
-        if key not in headers:
+    """Every member of a map file from its header: numbers (a 'name' string), at most
+    `MAX_MAP_VALUES` values, a side of at most `MAX_MAP_SIDE` cells."""
+    for key, (shape, dtype) in headers.items():
+        if key == "name":
             continue
-        shape, dtype = headers[key]
         if dtype.hasobject:
             raise ValueError(f"{path}: '{key}' holds Python objects (dtype {dtype}); a map "
                              f"holds numbers only")
-        if len(shape) >= 2 and max(shape[:2]) > MAX_MAP_SIDE:
+        if key in ("lo", "hi", "terrain") and len(shape) >= 2 and max(shape[:2]) > MAX_MAP_SIDE:
             raise ValueError(f"{path}: '{key}' has shape {shape}; a map side may be at most "
                              f"{MAX_MAP_SIDE} cells")
-        if int(np.prod(shape, dtype=np.float64)) > MAX_MAP_VALUES:
+        if values(shape) > MAX_MAP_VALUES:
             raise ValueError(f"{path}: '{key}' has shape {shape}, more than {MAX_MAP_VALUES:,} "
                              f"values")
-    if "name" in headers and (headers["name"][0] != () or headers["name"][1].kind not in "US"):
+    if "name" in headers and (headers["name"][0] != () or headers["name"][1].kind not in "US"
+                              or headers["name"][1].itemsize > 16 * MAX_NAME_LENGTH):
         raise ValueError(f"{path}: 'name' must be one string (a 0-d unicode array), got "
                          f"shape {headers['name'][0]} of {headers['name'][1]}")
 
@@ -229,7 +216,7 @@ def read_map_file(path: str | Path, name: str | None = None) -> Map:
     shapes are checked from the `.npy` headers before anything is inflated."""
     path = Path(path)
     try:
-        _check_sizes(path, _npz_headers(path))
+        _check_sizes(path, npz_headers(path))
         with np.load(path, allow_pickle=False) as z:
             missing = {"lo", "hi"} - set(z.files)
             if missing:
