@@ -181,6 +181,19 @@ def test_a_map_member_without_the_npy_suffix_is_size_checked(tmp_path):
         load_map(tmp_path / "junk.npz")
 
 
+@pytest.mark.parametrize("origin", [(2 ** 24, 0), (0, -(2 ** 20)), (2 ** 40, 2 ** 40)])
+def test_a_map_far_from_the_origin_is_refused_at_load(tmp_path, origin):
+    """float32 positions lose whole metres past 2^24: such a map once gave 20 of 20 where
+    the same paths at the origin give 19 (issue 25)."""
+    lo = np.zeros((5, 6, 1), np.float32)
+    path = _write(tmp_path / "far.npz", lo=lo, hi=lo + 1, origin=np.asarray(origin, np.int64))
+    with pytest.raises(ValueError, match=r"far.npz: origin .* m from 0; positions are float32"):
+        load_map(path)
+    near = _write(tmp_path / "near.npz", lo=lo, hi=lo + 1,
+                  origin=np.asarray((2 ** 20 - 5, -3), np.int64))
+    assert load_map(near).origin == (2 ** 20 - 5, -3)
+
+
 def test_user_map_round_trip(tmp_path):
     rng = np.random.default_rng(0)
     lo = rng.uniform(0, 3, (7, 9, 2)).astype(np.float32)

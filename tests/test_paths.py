@@ -184,6 +184,10 @@ def test_a_path_set_is_checked_before_it_is_inflated(tmp_path, mini_all):
 def test_bad_split_and_missing_set():
     with pytest.raises(ValueError, match="unknown split"):
         make_paths("mini", "nope", 1)
+    with pytest.raises(ValueError, match="goals_per_batch and max_goals must be >= 1"):
+        make_paths("mini", "all", 1, goals_per_batch=0)  # once looped forever
+    with pytest.raises(ValueError, match="levels must be at most 1024"):
+        make_paths("mini", "all", 1, levels=range(2, 30000))  # once ran out of memory
     with pytest.raises(ValueError, match="no committed"):
         load_paths("mini", "nope")
     assert [b[0] for b in BUCKETS] == ["<=4", "5-13", ">=14"]

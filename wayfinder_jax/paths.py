@@ -343,6 +343,11 @@ def make_paths(world: Map | str, split: str, per_level: int, *, levels=LEVELS, s
         raise ValueError(f"levels must be one or more optimal counts >= 1, got {list(levels)}")
     if per_level < 1:
         raise ValueError(f"per_level must be >= 1, got {per_level}")
+    if max(levels) > MAX_OPTIMAL:
+        raise ValueError(f"levels must be at most {MAX_OPTIMAL} actions, got {max(levels)}")
+    if goals_per_batch < 1 or max_goals < 1:
+        raise ValueError(f"goals_per_batch and max_goals must be >= 1 (zero draws no goal "
+                         f"and never ends), got {goals_per_batch} and {max_goals}")
     if per_goal_level < 1 or (max_per_goal is not None and max_per_goal < 1):
         raise ValueError(f"per_goal_level and max_per_goal must be >= 1, got "
                          f"{per_goal_level} and {max_per_goal}")

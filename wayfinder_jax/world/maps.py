@@ -71,6 +71,9 @@ MAX_MAP_SIDE = 4096
 MAX_MAP_VALUES = 1 << 26
 """Largest NX x NY x K (obstacle slots) per array of a map file (256 MB as float32)."""
 MAX_NAME_LENGTH = 200
+MAX_COORDINATE_M = 1 << 20
+"""How far from (0, 0) a cell may lie: world positions are float32 on the device, where
+whole metres (and the sub-metre reach and distance arithmetic) stay exact far beyond it."""
 
 
 def check_map_name(name: str, source: str) -> str:
@@ -176,6 +179,11 @@ def validate_arrays(lo, hi, terrain, origin, source: str) -> None:
         raise ValueError(f"{source}: 'lo' holds heights below the ground plane")
     if np.asarray(origin).shape != (2,):
         raise ValueError(f"{source}: 'origin' must be two integers, got {origin!r}")
+    far = max(abs(int(o)) + n for o, n in zip(origin, lo.shape[:2], strict=True))
+    if far > MAX_COORDINATE_M:
+        raise ValueError(f"{source}: origin {tuple(int(o) for o in origin)} puts cells "
+                         f"{far:,} m from 0; positions are float32 on the device, exact only "
+                         f"to {MAX_COORDINATE_M:,} m here: move the origin near (0, 0)")
 
 
 def save_map(m: Map, path: str | Path) -> None:
