@@ -245,3 +245,19 @@ def test_env_goal_frame_is_a_static_choice(params):
     assert int(step_b[1].state) == int(step_w[1].state) and float(step_b[2]) == float(step_w[2])
     with pytest.raises(ValueError, match="goal_frame 'egocentric'"):
         WayFinderEnv(params, goal_frame="egocentric")
+
+
+def test_make_params_refuses_what_no_episode_can_use(mini_grid):
+    paths = make_paths("mini", "all", 2, levels=range(2, 4), show_progress=False)
+    good = paths.to_pathset(mini_grid)
+    WayFinderEnv.make_params(mini_grid, good, reach_radius=4.0, step_multiplier=8.0)
+    off = good.replace(start=good.start.at[0].set(mini_grid.num_states))
+    with pytest.raises(ValueError, match="path starts must be states of the grid"):
+        WayFinderEnv.make_params(mini_grid, off)
+    nan = good.replace(goal=good.goal.at[1, 0].set(jnp.nan))
+    with pytest.raises(ValueError, match="path 1 has goal"):
+        WayFinderEnv.from_grid(mini_grid, nan)
+    for name, value in (("reach_radius", float("nan")), ("step_multiplier", -1.0),
+                        ("reach_radius", 0.0), ("step_penalty", float("inf"))):
+        with pytest.raises(ValueError, match=name):
+            WayFinderEnv.make_params(mini_grid, good, **{name: value})

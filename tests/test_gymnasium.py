@@ -120,8 +120,10 @@ def test_steps_match_the_jax_env(env, mini_grid):
         np.testing.assert_array_equal(obs["depth"], np.asarray(want.depth))
         np.testing.assert_allclose(obs["vector"], np.asarray(want.vector), rtol=1e-6)
         assert reward == float(jax_reward)
-    with pytest.raises(ValueError, match="action 20 is out of range"):
-        env.step(20)
+    for bad in (20, -1, 2.5, float("nan"), [3]):
+        with pytest.raises(ValueError, match=r"actions must be an integer in \[0, 20\)"):
+            env.step(bad)
+    env.step(np.float64(3.0))  # a whole float is an action
 
 
 def test_render_frame_pixels_and_golden(env, mini_grid):
@@ -170,8 +172,9 @@ def test_vector_env_same_step_autoreset_keeps_the_final_observation(mini_grid):
         np.testing.assert_array_equal(final["depth"][1], previous["depth"][i][0])
         assert (obs["depth"][i][1:] == 0).all()  # the new episode has one frame
     assert done.all()
-    with pytest.raises(ValueError, match="actions must be 4 integers"):
-        envs.step(np.full(4, 20))
+    for bad in (np.full(4, 20), np.full(4, np.nan), np.array([0, 1, 2.5, 3]), np.zeros(3)):
+        with pytest.raises(ValueError, match="actions must be 4 integers"):
+            envs.step(bad)  # NaN once passed the range check
     envs.close()
 
 

@@ -19,6 +19,8 @@ project's own callers use the module functions: `observe(params, history, target
 from __future__ import annotations
 
 import functools
+import math
+import numbers
 
 import jax
 import jax.numpy as jnp
@@ -304,6 +306,23 @@ def _auto_reset_step(key, env_state: EnvState, action, params: EnvParams,
     return obs, nxt, reward, terminated, truncated, info
 
 
+
+def check_episode_inputs(num_states: int, paths: PathSet, constants: dict) -> None:
+    """What `make_params` refuses (concrete values only; nothing here runs under jit)."""
+    start, goal = np.asarray(paths.start), np.asarray(paths.goal)
+    if start.size and (start.min() < 0 or start.max() >= num_states):
+        raise ValueError(f"path starts must be states of the grid, 0..{num_states - 1}; got "
+                         f"{int(start.min())}..{int(start.max())}")
+    if not np.isfinite(goal).all():
+        row = int(np.flatnonzero(~np.isfinite(goal).all(axis=-1))[0])
+        raise ValueError(f"path goals must be finite; path {row} has goal {goal[row].tolist()}")
+    for name, value in constants.items():
+        if (not isinstance(value, numbers.Real) or isinstance(value, bool)
+                or not math.isfinite(float(value))):
+            raise ValueError(f"{name} must be a finite number, got {value!r}")
+        if name in ("reach_radius", "step_multiplier") and value <= 0:
+            raise ValueError(f"{name} must be > 0, got {value!r}")
+
 class WayFinderEnv:
     """gymnax 1.x's `Environment` surface over a grid cache (gymnax is not needed to step).
 
@@ -369,7 +388,10 @@ class WayFinderEnv:
 
     @staticmethod
     def make_params(grid: Grid, paths: PathSet, **constants) -> EnvParams:
-        """Device arrays of a grid cache plus a path set to sample episodes from."""
+        """Device arrays of a grid cache plus a path set to sample episodes from; ValueError
+        for a start off the grid, a goal that is not finite, or a constant that is not a
+        finite number (`reach_radius` and `step_multiplier` also > 0)."""
+        check_episode_inputs(grid.num_states, paths, constants)
         return EnvParams(
             depth=jnp.asarray(np.asarray(grid.depth)),
             next_state=jnp.asarray(grid.next_state),

@@ -109,6 +109,18 @@ def _jax_env(env: WayFinderEnv | None, map, preset: str, obs_mode: str, per_leve
                                 **{"step_multiplier": TRAIN_MULTIPLIER, **constants})
 
 
+
+def valid_actions(actions, shape: tuple[int, ...]) -> np.ndarray:
+    """`actions` as int32 of `shape` when each is a whole number in [0, NUM_ACTIONS);
+    ValueError otherwise (NaN, 2.5 or -1 are not actions: NaN passed a range check once)."""
+    a = np.asarray(actions)
+    whole = a.dtype.kind in "iu" or (a.dtype.kind == "f" and bool(np.isfinite(a).all())
+                                     and bool((a == np.round(a)).all()))
+    if a.shape != shape or not whole or (a.size and (a.min() < 0 or a.max() >= NUM_ACTIONS)):
+        what = "an integer" if shape == () else f"{shape[0]} integers"
+        raise ValueError(f"actions must be {what} in [0, {NUM_ACTIONS}), got {actions!r}")
+    return a.astype(np.int32)
+
 class WayFinderGymEnv(gymnasium.Env):
     """One WayFinder episode at a time, numpy in and out.
 
@@ -163,9 +175,7 @@ class WayFinderGymEnv(gymnasium.Env):
     def step(self, action):
         if self._env_state is None:
             raise RuntimeError("call reset() before step()")
-        action = int(action)
-        if not 0 <= action < NUM_ACTIONS:
-            raise ValueError(f"action {action} is out of range [0, {NUM_ACTIONS})")
+        action = int(valid_actions(action, ()))
         obs, self._env_state, reward, terminated, truncated, info = _step_no_reset(
             self.jax_env, self._env_state, action, self.params)
         self._trajectory.append(self._pose())
@@ -307,11 +317,7 @@ class WayFinderVectorEnv(VectorEnv):
     def step(self, actions):
         if self._env_state is None:
             raise RuntimeError("call reset() before step()")
-        actions = np.asarray(actions)
-        if actions.shape != (self.num_envs,) or actions.min() < 0 or \
-                actions.max() >= NUM_ACTIONS:
-            raise ValueError(f"actions must be {self.num_envs} integers in [0, {NUM_ACTIONS})"
-                             f", got {actions!r}")
+        actions = valid_actions(actions, (self.num_envs,))
         self._key, k_step = jax.random.split(self._key)
         obs, self._env_state, reward, terminated, truncated, info = _vector_step(
             self.jax_env, k_step, self._env_state, jnp.asarray(actions, jnp.int32),
