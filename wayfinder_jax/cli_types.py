@@ -22,13 +22,16 @@ def _number(text: str, kind: type):
     return value
 
 
-def _at_least(kind: type, low: float, strict: bool):
-    """An argparse type: a `kind` number >= `low` (> `low` when `strict`)."""
+def _at_least(kind: type, low: float, strict: bool, high: float | None = None):
+    """An argparse type: a `kind` number >= `low` (> `low` when `strict`), and at most
+    `high` when given (a value that would size a loop or a wait)."""
     def parse(text: str):
         value = _number(text, kind)
         if value < low or (strict and value == low):
             raise argparse.ArgumentTypeError(f"{value:g} is not {'>' if strict else '>='} "
                                              f"{low:g}")
+        if high is not None and value > high:
+            raise argparse.ArgumentTypeError(f"{value:g} is more than {high:g}")
         return value
 
     return parse
@@ -38,6 +41,10 @@ positive_int = _at_least(int, 1, strict=False)
 non_negative_int = _at_least(int, 0, strict=False)
 positive_float = _at_least(float, 0.0, strict=True)
 non_negative_float = _at_least(float, 0.0, strict=False)
+seconds = _at_least(float, 0.0, strict=True, high=86_400.0)
+"""A wait in seconds: > 0 and at most a day."""
+small_count = _at_least(int, 1, strict=False, high=10_000)
+"""A count that sizes per-episode work (a window, queries): 1 to 10,000."""
 
 
 def http_url(text: str) -> str:

@@ -39,7 +39,9 @@ class Fault:
     "unsupported" (the server's "image input is not supported" error as `status`),
     "trickle" (a normal answer, status line and headers included, sent one byte every
     `interval_s`: a slowloris), "huge" (200 with a valid answer of `size` bytes), "raw" (200
-    with exactly `body`, `content_type` as given: NaN counts, HTML, `{}`, nesting bombs).
+    with exactly `body`, `content_type` as given: NaN counts, HTML, `{}`, nesting bombs),
+    "redirect" (307 to the same path: push more than 30 for a loop), "badgzip" (a body
+    that claims gzip).
     """
 
     kind: str
@@ -278,6 +280,10 @@ class _Handler(BaseHTTPRequestHandler):
             filler = "x" * max(fault.size, 0)
             self._send(200, json.dumps({"model": "gemma3:27b", "message": {
                 "role": "assistant", "content": filler}, "done": True}).encode())
+        elif fault.kind == "redirect":  # to itself: the client's redirect loop
+            self._send(307, b"", {"Location": self.path})
+        elif fault.kind == "badgzip":  # says gzip, is not
+            self._send(200, b"this is not gzip at all", {"Content-Encoding": "gzip"})
         elif fault.kind == "raw":
             self.send_response(200)
             self.send_header("Content-Type", fault.content_type)

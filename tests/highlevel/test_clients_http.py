@@ -114,6 +114,37 @@ def test_an_api_key_with_control_characters_is_refused_unechoed(monkeypatch, key
     assert "sk-" not in str(info.value)
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("kind", ["redirect", "badgzip"])
+def test_an_unreadable_reply_is_a_bad_response(server, backend, kind):
+    """requests' TooManyRedirects / ContentDecodingError once escaped the client: a bad
+    answer must stay an LLMError the loop records and goes on after."""
+    server.push(*[Fault(kind)] * (40 if kind == "redirect" else 1))
+    with pytest.raises(LLMBadResponse, match="could not be read"):
+        make(backend, server.url).query("x", PNG)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_an_unsendable_request_is_a_connection_error(backend):
+    client = make(backend, "http://[::1")  # not a URL requests can send to
+    with pytest.raises(LLMError):
+        client.query("x", None)
+
+
+def test_a_non_string_text_part_is_a_bad_response(server):
+    body = json.dumps({"choices": [{"message": {"content": [{"type": "text", "text": 5}]},
+                                    "finish_reason": "stop"}]}).encode()
+    server.push(Fault("raw", body=body))
+    with pytest.raises(LLMBadResponse, match="text of type int"):
+        make("openai", server.url).query("x", None)
+
+
+@pytest.mark.parametrize("timeout", [1e10, float("nan"), 0.0, -1.0])
+def test_absurd_timeouts_are_refused_at_construction(timeout):
+    with pytest.raises(ValueError, match=r"timeout_s must be in \(0, 86400\]"):
+        OllamaClient("http://127.0.0.1:9", MODEL, timeout_s=timeout)
+
+
 def test_openai_token_param_for_vllm(server):
     client = OpenAIClient(server.url, MODEL, token_param="max_completion_tokens",
                           max_tokens=99, **FAST)

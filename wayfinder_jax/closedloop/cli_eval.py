@@ -21,7 +21,13 @@ import sys
 import time
 from pathlib import Path
 
-from wayfinder_jax.cli_types import http_url, non_negative_float, positive_float, positive_int
+from wayfinder_jax.cli_types import (
+    http_url,
+    non_negative_float,
+    positive_int,
+    seconds,
+    small_count,
+)
 from wayfinder_jax.closedloop.eval_options import EvalOptions
 
 HIGH_LEVELS = ("none", "planner", "ollama", "openai", "replay")
@@ -78,15 +84,15 @@ def add_eval_arguments(p, *, suite: bool = False) -> None:
                         "run starts")
     g.add_argument("--api-key-env", default="OPENAI_API_KEY",
                    help="environment variable holding the API key (openai)")
-    g.add_argument("--timeout", type=positive_float, default=120.0,
+    g.add_argument("--timeout", type=seconds, default=120.0,
                    help="wall-time limit of each query (connect, reply, retries), s")
     g.add_argument("--recording", help="replay: the JSONL store to answer from")
     g.add_argument("--record", metavar="FILE", help="record every exchange to this JSONL store")
     g.add_argument("--retry", default="next-step", choices=["next-step", "reask"],
                    help="after a bad answer: ask again at the next trigger (released) or "
                         "re-ask once at once with the reason (NavGPT style)")
-    g.add_argument("--max-queries", type=positive_int, default=10, help="queries per episode")
-    g.add_argument("--window", type=positive_int, default=8, help="stall window N")
+    g.add_argument("--max-queries", type=small_count, default=10, help="queries per episode")
+    g.add_argument("--window", type=small_count, default=8, help="stall window N")
     g.add_argument("--epsilon", type=non_negative_float, default=1.0,
                    help="stall threshold, metres")
     g.add_argument("--allow-unknown", action="store_true",

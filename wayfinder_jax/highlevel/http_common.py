@@ -42,6 +42,8 @@ from wayfinder_jax.highlevel.llm import (
 MAX_RESPONSE_BYTES = 1 << 20
 WAIT_SLICE_S = 0.05
 """How often a waiting query looks at the deadline and `cancel_all`."""
+MAX_WAIT_S = 86_400.0
+"""The longest timeout a transport takes (a day): a larger one overflows the waits."""
 _cancellations = [0]  # bumped by cancel_all; a query started before a bump is cancelled
 
 
@@ -141,6 +143,10 @@ class JSONTransport:
                  max_response_bytes: int = MAX_RESPONSE_BYTES,
                  sleep: Callable[[float], None] = time.sleep):
         self.timeout_s, self.connect_timeout_s = float(timeout_s), float(connect_timeout_s)
+        for name, value in (("timeout_s", self.timeout_s),
+                            ("connect_timeout_s", self.connect_timeout_s)):
+            if not 0 < value <= MAX_WAIT_S:  # NaN fails too
+                raise ValueError(f"{name} must be in (0, {MAX_WAIT_S:g}] seconds, got {value}")
         self.policy = policy
         self.max_response_bytes = int(max_response_bytes)
         self._headers = {"Content-Type": "application/json", **(headers or {})}
@@ -175,6 +181,13 @@ class JSONTransport:
                 failure.__cause__ = err
             except requests.exceptions.Timeout as err:
                 raise self._timeout(shown, attempt) from err
+            except (requests.exceptions.ContentDecodingError,
+                    requests.exceptions.TooManyRedirects) as err:
+                raise LLMBadResponse(f"the reply from {shown} could not be read "
+                                     f"({type(err).__name__}: {_short(err)})") from err
+            except requests.exceptions.RequestException as err:  # InvalidURL, InvalidSchema..
+                raise LLMConnectionError(f"no request could be sent to {shown} "
+                                         f"({type(err).__name__}: {_short(err)})") from err
             else:
                 if 200 <= reply.status < 300:
                     return _decode(reply, shown, self.max_response_bytes)

@@ -6,7 +6,7 @@ import io
 import json
 import sys
 
-from wayfinder_jax.cli_types import http_url, positive_float
+from wayfinder_jax.cli_types import http_url, seconds
 
 
 def register(sub) -> None:
@@ -17,7 +17,7 @@ def register(sub) -> None:
     p.add_argument("--url", type=http_url, required=True,
                    help="server base URL, e.g. http://127.0.0.1:11434")
     p.add_argument("--model", required=True, help="model name, e.g. gemma3:27b")
-    p.add_argument("--timeout", type=positive_float, default=120.0,
+    p.add_argument("--timeout", type=seconds, default=120.0,
                    help="wall-time limit of each query (connect, reply, retries), s")
     p.add_argument("--api-key-env", default="OPENAI_API_KEY",
                    help="environment variable holding the API key (openai backend)")

@@ -137,5 +137,10 @@ def _text_of(content) -> str:
     if isinstance(content, str):
         return content
     if isinstance(content, list):
-        return "".join(p.get("text", "") for p in content if isinstance(p, dict))
+        texts = [p.get("text", "") for p in content if isinstance(p, dict)]
+        bad = next((t for t in texts if not isinstance(t, str)), None)
+        if bad is not None:
+            raise LLMBadResponse(f"a message.content part holds text of type "
+                                 f"{type(bad).__name__}, not a string")
+        return "".join(texts)
     raise LLMBadResponse(f"unexpected message.content type {type(content).__name__}")

@@ -214,7 +214,7 @@ def _check_sizes(path: Path, headers: dict) -> None:
             raise ValueError(f"{path}: '{key}' has shape {shape}, more than {MAX_MAP_VALUES:,} "
                              f"values")
     if "name" in headers and (headers["name"][0] != () or headers["name"][1].kind not in "US"
-                              or headers["name"][1].itemsize > 16 * MAX_NAME_LENGTH):
+                              or headers["name"][1].itemsize > 1 << 20):
         raise ValueError(f"{path}: 'name' must be one string (a 0-d unicode array), got "
                          f"shape {headers['name'][0]} of {headers['name'][1]}")
 
