@@ -93,6 +93,8 @@ def _row(name: str, low, wf) -> str:
 
 def main(args) -> int:
     out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file, not a directory")
     s = run_demo(out)
     low, wf = s["low_level"], s["wayfinder_planner"]
     print(f"\nWayFinder demo: {s['episodes']} test paths in a {s['region']} crop of "

@@ -227,6 +227,9 @@ def merged_episodes(run_dirs) -> dict:
 def _tables(args) -> int:
     from wayfinder_jax.closedloop.tables import paper_tables, write_tables
 
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        raise ValueError(f"--out {args.out} is a file, not a directory")
+
     tables = paper_tables(merged_rows(args.runs), merged_episodes(args.runs))
     print("\n".join(t["markdown"] for t in tables.values()))
     print("wrote " + ", ".join(str(p) for p in write_tables(tables, Path(args.out))))
@@ -534,8 +537,22 @@ LOW_LEVEL_FILE = "low_level.json"
 
 
 def read_low_level(out: Path) -> dict[str, dict[str, bool]]:
+    """Per map, path key -> low-level success ({} without the file); ValueError naming the
+    file when it is not that."""
     path = Path(out) / LOW_LEVEL_FILE
-    return json.loads(path.read_text()) if path.exists() else {}
+    if not path.exists():
+        return {}
+    try:
+        data = json.loads(path.read_text())
+    except ValueError as err:
+        raise ValueError(f"{path} is not JSON ({err}); delete it and rerun the command to "
+                         f"fly the low level again") from err
+    if not isinstance(data, dict) or not all(
+            isinstance(v, dict) and all(isinstance(s, bool) for s in v.values())
+            for v in data.values()):
+        raise ValueError(f"{path} is not a map -> {{path: success}} object; delete it and "
+                         f"rerun the command to fly the low level again")
+    return data
 
 
 def add_low_level(out: Path, name: str, outcomes: dict[str, bool]) -> None:
@@ -551,9 +568,12 @@ def upgrade_config(out: Path) -> None:
     """A run directory written before `--reject-repeats` existed rejected repeats: say so
     in its config.json, so that resuming it with the default is not refused."""
     path = Path(out) / "config.json"
-    if path.exists():
-        stored = json.loads(path.read_text())
-        wayfinder = stored.get("wayfinder")
+    if path.is_file():
+        try:
+            stored = json.loads(path.read_text())
+        except ValueError:
+            return  # RunLog names the file and what to do
+        wayfinder = stored.get("wayfinder") if isinstance(stored, dict) else None
         if isinstance(wayfinder, dict) and "reject_repeats" not in wayfinder:
             wayfinder["reject_repeats"] = True
             path.write_text(json.dumps(stored, indent=2, sort_keys=True) + "\n")

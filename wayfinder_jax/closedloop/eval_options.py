@@ -119,3 +119,6 @@ class EvalOptions:
                                  f"directory")
         if self.out is not None and Path(self.out).exists() and not Path(self.out).is_dir():
             raise ValueError(f"--out {self.out} is a file, not a directory")
+        if self.store is not None and Path(self.store).is_dir():
+            raise ValueError(f"--store {self.store} is a directory; name the outcome file "
+                             f"(JSONL) inside it")

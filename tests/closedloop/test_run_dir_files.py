@@ -1,0 +1,56 @@
+"""A run directory's own files, garbled, and outputs that are files: one line each."""
+
+import json
+
+import pytest
+
+from wayfinder_jax.cli import main
+from wayfinder_jax.closedloop.cli_eval import read_low_level, upgrade_config
+
+
+def test_a_garbled_low_level_file_names_itself(tmp_path):
+    (tmp_path / "low_level.json").write_text("[1, 2]")
+    with pytest.raises(ValueError, match=r"low_level.json is not a map -> \{path: success\}"):
+        read_low_level(tmp_path)
+    (tmp_path / "low_level.json").write_text('{"mini": {"p": "false"}}')
+    with pytest.raises(ValueError, match="low_level.json is not a map"):
+        read_low_level(tmp_path)
+    (tmp_path / "low_level.json").write_text("{not json")
+    with pytest.raises(ValueError, match="low_level.json is not JSON"):
+        read_low_level(tmp_path)
+    (tmp_path / "low_level.json").write_text('{"mini": {"p": true}}')
+    assert read_low_level(tmp_path) == {"mini": {"p": True}}
+
+
+def test_upgrade_config_leaves_a_garbled_config_to_its_reader(tmp_path):
+    for text in ("[1, 2]", "{broken", '"a string"'):
+        (tmp_path / "config.json").write_text(text)
+        upgrade_config(tmp_path)  # once a traceback before RunLog's message
+        assert (tmp_path / "config.json").read_text() == text
+    (tmp_path / "config.json").write_text(json.dumps({"wayfinder": {"window": 8}}))
+    upgrade_config(tmp_path)
+    assert json.loads((tmp_path / "config.json").read_text())["wayfinder"] == {
+        "window": 8, "reject_repeats": True}
+
+
+@pytest.mark.parametrize("argv", [
+    ["tables", "RUN", "--out", "FILE"],
+    ["demo", "--out", "FILE"],
+    ["eval", "--map", "mini", "--store", "DIR"],
+])
+def test_outputs_that_cannot_be_written_are_one_line(tmp_path, capsys, argv):
+    (tmp_path / "FILE").write_text("x")
+    (tmp_path / "DIR").mkdir()
+    argv = [str(tmp_path / a) if a in ("FILE", "DIR", "RUN") else a for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is a file" in err[0] or "is a directory" in err[0]
+
+
+@pytest.mark.parametrize("flag, value", [("--window", "1000000000"), ("--timeout", "1e10"),
+                                         ("--max-queries", "100000")])
+def test_sizes_that_would_hang_are_refused_by_argparse(capsys, flag, value):
+    with pytest.raises(SystemExit) as info:
+        main(["eval", "--map", "mini", "--high-level", "planner", flag, value])
+    assert info.value.code == 2
+    assert f"argument {flag}: " in capsys.readouterr().err.strip().splitlines()[-1]
