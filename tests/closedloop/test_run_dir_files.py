@@ -44,7 +44,7 @@ def test_outputs_that_cannot_be_written_are_one_line(tmp_path, capsys, argv):
     argv = [str(tmp_path / a) if a in ("FILE", "DIR", "RUN") else a for a in argv]
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "is a file" in err[0] or "is a directory" in err[0]
+    assert len(err) == 1 and ("is a file" in err[0] or "is a directory" in err[0])
 
 
 @pytest.mark.parametrize("flag, value", [("--window", "1000000000"), ("--timeout", "1e10"),
