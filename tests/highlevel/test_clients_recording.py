@@ -20,7 +20,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from fake_llm_server import FakeLLMServer, Fault, make_png  # noqa: E402
 
 from wayfinder_jax.highlevel.concurrency import query_many  # noqa: E402
-from wayfinder_jax.highlevel.llm import LLMCutOff, LLMResponse  # noqa: E402
+from wayfinder_jax.highlevel.llm import (  # noqa: E402
+    LLMBadResponse,
+    LLMConnectionError,
+    LLMCutOff,
+    LLMResponse,
+)
 from wayfinder_jax.highlevel.ollama import OllamaClient  # noqa: E402
 from wayfinder_jax.highlevel.openai_compat import OpenAIClient  # noqa: E402
 from wayfinder_jax.highlevel.recording import (  # noqa: E402
@@ -114,6 +119,29 @@ def test_recorded_session_replays_identically(tmp_path):
             assert info.value.response == was.response
         else:
             assert replay.query(prompt, image) == was
+
+
+def test_bad_answers_are_recorded_and_replay_as_they_ran(tmp_path):
+    """--record once dropped LLMBadResponse exchanges (50 of 75 kept), so such a run could
+    not be replayed."""
+    path = tmp_path / "bad.jsonl"
+    image = make_png(16, 16, seed=3)
+    with FakeLLMServer() as srv:
+        srv.push(Fault("malformed"))
+        client = RecordingClient(OllamaClient(srv.url, MODEL, max_retries=0), path)
+        with pytest.raises(LLMBadResponse, match="malformed JSON") as first:
+            client.query("where now?", image)
+        good = client.query("and now?", image)
+        srv.push(Fault("reset"))
+        with pytest.raises(LLMConnectionError):  # not the model's behaviour: not recorded
+            client.query("a dead link", image)
+    lines = [json.loads(x) for x in path.read_text().splitlines()]
+    assert [(r["response"] is None, r.get("bad_response")) for r in lines] == [
+        (True, str(first.value)), (False, None)]
+    replay = ReplayClient(path)
+    with pytest.raises(LLMBadResponse, match="malformed JSON"):
+        replay.query("where now?", image)
+    assert replay.query("and now?", image) == good
 
 
 def test_key_uses_pixels_not_png_bytes():

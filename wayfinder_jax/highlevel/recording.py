@@ -22,7 +22,14 @@ from typing import Any
 
 import numpy as np
 
-from wayfinder_jax.highlevel.llm import LLMClient, LLMCutOff, LLMError, LLMResponse, QueryContext
+from wayfinder_jax.highlevel.llm import (
+    LLMBadResponse,
+    LLMClient,
+    LLMCutOff,
+    LLMError,
+    LLMResponse,
+    QueryContext,
+)
 
 STORE_VERSION = 1
 KEY_DOMAIN = b"wayfinder-llm-recording-v1\0"
@@ -126,8 +133,13 @@ def is_comment(rec: Any) -> bool:
 
 
 def _valid(rec: Any) -> bool:
-    return is_comment(rec) or (isinstance(rec, dict) and isinstance(rec.get("key"), str)
-                               and "response" in rec)
+    if is_comment(rec):
+        return True
+    if not (isinstance(rec, dict) and isinstance(rec.get("key"), str) and "response" in rec):
+        return False
+    bad = rec.get("bad_response")
+    return (isinstance(bad, str) and rec["response"] is None) or (
+        bad is None and isinstance(rec["response"], dict))
 
 
 def _response_to_json(r: LLMResponse) -> dict:
@@ -144,8 +156,10 @@ def _response_from_json(d: dict) -> LLMResponse:
 
 
 class RecordingClient:
-    """Wraps a live client and appends each answered exchange (cut-off answers included,
-    flagged) to `path`. Errors other than `LLMCutOff` pass through unrecorded."""
+    """Wraps a live client and appends each answered exchange to `path`: answers, cut-off
+    answers (flagged `cut_off`) and unreadable ones (`LLMBadResponse`: `response` null, the
+    error in `bad_response`), so a run with bad answers replays as it ran. Other errors
+    (connection, timeout, HTTP) are not the model's behaviour and pass through unrecorded."""
 
     def __init__(self, inner: LLMClient, path: str | os.PathLike):
         self.inner = inner
@@ -179,13 +193,19 @@ class RecordingClient:
         except LLMCutOff as err:
             self._append(key, prompt, image, options, err.response, cut_off=True)
             raise
+        except LLMBadResponse as err:
+            self._append(key, prompt, image, options, None, cut_off=False, bad=str(err))
+            raise
         self._append(key, prompt, image, options, resp, cut_off=False)
         return resp
 
-    def _append(self, key, prompt, image, options, resp: LLMResponse, *, cut_off: bool):
+    def _append(self, key, prompt, image, options, resp: LLMResponse | None, *,
+                cut_off: bool, bad: str | None = None):
         rec = {"v": STORE_VERSION, "key": key, "model": self.model, "options": options,
                "prompt": prompt, "image": image, "cut_off": cut_off,
-               "response": _response_to_json(resp)}
+               "response": None if resp is None else _response_to_json(resp)}
+        if bad is not None:
+            rec["bad_response"] = bad
         text = json.dumps(rec, sort_keys=True, ensure_ascii=False)
         try:
             line = (text + "\n").encode()
@@ -201,7 +221,8 @@ class ReplayClient:
     """Answers from a store written by `RecordingClient`. The key uses `model` and
     `options` (both default to the store's, when it holds exactly one combination). A
     key recorded n times answers its n recordings in order, then repeats the last.
-    Recorded cut-offs raise `LLMCutOff` again; absent keys raise `MissingRecording`."""
+    Recorded cut-offs raise `LLMCutOff` again, recorded bad answers `LLMBadResponse`;
+    absent keys raise `MissingRecording`."""
 
     def __init__(self, path: str | os.PathLike, *, model: str | None = None,
                  options: dict | None = None):
@@ -247,6 +268,8 @@ class ReplayClient:
                 raise MissingRecording(key, prompt, self.path, hint)
             rec = recs[min(self._served[key], len(recs) - 1)]
             self._served[key] += 1
+        if rec.get("bad_response") is not None:
+            raise LLMBadResponse(rec["bad_response"])
         resp = _response_from_json(rec["response"])
         if rec.get("cut_off"):
             raise LLMCutOff(resp)
