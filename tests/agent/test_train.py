@@ -73,6 +73,17 @@ def test_a_seed_stopped_by_its_patience_is_kept_as_it_was(small_config, mini_gri
     assert sorted(len(r["metrics"]) for r in together) == [2, 2, 3]  # two wait for one
 
 
+def test_a_torn_metrics_line_still_draws_the_curve(full_run, tmp_path):
+    from wayfinder_jax.agent.learning_curve import plot_curve
+
+    _, run_dir = full_run
+    torn = tmp_path / "metrics.jsonl"
+    torn.write_bytes((run_dir / "metrics.jsonl").read_bytes() + b'{"chunk": 4, "env_st')
+    with pytest.warns(UserWarning, match="skipping line 4"):
+        plot_curve(torn, tmp_path / "curve.png")  # once: no curve at all, silently
+    assert (tmp_path / "curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
 def test_run_dir_artifacts_and_curve(full_run, small_config):
     result, run_dir = full_run
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
@@ -129,7 +140,8 @@ def test_a_resume_after_a_kill_writes_no_chunk_twice(small_run, full_run, tmp_pa
     rows = metric_rows(full_dir)
     with open(tmp_path / "metrics.jsonl", "a") as f:
         f.write(json.dumps(rows[1]) + "\n" + json.dumps(rows[2])[:40])  # as a kill leaves
-    resumed = small_run.resume([tmp_path], show_progress=False)[0]
+    with pytest.warns(UserWarning, match="skipping line 3, not a whole metrics row"):
+        resumed = small_run.resume([tmp_path], show_progress=False)[0]
     assert [r["chunk"] for r in metric_rows(tmp_path)] == [1, 2, 3]
     assert strip_wall(metric_rows(tmp_path)) == strip_wall(rows)
     assert leaves_equal(full["state"], resumed["state"])

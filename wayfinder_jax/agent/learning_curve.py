@@ -3,16 +3,37 @@
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 
 import numpy as np
+
+
+def read_metrics(path: Path) -> list[dict]:
+    """The whole rows of a `metrics.jsonl` (objects with an integer `chunk`): a torn line
+    (a run killed mid-write) or a foreign one is skipped, with a warning naming it."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    rows = []
+    for number, line in enumerate(path.read_bytes().splitlines(keepends=True), 1):
+        try:
+            row = json.loads(line) if line.endswith(b"\n") else None
+        except ValueError:
+            row = None
+        if isinstance(row, dict) and isinstance(row.get("chunk"), int):
+            rows.append(row)
+        elif line.strip():
+            warnings.warn(f"{path}: skipping line {number}, not a whole metrics row",
+                          stacklevel=2)
+    return rows
 
 
 def plot_curve(metrics_file: Path, out: Path, width: int = 900, height: int = 600) -> Path:
     """Learning-curve PNG (Pillow): success per level, validation, loss, epsilon vs steps."""
     from PIL import Image, ImageDraw
 
-    rows = [json.loads(line) for line in Path(metrics_file).read_text().splitlines() if line]
+    rows = read_metrics(metrics_file)
     if not rows:
         raise ValueError(f"{metrics_file} has no metrics")
     img = Image.new("RGB", (width, height), "white")

@@ -36,6 +36,7 @@ from flax import serialization
 from wayfinder_jax.agent.config import TrainConfig
 from wayfinder_jax.agent.curriculum import BestKeeper, Curriculum, advance_on_validation
 from wayfinder_jax.agent.evaluate import EVAL_MULTIPLIER, run_episodes
+from wayfinder_jax.agent.learning_curve import plot_curve, read_metrics
 from wayfinder_jax.agent.policy import Policy, policy_bytes
 from wayfinder_jax.agent.train import RunnerState, TrainFunctions, make_train
 from wayfinder_jax.env import WayFinderEnv
@@ -368,25 +369,10 @@ def start_run_dir(run_dir: Path, overwrite: bool) -> None:
 
 def describe_run(run_dir: Path) -> str:
     """'12 chunks, 48,000 env steps' from a run's metrics, or what it holds."""
-    rows = _metrics_rows(run_dir / "metrics.jsonl")
+    rows = read_metrics(run_dir / "metrics.jsonl")
     if rows:
         return f"{len(rows)} chunks, {rows[-1].get('env_steps', 0):,} env steps"
     return "a checkpoint" if (run_dir / "state.msgpack").exists() else "a policy file"
-
-
-def _metrics_rows(path: Path) -> list[dict]:
-    """The whole JSON lines of a metrics file (a torn last line is not one)."""
-    if not path.exists():
-        return []
-    rows = []
-    for line in path.read_bytes().splitlines(keepends=True):
-        try:
-            row = json.loads(line) if line.endswith(b"\n") else None
-        except ValueError:
-            row = None
-        if isinstance(row, dict) and isinstance(row.get("chunk"), int):
-            rows.append(row)
-    return rows
 
 
 def keep_metrics_until(path: Path, chunks: int) -> None:
@@ -394,7 +380,7 @@ def keep_metrics_until(path: Path, chunks: int) -> None:
     a run killed after its last checkpoint wrote lines that its resume trains again."""
     if not path.exists():
         return
-    kept = [row for row in _metrics_rows(path) if row["chunk"] <= chunks]
+    kept = [row for row in read_metrics(path) if row["chunk"] <= chunks]
     text = "".join(json.dumps(row) + "\n" for row in kept)
     if text.encode() != path.read_bytes():
         _write_atomic(path, text.encode())
@@ -424,8 +410,6 @@ def _deferred_interrupt():
 
 
 def _plot(run_dir: Path) -> None:
-    from wayfinder_jax.agent.learning_curve import plot_curve
-
     try:
         plot_curve(run_dir / "metrics.jsonl", run_dir / "learning_curve.png")
     except ValueError:
