@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import math
-import zipfile
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -191,10 +190,11 @@ class PathRecords:
                 cols = {k: exact_int32(z[k].reshape(-1), f"{path}: column {k!r}")
                         for k in COLUMNS}
                 meta = json.loads(str(z["meta"][()]))
-        except (OSError, KeyError, ValueError, TypeError, zipfile.BadZipFile) as err:
-            if str(path) in str(err):
+        except Exception as err:  # a damaged archive raises zlib, zip, struct, EOF... errors
+            if isinstance(err, ValueError) and str(path) in str(err):
                 raise
-            raise ValueError(f"{path}: not a readable path set ({err})") from err
+            raise ValueError(f"{path}: not a readable path set ({type(err).__name__}: "
+                             f"{err})") from err
         lengths = {k: len(v) for k, v in cols.items()}
         if len(set(lengths.values())) != 1:
             raise ValueError(f"{path}: the path-set columns differ in length: {lengths}")

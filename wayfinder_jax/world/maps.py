@@ -18,7 +18,6 @@ from __future__ import annotations
 import hashlib
 import json
 import re
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -236,12 +235,13 @@ def read_map_file(path: str | Path, name: str | None = None) -> Map:
             origin = tuple(int(v) for v in z["origin"]) if "origin" in z.files else (
                 -(lo.shape[0] // 2), -(lo.shape[1] // 2))
             stored_name = str(z["name"][()]) if "name" in z.files else path.stem
-    except (OSError, EOFError, zipfile.BadZipFile) as err:
-        raise ValueError(f"{path}: not a readable .npz map ({err})") from err
     except (ValueError, TypeError) as err:  # numpy's refusals do not name the file
         if str(path) in str(err):
             raise
         raise ValueError(f"{path}: not a valid .npz map ({err})") from err
+    except Exception as err:  # a damaged archive raises zlib, zip, struct, EOF... errors
+        raise ValueError(f"{path}: not a readable .npz map ({type(err).__name__}: "
+                         f"{err})") from err
     validate_arrays(lo, hi, terrain, origin, str(path))
     return Map(check_map_name(name or stored_name, str(path)), lo, hi, terrain, origin)
 
