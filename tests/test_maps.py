@@ -320,3 +320,12 @@ def test_each_unseen_world_has_its_features(maps):
     gate = (city.terrain == 0) & (city.hi[..., 0] == 0) & (city.lo[..., 1] >= band_hi) & (
         city.hi[..., 1] >= 12)
     assert gate.sum() > 20, "city: no courtyard gate passages"
+
+
+def test_a_folder_named_like_a_map_does_not_hide_it(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "mini").mkdir()  # e.g. a run directory called mini
+    assert load_map("mini").name == "mini"
+    (tmp_path / "x.npz").mkdir()
+    with pytest.raises(ValueError, match="x.npz is a directory, not a map file"):
+        load_map("x.npz")

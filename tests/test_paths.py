@@ -181,6 +181,12 @@ def test_a_path_set_is_checked_before_it_is_inflated(tmp_path, mini_all):
         PathRecords.load(_rewrite(src, tmp_path / "long.npz", optimal=optimal))
 
 
+def test_a_set_is_saved_under_the_name_given(tmp_path, mini_all):
+    mini_all.save(tmp_path / "set.bin")  # `paths --out set.bin` once wrote set.bin.npz
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["set.bin"]
+    assert len(PathRecords.load(tmp_path / "set.bin")) == len(mini_all)
+
+
 def test_bad_split_and_missing_set():
     with pytest.raises(ValueError, match="unknown split"):
         make_paths("mini", "nope", 1)

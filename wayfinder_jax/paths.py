@@ -175,10 +175,12 @@ class PathRecords:
                        jnp.asarray(offsets))
 
     def save(self, path: str | Path) -> None:
-        np.savez_compressed(path, start_x=self.start_x, start_y=self.start_y,
-                            start_heading=self.start_heading, goal_x=self.goal_x,
-                            goal_y=self.goal_y, optimal=self.optimal,
-                            meta=np.asarray(json.dumps(self.meta, sort_keys=True)))
+        """Write the set to exactly `path` (np.savez would add `.npz` to another name)."""
+        with open(path, "wb") as f:
+            np.savez_compressed(f, start_x=self.start_x, start_y=self.start_y,
+                                start_heading=self.start_heading, goal_x=self.goal_x,
+                                goal_y=self.goal_y, optimal=self.optimal,
+                                meta=np.asarray(json.dumps(self.meta, sort_keys=True)))
 
     @classmethod
     def load(cls, path: str | Path) -> PathRecords:

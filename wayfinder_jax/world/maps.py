@@ -260,9 +260,10 @@ def load_map(name_or_path: str | Path) -> Map:
     Reference maps are checked against the sha256 in `reference_maps/manifest.json`.
     """
     candidate = Path(name_or_path)
-    if candidate.suffix == ".npz" or candidate.exists():
-        if not candidate.exists():
-            raise ValueError(f"map file {candidate} does not exist")
+    if candidate.suffix == ".npz" or candidate.is_file():  # a ./mini folder is not a map
+        if not candidate.is_file():
+            what = "is a directory, not a map file" if candidate.is_dir() else "does not exist"
+            raise ValueError(f"map file {candidate} {what}")
         return read_map_file(candidate)
     name = str(name_or_path)
     if not (REFERENCE_DIR / MANIFEST).is_file():
