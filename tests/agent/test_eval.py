@@ -59,6 +59,23 @@ def test_evaluate_buckets_and_reuses_outcomes(setup, mini_grid, tmp_path):
     assert again["reused"] == 30 and again["success_rate"] == first["success_rate"]
 
 
+def test_malformed_stored_outcomes_are_flown_again(setup, mini_grid, tmp_path):
+    """A stored `"success": "false"` (a truthy string) once counted as a success."""
+    records, env_params, policy, *_ = setup
+    store = OutcomeStore(tmp_path / "outcomes.jsonl")
+    first = evaluate_records(policy, env_params, mini_grid, records, map_name="mini",
+                             split="test", store=store)
+    lines = [json.loads(x) for x in store.path.read_text().splitlines()]
+    lines[0]["success"] = "false"
+    del lines[1]["steps"]
+    lines[2]["steps"] = -3
+    store.path.write_text("".join(json.dumps(r) + "\n" for r in lines))
+    with pytest.warns(UserWarning, match="3 outcome lines are malformed"):
+        again = evaluate_records(policy, env_params, mini_grid, records, map_name="mini",
+                                 split="test", store=store)
+    assert again["reused"] == 27 and again["success_rate"] == first["success_rate"]
+
+
 def test_eval_cli_json(setup, capsys, tmp_path):
     _, _, _, policy_file, paths_file, _ = setup
     parser = argparse.ArgumentParser()

@@ -130,15 +130,28 @@ class OutcomeStore:
     path: Path
 
     def load(self) -> dict[tuple, dict]:
+        """Key -> outcome of every whole line. A torn line, a line of an older format (a key
+        field missing) or one whose outcome is not `success` (bool), `steps` (int) and
+        `final_distance` (number) is skipped, and flown again; a warning counts the
+        malformed ones."""
         found: dict[tuple, dict] = {}
         if not self.path.exists():
             return found
-        for line in self.path.read_text().splitlines():
+        bad = 0
+        for line in self.path.read_text(errors="replace").splitlines():
             try:
                 rec = json.loads(line)
-                found[store_key(rec)] = rec
+                key = store_key(rec)
             except (ValueError, KeyError, TypeError):
                 continue  # a torn last line from an interrupted run, or an older format
+            if valid_outcome(rec):
+                found[key] = rec
+            else:
+                bad += 1
+        if bad:
+            warnings.warn(f"{self.path}: {bad} outcome lines are malformed (success not a "
+                          f"bool, steps not an integer...); those episodes are flown again",
+                          stacklevel=2)
         return found
 
     def append(self, records: list[dict]) -> None:
@@ -146,6 +159,14 @@ class OutcomeStore:
         with open(self.path, "a") as f:
             f.write("".join(json.dumps(r, sort_keys=True) + "\n" for r in records))
             f.flush()
+
+
+def valid_outcome(rec: dict) -> bool:
+    """Whether an outcome record's own values are usable (not only its key)."""
+    return (isinstance(rec.get("success"), bool)
+            and isinstance(rec.get("steps"), int) and not isinstance(rec.get("steps"), bool)
+            and rec["steps"] >= 0
+            and isinstance(rec.get("final_distance"), int | float))
 
 
 def policy_digest(policy: LowLevel) -> str:
