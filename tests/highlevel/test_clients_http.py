@@ -145,6 +145,23 @@ def test_absurd_timeouts_are_refused_at_construction(timeout):
         OllamaClient("http://127.0.0.1:9", MODEL, timeout_s=timeout)
 
 
+def test_an_abandoned_exchange_ends_its_thread_and_socket(server):
+    """After 10 timed-out queries to a trickling server, 10 threads and sockets were still
+    alive 25 s later (issue 25); now each is shut down at its deadline."""
+    import threading
+
+    server.push(*[Fault("trickle", interval_s=0.05)] * 10)
+    client = make("ollama", server.url, timeout_s=0.3, max_retries=0)
+    for _ in range(10):
+        with pytest.raises(LLMTimeout):
+            client.query("x", None)
+    deadline = time.monotonic() + 1.0
+    alive = lambda: [t for t in threading.enumerate() if t.name == "wayfinder-http"]
+    while alive() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert alive() == []
+
+
 def test_openai_token_param_for_vllm(server):
     client = OpenAIClient(server.url, MODEL, token_param="max_completion_tokens",
                           max_tokens=99, **FAST)

@@ -21,6 +21,7 @@ from __future__ import annotations
 import base64
 import email.utils
 import json
+import socket
 import threading
 import time
 from collections.abc import Callable
@@ -29,6 +30,7 @@ from typing import Any
 from urllib.parse import urlsplit, urlunsplit
 
 import requests
+import urllib3
 
 from wayfinder_jax.highlevel.llm import (
     LLMBadResponse,
@@ -207,13 +209,15 @@ class JSONTransport:
 
     def _exchange(self, method: str, url: str, data: bytes | None, deadline: float) -> _Reply:
         """One request and its whole body, in a daemon thread the caller waits on until
-        `deadline` (monotonic seconds) or `cancel_all`."""
+        `deadline` (monotonic seconds) or `cancel_all`; an abandoned exchange has its
+        socket shut down, so its thread ends at once instead of reading on from a trickling
+        server."""
         cancellations = _cancellations[0]
-        session = requests.Session()
-        session.trust_env = False  # no proxies or netrc: talk to exactly the URL given
+        session = _tracked_session()
         box: dict = {}
 
         def run():
+            _opened.sockets = session.sockets
             try:
                 left = max(deadline - time.monotonic(), 1e-3)
                 with session.request(method, url, data=data, headers=self._headers,
@@ -241,10 +245,57 @@ class JSONTransport:
                     raise LLMCancelled(f"query to {redact_url(url)} cancelled")
                 worker.join(min(WAIT_SLICE_S, left))
         finally:
-            session.close()  # an abandoned exchange fails on its next read and ends
+            for sock in list(session.sockets):  # wakes a worker blocked in a read
+                try:
+                    sock.shutdown(socket.SHUT_RDWR)
+                except OSError:
+                    pass  # already closed
+            session.close()
         if "error" in box:
             raise box["error"]
         return box["reply"]
+
+
+_opened = threading.local()  # .sockets: the list the current exchange's sockets go into
+
+
+class _Tracked:
+    """Mixin for urllib3 connections: record each new socket in the exchange's list."""
+
+    def connect(self):
+        super().connect()
+        sockets = getattr(_opened, "sockets", None)
+        if sockets is not None:
+            sockets.append(self.sock)
+
+
+class _TrackedHTTP(_Tracked, urllib3.connection.HTTPConnection):
+    pass
+
+
+class _TrackedHTTPS(_Tracked, urllib3.connection.HTTPSConnection):
+    pass
+
+
+class _TrackedHTTPPool(urllib3.HTTPConnectionPool):
+    ConnectionCls = _TrackedHTTP
+
+
+class _TrackedHTTPSPool(urllib3.HTTPSConnectionPool):
+    ConnectionCls = _TrackedHTTPS
+
+
+def _tracked_session() -> requests.Session:
+    """A session (no proxies or netrc: exactly the URL given) whose sockets are listed in
+    `.sockets` as they open."""
+    session = requests.Session()
+    session.trust_env = False
+    session.sockets = []
+    for prefix in ("http://", "https://"):
+        adapter = session.get_adapter(prefix)
+        adapter.poolmanager.pool_classes_by_scheme = {"http": _TrackedHTTPPool,
+                                                      "https": _TrackedHTTPSPool}
+    return session
 
 
 def _short(err: Exception) -> str:
