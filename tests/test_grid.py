@@ -110,6 +110,31 @@ def test_corrupt_cache_is_rebuilt(mini_map, tmp_path, monkeypatch):
             load_grid(mini_map, "cpu", region=region, build=False)
 
 
+def test_a_full_disk_is_one_clear_error_not_a_bus_error(mini_map, tmp_path, monkeypatch):
+    """The depth file is a sparse memmap: on a full disk its pages fail as a bus error
+    (rc 135) mid-build, so the build reserves the blocks first."""
+    import errno
+    import os
+
+    monkeypatch.setenv("WAYFINDER_CACHE", str(tmp_path))
+
+    def full(fd, offset, length):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(os, "posix_fallocate", full)
+    with pytest.raises(ValueError, match=r"the disk has no room for its 0.0\d GB of depth "
+                                         r"images.*WAYFINDER_CACHE"):
+        load_grid(mini_map, "cpu", region=Region(-20, -20, -5, -5), show_progress=False)
+    assert not list(tmp_path.rglob("*.tmp*"))  # the temporary build is gone
+
+    def unsupported(fd, offset, length):
+        raise OSError(errno.EOPNOTSUPP, "Operation not supported")
+
+    monkeypatch.setattr(os, "posix_fallocate", unsupported)  # e.g. some network disks
+    grid = load_grid(mini_map, "cpu", region=Region(-20, -20, -5, -5), show_progress=False)
+    assert grid.num_states > 0
+
+
 def test_region_crop(mini_map, tmp_path, monkeypatch):
     monkeypatch.setenv("WAYFINDER_CACHE", str(tmp_path))
     region = Region(-20, -20, -5, -5)

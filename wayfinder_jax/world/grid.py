@@ -9,6 +9,7 @@ rebuilt with a warning, never used.
 
 from __future__ import annotations
 
+import errno
 import functools
 import hashlib
 import json
@@ -280,6 +281,23 @@ def remove_dead_builds(folder: Path) -> list[Path]:
     return removed
 
 
+def reserve_disk(path: Path, out: Path) -> None:
+    """Allocate the blocks of the (sparse) file `path` now; ValueError naming the cache and
+    the space it needs when the disk cannot hold it (the temporary build is removed).
+    Filesystems without `posix_fallocate` keep the sparse file."""
+    size = path.stat().st_size
+    try:
+        with open(path, "r+b") as f:
+            os.posix_fallocate(f.fileno(), 0, size)
+    except (AttributeError, OSError) as err:
+        if isinstance(err, OSError) and err.errno == errno.ENOSPC:
+            shutil.rmtree(path.parent, ignore_errors=True)
+            raise ValueError(f"cache {out}: the disk has no room for its {size / 1e9:.2f} GB "
+                             f"of depth images in {out.parent}; free space, or point "
+                             f"WAYFINDER_CACHE at another disk") from err
+        # no posix_fallocate here (or not on this filesystem): build into the sparse file
+
+
 def build_grid(world: Map, preset: Preset, region: Region, out: Path,
                show_progress: bool = True) -> None:
     """Render every state and write the cache to `out` (atomically: temp dir, then rename;
@@ -294,6 +312,7 @@ def build_grid(world: Map, preset: Preset, region: Region, out: Path,
     n = nxt.shape[0]
     depth = np.lib.format.open_memmap(tmp / "depth.npy", mode="w+", dtype=np.uint8,
                                       shape=(n, h, w))
+    reserve_disk(tmp / "depth.npy", out)  # else a full disk is a bus error mid-build
     scene = make_scene(world, preset.camera)
     states = np.arange(n, dtype=np.int32)
     batch = RENDER_BATCH * len(jax.local_devices())
