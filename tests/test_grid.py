@@ -179,3 +179,15 @@ def test_named_actions_are_the_released_order():
     assert action_name(17) == "forward 8 m" and action_name(9) == "strafe left 2 m"
     with pytest.raises(ValueError, match="action 20 is out of range"):
         action_name(20)
+
+
+@pytest.mark.parametrize("region, match", [([1, 2], "four integers"), ((0, 0, 5.5, 5), "four "
+                                          "integers"), ("0,0,5,5", "four integers")])
+def test_a_bad_region_is_one_clear_error(mini_map, region, match):
+    with pytest.raises(ValueError, match=match):
+        load_grid(mini_map, "cpu", region=region)
+
+
+def test_load_grid_needs_a_map():
+    with pytest.raises(ValueError, match="load_grid needs a Map or a map name"):
+        load_grid(None)

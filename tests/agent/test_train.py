@@ -198,6 +198,23 @@ def test_zero_intervals_and_sizes_are_refused(small_config, field):
                        "region": None, field: 0})
 
 
+@pytest.mark.parametrize("change, match", [({"hidden": (10 ** 8,)}, "hidden widths must be"),
+                                           ({"feature_dim": 10 ** 6}, "feature_dim"),
+                                           ({"paths_seed": 2 ** 64}, "paths_seed")])
+def test_absurd_sizes_and_seeds_are_refused(small_config, change, match):
+    with pytest.raises(ValueError, match=match):
+        TrainConfig(**{**small_config.to_json(), "hidden": tuple(small_config.hidden),
+                       "region": None, **change})
+
+
+def test_a_seed_past_2_to_the_32_is_refused_by_the_cli(capsys):
+    from wayfinder_jax.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["train", "--map", "mini", "--seeds", str(2 ** 64)])
+    assert "more than 4.29497e+09" in capsys.readouterr().err
+
+
 def test_resume_rejects_another_config(small_config, mini_grid, full_run):
     _, run_dir = full_run
     other = TrainingRun(TrainConfig(**{**small_config.to_json(), "hidden": (64, 64, 64),

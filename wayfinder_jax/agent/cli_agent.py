@@ -7,7 +7,7 @@ import json
 import textwrap
 from pathlib import Path
 
-from wayfinder_jax.cli_types import non_negative_int, positive_float
+from wayfinder_jax.cli_types import positive_float, seed_value
 
 
 def fields_epilog() -> str:
@@ -38,7 +38,7 @@ def register(sub) -> None:
                         "one subdirectory seed<S> per seed")
     p.add_argument("--region", nargs=4, type=int, metavar=("X0", "Y0", "X1", "Y1"),
                    help="train inside this world box only (a smaller cache)")
-    p.add_argument("--seeds", "--seed", type=non_negative_int, nargs="+", default=[0],
+    p.add_argument("--seeds", "--seed", type=seed_value, nargs="+", default=[0],
                    metavar="S", help="seeds to train together in one process, each "
                                      "bit-identical to a run of it alone (default 0)")
     p.add_argument("--profile", choices=["released", "cpu-hour"], default="released",

@@ -45,6 +45,8 @@ AT_LEAST_ONE = ("total_timesteps", "num_envs", "buffer_size", "batch_size", "tra
                 "gradient_steps", "target_update_interval", "eval_interval_episodes",
                 "train_paths_per_level", "chunk_iterations", "min_level")
 """TrainConfig fields that set a loop, an interval or a size: zero would hang or be empty."""
+MAX_WIDTH = 1 << 16
+"""The widest layer a config may ask for (a width of 10^8 asks for terabytes)."""
 AT_LEAST_ZERO = ("learning_starts", "burn_in_episodes", "episodes_per_level",
                  "val_paths_per_level", "patience", "paths_seed", "feature_dim")
 
@@ -129,6 +131,11 @@ class TrainConfig:
         for name in AT_LEAST_ZERO:
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if self.paths_seed >= 2 ** 32:
+            raise ValueError(f"paths_seed must be below 2^32, got {self.paths_seed}")
+        if self.feature_dim > MAX_WIDTH or any(h > MAX_WIDTH for h in self.hidden):
+            raise ValueError(f"feature_dim and hidden widths must be at most {MAX_WIDTH:,}, "
+                             f"got {self.feature_dim} and {list(self.hidden)}")
         if not 0 < self.step_multiplier <= 1000:
             raise ValueError(f"step_multiplier must be in (0, 1000], got "
                              f"{self.step_multiplier!r}")

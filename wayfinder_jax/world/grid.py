@@ -392,12 +392,19 @@ def load_grid(world: Map | str, preset: Preset | str = "cpu",
               region: Region | tuple[int, int, int, int] | None = None, *,
               build: bool = True, show_progress: bool = True) -> Grid:
     """Load (building when missing, stale or corrupt) the grid cache of a map and preset."""
-    world = load_map(world) if isinstance(world, str) else world
+    world = load_map(world) if isinstance(world, str | Path) else world
+    if not isinstance(world, Map):
+        raise ValueError(f"load_grid needs a Map or a map name or .npz path, got "
+                         f"{type(world).__name__}")
     preset = get_preset(preset)
     if region is None:
         region = Region.whole(world)
     elif not isinstance(region, Region):
-        region = Region(*(int(v) for v in region))
+        values = list(region) if isinstance(region, list | tuple) else None
+        if values is None or len(values) != 4 or not all(
+                isinstance(v, int | np.integer) and not isinstance(v, bool) for v in values):
+            raise ValueError(f"a region is four integers (x0, y0, x1, y1), got {region!r}")
+        region = Region(*(int(v) for v in values))
     region.validate(world)
     path = grid_path(world, preset, region)
     problem = _verify(path, world, preset, region) if path.exists() else "missing"
