@@ -101,7 +101,7 @@ def test_reset_options_start_goal_and_the_optimal_limit(env, mini_grid):
     ({"start": 10**7, "goal": (0, 0)}, "out of range"),
     ({"start": (0.5, 0, 90), "goal": (0, 0)}, "not a free cell"),
     ({"start": 0, "goal": (float("nan"), 0)}, "must be finite"),
-    ({"start": 0, "goal": (0, 0), "max_steps": 0}, "must be >= 1"),
+    ({"start": 0, "goal": (0, 0), "max_steps": 0}, r"must be an integer in \[1, "),
 ])
 def test_reset_options_errors_name_the_problem(env, options, message):
     with pytest.raises(ValueError, match=message):
@@ -183,3 +183,22 @@ def test_constructor_errors():
         WayFinderGymEnv(map="mini", obs_mode="pixels")
     with pytest.raises(ValueError, match="render_mode 'human'"):
         WayFinderGymEnv(map="mini", render_mode="human")
+
+
+@pytest.mark.parametrize("max_steps", [2 ** 31, 0, 2.5, "10"])
+def test_reset_refuses_an_episode_length_it_cannot_count(max_steps):
+    env = WayFinderGymEnv(map="mini")
+    with pytest.raises(ValueError, match=r"options\['max_steps'\] must be an integer in"):
+        env.reset(seed=0, options={"start": 0, "goal": (5, 5), "max_steps": max_steps})
+
+
+def test_a_cache_path_that_is_a_file_is_one_clear_error(tmp_path, monkeypatch):
+    from wayfinder_jax.cachedir import cache_dir
+
+    (tmp_path / "cache").write_text("not a folder")
+    monkeypatch.setenv("WAYFINDER_CACHE", str(tmp_path / "cache"))
+    with pytest.raises(ValueError, match="cache directory .* is a file"):
+        cache_dir()
+    monkeypatch.setenv("WAYFINDER_CACHE", str(tmp_path / "cache" / "below"))
+    with pytest.raises(ValueError, match="cannot be created"):
+        cache_dir()

@@ -13,5 +13,12 @@ def cache_dir() -> Path:
     else:
         base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
         root = Path(base) / "wayfinder-jax"
-    root.mkdir(parents=True, exist_ok=True)
+    if root.exists() and not root.is_dir():
+        raise ValueError(f"the cache directory {root} is a file; point WAYFINDER_CACHE at a "
+                         f"directory")
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ValueError(f"the cache directory {root} cannot be created ({err.strerror}); "
+                         f"point WAYFINDER_CACHE at a writable directory") from err
     return root

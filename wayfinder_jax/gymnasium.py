@@ -44,6 +44,8 @@ OPTIMAL_SEARCH_ACTIONS = 128
 """`reset(options=...)` without `max_steps` looks this many actions deep for the optimal."""
 OBS_MODES = ("dict", "flat")
 RESET_OPTIONS = ("start", "goal", "max_steps")
+MAX_RESET_STEPS = 1 << 20
+"""The longest episode `reset(options=...)` starts (the step counter is int32)."""
 FRAME_SIDE_PX = 480
 """`render()` scales the map's region to about this many pixels on its longer side."""
 
@@ -239,8 +241,9 @@ class WayFinderGymEnv(gymnasium.Env):
         if max_steps is None:
             optimal = self.optimal_actions(start, goal)
             max_steps = step_limit(optimal, float(self.params.step_multiplier))
-        if int(max_steps) < 1:
-            raise ValueError(f"options['max_steps'] must be >= 1, got {max_steps}")
+        if not isinstance(max_steps, int | np.integer) or not 1 <= max_steps <= MAX_RESET_STEPS:
+            raise ValueError(f"options['max_steps'] must be an integer in [1, "
+                             f"{MAX_RESET_STEPS:,}], got {max_steps!r}")
         return reset_to(self.params, start, goal, int(max_steps))
 
     def optimal_actions(self, start: int, goal) -> int:
