@@ -166,6 +166,18 @@ def test_show_cli(runs, tmp_path, capsys):
         assert main(["show", *argv]) == 2
         assert message in capsys.readouterr().err
     assert not (tmp_path / "none").exists()  # nothing written when the query is bad
+    (tmp_path / "a-file").write_text("x")
+    assert main(["show", str(run), str(i), "--out", str(tmp_path / "a-file")]) == 2
+    assert "is a file, not a directory" in capsys.readouterr().err
+    torn = tmp_path / "torn"
+    torn.mkdir()
+    partial = {k: v for k, v in record.items() if k not in ("trajectory", "events")}
+    (torn / "episodes.jsonl").write_text(json.dumps(partial) + "\n[1, 2]\n")
+    assert main(["show", str(torn), str(i)]) == 2
+    assert "episodes.jsonl:2 is not an episode record" in capsys.readouterr().err
+    (torn / "episodes.jsonl").write_text(json.dumps(partial) + "\n")
+    assert main(["show", str(torn), str(i)]) == 2  # once a KeyError traceback
+    assert "lacks trajectory, events" in capsys.readouterr().err
 
 
 def test_show_finds_episodes_of_a_multi_map_run():

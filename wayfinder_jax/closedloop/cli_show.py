@@ -31,15 +31,24 @@ def episodes_file(run: str | Path) -> Path:
     return path
 
 
+SHOW_FIELDS = ("index", "path", "optimal", "success", "steps", "region", "trajectory",
+               "events", "waypoints", "queries", "observed", "ablation")
+"""What an episode record needs to be drawn (the driver writes all of them)."""
+
+
 def read_records(path: Path) -> list[dict]:
-    """Every record of a JSONL file (blank lines skipped)."""
+    """Every record of a JSONL file (blank lines skipped); ValueError naming a line that is
+    not a JSON object."""
     records = []
-    for number, line in enumerate(path.read_text().splitlines(), 1):
+    for number, line in enumerate(path.read_text(errors="replace").splitlines(), 1):
         if line.strip():
             try:
-                records.append(json.loads(line))
+                record = json.loads(line)
             except json.JSONDecodeError as err:
                 raise ValueError(f"{path}:{number} is not JSON ({err})") from None
+            if not isinstance(record, dict):
+                raise ValueError(f"{path}:{number} is not an episode record (a JSON object)")
+            records.append(record)
     return records
 
 
@@ -81,6 +90,10 @@ def main(args) -> int:
     if args.map is not None and any("map" in r for r in records):
         records = [r for r in records if r.get("map") in (args.map, Path(args.map).stem)]
     record = find_episode(records, args.episode)
+    missing = [k for k in SHOW_FIELDS if k not in record]
+    if missing:
+        raise ValueError(f"episode {args.episode!r} in {path} lacks {', '.join(missing)}; "
+                         f"it was not written by `wayfinder eval` (or was edited)")
     name = args.map or record.get("map")
     if name is None:
         raise ValueError(f"episode {record['index']} names no map; pass --map")
@@ -89,6 +102,8 @@ def main(args) -> int:
     figure = episode_figure(grid, world, record)
     query_png = None if args.query is None else query_image(grid, world, record, args.query)
     out = Path(args.out) if args.out is not None else path.parent
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file, not a directory")
     out.mkdir(parents=True, exist_ok=True)
     stem = out / f"episode_{record['index']}"
     figure.save(f"{stem}.png")
