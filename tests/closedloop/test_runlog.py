@@ -47,3 +47,24 @@ def test_episodes_of_another_map_version_are_set_aside(tmp_path):
     assert len((log_dir / "episodes.jsonl").read_text().splitlines()) == 7  # nothing deleted
     with pytest.warns(UserWarning, match="6 episodes of map 'mini' .*or another region"):
         RunLog(log_dir, {"split": "test"}).keep_map_version("mini", "a" * 64, [0, 0, 9, 9])
+
+
+def test_a_full_disk_keeps_the_episodes_before_it(tmp_path, monkeypatch):
+    import builtins
+    import errno
+
+    log = RunLog(tmp_path / "run", {"split": "test"})
+    log.append(episode("p0"))
+    real_open = builtins.open
+
+    def full_disk(file, mode="r", *args, **kwargs):
+        if str(file).endswith("episodes.jsonl") and "a" in mode:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real_open(file, mode, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "open", full_disk)
+    with pytest.raises(ValueError, match=r"could not be written \(No space left on device\); "
+                                         r"the 1 episodes before it are kept"):
+        log.append(episode("p1"))
+    monkeypatch.undo()
+    assert [r["path"] for r in load_episodes(tmp_path / "run" / "episodes.jsonl")] == ["p0"]

@@ -105,11 +105,18 @@ class RunLog:
         return [r for r in self.records if r["map"] == map_name]
 
     def append(self, record: dict) -> None:
+        """Append one finished episode (flushed, fsynced); ValueError when the disk refuses
+        it (full, read-only): the episodes before it are kept, and rerunning resumes."""
         line = json.dumps(record, sort_keys=True, allow_nan=False) + "\n"
-        with open(self.episodes_path, "a") as f:
-            f.write(line)
-            f.flush()
-            os.fsync(f.fileno())
+        try:
+            with open(self.episodes_path, "a") as f:
+                f.write(line)
+                f.flush()
+                os.fsync(f.fileno())
+        except OSError as err:
+            raise ValueError(f"{self.episodes_path}: an episode could not be written "
+                             f"({err.strerror}); the {len(self.records)} episodes before it "
+                             f"are kept: free space and rerun the same command to resume") from err
         self.records.append(record)
 
 
