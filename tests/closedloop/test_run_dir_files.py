@@ -54,3 +54,17 @@ def test_sizes_that_would_hang_are_refused_by_argparse(capsys, flag, value):
         main(["eval", "--map", "mini", "--high-level", "planner", flag, value])
     assert info.value.code == 2
     assert f"argument {flag}: " in capsys.readouterr().err.strip().splitlines()[-1]
+
+
+@pytest.mark.parametrize("text, match", [
+    ("{broken", "summary.json is not JSON"),
+    ('{"rows": [{"label": "none", "observed": null, "ablation": null, "summary": {}}]}',
+     "its rows are not table rows"),
+    ('[1, 2]', "its rows are not table rows")])
+def test_tables_name_a_garbled_summary(tmp_path, capsys, text, match):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "summary.json").write_text(text)
+    assert main(["tables", str(run), "--out", str(tmp_path / "t")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and match in err[0] and "summary.json" in err[0]

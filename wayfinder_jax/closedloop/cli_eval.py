@@ -190,6 +190,29 @@ def _ablations(args) -> int:
     return 0
 
 
+ROW_FIELDS = ("label", "map", "observed", "ablation", "summary")
+
+
+def summary_rows(run) -> list[dict]:
+    """The table rows of a run directory's summary.json; ValueError naming the file when it
+    is missing, not JSON, or its rows lack `ROW_FIELDS`."""
+    path = Path(run) / "summary.json"
+    if not path.is_file():
+        raise ValueError(f"{run} holds no summary.json (is it a finished eval run?)")
+    try:
+        data = json.loads(path.read_text())
+    except ValueError as err:
+        raise ValueError(f"{path} is not JSON ({err}); rerun the run's command to rewrite "
+                         f"it") from err
+    rows = data.get("rows") if isinstance(data, dict) else None
+    if not isinstance(rows, list) or not all(
+            isinstance(r, dict) and all(k in r for k in ROW_FIELDS)
+            and isinstance(r["summary"], dict) for r in rows):
+        raise ValueError(f"{path}: its rows are not table rows (objects with "
+                         f"{', '.join(ROW_FIELDS)}); rerun the run's command to rewrite it")
+    return rows
+
+
 def merged_rows(run_dirs) -> list[dict]:
     """The table rows of several runs; each low-level row ("none", "greedy") of a map is kept
     once."""
@@ -197,10 +220,7 @@ def merged_rows(run_dirs) -> list[dict]:
 
     rows, seen = [], set()
     for run in run_dirs:
-        path = Path(run) / "summary.json"
-        if not path.exists():
-            raise ValueError(f"{run} holds no summary.json (is it a finished eval run?)")
-        for row in json.loads(path.read_text()).get("rows", []):
+        for row in summary_rows(run):
             key = (row["label"], row["map"], row["observed"], row["ablation"])
             if is_low_level(row) and key in seen:
                 continue
@@ -216,7 +236,7 @@ def merged_episodes(run_dirs) -> dict:
 
     episodes = {}
     for run in run_dirs:
-        rows = json.loads((Path(run) / "summary.json").read_text()).get("rows", [])
+        rows = summary_rows(run)
         records = load_episodes(Path(run) / EPISODES_FILE)  # none when no path needed one
         for row in rows:
             if not is_low_level(row):
