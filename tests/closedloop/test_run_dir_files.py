@@ -34,6 +34,7 @@ def test_upgrade_config_leaves_a_garbled_config_to_its_reader(tmp_path):
 
 
 @pytest.mark.parametrize("argv", [
+    ["train", "--map", "mini", "--out", "FILE"],
     ["tables", "RUN", "--out", "FILE"],
     ["demo", "--out", "FILE"],
     ["eval", "--map", "mini", "--store", "DIR"],

@@ -125,9 +125,12 @@ def _train(args) -> int:
         else:
             dirs = [Path(args.out) / f"seed{s}" if args.out else Path(f"runs/{stem}-seed{s}")
                     for s in seeds]
+        for d in dirs:  # before any cache is loaded or built
+            if d.exists() and not d.is_dir():
+                raise ValueError(f"--out {d} is a file, not a directory")
         if not args.overwrite:
             for d in dirs:
-                if holds_run(d):  # before any cache is loaded or built
+                if holds_run(d):
                     raise ValueError(f"{d} holds a training run ({describe_run(d)}); continue "
                                      f"it with `wayfinder train --resume {d}`, or pass "
                                      f"--overwrite to replace it")
