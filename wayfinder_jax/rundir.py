@@ -41,6 +41,20 @@ def lock_run_dir(directory: Path) -> None:
     _held_locks[key] = fd
 
 
+def usable_run_dir(directory: Path) -> Path:
+    """`directory`, created if missing; ValueError (naming `--out`) when it is a file, cannot
+    be created or is not writable."""
+    if directory.exists() and not directory.is_dir():
+        raise ValueError(f"--out {directory} is a file, not a directory")
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ValueError(f"--out {directory}: cannot create it ({err.strerror})") from err
+    if not os.access(directory, os.W_OK | os.X_OK):
+        raise ValueError(f"--out {directory}: not writable")
+    return directory
+
+
 def redact_command(command: str) -> str:
     """`command` with the password of every URL in it replaced by `***` (the lock file is
     read by other processes and printed in their refusal)."""

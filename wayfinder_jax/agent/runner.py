@@ -42,7 +42,7 @@ from wayfinder_jax.agent.train import RunnerState, TrainFunctions, make_train
 from wayfinder_jax.env import WayFinderEnv
 from wayfinder_jax.paths import PathRecords, step_limit, subset_per_level, training_paths
 from wayfinder_jax.progress import Progress
-from wayfinder_jax.rundir import lock_run_dir
+from wayfinder_jax.rundir import lock_run_dir, usable_run_dir
 
 CHECKPOINT_FORMAT = 5
 """3: the checkpoint holds the config it was trained with, which a resume must match; 4:
@@ -350,13 +350,7 @@ def holds_run(run_dir: Path) -> bool:
 def start_run_dir(run_dir: Path, overwrite: bool) -> None:
     """Make and lock a new run's directory, with an empty `metrics.jsonl`; ValueError when it
     holds a run, naming `--resume` and `--overwrite` (which removes the run's files)."""
-    if run_dir.exists() and not run_dir.is_dir():
-        raise ValueError(f"--out {run_dir} is a file, not a directory")
-    try:
-        run_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise ValueError(f"--out {run_dir}: cannot create it ({err.strerror})") from err
-    lock_run_dir(run_dir)
+    lock_run_dir(usable_run_dir(run_dir))
     if holds_run(run_dir):
         if not overwrite:
             raise ValueError(f"{run_dir} holds a training run ({describe_run(run_dir)}); "

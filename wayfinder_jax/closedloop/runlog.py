@@ -16,7 +16,7 @@ import os
 import warnings
 from pathlib import Path
 
-from wayfinder_jax.rundir import lock_run_dir
+from wayfinder_jax.rundir import lock_run_dir, usable_run_dir
 
 EPISODES_FILE = "episodes.jsonl"
 CONFIG_FILE = "config.json"
@@ -35,23 +35,11 @@ def episode_key(record: dict) -> tuple:
             tuple(region) if isinstance(region, list) else region, record["path"])
 
 
-def _usable_dir(directory: Path) -> Path:
-    if directory.exists() and not directory.is_dir():
-        raise ValueError(f"--out {directory} is a file, not a directory")
-    try:
-        directory.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise ValueError(f"--out {directory}: cannot create it ({err.strerror})") from err
-    if not os.access(directory, os.W_OK | os.X_OK):
-        raise ValueError(f"--out {directory}: not writable")
-    return directory
-
-
 class RunLog:
     """`RunLog(dir, config)`: creates the directory or checks that it holds the same run."""
 
     def __init__(self, directory: str | os.PathLike, config: dict):
-        self.dir = _usable_dir(Path(directory))
+        self.dir = usable_run_dir(Path(directory))
         lock_run_dir(self.dir)
         self.episodes_path = self.dir / EPISODES_FILE
         config_path = self.dir / CONFIG_FILE
