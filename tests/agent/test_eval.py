@@ -93,6 +93,40 @@ def test_eval_cli_json(setup, capsys, tmp_path):
     assert lines[0].startswith("mini/test high-level none: 10 episodes")
 
 
+def test_eval_over_seeds_prints_the_mean_and_its_interval(setup, capsys, tmp_path):
+    """`--policy A B C` flies each and summarises them over seeds: Student's t from 3
+    policies, min-max from 2 (the line says which)."""
+    from wayfinder_jax.intervals import over_seeds
+
+    _, _, _, first, paths_file, _ = setup
+    files = [str(first)]
+    for seed in (1, 2):
+        params = init_network(jax.random.key(seed), QNetwork(), "cpu")
+        files.append(str(save_policy(tmp_path / f"p{seed}.msgpack", params, {"preset": "cpu"})))
+    base = ["eval", "--map", "mini", "--split", "test", "--high-level", "none", "--paths",
+            str(paths_file), "--json", "--store", str(tmp_path / "o.jsonl"), "--policy"]
+    parser = argparse.ArgumentParser()
+    cli_eval.register(parser.add_subparsers(dest="command", required=True))
+    for n, method in ((3, "t"), (2, "min-max")):
+        args = parser.parse_args(base + files[:n])
+        assert args.run(args) == 0
+        lines = capsys.readouterr().out.strip().splitlines()
+        line = json.loads(lines[-1])
+        rates = [p["success_rate"] for p in line["per_policy"]]
+        want = over_seeds(rates)
+        assert line["interval"] == method and line["success_rate"] == pytest.approx(want["mean"])
+        assert line["success_rate_ci95"] == pytest.approx([want["lo"], want["hi"]])
+        assert [p["policy"] for p in line["per_policy"]] == files[:n]
+        assert any(f"mini/test over {n} policies: success" in x and f"({method}, {n} seeds)" in x
+                   for x in lines)
+    with pytest.raises(ValueError, match="names a file twice"):
+        args = parser.parse_args(base + [files[0], files[0]])
+        args.run(args)
+    with pytest.raises(ValueError, match="is for --high-level none"):
+        args = parser.parse_args(base[:6] + ["planner"] + base[7:] + files[:2])
+        args.run(args)
+
+
 def test_store_keys_policy_map_version_region_and_limit(setup, mini_grid, tmp_path):
     import dataclasses
 
