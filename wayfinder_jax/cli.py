@@ -38,7 +38,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         print("\nwayfinder: interrupted; what was already written is kept (an eval run keeps "
-              "every finished episode: rerun the same command to go on)", file=sys.stderr)
+              "every finished episode: rerun the same command to go on; a training run "
+              "continues from its last checkpoint with `wayfinder train --resume DIR`)",
+              file=sys.stderr)
         return 130
 
 
