@@ -379,9 +379,10 @@ def _eval_low_level(options: EvalOptions) -> int:
     runs = []
     for file in files:
         policy = load_low_level(options.low_level, file)
+        digest = policy_digest(policy)
         if len(files) > 1:
-            print(f"policy {file} ({policy_digest(policy)[:12]}):")
-        runs.append({"policy": file, "digest": policy_digest(policy),
+            print(f"policy {file} ({digest[:12]}):")
+        runs.append({"policy": file, "digest": digest,
                      **_low_level_run(options, policy, store)})
     wall = time.perf_counter() - t0
     line = {k: runs[0][k] for k in ("success_rate", "success_rate_ci95", "episodes",
@@ -466,6 +467,7 @@ def _eval_wayfinder(options: EvalOptions) -> int:
     from wayfinder_jax.closedloop.runlog import RunLog
     from wayfinder_jax.closedloop.tables import is_low_level, paper_tables, row_key, write_tables
     from wayfinder_jax.highlevel.recording import client_options
+    from wayfinder_jax.paths import grid_meta
 
     t0 = time.perf_counter()
     maps = options.maps
@@ -500,8 +502,7 @@ def _eval_wayfinder(options: EvalOptions) -> int:
         add_low_level(out, name, {k: bool(low_by_key[k]["success"]) for k in keys})
         chosen = [i for i, k in enumerate(keys)
                   if options.subset == "all" or not low_by_key[k]["success"]]
-        sha256 = world.sha256()
-        region = [grid.region.x0, grid.region.y0, grid.region.x1, grid.region.y1]
+        sha256, region = world.sha256(), grid_meta(grid)["region"]
         log.keep_map_version(name, sha256, region)
         done = log.done_keys(name)
         todo = [i for i in chosen if keys[i] not in done]
