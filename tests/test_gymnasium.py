@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 from PIL import Image
-from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from wayfinder_jax import WayFinderEnv, make_paths
 from wayfinder_jax.config import FORWARD, ROTATE_CW, STRAFE_RIGHT
@@ -22,6 +21,7 @@ from wayfinder_jax.world.topview import DRONE_RGB, GOAL_RGB, START_RGB
 
 GOLDEN_FRAME = Path(__file__).resolve().parents[1] / "golden" / "gym_render_mini.png"
 FLAT = 3 * 36 * 64 + 12
+NO_SB3 = "SB3's check_env needs `pip install -e '.[sb3]'` and torch (.ci/run installs both)"
 
 
 @pytest.fixture(scope="module")
@@ -38,14 +38,18 @@ def _checked(checker, target) -> list[str]:
     return [str(w.message) for w in caught]
 
 
-def test_both_env_checkers_pass_without_warnings(env):
+def test_gymnasium_env_checker_passes_without_warnings(env):
     assert env.spec.max_episode_steps == MAX_EPISODE_STEPS == 64
-    assert _checked(check_env, env.unwrapped) == []
-    assert _checked(sb3_check_env, env.unwrapped) == []
     flat = gymnasium.make(ENV_ID, map="mini", obs_mode="flat")
     assert flat.observation_space.shape == (FLAT,)
-    assert _checked(check_env, flat.unwrapped) == []
-    assert _checked(sb3_check_env, flat.unwrapped) == []
+    for made in (env, flat):
+        assert _checked(check_env, made.unwrapped) == []
+
+
+def test_sb3_env_checker_passes_without_warnings(env):
+    sb3 = pytest.importorskip("stable_baselines3.common.env_checker", reason=NO_SB3)
+    for made in (env, gymnasium.make(ENV_ID, map="mini", obs_mode="flat")):
+        assert _checked(sb3.check_env, made.unwrapped) == []
 
 
 def test_spaces_and_numpy_outputs(env):
@@ -73,7 +77,7 @@ def test_seeding_same_seed_same_path_different_seeds_differ(env):
     obs, _ = env.reset(seed=7)
     key = jax.random.PRNGKey(int(np.random.default_rng(7).integers(0, 2**31 - 1)))
     jax_obs, _ = env.unwrapped.jax_env.reset(key)
-    np.testing.assert_array_equal(obs["depth"], np.asarray(jax_obs.depth))
+    np.testing.assert_array_equal(obs["depth"], np.asarray(jax_obs["depth"]))
 
 
 def test_reset_options_start_goal_and_the_optimal_limit(env, mini_grid):
@@ -150,7 +154,8 @@ def test_render_frame_pixels_and_golden(env, mini_grid):
 
 def test_vector_env_same_step_autoreset_keeps_the_final_observation(mini_grid):
     envs = gymnasium.make_vec(ENV_ID, num_envs=4, vectorization_mode="vector_entry_point",
-                              map="mini", max_episode_steps=3)
+                              map="mini", max_episode_steps=3,
+                              autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP)
     assert envs.metadata["autoreset_mode"] == gymnasium.vector.AutoresetMode.SAME_STEP
     assert envs.single_observation_space["depth"].shape == (3, 36, 64)
     obs, _ = envs.reset(seed=0)

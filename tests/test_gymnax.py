@@ -12,7 +12,7 @@ from gymnax import wrappers
 import wayfinder_jax.gymnax  # noqa: F401  (registers WayFinder-<map>)
 from wayfinder_jax import WayFinderEnv, make_paths
 from wayfinder_jax.config import ROTATE_CW, STRAFE_RIGHT
-from wayfinder_jax.env import flat_observation, observe, reset_to, start_state
+from wayfinder_jax.env import depth_to_float, flat_observation, observe, reset_to, start_state
 from wayfinder_jax.paths import sample_path
 
 HW = 36 * 64
@@ -41,7 +41,12 @@ def test_make_registers_every_reference_map():
     obs, state = env.reset(key)  # params default to the held ones
     start, goal, limit = sample_path(key, env_params.paths, 4.0)  # drawn as before
     assert int(state.state) == int(start) and int(state.max_steps) == int(limit)
-    np.testing.assert_array_equal(obs.depth, reset_to(env_params, start, goal, limit)[0].depth)
+    # arrays by default, like every gymnax env: depth / 255 then the vector
+    want = reset_to(env_params, start, goal, limit)[0]
+    assert obs.shape == (FLAT,) and obs.dtype == jnp.float32
+    np.testing.assert_array_equal(obs[:-12], np.ravel(jax.jit(depth_to_float)(want.depth)))
+    structured, _ = gymnax.make("WayFinder-mini", obs_mode="structured")
+    np.testing.assert_array_equal(structured.reset(key)[0].depth, want.depth)
     with pytest.raises(ValueError, match="WayFinder-nowhere is not in registered"):
         gymnax.make("WayFinder-nowhere")
 
@@ -91,7 +96,7 @@ def test_spaces_describe_observations(params, flat_env):
     assert flat_env.action_space().n == 20
     obs, _ = flat_env.reset(key)
     structured, _ = WayFinderEnv(params).reset(key)
-    np.testing.assert_array_equal(obs, flat_observation(structured))
+    np.testing.assert_array_equal(obs, jax.jit(flat_observation)(structured))  # both jitted
 
 
 def test_every_wrapper_runs_unchanged(params, flat_env):
@@ -136,6 +141,14 @@ def test_every_wrapper_runs_unchanged(params, flat_env):
     obs, _ = vec.reset(seed=0)
     obs, reward, term, trunc, info = vec.step(jnp.arange(4))
     assert obs.shape == (4, FLAT) and reward.shape == (4,)
+    # what GymnaxToGymWrapper returns lies in the space it reports, in both array modes
+    for mode in ("flat", "dict"):
+        gym_env = wrappers.GymnaxToGymWrapper(WayFinderEnv(params, obs_mode=mode), seed=0)
+        obs, _ = gym_env.reset(seed=0)
+        obs = jax.tree.map(np.asarray, obs)
+        assert gym_env.observation_space.contains(obs), mode
+        obs = jax.tree.map(np.asarray, gym_env.step(STRAFE_RIGHT[4])[0])
+        assert gym_env.observation_space.contains(obs), mode
     legacy = wrappers.LegacyStepAPIWrapper(WayFinderEnv(params))
     _, state = reset_to(params, 5, (10.0, -1.0), 1)
     out = legacy.step(key, state, 0, params)

@@ -1,15 +1,18 @@
 """Packaging: where the reference maps are found (checkout vs installed package), the
-read-only guard on the installed copy, and that a built wheel carries maps, path sets and
-the policy."""
+read-only guard on the installed copy, that a built wheel carries maps, path sets and the
+policy, that the test extra pulls no torch, and that the declared floors are the tested ones."""
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
+import tomllib
 import zipfile
 from pathlib import Path
 
 import pytest
+from packaging.version import Version
 
 import wayfinder_jax
 import wayfinder_jax.paths as paths_mod
@@ -113,3 +116,40 @@ def test_built_wheel_carries_maps_path_sets_and_policy(tmp_path):
     assert expected <= names
     assert "wayfinder_jax/data/policy.msgpack" in names
     assert not any(n.startswith("reference_maps/") for n in names)  # only inside the package
+
+
+def _project() -> dict:
+    return tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
+
+
+def _name(requirement: str) -> str:
+    return re.split(r"[<>=!~\[;\s]", requirement, maxsplit=1)[0].lower()
+
+
+def test_the_test_extra_pulls_no_torch_and_ci_runs_the_readme_command_last():
+    assert {_name(r) for r in _project()["optional-dependencies"]["test"]}.isdisjoint(
+        {"torch", "stable-baselines3", "stable_baselines3"})
+    readme = (REPO / "README.md").read_text().splitlines()
+    command = next(line for line in readme if "python -m pytest" in line)
+    command = re.sub(r"\s+#.*$", "", command)
+    ci = [line for line in (REPO / ".ci" / "run").read_text().splitlines()
+          if line.strip() and not line.startswith("#")]
+    assert ci[-1] == command == "python -m pip install -e '.[test]' && python -m pytest -q"
+    assert any("sb3" in line and "torch==" in line and "+cpu" in line for line in ci[:-1])
+
+
+def test_declared_floors_are_the_tested_ones_the_docs_list():
+    """docs/ecosystem.md's table of tested floors (bench/version_floor.py) names every lower
+    bound of the dependencies and of each extra but `test`, and no other."""
+    project = _project()
+    extras = [r for extra, reqs in project["optional-dependencies"].items() if extra != "test"
+              for r in reqs]
+    declared = {match[1].lower(): Version(match[2]) for req in [*project["dependencies"], *extras]
+                if (match := re.match(r"([A-Za-z0-9._-]+)>=([^,;\s]+)", req))}
+    docs = (REPO / "docs" / "ecosystem.md").read_text()
+    table = docs.split("# Tested versions", 1)[1]
+    listed = {row[0]: Version(row[1]) for row in (
+        [cell.strip() for cell in line.strip("|").split("|")]
+        for line in table.splitlines() if line.startswith("| ")) if row[0] != "package"}
+    assert declared == listed
+    assert set(declared) >= {"jax", "flax", "optax", "gymnasium", "gymnax", "stable-baselines3"}

@@ -52,7 +52,9 @@ MIRRORED_ACTION = np.array([ROTATE_CCW, ROTATE_CW, *STRAFE_LEFT.values(),
 
 
 DEPTH_DTYPES = ("uint8", "float32")
-OBS_MODES = ("structured", "flat")
+OBS_MODES = ("structured", "dict", "flat")
+"""`Observation` (the library's own), a dict of the same two arrays (what a `Dict` space
+contains), or one flat float32 array (what every gymnax env returns)."""
 GOAL_FRAMES = ("world", "body")
 """The vector features' frame: `world` (released: world bearing and heading) or `body`
 (the bearing relative to the heading, `body_frame_vector`)."""
@@ -282,6 +284,8 @@ def _observation(params: EnvParams, env_state: EnvState, view: tuple[str, str, s
     """The observation in `view` = (obs_mode, depth_dtype, goal_frame)."""
     obs_mode, depth_dtype, goal_frame = view
     obs = observe(params, env_state.history, env_state.target, depth_dtype, goal_frame)
+    if obs_mode == "dict":
+        return {"depth": obs.depth, "vector": obs.vector}
     return flat_observation(obs) if obs_mode == "flat" else obs
 
 
@@ -327,9 +331,10 @@ class WayFinderEnv:
     """gymnax 1.x's `Environment` surface over a grid cache (gymnax is not needed to step).
 
     params: the `default_params` used when a call passes none (`from_grid` builds them).
-    obs_mode: "structured" (an `Observation`) or "flat" (float32 `(tau * H * W + 12,)`,
-    `flat_observation`, for wrappers that need arrays). depth_dtype: "uint8" or "float32"
-    (structured mode only; flat is always float32 in [0, 1]). goal_frame: the vector's frame,
+    obs_mode: "structured" (an `Observation`), "dict" (`{"depth", "vector"}`, what its `Dict`
+    space contains) or "flat" (float32 `(tau * H * W + 12,)`, `flat_observation`, for
+    wrappers that need arrays). depth_dtype: "uint8" or "float32" (structured and dict modes;
+    flat is always float32 in [0, 1]). goal_frame: the vector's frame,
     "world" (released) or "body" (`GOAL_FRAMES`; a policy's is `Policy.goal_frame`).
     """
 
@@ -454,7 +459,8 @@ class WayFinderEnv:
         return _gymnax_spaces().Discrete(NUM_ACTIONS)
 
     def observation_space(self, params: EnvParams | None = None):
-        """Box (flat) or Dict(depth, vector) (structured) with the exact shapes and dtypes."""
+        """Box (flat) or Dict(depth, vector) (dict, structured) with the exact shapes and
+        dtypes."""
         spaces = _gymnax_spaces()
         height, width = self._resolve(params).depth.shape[1:]
         vec_size = HISTORY_LEN * FEATURES_PER_FRAME

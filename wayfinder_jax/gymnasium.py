@@ -1,25 +1,32 @@
 """Gymnasium 1.x (and Stable-Baselines3) adapters: one env and a jitted, vmapped vector env.
 
-    import gymnasium, wayfinder_jax.gymnasium           # registers WayFinder-v0
+    import gymnasium, wayfinder_jax.gymnasium           # registers WayFinder-v0, WayFinderFlat-v0
     env = gymnasium.make("WayFinder-v0", map="mini", preset="cpu", render_mode="rgb_array")
     obs, info = env.reset(seed=0)                       # {"depth": uint8, "vector": float32}
     obs, info = env.reset(options={"start": (-9, 3, 90), "goal": (10, -1)})
-    envs = gymnasium.make_vec("WayFinder-v0", num_envs=64, map="mini",
+    flat = gymnasium.make("WayFinderFlat-v0", map="mini")   # one float32 Box, for MLPs
+    envs = gymnasium.make_vec("WayFinderFlat-v0", num_envs=64, map="mini",
                               vectorization_mode="vector_entry_point")
 
-`WayFinderGymEnv` steps the same jitted transition as `WayFinderEnv` and returns numpy;
-its episodes end by the env's own per-path limit (`truncated`), which is never above the
-registered `max_episode_steps` (64) for the shipped path sets (levels <= 16 x multiplier 4);
+`WayFinderGymEnv` steps the same transition as `WayFinderEnv`, with the pose, the
+observation and the numpy conversion in one jitted call and one transfer; its episodes end
+by the env's own per-path limit (`truncated`), which is never above the registered
+`max_episode_steps` (64) for the shipped path sets (levels <= 16 x multiplier 4);
 `gymnasium.make`'s TimeLimit cuts longer ones, so a longer `options["max_steps"]` (the
 evaluation multiplier 8 gives up to 128) needs `gymnasium.make(..., max_episode_steps=N)`.
-`WayFinderVectorEnv` runs `WayFinderEnv.step` under `jax.vmap` (same-step auto-reset:
-`infos["final_obs"]` holds each finished env's last observation, Gymnasium's SAME_STEP mode).
-Gymnasium is the optional extra `[gym]`.
+`WayFinderVectorEnv` runs `WayFinderEnv.step` under `jax.vmap`, with Gymnasium's default
+NEXT_STEP auto-reset or, by option, SAME_STEP. In a subprocess (SB3's `SubprocVecEnv`,
+Gymnasium's `AsyncVectorEnv`) name the ids with their module,
+`wayfinder_jax.gymnasium:WayFinder-v0`, so the child imports it, and start the children
+with `spawn` (or SB3's default `forkserver`): JAX deadlocks in a child forked after it started,
+so the envs refuse to start there. Gymnasium is the optional extra `[gym]`.
 """
 
 from __future__ import annotations
 
 import functools
+import math
+import os
 
 import gymnasium
 import jax
@@ -30,13 +37,19 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from wayfinder_jax.config import HISTORY_LEN, NUM_ACTIONS, NUM_HEADINGS
-from wayfinder_jax.env import FEATURES_PER_FRAME, WayFinderEnv, reset_to
+from wayfinder_jax.env import FEATURES_PER_FRAME, WayFinderEnv, pose, reset_to, tree_where
 from wayfinder_jax.paths import LEVELS, optimal_counts, step_limit
 from wayfinder_jax.world.grid import Region
 from wayfinder_jax.world.maps import load_map
 from wayfinder_jax.world.topview import crop_top_view, episode_frame
 
 ENV_ID = "WayFinder-v0"
+FLAT_ENV_ID = "WayFinderFlat-v0"
+"""`WayFinder-v0` with `obs_mode="flat"`: one float32 Box, what MLP policies and Gymnasium's
+observation wrappers expect."""
+QUALIFIED_ID = f"wayfinder_jax.gymnasium:{ENV_ID}"
+"""The id a process that has not imported this module resolves (Gymnasium imports it)."""
+AUTORESET_MODES = (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP)
 TRAIN_MULTIPLIER = 4.0
 MAX_EPISODE_STEPS = step_limit(max(LEVELS), TRAIN_MULTIPLIER)
 """The registered step limit (64): the longest per-path limit of the shipped path sets."""
@@ -63,17 +76,74 @@ def observation_space(env: WayFinderEnv) -> spaces.Space:
     })
 
 
-def to_numpy(obs):
-    """An `Observation` (or a flat array), single or batched, as Gymnasium's numpy obs."""
-    if isinstance(obs, jax.Array):
-        return np.asarray(obs)
-    return {"depth": np.asarray(obs.depth), "vector": np.asarray(obs.vector)}
+def _host(tree):
+    """A pytree of device arrays as numpy, in one transfer."""
+    return jax.device_get(tree)
+
+
+@functools.cache
+def _stepper(obs_mode: str, depth_dtype: str, goal_frame: str) -> WayFinderEnv:
+    """A param-less env per observation view: the static argument of the jitted calls below,
+    so N envs of the same view (N params, same shapes) share one compiled step."""
+    return WayFinderEnv(obs_mode=obs_mode, depth_dtype=depth_dtype, goal_frame=goal_frame)
+
+
+def _stepper_of(env: WayFinderEnv) -> WayFinderEnv:
+    return _stepper(env.obs_mode, env.depth_dtype, env.goal_frame)
+
+
+def _episode_info(params, env_state):
+    """pose float32 (3,) (x, y, heading_deg), time and max_steps of one episode."""
+    return {"pose": pose(params, env_state), "time": env_state.time,
+            "max_steps": env_state.max_steps}
 
 
 @functools.partial(jax.jit, static_argnums=0)
-def _step_no_reset(env: WayFinderEnv, env_state, action, params):
-    new, reward, terminated, truncated, info = env.transition(env_state, action, params)
-    return env.get_obs(new, params), new, reward, terminated, truncated, info
+def _single_reset(stepper: WayFinderEnv, key, params):
+    obs, env_state = stepper.reset(key, params)
+    return env_state, (obs, _episode_info(params, env_state))
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _single_start(stepper: WayFinderEnv, env_state, params):
+    return stepper.get_obs(env_state, params), _episode_info(params, env_state)
+
+
+def _step_outputs(stepper: WayFinderEnv, env_state, action, params):
+    """One step without reset: the new state and, for the host, (obs, reward, terminated,
+    truncated, info)."""
+    new, reward, terminated, truncated, info = stepper.transition(env_state, action, params)
+    info = {"reached_target": info["reached_target"], **_episode_info(params, new)}
+    return new, (stepper.get_obs(new, params), reward, terminated, truncated, info)
+
+
+def _to_bytes(tree) -> jax.Array:
+    """uint8 `(total bytes,)`: every leaf of `tree` (bools as uint8) in C order, one after
+    the other, so the host receives one buffer instead of a transfer per leaf."""
+    return jnp.concatenate([
+        jax.lax.bitcast_convert_type(
+            leaf.astype(jnp.uint8) if leaf.dtype == jnp.bool_ else leaf, jnp.uint8).reshape(-1)
+        for leaf in jax.tree.leaves(tree)])
+
+
+def _from_bytes(buffer: np.ndarray, layout):
+    """`_to_bytes`'s inverse on the host: `layout` is the tree of `jax.ShapeDtypeStruct`s."""
+    leaves, treedef = jax.tree.flatten(layout)
+    out, at = [], 0
+    for leaf in leaves:
+        dtype = np.dtype(leaf.dtype)
+        size = math.prod(leaf.shape) * dtype.itemsize
+        raw = buffer[at:at + size].view(np.uint8 if dtype.kind == "b" else dtype)
+        out.append(raw.astype(dtype).reshape(leaf.shape))  # a copy: aligned, owned
+        at += size
+    return jax.tree.unflatten(treedef, out)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _single_step(stepper: WayFinderEnv, env_state, action, params):
+    """`_step_outputs` with the host part as `_to_bytes`."""
+    new, host = _step_outputs(stepper, env_state, action, params)
+    return new, _to_bytes(host)
 
 
 def _capped(env_state, cap):
@@ -81,35 +151,87 @@ def _capped(env_state, cap):
 
 
 @functools.partial(jax.jit, static_argnums=0)
-def _vector_reset(env: WayFinderEnv, keys, params, cap):
-    obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
+def _vector_reset(stepper: WayFinderEnv, keys, params, cap):
+    obs, env_state = jax.vmap(stepper.reset, in_axes=(0, None))(keys, params)
     return obs, _capped(env_state, cap)
 
 
 @functools.partial(jax.jit, static_argnums=0)
-def _vector_step(env: WayFinderEnv, key, env_state, actions, params, cap):
+def _vector_step_same(stepper: WayFinderEnv, key, env_state, actions, params, cap):
+    """SAME_STEP: each env steps; a finished one restarts in the same call."""
     keys = jax.random.split(key, actions.shape[0])
-    obs, env_state, *rest = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
-        keys, env_state, actions, params)
-    return (obs, _capped(env_state, cap), *rest)
+    obs, env_state, reward, terminated, truncated, info = jax.vmap(
+        stepper.step, in_axes=(0, 0, 0, None))(keys, env_state, actions, params)
+    return _capped(env_state, cap), (obs, reward, terminated, truncated, info)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _vector_step_next(stepper: WayFinderEnv, key, env_state, actions, params, cap,
+                      restart):
+    """NEXT_STEP: envs with `restart` (finished on the previous step) begin a new episode,
+    their action ignored, reward 0, not done; the others step and are not reset."""
+    keys = jax.random.split(key, actions.shape[0])
+    _, fresh = jax.vmap(stepper.reset, in_axes=(0, None))(keys, params)
+    new, reward, terminated, truncated, info = jax.vmap(
+        stepper.transition, in_axes=(0, 0, None))(env_state, actions, params)
+    nxt = _capped(tree_where(restart, fresh, new), cap)
+    obs = jax.vmap(stepper.get_obs, in_axes=(0, None))(nxt, params)
+    info = {"reached_target": info["reached_target"] & ~restart}
+    return nxt, (obs, jnp.where(restart, 0.0, reward), terminated & ~restart,
+                 truncated & ~restart, info)
 
 
 def _key_from(rng: np.random.Generator) -> jax.Array:
     return jax.random.PRNGKey(int(rng.integers(0, 2**31 - 1)))
 
 
+_forked_after_jax = False
+
+
+def _note_fork() -> None:
+    """In a forked child: remember whether the parent had started JAX (it then deadlocks)."""
+    global _forked_after_jax
+    try:
+        from jax._src.xla_bridge import backends_are_initialized
+    except ImportError:  # a JAX without it: assume started, the safe side
+        _forked_after_jax = True
+    else:
+        _forked_after_jax = backends_are_initialized()
+
+
+os.register_at_fork(after_in_child=_note_fork)
+
+
+def _refuse_forked_jax() -> None:
+    if _forked_after_jax:
+        raise RuntimeError(
+            "a WayFinder env cannot start in a process forked after JAX started (JAX "
+            "deadlocks there): use gymnasium.vector.AsyncVectorEnv(..., context='spawn'), "
+            "SB3's SubprocVecEnv(..., start_method='spawn' or 'forkserver'), with the id "
+            f"'{QUALIFIED_ID}' so the children import it, or the faster in-process "
+            f"gymnasium.make_vec('{ENV_ID}', num_envs, vectorization_mode='vector_entry_point')")
+
+
 def _jax_env(env: WayFinderEnv | None, map, preset: str, obs_mode: str, per_level: int,
              levels, path_seed: int, constants: dict) -> WayFinderEnv:
-    """`env` itself, or the env of a reference map (or map file) with a whole-map path set."""
+    """`env` itself, or the env of a reference map (or map file) with a whole-map path set,
+    in the adapter's `obs_mode` (`dict` is the env's `dict`, numpy after the transfer)."""
+    _refuse_forked_jax()
     if obs_mode not in OBS_MODES:
         raise ValueError(f"obs_mode {obs_mode!r} is not one of {OBS_MODES}")
     if env is not None:
         return env
-    return WayFinderEnv.for_map(map, preset=preset,
-                                obs_mode="flat" if obs_mode == "flat" else "structured",
-                                per_level=per_level, levels=levels, seed=path_seed,
+    return WayFinderEnv.for_map(map, preset=preset, obs_mode=obs_mode, per_level=per_level,
+                                levels=levels, seed=path_seed,
                                 **{"step_multiplier": TRAIN_MULTIPLIER, **constants})
 
+
+def _numpy_obs(obs):
+    """The env's observation, already numpy, as Gymnasium's: a `structured` env's
+    `Observation` (an `env=` of the user's) becomes the dict its space describes."""
+    if hasattr(obs, "depth") and not isinstance(obs, dict):
+        return {"depth": obs.depth, "vector": obs.vector}
+    return obs
 
 
 def valid_actions(actions, shape: tuple[int, ...]) -> np.ndarray:
@@ -144,8 +266,12 @@ class WayFinderGymEnv(gymnasium.Env):
                              f"{self.metadata['render_modes']}")
         self.jax_env = _jax_env(env, map, preset, obs_mode, per_level, levels, path_seed,
                                 constants)
+        self._stepper = _stepper_of(self.jax_env)
         self.params = self.jax_env.default_params
         self.num_states = self.params.next_state.shape[0]
+        self._step_layout = jax.eval_shape(
+            functools.partial(_step_outputs, self._stepper), self._reset_layout_state(),
+            np.int32(0), self.params)[1]
         self.observation_space = observation_space(self.jax_env)
         self.action_space = spaces.Discrete(NUM_ACTIONS)
         self.render_mode = render_mode
@@ -168,21 +294,25 @@ class WayFinderGymEnv(gymnasium.Env):
         if unknown:
             raise ValueError(f"unknown reset options {unknown}; known: {list(RESET_OPTIONS)}")
         if options:
-            obs, self._env_state = self._reset_to_options(options)
+            self._env_state = self._reset_to_options(options)
+            out = _single_start(self._stepper, self._env_state, self.params)
         else:
-            obs, self._env_state = self.jax_env.reset(_key_from(self.np_random), self.params)
-        self._trajectory = [self._pose()]
-        return to_numpy(obs), self._info({})
+            self._env_state, out = _single_reset(self._stepper, _key_from(self.np_random),
+                                                 self.params)
+        obs, info = _host(out)
+        self._trajectory = []
+        return _numpy_obs(obs), self._info(info, reached=False)
 
     def step(self, action):
+        """One jitted call (transition, pose, observation) and one transfer to numpy."""
         if self._env_state is None:
             raise RuntimeError("call reset() before step()")
-        action = int(valid_actions(action, ()))
-        obs, self._env_state, reward, terminated, truncated, info = _step_no_reset(
-            self.jax_env, self._env_state, action, self.params)
-        self._trajectory.append(self._pose())
-        return (to_numpy(obs), float(reward), bool(terminated), bool(truncated),
-                self._info(info))
+        self._env_state, buffer = _single_step(self._stepper, self._env_state,
+                                               valid_actions(action, ()), self.params)
+        obs, reward, terminated, truncated, info = _from_bytes(np.asarray(buffer),
+                                                               self._step_layout)
+        return (_numpy_obs(obs), float(reward), bool(terminated), bool(truncated),
+                self._info(info, reached=bool(info["reached_target"])))
 
     def render(self):
         """uint8 `(H, W, 3)` top view: the flown path, start, goal, target and the drone
@@ -200,16 +330,16 @@ class WayFinderGymEnv(gymnasium.Env):
 
     # ------------------------------------------------------------ helpers
 
-    def _pose(self) -> tuple[float, float, float]:
-        x, y, heading = np.asarray(WayFinderEnv.pose(self.params, self._env_state))
-        return float(x), float(y), float(heading)
+    def _reset_layout_state(self):
+        """The shapes and dtypes of an episode state (for the step's byte layout)."""
+        return jax.eval_shape(self._stepper.reset, jax.random.PRNGKey(0), self.params)[1]
 
-    def _info(self, step_info: dict) -> dict:
-        """numpy/Python values: reached_target, pose (x, y, heading_deg), time, max_steps."""
-        return {"reached_target": bool(step_info.get("reached_target", False)),
-                "pose": np.asarray(self._trajectory[-1], np.float32),
-                "time": int(self._env_state.time),
-                "max_steps": int(self._env_state.max_steps)}
+    def _info(self, info: dict, reached: bool) -> dict:
+        """numpy/Python values: reached_target, pose float32 (x, y, heading_deg), time,
+        max_steps; the pose joins the trajectory `render` draws."""
+        self._trajectory.append(tuple(float(v) for v in info["pose"]))
+        return {"reached_target": reached, "pose": info["pose"], "time": int(info["time"]),
+                "max_steps": int(info["max_steps"])}
 
     def _start_index(self, start) -> int:
         if np.ndim(start) == 0:
@@ -244,7 +374,7 @@ class WayFinderGymEnv(gymnasium.Env):
         if not isinstance(max_steps, int | np.integer) or not 1 <= max_steps <= MAX_RESET_STEPS:
             raise ValueError(f"options['max_steps'] must be an integer in [1, "
                              f"{MAX_RESET_STEPS:,}], got {max_steps!r}")
-        return reset_to(self.params, start, goal, int(max_steps))
+        return reset_to(self.params, start, goal, int(max_steps))[1]
 
     def optimal_actions(self, start: int, goal) -> int:
         """Fewest actions from state `start` to within the reach radius of `goal` (x, y);
@@ -269,34 +399,50 @@ class WayFinderGymEnv(gymnasium.Env):
         return crop_top_view(world, box, scale), box, scale
 
 
+def _autoreset_mode(mode) -> AutoresetMode:
+    """`mode` (an `AutoresetMode` or its value, "NextStep" / "SameStep") as the enum."""
+    try:
+        mode = AutoresetMode(mode)
+    except ValueError:
+        mode = None
+    if mode not in AUTORESET_MODES:
+        raise ValueError(f"autoreset_mode must be one of "
+                         f"{[m.value for m in AUTORESET_MODES]}, got {mode!r}")
+    return mode
+
+
 class WayFinderVectorEnv(VectorEnv):
-    """`num_envs` episodes stepped by one jitted, vmapped `WayFinderEnv.step`.
+    """`num_envs` episodes stepped by one jitted, vmapped `WayFinderEnv` step.
 
     Episodes end at their path's own limit, or at `max_episode_steps` (what
-    `gymnasium.make_vec` passes from the spec) when that is sooner.
-    Same-step auto-reset (`metadata["autoreset_mode"] == AutoresetMode.SAME_STEP`): a
-    finished env's returned obs is its next episode's first, `infos["final_obs"][i]` (an
-    object array, None elsewhere; mask `infos["_final_obs"]`) its last, and
-    `infos["final_info"]` that step's info. Arguments as `WayFinderGymEnv` (no render).
+    `gymnasium.make_vec` passes from the spec) when that is sooner. `autoreset_mode`
+    (`metadata["autoreset_mode"]`): `AutoresetMode.NEXT_STEP` (Gymnasium's default) returns
+    a finished env's last observation, and its next `step` starts a new episode (action
+    ignored, reward 0, not done); `AutoresetMode.SAME_STEP` returns the next episode's first
+    observation at once, the last in `infos["final_obs"][i]` (an object array, None
+    elsewhere; mask `infos["_final_obs"]`), that step's info in `infos["final_info"]`.
+    Other arguments as `WayFinderGymEnv` (no render).
     """
 
-    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
 
     def __init__(self, num_envs: int = 8, map="mini", preset: str = "cpu",
                  obs_mode: str = "dict", per_level: int = 10, levels=None,
                  path_seed: int = 0, env: WayFinderEnv | None = None,
                  render_mode: str | None = None, max_episode_steps: int | None = None,
-                 **constants):
+                 autoreset_mode=AutoresetMode.NEXT_STEP, **constants):
         if render_mode is not None:
             raise ValueError("WayFinderVectorEnv does not render; use WayFinderGymEnv")
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-        self.jax_env = _jax_env(env, map, preset, obs_mode, per_level, levels, path_seed,
-                                constants)
-        self.params = self.jax_env.default_params
-        self.num_envs = num_envs
         if max_episode_steps is not None and max_episode_steps < 1:
             raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps}")
+        self.metadata = {**self.metadata, "autoreset_mode": _autoreset_mode(autoreset_mode)}
+        self.jax_env = _jax_env(env, map, preset, obs_mode, per_level, levels, path_seed,
+                                constants)
+        self._stepper = _stepper_of(self.jax_env)
+        self.params = self.jax_env.default_params
+        self.num_envs = num_envs
         self._cap = jnp.int32(max_episode_steps or np.iinfo(np.int32).max)
         self.single_observation_space = observation_space(self.jax_env)
         self.single_action_space = spaces.Discrete(NUM_ACTIONS)
@@ -305,6 +451,7 @@ class WayFinderVectorEnv(VectorEnv):
         self.render_mode = None
         self._env_state = None
         self._key = None
+        self._restart = np.zeros(num_envs, bool)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Draw `num_envs` paths; `seed` seeds `np_random` and the JAX key stream."""
@@ -314,35 +461,52 @@ class WayFinderVectorEnv(VectorEnv):
                              f"{sorted(options)}")
         self._key, k_reset = jax.random.split(_key_from(self.np_random))
         obs, self._env_state = _vector_reset(
-            self.jax_env, jax.random.split(k_reset, self.num_envs), self.params, self._cap)
-        return to_numpy(obs), {}
+            self._stepper, jax.random.split(k_reset, self.num_envs), self.params, self._cap)
+        self._restart = np.zeros(self.num_envs, bool)
+        return _numpy_obs(_host(obs)), {}
 
     def step(self, actions):
         if self._env_state is None:
             raise RuntimeError("call reset() before step()")
         actions = valid_actions(actions, (self.num_envs,))
         self._key, k_step = jax.random.split(self._key)
-        obs, self._env_state, reward, terminated, truncated, info = _vector_step(
-            self.jax_env, k_step, self._env_state, jnp.asarray(actions, jnp.int32),
-            self.params, self._cap)
-        terminated, truncated = np.asarray(terminated), np.asarray(truncated)
-        reached = np.asarray(info["reached_target"])
-        infos = {"reached_target": reached, "_reached_target": np.ones(self.num_envs, bool)}
+        if self.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP:
+            self._env_state, out = _vector_step_next(
+                self._stepper, k_step, self._env_state, actions, self.params, self._cap,
+                self._restart)
+            obs, reward, terminated, truncated, info = _host(out)
+            self._restart = terminated | truncated
+            return (_numpy_obs(obs), reward, terminated, truncated,
+                    self._infos(info["reached_target"]))
+        self._env_state, out = _vector_step_same(
+            self._stepper, k_step, self._env_state, actions, self.params, self._cap)
+        final = out[4].pop("final_observation")
+        obs, reward, terminated, truncated, info = _host(out)
+        infos = self._infos(info["reached_target"])
         done = terminated | truncated
         if done.any():
-            final = to_numpy(info["final_observation"])
+            final = _numpy_obs(_host(final))
             final_obs = np.full(self.num_envs, None, dtype=object)
             for i in np.flatnonzero(done):  # finished envs only (a handful per step)
                 final_obs[i] = (final[i] if isinstance(final, np.ndarray)
                                 else {k: v[i] for k, v in final.items()})
             infos.update(final_obs=final_obs, _final_obs=done,
-                         final_info={"reached_target": np.where(done, reached, False),
+                         final_info={"reached_target": np.where(done, infos["reached_target"],
+                                                                False),
                                      "_reached_target": done},
                          _final_info=done)
-        return to_numpy(obs), np.asarray(reward), terminated, truncated, infos
+        return _numpy_obs(obs), reward, terminated, truncated, infos
+
+    def _infos(self, reached) -> dict:
+        return {"reached_target": reached, "_reached_target": np.ones(self.num_envs, bool)}
 
 
-if ENV_ID not in gymnasium.registry:
-    gymnasium.register(ENV_ID, entry_point=WayFinderGymEnv,
-                       vector_entry_point=WayFinderVectorEnv,
-                       max_episode_steps=MAX_EPISODE_STEPS)
+def _register() -> None:
+    for env_id, kwargs in ((ENV_ID, {}), (FLAT_ENV_ID, {"obs_mode": "flat"})):
+        if env_id not in gymnasium.registry:
+            gymnasium.register(env_id, entry_point=WayFinderGymEnv,
+                               vector_entry_point=WayFinderVectorEnv,
+                               max_episode_steps=MAX_EPISODE_STEPS, kwargs=kwargs)
+
+
+_register()

@@ -1,7 +1,9 @@
 """Registers one gymnax id per reference map, `WayFinder-<map>` (the `cpu` preset).
 
     import gymnax, wayfinder_jax.gymnax          # `import wayfinder_jax` also registers
-    env, params = gymnax.make("WayFinder-mini")  # or make(..., obs_mode="flat")
+    env, params = gymnax.make("WayFinder-mini")  # flat float32 arrays, like every gymnax env
+    env, params = gymnax.make("WayFinder-mini", obs_mode="dict")        # {"depth", "vector"}
+    env, params = gymnax.make("WayFinder-mini", obs_mode="structured")  # the `Observation`
 
 `make` is `WayFinderEnv.for_map`: the map's cache (built once, into the user cache dir) and a
 whole-map path set (split `all`, `per_level` paths per level); `reset` draws from it.
@@ -16,8 +18,11 @@ import gymnax
 from wayfinder_jax.env import WayFinderEnv
 from wayfinder_jax.world.maps import reference_names
 
-make_wayfinder = WayFinderEnv.for_map
-"""What `gymnax.make("WayFinder-<map>", **kwargs)` calls with the map's name."""
+
+def make_wayfinder(map_name: str, *, obs_mode: str = "flat", **kwargs) -> WayFinderEnv:
+    """What `gymnax.make("WayFinder-<map>", **kwargs)` calls with the map's name:
+    `WayFinderEnv.for_map`, flat observations unless `obs_mode` says otherwise."""
+    return WayFinderEnv.for_map(map_name, obs_mode=obs_mode, **kwargs)
 
 
 def register_all() -> list[str]:
