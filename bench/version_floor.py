@@ -8,9 +8,9 @@ checks (default: this interpreter's build, `torch==2.13.0+cpu` here, which pip f
 elsewhere set PIP_EXTRA_INDEX_URL=https://download.pytorch.org/whl/cpu, or `--torch ''` to
 skip SB3's checks), then the checkout with `--no-deps`. In the venv: every module of
 wayfinder_jax imported, `wayfinder --help`, and pytest over tests/test_gymnasium.py,
-tests/test_gymnax.py and tests/test_env.py. `--quick`: no torch, imports and test_gymnax.py.
-`--pin` overrides one floor (to look for a new one); `--venv` builds (or reuses) the venv in
-DIR and keeps it. The venv's Python is this interpreter's.
+tests/test_gymnasium_modes.py, tests/test_gymnax.py and tests/test_env.py. `--quick`: no
+torch, imports and test_gymnax.py. `--pin` overrides one floor (to look for a new one);
+`--venv` builds (or reuses) the venv in DIR and keeps it. The venv's Python is this interpreter's.
 value: tests passed on the floors; baseline: the same tests collected here, at this
 interpreter's versions; ratio = value / baseline. Ends with one JSON line.
 """
@@ -30,7 +30,8 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-TESTS = ["tests/test_gymnasium.py", "tests/test_gymnax.py", "tests/test_env.py"]
+TESTS = ["tests/test_gymnasium.py", "tests/test_gymnasium_modes.py", "tests/test_gymnax.py",
+         "tests/test_env.py"]
 QUICK_TESTS = ["tests/test_gymnax.py"]
 FLOOR = re.compile(r"^\s*([A-Za-z0-9][A-Za-z0-9._-]*)\s*>=\s*([^,;\s]+)")
 IMPORT_CHECK = """
