@@ -118,9 +118,11 @@ def test_planner_run_rules(setup, planner_run):
     assert accepted > 5
     ll = np.array([o["success"] for o in low])
     wf = np.array([r["success"] for r in planner_run])
-    # the planner recovers some low-level failures on mini (shipped policy: 3 of its 16,
-    # none lost; floors follow the shipped policy, see the issue notes)
-    assert (wf & ~ll).sum() >= 3
+    # the planner recovers some low-level failures on mini and loses no success (the policy
+    # shipped since issue 24: 2 of its 14 recovered, none lost; the 2026-12-14 policy: 3 of
+    # 16). The floor follows the shipped policy: a new one is measured, and the notes say so.
+    assert (wf & ~ll).sum() >= 2
+    assert not (ll & ~wf).any()
 
 
 def test_results_do_not_depend_on_slot_count(setup, planner_run):
