@@ -76,11 +76,6 @@ def observation_space(env: WayFinderEnv) -> spaces.Space:
     })
 
 
-def _host(tree):
-    """A pytree of device arrays as numpy, in one transfer."""
-    return jax.device_get(tree)
-
-
 @functools.cache
 def _stepper(obs_mode: str, depth_dtype: str, goal_frame: str) -> WayFinderEnv:
     """A param-less env per observation view: the static argument of the jitted calls below,
@@ -299,7 +294,7 @@ class WayFinderGymEnv(gymnasium.Env):
         else:
             self._env_state, out = _single_reset(self._stepper, _key_from(self.np_random),
                                                  self.params)
-        obs, info = _host(out)
+        obs, info = jax.device_get(out)
         self._trajectory = []
         return _numpy_obs(obs), self._info(info, reached=False)
 
@@ -463,7 +458,7 @@ class WayFinderVectorEnv(VectorEnv):
         obs, self._env_state = _vector_reset(
             self._stepper, jax.random.split(k_reset, self.num_envs), self.params, self._cap)
         self._restart = np.zeros(self.num_envs, bool)
-        return _numpy_obs(_host(obs)), {}
+        return _numpy_obs(jax.device_get(obs)), {}
 
     def step(self, actions):
         if self._env_state is None:
@@ -474,18 +469,18 @@ class WayFinderVectorEnv(VectorEnv):
             self._env_state, out = _vector_step_next(
                 self._stepper, k_step, self._env_state, actions, self.params, self._cap,
                 self._restart)
-            obs, reward, terminated, truncated, info = _host(out)
+            obs, reward, terminated, truncated, info = jax.device_get(out)
             self._restart = terminated | truncated
             return (_numpy_obs(obs), reward, terminated, truncated,
                     self._infos(info["reached_target"]))
         self._env_state, out = _vector_step_same(
             self._stepper, k_step, self._env_state, actions, self.params, self._cap)
         final = out[4].pop("final_observation")
-        obs, reward, terminated, truncated, info = _host(out)
+        obs, reward, terminated, truncated, info = jax.device_get(out)
         infos = self._infos(info["reached_target"])
         done = terminated | truncated
         if done.any():
-            final = _numpy_obs(_host(final))
+            final = _numpy_obs(jax.device_get(final))
             final_obs = np.full(self.num_envs, None, dtype=object)
             for i in np.flatnonzero(done):  # finished envs only (a handful per step)
                 final_obs[i] = (final[i] if isinstance(final, np.ndarray)
