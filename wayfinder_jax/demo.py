@@ -15,8 +15,6 @@ import json
 import time
 from pathlib import Path
 
-from wayfinder_jax.intervals import format_rate
-
 DEMO_REGION = (-120, -40, -21, 59)  # a 100 x 100 m crop with cul-de-sacs and fenced yards
 LIVE_HINT = ("Point the same run at a live model: `ollama pull gemma3:27b`, then\n"
              "  wayfinder eval --map neighborhood --high-level ollama --model gemma3:27b "
@@ -82,43 +80,3 @@ def run_demo(out: Path, region=DEMO_REGION, per_level: int = 8, seed: int = 0,
     depth_strip(np.stack([np.asarray(grid.depth[s]) for s in sample])).save(
         out / "depth_examples.png")
     return summary
-
-
-def _row(name: str, low, wf) -> str:
-    def rate(s):
-        return format_rate(s["success_rate"], s["success_rate_ci95"])
-
-    return f"{name:8s} {low['episodes']:8d} {rate(low):>24s} {rate(wf):>26s}"
-
-
-def main(args) -> int:
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out} is a file, not a directory")
-    s = run_demo(out)
-    low, wf = s["low_level"], s["wayfinder_planner"]
-    print(f"\nWayFinder demo: {s['episodes']} test paths in a {s['region']} crop of "
-          f"neighborhood ({s['states']} states); cache {s['cache_s']} s, low level "
-          f"{s['low_level_s']} s, WayFinder {s['wayfinder_s']} s")
-    print(f"{'bucket':8s} {'episodes':>8s} {'low level':>24s} {'WayFinder + planner':>26s}")
-    for bucket, b in low["buckets"].items():
-        print(_row(bucket, b, wf["buckets"][bucket]))
-    print(_row("all", {"episodes": s["episodes"], **low}, wf))
-    print(f"recovery rate {format_rate(wf['recovery_rate'], wf['recovery_rate_ci95'])} "
-          f"({wf['recovered']} of {wf['low_level_failures']} low-level failures), failed "
-          f"recovery rate "
-          f"{format_rate(wf['failed_recovery_rate'], wf['failed_recovery_rate_ci95'])} "
-          f"({wf['broken']} of {wf['low_level_successes']}"
-          f" successes); {wf['queries']} queries ({wf['queries_per_episode']:.2f} per "
-          f"episode), {wf['rejected']} rejected, {wf['parse_failures']} unparsable")
-    print(f"wrote {out / 'summary.json'}, {out / 'episodes.jsonl'}, {out / 'trajectories.png'}"
-          f", {out / 'state_map.png'}, {out / 'depth_examples.png'}")
-    print(LIVE_HINT)
-    return 0
-
-
-def register(sub) -> None:
-    p = sub.add_parser("demo", help="WayFinder end to end on a crop of neighborhood "
-                                    "(low level vs WayFinder + planner)")
-    p.add_argument("--out", default="runs/demo", help="where figures and summary.json go")
-    p.set_defaults(run=main)

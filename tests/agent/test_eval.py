@@ -9,7 +9,7 @@ import pytest
 from wayfinder_jax.agent.evaluate import OutcomeStore, evaluate_records, run_episodes
 from wayfinder_jax.agent.network import QNetwork, init_network
 from wayfinder_jax.agent.policy import load_policy, save_policy
-from wayfinder_jax.closedloop import cli_eval
+from wayfinder_jax.cli import eval as cli_eval
 from wayfinder_jax.env import WayFinderEnv
 from wayfinder_jax.paths import make_paths
 

@@ -14,7 +14,7 @@ from wayfinder_jax.agent.evaluate import policy_digest, run_episodes
 from wayfinder_jax.agent.greedy import GreedyPolicy, greedy_actions
 from wayfinder_jax.agent.lowlevel import load_low_level, low_level_actions
 from wayfinder_jax.cli import main
-from wayfinder_jax.closedloop.cli_eval import default_out, run_label
+from wayfinder_jax.cli.eval import default_out, run_label
 from wayfinder_jax.env import WayFinderEnv, reset_to
 from wayfinder_jax.paths import make_paths
 

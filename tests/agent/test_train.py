@@ -226,7 +226,7 @@ def test_resume_rejects_another_config(small_config, mini_grid, full_run):
 def test_train_cli_runs_several_seeds_and_resumes(small_config, tmp_path, capsys):
     import argparse
 
-    from wayfinder_jax.agent import cli_agent
+    from wayfinder_jax.cli import train as cli_agent
 
     parser = argparse.ArgumentParser()
     sub = parser.add_subparsers(dest="command", required=True)

@@ -127,7 +127,8 @@ def test_subset_of_low_level_failures(paths_file, tmp_path, capsys):
 def two_maps(monkeypatch, mini_grid):
     """`mini` and a second map `mini-b` (mini's grid with other paths), and `--map all`
     naming both, so runs over two maps take seconds."""
-    from wayfinder_jax.closedloop import cli_eval, eval_options
+    from wayfinder_jax.cli import eval as cli_eval
+    from wayfinder_jax.closedloop import eval_options
     from wayfinder_jax.env import WayFinderEnv
     from wayfinder_jax.world import maps
 
@@ -212,7 +213,7 @@ def test_repeat_rule_is_a_recorded_switch(paths_file, tmp_path, capsys):
 
     import numpy as np
 
-    from wayfinder_jax.closedloop.cli_eval import default_out, register
+    from wayfinder_jax.cli.eval import default_out, register
     from wayfinder_jax.closedloop.driver import decide
     from wayfinder_jax.highlevel.llm import LLMResponse, QueryContext
 

@@ -181,7 +181,7 @@ def test_show_cli(runs, tmp_path, capsys):
 
 
 def test_show_finds_episodes_of_a_multi_map_run():
-    from wayfinder_jax.closedloop.cli_show import find_episode
+    from wayfinder_jax.cli.show import find_episode
 
     records = [{"map": "blocks", "index": 3, "path": "0,0,0->5,5"},
                {"map": "city", "index": 3, "path": "1,1,0->6,6"}]

@@ -5,7 +5,7 @@ import json
 import pytest
 
 from wayfinder_jax.cli import main
-from wayfinder_jax.closedloop.cli_eval import read_low_level, upgrade_config
+from wayfinder_jax.cli.eval import read_low_level, upgrade_config
 
 
 def test_a_garbled_low_level_file_names_itself(tmp_path):

@@ -15,7 +15,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from fake_llm_server import FakeLLMServer, Fault, default_answer, make_png  # noqa: E402
 
-from wayfinder_jax.highlevel import llm_cli  # noqa: E402
+from wayfinder_jax.cli import llm as llm_cli  # noqa: E402
 from wayfinder_jax.highlevel.concurrency import query_many  # noqa: E402
 from wayfinder_jax.highlevel.llm import (  # noqa: E402
     LLMError,

@@ -2,7 +2,7 @@
 
     options = EvalOptions.from_args(args)     # every value checked before any work
 
-argparse's value types (`cli_types`) check each value on its own (finite, in range, a URL);
+argparse's value types (`cli.arg_types`) check each value on its own (finite, in range, a URL);
 `from_args` checks what only the whole command can: maps that exist, files that exist, a
 `--paths` with one map, a replay with its recording, a `--record` file that can be written,
 the ablation's name. The run code reads the record, never the argparse namespace.

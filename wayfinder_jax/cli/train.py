@@ -1,4 +1,4 @@
-"""`wayfinder train`: the low-level DQN policy (evaluation lives in `closedloop.cli_eval`)."""
+"""`wayfinder train`: the low-level DQN policy (evaluation: `cli.eval`)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import json
 import textwrap
 from pathlib import Path
 
-from wayfinder_jax.cli_types import positive_float, seed_value
+from wayfinder_jax.cli.arg_types import positive_float, seed_value
 
 
 def fields_epilog() -> str:

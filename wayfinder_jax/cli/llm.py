@@ -6,7 +6,7 @@ import io
 import json
 import sys
 
-from wayfinder_jax.cli_types import http_url, seconds
+from wayfinder_jax.cli.arg_types import http_url, seconds
 
 
 def register(sub) -> None:

@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-from wayfinder_jax.cli_types import (
+from wayfinder_jax.cli.arg_types import (
     http_url,
     non_negative_float,
     positive_int,
@@ -37,9 +37,12 @@ DEFAULT_MODELS = {"ollama": "gemma3:27b", "openai": "google/gemma-3-27b-it"}
 
 
 def register(sub) -> None:
+    """`wayfinder eval`, `tables` and `ablations`."""
     p = sub.add_parser("eval", help="evaluate the low-level policy or WayFinder on path splits")
     add_eval_arguments(p)
     p.set_defaults(run=_eval)
+    _register_tables(sub)
+    _register_ablations(sub)
 
 
 def add_eval_arguments(p, *, suite: bool = False) -> None:
@@ -115,7 +118,7 @@ def add_eval_arguments(p, *, suite: bool = False) -> None:
     g.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def register_tables(sub) -> None:
+def _register_tables(sub) -> None:
     p = sub.add_parser("tables", help="Tables I-V over several WayFinder run directories")
     p.add_argument("runs", nargs="+", metavar="RUN", help="run directories (summary.json)")
     p.add_argument("--out", default="runs/tables", help="where tables.md and the CSVs go")
@@ -133,7 +136,7 @@ NEEDS_EVERY_PATH = {"success_rate": None, "success_rate_ci95": None,
 """Summary values a `--subset low-level-failures` run cannot know (they need every path)."""
 
 
-def register_ablations(sub) -> None:
+def _register_ablations(sub) -> None:
     p = sub.add_parser("ablations", help="Tables I-V in one command: configuration I on both "
                                          "maps and the Table V ablations II-VIII, same paths")
     add_eval_arguments(p, suite=True)

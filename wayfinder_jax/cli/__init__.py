@@ -1,4 +1,5 @@
-"""The `wayfinder` command. Each area registers its subcommands here."""
+"""The `wayfinder` command: one module per area (`cli/<area>.py`), each with `register(sub)`
+adding its subcommands; a subcommand parses, calls the library and prints, nothing more."""
 
 from __future__ import annotations
 
@@ -9,20 +10,11 @@ import sys
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="wayfinder", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
-    from wayfinder_jax import demo
-    from wayfinder_jax.agent import cli_agent
-    from wayfinder_jax.closedloop import cli_eval, cli_show
-    from wayfinder_jax.highlevel import llm_cli
-    from wayfinder_jax.world import cli_world
+    from wayfinder_jax.cli import demo, llm, show, train, world
+    from wayfinder_jax.cli import eval as evaluate
 
-    demo.register(sub)
-    cli_agent.register(sub)
-    cli_eval.register(sub)
-    cli_eval.register_tables(sub)
-    cli_eval.register_ablations(sub)
-    cli_world.register(sub)
-    llm_cli.register(sub)
-    cli_show.register(sub)
+    for area in (demo, train, evaluate, world, llm, show):
+        area.register(sub)
     return parser
 
 
@@ -43,6 +35,3 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 130
 
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,0 +1,50 @@
+"""`wayfinder demo`: WayFinder end to end on a crop of `neighborhood` (`demo.run_demo`),
+printed as the accuracy and recovery table."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from wayfinder_jax.intervals import format_rate
+
+
+def _row(name: str, low, wf) -> str:
+    def rate(s):
+        return format_rate(s["success_rate"], s["success_rate_ci95"])
+
+    return f"{name:8s} {low['episodes']:8d} {rate(low):>24s} {rate(wf):>26s}"
+
+
+def main(args) -> int:
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file, not a directory")
+    from wayfinder_jax.demo import LIVE_HINT, run_demo
+
+    s = run_demo(out)
+    low, wf = s["low_level"], s["wayfinder_planner"]
+    print(f"\nWayFinder demo: {s['episodes']} test paths in a {s['region']} crop of "
+          f"neighborhood ({s['states']} states); cache {s['cache_s']} s, low level "
+          f"{s['low_level_s']} s, WayFinder {s['wayfinder_s']} s")
+    print(f"{'bucket':8s} {'episodes':>8s} {'low level':>24s} {'WayFinder + planner':>26s}")
+    for bucket, b in low["buckets"].items():
+        print(_row(bucket, b, wf["buckets"][bucket]))
+    print(_row("all", {"episodes": s["episodes"], **low}, wf))
+    print(f"recovery rate {format_rate(wf['recovery_rate'], wf['recovery_rate_ci95'])} "
+          f"({wf['recovered']} of {wf['low_level_failures']} low-level failures), failed "
+          f"recovery rate "
+          f"{format_rate(wf['failed_recovery_rate'], wf['failed_recovery_rate_ci95'])} "
+          f"({wf['broken']} of {wf['low_level_successes']}"
+          f" successes); {wf['queries']} queries ({wf['queries_per_episode']:.2f} per "
+          f"episode), {wf['rejected']} rejected, {wf['parse_failures']} unparsable")
+    print(f"wrote {out / 'summary.json'}, {out / 'episodes.jsonl'}, {out / 'trajectories.png'}"
+          f", {out / 'state_map.png'}, {out / 'depth_examples.png'}")
+    print(LIVE_HINT)
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("demo", help="WayFinder end to end on a crop of neighborhood "
+                                    "(low level vs WayFinder + planner)")
+    p.add_argument("--out", default="runs/demo", help="where figures and summary.json go")
+    p.set_defaults(run=main)
