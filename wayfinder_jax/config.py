@@ -28,6 +28,17 @@ REACH_RADIUS_M = 4.0
 STATE_MAP_SIZE_PX = 896
 """Side of the square state map sent to the model (Gemma 3's fixed input size)."""
 
+LOW_LEVELS = ("dqn", "greedy")
+"""The low levels an evaluation can fly: the DQN policy and the greedy baseline."""
+EVAL_MULTIPLIER = 8.0
+"""Step limit of an evaluation episode: L = ceil(EVAL_MULTIPLIER x optimal)."""
+EVAL_SLOTS = 256
+"""Episodes stepped together by a batched evaluation (low level or closed loop)."""
+DEFAULT_WINDOW = 8
+"""N in eq. 4: the stall window spans steps t - N .. t, i.e. N + 1 distances."""
+DEFAULT_EPSILON_M = 1.0
+"""The stall threshold of eq. 5, metres."""
+
 HEADINGS_DEG = (0, 90, 180, 270)
 NUM_HEADINGS = 4
 NUM_ACTIONS = 20

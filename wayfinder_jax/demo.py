@@ -4,15 +4,15 @@ Builds (or loads) the `cpu` grid cache of a 100 x 100 m crop, labels a fixed set
 paths in it (the test split's rule, seed 0), flies them all with the shipped low-level
 policy alone and with WayFinder + `PlannerClient` (the classical stand-in for the MLLM,
 answering in the MLLM's format from the ray-traced map), and prints the accuracy and
-recovery table, every rate with its 95% Wilson interval. Writes `summary.json`,
-`episodes.jsonl`, the trajectories with their triggers and waypoints, a state map exactly as
-a model would receive it, and depth images.
+recovery table, every rate with its 95% Wilson interval. It is an ordinary `wayfinder eval`
+run (`experiment.run_eval`) on the demo's path set, so its directory holds what any run's
+does (`closedloop.eval_dir`): `summary.json`, `episodes.jsonl`, the tables, the
+trajectories with their triggers and waypoints and a state map exactly as a model would
+receive it (`figures/`), plus depth images.
 """
 
 from __future__ import annotations
 
-import json
-import time
 from pathlib import Path
 
 DEMO_REGION = (-120, -40, -21, 59)  # a 100 x 100 m crop with cul-de-sacs and fenced yards
@@ -24,59 +24,36 @@ LIVE_HINT = ("Point the same run at a live model: `ollama pull gemma3:27b`, then
 
 def run_demo(out: Path, region=DEMO_REGION, per_level: int = 8, seed: int = 0,
              max_level: int = 16, policy_path: Path | None = None,
-             show_progress: bool = True) -> dict:
-    """Run the demo and return its summary (also written to `out/summary.json`)."""
+             show_progress: bool = True):
+    """Run the demo into the run directory `out` and return its `experiment.RunResult`
+    (the run's `summary.json`, `episodes.jsonl`, tables and figures, plus the demo's path
+    set `paths.npz` and `depth_examples.png`)."""
     import numpy as np
 
-    from wayfinder_jax.agent.evaluate import evaluate_records
-    from wayfinder_jax.agent.policy import DEFAULT_POLICY, load_policy
-    from wayfinder_jax.closedloop.driver import WayFinderConfig, run_wayfinder
-    from wayfinder_jax.closedloop.figures import query_image, trajectory_figure
-    from wayfinder_jax.closedloop.metrics import summarize_run
-    from wayfinder_jax.env import WayFinderEnv
-    from wayfinder_jax.highlevel.planner import PlannerClient
+    from wayfinder_jax.closedloop.eval_options import EvalOptions
+    from wayfinder_jax.closedloop.experiment import run_eval
     from wayfinder_jax.paths import make_paths
-    from wayfinder_jax.world.grid import Region, load_grid
+    from wayfinder_jax.rundir import usable_run_dir
+    from wayfinder_jax.world.grid import Region
     from wayfinder_jax.world.maps import load_map
     from wayfinder_jax.world.topview import depth_strip
 
-    out.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    world = load_map("neighborhood")
-    grid = load_grid(world, "cpu", region=region, show_progress=show_progress)
-    t_cache = time.perf_counter() - t0
-    records = make_paths(world, "test", per_level, levels=range(2, max_level + 1), seed=seed,
-                         region=Region(*region), show_progress=False)
-    policy = load_policy(policy_path or DEFAULT_POLICY)
-    params = WayFinderEnv.make_params(grid, records.to_pathset(grid))
-    t1 = time.perf_counter()
-    low = evaluate_records(policy, params, grid, records, map_name="neighborhood",
-                           split="demo")
-    t_low = time.perf_counter() - t1
-    t2 = time.perf_counter()
-    episodes = run_wayfinder(policy, params, grid, records, PlannerClient(), WayFinderConfig(),
-                             world=world, show_progress=show_progress, label="WayFinder")
-    t_wf = time.perf_counter() - t2
-    for rec, ll in zip(episodes, low["outcomes"], strict=True):
-        rec.update(map="neighborhood", split="demo", high_level="planner",
-                   low_level_success=ll["success"], low_level_steps=ll["steps"])
-    with open(out / "episodes.jsonl", "w") as f:
-        f.writelines(json.dumps(r, sort_keys=True) + "\n" for r in episodes)
-    wf = summarize_run(episodes)
-    summary = {"map": "neighborhood", "region": list(region), "states": grid.num_states,
-               "episodes": len(records), "low_level": {k: low[k] for k in (
-                   "success_rate", "success_rate_ci95", "buckets")}, "wayfinder_planner": wf,
-               "cache_s": round(t_cache, 1), "low_level_s": round(t_low, 2),
-               "wayfinder_s": round(t_wf, 2)}
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
-    trajectory_figure(world, episodes).save(out / "trajectories.png")
-    queried = [r for r in episodes if r["queries"] and not r["low_level_success"]
-               and r["success"]] or [r for r in episodes if r["queries"]]
-    if queried:
-        (out / "state_map.png").write_bytes(query_image(grid, world, queried[0], 0))
+    usable_run_dir(out)
+    paths_file = out / "paths.npz"
+    records = make_paths(load_map("neighborhood"), "test", per_level,
+                         levels=range(2, max_level + 1), seed=seed, region=Region(*region),
+                         show_progress=False)
+    records.save(paths_file)
+    options = EvalOptions(maps=("neighborhood",), high_level="planner", paths=str(paths_file),
+                          policies=(str(policy_path),) if policy_path else (), out=str(out),
+                          quiet=not show_progress)
+    options.check()
+    result = run_eval(options)
+    split = result.maps["neighborhood"].split
+    grid = split.grid
     sample = [int(s) for s in grid.states_of(records.start_x, records.start_y,
                                              records.start_heading)[::max(1, len(records)
                                                                           // 6)][:6]]
     depth_strip(np.stack([np.asarray(grid.depth[s]) for s in sample])).save(
         out / "depth_examples.png")
-    return summary
+    return result

@@ -29,16 +29,15 @@ import numpy as np
 
 from wayfinder_jax.agent.greedy import GREEDY_DIGEST, GreedyPolicy
 from wayfinder_jax.agent.lowlevel import LowLevel, low_level_actions
+from wayfinder_jax.config import EVAL_MULTIPLIER, EVAL_SLOTS
 from wayfinder_jax.env import EnvParams, WayFinderEnv, reset_to, tree_where
 from wayfinder_jax.intervals import ci95
 from wayfinder_jax.paths import BUCKETS, PathRecords, step_limit
 
-EVAL_MULTIPLIER = 8.0
-
 
 @partial(jax.jit, static_argnames=("slots",))
 def run_episodes(policy: LowLevel, env_params: EnvParams, start, goal, limit,
-                 slots: int = 256):
+                 slots: int = EVAL_SLOTS):
     """Run every episode `(P,)` with the low level `policy` to its end.
 
     start: int32 `(P,)` states; goal: float32 `(P, 2)`; limit: int32 `(P,)` step limits.
@@ -86,15 +85,18 @@ def bucket_of(optimal: int) -> str:
     raise ValueError(f"optimal count {optimal} is in no bucket")
 
 
-def summarize(outcomes: list[dict]) -> dict:
-    """Success rate per bucket (<= 4, 5-13, >= 14) and overall, each with its 95% Wilson
+def summarize(success, optimal) -> dict:
+    """Success rate per bucket (<= 4, 5-13, >= 14) and overall of episodes with outcomes
+    `success` `(P,)` and optimal counts `optimal` `(P,)`, each rate with its 95% Wilson
     interval (`success_rate_ci95`, [lo, hi]; None without episodes)."""
-    wins = sum(bool(o["success"]) for o in outcomes)
-    result = {"episodes": len(outcomes),
-              "success_rate": wins / len(outcomes) if outcomes else float("nan"),
-              "success_rate_ci95": ci95(wins, len(outcomes)), "buckets": {}}
+    success = [bool(s) for s in success]
+    buckets = [bucket_of(int(o)) for o in optimal]
+    wins = sum(success)
+    result = {"episodes": len(success),
+              "success_rate": wins / len(success) if success else float("nan"),
+              "success_rate_ci95": ci95(wins, len(success)), "buckets": {}}
     for name, _, _ in BUCKETS:
-        sel = [bool(o["success"]) for o in outcomes if bucket_of(o["optimal"]) == name]
+        sel = [s for s, b in zip(success, buckets, strict=True) if b == name]
         result["buckets"][name] = {"episodes": len(sel),
                                    "success_rate": sum(sel) / len(sel) if sel else None,
                                    "success_rate_ci95": ci95(sum(sel), len(sel))}
@@ -200,7 +202,7 @@ def _warn_other_map_versions(known: dict[tuple, dict], todo: list[dict],
 
 def evaluate_records(policy: LowLevel, env_params: EnvParams, grid, records: PathRecords, *,
                      map_name: str, split: str, high_level: str = "none",
-                     store: OutcomeStore | None = None, slots: int = 256,
+                     store: OutcomeStore | None = None, slots: int = EVAL_SLOTS,
                      multiplier: float = EVAL_MULTIPLIER) -> dict:
     """Evaluate the low level `policy` on every path of `records`, reusing stored outcomes.
 
@@ -239,7 +241,7 @@ def evaluate_records(policy: LowLevel, env_params: EnvParams, grid, records: Pat
         if store is not None:
             store.append(list(fresh.values()))
     outcomes = [fresh.get(i) or known[store_key(w)] for i, w in enumerate(wanted)]
-    result = summarize(outcomes)
+    result = summarize([o["success"] for o in outcomes], [o["optimal"] for o in outcomes])
     result.update(wall_s=time.perf_counter() - t0, reused=len(keys) - len(todo),
                   outcomes=outcomes)
     return result

@@ -21,9 +21,9 @@ import jax.numpy as jnp
 
 from wayfinder_jax.agent.greedy import GreedyPolicy, greedy_actions
 from wayfinder_jax.agent.policy import Policy, load_policy
+from wayfinder_jax.config import LOW_LEVELS
 from wayfinder_jax.env import EnvParams, EnvState, observe
 
-LOW_LEVELS = ("dqn", "greedy")
 LowLevel = Policy | GreedyPolicy
 
 

@@ -16,20 +16,23 @@ def _row(name: str, low, wf) -> str:
 
 
 def main(args) -> int:
+    from wayfinder_jax.demo import LIVE_HINT, run_demo
+
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out} is a file, not a directory")
-    from wayfinder_jax.demo import LIVE_HINT, run_demo
-
-    s = run_demo(out)
-    low, wf = s["low_level"], s["wayfinder_planner"]
-    print(f"\nWayFinder demo: {s['episodes']} test paths in a {s['region']} crop of "
-          f"neighborhood ({s['states']} states); cache {s['cache_s']} s, low level "
-          f"{s['low_level_s']} s, WayFinder {s['wayfinder_s']} s")
+    result = run_demo(out)
+    m = result.maps["neighborhood"]
+    low, wf, grid = m.low_level, m.summary, m.split.grid
+    r = grid.region
+    print(f"\nWayFinder demo: {low['episodes']} test paths in a [{r.x0}, {r.y0}, {r.x1}, "
+          f"{r.y1}] crop of neighborhood ({grid.num_states} states); cache "
+          f"{m.seconds['load_s']:.1f} s, low level {m.seconds['low_level_s']:.2f} s, "
+          f"WayFinder {m.seconds['wayfinder_s']:.2f} s ({m.resumed} episodes resumed)")
     print(f"{'bucket':8s} {'episodes':>8s} {'low level':>24s} {'WayFinder + planner':>26s}")
     for bucket, b in low["buckets"].items():
         print(_row(bucket, b, wf["buckets"][bucket]))
-    print(_row("all", {"episodes": s["episodes"], **low}, wf))
+    print(_row("all", low, wf))
     print(f"recovery rate {format_rate(wf['recovery_rate'], wf['recovery_rate_ci95'])} "
           f"({wf['recovered']} of {wf['low_level_failures']} low-level failures), failed "
           f"recovery rate "
@@ -37,8 +40,10 @@ def main(args) -> int:
           f"({wf['broken']} of {wf['low_level_successes']}"
           f" successes); {wf['queries']} queries ({wf['queries_per_episode']:.2f} per "
           f"episode), {wf['rejected']} rejected, {wf['parse_failures']} unparsable")
-    print(f"wrote {out / 'summary.json'}, {out / 'episodes.jsonl'}, {out / 'trajectories.png'}"
-          f", {out / 'state_map.png'}, {out / 'depth_examples.png'}")
+    print("wrote " + ", ".join(str(p) for p in result.written)
+          + f", {out / 'episodes.jsonl'}, {out / 'figures'}, {out / 'depth_examples.png'}")
+    print(f"the same run from the command line: wayfinder eval --map neighborhood "
+          f"--high-level planner --paths {out / 'paths.npz'} --out {out}")
     print(LIVE_HINT)
     return 0
 

@@ -1,6 +1,11 @@
 """`wayfinder eval` / `ablations` options: parsed once into a typed, checked, frozen record.
 
     options = EvalOptions.from_args(args)     # every value checked before any work
+    options = EvalOptions(maps=("mini",), high_level="planner",
+                          wayfinder=WayFinderConfig(max_queries=5))   # from code
+
+The closed loop's settings are one nested `WayFinderConfig` (`options.wayfinder`), whose
+fields are also the flags' destinations (`cli.eval`), so no setting is copied by hand.
 
 argparse's value types (`cli.arg_types`) check each value on its own (finite, in range, a URL);
 `from_args` checks what only the whole command can: maps that exist, files that exist, a
@@ -15,8 +20,11 @@ import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
+from wayfinder_jax.closedloop.settings import DEFAULTS, WayFinderConfig
+from wayfinder_jax.highlevel.prompt import ABLATIONS
+
 LARGE_MAPS = ("neighborhood", "blocks", "coastline", "city")
-ABLATION_NAMES = ("I", "II", "III", "IV", "V", "VI", "VII", "VIII")
+ABLATION_NAMES = tuple(ABLATIONS)
 
 
 @dataclass(frozen=True)
@@ -31,10 +39,7 @@ class EvalOptions:
     policies: tuple[str, ...] = ()
     paths: str | None = None
     store: str | None = None
-    slots: int = 256
     json: bool = False
-    observed: str = "partial"
-    ablation: str = "I"
     subset: str = "all"
     model: str | None = None
     url: str | None = None
@@ -43,35 +48,39 @@ class EvalOptions:
     timeout: float = 120.0
     recording: str | None = None
     record: str | None = None
-    retry: str = "next-step"
-    max_queries: int = 10
-    window: int = 8
-    epsilon: float = 1.0
-    allow_unknown: bool = False
-    reject_repeats: bool = True
-    query_batch: int = 32
-    max_in_flight: int = 4
     reference: str | None = None
     out: str | None = None
     no_figures: bool = False
     quiet: bool = False
     model_ii: str | None = None
     model_iii: str | None = None
+    wayfinder: WayFinderConfig = DEFAULTS
+    """The closed loop's settings (and `slots`, which the low level's evaluation uses too)."""
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> EvalOptions:
         """The options of a parsed command line; ValueError (one line) for what is wrong."""
-        known = {f.name for f in dataclasses.fields(cls)} - {"maps", "policies"}
+        known = {f.name for f in dataclasses.fields(cls)} - {"maps", "policies", "wayfinder"}
         values = {k: v for k, v in vars(args).items() if k in known}
         maps = tuple(m for name in args.map for m in (LARGE_MAPS if name == "all" else [name]))
         given = getattr(args, "policy", None)
         policies = tuple([given] if isinstance(given, str) else given or ())
-        options = cls(maps=maps, policies=policies, **values)
+        ablation = getattr(args, "ablation", DEFAULTS.ablation)
+        if str(ablation).upper() not in ABLATION_NAMES:
+            raise ValueError(f"--ablation {ablation}: choose one of {', '.join(ABLATION_NAMES)}")
+        settings = {k: v for k, v in vars(args).items() if k in WayFinderConfig.field_names()}
+        options = cls(maps=maps, policies=policies, wayfinder=WayFinderConfig(**settings),
+                      **values)
         options.check()
         return options
 
     def replace(self, **changes) -> EvalOptions:
         return dataclasses.replace(self, **changes)
+
+    def with_settings(self, **changes) -> EvalOptions:
+        """These options with the closed-loop settings `changes` (`WayFinderConfig` fields)."""
+        return dataclasses.replace(self, wayfinder=dataclasses.replace(self.wayfinder,
+                                                                       **changes))
 
     @property
     def policy(self) -> str | None:
@@ -103,9 +112,6 @@ class EvalOptions:
                              f"(the low level over seeds); a WayFinder run flies one policy")
         if self.reference is not None and not Path(self.reference).is_dir():
             raise ValueError(f"--reference {self.reference} is not a run directory")
-        if self.ablation.upper() not in ABLATION_NAMES:
-            raise ValueError(f"--ablation {self.ablation}: choose one of "
-                             f"{', '.join(ABLATION_NAMES)}")
         if self.high_level == "none" and self.subset != "all":
             raise ValueError("--subset low-level-failures needs a high level (e.g. "
                              "--high-level planner)")

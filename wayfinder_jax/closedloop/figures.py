@@ -2,12 +2,12 @@
 
     trajectory_figure(world, records).save("trajectories.png")
     episode_figure(grid, world, record).save("episode.png")
-    png = query_image(grid, world, record, 0)  # sha256 == record["queries"][0]["image_sha256"]
+    png = query_image(grid, world, record, 0)  # sha256 == record.queries[0].image_sha256
 
 The replay rebuilds a query from the record alone: the ray-traced map is `raytrace_update`
 applied to the cached depth frame of every trajectory pose up to the query's step, and the
-context (pose, path, goal, start, attempted waypoints) comes from the trajectory, the path
-key and the earlier queries, so the PNG is byte for byte the one the model saw.
+context (pose, path, goal, start, attempted waypoints) comes from the trajectory, the
+goal and the earlier queries, so the PNG is byte for byte the one the model saw.
 """
 
 from __future__ import annotations
@@ -21,7 +21,9 @@ import jax.numpy as jnp
 import numpy as np
 from PIL import Image, ImageDraw
 
-from wayfinder_jax.closedloop.driver import WayFinderConfig, ground_truth_region
+from wayfinder_jax.closedloop.driver import ground_truth_region
+from wayfinder_jax.closedloop.records import EpisodeRecord
+from wayfinder_jax.closedloop.settings import WayFinderConfig
 from wayfinder_jax.config import get_preset
 from wayfinder_jax.highlevel.llm import QueryContext
 from wayfinder_jax.highlevel.prompt import build_query_from_context, get_ablation
@@ -58,29 +60,18 @@ LINE_PX = 12
 # ---------------------------------------------------------------- replay
 
 
-def _region_of(record: dict) -> Region:
-    if "region" not in record:
-        raise ValueError(f"episode {record.get('index')} has no region field")
-    return Region(*(int(v) for v in record["region"]))
+def _region_of(record: EpisodeRecord) -> Region:
+    return Region(*(int(v) for v in record.region))
 
 
-def _check_grid(grid, record: dict) -> None:
+def _check_grid(grid, record: EpisodeRecord) -> None:
     region = _region_of(record)
     if grid.region != region:
-        raise ValueError(f"episode {record.get('index')} ran on region {list(record['region'])}"
+        raise ValueError(f"episode {record.index} ran on region {record.region}"
                          f" but the grid covers {grid.region}")
-    if record.get("map", grid.map_name) != grid.map_name:
-        raise ValueError(f"episode {record.get('index')} ran on map {record['map']!r} but the "
+    if record.map != grid.map_name:
+        raise ValueError(f"episode {record.index} ran on map {record.map!r} but the "
                          f"grid is of map {grid.map_name!r}")
-
-
-def goal_of(key: str) -> tuple[float, float]:
-    """The goal `(x, y)` of a path key `"sx,sy,heading->gx,gy"`."""
-    try:
-        gx, gy = (float(v) for v in key.split("->")[1].split(","))
-    except (IndexError, ValueError):
-        raise ValueError(f"path key {key!r} is not 'sx,sy,heading->gx,gy'") from None
-    return gx, gy
 
 
 @partial(jax.jit, static_argnames=("camera", "origin", "shape"))
@@ -94,13 +85,13 @@ def _replay(depth: jax.Array, poses: jax.Array, count: jax.Array, camera,
     return jax.lax.fori_loop(0, count, body, jnp.full(shape, UNKNOWN, jnp.int8))
 
 
-def replay_global_map(grid, record: dict, step: int) -> np.ndarray:
+def replay_global_map(grid, record: EpisodeRecord, step: int) -> np.ndarray:
     """int8 `(NX, NY)` ray-traced map the loop held at `step` (0 = after the start frame):
     every trajectory pose up to and including `step`, in order, from all-unknown."""
     _check_grid(grid, record)
-    trajectory = np.asarray(record["trajectory"], np.float64).reshape(-1, 3)
+    trajectory = np.asarray(record.trajectory, np.float64).reshape(-1, 3)
     if not 0 <= step < len(trajectory):
-        raise ValueError(f"step {step} is out of range: episode {record.get('index')} has "
+        raise ValueError(f"step {step} is out of range: episode {record.index} has "
                          f"steps 0..{len(trajectory) - 1}")
     poses = trajectory[:step + 1]
     states = grid.states_of(poses[:, 0], poses[:, 1], poses[:, 2])
@@ -116,51 +107,51 @@ def replay_global_map(grid, record: dict, step: int) -> np.ndarray:
     return np.asarray(out)
 
 
-def _image_query_index(record: dict, query_index: int) -> int:
+def _image_query_index(record: EpisodeRecord, query_index: int) -> int:
     """The query whose image `query_index` sent (a re-ask reuses the one before it)."""
-    queries = record["queries"]
+    queries = record.queries
     if not 0 <= query_index < len(queries):
-        raise ValueError(f"query {query_index} is out of range: episode {record.get('index')} "
+        raise ValueError(f"query {query_index} is out of range: episode {record.index} "
                          f"has {len(queries)} queries")
-    if not get_ablation(record["ablation"]).sends_image:
-        raise ValueError(f"query {query_index} of episode {record.get('index')} sent no image "
-                         f"(ablation {record['ablation']} is text only)")
+    if not get_ablation(record.ablation).sends_image:
+        raise ValueError(f"query {query_index} of episode {record.index} sent no image "
+                         f"(ablation {record.ablation} is text only)")
     k = query_index
-    while k > 0 and queries[k]["reask"]:
+    while k > 0 and queries[k].reask:
         k -= 1
     return k
 
 
-def query_context(grid, world, record: dict, query_index: int) -> QueryContext:
+def query_context(grid, world, record: EpisodeRecord, query_index: int) -> QueryContext:
     """The `QueryContext` of query `query_index` (0-based) of `record`, rebuilt from the
     record (map replayed or ground truth, path, attempted waypoints)."""
-    queries = record["queries"]
+    queries = record.queries
     if not 0 <= query_index < len(queries):
-        raise ValueError(f"query {query_index} is out of range: episode {record.get('index')} "
+        raise ValueError(f"query {query_index} is out of range: episode {record.index} "
                          f"has {len(queries)} queries")
     _check_grid(grid, record)
-    step = int(queries[query_index]["step"])
+    step = int(queries[query_index].step)
     r = grid.region
-    full = record["observed"] == "full"
+    full = record.observed == "full"
     grid_map = ground_truth_region(world, r) if full else replay_global_map(grid, record, step)
-    trajectory = np.asarray(record["trajectory"], np.float64).reshape(-1, 3)
-    attempted = tuple(tuple(q["waypoint"]) for q in queries[:query_index]
-                      if q["waypoint"] is not None)
+    trajectory = np.asarray(record.trajectory, np.float64).reshape(-1, 3)
+    attempted = tuple(tuple(q.waypoint) for q in queries[:query_index]
+                      if q.waypoint is not None)
     return QueryContext(grid=grid_map, origin=(r.x0, r.y0), pose=tuple(trajectory[step]),
-                        goal=goal_of(record["path"]),
+                        goal=(float(record.goal[0]), float(record.goal[1])),
                         start=(float(trajectory[0, 0]), float(trajectory[0, 1])),
                         path=trajectory[:step + 1], attempted=attempted,
                         bounds=(r.x0, r.y0, r.x1, r.y1))
 
 
-def query_image(grid, world, record: dict, query_index: int) -> bytes:
+def query_image(grid, world, record: EpisodeRecord, query_index: int) -> bytes:
     """PNG bytes the loop sent with query `query_index` (0-based) of `record`, rebuilt from
     the record; ValueError when the index is out of range or the query had no image."""
     k = _image_query_index(record, query_index)
     ctx = query_context(grid, world, record, k)
-    ablation = WayFinderConfig(observed=record["observed"],
-                               ablation=record["ablation"]).prompt_ablation()
-    return build_query_from_context(ctx, ablation, size=int(record["image_size"])).image_png
+    ablation = WayFinderConfig(observed=record.observed,
+                               ablation=record.ablation).prompt_ablation()
+    return build_query_from_context(ctx, ablation, size=int(record.image_size)).image_png
 
 
 # ---------------------------------------------------------------- drawing
@@ -203,21 +194,21 @@ def _marker(draw: ImageDraw.ImageDraw, kind: str, u: float, v: float, r: int, li
         draw.line([(u - s, v + s), (u + s, v - s)], fill=REJECTED_RGB, width=w)
 
 
-def _draw_episodes(canvas: _Canvas, records: Sequence[dict], label_triggers: bool) -> None:
+def _draw_episodes(canvas: _Canvas, records: Sequence[EpisodeRecord], label_triggers: bool) -> None:
     """Trajectories first, then each marker kind over all of them (triggers on top)."""
     draw, r, line = canvas.draw, canvas.marker, canvas.line
     for rec in records:
-        pts = [canvas.px(x, y) for x, y, _ in rec["trajectory"]]
+        pts = [canvas.px(x, y) for x, y, _ in rec.trajectory]
         if len(pts) > 1:
-            draw.line(pts, fill=SUCCESS_RGB if rec["success"] else FAILURE_RGB, width=line,
+            draw.line(pts, fill=SUCCESS_RGB if rec.success else FAILURE_RGB, width=line,
                       joint="curve")
     layers = {
-        "start": [rec["trajectory"][0][:2] for rec in records],
-        "goal": [goal_of(rec["path"]) for rec in records],
-        "rejected": [q["waypoint"] for rec in records for q in rec["queries"]
-                     if q["decision"] == "rejected"],
-        "waypoint": [w for rec in records for w in rec["waypoints"]],
-        "trigger": [rec["trajectory"][t][:2] for rec in records for t, kind in rec["events"]
+        "start": [rec.trajectory[0][:2] for rec in records],
+        "goal": [tuple(rec.goal) for rec in records],
+        "rejected": [q.waypoint for rec in records for q in rec.queries
+                     if q.decision == "rejected"],
+        "waypoint": [w for rec in records for w in rec.waypoints],
+        "trigger": [rec.trajectory[t][:2] for rec in records for t, kind in rec.events
                     if kind == "trigger"],
     }
     for kind, points in layers.items():
@@ -226,9 +217,9 @@ def _draw_episodes(canvas: _Canvas, records: Sequence[dict], label_triggers: boo
     if label_triggers:
         for rec in records:
             steps: dict[tuple[int, int], list[int]] = {}
-            for t, kind in rec["events"]:
+            for t, kind in rec.events:
                 if kind == "trigger":
-                    x, y, _ = rec["trajectory"][t]
+                    x, y, _ = rec.trajectory[t]
                     steps.setdefault((x, y), []).append(t)
             for (x, y), ts in steps.items():
                 u, v = canvas.px(x, y)
@@ -277,15 +268,15 @@ def _auto_scale(box: Region, scale: int | None) -> int:
     return max(1, round(TARGET_SIDE_PX / max(box.x1 - box.x0 + 1, box.y1 - box.y0 + 1)))
 
 
-def _spread(records: Sequence[dict], count: int) -> list[dict]:
+def _spread(records: Sequence[EpisodeRecord], count: int) -> list[EpisodeRecord]:
     """Up to `count` records evenly spread over the records sorted by `optimal`."""
-    ordered = sorted(records, key=lambda rec: rec["optimal"])
+    ordered = sorted(records, key=lambda rec: rec.optimal)
     picks = np.floor(np.linspace(0, len(ordered) - 1, min(count, len(ordered))) + 0.5)
     return [ordered[i] for i in np.unique(picks.astype(int))]
 
 
-def trajectory_figure(world, records: Sequence[dict], *, region=None, max_episodes: int = 16,
-                      scale: int | None = None) -> Image.Image:
+def trajectory_figure(world, records: Sequence[EpisodeRecord], *, region=None,
+                      max_episodes: int = 16, scale: int | None = None) -> Image.Image:
     """RGB top view of `world` cropped to `region` (default: the box around the records'
     regions) at `scale` px per metre (default: about 1000 px on the longer side), with up
     to `max_episodes` trajectories spread over difficulty and a legend strip below."""
@@ -302,17 +293,17 @@ def trajectory_figure(world, records: Sequence[dict], *, region=None, max_episod
     shown = _spread(records, max_episodes)
     canvas = _Canvas(world, box, _auto_scale(box, scale))
     _draw_episodes(canvas, shown, label_triggers=False)
-    won = sum(bool(rec["success"]) for rec in shown)
+    won = sum(bool(rec.success) for rec in shown)
     title = (f"{world.name} x [{box.x0}, {box.x1}] y [{box.y0}, {box.y1}]: {len(shown)} of "
              f"{len(records)} episodes shown, {won} succeeded")
     return _with_legend(canvas.image, title)
 
 
-def _episode_box(grid, record: dict) -> Region:
+def _episode_box(grid, record: EpisodeRecord) -> Region:
     """The episode's extent (trajectory, goal, waypoints) plus a margin, inside its region."""
     r = grid.region
-    points = [p[:2] for p in record["trajectory"]] + [goal_of(record["path"])]
-    points += [q["waypoint"] for q in record["queries"] if q["waypoint"] is not None]
+    points = [p[:2] for p in record.trajectory] + [tuple(record.goal)]
+    points += [q.waypoint for q in record.queries if q.waypoint is not None]
     xy = np.array(points, np.float64)
     inside = ((xy[:, 0] >= r.x0) & (xy[:, 0] <= r.x1) & (xy[:, 1] >= r.y0)
               & (xy[:, 1] <= r.y1))
@@ -322,14 +313,14 @@ def _episode_box(grid, record: dict) -> Region:
                   min(r.y1, int(hi[1])))
 
 
-def episode_figure(grid, world, record: dict, *, scale: int | None = None) -> Image.Image:
+def episode_figure(grid, world, record: EpisodeRecord, *, scale: int | None = None) -> Image.Image:
     """One episode large: cropped to its extent, each trigger labelled with its step(s)."""
     _check_grid(grid, record)
     box = _episode_box(grid, record)
     canvas = _Canvas(world, box, _auto_scale(box, scale))
     _draw_episodes(canvas, [record], label_triggers=True)
-    decisions = [q["decision"] for q in record["queries"]]
-    title = (f"episode {record.get('index')} {record['path']} (optimal {record['optimal']}): "
-             f"{'success' if record['success'] else 'failure'} in {record['steps']} steps, "
+    decisions = [q.decision for q in record.queries]
+    title = (f"episode {record.index} {record.path} (optimal {record.optimal}): "
+             f"{'success' if record.success else 'failure'} in {record.steps} steps, "
              f"{len(decisions)} queries, {decisions.count('accepted')} accepted")
     return _with_legend(canvas.image, title)

@@ -3,7 +3,7 @@
     summary = summarize_run(records)                     # low level as the length reference
     summary = summarize_run(records, reference=default)  # Table V: relative to WayFinder (I)
 
-Records are the driver's episode dicts. Recovery pairs every episode with the same path
+Records are the driver's `EpisodeRecord`s. Recovery pairs every episode with the same path
 flown by the low-level policy alone (`low_level_success`): the recovery rate is the share
 of low-level failures that succeed here, the failed recovery rate the share of low-level
 successes that fail here. Each rate `<name>_rate` has its 95% Wilson interval over the
@@ -18,14 +18,8 @@ from collections import Counter
 import numpy as np
 
 from wayfinder_jax.agent.evaluate import summarize
+from wayfinder_jax.closedloop.records import DECISIONS, EpisodeRecord
 from wayfinder_jax.intervals import ci95
-
-DECISIONS = ("accepted", "parse_error", "rejected", "client_error")
-
-
-def config_label(record: dict) -> str:
-    """`backend/model/observed/ablation` of the run a record belongs to."""
-    return "/".join(str(record[k]) for k in ("backend", "model", "observed", "ablation"))
 
 
 def _rate(count: int, total: int) -> float | None:
@@ -48,18 +42,19 @@ def _spl(success: bool, optimal: int, steps: int) -> float:
     return optimal / max(steps, optimal) if success else 0.0
 
 
-def _outcomes(records: list[dict]) -> dict:
+def _outcomes(records: list[EpisodeRecord]) -> dict:
     n = len(records)
-    recovered = sum(r["success"] and not r["low_level_success"] for r in records)
-    broken = sum(r["low_level_success"] and not r["success"] for r in records)
-    ll_successes = sum(bool(r["low_level_success"]) for r in records)
+    recovered = sum(r.success and not r.low_level_success for r in records)
+    broken = sum(r.low_level_success and not r.success for r in records)
+    ll_successes = sum(bool(r.low_level_success) for r in records)
     ll_failures = n - ll_successes
-    successes = sum(bool(r["success"]) for r in records)
+    successes = sum(bool(r.success) for r in records)
     return {
         "episodes": n,
         "success_rate": _rate(successes, n),
         "success_rate_ci95": ci95(successes, n),
-        "buckets": summarize(records)["buckets"],
+        "buckets": summarize([r.success for r in records],
+                             [r.optimal for r in records])["buckets"],
         "low_level_success_rate": _rate(ll_successes, n),
         "low_level_success_rate_ci95": ci95(ll_successes, n),
         "recovery_rate": _rate(recovered, ll_failures),
@@ -70,26 +65,26 @@ def _outcomes(records: list[dict]) -> dict:
         "failed_recovery_rate_ci95": ci95(broken, ll_successes),
         "broken": broken,
         "low_level_successes": ll_successes,
-        "spl": _mean([_spl(r["success"], r["optimal"], r["steps"]) for r in records]),
-        "low_level_spl": _mean([_spl(r["low_level_success"], r["optimal"], r["low_level_steps"])
+        "spl": _mean([_spl(r.success, r.optimal, r.steps) for r in records]),
+        "low_level_spl": _mean([_spl(r.low_level_success, r.optimal, r.low_level_steps)
                                 for r in records]),
     }
 
 
-def _relative_length(records: list[dict], reference: list[dict] | None) -> dict:
+def _relative_length(records: list[EpisodeRecord], reference: list[EpisodeRecord] | None) -> dict:
     if reference is None:
-        pairs = [(r["steps"], r["low_level_steps"]) for r in records
-                 if r["success"] and r["low_level_success"]]
+        pairs = [(r.steps, r.low_level_steps) for r in records
+                 if r.success and r.low_level_success]
         label = "low-level"
     else:
         by_path = {}
         for ref in reference:
-            if ref["path"] in by_path:
-                raise ValueError(f"reference has path {ref['path']!r} twice")
-            by_path[ref["path"]] = ref
-        pairs = [(r["steps"], by_path[r["path"]]["steps"]) for r in records
-                 if r["success"] and r["path"] in by_path and by_path[r["path"]]["success"]]
-        label = config_label(reference[0]) if reference else None
+            if ref.path in by_path:
+                raise ValueError(f"reference has path {ref.path!r} twice")
+            by_path[ref.path] = ref
+        pairs = [(r.steps, by_path[r.path].steps) for r in records
+                 if r.success and r.path in by_path and by_path[r.path].success]
+        label = reference[0].run_label if reference else None
     return {
         "relative_path_length": _mean([steps / ref_steps for steps, ref_steps in pairs]),
         "relative_path_length_episodes": len(pairs),
@@ -97,44 +92,45 @@ def _relative_length(records: list[dict], reference: list[dict] | None) -> dict:
     }
 
 
-def _query_stats(records: list[dict]) -> dict:
-    queries = [q for r in records for q in r["queries"]]
-    decisions = Counter(q["decision"] for q in queries)
+def _query_stats(records: list[EpisodeRecord]) -> dict:
+    queries = [q for r in records for q in r.queries]
+    decisions = Counter(q.decision for q in queries)
     unknown = set(decisions) - set(DECISIONS)
     if unknown:
         raise ValueError(f"unknown query decisions {sorted(unknown)}; expected {DECISIONS}")
-    reasons = Counter(q["reason"] for q in queries if q["decision"] == "rejected")
-    latency = [q["latency_s"] for q in queries if q["latency_s"] is not None]
-    overhead = [q["overhead_s"] for q in queries]
+    reasons = Counter(q.reason for q in queries if q.decision == "rejected")
+    latency = [q.latency_s for q in queries if q.latency_s is not None]
+    overhead = [q.overhead_s for q in queries]
     return {
         "queries": len(queries),
         "queries_per_episode": _rate(len(queries), len(records)),
-        "reasks": sum(bool(q["reask"]) for q in queries),
+        "reasks": sum(bool(q.reask) for q in queries),
         "accepted": decisions["accepted"],
         "parse_failures": decisions["parse_error"],
         "client_errors": decisions["client_error"],
         "rejected": decisions["rejected"],
         "rejected_by_reason": {str(k): reasons[k] for k in sorted(reasons, key=str)},
-        "episodes_with_queries": sum(bool(r["queries"]) for r in records),
+        "episodes_with_queries": sum(bool(r.queries) for r in records),
         "latency_p50_s": _percentile(latency, 50),
         "latency_p95_s": _percentile(latency, 95),
         "overhead_p50_s": _percentile(overhead, 50),
         "overhead_p95_s": _percentile(overhead, 95),
         "overhead_mean_s": _mean(overhead),
         "prompt_tokens": _sum_or_none(
-            [q["prompt_tokens"] for q in queries if q["prompt_tokens"] is not None]),
+            [q.prompt_tokens for q in queries if q.prompt_tokens is not None]),
         "completion_tokens": _sum_or_none(
-            [q["completion_tokens"] for q in queries if q["completion_tokens"] is not None]),
+            [q.completion_tokens for q in queries if q.completion_tokens is not None]),
     }
 
 
-def summarize_run(records: list[dict], reference: list[dict] | None = None) -> dict:
+def summarize_run(records: list[EpisodeRecord],
+                  reference: list[EpisodeRecord] | None = None) -> dict:
     """Accuracy, recovery, path length, SPL and query statistics of one run on one map.
 
     `reference`: records of another configuration (matched by `path`) for the relative path
     length; without it the low-level policy on the same paths is the reference.
     """
-    runs = {(r["map"], config_label(r)) for r in records}
+    runs = {(r.map, r.run_label) for r in records}
     if len(runs) > 1:
         raise ValueError(f"records mix runs {sorted(runs)}; summarize one run on one map")
     return {**_outcomes(records), **_relative_length(records, reference),

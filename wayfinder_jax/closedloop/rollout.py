@@ -30,9 +30,9 @@ from flax import struct
 
 from wayfinder_jax.agent.lowlevel import LowLevel, low_level_actions
 from wayfinder_jax.config import Camera
-from wayfinder_jax.env import EnvParams, EnvState, WayFinderEnv, fresh_history, pose
+from wayfinder_jax.env import EnvParams, EnvState, WayFinderEnv, fresh_history, pose, tree_where
 from wayfinder_jax.highlevel.raytrace import UNKNOWN, raytrace_update
-from wayfinder_jax.highlevel.trigger import DEFAULT_EPSILON_M, DEFAULT_WINDOW, StallWindow
+from wayfinder_jax.highlevel.trigger import StallWindow
 
 NO_STATE = -1
 EVENT_NONE, EVENT_TRIGGER, EVENT_WAYPOINT_REACHED = 0, 1, 2
@@ -93,22 +93,17 @@ class Outcomes:
 
 @dataclass(frozen=True)
 class LoopStatics:
-    """Static (hashable) settings of the device loop. map_shape None = no ray-traced map
-    (the fully observed variant)."""
+    """Static (hashable) settings of the device loop, derived from the run's settings by
+    `WayFinderConfig.loop_statics`. map_shape None = no ray-traced map (the fully observed
+    variant)."""
 
     camera: Camera
     map_origin: tuple[int, int]
     map_shape: tuple[int, int] | None
-    window: int = DEFAULT_WINDOW
-    epsilon_m: float = DEFAULT_EPSILON_M
-    max_queries: int = 10
-    query_batch: int = 32
-
-
-def _where(mask, new, old):
-    """Per-slot select over a pytree with leading axis `B`."""
-    return jax.tree_util.tree_map(
-        lambda a, b: jnp.where(mask.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), new, old)
+    window: int
+    epsilon_m: float
+    max_queries: int
+    query_batch: int
 
 
 def _distance_to_goal(env_params: EnvParams, env: EnvState) -> jax.Array:
@@ -177,7 +172,7 @@ def advance(policy: LowLevel, env_params: EnvParams, episodes: Episodes, slots: 
         stepped, _, terminated, truncated, info = jax.vmap(
             WayFinderEnv.transition, in_axes=(0, 0, None))(env, action, env_params)
         moved = movable(s)
-        env = _where(moved, stepped, env)
+        env = tree_where(moved, stepped, env)
         ep = jnp.where(moved, s.episode, n)  # n: dropped by the scatters below
         o = o.replace(trajectory=o.trajectory.at[ep, env.time].set(env.state, mode="drop"))
 
@@ -189,7 +184,7 @@ def advance(policy: LowLevel, env_params: EnvParams, episodes: Episodes, slots: 
                               env.history))
         distance = _distance_to_goal(env_params, env)
         window = s.window.reset_where(reached)
-        window = _where(moved, window.push(distance), window)
+        window = tree_where(moved, window.push(distance), window)
         fired = moved & ~done & window.triggered(st.epsilon_m) & (s.queries_left > 0)
         event = jnp.where(fired, EVENT_TRIGGER, jnp.where(reached, EVENT_WAYPOINT_REACHED,
                                                           EVENT_NONE)).astype(jnp.int8)
@@ -205,9 +200,9 @@ def advance(policy: LowLevel, env_params: EnvParams, episodes: Episodes, slots: 
         rank = s.next_rank + jnp.cumsum(done, dtype=jnp.int32) - 1
         loaded = done & (rank < n)
         new_ep, fresh = _load(env_params, episodes, rank)
-        env = _where(loaded, fresh, env)
+        env = tree_where(loaded, fresh, env)
         fresh_window = window.reset().push(_distance_to_goal(env_params, fresh))
-        window = _where(loaded, fresh_window, window)
+        window = tree_where(loaded, fresh_window, window)
         o = o.replace(trajectory=o.trajectory.at[jnp.where(loaded, new_ep, n), 0].set(
             fresh.state, mode="drop"))
         maps = s.global_map
@@ -235,7 +230,7 @@ def apply_answers(env_params: EnvParams, slots: Slots, accept, waypoint, queries
         target=jnp.where(accept[:, None], waypoint.astype(jnp.float32), env.target),
         history=jnp.where(accept[:, None], jax.vmap(fresh_history)(env.state), env.history))
     restarted = slots.window.reset().push(_distance_to_goal(env_params, env))
-    return slots.replace(env=env, window=_where(accept, restarted, slots.window),
+    return slots.replace(env=env, window=tree_where(accept, restarted, slots.window),
                          waiting=jnp.zeros_like(slots.waiting),
                          on_waypoint=slots.on_waypoint | accept,
                          queries_left=jnp.asarray(queries_left, jnp.int32))

@@ -151,11 +151,11 @@ def row_key(row: dict) -> tuple:
     return row["label"], row["map"], row["observed"], row["ablation"]
 
 
-def _length_ratios(records: list[dict], reference: list[dict]) -> list[float]:
-    """steps / reference steps on the paths both solved (matched by `path`)."""
-    solved = {r["path"]: r["steps"] for r in reference if r["success"]}
-    return [r["steps"] / solved[r["path"]] for r in records
-            if r["success"] and r["path"] in solved]
+def _length_ratios(records: list, reference: list) -> list[float]:
+    """steps / reference steps on the paths both solved (matched by `path`), of two runs'
+    `EpisodeRecord`s."""
+    solved = {r.path: r.steps for r in reference if r.success}
+    return [r.steps / solved[r.path] for r in records if r.success and r.path in solved]
 
 
 def _ablation_table(rows: list[dict], episodes: dict | None = None,

@@ -13,9 +13,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-DEFAULT_WINDOW = 8
-"""N in eq. 4: the window spans steps t - N .. t, i.e. N + 1 distances."""
-DEFAULT_EPSILON_M = 1.0
+from wayfinder_jax.config import DEFAULT_EPSILON_M, DEFAULT_WINDOW
 
 
 def stall_progress(distances) -> jax.Array:

@@ -1,0 +1,234 @@
+"""An eval run directory and the format of its files, in one place.
+
+    RUN/config.json       what the run is (split, subset, policy digest, client, settings)
+    RUN/episodes.jsonl    one `EpisodeRecord.to_json()` line per finished episode
+    RUN/low_level.json    per map, path key -> the low level's success on every path considered
+    RUN/summary.json      the table rows and per-map summaries (rewritten by each command)
+    RUN/tables.md, *.csv  the paper's Tables I-V (`closedloop.tables`)
+    RUN/figures/          trajectories and one state map per map (`closedloop.figures`)
+
+Each finished episode is appended as one JSON line, flushed and fsynced, so an interrupted
+run loses nothing it finished; a torn last line (a crash mid-write) is dropped with a
+warning and cut off before the next append. `config.json` pins what the run is; resuming
+with a different configuration is refused rather than mixing two runs in one file. One
+process at a time writes a directory: `run.lock` is held with `flock` for the life of the
+process (the kernel drops it when the process dies, kill -9 included), and a second writer
+is refused with the first one's pid and command.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import warnings
+from pathlib import Path
+
+from wayfinder_jax.closedloop.records import EpisodeRecord
+from wayfinder_jax.rundir import lock_run_dir, usable_run_dir
+
+EPISODES_FILE = "episodes.jsonl"
+CONFIG_FILE = "config.json"
+LOW_LEVEL_FILE = "low_level.json"
+SUMMARY_FILE = "summary.json"
+ROW_FIELDS = ("label", "map", "observed", "ablation", "summary")
+"""What every table row of a summary holds."""
+
+
+class RunLog:
+    """`RunLog(dir, config)`: creates the directory or checks that it holds the same run."""
+
+    def __init__(self, directory: str | os.PathLike, config: dict):
+        self.dir = usable_run_dir(Path(directory))
+        lock_run_dir(self.dir)
+        self.episodes_path = self.dir / EPISODES_FILE
+        config_path = self.dir / CONFIG_FILE
+        config = json.loads(json.dumps(config))
+        if config_path.exists():
+            try:
+                stored = json.loads(config_path.read_text())
+            except ValueError as err:
+                raise ValueError(f"{config_path} is not JSON ({err}); delete the directory "
+                                 f"or pass another --out") from err
+            if not isinstance(stored, dict):
+                raise ValueError(f"{config_path} holds a {type(stored).__name__}, not a run "
+                                 f"configuration; delete the directory or pass another --out")
+            if stored != config:
+                diff = sorted(k for k in set(stored) | set(config)
+                              if stored.get(k) != config.get(k))
+                raise ValueError(
+                    f"{self.dir} holds a run with a different configuration (differs in "
+                    f"{', '.join(diff)}); pass another --out, or delete the directory")
+        else:
+            config_path.write_text(json.dumps(config, indent=2, sort_keys=True) + "\n")
+        self.records = load_episodes(self.episodes_path, repair=True)
+
+    @staticmethod
+    def read(directory: str | os.PathLike) -> list[EpisodeRecord]:
+        """The finished episodes of a run directory (read only; e.g. a reference run)."""
+        path = Path(directory) / EPISODES_FILE
+        if not path.exists():
+            raise ValueError(f"{directory} holds no {EPISODES_FILE}")
+        return load_episodes(path)
+
+    def keep_map_version(self, map_name: str, sha256: str, region) -> None:
+        """Set aside (in memory; the file keeps them) the episodes of `map_name` flown on
+        another version of it (content hash or region), with a warning naming how many:
+        a map changed under the same name is flown again, not resumed."""
+        want = (sha256, tuple(region))
+        stale = [r for r in self.records if r.map == map_name and r.key[1:3] != want]
+        if stale:
+            seen = sorted({str(r.map_sha256)[:12] for r in stale})
+            warnings.warn(f"{self.episodes_path}: {len(stale)} episodes of map {map_name!r} "
+                          f"were flown on another version of it (map sha256 {', '.join(seen)}"
+                          f"..., now {sha256[:12]}..., or another region); they are ignored "
+                          f"and those paths are flown again", stacklevel=2)
+            self.records = [r for r in self.records if not any(r is x for x in stale)]
+
+    def done_keys(self, map_name: str) -> set[str]:
+        return {r.path for r in self.records if r.map == map_name}
+
+    def of_map(self, map_name: str) -> list[EpisodeRecord]:
+        return [r for r in self.records if r.map == map_name]
+
+    def append(self, record: EpisodeRecord) -> None:
+        """Append one finished episode (flushed, fsynced); ValueError when the disk refuses
+        it (full, read-only): the episodes before it are kept, and rerunning resumes."""
+        line = json.dumps(record.to_json(), sort_keys=True, allow_nan=False) + "\n"
+        try:
+            with open(self.episodes_path, "a") as f:
+                f.write(line)
+                f.flush()
+                os.fsync(f.fileno())
+        except OSError as err:
+            raise ValueError(f"{self.episodes_path}: an episode could not be written "
+                             f"({err.strerror}); the {len(self.records)} episodes before it "
+                             f"are kept: free space and rerun the same command to resume") from err
+        self.records.append(record)
+
+
+def load_episodes(path: Path, *, repair: bool = False) -> list[EpisodeRecord]:
+    """Records of an episodes JSONL. A torn last line is dropped with a warning (and cut
+    off the file when `repair`); a malformed line elsewhere, or valid JSON that is not an
+    episode record (`EpisodeRecord.from_json`), raises ValueError naming the line and what
+    is wrong; a line repeating an earlier episode (`EpisodeRecord.key`) is counted once,
+    with a warning."""
+    if not path.exists():
+        return []
+    data = path.read_bytes()
+    records, good, number = [], 0, 0
+    first_line: dict[tuple, int] = {}
+    for line in data.splitlines(keepends=True):
+        try:
+            if not line.endswith(b"\n"):
+                raise ValueError("no newline")
+            record = json.loads(line)
+        except ValueError:
+            if data[good + len(line):].strip():
+                raise ValueError(f"{path}: line {number + 1} is not valid JSON") from None
+            warnings.warn(f"{path}: dropping a torn last line ({len(line)} bytes) from an "
+                          "interrupted run", stacklevel=3)
+            if repair:
+                with open(path, "r+b") as f:
+                    f.truncate(good)
+            break
+        number += 1
+        try:
+            record = EpisodeRecord.from_json(record)
+        except ValueError as err:
+            raise ValueError(f"{path}: line {number} is valid JSON but not an episode record "
+                             f"({err}); the file was edited or is not an episodes file") from None
+        key = record.key
+        if key in first_line:
+            warnings.warn(f"{path}: line {number} repeats the episode of line "
+                          f"{first_line[key]} (map {key[0]!r}, path {key[3]}); it is counted "
+                          f"once", stacklevel=3)
+        else:
+            first_line[key] = number
+            records.append(record)
+        good += len(line)
+    return records
+
+
+def read_low_level_outcomes(out: Path) -> dict[str, dict[str, bool]]:
+    """Per map, path key -> low-level success ({} without `low_level.json`); ValueError
+    naming the file when it is not that."""
+    path = Path(out) / LOW_LEVEL_FILE
+    if not path.exists():
+        return {}
+    try:
+        data = json.loads(path.read_text())
+    except ValueError as err:
+        raise ValueError(f"{path} is not JSON ({err}); delete it and rerun the command to "
+                         f"fly the low level again") from err
+    if not isinstance(data, dict) or not all(
+            isinstance(v, dict) and all(isinstance(s, bool) for s in v.values())
+            for v in data.values()):
+        raise ValueError(f"{path} is not a map -> {{path: success}} object; delete it and "
+                         f"rerun the command to fly the low level again")
+    return data
+
+
+def add_low_level_outcomes(out: Path, name: str, outcomes: dict[str, bool]) -> None:
+    """Merge one map's low-level outcomes into `low_level.json` (written whole, then
+    renamed into place)."""
+    merged = read_low_level_outcomes(out)
+    merged[name] = {**merged.get(name, {}), **outcomes}
+    tmp = Path(out) / (LOW_LEVEL_FILE + ".tmp")
+    tmp.write_text(json.dumps(merged, sort_keys=True) + "\n")
+    tmp.replace(Path(out) / LOW_LEVEL_FILE)
+
+
+def write_summary(out: Path, summary: dict) -> Path:
+    path = Path(out) / SUMMARY_FILE
+    path.write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    return path
+
+
+def summary_rows(run) -> list[dict]:
+    """The table rows of a run directory's summary.json; ValueError naming the file when it
+    is missing, not JSON, or its rows lack `ROW_FIELDS`."""
+    path = Path(run) / SUMMARY_FILE
+    if not path.is_file():
+        raise ValueError(f"{run} holds no {SUMMARY_FILE} (is it a finished eval run?)")
+    try:
+        data = json.loads(path.read_text())
+    except ValueError as err:
+        raise ValueError(f"{path} is not JSON ({err}); rerun the run's command to rewrite "
+                         f"it") from err
+    rows = data.get("rows") if isinstance(data, dict) else None
+    if not isinstance(rows, list) or not all(
+            isinstance(r, dict) and all(k in r for k in ROW_FIELDS)
+            and isinstance(r["summary"], dict) for r in rows):
+        raise ValueError(f"{path}: its rows are not table rows (objects with "
+                         f"{', '.join(ROW_FIELDS)}); rerun the run's command to rewrite it")
+    return rows
+
+
+def merged_rows(run_dirs) -> list[dict]:
+    """The table rows of several runs; each low-level row ("none", "greedy") of a map is kept
+    once."""
+    from wayfinder_jax.closedloop.tables import is_low_level
+
+    rows, seen = [], set()
+    for run in run_dirs:
+        for row in summary_rows(run):
+            key = (row["label"], row["map"], row["observed"], row["ablation"])
+            if is_low_level(row) and key in seen:
+                continue
+            seen.add(key)
+            rows.append(row)
+    return rows
+
+
+def merged_episodes(run_dirs) -> dict[tuple, list[EpisodeRecord]]:
+    """`row_key` -> episode records of every WayFinder row of the runs (Table V's lengths)."""
+    from wayfinder_jax.closedloop.tables import is_low_level, row_key
+
+    episodes = {}
+    for run in run_dirs:
+        rows = summary_rows(run)
+        records = load_episodes(Path(run) / EPISODES_FILE)  # none when no path needed one
+        for row in rows:
+            if not is_low_level(row):
+                episodes[row_key(row)] = [r for r in records if r.map == row["map"]]
+    return episodes

@@ -1,0 +1,426 @@
+"""An evaluation, start to end: what `wayfinder eval`, `ablations`, the demo and the bench
+scripts run. The CLI parses, calls one function here and prints what it returns.
+
+    result = run_eval(options)             # WayFinder: a resumable run directory
+    result = run_low_level(options)        # the low level alone (one or several policies)
+
+`run_eval` reads top to bottom: per map it loads the split (`load_split`), flies the low
+level on every path (reusing stored outcomes), flies WayFinder on the paths still to do
+(each finished `EpisodeRecord` appended to the run directory as it ends), and summarises
+the map; then it builds the tables of the whole directory and writes its summary. A
+`Reporter` hears of each stage as it happens (the CLI prints; the default is silent). A
+fatal client error raises `LoopAborted` after every finished episode is saved.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from wayfinder_jax.closedloop.eval_options import EvalOptions
+
+NEEDS_EVERY_PATH = {"success_rate": None, "success_rate_ci95": None,
+                    "failed_recovery_rate": None, "failed_recovery_rate_ci95": None}
+"""Summary values a `--subset low-level-failures` run cannot know (they need every path)."""
+
+
+@dataclass(frozen=True)
+class LoadedSplit:
+    """One map of a run: the map, its path set (after `--limit`), the grid and env params."""
+
+    world: object
+    records: object
+    grid: object
+    env_params: object
+
+    @property
+    def name(self) -> str:
+        return self.world.name
+
+
+@dataclass(frozen=True)
+class MapResult:
+    """What one map of a run gave. `low_level`: `evaluate_records`'s result (summary,
+    `outcomes`, `wall_s`, `reused`); `summary`: WayFinder's (`metrics.summarize_run`; None
+    for a low-level run); `considered` / `resumed`: paths flown by WayFinder in all and
+    taken from an earlier command; `seconds`: wall time per stage."""
+
+    name: str
+    split: LoadedSplit
+    low_level: dict
+    summary: dict | None = None
+    considered: int = 0
+    resumed: int = 0
+    seconds: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """A WayFinder run: its directory, row label, per-map results, table rows and the
+    tables written."""
+
+    out: Path
+    label: str
+    maps: dict[str, MapResult]
+    rows: list[dict]
+    tables: dict
+    written: list[Path]
+    wall_s: float
+
+
+@dataclass(frozen=True)
+class LowLevelResult:
+    """A low-level run: per policy file, its digest, per-map results and the pooled summary
+    (`per_policy`); with several policies, the mean over them (`over_seeds`)."""
+
+    per_policy: list[dict]
+    over_seeds: dict | None
+    wall_s: float
+
+
+class Reporter:
+    """Hears of an evaluation's stages as they happen; each method does nothing here."""
+
+    def policy_started(self, file: str | None, digest: str) -> None: ...
+
+    def run_started(self, out: Path, label: str, options: EvalOptions,
+                    episodes_path: Path) -> None: ...
+
+    def map_done(self, result: MapResult) -> None: ...
+
+
+def fixed_subset(records, limit: int | None):
+    """A fixed random subset of `limit` paths (seed 0), in their original order."""
+    import numpy as np
+
+    if limit is None or limit >= len(records):
+        return records
+    return records.take(np.sort(np.random.default_rng(0).permutation(len(records))[:limit]))
+
+
+def load_split(options: EvalOptions, name: str, preset: str) -> LoadedSplit:
+    """One `--map` (a reference name or a `.npz`) and its path set (`--paths`, else the
+    committed `--split`) after `--limit`; ValueError when the path set was made for another
+    map (content hash) or region."""
+    from wayfinder_jax.env import WayFinderEnv
+    from wayfinder_jax.paths import PathRecords, load_paths
+    from wayfinder_jax.world.grid import load_grid
+    from wayfinder_jax.world.maps import load_map, reference_names
+
+    world = load_map(name)
+    if not options.paths and name not in reference_names():
+        raise ValueError(f"--map {name} is not a reference map, so it has no committed "
+                         f"--split {options.split!r}; make one with `wayfinder paths --map {name} "
+                         f"--split test --out SET.npz` and pass --paths SET.npz")
+    records = PathRecords.load(options.paths) if options.paths else load_paths(name, options.split)
+    made_for = records.meta.get("map_sha256")
+    if options.paths and made_for != world.sha256():
+        raise ValueError(f"--paths {options.paths} was made for map {records.meta.get('map')!r} "
+                         f"(sha256 {str(made_for)[:12]}...), not for --map {name} (sha256 "
+                         f"{world.sha256()[:12]}...); pass the map the set was made on")
+    records = fixed_subset(records, options.limit)
+    grid = load_grid(world, preset, region=records.meta.get("region"),
+                     show_progress=not options.quiet)
+    try:
+        pathset = records.to_pathset(grid)
+    except ValueError as err:
+        if not options.paths:
+            raise
+        raise ValueError(f"--paths {options.paths} does not belong to --map {name}: {err}") from err
+    return LoadedSplit(world, records, grid, WayFinderEnv.make_params(grid, pathset))
+
+
+def outcome_store(options: EvalOptions):
+    """The low level's outcome store: `--store`, else `eval/outcomes.jsonl` in the cache."""
+    from wayfinder_jax.agent.evaluate import OutcomeStore
+    from wayfinder_jax.cachedir import cache_dir
+
+    return OutcomeStore(Path(options.store) if options.store else
+                        cache_dir() / "eval" / "outcomes.jsonl")
+
+
+def _fly_low_level(options: EvalOptions, policy, split: LoadedSplit, store) -> dict:
+    from wayfinder_jax.agent.evaluate import evaluate_records
+
+    return evaluate_records(policy, split.env_params, split.grid, split.records,
+                            map_name=split.name, split=options.split, store=store,
+                            slots=options.wayfinder.slots)
+
+
+def run_low_level(options: EvalOptions, reporter: Reporter | None = None) -> LowLevelResult:
+    """Fly the low level on each map; with several `--policy` files (seeds), each in turn
+    and then their mean over seeds with its interval (`intervals.over_seeds`)."""
+    from wayfinder_jax.agent.evaluate import policy_digest, summarize
+    from wayfinder_jax.agent.lowlevel import load_low_level
+    from wayfinder_jax.intervals import over_seeds
+
+    reporter = reporter or Reporter()
+    t0 = time.perf_counter()
+    store = outcome_store(options)
+    files = options.policies or (None,)
+    runs = []
+    for file in files:
+        policy = load_low_level(options.low_level, file)
+        digest = policy_digest(policy)
+        reporter.policy_started(file, digest)
+        per_map, everything = {}, []
+        for name in options.maps:
+            t1 = time.perf_counter()
+            split = load_split(options, name, policy.preset)
+            t2 = time.perf_counter()
+            low = _fly_low_level(options, policy, split, store)
+            everything += low["outcomes"]
+            result = MapResult(split.name, split, low, seconds={
+                "load_s": t2 - t1, "low_level_s": time.perf_counter() - t2})
+            reporter.map_done(result)
+            per_map[split.name] = {k: v for k, v in low.items() if k != "outcomes"}
+        runs.append({"policy": file, "digest": digest, "maps": per_map,
+                     **summarize([o["success"] for o in everything],
+                                 [o["optimal"] for o in everything])})
+    over = None
+    if len(runs) > 1:
+        over = {name: over_seeds([r["maps"][name]["success_rate"] for r in runs])
+                for name in runs[0]["maps"]}
+        over["overall"] = over_seeds([r["success_rate"] for r in runs])
+    return LowLevelResult(runs, over, time.perf_counter() - t0)
+
+
+def run_label(client, high_level: str, low_level: str = "dqn") -> str:
+    """The WayFinder row's label: the planner or the model, + the low level unless DQN."""
+    label = "planner" if high_level == "planner" else str(client.model)
+    return label if low_level == "dqn" else f"{label}+{low_level}"
+
+
+def low_level_label(low_level: str) -> str:
+    """The table label of the low level's own row: "none" for the DQN (the paper's Table I
+    layout), else the low level's name."""
+    return "none" if low_level == "dqn" else low_level
+
+
+def default_out(options: EvalOptions, label: str, kind: str = "eval") -> Path:
+    """`runs/<kind>/<label>-<observed>-<ablation>-<split>[-ll-failures][-repeats]`."""
+    config = options.wayfinder
+    slug = re.sub(r"[^A-Za-z0-9.]+", "-", label).strip("-")
+    name = f"{slug}-{config.observed}-{config.ablation}-{options.split}"
+    if options.subset != "all":
+        name += "-ll-failures"
+    if not config.reject_repeats:
+        name += "-repeats"
+    if kind == "ablations":
+        name = name.replace(f"-{config.observed}-{config.ablation}-", "-")
+    return Path("runs") / kind / name
+
+
+def run_eval(options: EvalOptions, reporter: Reporter | None = None, *,
+             client=None) -> RunResult:
+    """WayFinder on every map of `options` into its run directory (resuming what is there);
+    `client`: the high-level client (default: the one the options name)."""
+    from wayfinder_jax.agent.evaluate import path_key, policy_digest
+    from wayfinder_jax.agent.lowlevel import load_low_level
+    from wayfinder_jax.closedloop.driver import run_wayfinder
+    from wayfinder_jax.closedloop.eval_dir import (
+        RunLog,
+        add_low_level_outcomes,
+        read_low_level_outcomes,
+        write_summary,
+    )
+    from wayfinder_jax.closedloop.metrics import summarize_run
+    from wayfinder_jax.closedloop.tables import is_low_level, paper_tables, row_key, write_tables
+    from wayfinder_jax.highlevel.clients import make_client
+    from wayfinder_jax.highlevel.recording import client_options
+
+    reporter = reporter or Reporter()
+    t0 = time.perf_counter()
+    config = options.wayfinder
+    policy = load_low_level(options.low_level, options.policy)
+    client = client or make_client(options)
+    label = run_label(client, options.high_level, options.low_level)
+    out = Path(options.out) if options.out else default_out(options, label)
+    log = RunLog(out, {"split": options.split, "subset": options.subset, "paths": options.paths,
+                       "high_level": options.high_level, "model": client.model,
+                       "client_options": client_options(client),
+                       "policy": policy_digest(policy), "wayfinder": config.to_json()})
+    reference = RunLog.read(Path(options.reference)) if options.reference else None
+    store = outcome_store(options)
+    reporter.run_started(out, label, options, log.episodes_path)
+    per_map: dict[str, MapResult] = {}
+    for name in options.maps:
+        t1 = time.perf_counter()
+        split = load_split(options, name, policy.preset)
+        t2 = time.perf_counter()
+        low = _fly_low_level(options, policy, split, store)
+        t3 = time.perf_counter()
+        records, name = split.records, split.name
+        keys = [path_key(records, i) for i in range(len(records))]
+        low_by_key = {o["path"]: o for o in low["outcomes"]}
+        add_low_level_outcomes(out, name, {k: bool(low_by_key[k]["success"]) for k in keys})
+        chosen = [i for i, k in enumerate(keys)
+                  if options.subset == "all" or not low_by_key[k]["success"]]
+        r = split.grid.region
+        log.keep_map_version(name, split.grid.map_sha256, [r.x0, r.y0, r.x1, r.y1])
+        done = log.done_keys(name)
+        todo = [i for i in chosen if keys[i] not in done]
+        if todo:
+            run_wayfinder(policy, split.env_params, split.grid, records.take(todo), client,
+                          config, world=split.world, indices=todo,
+                          low_level=([low_by_key[keys[i]]["success"] for i in todo],
+                                     [low_by_key[keys[i]]["steps"] for i in todo]),
+                          split=options.split, high_level=options.high_level,
+                          on_episode=log.append, show_progress=not options.quiet,
+                          label=f"{name} {label}")
+        ref = [r for r in reference if r.map == name] if reference is not None else None
+        summary = summarize_run(log.of_map(name), reference=ref)
+        if options.subset != "all":  # accuracy and failed recovery need every path
+            summary.update(NEEDS_EVERY_PATH)
+        if not options.no_figures:
+            write_figures(out, split, log.of_map(name))
+        per_map[name] = MapResult(name, split, low, summary, len(chosen), len(chosen) - len(todo),
+                                  {"load_s": t2 - t1, "low_level_s": t3 - t2,
+                                   "wayfinder_s": time.perf_counter() - t3})
+        reporter.map_done(per_map[name])
+    rows, everything = run_rows(log.records, read_low_level_outcomes(out), label,
+                                low_level_label(options.low_level), options,
+                                own={n: m.summary for n, m in per_map.items()})
+    tables = paper_tables(rows, {row_key(r): log.of_map(r["map"]) for r in rows
+                                 if not is_low_level(r)})
+    written = write_tables(tables, out)
+    wall = time.perf_counter() - t0
+    written.insert(0, write_summary(out, {
+        "label": label, "low_level": options.low_level, "maps": everything,
+        "wall_s": round(wall, 3), "config": config.to_json(), "rows": rows}))
+    return RunResult(out, label, per_map, rows, tables, written, wall)
+
+
+SUITE = (("I", "partial"), ("I", "full"), ("II", "partial"), ("III", "partial"),
+         ("IV", "partial"), ("V", "partial"), ("VI", "partial"), ("VII", "partial"),
+         ("VIII", "full"))
+"""The runs of `wayfinder ablations`: Table V's eight configurations, and (I) on the fully
+observed map for Tables I-III."""
+PROMPT_ABLATIONS = ("IV", "V", "VI", "VII")
+
+
+def suite_runs(options: EvalOptions) -> tuple[list[tuple[str, str, str | None]],
+                                               dict[str, str]]:
+    """`(ablation, observed, model)` of every run the suite makes, and the ablations that
+    do not apply (-> why)."""
+    runs, skipped = [], {}
+    for ablation, observed in SUITE:
+        model = options.model
+        if ablation in ("II", "III"):
+            model = options.model_ii if ablation == "II" else options.model_iii
+            if options.high_level == "planner":
+                skipped[ablation] = "the planner has no model size"
+                continue
+            if model is None:
+                skipped[ablation] = f"no --model-{ablation.lower()} given"
+                continue
+        if ablation in PROMPT_ABLATIONS and options.high_level == "planner":
+            skipped[ablation] = ("the planner reads no prompt or image, so the same as (I)")
+            continue
+        runs.append((ablation, observed, model))
+    return runs, skipped
+
+
+@dataclass(frozen=True)
+class SuiteResult:
+    """`wayfinder ablations`: its directory, one run per configuration, the merged tables."""
+
+    out: Path
+    runs: list[RunResult]
+    tables: dict
+    written: list[Path]
+
+
+def run_ablations(options: EvalOptions, reporter: Reporter | None = None) -> SuiteResult:
+    """Every configuration of `suite_runs` on the same paths, one run directory each under
+    the suite's, then Tables I-V over all of them."""
+    from wayfinder_jax.closedloop.eval_dir import merged_episodes, merged_rows
+    from wayfinder_jax.closedloop.tables import paper_tables, write_tables
+    from wayfinder_jax.highlevel.clients import make_client
+
+    configs, skipped = suite_runs(options)
+    first = options.with_settings(ablation="I", observed="partial").replace(
+        reference=None, record=None)
+    base = Path(options.out) if options.out else default_out(
+        first, run_label(make_client(first), options.high_level, options.low_level),
+        "ablations")
+    runs = []
+    for ablation, observed, model in configs:
+        sub = first.with_settings(ablation=ablation, observed=observed).replace(
+            model=model, record=options.record, json=False,
+            out=str(base / f"{ablation}-{observed}"))
+        runs.append(run_eval(sub, reporter))
+    dirs = [run.out for run in runs]
+    tables = paper_tables(merged_rows(dirs), merged_episodes(dirs), skipped)
+    return SuiteResult(base, runs, tables, write_tables(tables, base))
+
+
+def tables_of_runs(run_dirs, out: Path) -> tuple[dict, list[Path]]:
+    """Tables I-V over several run directories (`wayfinder tables`), written to `out`."""
+    from wayfinder_jax.closedloop.eval_dir import merged_episodes, merged_rows
+    from wayfinder_jax.closedloop.tables import paper_tables, write_tables
+
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file, not a directory")
+    tables = paper_tables(merged_rows(run_dirs), merged_episodes(run_dirs))
+    return tables, write_tables(tables, out)
+
+
+def run_rows(records: list, low_level: dict[str, dict[str, bool]], label: str,
+             low_label: str, options: EvalOptions,
+             own: dict | None = None) -> tuple[list[dict], dict]:
+    """The table rows and per-map summaries of a whole run directory: every map with
+    episodes or low-level outcomes in it (the run is the union of its episodes, whatever
+    maps each command named). `own`: summaries this command computed (kept as they are,
+    e.g. with a `--reference`). The low-level row covers the map's low-level outcomes."""
+    from wayfinder_jax.closedloop.eval_dir import LOW_LEVEL_FILE
+    from wayfinder_jax.closedloop.metrics import summarize_run
+    from wayfinder_jax.closedloop.tables import map_order
+    from wayfinder_jax.intervals import ci95
+
+    own = own or {}
+    rows, per_map = [], {}
+    for name in map_order({r.map for r in records} | set(low_level) | set(own)):
+        outcomes = low_level.get(name)
+        if outcomes is None:
+            raise ValueError(f"the run has no low-level outcomes for map {name!r} "
+                             f"({LOW_LEVEL_FILE}); rerun its command to add them")
+        summary = own.get(name)
+        if summary is None:
+            summary = summarize_run([r for r in records if r.map == name])
+            if options.subset != "all":
+                summary.update(NEEDS_EVERY_PATH)
+        per_map[name] = summary
+        n, wins = len(outcomes), sum(outcomes.values())
+        rows += [{"label": low_label, "map": name, "observed": None, "ablation": None,
+                  "summary": {"success_rate": wins / n if n else None,
+                              "success_rate_ci95": ci95(wins, n), "episodes": n}},
+                 {"label": label, "map": name,
+                  "observed": options.wayfinder.effective_observed,
+                  "ablation": options.wayfinder.ablation, "summary": summary}]
+    return rows, per_map
+
+
+def write_figures(out: Path, split: LoadedSplit, episodes: list) -> list[Path]:
+    """`figures/trajectories_<map>.png` and the state map of one query (a recovered
+    episode's first, else the first episode's with an image) of one map."""
+    from wayfinder_jax.closedloop.figures import query_image, trajectory_figure
+    from wayfinder_jax.world.maps import path_slug
+
+    if not episodes:
+        return []
+    fig_dir = out / "figures"
+    fig_dir.mkdir(exist_ok=True)
+    slug = path_slug(split.name)
+    written = [fig_dir / f"trajectories_{slug}.png"]
+    trajectory_figure(split.world, episodes).save(written[0])
+    queried = sorted((r for r in episodes if any(q.image_sha256 for q in r.queries)),
+                     key=lambda r: (not (r.success and r.low_level_success is False), r.index))
+    if queried:
+        rec = queried[0]
+        k = next(i for i, q in enumerate(rec.queries) if q.image_sha256)
+        written.append(fig_dir / f"state_map_{slug}_episode{rec.index}_query{k}.png")
+        written[-1].write_bytes(query_image(split.grid, split.world, rec, k))
+    return written

@@ -1,0 +1,135 @@
+"""The closed loop's typed records: one `EpisodeRecord` per flown episode, one `QueryRecord`
+per question asked in it. The driver builds them (with the episode's global index in the
+path set and its low-level outcome); every reader (metrics, tables, figures, `wayfinder
+show`, the run directory) takes them. `episodes.jsonl` holds one `to_json()` per line,
+with `version`; `from_json` checks a line and names what is wrong.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any
+
+RECORD_VERSION = 2
+"""Version 2: typed records with `start` and `goal` fields (version 1 lines, without a
+version field, encoded the goal in the path key and are not read)."""
+DECISIONS = ("accepted", "parse_error", "rejected", "client_error")
+EVENT_KINDS = ("trigger", "waypoint_reached")
+
+
+@dataclass(frozen=True)
+class QueryRecord:
+    """One question to the high level and what became of its answer."""
+
+    step: int
+    """The episode step at which it was asked."""
+    pose: list[float]
+    """`[x, y, heading]` when asked."""
+    prompt: str
+    image_sha256: str | None
+    """sha256 of the PNG state map sent (None: no image, ablation VI)."""
+    answer: str | None
+    """The raw answer text (None after a client error)."""
+    model: str | None
+    latency_s: float | None
+    prompt_tokens: int | None
+    completion_tokens: int | None
+    overhead_s: float
+    """Host time to draw, parse and validate (not the client's)."""
+    reask: bool
+    """A NavGPT-style follow-up to a failed answer."""
+    decision: str
+    """One of `DECISIONS`."""
+    waypoint: list[float] | None
+    """The parsed waypoint `[x, y]` (accepted: snapped to the cell; None: no waypoint)."""
+    reason: str | None
+    """Why it was not accepted (a rejection reason or a parse / client error)."""
+
+
+@dataclass(frozen=True)
+class EpisodeRecord:
+    """One episode flown by WayFinder: where, with what, and what happened."""
+
+    map: str
+    index: int
+    """The path's position in the run's whole path set (after `--limit`)."""
+    path: str
+    """`"x,y,heading->gx,gy"`: the episode's key in its run directory."""
+    start: list[int]
+    """`[x, y, heading]`."""
+    goal: list[int]
+    """`[x, y]`."""
+    optimal: int
+    success: bool
+    steps: int
+    final_distance: float
+    trajectory: list[list[int]]
+    """`(steps + 1, 3)` poses `[x, y, heading]`, the start first."""
+    events: list[list[Any]]
+    """`[step, kind]` of every trigger and reached waypoint (`EVENT_KINDS`)."""
+    queries: list[QueryRecord]
+    waypoints: list[list[float]]
+    """The accepted waypoints, in order."""
+    low_level_success: bool | None
+    """The same path flown by the low level alone (None: not flown)."""
+    low_level_steps: int | None
+    backend: str
+    model: str | None
+    observed: str
+    ablation: str
+    multiplier: float
+    image_size: int
+    region: list[int]
+    """`[x0, y0, x1, y1]` of the grid it was flown on."""
+    map_sha256: str | None = None
+    split: str | None = None
+    high_level: str | None = None
+    low_level: str | None = None
+    final_map: Any = field(default=None, compare=False, repr=False)
+    """int8 `(NX, NY)` final ray-traced map (`run_wayfinder(final_maps=True)`; not JSON)."""
+
+    @property
+    def run_label(self) -> str:
+        """`backend/model/observed/ablation` of the run the episode belongs to."""
+        return "/".join(str(v) for v in (self.backend, self.model, self.observed,
+                                         self.ablation))
+
+    @property
+    def key(self) -> tuple:
+        """(map, map sha256, region, path): the episode in a run directory."""
+        return self.map, self.map_sha256, tuple(self.region), self.path
+
+    def with_low_level(self, success: bool, steps: int) -> EpisodeRecord:
+        return replace(self, low_level_success=bool(success), low_level_steps=int(steps))
+
+    def to_json(self) -> dict:
+        d = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "final_map"}
+        d["queries"] = [asdict(q) for q in self.queries]
+        return {"version": RECORD_VERSION, **d}
+
+    @classmethod
+    def from_json(cls, d: Any) -> EpisodeRecord:
+        """The record of one JSON object; ValueError saying what is wrong with it."""
+        if not isinstance(d, dict):
+            raise ValueError(f"not an object but a {type(d).__name__}")
+        if d.get("version") != RECORD_VERSION:
+            raise ValueError(f"record version {d.get('version')!r}, this wayfinder reads "
+                             f"version {RECORD_VERSION} (a run written by an older version: "
+                             f"fly it again into a new --out)")
+        body = {k: v for k, v in d.items() if k != "version"}
+        try:
+            queries = [_query(q) for q in body.pop("queries")]
+            return cls(**body, queries=queries)
+        except (KeyError, TypeError) as err:
+            raise ValueError(f"not an episode record ({err})") from None
+
+
+_QUERY_FIELDS = tuple(f.name for f in fields(QueryRecord))
+
+
+def _query(d: Any) -> QueryRecord:
+    if not isinstance(d, dict) or set(d) != set(_QUERY_FIELDS):
+        raise TypeError(f"a query must hold exactly {list(_QUERY_FIELDS)}")
+    if d["decision"] not in DECISIONS:
+        raise TypeError(f"unknown query decision {d['decision']!r}")
+    return QueryRecord(**d)
