@@ -32,8 +32,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 from wayfinder_jax.agent.policy import load_policy  # noqa: E402
-from wayfinder_jax.closedloop.driver import WayFinderConfig, decide, run_wayfinder  # noqa: E402
+from wayfinder_jax.closedloop.driver import decide, run_wayfinder  # noqa: E402
+from wayfinder_jax.closedloop.eval_dir import load_episodes  # noqa: E402
 from wayfinder_jax.closedloop.figures import query_context  # noqa: E402
+from wayfinder_jax.closedloop.settings import WayFinderConfig  # noqa: E402
 from wayfinder_jax.demo import DEMO_REGION  # noqa: E402
 from wayfinder_jax.env import WayFinderEnv  # noqa: E402
 from wayfinder_jax.highlevel.llm import LLMResponse  # noqa: E402
@@ -78,17 +80,17 @@ def one_at_a_time(world, grid, records: PathRecords, n: int) -> float:
     return (time.perf_counter() - t0) / len(sub)
 
 
-def overhead_per_query(world, grid, episodes: list[dict], limit: int = 200) -> np.ndarray:
+def overhead_per_query(world, grid, episodes: list, limit: int = 200) -> np.ndarray:
     """Serial seconds of map render + prompt + parse + validation for sampled queries."""
     config = WayFinderConfig()
     ablation = config.prompt_ablation()
     times = []
     for rec in episodes:
-        for k, q in enumerate(rec["queries"]):
+        for k, q in enumerate(rec.queries):
             if len(times) >= limit:
                 return np.asarray(times)
             ctx = query_context(grid, world, rec, k)  # map replay: not loop overhead
-            answer = LLMResponse(text=q["answer"], model="planner", latency_s=0.0)
+            answer = LLMResponse(text=q.answer, model="planner", latency_s=0.0)
             t0 = time.perf_counter()
             build_query_from_context(ctx, ablation, size=config.image_size)
             decide(answer, ctx, config.allow_unknown)
@@ -125,7 +127,7 @@ def main() -> int:
             grid = load_grid(world, "cpu", show_progress=False)
             records = load_paths(args.map, "test")
         summary = cli_run(args, tmp, paths_file)
-        episodes = [json.loads(line) for line in (tmp / "run" / "episodes.jsonl").open()]
+        episodes = load_episodes(tmp / "run" / "episodes.jsonl")
         per_episode = one_at_a_time(world, grid, records, args.baseline_episodes)
         overhead = overhead_per_query(world, grid, episodes)
     n = summary["episodes"]

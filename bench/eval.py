@@ -37,7 +37,7 @@ from wayfinder_jax.agent.evaluate import (  # noqa: E402
 )
 from wayfinder_jax.agent.network import QNetwork, init_network  # noqa: E402
 from wayfinder_jax.agent.policy import Policy, load_policy  # noqa: E402
-from wayfinder_jax.cli.eval import fixed_subset  # noqa: E402
+from wayfinder_jax.closedloop.experiment import fixed_subset  # noqa: E402
 from wayfinder_jax.config import get_preset  # noqa: E402
 from wayfinder_jax.env import WayFinderEnv  # noqa: E402
 from wayfinder_jax.paths import (  # noqa: E402

@@ -31,7 +31,7 @@ import numpy as np  # noqa: E402
 
 from wayfinder_jax.agent.evaluate import EVAL_MULTIPLIER  # noqa: E402
 from wayfinder_jax.agent.policy import load_policy  # noqa: E402
-from wayfinder_jax.cli.eval import fixed_subset  # noqa: E402
+from wayfinder_jax.closedloop.experiment import fixed_subset  # noqa: E402
 from wayfinder_jax.env import WayFinderEnv, observe, reset_to  # noqa: E402
 from wayfinder_jax.paths import load_paths, make_paths, step_limit  # noqa: E402
 from wayfinder_jax.world.grid import load_grid  # noqa: E402

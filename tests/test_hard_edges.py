@@ -30,7 +30,7 @@ from fake_llm_server import FakeLLMServer, Fault, make_png  # noqa: E402
 from wayfinder_jax import WayFinderEnv  # noqa: E402
 from wayfinder_jax.agent.policy import load_policy, save_policy  # noqa: E402
 from wayfinder_jax.cli import main  # noqa: E402
-from wayfinder_jax.closedloop.runlog import RunLog  # noqa: E402
+from wayfinder_jax.closedloop.eval_dir import RunLog  # noqa: E402
 from wayfinder_jax.highlevel.concurrency import query_many  # noqa: E402
 from wayfinder_jax.highlevel.http_common import cancel_all  # noqa: E402
 from wayfinder_jax.highlevel.llm import (  # noqa: E402

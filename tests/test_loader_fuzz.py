@@ -15,7 +15,8 @@ import pytest
 
 from wayfinder_jax.agent.learning_curve import read_metrics
 from wayfinder_jax.agent.policy import load_policy
-from wayfinder_jax.closedloop.runlog import load_episodes
+from wayfinder_jax.closedloop.eval_dir import load_episodes
+from wayfinder_jax.closedloop.records import EpisodeRecord, QueryRecord
 from wayfinder_jax.highlevel.recording import load_store
 from wayfinder_jax.paths import PathRecords, make_paths
 from wayfinder_jax.world.maps import Map, load_map, save_map
@@ -66,9 +67,17 @@ def files(tmp_path_factory):
     lo = rng.uniform(0, 3, (9, 8, 2)).astype(np.float32)
     save_map(Map("fz", lo, lo + 2, np.zeros((9, 8), np.uint8), (-4, -4)), d / "map.npz")
     make_paths("mini", "all", 2, levels=range(2, 5), show_progress=False).save(d / "p.npz")
-    (d / "episodes.jsonl").write_text("".join(json.dumps(
-        {"map": "mini", "path": f"p{i}", "success": i % 2 == 0, "map_sha256": "a" * 64,
-         "region": [0, 0, 5, 5]}) + "\n" for i in range(12)))
+    (d / "episodes.jsonl").write_text("".join(json.dumps(EpisodeRecord(
+        map="mini", index=i, path=f"p{i}", start=[0, 0, 0], goal=[5, 5], optimal=2,
+        success=i % 2 == 0, steps=3, final_distance=1.0, trajectory=[[0, 0, 0]] * 4,
+        events=[[1, "trigger"]], waypoints=[], low_level_success=False, low_level_steps=16,
+        backend="planner", model="classical-planner", observed="partial", ablation="I",
+        multiplier=8.0, image_size=896, region=[0, 0, 5, 5], map_sha256="a" * 64,
+        queries=[QueryRecord(step=1, pose=[0.0, 0.0, 0.0], prompt="p", image_sha256=None,
+                             answer="x", model="m", latency_s=0.1, prompt_tokens=None,
+                             completion_tokens=None, overhead_s=0.01, reask=False,
+                             decision="parse_error", waypoint=None, reason="no waypoint")],
+    ).to_json()) + "\n" for i in range(12)))
     (d / "store.jsonl").write_text("".join(json.dumps(
         {"v": 1, "key": f"k{i}", "model": "m", "options": {}, "prompt": "p", "image": None,
          "cut_off": False, "response": {"text": "[WAYPOINT]: (1, 2)", "model": "m",

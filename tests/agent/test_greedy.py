@@ -14,7 +14,8 @@ from wayfinder_jax.agent.evaluate import policy_digest, run_episodes
 from wayfinder_jax.agent.greedy import GreedyPolicy, greedy_actions
 from wayfinder_jax.agent.lowlevel import load_low_level, low_level_actions
 from wayfinder_jax.cli import main
-from wayfinder_jax.cli.eval import default_out, run_label
+from wayfinder_jax.closedloop.eval_options import EvalOptions
+from wayfinder_jax.closedloop.experiment import default_out, run_label
 from wayfinder_jax.env import WayFinderEnv, reset_to
 from wayfinder_jax.paths import make_paths
 
@@ -160,11 +161,10 @@ def test_eval_cli_low_level_greedy(paths_file, tmp_path, capsys, mini_grid):
 
 
 def test_labels_and_default_dirs_carry_the_low_level():
-    class Args:
-        observed, ablation, split, subset, reject_repeats = "partial", "I", "test", "all", True
-
+    options = EvalOptions(maps=("mini",), high_level="planner")
     assert run_label(None, "planner") == "planner"
     assert run_label(None, "planner", "greedy") == "planner+greedy"
-    assert str(default_out(Args, run_label(None, "planner", "greedy"))) == (
+    assert str(default_out(options, run_label(None, "planner", "greedy"))) == (
         "runs/eval/planner-greedy-partial-I-test")
-    assert str(default_out(Args, run_label(None, "planner"))) == "runs/eval/planner-partial-I-test"
+    assert str(default_out(options, run_label(None, "planner"))) == (
+        "runs/eval/planner-partial-I-test")

@@ -46,7 +46,8 @@ def scenario():
 
 
 def fly(client):
-    from wayfinder_jax.closedloop.driver import WayFinderConfig, run_wayfinder
+    from wayfinder_jax.closedloop.driver import run_wayfinder
+    from wayfinder_jax.closedloop.settings import WayFinderConfig
 
     world, grid, records, policy, params = scenario()
     return run_wayfinder(policy, params, grid, records, client, WayFinderConfig(slots=1),
@@ -76,9 +77,11 @@ class ScriptedClient:
         return LLMResponse(text=text, model=self.model, latency_s=0.0)
 
 
-def episode_json(record: dict) -> dict:
-    return {**{k: record[k] for k in COMPARED},
-            "queries": [{k: q[k] for k in QUERY_FIELDS} for q in record["queries"]]}
+def episode_json(record) -> dict:
+    """The golden fields of an `EpisodeRecord`, as JSON."""
+    d = record.to_json()
+    return {**{k: d[k] for k in COMPARED},
+            "queries": [{k: q[k] for k in QUERY_FIELDS} for q in d["queries"]]}
 
 
 def main() -> int:
@@ -86,13 +89,13 @@ def main() -> int:
 
     RECORDING.unlink(missing_ok=True)
     record = fly(RecordingClient(ScriptedClient(), RECORDING))
-    decisions = [q["decision"] for q in record["queries"]]
+    decisions = [q.decision for q in record.queries]
     assert decisions[:3] == ["parse_error", "rejected", "accepted"], decisions
     GOLDEN.mkdir(parents=True, exist_ok=True)
     EPISODE.write_text(json.dumps(episode_json(record), indent=1) + "\n")
-    np.save(FINAL_MAP, record["final_map"])
-    print(f"wrote {EPISODE}, {FINAL_MAP}, {RECORDING}: success {record['success']}, "
-          f"{record['steps']} steps, decisions {decisions}")
+    np.save(FINAL_MAP, record.final_map)
+    print(f"wrote {EPISODE}, {FINAL_MAP}, {RECORDING}: success {record.success}, "
+          f"{record.steps} steps, decisions {decisions}")
     return 0
 
 

@@ -127,8 +127,7 @@ def test_subset_of_low_level_failures(paths_file, tmp_path, capsys):
 def two_maps(monkeypatch, mini_grid):
     """`mini` and a second map `mini-b` (mini's grid with other paths), and `--map all`
     naming both, so runs over two maps take seconds."""
-    from wayfinder_jax.cli import eval as cli_eval
-    from wayfinder_jax.closedloop import eval_options
+    from wayfinder_jax.closedloop import eval_options, experiment
     from wayfinder_jax.env import WayFinderEnv
     from wayfinder_jax.world import maps
 
@@ -137,12 +136,12 @@ def two_maps(monkeypatch, mini_grid):
     real_load_map = maps.load_map
 
     def load_split(args, name, preset):
-        records = cli_eval.fixed_subset(sets[name], args.limit)
+        records = experiment.fixed_subset(sets[name], args.limit)
         world = dataclasses.replace(real_load_map("mini"), name=name)
-        return world, records, mini_grid, WayFinderEnv.make_params(
-            mini_grid, records.to_pathset(mini_grid))
+        return experiment.LoadedSplit(world, records, mini_grid, WayFinderEnv.make_params(
+            mini_grid, records.to_pathset(mini_grid)))
 
-    monkeypatch.setattr(cli_eval, "_load_split", load_split)
+    monkeypatch.setattr(experiment, "load_split", load_split)
     monkeypatch.setattr(eval_options, "LARGE_MAPS", ("mini", "mini-b"))
     real_names = maps.reference_names
     monkeypatch.setattr(maps, "reference_names", lambda: [*real_names(), "mini-b"])
@@ -213,8 +212,10 @@ def test_repeat_rule_is_a_recorded_switch(paths_file, tmp_path, capsys):
 
     import numpy as np
 
-    from wayfinder_jax.cli.eval import default_out, register
+    from wayfinder_jax.cli.eval import register
     from wayfinder_jax.closedloop.driver import decide
+    from wayfinder_jax.closedloop.eval_options import EvalOptions
+    from wayfinder_jax.closedloop.experiment import default_out
     from wayfinder_jax.highlevel.llm import LLMResponse, QueryContext
 
     ctx = QueryContext(grid=np.zeros((21, 21), np.int8), origin=(-10, -10), pose=(0, 0, 0),
@@ -226,10 +227,12 @@ def test_repeat_rule_is_a_recorded_switch(paths_file, tmp_path, capsys):
 
     sub = argparse.ArgumentParser().add_subparsers()
     register(sub)
-    parsed = sub.choices["eval"].parse_args(["--map", "m", "--high-level", "planner",
+    parsed = sub.choices["eval"].parse_args(["--map", "mini", "--high-level", "planner",
                                              "--no-reject-repeats"])
     assert not parsed.reject_repeats
-    assert default_out(parsed, "planner").name == "planner-partial-I-test-repeats"
+    options = EvalOptions.from_args(parsed)
+    assert not options.wayfinder.reject_repeats
+    assert default_out(options, "planner").name == "planner-partial-I-test-repeats"
 
     out = tmp_path / "run"
     assert main(eval_args(paths_file, out, "--high-level", "planner", "--limit", "4",
@@ -238,18 +241,3 @@ def test_repeat_rule_is_a_recorded_switch(paths_file, tmp_path, capsys):
     assert main(eval_args(paths_file, out, "--high-level", "planner", "--limit", "4",
                           "--no-figures")) == 2
     assert "differs in wayfinder" in capsys.readouterr().err
-
-
-def test_a_run_directory_from_before_the_switch_resumes(paths_file, tmp_path, capsys):
-    out = tmp_path / "old"
-    assert main(eval_args(paths_file, out, "--high-level", "planner", "--limit", "4",
-                          "--no-figures")) == 0
-    config = json.loads((out / "config.json").read_text())
-    del config["wayfinder"]["reject_repeats"]
-    (out / "config.json").write_text(json.dumps(config))
-    (out / "low_level.json").unlink()  # nor had it low-level outcomes: its episodes serve
-    capsys.readouterr()
-    assert main(eval_args(paths_file, out, "--high-level", "planner", "--limit", "4",
-                          "--no-figures")) == 0
-    assert "(4 resumed)" in capsys.readouterr().out
-    assert json.loads((out / "config.json").read_text())["wayfinder"]["reject_repeats"]

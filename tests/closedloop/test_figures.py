@@ -5,13 +5,14 @@ from __future__ import annotations
 
 import hashlib
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from wayfinder_jax.agent.policy import load_policy
 from wayfinder_jax.cli import main
-from wayfinder_jax.closedloop.driver import WayFinderConfig, run_wayfinder
+from wayfinder_jax.closedloop.driver import run_wayfinder
 from wayfinder_jax.closedloop.figures import (
     START_RGB,
     TRIGGER_RGB,
@@ -20,6 +21,8 @@ from wayfinder_jax.closedloop.figures import (
     replay_global_map,
     trajectory_figure,
 )
+from wayfinder_jax.closedloop.records import EpisodeRecord
+from wayfinder_jax.closedloop.settings import WayFinderConfig
 from wayfinder_jax.config import get_preset
 from wayfinder_jax.env import WayFinderEnv
 from wayfinder_jax.highlevel.llm import LLMResponse
@@ -46,9 +49,9 @@ class RejectEveryOther:
         return self.planner.query(prompt, image_png, context=context)
 
 
-def _as_logged(results: list[dict]) -> list[dict]:
-    """Records as a run's episodes.jsonl holds them (JSON round trip, map named)."""
-    return [json.loads(json.dumps({**r, "map": "mini"})) for r in results]
+def _as_logged(results: list[EpisodeRecord]) -> list[EpisodeRecord]:
+    """Records as a run's episodes.jsonl holds them (a JSON round trip)."""
+    return [EpisodeRecord.from_json(json.loads(json.dumps(r.to_json()))) for r in results]
 
 
 @pytest.fixture(scope="module")
@@ -65,32 +68,32 @@ def runs(mini_grid):
     return {"plain": _as_logged(plain), "reask": _as_logged(reask)}
 
 
-def _with_triggers(records: list[dict]) -> dict:
-    return max(records, key=lambda r: (len(r["events"]), r["index"]))
+def _with_triggers(records: list[EpisodeRecord]) -> EpisodeRecord:
+    return max(records, key=lambda r: (len(r.events), r.index))
 
 
 def test_query_images_are_the_ones_the_loop_sent(runs, mini_grid, mini_map):
-    reask = [q for r in runs["reask"] for q in r["queries"]]
-    assert any(q["reask"] for q in reask) and any(q["decision"] == "rejected" for q in reask)
+    reask = [q for r in runs["reask"] for q in r.queries]
+    assert any(q.reask for q in reask) and any(q.decision == "rejected" for q in reask)
     checked = 0
     for records in runs.values():
         for record in records:
-            for k, q in enumerate(record["queries"]):
+            for k, q in enumerate(record.queries):
                 png = query_image(mini_grid, mini_map, record, k)
-                assert hashlib.sha256(png).hexdigest() == q["image_sha256"], (record["path"], k)
+                assert hashlib.sha256(png).hexdigest() == q.image_sha256, (record.path, k)
                 checked += 1
     assert checked >= 20
 
 
 def test_replay_equals_a_frame_by_frame_loop(runs, mini_grid):
-    record = max(runs["plain"], key=lambda r: r["steps"])
+    record = max(runs["plain"], key=lambda r: r.steps)
     r = mini_grid.region
     camera = get_preset(mini_grid.preset).camera
     expected = empty_map((r.x1 - r.x0 + 1, r.y1 - r.y0 + 1))
-    for x, y, heading in record["trajectory"]:
+    for x, y, heading in record.trajectory:
         depth = mini_grid.depth[mini_grid.state_of(x, y, heading)]
         expected = raytrace_update(expected, depth, (x, y, heading), camera, (r.x0, r.y0))
-    got = replay_global_map(mini_grid, record, record["steps"])
+    got = replay_global_map(mini_grid, record, record.steps)
     assert got.dtype == np.int8 and got.shape == expected.shape
     np.testing.assert_array_equal(got, np.asarray(expected))
     with pytest.raises(ValueError, match="step 99999 is out of range"):
@@ -99,13 +102,13 @@ def test_replay_equals_a_frame_by_frame_loop(runs, mini_grid):
 
 def test_query_image_errors(runs, mini_grid, mini_map):
     record = _with_triggers(runs["plain"])
-    n = len(record["queries"])
+    n = len(record.queries)
     with pytest.raises(ValueError, match=f"query {n} is out of range.*has {n} queries"):
         query_image(mini_grid, mini_map, record, n)
     with pytest.raises(ValueError, match="sent no image .*ablation VI"):
-        query_image(mini_grid, mini_map, {**record, "ablation": "VI"}, 0)
+        query_image(mini_grid, mini_map, replace(record, ablation="VI"), 0)
     with pytest.raises(ValueError, match="ran on region"):
-        query_image(mini_grid, mini_map, {**record, "region": [-20, -20, 10, 10]}, 0)
+        query_image(mini_grid, mini_map, replace(record, region=[-20, -20, 10, 10]), 0)
 
 
 def test_trajectory_figure_is_deterministic_with_markers(runs, mini_map):
@@ -116,12 +119,12 @@ def test_trajectory_figure_is_deterministic_with_markers(runs, mini_map):
     assert trajectory_figure(mini_map, records, scale=10, max_episodes=3).width == 410
 
     record = _with_triggers(records)
-    x0, _, _, y1 = record["region"]
+    x0, _, _, y1 = record.region
     scale = 12
     pixels = np.asarray(trajectory_figure(mini_map, [record], scale=scale))
-    t = next(t for t, kind in record["events"] if kind == "trigger")
-    for (x, y, _), colour in ((record["trajectory"][t], TRIGGER_RGB),
-                              (record["trajectory"][0], START_RGB)):
+    t = next(t for t, kind in record.events if kind == "trigger")
+    for (x, y, _), colour in ((record.trajectory[t], TRIGGER_RGB),
+                              (record.trajectory[0], START_RGB)):
         u, v = int((x - x0 + 0.5) * scale), int((y1 - y + 0.5) * scale)
         assert tuple(pixels[v, u]) == colour
     with pytest.raises(ValueError, match="no episode records"):
@@ -140,21 +143,21 @@ def test_show_cli(runs, tmp_path, capsys):
     records = runs["reask"]
     run = tmp_path / "run"
     run.mkdir()
-    (run / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    (run / "episodes.jsonl").write_text("".join(json.dumps(r.to_json()) + "\n" for r in records))
     record = _with_triggers(records)
-    i = record["index"]
+    i = record.index
     assert main(["show", str(run), str(i), "--query", "1"]) == 0
     out = capsys.readouterr().out
     png = (run / f"episode_{i}_query1.png").read_bytes()
-    assert hashlib.sha256(png).hexdigest() == record["queries"][1]["image_sha256"]
+    assert hashlib.sha256(png).hexdigest() == record.queries[1].image_sha256
     assert (run / f"episode_{i}.png").stat().st_size > 0
     assert f"wrote {run / f'episode_{i}.png'}" in out
-    assert f"episode {i} {record['path']}" in out and f"{len(record['queries'])} queries" in out
+    assert f"episode {i} {record.path}" in out and f"{len(record.queries)} queries" in out
 
     figs = tmp_path / "figs"
     assert main(["show", str(run / "episodes.jsonl"), "--out", str(figs), "--",
-                 records[0]["path"]]) == 0
-    assert (figs / f"episode_{records[0]['index']}.png").exists()
+                 records[0].path]) == 0
+    assert (figs / f"episode_{records[0].index}.png").exists()
     capsys.readouterr()
 
     bad = [([str(tmp_path / "missing"), "0"], "no episode records at"),
@@ -171,21 +174,26 @@ def test_show_cli(runs, tmp_path, capsys):
     assert "is a file, not a directory" in capsys.readouterr().err
     torn = tmp_path / "torn"
     torn.mkdir()
-    partial = {k: v for k, v in record.items() if k not in ("trajectory", "events")}
-    (torn / "episodes.jsonl").write_text(json.dumps(partial) + "\n[1, 2]\n")
+    whole = record.to_json()
+    (torn / "episodes.jsonl").write_text(json.dumps(whole) + "\n[1, 2]\n")
     assert main(["show", str(torn), str(i)]) == 2
-    assert "episodes.jsonl:2 is not an episode record" in capsys.readouterr().err
+    assert ("episodes.jsonl: line 2 is valid JSON but not an episode record (not an object "
+            "but a list)") in capsys.readouterr().err
+    partial = {k: v for k, v in whole.items() if k not in ("trajectory", "events")}
     (torn / "episodes.jsonl").write_text(json.dumps(partial) + "\n")
     assert main(["show", str(torn), str(i)]) == 2  # once a KeyError traceback
-    assert "lacks trajectory, events" in capsys.readouterr().err
+    assert "line 1 is valid JSON but not an episode record (no field 'trajectory')" in (
+        capsys.readouterr().err)
 
 
 def test_show_finds_episodes_of_a_multi_map_run():
+    from episode_factory import record
+
     from wayfinder_jax.cli.show import find_episode
 
-    records = [{"map": "blocks", "index": 3, "path": "0,0,0->5,5"},
-               {"map": "city", "index": 3, "path": "1,1,0->6,6"}]
+    records = [record("0,0,0->5,5", True, 4, True, 4, map="blocks", index=3),
+               record("1,1,0->6,6", True, 4, True, 4, map="city", index=3)]
     with pytest.raises(ValueError, match="several maps.*pass --map"):
         find_episode(records, "3")
-    assert find_episode(records, "1,1,0->6,6")["map"] == "city"
-    assert find_episode(records[1:], "3")["map"] == "city"
+    assert find_episode(records, "1,1,0->6,6").map == "city"
+    assert find_episode(records[1:], "3").map == "city"

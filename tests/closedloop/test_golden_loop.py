@@ -30,7 +30,7 @@ def test_replay_reproduces_the_golden_episode(replayed):
 def test_replay_reproduces_the_final_map(replayed):
     golden = np.load(FINAL_MAP, allow_pickle=False)
     assert golden.dtype == np.int8 and golden.shape == (41, 41)
-    np.testing.assert_array_equal(replayed["final_map"], golden)
+    np.testing.assert_array_equal(replayed.final_map, golden)
     assert (golden == 0).sum() > 100 and (golden == 1).sum() > 20 and (golden == -1).any()
 
 

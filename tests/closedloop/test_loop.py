@@ -16,7 +16,8 @@ import pytest
 
 from wayfinder_jax.agent.evaluate import evaluate_records
 from wayfinder_jax.agent.policy import load_policy
-from wayfinder_jax.closedloop.driver import LoopAborted, WayFinderConfig, run_wayfinder
+from wayfinder_jax.closedloop.driver import LoopAborted, run_wayfinder
+from wayfinder_jax.closedloop.settings import WayFinderConfig
 from wayfinder_jax.env import WayFinderEnv
 from wayfinder_jax.highlevel.llm import LLMConnectionError, LLMResponse
 from wayfinder_jax.highlevel.planner import PlannerClient
@@ -63,31 +64,31 @@ def planner_run(setup):
 
 def fingerprint(results) -> str:
     return hashlib.sha256(json.dumps(
-        [[r["trajectory"], [(q["step"], q["answer"], q["image_sha256"], q["decision"])
-                            for q in r["queries"]]] for r in results]).encode()).hexdigest()
+        [[r.trajectory, [(q.step, q.answer, q.image_sha256, q.decision)
+                            for q in r.queries]] for r in results]).encode()).hexdigest()
 
 
 def test_without_triggers_it_is_the_low_level_policy(setup):
     low = setup[5]
     results = run(setup, PlannerClient(), epsilon_m=-1.0)  # progress >= 0 never < -1
-    assert [r["success"] for r in results] == [o["success"] for o in low]
-    assert [r["steps"] for r in results] == [o["steps"] for o in low]
-    assert all(not r["queries"] and not r["events"] for r in results)
+    assert [r.success for r in results] == [o["success"] for o in low]
+    assert [r.steps for r in results] == [o["steps"] for o in low]
+    assert all(not r.queries and not r.events for r in results)
 
 
 def test_garbage_answers_change_nothing_but_are_recorded(setup):
     low = setup[5]
     client = FunctionClient(lambda p, c: "I would go north-east, around the fence.")
     results = run(setup, client, max_queries=3)
-    assert [r["steps"] for r in results] == [o["steps"] for o in low]
-    queries = [q for r in results for q in r["queries"]]
+    assert [r.steps for r in results] == [o["steps"] for o in low]
+    queries = [q for r in results for q in r.queries]
     assert queries and client.calls == len(queries)
-    assert {q["decision"] for q in queries} == {"parse_error"}
-    assert max(len(r["queries"]) for r in results) == 3  # the cap
+    assert {q.decision for q in queries} == {"parse_error"}
+    assert max(len(r.queries) for r in results) == 3  # the cap
     for r in results:  # released: the trigger fires again on the next step, still stalled
-        steps = [q["step"] for q in r["queries"]]
+        steps = [q.step for q in r.queries]
         assert steps == sorted(steps) and len(set(steps)) == len(steps)
-        assert [t for t, e in r["events"] if e == "trigger"] == steps
+        assert [t for t, e in r.events if e == "trigger"] == steps
 
 
 def test_planner_run_rules(setup, planner_run):
@@ -95,29 +96,29 @@ def test_planner_run_rules(setup, planner_run):
     n_window = WayFinderConfig().window
     accepted = 0
     for i, r in enumerate(planner_run):
-        assert r["steps"] <= math.ceil(8 * records.optimal[i])  # L stays 8 x optimal
-        assert len(r["trajectory"]) == r["steps"] + 1  # waiting costs no steps
-        assert r["success"] == (math.dist(r["trajectory"][-1][:2], (records.goal_x[i],
+        assert r.steps <= math.ceil(8 * records.optimal[i])  # L stays 8 x optimal
+        assert len(r.trajectory) == r.steps + 1  # waiting costs no steps
+        assert r.success == (math.dist(r.trajectory[-1][:2], (records.goal_x[i],
                                                                    records.goal_y[i])) <= 4)
-        triggers = [t for t, e in r["events"] if e == "trigger"]
-        assert [q["step"] for q in r["queries"]] == triggers
-        for q in r["queries"]:
-            if q["decision"] != "accepted":
+        triggers = [t for t, e in r.events if e == "trigger"]
+        assert [q.step for q in r.queries] == triggers
+        for q in r.queries:
+            if q.decision != "accepted":
                 continue
             accepted += 1
-            x, y = q["waypoint"]
-            later = [t for t in triggers if t > q["step"]]
+            x, y = q.waypoint
+            later = [t for t in triggers if t > q.step]
             # accepted: history and window restart, so no trigger for N steps (the pause)
-            assert not later or later[0] >= q["step"] + n_window
-            reached = [t for t, e in r["events"] if e == "waypoint_reached" and t > q["step"]]
+            assert not later or later[0] >= q.step + n_window
+            reached = [t for t, e in r.events if e == "waypoint_reached" and t > q.step]
             if reached and (not later or reached[0] < later[0]):
-                px, py, _ = r["trajectory"][reached[0]]
+                px, py, _ = r.trajectory[reached[0]]
                 assert math.hypot(px - x, py - y) <= 4.0
                 assert all(math.hypot(p[0] - x, p[1] - y) > 4.0
-                           for p in r["trajectory"][q["step"]:reached[0]])
+                           for p in r.trajectory[q.step:reached[0]])
     assert accepted > 5
     ll = np.array([o["success"] for o in low])
-    wf = np.array([r["success"] for r in planner_run])
+    wf = np.array([r.success for r in planner_run])
     # the planner recovers some low-level failures on mini and loses no success (the policy
     # shipped since issue 24: 2 of its 14 recovered, none lost; the 2026-12-14 policy: 3 of
     # 16). The floor follows the shipped policy: a new one is measured, and the notes say so.
@@ -140,11 +141,11 @@ def test_reask_with_the_reason(setup):
     results = run(setup, FunctionClient(answer), retry="reask", max_queries=4)
     pairs = 0
     for r in results:
-        qs = r["queries"]
+        qs = r.queries
         for first, second in zip(qs[::2], qs[1::2], strict=False):
-            assert first["decision"] == "rejected" and first["reason"] == "out of bounds"
-            assert not first["reask"] and second["reask"] and second["step"] == first["step"]
-            assert "(9999, 9999) is out of bounds" in second["prompt"]
+            assert first.decision == "rejected" and first.reason == "out of bounds"
+            assert not first.reask and second.reask and second.step == first.step
+            assert "(9999, 9999) is out of bounds" in second.prompt
             pairs += 1
     assert pairs > 5
 
@@ -166,9 +167,9 @@ def test_dead_server_aborts_after_saving_finished_episodes(setup, planner_run):
                       WayFinderConfig(slots=16, max_in_flight=1), world=world,
                       on_episode=saved.append, show_progress=False)
     assert saved
-    by_index = {r["index"]: r for r in planner_run}
+    by_index = {r.index: r for r in planner_run}
     for r in saved:  # what was saved is whole and the same as an uninterrupted run
-        assert r["trajectory"] == by_index[r["index"]]["trajectory"]
+        assert r.trajectory == by_index[r.index].trajectory
 
 
 def test_fully_observed_uses_the_ground_truth(setup):
@@ -184,7 +185,7 @@ def test_fully_observed_uses_the_ground_truth(setup):
     truth = ((world.hi > world.lo) & (world.lo < 7.0) & (world.hi > 1.0)).any(-1)
     assert (truth & ~world.blocked()).any()  # mini has low obstacles the flight band ignores
     assert seen and all(np.array_equal(g, truth.astype(np.int8)) for g in seen)
-    assert all("fully observed" in q["prompt"] for r in results for q in r["queries"])
+    assert all("fully observed" in q.prompt for r in results for q in r.queries)
 
 
 def test_two_devices_give_the_same_trajectories(planner_run, tmp_path):

@@ -5,27 +5,11 @@ import io
 import json
 
 import pytest
+from episode_factory import query, record
 
 from wayfinder_jax.closedloop.metrics import summarize_run
 from wayfinder_jax.closedloop.tables import paper_tables, write_tables
 from wayfinder_jax.intervals import ci95
-
-RUN = {"map": "neighborhood", "split": "test", "backend": "ollama", "model": "gemma3:27b",
-       "observed": "partial", "ablation": "I"}
-
-
-def record(path, success, steps, ll_success, ll_steps, optimal=4, queries=(), **over):
-    return {**RUN, "path": path, "index": 0, "optimal": optimal, "success": success,
-            "steps": steps, "final_distance": 0.0, "trajectory": [], "events": [],
-            "waypoints": [], "low_level_success": ll_success, "low_level_steps": ll_steps,
-            "queries": list(queries), **over}
-
-
-def query(decision, latency, overhead, reason=None, prompt=None, completion=None,
-          reask=False):
-    return {"decision": decision, "reason": reason, "latency_s": latency,
-            "overhead_s": overhead, "prompt_tokens": prompt, "completion_tokens": completion,
-            "reask": reask}
 
 
 def paired_records():
@@ -268,7 +252,7 @@ def test_a_greedy_low_level_row_is_its_own_baseline_row():
 
 
 def ep(path, success, steps):
-    return {"path": path, "success": success, "steps": steps}
+    return record(path, success, steps, True, steps)
 
 
 def test_ablation_table_pools_over_maps():

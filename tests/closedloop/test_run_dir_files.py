@@ -1,36 +1,23 @@
 """A run directory's own files, garbled, and outputs that are files: one line each."""
 
-import json
-
 import pytest
 
 from wayfinder_jax.cli import main
-from wayfinder_jax.cli.eval import read_low_level, upgrade_config
+from wayfinder_jax.closedloop.eval_dir import read_low_level_outcomes
 
 
 def test_a_garbled_low_level_file_names_itself(tmp_path):
     (tmp_path / "low_level.json").write_text("[1, 2]")
     with pytest.raises(ValueError, match=r"low_level.json is not a map -> \{path: success\}"):
-        read_low_level(tmp_path)
+        read_low_level_outcomes(tmp_path)
     (tmp_path / "low_level.json").write_text('{"mini": {"p": "false"}}')
     with pytest.raises(ValueError, match="low_level.json is not a map"):
-        read_low_level(tmp_path)
+        read_low_level_outcomes(tmp_path)
     (tmp_path / "low_level.json").write_text("{not json")
     with pytest.raises(ValueError, match="low_level.json is not JSON"):
-        read_low_level(tmp_path)
+        read_low_level_outcomes(tmp_path)
     (tmp_path / "low_level.json").write_text('{"mini": {"p": true}}')
-    assert read_low_level(tmp_path) == {"mini": {"p": True}}
-
-
-def test_upgrade_config_leaves_a_garbled_config_to_its_reader(tmp_path):
-    for text in ("[1, 2]", "{broken", '"a string"'):
-        (tmp_path / "config.json").write_text(text)
-        upgrade_config(tmp_path)  # once a traceback before RunLog's message
-        assert (tmp_path / "config.json").read_text() == text
-    (tmp_path / "config.json").write_text(json.dumps({"wayfinder": {"window": 8}}))
-    upgrade_config(tmp_path)
-    assert json.loads((tmp_path / "config.json").read_text())["wayfinder"] == {
-        "window": 8, "reject_repeats": True}
+    assert read_low_level_outcomes(tmp_path) == {"mini": {"p": True}}
 
 
 @pytest.mark.parametrize("argv", [

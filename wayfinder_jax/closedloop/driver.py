@@ -128,11 +128,11 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
 
     `indices` int `(P,)`: each path's index in the whole path set (default 0..P-1);
     `low_level` `(success bool (P,), steps int (P,))`: the low level alone on the same
-    paths (the records' `low_level_*`; None without). `world` (the grid's `Map`) is needed
-    for `observed="full"`; `env_params` must hold `grid`'s arrays. `final_maps` adds each
-    episode's final ray-traced map (`record.final_map`); it needs every episode in its own
-    slot. Raises LoopAborted on a fatal client error after every finished episode has gone
-    to `on_episode`.
+    paths (the records' `low_level_*`; None without). `world` (the grid's `Map`; it names
+    the records' map) is needed for `observed="full"`; `env_params` must hold `grid`'s
+    arrays. `final_maps` adds each episode's final ray-traced map (`record.final_map`); it
+    needs every episode in its own slot. Raises LoopAborted on a fatal client error after
+    every finished episode has gone to `on_episode`.
     """
     region = grid.region
     origin = (region.x0, region.y0)
@@ -164,7 +164,8 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
     base = {"backend": getattr(client, "backend", type(client).__name__),
             "model": getattr(client, "model", None), "observed": observed,
             "ablation": config.ablation, "multiplier": config.multiplier,
-            "image_size": config.image_size, "region": list(bounds), "map": grid.map_name,
+            "image_size": config.image_size, "region": list(bounds),
+            "map": world.name if world is not None else grid.map_name,
             "map_sha256": grid.map_sha256, "split": split, "high_level": high_level,
             "low_level": low_level_name(policy)}
 

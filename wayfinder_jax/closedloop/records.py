@@ -118,10 +118,24 @@ class EpisodeRecord:
                              f"fly it again into a new --out)")
         body = {k: v for k, v in d.items() if k != "version"}
         try:
+            for name, kind in _CHECKED.items():
+                if not isinstance(body[name], kind) or (kind is int and isinstance(
+                        body[name], bool)):
+                    raise TypeError(f"{name} is not {kind.__name__}")
+            if len(body["region"]) != 4 or not all(type(v) is int for v in body["region"]):
+                raise TypeError("region is not [x0, y0, x1, y1]")
             queries = [_query(q) for q in body.pop("queries")]
             return cls(**body, queries=queries)
-        except (KeyError, TypeError) as err:
-            raise ValueError(f"not an episode record ({err})") from None
+        except KeyError as err:
+            raise ValueError(f"no field {err}") from None
+        except TypeError as err:  # a wrong type, or a field this version does not know
+            raise ValueError(str(err)) from None
+
+
+_CHECKED = {"map": str, "path": str, "index": int, "optimal": int, "steps": int,
+            "success": bool, "region": list, "queries": list, "trajectory": list,
+            "events": list, "waypoints": list}
+"""Fields whose type `from_json` checks (what keys, counts and draws an episode)."""
 
 
 _QUERY_FIELDS = tuple(f.name for f in fields(QueryRecord))

@@ -3,17 +3,17 @@
 import json
 
 import pytest
+from episode_factory import record
 
-from wayfinder_jax.closedloop.runlog import RunLog, episode_key, load_episodes
+from wayfinder_jax.closedloop.eval_dir import RunLog, load_episodes
 
 
 def episode(path, success=True, map_name="mini", sha="a" * 64, region=(-20, -20, 20, 20)):
-    return {"map": map_name, "path": path, "success": success, "map_sha256": sha,
-            "region": list(region)}
+    return record(path, success, 4, True, 4, map=map_name, map_sha256=sha, region=list(region))
 
 
 def write(path, records):
-    path.write_text("".join(json.dumps(r) + "\n" for r in records))
+    path.write_text("".join(json.dumps(r.to_json()) + "\n" for r in records))
 
 
 def test_a_repeated_episode_line_counts_once(tmp_path):
@@ -27,7 +27,7 @@ def test_a_repeated_episode_line_counts_once(tmp_path):
     other = [episode("p3", sha="b" * 64), episode("p3", region=(0, 0, 10, 10))]
     write(file, records + other)
     assert len(load_episodes(file)) == 22
-    assert episode_key(other[1]) == ("mini", "a" * 64, (0, 0, 10, 10), "p3")
+    assert other[1].key == ("mini", "a" * 64, (0, 0, 10, 10), "p3")
 
 
 def test_episodes_of_another_map_version_are_set_aside(tmp_path):
@@ -35,17 +35,16 @@ def test_episodes_of_another_map_version_are_set_aside(tmp_path):
     log = RunLog(log_dir, {"split": "test"})
     for i in range(4):
         log.append(episode(f"old{i}", sha="b" * 64))  # the map before a one-cell change
-    log.append({"map": "mini", "path": "legacy", "success": True})  # written before hashes
     log.append(episode("city-0", map_name="city", sha="c" * 64))
     log.append(episode("new0"))
     again = RunLog(log_dir, {"split": "test"})
-    with pytest.warns(UserWarning, match=r"5 episodes of map 'mini' were flown on another "
+    with pytest.warns(UserWarning, match=r"4 episodes of map 'mini' were flown on another "
                                          r"version.*bbbbbbbbbbbb.*now aaaaaaaaaaaa"):
         again.keep_map_version("mini", "a" * 64, [-20, -20, 20, 20])
     assert again.done_keys("mini") == {"new0"}
-    assert [r["path"] for r in again.of_map("city")] == ["city-0"]  # other maps untouched
-    assert len((log_dir / "episodes.jsonl").read_text().splitlines()) == 7  # nothing deleted
-    with pytest.warns(UserWarning, match="6 episodes of map 'mini' .*or another region"):
+    assert [r.path for r in again.of_map("city")] == ["city-0"]  # other maps untouched
+    assert len((log_dir / "episodes.jsonl").read_text().splitlines()) == 6  # nothing deleted
+    with pytest.warns(UserWarning, match="5 episodes of map 'mini' .*or another region"):
         RunLog(log_dir, {"split": "test"}).keep_map_version("mini", "a" * 64, [0, 0, 9, 9])
 
 
@@ -67,4 +66,29 @@ def test_a_full_disk_keeps_the_episodes_before_it(tmp_path, monkeypatch):
                                          r"the 1 episodes before it are kept"):
         log.append(episode("p1"))
     monkeypatch.undo()
-    assert [r["path"] for r in load_episodes(tmp_path / "run" / "episodes.jsonl")] == ["p0"]
+    assert [r.path for r in load_episodes(tmp_path / "run" / "episodes.jsonl")] == ["p0"]
+
+
+def test_a_line_of_another_format_is_refused_with_its_number(tmp_path):
+    file = tmp_path / "episodes.jsonl"
+    good = episode("p0").to_json()
+    old = {k: v for k, v in good.items() if k not in ("version", "goal", "start")}
+    file.write_text(json.dumps(good) + "\n" + json.dumps(old) + "\n")
+    with pytest.raises(ValueError, match=r"line 2 is valid JSON but not an episode record "
+                                         r"\(record version None, this wayfinder reads "
+                                         r"version 2"):
+        load_episodes(file)
+    bad_query = {**good, "queries": [{"decision": "maybe"}]}
+    file.write_text(json.dumps(bad_query) + "\n")
+    with pytest.raises(ValueError, match="line 1 .*a query must hold exactly"):
+        load_episodes(file)
+
+
+def test_records_survive_their_json_round_trip():
+    from episode_factory import query
+
+    rec = record("p0", True, 4, False, 9, queries=[query("rejected", 1.5, 0.1,
+                                                         reason="out of bounds")])
+    again = type(rec).from_json(json.loads(json.dumps(rec.to_json())))
+    assert again == rec and again.queries[0].reason == "out of bounds"
+    assert again.to_json()["version"] == 2
