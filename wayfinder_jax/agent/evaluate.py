@@ -2,10 +2,10 @@
 
 Episodes queue hardest first; `slots` run at once inside one `lax.while_loop`, and a slot
 whose episode ends (goal reached or step limit = ceil(8 x optimal)) takes the next episode
-from the queue, so finished episodes stop costing work and the loop ends when the queue is
-empty. Deterministic actions make every outcome independent of the slot schedule. The low
-level is any policy `agent.lowlevel.low_level_actions` knows (the DQN `Policy`, the
-`GreedyPolicy` baseline).
+from the queue (`episode_pool.Pool`, the closed loop's scheduler too), so finished episodes
+stop costing work and the loop ends when the queue is empty. Deterministic actions make
+every outcome independent of the slot schedule. The low level is any policy
+`agent.lowlevel.low_level_actions` knows (the DQN `Policy`, the `GreedyPolicy` baseline).
 
 Per-episode outcomes are stored as JSONL (`OutcomeStore`), keyed by the policy's digest,
 the map's name and content sha256, the grid region, the split, the step-limit multiplier,
@@ -31,6 +31,7 @@ from wayfinder_jax.agent.greedy import GREEDY_DIGEST, GreedyPolicy
 from wayfinder_jax.agent.lowlevel import LowLevel, low_level_actions
 from wayfinder_jax.config import EVAL_MULTIPLIER, EVAL_SLOTS
 from wayfinder_jax.env import EnvParams, WayFinderEnv, reset_to, tree_where
+from wayfinder_jax.episode_pool import Pool, queue_order
 from wayfinder_jax.intervals import ci95
 from wayfinder_jax.paths import BUCKETS, PathRecords, step_limit
 
@@ -38,43 +39,38 @@ from wayfinder_jax.paths import BUCKETS, PathRecords, step_limit
 @partial(jax.jit, static_argnames=("slots",))
 def run_episodes(policy: LowLevel, env_params: EnvParams, start, goal, limit,
                  slots: int = EVAL_SLOTS):
-    """Run every episode `(P,)` with the low level `policy` to its end.
+    """Run every episode `(P,)` with the low level `policy` to its end, `slots` at a time
+    (`episode_pool.Pool`).
 
     start: int32 `(P,)` states; goal: float32 `(P, 2)`; limit: int32 `(P,)` step limits.
     Returns a dict of `(P,)` arrays: success (bool), steps (int32), final_distance (float32).
     """
     n = start.shape[0]
-    order = jnp.argsort(-limit, stable=True)  # longest first: the tail is short episodes
 
-    def load(slot_ep):
-        ep = order[jnp.clip(slot_ep, 0, n - 1)]
+    def load(episode):
+        ep = jnp.clip(episode, 0, n - 1)
         return jax.vmap(reset_to, in_axes=(None, 0, 0, 0))(env_params, start[ep], goal[ep],
                                                            limit[ep])[1]
 
-    slot_ep = jnp.arange(slots, dtype=jnp.int32)
+    order = queue_order(limit)
+    pool = Pool.start(order, slots)
     out = {"success": jnp.zeros(n, bool), "steps": jnp.zeros(n, jnp.int32),
            "final_distance": jnp.zeros(n, jnp.float32)}
-    carry = (load(slot_ep), slot_ep, slot_ep < n, jnp.int32(slots), out)
     step = jax.vmap(WayFinderEnv.transition, in_axes=(0, 0, None))
 
     def body(carry):
-        st, slot_ep, active, next_ep, out = carry
+        st, pool, out = carry
         action = low_level_actions(policy, env_params, st)
         st, _, terminated, truncated, _ = step(st, action, env_params)
-        done = (terminated | truncated) & active
-        ep = jnp.where(done, order[jnp.clip(slot_ep, 0, n - 1)], n)
+        done = (terminated | truncated) & pool.active
         dist = jnp.linalg.norm(env_params.state_xy[st.state] - st.goal, axis=-1)
-        out = {"success": out["success"].at[ep].set(terminated, mode="drop"),
-               "steps": out["steps"].at[ep].set(st.time, mode="drop"),
-               "final_distance": out["final_distance"].at[ep].set(dist, mode="drop")}
-        new_ep = next_ep + jnp.cumsum(done) - 1
-        slot_ep = jnp.where(done, new_ep, slot_ep)
-        active = jnp.where(done, new_ep < n, active)
-        fresh = load(slot_ep)
-        st = tree_where(done, fresh, st)
-        return st, slot_ep, active, next_ep + done.sum(dtype=jnp.int32), out
+        out = pool.scatter(out, done, {"success": terminated, "steps": st.time,
+                                       "final_distance": dist})
+        pool, loaded = pool.refill(order, done)
+        return tree_where(loaded, load(pool.episode), st), pool, out
 
-    *_, out = jax.lax.while_loop(lambda c: c[2].any(), body, carry)
+    *_, out = jax.lax.while_loop(lambda c: c[1].active.any(), body,
+                                 (load(pool.episode), pool, out))
     return out
 
 

@@ -206,7 +206,7 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
             finish(np.asarray(out.done), out)
             waiting = np.flatnonzero(np.asarray(slots.waiting))
             if not waiting.size:
-                if not np.asarray(slots.active).any():
+                if not np.asarray(slots.pool.active).any():
                     break
                 continue  # max_iterations reached
             accept, waypoint, left = host.answer(waiting, slots, out)
@@ -241,7 +241,7 @@ class _HostRound:
 
     def _contexts(self, waiting, slots, out) -> tuple[np.ndarray, np.ndarray, list]:
         """Episode `(W,)`, step `(W,)` and `QueryContext` of every waiting slot."""
-        eps = np.asarray(slots.episode)[waiting]
+        eps = np.asarray(slots.pool.episode)[waiting]
         times = np.asarray(slots.env.time)[waiting]
         goals = np.asarray(slots.env.goal)[waiting]
         maps = (np.asarray(slots.global_map[jnp.asarray(waiting)]) if self.truth is None

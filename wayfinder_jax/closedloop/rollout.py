@@ -12,7 +12,8 @@ every slot that is running and not waiting for an answer:
    left freezes the slot (`waiting`) until the host answers;
 5. with a partially observed map, ray-traces its new depth frame into its global map.
 
-A finished slot takes the next queued episode. `advance` returns to the host once
+A finished slot takes the next queued episode (`episode_pool.Pool`, the scheduler the
+low level's evaluation uses too). `advance` returns to the host once
 `query_batch` slots wait, or no slot can move. `apply_answers` switches accepted slots to
 their waypoint (history cleared, window reset: the pause) and unfreezes every slot. Waiting
 costs an episode no steps, and each episode's trajectory depends only on its own answers,
@@ -31,6 +32,7 @@ from flax import struct
 from wayfinder_jax.agent.lowlevel import LowLevel, low_level_actions
 from wayfinder_jax.config import Camera
 from wayfinder_jax.env import EnvParams, EnvState, WayFinderEnv, fresh_history, pose, tree_where
+from wayfinder_jax.episode_pool import Pool, queue_order
 from wayfinder_jax.highlevel.raytrace import UNKNOWN, raytrace_update
 from wayfinder_jax.highlevel.trigger import StallWindow
 
@@ -40,8 +42,8 @@ EVENT_NONE, EVENT_TRIGGER, EVENT_WAYPOINT_REACHED = 0, 1, 2
 
 @struct.dataclass
 class Episodes:
-    """The queue. start int32 `(P,)`; goal float32 `(P, 2)`; limit int32 `(P,)` step limits;
-    order int32 `(P,)` the run order (longest limit first)."""
+    """The episodes to run. start int32 `(P,)`; goal float32 `(P, 2)`; limit int32 `(P,)`
+    step limits; order int32 `(P,)` the queue (`episode_pool.queue_order`)."""
 
     start: jax.Array
     goal: jax.Array
@@ -52,7 +54,7 @@ class Episodes:
     def make(cls, start, goal, limit) -> Episodes:
         limit = jnp.asarray(limit, jnp.int32)
         return cls(jnp.asarray(start, jnp.int32), jnp.asarray(goal, jnp.float32), limit,
-                   jnp.argsort(-limit, stable=True).astype(jnp.int32))
+                   queue_order(limit))
 
     @property
     def size(self) -> int:
@@ -62,19 +64,17 @@ class Episodes:
 @struct.dataclass
 class Slots:
     """`B` running episodes. env, window: batched `(B,)`; global_map int8 `(B, NX, NY)`
-    (`(B, 1, 1)` when the map is fully observed); episode int32 `(B,)` (P = none);
-    active, waiting, on_waypoint bool `(B,)`; queries_left int32 `(B,)`; next_rank int32 ()
-    is the queue position of the next episode to load."""
+    (`(B, 1, 1)` when the map is fully observed); pool: which episode each slot runs
+    (`episode_pool.Pool`); waiting, on_waypoint bool `(B,)`; queries_left int32
+    `(B,)`."""
 
     env: EnvState
     window: StallWindow
     global_map: jax.Array
-    episode: jax.Array
-    active: jax.Array
+    pool: Pool
     waiting: jax.Array
     on_waypoint: jax.Array
     queries_left: jax.Array
-    next_rank: jax.Array
 
 
 @struct.dataclass
@@ -117,37 +117,35 @@ def _raytrace(st: LoopStatics, env_params: EnvParams, maps, env: EnvState):
         maps, depth, poses, st.camera, st.map_origin)
 
 
-def _load(env_params: EnvParams, episodes: Episodes, rank):
-    """Fresh env states `(B,)` of the episodes at queue positions `rank` (clipped)."""
-    ep = episodes.order[jnp.clip(rank, 0, episodes.size - 1)]
-    env = jax.vmap(WayFinderEnv.reset_to, in_axes=(None, 0, 0, 0))(
+def _load(env_params: EnvParams, episodes: Episodes, episode):
+    """Fresh env states `(B,)` of `episode` int32 `(B,)` (clipped: an empty slot's is
+    ignored)."""
+    ep = jnp.clip(episode, 0, episodes.size - 1)
+    return jax.vmap(WayFinderEnv.reset_to, in_axes=(None, 0, 0, 0))(
         env_params, episodes.start[ep], episodes.goal[ep], episodes.limit[ep])[1]
-    return ep, env
 
 
 def init_loop(st: LoopStatics, env_params: EnvParams, episodes: Episodes, slots: int):
     """Slots holding the first `slots` queued episodes, and empty outcomes."""
     n = episodes.size
-    rank = jnp.arange(slots, dtype=jnp.int32)
-    ep, env = _load(env_params, episodes, rank)
-    active = rank < n
-    ep = jnp.where(active, ep, n)
+    pool = Pool.start(episodes.order, slots)
+    env = _load(env_params, episodes, pool.episode)
     window = StallWindow.init(st.window, (slots,)).push(_distance_to_goal(env_params, env))
     shape = st.map_shape or (1, 1)
     maps = jnp.full((slots, *shape), UNKNOWN, jnp.int8)
     if st.map_shape is not None:
-        maps = jnp.where(active[:, None, None], _raytrace(st, env_params, maps, env), maps)
+        maps = jnp.where(pool.active[:, None, None], _raytrace(st, env_params, maps, env),
+                         maps)
     horizon = int(jnp.max(episodes.limit)) + 1
     out = Outcomes(done=jnp.zeros(n, bool), success=jnp.zeros(n, bool),
                    steps=jnp.zeros(n, jnp.int32), final_distance=jnp.zeros(n, jnp.float32),
                    trajectory=jnp.full((n, horizon), NO_STATE, jnp.int32)
-                   .at[ep, 0].set(env.state, mode="drop"),
+                   .at[pool.episode, 0].set(env.state, mode="drop"),
                    events=jnp.zeros((n, horizon), jnp.int8))
     zeros = jnp.zeros(slots, bool)
-    return Slots(env=env, window=window, global_map=maps, episode=ep, active=active,
-                 waiting=zeros, on_waypoint=zeros,
-                 queries_left=jnp.full(slots, st.max_queries, jnp.int32),
-                 next_rank=jnp.int32(min(slots, n))), out
+    return Slots(env=env, window=window, global_map=maps, pool=pool, waiting=zeros,
+                 on_waypoint=zeros,
+                 queries_left=jnp.full(slots, st.max_queries, jnp.int32)), out
 
 
 @partial(jax.jit, static_argnames=("st", "max_iterations"))
@@ -159,7 +157,7 @@ def advance(policy: LowLevel, env_params: EnvParams, episodes: Episodes, slots: 
     n = episodes.size
 
     def movable(s: Slots):
-        return s.active & ~s.waiting
+        return s.pool.active & ~s.waiting
 
     def cond(c):
         s, _, it = c
@@ -167,13 +165,13 @@ def advance(policy: LowLevel, env_params: EnvParams, episodes: Episodes, slots: 
 
     def body(c):
         s, o, it = c
-        env = s.env
+        pool, env = s.pool, s.env
         action = low_level_actions(policy, env_params, env)
         stepped, _, terminated, truncated, info = jax.vmap(
             WayFinderEnv.transition, in_axes=(0, 0, None))(env, action, env_params)
         moved = movable(s)
         env = tree_where(moved, stepped, env)
-        ep = jnp.where(moved, s.episode, n)  # n: dropped by the scatters below
+        ep = jnp.where(moved, pool.episode, n)  # n: dropped by the scatters below
         o = o.replace(trajectory=o.trajectory.at[ep, env.time].set(env.state, mode="drop"))
 
         done = moved & (terminated | truncated)
@@ -190,32 +188,27 @@ def advance(policy: LowLevel, env_params: EnvParams, episodes: Episodes, slots: 
                                                           EVENT_NONE)).astype(jnp.int8)
         o = o.replace(events=o.events.at[jnp.where(event > 0, ep, n), env.time].set(
             event, mode="drop"))
-        end = jnp.where(done, ep, n)
-        o = o.replace(done=o.done.at[end].set(True, mode="drop"),
-                      success=o.success.at[end].set(terminated, mode="drop"),
-                      steps=o.steps.at[end].set(env.time, mode="drop"),
-                      final_distance=o.final_distance.at[end].set(distance, mode="drop"))
+        ended = pool.scatter((o.done, o.success, o.steps, o.final_distance), done,
+                             (done, terminated, env.time, distance))
+        o = o.replace(**dict(zip(("done", "success", "steps", "final_distance"), ended,
+                                 strict=True)))
 
         # finished slots take the next queued episodes
-        rank = s.next_rank + jnp.cumsum(done, dtype=jnp.int32) - 1
-        loaded = done & (rank < n)
-        new_ep, fresh = _load(env_params, episodes, rank)
+        pool, loaded = pool.refill(episodes.order, done)
+        fresh = _load(env_params, episodes, pool.episode)
         env = tree_where(loaded, fresh, env)
         fresh_window = window.reset().push(_distance_to_goal(env_params, fresh))
         window = tree_where(loaded, fresh_window, window)
-        o = o.replace(trajectory=o.trajectory.at[jnp.where(loaded, new_ep, n), 0].set(
+        o = o.replace(trajectory=o.trajectory.at[jnp.where(loaded, pool.episode, n), 0].set(
             fresh.state, mode="drop"))
         maps = s.global_map
         if st.map_shape is not None:
             base = jnp.where(loaded[:, None, None], jnp.int8(UNKNOWN), maps)
             maps = jnp.where(moved[:, None, None], _raytrace(st, env_params, base, env), maps)
-        s = Slots(env=env, window=window, global_map=maps,
-                  episode=jnp.where(loaded, new_ep, jnp.where(done, n, s.episode)),
-                  active=jnp.where(done, loaded, s.active),
+        s = Slots(env=env, window=window, global_map=maps, pool=pool,
                   waiting=(s.waiting | fired) & ~done,
                   on_waypoint=s.on_waypoint & ~reached & ~done,
-                  queries_left=jnp.where(loaded, st.max_queries, s.queries_left),
-                  next_rank=s.next_rank + done.sum(dtype=jnp.int32))
+                  queries_left=jnp.where(loaded, st.max_queries, s.queries_left))
         return s, o, it + 1
 
     return jax.lax.while_loop(cond, body, (slots, out, jnp.int32(0)))
