@@ -3,7 +3,7 @@
 `eval` flies the low level alone (`--high-level none`, `experiment.run_low_level`) or
 WayFinder with a high-level client (planner, ollama, openai, replay;
 `experiment.run_eval`) on one or more maps; `ablations` runs the Table V suite
-(`experiment.run_ablations`); `tables` merges run directories' tables. The low level is the
+(`suite.run_ablations`); `tables` merges run directories' tables. The low level is the
 DQN policy (`--low-level dqn`, default) or the greedy baseline (`--low-level greedy`); a
 greedy run's labels, rows and default directory name say so. What a run directory holds:
 `closedloop.eval_dir`. Every closed-loop flag's default is `WayFinderConfig`'s
@@ -157,7 +157,7 @@ def _eval(args) -> int:
 
 
 def _ablations(args) -> int:
-    from wayfinder_jax.closedloop.experiment import run_ablations
+    from wayfinder_jax.closedloop.suite import run_ablations
 
     options = EvalOptions.from_args(args)
     suite = run_ablations(options, _Printer(options))
@@ -166,7 +166,7 @@ def _ablations(args) -> int:
 
 
 def _tables(args) -> int:
-    from wayfinder_jax.closedloop.experiment import tables_of_runs
+    from wayfinder_jax.closedloop.suite import tables_of_runs
 
     tables, written = tables_of_runs(args.runs, Path(args.out))
     _print_tables(tables, written)

@@ -1,0 +1,55 @@
+"""The closed loop's settings are stated once: flags, options and the device loop agree."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+
+import pytest
+
+from wayfinder_jax.cli.eval import register
+from wayfinder_jax.closedloop.eval_options import EvalOptions
+from wayfinder_jax.closedloop.settings import DEFAULTS, WayFinderConfig
+
+
+def parse(*argv):
+    sub = argparse.ArgumentParser().add_subparsers()
+    register(sub)
+    return EvalOptions.from_args(sub.choices["eval"].parse_args(
+        ["--map", "mini", "--high-level", "planner", *argv]))
+
+
+def test_flag_defaults_are_the_config_defaults():
+    assert parse().wayfinder == DEFAULTS == WayFinderConfig()
+    assert EvalOptions(maps=("mini",)).wayfinder == DEFAULTS
+
+
+def test_each_flag_lands_in_its_config_field():
+    got = parse("--window", "5", "--epsilon", "2.5", "--max-queries", "3", "--retry", "reask",
+                "--allow-unknown", "--no-reject-repeats", "--slots", "7", "--query-batch",
+                "2", "--max-in-flight", "9", "--observed", "full", "--ablation", "vi").wayfinder
+    assert got == WayFinderConfig(window=5, epsilon_m=2.5, max_queries=3, retry="reask",
+                                  allow_unknown=True, reject_repeats=False, slots=7,
+                                  query_batch=2, max_in_flight=9, observed="full",
+                                  ablation="VI")
+    changed = {f.name for f in dataclasses.fields(WayFinderConfig)
+               if getattr(got, f.name) != getattr(DEFAULTS, f.name)}
+    assert changed == set(WayFinderConfig.field_names()) - {"multiplier", "image_size"}
+
+
+def test_loop_statics_come_from_the_config(mini_grid):
+    config = WayFinderConfig(window=5, epsilon_m=2.5, max_queries=3, query_batch=2)
+    st = config.loop_statics(mini_grid)
+    assert (st.window, st.epsilon_m, st.max_queries, st.query_batch) == (5, 2.5, 3, 2)
+    assert st.map_origin == (-20, -20) and st.map_shape == (41, 41)
+    assert WayFinderConfig(ablation="VIII").loop_statics(mini_grid).map_shape is None
+    assert WayFinderConfig(observed="full").loop_statics(mini_grid).map_shape is None
+
+
+def test_bad_settings_are_refused():
+    with pytest.raises(ValueError, match="--ablation IX: choose one of I, II"):
+        parse("--ablation", "IX")
+    with pytest.raises(ValueError, match="retry must be one of"):
+        WayFinderConfig(retry="never")
+    with pytest.raises(ValueError, match="window, slots and query_batch must be >= 1"):
+        WayFinderConfig(window=0)
