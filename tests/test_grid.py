@@ -191,3 +191,13 @@ def test_a_bad_region_is_one_clear_error(mini_map, region, match):
 def test_load_grid_needs_a_map():
     with pytest.raises(ValueError, match="load_grid needs a Map or a map name"):
         load_grid(None)
+
+
+def test_region_shape_origin_bounds_match_the_map_conventions(mini_map):
+    region = Region(-20, -10, -5, 3)
+    assert region.shape == (16, 14) and region.origin == (-20, -10)
+    assert region.bounds == (-20, -10, -5, 3)
+    whole = Region.whole(mini_map)
+    assert (whole.shape, whole.origin, whole.bounds) == (mini_map.shape, mini_map.origin,
+                                                         mini_map.bounds)
+    assert region.mask(mini_map).sum() == region.shape[0] * region.shape[1]

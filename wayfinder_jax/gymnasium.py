@@ -390,7 +390,7 @@ class WayFinderGymEnv(gymnasium.Env):
         xy = self._state_xy
         box = Region(int(xy[:, 0].min()), int(xy[:, 1].min()), int(xy[:, 0].max()),
                      int(xy[:, 1].max()))
-        scale = max(1, FRAME_SIDE_PX // max(box.x1 - box.x0 + 1, box.y1 - box.y0 + 1))
+        scale = max(1, FRAME_SIDE_PX // max(box.shape))
         return crop_top_view(world, box, scale), box, scale
 
 

@@ -218,9 +218,8 @@ class PathRecords:
 
 def grid_meta(grid: Grid) -> dict:
     """The identity a path set records for a grid: map name, content sha256, region."""
-    r = grid.region
     return {"map": grid.map_name, "map_sha256": grid.map_sha256,
-            "region": [r.x0, r.y0, r.x1, r.y1]}
+            "region": list(grid.region.bounds)}
 
 
 def check_grid_meta(meta: dict, grid: Grid, what: str = "path set") -> None:
@@ -237,8 +236,7 @@ def check_grid_meta(meta: dict, grid: Grid, what: str = "path set") -> None:
         made = "carries no map sha256" if want is None else f"was made for sha256 {want}"
         raise ValueError(f"{what} of map {name!r} {made}, but the grid of map "
                          f"{grid.map_name!r} has sha256 {have}; {fix}")
-    r = grid.region
-    here = [r.x0, r.y0, r.x1, r.y1]
+    here = list(grid.region.bounds)
     region = meta.get("region")
     if region is None or [int(v) for v in region] != here:
         raise ValueError(f"{what} of map {name!r} was labelled in region {region} (x0, y0, "
@@ -442,7 +440,7 @@ def make_paths(world: Map | str, split: str, per_level: int, *, levels=LEVELS, s
     goal = np.array([c[1] for c in chosen], np.int64)
     meta = {"map": world.name, "map_sha256": world.sha256(), "split": split, "seed": seed,
             "per_level": per_level, "levels": list(levels), "format": PATHS_FORMAT_VERSION,
-            "region": [region.x0, region.y0, region.x1, region.y1],
+            "region": list(region.bounds),
             "goals": int(len(np.unique(goal))), "per_goal_level": per_goal_level,
             "max_per_goal": max_per_goal, "land_only": land_only,
             "avoided_goals": 0 if avoid_goals is None else int(len(np.unique(

@@ -210,9 +210,8 @@ def evaluate_records(policy: LowLevel, env_params: EnvParams, grid, records: Pat
     """
     t0 = time.perf_counter()
     known = store.load() if store is not None else {}
-    r = grid.region
     base = {"policy": policy_digest(policy), "map": map_name, "map_sha256": grid.map_sha256,
-            "region": [int(r.x0), int(r.y0), int(r.x1), int(r.y1)],
+            "region": [int(v) for v in grid.region.bounds],
             "preset": grid.preset.name, "split": split,
             "high_level": high_level, "multiplier": multiplier}
     keys = [path_key(records, i) for i in range(len(records))]

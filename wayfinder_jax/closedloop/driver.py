@@ -132,7 +132,7 @@ def ground_truth_region(world, region) -> np.ndarray:
     in the ray tracer's height band, `raytrace.ground_truth_map`)."""
     ix0, iy0 = region.x0 - world.origin[0], region.y0 - world.origin[1]
     full = np.asarray(ground_truth_map(world))
-    return full[ix0:ix0 + region.x1 - region.x0 + 1, iy0:iy0 + region.y1 - region.y0 + 1]
+    return full[ix0:ix0 + region.shape[0], iy0:iy0 + region.shape[1]]
 
 
 def decide(answer, ctx: QueryContext, allow_unknown: bool, reject_repeats: bool = True) -> dict:
@@ -208,9 +208,7 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
     `on_episode`.
     """
     region = grid.region
-    origin = (region.x0, region.y0)
-    shape = (region.x1 - region.x0 + 1, region.y1 - region.y0 + 1)
-    bounds = (region.x0, region.y0, region.x1, region.y1)
+    origin, shape, bounds = region.origin, region.shape, region.bounds
     observed = config.effective_observed
     truth = None
     if observed == "full":

@@ -69,6 +69,21 @@ class Region:
                              f"y in [{by0}, {by1}] (and needs x0 <= x1, y0 <= y1)")
         return self
 
+    @property
+    def shape(self) -> tuple[int, int]:
+        """Cells along x and y, `(x1 - x0 + 1, y1 - y0 + 1)` (as `Map.shape`)."""
+        return self.x1 - self.x0 + 1, self.y1 - self.y0 + 1
+
+    @property
+    def origin(self) -> tuple[int, int]:
+        """World coordinates `(x0, y0)` of the region's first cell (as `Map.origin`)."""
+        return self.x0, self.y0
+
+    @property
+    def bounds(self) -> tuple[int, int, int, int]:
+        """Inclusive `(x0, y0, x1, y1)` (as `Map.bounds`)."""
+        return self.x0, self.y0, self.x1, self.y1
+
     def key(self) -> str:
         return f"{self.x0}_{self.y0}_{self.x1}_{self.y1}"
 
@@ -344,7 +359,7 @@ def build_grid(world: Map, preset: Preset, region: Region, out: Path,
         "map_sha256": world.sha256(),
         "preset": preset.name,
         "image_shape": [h, w],
-        "region": [region.x0, region.y0, region.x1, region.y1],
+        "region": list(region.bounds),
         "origin": list(world.origin),
         "num_states": int(n),
         "crc32": {name: _crc_file(tmp / f"{name}.npy") for name in ARRAYS},
@@ -364,7 +379,7 @@ def _verify(path: Path, world: Map, preset: Preset, region: Region) -> str | Non
             meta.get("num_states"), int):
         return "meta.json is not a cache description (an object with num_states and crc32)"
     expected = {"format_version": CACHE_FORMAT_VERSION, "map_sha256": world.sha256(),
-                "preset": preset.name, "region": [region.x0, region.y0, region.x1, region.y1],
+                "preset": preset.name, "region": list(region.bounds),
                 "image_shape": [preset.camera.height, preset.camera.width]}
     for key, value in expected.items():
         if meta.get(key) != value:

@@ -80,12 +80,12 @@ def render_top_view(m: Map, scale: int = 1, legend: bool = True) -> Image.Image:
 
 
 def crop_top_view(m: Map, box, scale: int) -> Image.Image:
-    """The top view (no legend) of the inclusive world box `box` (x0, y0, x1, y1 attributes,
-    a `Region`), `scale` px per metre, nearest upscaling."""
+    """The top view (no legend) of the inclusive world box `box` (a `Region`), `scale` px
+    per metre, nearest upscaling."""
     bx0, _, _, by1 = m.bounds
     left, top = box.x0 - bx0, by1 - box.y1
     crop = render_top_view(m, legend=False).crop(
-        (left, top, left + box.x1 - box.x0 + 1, top + box.y1 - box.y0 + 1))
+        (left, top, left + box.shape[0], top + box.shape[1]))
     return crop.resize((crop.width * scale, crop.height * scale), Image.NEAREST)
 
 
