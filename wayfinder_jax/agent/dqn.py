@@ -1,10 +1,12 @@
 """The DQN update (Stable-Baselines3 2.3.2 semantics) as pure functions, rlax-shaped.
 
 `q_learning` and `double_q_learning` take one transition and return its TD error (as
-`rlax.q_learning` / `rlax.double_q_learning`); the batch loss is their `vmap` under
-`optax.huber_loss` (PyTorch's smooth_l1 with beta 1, what SB3 uses). The bootstrap discount
-is the batch's (`gamma * (1 - terminated)`, or gamma^m for an m-step return), so a truncated
-episode (step limit) still bootstraps from s_t while a terminated one does not. Sampling,
+`rlax.q_learning` / `rlax.double_q_learning`). The trainer's loss (`batch_loss`) is the mean
+`optax.huber_loss` (PyTorch's smooth_l1 with beta 1, what SB3 uses) of `vmap(q_learning)`:
+the plain DQN target, the target network's max at s_t; `double_q_learning` is for library
+users and no loss here computes it. The bootstrap discount is the batch's
+(`gamma * (1 - terminated)`, or gamma^m for an m-step return), so a truncated episode (step
+limit) still bootstraps from s_t while a terminated one does not. Sampling,
 gathering observations and augmentation live with the replay buffer (`replay.sample_batch`).
 """
 

@@ -101,10 +101,6 @@ def summarize(outcomes: list[dict]) -> dict:
     return result
 
 
-def success_by_level(optimal: np.ndarray, success: np.ndarray) -> dict[int, float]:
-    return {int(lv): float(success[optimal == lv].mean()) for lv in np.unique(optimal)}
-
-
 def path_key(records: PathRecords, i: int) -> str:
     return (f"{records.start_x[i]},{records.start_y[i]},{records.start_heading[i]}->"
             f"{records.goal_x[i]},{records.goal_y[i]}")

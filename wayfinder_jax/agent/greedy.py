@@ -5,7 +5,7 @@
 
 At each step, among the 20 actions, take the one whose successor state
 `next_state[state, a]` lies closest (2-D) to the current target; when no action brings the
-drone closer by more than `GREEDY_MIN_GAIN_M`, rotate clockwise (action 0). Ties go to the
+drone closer by more than `GREEDY_MIN_GAIN_M`, rotate clockwise (`config.ROTATE_CW`). Ties go to the
 lowest action index. It reads neither the depth images nor the frame history: only the
 transition table and the state positions, so it runs on a grid without depth.
 """
@@ -16,7 +16,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-ROTATE_CLOCKWISE = 0
+from wayfinder_jax.config import ROTATE_CW
+
 GREEDY_MIN_GAIN_M = 1e-6
 """An action must shorten the distance by more than this (metres) to be taken."""
 GREEDY_DIGEST = "greedy-v1"
@@ -48,4 +49,4 @@ def greedy_actions(env_params, state, target) -> jax.Array:
     after = jnp.linalg.norm(env_params.state_xy[successors] - target[:, None, :], axis=-1)
     best = jnp.argmin(after, axis=-1)  # the first of equal minima: the lowest index
     gain = now - jnp.take_along_axis(after, best[:, None], axis=-1)[:, 0]
-    return jnp.where(gain > GREEDY_MIN_GAIN_M, best, ROTATE_CLOCKWISE).astype(jnp.int32)
+    return jnp.where(gain > GREEDY_MIN_GAIN_M, best, ROTATE_CW).astype(jnp.int32)

@@ -132,10 +132,6 @@ class Canvas:
         self.hi1[sx, sy] = np.where(has, np.where(occupied, np.maximum(ghi, hi1), hi1), ghi)
         self.terrain[sx, sy] = np.where(keep & (ter != TRANSPARENT), ter, self.terrain[sx, sy])
 
-    def is_empty(self, x0, y0, x1, y1) -> bool:
-        sx, sy = self.rect(x0, y0, x1, y1)
-        return not (self.h0[sx, sy].any() or self.hi1[sx, sy].any())
-
     # -- finishing --------------------------------------------------------------------
     def to_map(self, name: str, origin: tuple[int, int], fill_pockets: bool = True) -> Map:
         """Merge touching slots, fill disconnected free pockets, and freeze as a Map."""
