@@ -33,8 +33,8 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from wayfinder_jax.agent.cli_agent import parse_overrides  # noqa: E402
-from wayfinder_jax.agent.config import CPU_HOUR, TrainConfig  # noqa: E402
 from wayfinder_jax.agent.runner import TrainingRun  # noqa: E402
+from wayfinder_jax.agent.train_config import CPU_HOUR, TrainConfig  # noqa: E402
 
 
 def measure(run: TrainingRun, seconds: float, seed: int = 0) -> tuple[float, float, float]:

@@ -361,7 +361,7 @@ def _fake_run_dir(path: Path, config: dict) -> Path:
 
 
 def test_resume_refuses_an_edited_config_before_any_work(tmp_path, capsys):
-    from wayfinder_jax.agent.config import TrainConfig
+    from wayfinder_jax.agent.train_config import TrainConfig
 
     trained = TrainConfig(map="mini").to_json()
     run = _fake_run_dir(tmp_path / "run", trained)

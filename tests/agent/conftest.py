@@ -21,7 +21,7 @@ def mini_grid(agent_cache_dir):
 
 @pytest.fixture(scope="session")
 def small_config():
-    from wayfinder_jax.agent.config import TrainConfig
+    from wayfinder_jax.agent.train_config import TrainConfig
 
     return TrainConfig(map="mini", max_level=6, train_paths_per_level=8, val_paths_per_level=3,
                        num_envs=4, chunk_iterations=8, total_timesteps=4 * 8 * 4 * 3,

@@ -12,7 +12,7 @@ import pytest
 
 from wayfinder_jax.agent.evaluate import policy_digest, run_episodes
 from wayfinder_jax.agent.greedy import GreedyPolicy, greedy_actions
-from wayfinder_jax.agent.lowlevel import load_low_level, low_level_actions
+from wayfinder_jax.agent.lowlevel import load_low_level_policy, low_level_actions
 from wayfinder_jax.cli import main
 from wayfinder_jax.closedloop.cli_eval import default_out, run_label
 from wayfinder_jax.env import WayFinderEnv, reset_to
@@ -107,9 +107,9 @@ def test_digest_dispatch_and_errors():
     with pytest.raises(ValueError, match="unknown low-level policy type"):
         low_level_actions(object(), None, None)
     with pytest.raises(ValueError, match="greedy low level has none"):
-        load_low_level("greedy", "policy.msgpack")
+        load_low_level_policy("greedy", "policy.msgpack")
     with pytest.raises(ValueError, match="unknown low level 'astar'"):
-        load_low_level("astar")
+        load_low_level_policy("astar")
 
 
 @pytest.fixture(scope="module")

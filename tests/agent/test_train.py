@@ -4,10 +4,10 @@ import jax
 import numpy as np
 import pytest
 
-from wayfinder_jax.agent.config import TrainConfig
 from wayfinder_jax.agent.evaluate import run_episodes
 from wayfinder_jax.agent.policy import load_policy
 from wayfinder_jax.agent.runner import TrainingRun
+from wayfinder_jax.agent.train_config import TrainConfig
 
 
 def leaves_equal(a, b) -> bool:
@@ -254,7 +254,7 @@ def test_train_cli_runs_several_seeds_and_resumes(small_config, tmp_path, capsys
 
 
 def test_train_help_lists_every_field_with_its_default(capsys):
-    from wayfinder_jax.agent.config import field_docs
+    from wayfinder_jax.agent.train_config import field_docs
     from wayfinder_jax.cli import main
 
     with pytest.raises(SystemExit):
@@ -308,7 +308,7 @@ def test_validation_flies_the_policy_its_file_holds(small_config, mini_grid, tmp
 def test_removed_options_load_only_at_their_old_defaults():
     """Configs of older runs and policies still load when they hold a removed field at its
     old default; any other value is refused, naming the field."""
-    from wayfinder_jax.agent.config import REMOVED_FIELDS
+    from wayfinder_jax.agent.train_config import REMOVED_FIELDS
 
     old = {**TrainConfig(map="mini").to_json(), **REMOVED_FIELDS}
     assert TrainConfig.from_json(old) == TrainConfig(map="mini")

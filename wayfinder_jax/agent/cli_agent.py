@@ -12,7 +12,7 @@ from wayfinder_jax.cli_types import positive_float, seed_value
 
 def fields_epilog() -> str:
     """`train --help`'s list of every TrainConfig field with its default and meaning."""
-    from wayfinder_jax.agent.config import field_docs
+    from wayfinder_jax.agent.train_config import field_docs
 
     lines = textwrap.wrap("TrainConfig fields (--set FIELD=VALUE, a JSON value; defaults = "
                           "the released SB3 run, --profile cpu-hour changes some):", 88)
@@ -81,7 +81,7 @@ def resume_dirs(given: list[str]) -> list[Path]:
 
 
 def _stored_config(run_dir: Path, overrides: dict):
-    from wayfinder_jax.agent.config import TrainConfig
+    from wayfinder_jax.agent.train_config import TrainConfig
 
     try:
         stored = json.loads((run_dir / "config.json").read_text())
@@ -95,8 +95,8 @@ def _stored_config(run_dir: Path, overrides: dict):
 
 
 def _train(args) -> int:
-    from wayfinder_jax.agent.config import CPU_HOUR, TrainConfig
     from wayfinder_jax.agent.runner import TrainingRun, check_resume, describe_run, holds_run
+    from wayfinder_jax.agent.train_config import CPU_HOUR, TrainConfig
     from wayfinder_jax.world.maps import path_slug
 
     overrides = parse_overrides(args.set)

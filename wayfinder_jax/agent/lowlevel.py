@@ -1,6 +1,6 @@
 """The pluggable low level: one function that acts for every kind of low-level policy.
 
-    policy = load_low_level("dqn")            # or "greedy"; or load_policy(...) / GreedyPolicy()
+    policy = load_low_level_policy("dqn")     # or "greedy"; or load_policy(...) / GreedyPolicy()
     action = low_level_actions(policy, env_params, env_states)    # int32 (B,)
 
 Both the low-level evaluation (`agent.evaluate.run_episodes`) and the closed loop
@@ -40,7 +40,7 @@ def low_level_actions(policy: LowLevel, env_params: EnvParams, env: EnvState) ->
                      f"Policy (the DQN) or GreedyPolicy")
 
 
-def load_low_level(kind: str, policy_path=None) -> LowLevel:
+def load_low_level_policy(kind: str, policy_path=None) -> LowLevel:
     """The low level named `kind` (one of `LOW_LEVELS`); `policy_path` is the DQN's file
     (default: the shipped policy) and is refused for the greedy rule."""
     if kind == "dqn":

@@ -33,12 +33,12 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization
 
-from wayfinder_jax.agent.config import TrainConfig
 from wayfinder_jax.agent.curriculum import BestKeeper, Curriculum, advance_on_validation
 from wayfinder_jax.agent.evaluate import EVAL_MULTIPLIER, run_episodes
 from wayfinder_jax.agent.learning_curve import plot_curve, read_metrics
 from wayfinder_jax.agent.policy import Policy, policy_bytes
 from wayfinder_jax.agent.train import RunnerState, TrainFunctions, make_train
+from wayfinder_jax.agent.train_config import TrainConfig
 from wayfinder_jax.env import WayFinderEnv
 from wayfinder_jax.paths import PathRecords, step_limit, subset_per_level, training_paths
 from wayfinder_jax.progress import Progress

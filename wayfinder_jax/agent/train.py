@@ -27,7 +27,6 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from wayfinder_jax.agent.config import TrainConfig
 from wayfinder_jax.agent.curriculum import Curriculum, sample_episodes, schedule_level
 from wayfinder_jax.agent.dqn import (
     DQNTrainState,
@@ -45,6 +44,7 @@ from wayfinder_jax.agent.replay import (
     replay_init,
     sample_batch,
 )
+from wayfinder_jax.agent.train_config import TrainConfig
 from wayfinder_jax.config import NUM_ACTIONS
 from wayfinder_jax.env import EnvParams, EnvState, WayFinderEnv, observe, reset_to, tree_where
 

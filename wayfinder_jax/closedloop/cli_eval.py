@@ -368,7 +368,7 @@ def _eval_low_level(options: EvalOptions) -> int:
     """Fly the low level on each map; with several `--policy` files (seeds), each in turn
     and then their mean over seeds with its interval (`intervals.over_seeds`)."""
     from wayfinder_jax.agent.evaluate import OutcomeStore, policy_digest
-    from wayfinder_jax.agent.lowlevel import load_low_level
+    from wayfinder_jax.agent.lowlevel import load_low_level_policy
     from wayfinder_jax.cachedir import cache_dir
     from wayfinder_jax.intervals import format_over_seeds, over_seeds
 
@@ -378,7 +378,7 @@ def _eval_low_level(options: EvalOptions) -> int:
     files = options.policies or (None,)
     runs = []
     for file in files:
-        policy = load_low_level(options.low_level, file)
+        policy = load_low_level_policy(options.low_level, file)
         digest = policy_digest(policy)
         if len(files) > 1:
             print(f"policy {file} ({digest[:12]}):")
@@ -460,7 +460,7 @@ def _eval_wayfinder(options: EvalOptions) -> int:
         path_key,
         policy_digest,
     )
-    from wayfinder_jax.agent.lowlevel import load_low_level
+    from wayfinder_jax.agent.lowlevel import load_low_level_policy
     from wayfinder_jax.cachedir import cache_dir
     from wayfinder_jax.closedloop.driver import LoopAborted, WayFinderConfig, run_wayfinder
     from wayfinder_jax.closedloop.metrics import summarize_run
@@ -471,7 +471,7 @@ def _eval_wayfinder(options: EvalOptions) -> int:
 
     t0 = time.perf_counter()
     maps = options.maps
-    policy = load_low_level(options.low_level, options.policy)
+    policy = load_low_level_policy(options.low_level, options.policy)
     config = WayFinderConfig(observed=options.observed, ablation=options.ablation.upper(),
                              window=options.window, epsilon_m=options.epsilon,
                              max_queries=options.max_queries, retry=options.retry,
