@@ -32,7 +32,7 @@ import numpy as np  # noqa: E402
 from wayfinder_jax.agent.evaluate import EVAL_MULTIPLIER  # noqa: E402
 from wayfinder_jax.agent.policy import load_policy  # noqa: E402
 from wayfinder_jax.closedloop.cli_eval import fixed_subset  # noqa: E402
-from wayfinder_jax.env import WayFinderEnv, observe, reset_to  # noqa: E402
+from wayfinder_jax.env import WayFinderEnv, observe_history, reset_to  # noqa: E402
 from wayfinder_jax.paths import load_paths, make_paths, step_limit  # noqa: E402
 from wayfinder_jax.world.grid import load_grid  # noqa: E402
 
@@ -46,7 +46,7 @@ def fly(policy, env_params, start, goal, limit, mask_blocked: bool) -> np.ndarra
         st = jax.vmap(reset_to, in_axes=(None, 0, 0, 0))(env_params, start, goal, limit)[1]
 
         def body(st, _):
-            obs = jax.vmap(functools.partial(observe, goal_frame=policy.goal_frame),
+            obs = jax.vmap(functools.partial(observe_history, goal_frame=policy.goal_frame),
                            in_axes=(None, 0, 0))(env_params, st.history, st.target)
             q = policy.net.apply(policy.params, obs.depth, obs.vector)
             if mask_blocked:

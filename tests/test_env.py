@@ -14,7 +14,7 @@ from wayfinder_jax.env import (
     body_frame_vector,
     depth_to_float,
     flat_observation,
-    observe,
+    observe_history,
     reset_to,
     set_target,
 )
@@ -150,7 +150,7 @@ def test_bad_action_raises(params):
     with pytest.raises(ValueError, match="obs_mode 'pixels' is not one of"):
         WayFinderEnv(obs_mode="pixels")
     with pytest.raises(ValueError, match="depth_dtype 'float16' is not one of"):
-        observe(params, state.history, state.target, "float16")
+        observe_history(params, state.history, state.target, "float16")
     with pytest.raises(ValueError, match="holds no params"):
         WayFinderEnv().reset(jax.random.PRNGKey(0))
     with pytest.raises(ValueError, match="start state"):
@@ -159,13 +159,13 @@ def test_bad_action_raises(params):
 
 def test_observe_stack_order(mini_grid, params):
     hist = jnp.asarray([5, 9, NO_FRAME])
-    obs = observe(params, hist, jnp.zeros(2))
+    obs = observe_history(params, hist, jnp.zeros(2))
     assert obs.depth.dtype == jnp.uint8
     np.testing.assert_array_equal(obs.depth[0], mini_grid.depth[5])
     np.testing.assert_array_equal(obs.depth[1], mini_grid.depth[9])
     assert int(obs.depth[2].sum()) == 0
     # the float path: exactly x.astype(float32) / 255, as the network scales uint8 depth
-    f32 = observe(params, hist, jnp.zeros(2), "float32")
+    f32 = observe_history(params, hist, jnp.zeros(2), "float32")
     assert f32.depth.dtype == jnp.float32
     np.testing.assert_array_equal(f32.depth, depth_to_float(obs.depth))
     np.testing.assert_allclose(f32.depth[0], mini_grid.depth[5] / 255.0, rtol=0, atol=1e-7)

@@ -15,7 +15,7 @@ from PIL import Image
 
 from wayfinder_jax import WayFinderEnv, make_paths
 from wayfinder_jax.config import FORWARD, ROTATE_CW, STRAFE_RIGHT
-from wayfinder_jax.env import observe, reset_to
+from wayfinder_jax.env import observe_history, reset_to
 from wayfinder_jax.gymnasium import ENV_ID, MAX_EPISODE_STEPS, WayFinderGymEnv
 from wayfinder_jax.world.topview import DRONE_RGB, GOAL_RGB, START_RGB
 
@@ -120,7 +120,7 @@ def test_steps_match_the_jax_env(env, mini_grid):
     for action in (FORWARD[8], ROTATE_CW, FORWARD[4], STRAFE_RIGHT[2], FORWARD[8]):
         obs, reward, terminated, truncated, _ = env.step(action)
         jax_state, jax_reward, *_ = WayFinderEnv.transition(jax_state, action, params)
-        want = observe(params, jax_state.history, jax_state.target)
+        want = observe_history(params, jax_state.history, jax_state.target)
         np.testing.assert_array_equal(obs["depth"], np.asarray(want.depth))
         np.testing.assert_allclose(obs["vector"], np.asarray(want.vector), rtol=1e-6)
         assert reward == float(jax_reward)

@@ -12,7 +12,13 @@ from gymnax import wrappers
 import wayfinder_jax.gymnax  # noqa: F401  (registers WayFinder-<map>)
 from wayfinder_jax import WayFinderEnv, make_paths
 from wayfinder_jax.config import ROTATE_CW, STRAFE_RIGHT
-from wayfinder_jax.env import depth_to_float, flat_observation, observe, reset_to, start_state
+from wayfinder_jax.env import (
+    depth_to_float,
+    flat_observation,
+    observe_history,
+    reset_to,
+    start_state,
+)
 from wayfinder_jax.paths import sample_path
 
 HW = 36 * 64
@@ -173,7 +179,7 @@ def test_purejaxrl_rollout(params, flat_env):
             pre = jax.vmap(WayFinderEnv.transition, in_axes=(0, 0, None))(
                 state.env_state, action, params)[0]
             want_final = jax.vmap(flat_observation)(jax.vmap(
-                observe, in_axes=(None, 0, 0))(params, pre.history, pre.target))
+                observe_history, in_axes=(None, 0, 0))(params, pre.history, pre.target))
             return nxt, (obs, info, term, trunc, state.env_state.max_steps, nxt.env_state.time,
                          want_final)
 

@@ -11,9 +11,12 @@ code's 4 features per frame.
     obs, state, reward, terminated, truncated, info = env.step(key, state, action)
 
 `WayFinderEnv` has gymnax 1.x's surface without subclassing it (gymnax is an optional
-extra; `wayfinder_jax.gymnax` registers `WayFinder-<map>` with `gymnax.make`). The
-project's own callers use the module functions: `observe(params, history, target)`,
-`reset_to`, `set_target` and `WayFinderEnv.transition` (the raw step without observation).
+extra; `wayfinder_jax.gymnax` registers `WayFinder-<map>` with `gymnax.make`); its
+`observe(key, state, action, params)` is gymnax 1.x's observation hook (and `get_obs`
+gymnax's legacy one), the observation of an `EnvState` in the env's mode. The project's own
+callers use the module functions: `observe_history(params, history, target)` (the
+observation of a frame history toward a target, as the network consumes it), `reset_to`,
+`set_target` and `WayFinderEnv.transition` (the raw step without observation).
 """
 
 from __future__ import annotations
@@ -172,8 +175,8 @@ def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
         raise ValueError(f"{name} {value!r} is not one of {choices}")
 
 
-def observe(params: EnvParams, history, target, depth_dtype: str = "uint8",
-            goal_frame: str = "world") -> Observation:
+def observe_history(params: EnvParams, history, target, depth_dtype: str = "uint8",
+                    goal_frame: str = "world") -> Observation:
     """Gather the observation of a state history `(tau,)` (newest first) from the cache, as
     the network consumes it.
 
@@ -190,10 +193,6 @@ def observe(params: EnvParams, history, target, depth_dtype: str = "uint8",
     vec = jax.vmap(frame_features, in_axes=(None, 0, None))(params, safe, target)
     vec = jnp.where(present[:, None], vec, 0.0)
     return Observation(depth=depth, vector=to_goal_frame(vec.reshape(-1), goal_frame))
-
-
-observe_history = observe
-"""`observe` under the name `WayFinderEnv.observe_history` (the class's `observe` is gymnax's)."""
 
 
 def flat_observation(obs: Observation) -> jax.Array:
@@ -241,7 +240,8 @@ def reset_to(params: EnvParams, start, goal_xy, max_steps,
     """Start an episode at a given state with a given goal (target = goal) and step limit."""
     _check_concrete_range("start state", start, params.next_state.shape[0])
     env_state = start_state(start, goal_xy, max_steps)
-    return observe(params, env_state.history, env_state.goal, goal_frame=goal_frame), env_state
+    return (observe_history(params, env_state.history, env_state.goal, goal_frame=goal_frame),
+            env_state)
 
 
 def set_target(params: EnvParams, env_state: EnvState, target_xy,
@@ -249,7 +249,7 @@ def set_target(params: EnvParams, env_state: EnvState, target_xy,
     """Switch the target (a waypoint, or back to the goal); clears the frame history."""
     target = jnp.asarray(target_xy, jnp.float32)
     new = env_state.replace(target=target, history=fresh_history(env_state.state))
-    return observe(params, new.history, target, goal_frame=goal_frame), new
+    return observe_history(params, new.history, target, goal_frame=goal_frame), new
 
 
 def pose(params: EnvParams, env_state: EnvState) -> jax.Array:
@@ -283,7 +283,7 @@ def _gymnax_spaces():
 def _observation(params: EnvParams, env_state: EnvState, view: tuple[str, str, str]):
     """The observation in `view` = (obs_mode, depth_dtype, goal_frame)."""
     obs_mode, depth_dtype, goal_frame = view
-    obs = observe(params, env_state.history, env_state.target, depth_dtype, goal_frame)
+    obs = observe_history(params, env_state.history, env_state.target, depth_dtype, goal_frame)
     if obs_mode == "dict":
         return {"depth": obs.depth, "vector": obs.vector}
     return flat_observation(obs) if obs_mode == "flat" else obs
@@ -432,11 +432,13 @@ class WayFinderEnv:
         return _observation(params, new, self._view), new, reward, terminated, info
 
     def observe(self, key, env_state: EnvState, action, params: EnvParams):
-        """gymnax's observation hook (this env's mode); key and action are unused."""
+        """gymnax 1.x's observation hook: the observation of `env_state` in this env's mode
+        (`observe_history` of its history toward its target); key and action are unused."""
         del key, action
         return _observation(params, env_state, self._view)
 
     def get_obs(self, env_state: EnvState, params: EnvParams | None = None, key=None):
+        """gymnax's legacy observation hook: `observe` without the action."""
         return self.observe(key, env_state, None, self._resolve(params))
 
     @staticmethod

@@ -56,11 +56,11 @@ def test_patch_conv_matches_flax_conv():
 
 
 def test_observe_emits_the_goal_frame_the_network_consumes(mini_grid):
-    """`observe(goal_frame="body")` is `body_frame_vector` of the released world features
-    (to float32 rounding: XLA fuses it with the gather here; in the jitted policy programs
-    the bits are those of the network-side transform it replaced, which the golden tests
-    check); the network takes the vector as given and has no frame of its own."""
-    from wayfinder_jax.env import WayFinderEnv, body_frame_vector, observe
+    """`observe_history(goal_frame="body")` is `body_frame_vector` of the released world
+    features (to float32 rounding: XLA fuses it with the gather here; in the jitted policy
+    programs the bits are those of the network-side transform it replaced, which the golden
+    tests check); the network takes the vector as given and has no frame of its own."""
+    from wayfinder_jax.env import WayFinderEnv, body_frame_vector, observe_history
     from wayfinder_jax.paths import make_paths
 
     params = WayFinderEnv.make_params(mini_grid, make_paths("mini", "all", 2, levels=range(2, 4),
@@ -68,8 +68,8 @@ def test_observe_emits_the_goal_frame_the_network_consumes(mini_grid):
                                                             ).to_pathset(mini_grid))
     history = jnp.asarray([[5, 9, 13], [40, -1, -1], [101, 97, 93]], jnp.int32)
     target = jnp.asarray([[3.0, -4.0], [-9.0, 6.0], [0.0, 0.0]], jnp.float32)
-    both = jax.jit(jax.vmap(lambda h, t: (observe(params, h, t),
-                                          observe(params, h, t, goal_frame="body"))))
+    both = jax.jit(jax.vmap(lambda h, t: (observe_history(params, h, t),
+                                          observe_history(params, h, t, goal_frame="body"))))
     world, body = both(history, target)
     np.testing.assert_allclose(body.vector, body_frame_vector(world.vector), atol=1e-6)
     np.testing.assert_array_equal(body.depth, world.depth)
@@ -77,7 +77,7 @@ def test_observe_emits_the_goal_frame_the_network_consumes(mini_grid):
     assert (body.vector[1, 4:] == 0).all()  # empty frames stay 0
     assert "goal_frame" not in {f.name for f in dataclasses.fields(QNetwork)}
     with pytest.raises(ValueError, match="goal_frame 'ego'"):
-        observe(params, history[0], target[0], goal_frame="ego")
+        observe_history(params, history[0], target[0], goal_frame="ego")
 
 
 def test_uint8_depth_is_scaled_in_the_network_bit_for_bit():

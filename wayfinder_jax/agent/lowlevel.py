@@ -7,8 +7,8 @@ Both the low-level evaluation (`agent.evaluate.run_episodes`) and the closed loo
 (`closedloop.rollout.advance`) act through `low_level_actions`; it dispatches on the
 policy's Python type at trace time, so each kind compiles to its own program:
 
-- `Policy` (the DQN): observe the frame history from the cache in the policy's goal frame,
-  argmax of the Q-values;
+- `Policy` (the DQN): the observation of the frame history from the cache
+  (`env.observe_history`) in the policy's goal frame, argmax of the Q-values;
 - `GreedyPolicy`: the greedy rule of `agent.greedy` (no observation, no depth).
 """
 
@@ -21,7 +21,7 @@ import jax.numpy as jnp
 
 from wayfinder_jax.agent.greedy import GreedyPolicy, greedy_actions
 from wayfinder_jax.agent.policy import Policy, load_policy
-from wayfinder_jax.env import EnvParams, EnvState, observe
+from wayfinder_jax.env import EnvParams, EnvState, observe_history
 
 LOW_LEVELS = ("dqn", "greedy")
 LowLevel = Policy | GreedyPolicy
@@ -32,7 +32,7 @@ def low_level_actions(policy: LowLevel, env_params: EnvParams, env: EnvState) ->
     if isinstance(policy, GreedyPolicy):
         return greedy_actions(env_params, env.state, env.target)
     if isinstance(policy, Policy):
-        obs = jax.vmap(functools.partial(observe, goal_frame=policy.goal_frame),
+        obs = jax.vmap(functools.partial(observe_history, goal_frame=policy.goal_frame),
                        in_axes=(None, 0, 0))(env_params, env.history, env.target)
         q = policy.net.apply(policy.params, obs.depth, obs.vector)
         return jnp.argmax(q, -1).astype(jnp.int32)

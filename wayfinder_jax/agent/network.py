@@ -64,7 +64,7 @@ class QNetwork(nn.Module):
     """Q-values `(..., num_actions)` of depth `(..., tau, H, W)` and vector `(..., 12)`.
 
     depth is the env's uint8 (scaled here, `x.astype(float32) / 255`) or float32 already in
-    [0, 1] (used as it is); vector is taken as `env.observe` emits it, in the frame the
+    [0, 1] (used as it is); vector is taken as `env.observe_history` emits it, in the frame the
     policy was trained in (`Policy.goal_frame`).
 
     feature_dim: width of the released model's Linear + ReLU after the flatten (256);

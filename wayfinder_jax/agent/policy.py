@@ -45,7 +45,7 @@ class Policy:
     @property
     def goal_frame(self) -> str:
         """The frame of the vector features the network was trained on (`env.GOAL_FRAMES`):
-        observe with `env.observe(..., goal_frame=policy.goal_frame)`."""
+        observe with `env.observe_history(..., goal_frame=policy.goal_frame)`."""
         return self.config.get("goal_frame", "world")
 
 

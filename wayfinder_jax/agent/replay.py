@@ -30,7 +30,7 @@ from wayfinder_jax.env import (
     EnvParams,
     Observation,
     mirror_observation,
-    observe,
+    observe_history,
     to_goal_frame,
 )
 
@@ -158,7 +158,7 @@ def replay_sample_nstep(key, buffer: ReplayBuffer, batch_size: int, n_step: int,
 def gather(params: EnvParams, batch: Transition | NStepBatch) -> tuple[Observation,
                                                                       Observation]:
     """Observations `(B, tau, H, W)` / `(B, 12)` of s_tm1 and s_t, gathered from the cache."""
-    obs = jax.vmap(observe, in_axes=(None, 0, 0))
+    obs = jax.vmap(observe_history, in_axes=(None, 0, 0))
     return obs(params, batch.history_tm1, batch.target), obs(params, batch.history_t,
                                                             batch.target)
 
@@ -190,7 +190,7 @@ def sample_batch(key, augment_key, buffer: ReplayBuffer, env_params: EnvParams,
     their observations from the cache and, with `augment_key`, mirror each with probability
     `mirror_prob` across the heading axis (both observations and the action; 0 = no
     augmentation, as SB3); the vectors are then put in `goal_frame` (the mirror reflects the
-    world bearing, so it acts before the frame change, as `observe` would make them)."""
+    world bearing, so it acts before the frame change, as `observe_history` would make them)."""
     if n_step == 1:
         batch = replay_sample(key, buffer, batch_size)
         discount = gamma * (1.0 - batch.terminated.astype(jnp.float32))

@@ -46,7 +46,14 @@ from wayfinder_jax.agent.replay import (
 )
 from wayfinder_jax.agent.train_config import TrainConfig
 from wayfinder_jax.config import NUM_ACTIONS
-from wayfinder_jax.env import EnvParams, EnvState, WayFinderEnv, observe, reset_to, tree_where
+from wayfinder_jax.env import (
+    EnvParams,
+    EnvState,
+    WayFinderEnv,
+    observe_history,
+    reset_to,
+    tree_where,
+)
 
 
 @struct.dataclass
@@ -122,7 +129,7 @@ def make_train(config: TrainConfig) -> TrainFunctions:
 
     def chunk(env_params: EnvParams, state: RunnerState):
         step = jax.vmap(WayFinderEnv.transition, in_axes=(0, 0, None))
-        obs_fn = jax.vmap(functools.partial(observe, goal_frame=config.goal_frame),
+        obs_fn = jax.vmap(functools.partial(observe_history, goal_frame=config.goal_frame),
                           in_axes=(None, 0, 0))
 
         def env_step(carry, _):

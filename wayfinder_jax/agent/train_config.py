@@ -96,7 +96,8 @@ class TrainConfig:
         "MLP widths after the concatenation with the vector features.")
     goal_frame: str = _field("world",
         "Vector features as released (`world`: world bearing and heading) or in the drone's frame "
-        "(`body`: sin/cos of the bearing relative to the heading); `env.observe` emits them.")
+        "(`body`: sin/cos of the bearing relative to the heading); `env.observe_history` emits "
+        "them.")
     step_multiplier: float = _field(4.0,
         "Training step limit = ceil(multiplier x optimal actions).")
     min_level: int = _field(2, "First curriculum level (optimal action count).")
