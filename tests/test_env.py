@@ -196,7 +196,8 @@ def test_mirror_observation_hand_derived():
     """Facing +x (code 0 -> 0.1): bearing +45 degrees mirrors to -45; facing +y a target
     ahead stays ahead; depth columns reverse; mirroring twice is the identity; in the
     drone's frame the mirror negates the sine and keeps the cosine."""
-    from wayfinder_jax.env import MIRRORED_ACTION, Observation, mirror_observation
+    from wayfinder_jax.agent.mirror import MIRRORED_ACTION, mirror_observation
+    from wayfinder_jax.env import Observation
 
     scale = lambda b: 0.1 + 0.9 * (b + np.pi) / (2 * np.pi)
     vec = jnp.asarray([0.5, scale(np.pi / 4), 0.3, 0.1,

@@ -32,15 +32,10 @@ from flax import struct
 
 from wayfinder_jax.config import (
     DEPTH_MAX_M,
-    FORWARD,
     HISTORY_LEN,
     NUM_ACTIONS,
     NUM_HEADINGS,
     REACH_RADIUS_M,
-    ROTATE_CCW,
-    ROTATE_CW,
-    STRAFE_LEFT,
-    STRAFE_RIGHT,
 )
 from wayfinder_jax.paths import LEVELS, PathSet, make_paths, sample_path
 from wayfinder_jax.world.grid import Grid, load_grid, poses_of_states
@@ -49,9 +44,6 @@ MINI_LEVELS = range(2, 7)
 """`WayFinderEnv.for_map`'s default levels on `mini` (2-16 elsewhere, `paths.LEVELS`)."""
 NO_FRAME = -1
 FEATURES_PER_FRAME = 4
-MIRRORED_ACTION = np.array([ROTATE_CCW, ROTATE_CW, *STRAFE_LEFT.values(),
-                            *STRAFE_RIGHT.values(), *FORWARD.values()], np.int32)
-"""The action that mirrors each action across the heading axis (cw <-> ccw, right <-> left)."""
 
 
 DEPTH_DTYPES = ("uint8", "float32")
@@ -119,7 +111,7 @@ def frame_features(params: EnvParams, state, target) -> jax.Array:
     ])
 
 
-def _frame_angles(vector):
+def frame_angles(vector):
     """Undo `frame_features`' scaling of a vector `(..., tau * 4)`: the frames
     `(..., tau, 4)`, the world bearing and the heading in radians `(..., tau)`."""
     frames = vector.reshape((*vector.shape[:-1], -1, FEATURES_PER_FRAME))
@@ -135,7 +127,7 @@ def body_frame_vector(vector) -> jax.Array:
     (each scaled to [0.1, 1]; the world bearing has a jump at +-180 degrees), distance to
     the bound ahead (kept); the world heading is dropped. Empty frames (all 0) stay 0.
     """
-    frames, bearing, heading = _frame_angles(vector)
+    frames, bearing, heading = frame_angles(vector)
     relative = bearing - heading
     body = jnp.stack([frames[..., 0], scale_feature(jnp.sin(relative), -1.0, 1.0),
                       scale_feature(jnp.cos(relative), -1.0, 1.0), frames[..., 2]], axis=-1)
@@ -148,18 +140,6 @@ def to_goal_frame(vector, goal_frame: str) -> jax.Array:
     `world`, `body_frame_vector` for `body`."""
     _check_choice("goal_frame", goal_frame, GOAL_FRAMES)
     return body_frame_vector(vector) if goal_frame == "body" else vector
-
-
-def mirror_observation(obs: Observation) -> Observation:
-    """The observation of the world mirrored across the drone's heading axis (a data
-    augmentation): depth columns reversed, world bearing b -> 2 x heading - b; distances and
-    the heading stay. Works on single or batched observations; empty frames stay 0."""
-    frames, bearing, heading = _frame_angles(obs.vector)
-    mirrored = jnp.mod(2 * heading - bearing + jnp.pi, 2 * jnp.pi) - jnp.pi
-    bearing_feature = jnp.where(frames[..., 0] > 0, scale_feature(mirrored, -jnp.pi, jnp.pi),
-                                0.0)
-    frames = frames.at[..., 1].set(bearing_feature)
-    return Observation(depth=obs.depth[..., ::-1], vector=frames.reshape(obs.vector.shape))
 
 
 def depth_to_float(depth) -> jax.Array:

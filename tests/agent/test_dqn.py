@@ -68,8 +68,8 @@ def test_mirrored_loss_is_the_loss_of_the_mirrored_network(small_run):
     network Q'(o)[a] = Q(mirror(o))[mirror(a)] has on the unmirrored one; mirror all-False
     is the plain loss."""
     from wayfinder_jax.agent.dqn import batch_loss
-    from wayfinder_jax.agent.replay import ObservedBatch, Transition, gather, mirror_where
-    from wayfinder_jax.env import MIRRORED_ACTION, mirror_observation
+    from wayfinder_jax.agent.mirror import MIRRORED_ACTION, mirror_observation, mirror_where
+    from wayfinder_jax.agent.replay import ObservedBatch, Transition, gather
 
     env_params, net = small_run.env_params, small_run.net
     params = small_run.init(0).learner.params

@@ -23,16 +23,9 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from wayfinder_jax.agent.mirror import mirror_where
 from wayfinder_jax.config import HISTORY_LEN
-from wayfinder_jax.env import (
-    MIRRORED_ACTION,
-    NO_FRAME,
-    EnvParams,
-    Observation,
-    mirror_observation,
-    observe_history,
-    to_goal_frame,
-)
+from wayfinder_jax.env import NO_FRAME, EnvParams, Observation, observe_history, to_goal_frame
 
 BYTES_PER_TRANSITION = 4 * (HISTORY_LEN + 1) + 8 + 1 + 4 + 1
 
@@ -173,14 +166,6 @@ class ObservedBatch:
     reward: jax.Array
     discount: jax.Array
     obs_t: Observation
-
-
-def mirror_where(mirror, obs: Observation, action) -> tuple[Observation, jax.Array]:
-    """Batched `(B,)`: the mirrored observation and action where `mirror` is True."""
-    flipped = mirror_observation(obs)
-    pick = lambda a, b: jnp.where(mirror.reshape((-1,) + (1,) * (a.ndim - 1)), a, b)
-    return (jax.tree_util.tree_map(pick, flipped, obs),
-            jnp.where(mirror, jnp.asarray(MIRRORED_ACTION)[action], action))
 
 
 def sample_batch(key, augment_key, buffer: ReplayBuffer, env_params: EnvParams,
