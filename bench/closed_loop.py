@@ -39,7 +39,8 @@ from wayfinder_jax.env import WayFinderEnv  # noqa: E402
 from wayfinder_jax.highlevel.llm import LLMResponse  # noqa: E402
 from wayfinder_jax.highlevel.planner import PlannerClient  # noqa: E402
 from wayfinder_jax.highlevel.prompt import build_query_from_context  # noqa: E402
-from wayfinder_jax.paths import PathRecords, make_paths  # noqa: E402
+from wayfinder_jax.paths.generate import make_paths  # noqa: E402
+from wayfinder_jax.paths.records import PathRecords  # noqa: E402
 from wayfinder_jax.world.grid import Region, load_grid  # noqa: E402
 from wayfinder_jax.world.maps import load_map  # noqa: E402
 
@@ -120,7 +121,7 @@ def main() -> int:
             paths_file = tmp / "paths.npz"
             records.save(paths_file)
         else:
-            from wayfinder_jax.paths import load_paths
+            from wayfinder_jax.paths.committed import load_paths
 
             grid = load_grid(world, "cpu", show_progress=False)
             records = load_paths(args.map, "test")

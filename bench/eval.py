@@ -40,12 +40,9 @@ from wayfinder_jax.agent.policy import Policy, load_policy  # noqa: E402
 from wayfinder_jax.closedloop.cli_eval import fixed_subset  # noqa: E402
 from wayfinder_jax.config import get_preset  # noqa: E402
 from wayfinder_jax.env import WayFinderEnv  # noqa: E402
-from wayfinder_jax.paths import (  # noqa: E402
-    committed_path_file,
-    load_paths,
-    make_paths,
-    step_limit,
-)
+from wayfinder_jax.paths.committed import committed_path_file, load_paths  # noqa: E402
+from wayfinder_jax.paths.generate import make_paths  # noqa: E402
+from wayfinder_jax.paths.pathset import step_limit  # noqa: E402
 from wayfinder_jax.world.grid import Region, grid_path, load_grid  # noqa: E402
 from wayfinder_jax.world.maps import load_map  # noqa: E402
 

@@ -33,7 +33,9 @@ from wayfinder_jax.agent.evaluate import EVAL_MULTIPLIER  # noqa: E402
 from wayfinder_jax.agent.policy import load_policy  # noqa: E402
 from wayfinder_jax.closedloop.cli_eval import fixed_subset  # noqa: E402
 from wayfinder_jax.env import WayFinderEnv, observe_history, reset_to  # noqa: E402
-from wayfinder_jax.paths import load_paths, make_paths, step_limit  # noqa: E402
+from wayfinder_jax.paths.committed import load_paths  # noqa: E402
+from wayfinder_jax.paths.generate import make_paths  # noqa: E402
+from wayfinder_jax.paths.pathset import step_limit  # noqa: E402
 from wayfinder_jax.world.grid import load_grid  # noqa: E402
 
 

@@ -45,7 +45,8 @@ TRANSITION_BYTES_SB3 = 2 * (3 * 36 * 64 + 12 * 4)
 
 
 def test_records(map_name: str):
-    from wayfinder_jax.paths import load_paths, make_paths
+    from wayfinder_jax.paths.committed import load_paths
+    from wayfinder_jax.paths.generate import make_paths
 
     if map_name == "mini":
         return make_paths("mini", "all", 4, levels=range(2, 7), seed=99, show_progress=False)
@@ -94,7 +95,7 @@ def run_sb3(args) -> dict:
     from wayfinder_jax.agent.train_config import TrainConfig
     from wayfinder_jax.env import WayFinderEnv
     from wayfinder_jax.gymnasium import WayFinderGymEnv
-    from wayfinder_jax.paths import step_limit
+    from wayfinder_jax.paths.pathset import step_limit
 
     if not args.sequential:
         torch.set_num_threads(1)

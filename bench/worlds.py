@@ -39,7 +39,8 @@ from wayfinder_jax.agent.policy import load_policy  # noqa: E402
 from wayfinder_jax.cachedir import cache_dir  # noqa: E402
 from wayfinder_jax.env import WayFinderEnv  # noqa: E402
 from wayfinder_jax.intervals import format_over_seeds, format_rate, over_seeds  # noqa: E402
-from wayfinder_jax.paths import COMMITTED_SETS, load_paths, make_paths  # noqa: E402
+from wayfinder_jax.paths.committed import COMMITTED_SETS, load_paths  # noqa: E402
+from wayfinder_jax.paths.generate import make_paths  # noqa: E402
 from wayfinder_jax.world.generate import REFERENCE_SPECS, generate_map  # noqa: E402
 from wayfinder_jax.world.grid import load_grid  # noqa: E402
 from wayfinder_jax.world.maps import load_map, save_map  # noqa: E402

@@ -19,7 +19,7 @@ from wayfinder_jax.env import (
     reset_to,
     start_state,
 )
-from wayfinder_jax.paths import sample_path
+from wayfinder_jax.paths.pathset import sample_path
 
 HW = 36 * 64
 FLAT = 3 * HW + 12

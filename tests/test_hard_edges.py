@@ -42,7 +42,8 @@ from wayfinder_jax.highlevel.ollama import OllamaClient  # noqa: E402
 from wayfinder_jax.highlevel.openai_compat import OpenAIClient  # noqa: E402
 from wayfinder_jax.highlevel.raytrace import empty_map, raytrace_update  # noqa: E402
 from wayfinder_jax.highlevel.recording import RecordingClient, ReplayClient  # noqa: E402
-from wayfinder_jax.paths import COLUMNS, PathRecords, make_paths  # noqa: E402
+from wayfinder_jax.paths.generate import make_paths  # noqa: E402
+from wayfinder_jax.paths.records import COLUMNS, PathRecords  # noqa: E402
 from wayfinder_jax.world.grid import load_grid, remove_dead_builds  # noqa: E402
 from wayfinder_jax.world.maps import load_map, path_slug  # noqa: E402
 

@@ -17,7 +17,8 @@ from wayfinder_jax.agent.learning_curve import read_metrics
 from wayfinder_jax.agent.policy import load_policy
 from wayfinder_jax.closedloop.runlog import load_episodes
 from wayfinder_jax.highlevel.recording import load_store
-from wayfinder_jax.paths import PathRecords, make_paths
+from wayfinder_jax.paths.generate import make_paths
+from wayfinder_jax.paths.records import PathRecords
 from wayfinder_jax.world.maps import Map, load_map, save_map
 
 CASES = 40

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from wayfinder_jax.cli import main
-from wayfinder_jax.paths import PathRecords, make_paths
+from wayfinder_jax.paths.generate import make_paths
+from wayfinder_jax.paths.records import PathRecords
 from wayfinder_jax.world.grid import DIRECTIONS, transition_grid
 from wayfinder_jax.world.maps import Map, save_map
 from wayfinder_jax.world.stats import (

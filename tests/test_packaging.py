@@ -15,8 +15,8 @@ import pytest
 from packaging.version import Version
 
 import wayfinder_jax
-import wayfinder_jax.paths as paths_mod
-from wayfinder_jax.paths import write_committed_sets
+import wayfinder_jax.paths.committed as paths_mod
+from wayfinder_jax.paths.committed import write_committed_sets
 from wayfinder_jax.world import maps
 from wayfinder_jax.world.generate import write_reference_maps
 

@@ -4,7 +4,6 @@ per-goal caps, land-only pools, map identity checks, committed sets, rank correl
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections import deque
 
 import jax
@@ -13,23 +12,17 @@ import numpy as np
 import pytest
 
 from wayfinder_jax import make_paths
-from wayfinder_jax.paths import (
-    BUCKETS,
+from wayfinder_jax.config import REACH_RADIUS_M
+from wayfinder_jax.paths.committed import (
     COMMITTED_SETS,
-    REACH_RADIUS_M,
-    PathRecords,
     SetSpec,
-    average_ranks,
-    land_cells,
     load_paths,
     make_committed_set,
-    optimal_counts,
-    sample_path,
-    sample_path_at_level,
-    spearman,
-    within_distance,
     write_committed_sets,
 )
+from wayfinder_jax.paths.generate import land_cells, optimal_counts, within_distance
+from wayfinder_jax.paths.pathset import sample_path, sample_path_at_level
+from wayfinder_jax.paths.records import BUCKETS, PathRecords
 from wayfinder_jax.world.grid import Region
 from wayfinder_jax.world.maps import TERRAIN_GRASS, TERRAIN_WATER, Map
 
@@ -333,7 +326,7 @@ def test_val_cross_avoids_given_goals(mini_capped):
 
 def test_write_committed_sets_by_name(tmp_path, monkeypatch):
     """Only the named maps are written; the avoiding set is made after the avoided one."""
-    import wayfinder_jax.paths as paths_mod
+    import wayfinder_jax.paths.committed as paths_mod
 
     sets = {("mini", "val"): SetSpec("val_cross", 2, levels=(2, 3, 4), max_per_goal=1,
                                      avoid="test"),
@@ -356,21 +349,6 @@ def test_write_committed_sets_by_name(tmp_path, monkeypatch):
     with pytest.raises(ValueError, match="sha256 0{64}, but the reference map has sha256 "
                                          + test.meta["map_sha256"]):
         load_paths("mini", "test")
-
-
-def test_average_ranks_and_spearman():
-    np.testing.assert_array_equal(average_ranks([10, 20, 20, 5]), [2, 3.5, 3.5, 1])
-    np.testing.assert_array_equal(average_ranks([7, 7, 7]), [2, 2, 2])
-    # no ties: 1 - 6 * sum(d^2) / (n (n^2 - 1)) = 1 - 6 * 4 / 120
-    assert spearman([1, 2, 3, 4, 5], [2, 1, 4, 3, 5]) == pytest.approx(0.8)
-    # ties in b: ranks [1, 2, 3.5, 5, 3.5]; covariance 8, variances 10 and 9.5
-    assert spearman([1, 2, 3, 4, 5], [5, 6, 7, 8, 7]) == pytest.approx(8 / math.sqrt(95))
-    assert spearman([0.1, 0.5, 0.3], [3, 1, 2]) == pytest.approx(-1.0)
-    # ranks [1, 4, 2, 3] and [1, 3, 2, 4]: 1 - 6 * 2 / (4 * 15)
-    assert spearman([0.2, 0.9, 0.4, 0.8], [10, 30, 20, 40]) == pytest.approx(0.8)
-    assert math.isnan(spearman([1, 1, 1], [1, 2, 3]))
-    with pytest.raises(ValueError, match="same length >= 2"):
-        spearman([1, 2, 3], [1, 2])
 
 
 @pytest.mark.parametrize("name", ["neighborhood", "blocks", "city", "coastline"])

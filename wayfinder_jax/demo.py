@@ -37,7 +37,7 @@ def run_demo(out: Path, region=DEMO_REGION, per_level: int = 8, seed: int = 0,
     from wayfinder_jax.closedloop.metrics import summarize_run
     from wayfinder_jax.env import WayFinderEnv
     from wayfinder_jax.highlevel.planner import PlannerClient
-    from wayfinder_jax.paths import make_paths
+    from wayfinder_jax.paths.generate import make_paths
     from wayfinder_jax.world.grid import Region, load_grid
     from wayfinder_jax.world.maps import load_map
     from wayfinder_jax.world.topview import depth_strip

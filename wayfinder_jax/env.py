@@ -37,11 +37,12 @@ from wayfinder_jax.config import (
     NUM_HEADINGS,
     REACH_RADIUS_M,
 )
-from wayfinder_jax.paths import LEVELS, PathSet, make_paths, sample_path
+from wayfinder_jax.paths.generate import LEVELS, make_paths
+from wayfinder_jax.paths.pathset import PathSet, sample_path
 from wayfinder_jax.world.grid import Grid, load_grid, poses_of_states
 
 MINI_LEVELS = range(2, 7)
-"""`WayFinderEnv.for_map`'s default levels on `mini` (2-16 elsewhere, `paths.LEVELS`)."""
+"""`WayFinderEnv.for_map`'s default levels on `mini` (2-16 elsewhere, `paths.generate.LEVELS`)."""
 NO_FRAME = -1
 FEATURES_PER_FRAME = 4
 

@@ -38,7 +38,8 @@ from gymnasium.vector.utils import batch_space
 
 from wayfinder_jax.config import HISTORY_LEN, NUM_ACTIONS, NUM_HEADINGS
 from wayfinder_jax.env import FEATURES_PER_FRAME, WayFinderEnv, pose, reset_to, tree_where
-from wayfinder_jax.paths import LEVELS, optimal_counts, step_limit
+from wayfinder_jax.paths.generate import LEVELS, optimal_counts
+from wayfinder_jax.paths.pathset import step_limit
 from wayfinder_jax.world.grid import Region
 from wayfinder_jax.world.maps import load_map
 from wayfinder_jax.world.topview import crop_top_view, episode_frame

@@ -10,7 +10,7 @@ from wayfinder_jax.agent.curriculum import (
     sample_episodes,
     schedule_level,
 )
-from wayfinder_jax.paths import PathSet
+from wayfinder_jax.paths.pathset import PathSet
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,7 @@ from wayfinder_jax.agent.network import QNetwork, init_network
 from wayfinder_jax.agent.policy import load_policy, save_policy
 from wayfinder_jax.closedloop import cli_eval
 from wayfinder_jax.env import WayFinderEnv
-from wayfinder_jax.paths import make_paths
+from wayfinder_jax.paths.generate import make_paths
 
 
 @pytest.fixture(scope="module")

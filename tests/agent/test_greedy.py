@@ -16,7 +16,7 @@ from wayfinder_jax.agent.lowlevel import load_low_level_policy, low_level_action
 from wayfinder_jax.cli import main
 from wayfinder_jax.closedloop.cli_eval import default_out, run_label
 from wayfinder_jax.env import WayFinderEnv, reset_to
-from wayfinder_jax.paths import make_paths
+from wayfinder_jax.paths.generate import make_paths
 
 
 @pytest.fixture(scope="module")
@@ -125,7 +125,7 @@ def eval_args(paths_file, tmp_path, *extra):
 
 
 def test_eval_cli_low_level_greedy(paths_file, tmp_path, capsys, mini_grid):
-    from wayfinder_jax.paths import PathRecords
+    from wayfinder_jax.paths.records import PathRecords
 
     assert main(eval_args(paths_file, tmp_path, "--low-level", "greedy")) == 0
     out = capsys.readouterr().out.strip().splitlines()

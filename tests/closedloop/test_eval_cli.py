@@ -9,7 +9,7 @@ import pytest
 
 from wayfinder_jax.cli import main
 from wayfinder_jax.intervals import ci95
-from wayfinder_jax.paths import make_paths
+from wayfinder_jax.paths.generate import make_paths
 from wayfinder_jax.world.maps import load_map
 
 

@@ -25,7 +25,7 @@ from wayfinder_jax.env import WayFinderEnv
 from wayfinder_jax.highlevel.llm import LLMResponse
 from wayfinder_jax.highlevel.planner import PlannerClient
 from wayfinder_jax.highlevel.raytrace import empty_map, raytrace_update
-from wayfinder_jax.paths import make_paths
+from wayfinder_jax.paths.generate import make_paths
 
 
 class RejectEveryOther:

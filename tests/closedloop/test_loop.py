@@ -20,7 +20,7 @@ from wayfinder_jax.closedloop.driver import LoopAborted, WayFinderConfig, run_wa
 from wayfinder_jax.env import WayFinderEnv
 from wayfinder_jax.highlevel.llm import LLMConnectionError, LLMResponse
 from wayfinder_jax.highlevel.planner import PlannerClient
-from wayfinder_jax.paths import make_paths
+from wayfinder_jax.paths.generate import make_paths
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wayfinder_jax.paths import PathSet, sample_path, sample_path_at_level, step_limit
+from wayfinder_jax.paths.pathset import PathSet, sample_path, sample_path_at_level, step_limit
 
 
 @dataclass(frozen=True)

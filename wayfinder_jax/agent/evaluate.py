@@ -31,7 +31,8 @@ from wayfinder_jax.agent.greedy import GREEDY_DIGEST, GreedyPolicy
 from wayfinder_jax.agent.lowlevel import LowLevel, low_level_actions
 from wayfinder_jax.env import EnvParams, WayFinderEnv, reset_to, tree_where
 from wayfinder_jax.intervals import ci95
-from wayfinder_jax.paths import BUCKETS, PathRecords, step_limit
+from wayfinder_jax.paths.pathset import step_limit
+from wayfinder_jax.paths.records import BUCKETS, PathRecords
 
 EVAL_MULTIPLIER = 8.0
 

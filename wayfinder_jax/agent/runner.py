@@ -40,7 +40,9 @@ from wayfinder_jax.agent.policy import Policy, policy_bytes
 from wayfinder_jax.agent.train import RunnerState, TrainFunctions, make_train
 from wayfinder_jax.agent.train_config import TrainConfig
 from wayfinder_jax.env import WayFinderEnv
-from wayfinder_jax.paths import PathRecords, step_limit, subset_per_level, training_paths
+from wayfinder_jax.paths.committed import training_paths
+from wayfinder_jax.paths.pathset import step_limit
+from wayfinder_jax.paths.records import PathRecords, subset_per_level
 from wayfinder_jax.progress import Progress
 from wayfinder_jax.rundir import lock_run_dir, usable_run_dir
 

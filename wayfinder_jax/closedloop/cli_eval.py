@@ -320,7 +320,8 @@ def _load_split(options: EvalOptions, name: str, preset: str):
     and its path set (`--paths`, else the committed `--split`); ValueError when the path
     set was made for another map (content hash) or region."""
     from wayfinder_jax.env import WayFinderEnv
-    from wayfinder_jax.paths import PathRecords, load_paths
+    from wayfinder_jax.paths.committed import load_paths
+    from wayfinder_jax.paths.records import PathRecords
     from wayfinder_jax.world.grid import load_grid
     from wayfinder_jax.world.maps import load_map, reference_names
 
@@ -467,7 +468,7 @@ def _eval_wayfinder(options: EvalOptions) -> int:
     from wayfinder_jax.closedloop.runlog import RunLog
     from wayfinder_jax.closedloop.tables import is_low_level, paper_tables, row_key, write_tables
     from wayfinder_jax.highlevel.recording import client_options
-    from wayfinder_jax.paths import grid_meta
+    from wayfinder_jax.paths.records import grid_meta
 
     t0 = time.perf_counter()
     maps = options.maps

@@ -53,7 +53,8 @@ from wayfinder_jax.highlevel.prompt import (
     get_ablation,
 )
 from wayfinder_jax.highlevel.raytrace import ground_truth_map
-from wayfinder_jax.paths import PathRecords, step_limit
+from wayfinder_jax.paths.pathset import step_limit
+from wayfinder_jax.paths.records import PathRecords
 from wayfinder_jax.progress import Progress
 from wayfinder_jax.world.grid import poses_of_states
 

@@ -60,7 +60,7 @@ def _map_stats(args) -> int:
         raise ValueError("--paths names one path set; give a single --map with it")
     paths = None
     if args.paths:
-        from wayfinder_jax.paths import PathRecords
+        from wayfinder_jax.paths.records import PathRecords
 
         paths = PathRecords.load(args.paths)
     rows = []
@@ -115,7 +115,9 @@ def _paths(args) -> int:
     from pathlib import Path
 
     from wayfinder_jax.cachedir import cache_dir
-    from wayfinder_jax.paths import PATHS_DIR, PathRecords, make_paths, write_committed_sets
+    from wayfinder_jax.paths.committed import PATHS_DIR, write_committed_sets
+    from wayfinder_jax.paths.generate import make_paths
+    from wayfinder_jax.paths.records import PathRecords
     from wayfinder_jax.world.maps import path_slug
 
     if args.write_reference:

@@ -40,7 +40,7 @@ from wayfinder_jax.world.grid import Region, transition_grid
 from wayfinder_jax.world.maps import MANIFEST, REFERENCE_DIR, Map, load_map, reference_names
 
 if TYPE_CHECKING:
-    from wayfinder_jax.paths import PathRecords
+    from wayfinder_jax.paths.records import PathRecords
 
 DEAD_END_REACH_M = 20
 """A direction is closed when a blocking cell lies within this many cells along it."""
@@ -193,7 +193,7 @@ def _is_reference(world: Map) -> bool:
 
 def default_paths(world: Map) -> PathRecords | None:
     """The committed test set of a reference map, or None (a user map, or no set)."""
-    from wayfinder_jax.paths import committed_path_file, load_paths
+    from wayfinder_jax.paths.committed import committed_path_file, load_paths
 
     if _is_reference(world) and committed_path_file(world.name, "test").exists():
         return load_paths(world.name, "test")
