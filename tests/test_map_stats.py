@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from wayfinder_jax.cli import main
+from wayfinder_jax.map_difficulty import map_stats
 from wayfinder_jax.paths.generate import make_paths
 from wayfinder_jax.paths.records import PathRecords
 from wayfinder_jax.world.grid import DIRECTIONS, transition_grid
@@ -19,7 +20,6 @@ from wayfinder_jax.world.stats import (
     axis_runs,
     clearance,
     dead_end_cells,
-    map_stats,
     route_lengths,
 )
 

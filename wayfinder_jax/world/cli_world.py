@@ -52,8 +52,8 @@ def register(sub) -> None:
 
 
 def _map_stats(args) -> int:
+    from wayfinder_jax.map_difficulty import map_stats, stats_table
     from wayfinder_jax.world.maps import reference_names
-    from wayfinder_jax.world.stats import map_stats, stats_table
 
     names = args.map or reference_names()
     if args.paths and len(names) != 1:

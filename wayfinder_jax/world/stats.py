@@ -1,10 +1,7 @@
-"""Policy-free difficulty figures of a map (and of a path set on it).
+"""Policy-free difficulty figures of a map: its cells, and the routes between two cells.
 
-    stats = map_stats("neighborhood")            # its committed test set for the path figures
-    stats = map_stats("mine.npz", paths=records)   # a user map: path figures only with paths
-
-Cell figures, over the map's free cells (the map bound blocks: the cells just outside the
-map count as blocked):
+Cell figures (`cell_stats`), over the map's free cells (the map bound blocks: the cells just
+outside the map count as blocked):
 
 - `free_fraction`: the share of cells that do not block flight;
 - `dead_end_share`: the share of free cells closed in at least 3 of the 4 axis directions,
@@ -15,32 +12,19 @@ map count as blocked):
 - `free_run_m` p50: over every free (cell, heading) state, the free cells straight ahead
   before a blocking cell or the bound, uncapped (`axis_runs`).
 
-Path figures (None without a path set):
-
-- `route_over_manhattan` p50 / p99: per path, the shortest 4-connected route in cells from
-  the start cell to the goal cell over the free cells of the set's region, divided by their
-  Manhattan distance (paths with Manhattan distance 0, or no route, are left out);
-- `greedy`: the success rate, overall and per bucket, of `GreedyPolicy` flying the paths
-  with the evaluation's step limit (8 x optimal) on the map's transition table alone: no
-  depth cache is built or read.
+Route figure (`route_over_manhattan`): per (start, goal) pair of cells, the shortest
+4-connected route in cells over the free cells (`route_lengths`), divided by their
+Manhattan distance. The figures of a path set and of a policy flying it (`wayfinder maps
+--stats`) are `wayfinder_jax.map_difficulty`'s.
 """
 
 from __future__ import annotations
-
-import json
-import time
-from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wayfinder_jax.intervals import format_rate
-from wayfinder_jax.world.grid import Region, transition_grid
-from wayfinder_jax.world.maps import MANIFEST, REFERENCE_DIR, Map, load_map, reference_names
-
-if TYPE_CHECKING:
-    from wayfinder_jax.paths.records import PathRecords
+from wayfinder_jax.world.maps import Map
 
 DEAD_END_REACH_M = 20
 """A direction is closed when a blocking cell lies within this many cells along it."""
@@ -178,126 +162,37 @@ def route_lengths(free: np.ndarray, start: np.ndarray, goal: np.ndarray) -> np.n
     return out
 
 
-def _percentiles(values: np.ndarray, qs) -> dict | None:
+def percentiles(values: np.ndarray, qs) -> dict | None:
+    """`{"p<q>": value}` of `values` rounded to 4 places, None when `values` is empty."""
     if values.size == 0:
         return None
     return {f"p{q}": round(float(np.percentile(values, q)), 4) for q in qs}
 
 
-def _is_reference(world: Map) -> bool:
-    if world.name not in reference_names():
-        return False
-    entry = json.loads((REFERENCE_DIR / MANIFEST).read_text())["maps"][world.name]
-    return entry["sha256"] == world.sha256()
-
-
-def default_paths(world: Map) -> PathRecords | None:
-    """The committed test set of a reference map, or None (a user map, or no set)."""
-    from wayfinder_jax.paths.committed import committed_path_file, load_paths
-
-    if _is_reference(world) and committed_path_file(world.name, "test").exists():
-        return load_paths(world.name, "test")
-    return None
-
-
-def path_stats(world: Map, paths: PathRecords) -> dict:
-    """Route-over-Manhattan and greedy figures of `paths` (PathRecords) on `world`, in the
-    set's region (its meta `region`, default the whole map)."""
-    from wayfinder_jax.agent.evaluate import EVAL_MULTIPLIER, evaluate_records
-    from wayfinder_jax.agent.greedy import GreedyPolicy
-    from wayfinder_jax.env import WayFinderEnv
-
-    region = paths.meta.get("region")
-    grid = transition_grid(world, None if region is None else Region(*map(int, region)))
-    pathset = paths.to_pathset(grid)  # ValueError when a path is not on the grid
-    ox, oy = world.origin
-    start = np.stack([paths.start_x - ox, paths.start_y - oy], 1)
-    goal = np.stack([paths.goal_x - ox, paths.goal_y - oy], 1)
-    free = grid.cell_index >= 0
-    routes = route_lengths(free, start, goal)
-    manhattan = np.abs(start - goal).sum(1)
-    used = (manhattan > 0) & (routes >= 0)
-    ratio = routes[used] / manhattan[used]
-    res = evaluate_records(GreedyPolicy(), WayFinderEnv.make_params(grid, pathset), grid, paths,
-                           map_name=world.name, split=str(paths.meta.get("split", "?")),
-                           multiplier=EVAL_MULTIPLIER)
-    route = _percentiles(ratio, (50, 99))
-    if route is not None:
-        route["paths"] = int(used.sum())
-    return {"paths": len(paths), "route_over_manhattan": route,
-            "greedy": {"success_rate": res["success_rate"],
-                       "success_rate_ci95": res["success_rate_ci95"],
-                       "episodes": res["episodes"], "buckets": res["buckets"]}}
-
-
-def map_stats(world: Map | str, paths: PathRecords | None = None) -> dict:
-    """Difficulty figures of a map (see the module docstring); `paths` (PathRecords)
-    defaults to a reference map's committed test set, else the path figures are None.
-
-    Returns a JSON-ready dict: map, sha256, size, free_fraction, dead_end_share,
-    clearance_m {p10, p50, p90}, free_run_m {p50}, paths (count or None),
-    route_over_manhattan {p50, p99, paths} or None, greedy {success_rate, episodes,
-    buckets} or None, wall_s.
-    """
-    t0 = time.perf_counter()
-    world = load_map(world) if isinstance(world, str) else world
+def cell_stats(world: Map) -> dict:
+    """The cell figures of `world` (see the module docstring) with its name, sha256 and size:
+    a JSON-ready dict map, sha256, size, free_fraction, dead_end_share, clearance_m {p10,
+    p50, p90}, free_run_m {p50}."""
     blocked = world.blocked()
     free = ~blocked
     runs = axis_runs(blocked)
-    out = {"map": world.name, "sha256": world.sha256(), "size": list(world.shape),
-           "free_fraction": round(float(free.mean()), 4),
-           "dead_end_share": round(float(dead_end_cells(blocked)[free].mean()), 4)
-           if free.any() else None,
-           "clearance_m": _percentiles(clearance(blocked)[free], (10, 50, 90)),
-           "free_run_m": _percentiles(runs[:, free], (50,)),
-           "paths": None, "route_over_manhattan": None, "greedy": None}
-    paths = default_paths(world) if paths is None else paths
-    if paths is not None and len(paths):
-        out.update(path_stats(world, paths))
-    out["wall_s"] = round(time.perf_counter() - t0, 3)
-    return out
+    return {"map": world.name, "sha256": world.sha256(), "size": list(world.shape),
+            "free_fraction": round(float(free.mean()), 4),
+            "dead_end_share": round(float(dead_end_cells(blocked)[free].mean()), 4)
+            if free.any() else None,
+            "clearance_m": percentiles(clearance(blocked)[free], (10, 50, 90)),
+            "free_run_m": percentiles(runs[:, free], (50,))}
 
 
-def _cell(value, fmt: str) -> str:
-    return "-" if value is None else fmt.format(value)
-
-
-STATS_COLUMNS = (
-    # header, getter, format
-    ("map", lambda s: s["map"], "{}"),
-    ("free", lambda s: s["free_fraction"], "{:.3f}"),
-    ("dead-end", lambda s: s["dead_end_share"], "{:.3f}"),
-    ("clear p10 m", lambda s: (s["clearance_m"] or {}).get("p10"), "{:.1f}"),
-    ("clear p50 m", lambda s: (s["clearance_m"] or {}).get("p50"), "{:.1f}"),
-    ("clear p90 m", lambda s: (s["clearance_m"] or {}).get("p90"), "{:.1f}"),
-    ("run p50 m", lambda s: (s["free_run_m"] or {}).get("p50"), "{:.0f}"),
-    ("paths", lambda s: s["paths"], "{}"),
-    ("route/manh p50", lambda s: (s["route_over_manhattan"] or {}).get("p50"), "{:.2f}"),
-    ("route/manh p99", lambda s: (s["route_over_manhattan"] or {}).get("p99"), "{:.2f}"),
-    ("greedy [95% CI]", lambda s: _greedy_rate(s["greedy"]), "{}"),
-    ("greedy <=4", lambda s: _greedy_rate(_bucket(s, "<=4")), "{}"),
-    ("greedy 5-13", lambda s: _greedy_rate(_bucket(s, "5-13")), "{}"),
-    ("greedy >=14", lambda s: _greedy_rate(_bucket(s, ">=14")), "{}"),
-    ("time s", lambda s: s["wall_s"], "{:.1f}"),
-)
-
-
-def _bucket(stats: dict, name: str) -> dict | None:
-    greedy = stats["greedy"]
-    return None if greedy is None else greedy["buckets"][name]
-
-
-def _greedy_rate(result: dict | None) -> str | None:
-    """'44.86% [41.96, 47.80]' of a greedy result (overall or a bucket), None without one."""
-    if result is None or result["success_rate"] is None:
-        return None
-    return format_rate(result["success_rate"], result["success_rate_ci95"])
-
-
-def stats_table(rows: list[dict]) -> str:
-    """A Markdown table of `map_stats` dicts, one row per map."""
-    header = [h for h, _, _ in STATS_COLUMNS]
-    body = [[_cell(get(s), fmt) for _, get, fmt in STATS_COLUMNS] for s in rows]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    return "\n".join(lines + ["| " + " | ".join(cells) + " |" for cells in body])
-
+def route_over_manhattan(free: np.ndarray, start: np.ndarray, goal: np.ndarray) -> dict | None:
+    """p50 / p99 of route length over Manhattan distance from each `start` to its `goal`
+    (int `(P, 2)` grid indices) over `free` bool `(NX, NY)`, and the number of pairs counted
+    (`paths`): pairs with Manhattan distance 0, or no route, are left out; None when none
+    is left."""
+    routes = route_lengths(free, start, goal)
+    manhattan = np.abs(start - goal).sum(1)
+    used = (manhattan > 0) & (routes >= 0)
+    route = percentiles(routes[used] / manhattan[used], (50, 99))
+    if route is not None:
+        route["paths"] = int(used.sum())
+    return route
