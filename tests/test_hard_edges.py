@@ -352,7 +352,7 @@ def test_a_train_override_of_the_wrong_type_is_one_line(capsys):
 def _fake_run_dir(path: Path, config: dict) -> Path:
     from flax import serialization
 
-    from wayfinder_jax.agent.runner import CHECKPOINT_FORMAT
+    from wayfinder_jax.agent.checkpoint import CHECKPOINT_FORMAT
 
     path.mkdir()
     (path / "config.json").write_text(json.dumps(config))

@@ -1,5 +1,9 @@
 """The cached-grid navigation environment, in gymnax 1.x conventions.
 
+One idea: the environment over a grid cache, its params, episode state, observation,
+reward, transition and gymnax surface (over 400 lines, not split; the mirror augmentation,
+which only the replay sampler uses, is `agent.mirror`'s).
+
 `EnvParams` carries the cache arrays (device arrays, so jit takes them as arguments rather
 than baking gigabytes into the program) and the reward constants; `EnvState` is one episode.
 Observations are gathered from the cache: the tau = 3 newest-first depth frames (uint8, the

@@ -1,5 +1,8 @@
 """Gymnasium 1.x (and Stable-Baselines3) adapters: one env and a jitted, vmapped vector env.
 
+One idea: `WayFinderEnv` behind Gymnasium's API (over 400 lines, not split: the two
+adapters share the jitted steppers, the byte transfer and the render frame).
+
     import gymnasium, wayfinder_jax.gymnasium           # registers WayFinder-v0, WayFinderFlat-v0
     env = gymnasium.make("WayFinder-v0", map="mini", preset="cpu", render_mode="rgb_array")
     obs, info = env.reset(seed=0)                       # {"depth": uint8, "vector": float32}

@@ -95,7 +95,8 @@ def _stored_config(run_dir: Path, overrides: dict):
 
 
 def _train(args) -> int:
-    from wayfinder_jax.agent.runner import TrainingRun, check_resume, describe_run, holds_run
+    from wayfinder_jax.agent.checkpoint import check_resume, describe_run, holds_run
+    from wayfinder_jax.agent.runner import TrainingRun
     from wayfinder_jax.agent.train_config import CPU_HOUR, TrainConfig
     from wayfinder_jax.world.maps import path_slug
 

@@ -12,7 +12,8 @@ the last bits, and was only 6% faster on 2 cores; docs/fidelity.md). Between chu
 host evaluates each seed on the validation paths, advances its curriculum on validation,
 keeps its best parameters (`BestKeeper`), stops it when its patience runs out (its state is
 kept as it was then), writes its metrics line and, at every evaluation and at the end, an
-atomic checkpoint into its run directory.
+atomic checkpoint into its run directory (whose files and checkpoint format are
+`agent.checkpoint`'s).
 """
 
 from __future__ import annotations
@@ -33,9 +34,17 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization
 
+from wayfinder_jax.agent.checkpoint import (
+    CHECKPOINT_FORMAT,
+    check_resume,
+    keep_metrics_until,
+    read_checkpoint,
+    start_run_dir,
+    write_atomic,
+)
 from wayfinder_jax.agent.curriculum import BestKeeper, Curriculum, advance_on_validation
 from wayfinder_jax.agent.evaluate import EVAL_MULTIPLIER, run_episodes
-from wayfinder_jax.agent.learning_curve import plot_curve, read_metrics
+from wayfinder_jax.agent.learning_curve import plot_curve
 from wayfinder_jax.agent.policy import Policy, policy_bytes
 from wayfinder_jax.agent.train import RunnerState, TrainFunctions, make_train
 from wayfinder_jax.agent.train_config import TrainConfig
@@ -44,20 +53,7 @@ from wayfinder_jax.paths.committed import training_paths
 from wayfinder_jax.paths.pathset import step_limit
 from wayfinder_jax.paths.records import PathRecords, subset_per_level
 from wayfinder_jax.progress import Progress
-from wayfinder_jax.rundir import lock_run_dir, usable_run_dir
-
-CHECKPOINT_FORMAT = 5
-"""3: the checkpoint holds the config it was trained with, which a resume must match; 4:
-`average_params` removed with the `average_decay` option; 5: `RunnerState` (the learner a
-flax `TrainState`), the host progress and the best parameters inside the one atomic file.
-Earlier run directories cannot be resumed."""
-RESUMABLE_FORMATS = (5,)
-
-
-RUN_FILES = ("state.msgpack", "metrics.jsonl", "policy.msgpack", "progress.json",
-             "config.json", "learning_curve.png")
-"""What a training run directory holds (besides `run.lock`): `--overwrite` removes these."""
-
+from wayfinder_jax.rundir import lock_run_dir
 
 HOST_ONLY_FIELDS = {"patience": 0, "eval_interval_episodes": 1, "val_paths_per_level": 0}
 """TrainConfig fields the chunk never reads: runs that differ only in them share its
@@ -82,13 +78,6 @@ def _compiled_train(config: TrainConfig):
 def _distinct_buffers(tree):
     """A copy whose leaves are separate device buffers (the chunk donates its state)."""
     return jax.tree_util.tree_map(lambda x: jnp.array(x, copy=True), tree)
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    """Write `path` through a temporary file and a rename (readers never see half a file)."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(data)
-    tmp.replace(path)
 
 
 class TrainingRun:
@@ -167,11 +156,11 @@ class TrainingRun:
                 "state": serialization.to_state_dict(jax.device_get(state))}
         if best.params is not None:
             blob["best_params"] = serialization.to_state_dict(best.params)
-        _write_atomic(run_dir / "state.msgpack", serialization.msgpack_serialize(blob))
-        _write_atomic(run_dir / "config.json", json.dumps(config, indent=2).encode())
-        _write_atomic(run_dir / "progress.json", json.dumps(host, indent=2).encode())
+        write_atomic(run_dir / "state.msgpack", serialization.msgpack_serialize(blob))
+        write_atomic(run_dir / "config.json", json.dumps(config, indent=2).encode())
+        write_atomic(run_dir / "progress.json", json.dumps(host, indent=2).encode())
         if best.params is not None:
-            _write_atomic(run_dir / "policy.msgpack", policy_bytes(best.params, config))
+            write_atomic(run_dir / "policy.msgpack", policy_bytes(best.params, config))
 
     def load(self, run_dir: Path) -> tuple[RunnerState, dict, BestKeeper]:
         """One seed's checkpoint; ValueError when it is unreadable or was trained with another
@@ -342,46 +331,6 @@ class TrainingRun:
                 "wall_s": round(host["wall_s"], 3)}
 
 
-def holds_run(run_dir: Path) -> bool:
-    """Whether `run_dir` holds (part of) a training run: a checkpoint, a policy or metrics."""
-    metrics = run_dir / "metrics.jsonl"
-    return ((run_dir / "state.msgpack").exists() or (run_dir / "policy.msgpack").exists()
-            or (metrics.exists() and metrics.stat().st_size > 0))
-
-
-def start_run_dir(run_dir: Path, overwrite: bool) -> None:
-    """Make and lock a new run's directory, with an empty `metrics.jsonl`; ValueError when it
-    holds a run, naming `--resume` and `--overwrite` (which removes the run's files)."""
-    lock_run_dir(usable_run_dir(run_dir))
-    if holds_run(run_dir):
-        if not overwrite:
-            raise ValueError(f"{run_dir} holds a training run ({describe_run(run_dir)}); "
-                             f"continue it with `wayfinder train --resume {run_dir}`, or pass "
-                             f"--overwrite to replace it")
-        for name in RUN_FILES:
-            (run_dir / name).unlink(missing_ok=True)
-    (run_dir / "metrics.jsonl").write_text("")
-
-
-def describe_run(run_dir: Path) -> str:
-    """'12 chunks, 48,000 env steps' from a run's metrics, or what it holds."""
-    rows = read_metrics(run_dir / "metrics.jsonl")
-    if rows:
-        return f"{len(rows)} chunks, {rows[-1].get('env_steps', 0):,} env steps"
-    return "a checkpoint" if (run_dir / "state.msgpack").exists() else "a policy file"
-
-
-def keep_metrics_until(path: Path, chunks: int) -> None:
-    """Cut a metrics file back to its lines of chunks 1..`chunks` (a checkpoint's chunk):
-    a run killed after its last checkpoint wrote lines that its resume trains again."""
-    if not path.exists():
-        return
-    kept = [row for row in read_metrics(path) if row["chunk"] <= chunks]
-    text = "".join(json.dumps(row) + "\n" for row in kept)
-    if text.encode() != path.read_bytes():
-        _write_atomic(path, text.encode())
-
-
 @contextmanager
 def _deferred_interrupt():
     """Within: the first Ctrl-C (SIGINT) only sets the yielded event, so the loop can end its
@@ -412,30 +361,3 @@ def _plot(run_dir: Path) -> None:
         pass  # no rows yet
 
 
-def read_checkpoint(run_dir: Path) -> dict:
-    """The raw checkpoint of a run directory; ValueError when it is missing, unreadable or
-    of a format this version cannot resume."""
-    path = Path(run_dir) / "state.msgpack"
-    try:
-        raw = serialization.msgpack_restore(path.read_bytes())
-    except Exception as err:  # msgpack raises several unrelated types on garbage
-        raise ValueError(f"{path} is not a readable checkpoint ({type(err).__name__}: "
-                         f"{err}); start a new run") from err
-    fmt = raw.get("format") if isinstance(raw, dict) else None
-    if fmt not in RESUMABLE_FORMATS:
-        raise ValueError(f"{run_dir}: checkpoint format {fmt!r} cannot be resumed by this "
-                         f"version (formats {RESUMABLE_FORMATS}); start a new run")
-    return raw
-
-
-def check_resume(run_dir: Path, config: TrainConfig, raw: dict | None = None) -> None:
-    """ValueError naming every field (but `total_timesteps`, which may grow) in which
-    `config` differs from the config the checkpoint of `run_dir` was trained with."""
-    raw = read_checkpoint(run_dir) if raw is None else raw
-    trained = TrainConfig.from_json(json.loads(raw["config"]), f"{run_dir}/state.msgpack")
-    diff = {k: (v, getattr(config, k)) for k, v in trained.to_json().items()
-            if getattr(config, k) != getattr(trained, k) and k != "total_timesteps"}
-    if diff:
-        raise ValueError(f"{run_dir}: this run's config differs from the one its checkpoint "
-                         f"was trained with (field: (trained, now)): {diff}; undo the change "
-                         f"or start a new run")

@@ -1,5 +1,8 @@
 """The grid cache: every free (cell, heading) state's depth image and its 20 transitions.
 
+One idea: the grid cache, from the region it covers and its state table to building,
+verifying and loading it (over 400 lines, not split: each part exists for the cache).
+
 A state is one integer: `state = cell_id * 4 + heading_index`, with `cell_id` counting the
 free cells of the region in `[ix, iy]` row-major order. Stored in the user cache directory
 (`cachedir.cache_dir()`), keyed by map sha256 + preset + region + `CACHE_FORMAT_VERSION`,

@@ -1,0 +1,103 @@
+"""A training run's directory: the files it holds, the checkpoint format, and the checks a
+resume makes (`TrainingRun` writes and reads it; `wayfinder train` asks it what a directory
+holds).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from flax import serialization
+
+from wayfinder_jax.agent.learning_curve import read_metrics
+from wayfinder_jax.agent.train_config import TrainConfig
+from wayfinder_jax.rundir import lock_run_dir, usable_run_dir
+
+CHECKPOINT_FORMAT = 5
+"""3: the checkpoint holds the config it was trained with, which a resume must match; 4:
+`average_params` removed with the `average_decay` option; 5: `RunnerState` (the learner a
+flax `TrainState`), the host progress and the best parameters inside the one atomic file.
+Earlier run directories cannot be resumed."""
+RESUMABLE_FORMATS = (5,)
+
+
+RUN_FILES = ("state.msgpack", "metrics.jsonl", "policy.msgpack", "progress.json",
+             "config.json", "learning_curve.png")
+"""What a training run directory holds (besides `run.lock`): `--overwrite` removes these."""
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write `path` through a temporary file and a rename (readers never see half a file)."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_bytes(data)
+    tmp.replace(path)
+
+
+def holds_run(run_dir: Path) -> bool:
+    """Whether `run_dir` holds (part of) a training run: a checkpoint, a policy or metrics."""
+    metrics = run_dir / "metrics.jsonl"
+    return ((run_dir / "state.msgpack").exists() or (run_dir / "policy.msgpack").exists()
+            or (metrics.exists() and metrics.stat().st_size > 0))
+
+
+def start_run_dir(run_dir: Path, overwrite: bool) -> None:
+    """Make and lock a new run's directory, with an empty `metrics.jsonl`; ValueError when it
+    holds a run, naming `--resume` and `--overwrite` (which removes the run's files)."""
+    lock_run_dir(usable_run_dir(run_dir))
+    if holds_run(run_dir):
+        if not overwrite:
+            raise ValueError(f"{run_dir} holds a training run ({describe_run(run_dir)}); "
+                             f"continue it with `wayfinder train --resume {run_dir}`, or pass "
+                             f"--overwrite to replace it")
+        for name in RUN_FILES:
+            (run_dir / name).unlink(missing_ok=True)
+    (run_dir / "metrics.jsonl").write_text("")
+
+
+def describe_run(run_dir: Path) -> str:
+    """'12 chunks, 48,000 env steps' from a run's metrics, or what it holds."""
+    rows = read_metrics(run_dir / "metrics.jsonl")
+    if rows:
+        return f"{len(rows)} chunks, {rows[-1].get('env_steps', 0):,} env steps"
+    return "a checkpoint" if (run_dir / "state.msgpack").exists() else "a policy file"
+
+
+def keep_metrics_until(path: Path, chunks: int) -> None:
+    """Cut a metrics file back to its lines of chunks 1..`chunks` (a checkpoint's chunk):
+    a run killed after its last checkpoint wrote lines that its resume trains again."""
+    if not path.exists():
+        return
+    kept = [row for row in read_metrics(path) if row["chunk"] <= chunks]
+    text = "".join(json.dumps(row) + "\n" for row in kept)
+    if text.encode() != path.read_bytes():
+        write_atomic(path, text.encode())
+
+
+def read_checkpoint(run_dir: Path) -> dict:
+    """The raw checkpoint of a run directory; ValueError when it is missing, unreadable or
+    of a format this version cannot resume."""
+    path = Path(run_dir) / "state.msgpack"
+    try:
+        raw = serialization.msgpack_restore(path.read_bytes())
+    except Exception as err:  # msgpack raises several unrelated types on garbage
+        raise ValueError(f"{path} is not a readable checkpoint ({type(err).__name__}: "
+                         f"{err}); start a new run") from err
+    fmt = raw.get("format") if isinstance(raw, dict) else None
+    if fmt not in RESUMABLE_FORMATS:
+        raise ValueError(f"{run_dir}: checkpoint format {fmt!r} cannot be resumed by this "
+                         f"version (formats {RESUMABLE_FORMATS}); start a new run")
+    return raw
+
+
+def check_resume(run_dir: Path, config: TrainConfig, raw: dict | None = None) -> None:
+    """ValueError naming every field (but `total_timesteps`, which may grow) in which
+    `config` differs from the config the checkpoint of `run_dir` was trained with."""
+    raw = read_checkpoint(run_dir) if raw is None else raw
+    trained = TrainConfig.from_json(json.loads(raw["config"]), f"{run_dir}/state.msgpack")
+    diff = {k: (v, getattr(config, k)) for k, v in trained.to_json().items()
+            if getattr(config, k) != getattr(trained, k) and k != "total_timesteps"}
+    if diff:
+        raise ValueError(f"{run_dir}: this run's config differs from the one its checkpoint "
+                         f"was trained with (field: (trained, now)): {diff}; undo the change "
+                         f"or start a new run")
