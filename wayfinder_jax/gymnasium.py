@@ -1,7 +1,7 @@
 """Gymnasium 1.x (and Stable-Baselines3) adapters: one env and a jitted, vmapped vector env.
 
-One idea: `WayFinderEnv` behind Gymnasium's API (over 400 lines, not split: the two
-adapters share the jitted steppers, the byte transfer and the render frame).
+One idea: `WayFinderEnv` behind Gymnasium's API, a single env and a vector env over the
+same jitted steppers, spaces and env construction (over 400 lines, not split).
 
     import gymnasium, wayfinder_jax.gymnasium           # registers WayFinder-v0, WayFinderFlat-v0
     env = gymnasium.make("WayFinder-v0", map="mini", preset="cpu", render_mode="rgb_array")
