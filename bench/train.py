@@ -32,8 +32,8 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from wayfinder_jax.agent.config import CPU_HOUR, TrainConfig  # noqa: E402
 from wayfinder_jax.agent.runner import TrainingRun  # noqa: E402
+from wayfinder_jax.agent.train_config import CPU_HOUR, TrainConfig  # noqa: E402
 from wayfinder_jax.cli.train import parse_overrides  # noqa: E402
 
 

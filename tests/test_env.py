@@ -14,7 +14,7 @@ from wayfinder_jax.env import (
     body_frame_vector,
     depth_to_float,
     flat_observation,
-    observe,
+    observe_history,
     reset_to,
     set_target,
 )
@@ -150,7 +150,7 @@ def test_bad_action_raises(params):
     with pytest.raises(ValueError, match="obs_mode 'pixels' is not one of"):
         WayFinderEnv(obs_mode="pixels")
     with pytest.raises(ValueError, match="depth_dtype 'float16' is not one of"):
-        observe(params, state.history, state.target, "float16")
+        observe_history(params, state.history, state.target, "float16")
     with pytest.raises(ValueError, match="holds no params"):
         WayFinderEnv().reset(jax.random.PRNGKey(0))
     with pytest.raises(ValueError, match="start state"):
@@ -159,13 +159,13 @@ def test_bad_action_raises(params):
 
 def test_observe_stack_order(mini_grid, params):
     hist = jnp.asarray([5, 9, NO_FRAME])
-    obs = observe(params, hist, jnp.zeros(2))
+    obs = observe_history(params, hist, jnp.zeros(2))
     assert obs.depth.dtype == jnp.uint8
     np.testing.assert_array_equal(obs.depth[0], mini_grid.depth[5])
     np.testing.assert_array_equal(obs.depth[1], mini_grid.depth[9])
     assert int(obs.depth[2].sum()) == 0
     # the float path: exactly x.astype(float32) / 255, as the network scales uint8 depth
-    f32 = observe(params, hist, jnp.zeros(2), "float32")
+    f32 = observe_history(params, hist, jnp.zeros(2), "float32")
     assert f32.depth.dtype == jnp.float32
     np.testing.assert_array_equal(f32.depth, depth_to_float(obs.depth))
     np.testing.assert_allclose(f32.depth[0], mini_grid.depth[5] / 255.0, rtol=0, atol=1e-7)
@@ -196,7 +196,8 @@ def test_mirror_observation_hand_derived():
     """Facing +x (code 0 -> 0.1): bearing +45 degrees mirrors to -45; facing +y a target
     ahead stays ahead; depth columns reverse; mirroring twice is the identity; in the
     drone's frame the mirror negates the sine and keeps the cosine."""
-    from wayfinder_jax.env import MIRRORED_ACTION, Observation, mirror_observation
+    from wayfinder_jax.agent.mirror import MIRRORED_ACTION, mirror_observation
+    from wayfinder_jax.env import Observation
 
     scale = lambda b: 0.1 + 0.9 * (b + np.pi) / (2 * np.pi)
     vec = jnp.asarray([0.5, scale(np.pi / 4), 0.3, 0.1,

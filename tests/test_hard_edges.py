@@ -42,7 +42,8 @@ from wayfinder_jax.highlevel.ollama import OllamaClient  # noqa: E402
 from wayfinder_jax.highlevel.openai_compat import OpenAIClient  # noqa: E402
 from wayfinder_jax.highlevel.raytrace import empty_map, raytrace_update  # noqa: E402
 from wayfinder_jax.highlevel.recording import RecordingClient, ReplayClient  # noqa: E402
-from wayfinder_jax.paths import COLUMNS, PathRecords, make_paths  # noqa: E402
+from wayfinder_jax.paths.generate import make_paths  # noqa: E402
+from wayfinder_jax.paths.records import COLUMNS, PathRecords  # noqa: E402
 from wayfinder_jax.world.grid import load_grid, remove_dead_builds  # noqa: E402
 from wayfinder_jax.world.maps import load_map, path_slug  # noqa: E402
 
@@ -351,7 +352,7 @@ def test_a_train_override_of_the_wrong_type_is_one_line(capsys):
 def _fake_run_dir(path: Path, config: dict) -> Path:
     from flax import serialization
 
-    from wayfinder_jax.agent.runner import CHECKPOINT_FORMAT
+    from wayfinder_jax.agent.checkpoint import CHECKPOINT_FORMAT
 
     path.mkdir()
     (path / "config.json").write_text(json.dumps(config))
@@ -361,7 +362,7 @@ def _fake_run_dir(path: Path, config: dict) -> Path:
 
 
 def test_resume_refuses_an_edited_config_before_any_work(tmp_path, capsys):
-    from wayfinder_jax.agent.config import TrainConfig
+    from wayfinder_jax.agent.train_config import TrainConfig
 
     trained = TrainConfig(map="mini").to_json()
     run = _fake_run_dir(tmp_path / "run", trained)

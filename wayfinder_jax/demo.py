@@ -32,7 +32,7 @@ def run_demo(out: Path, region=DEMO_REGION, per_level: int = 8, seed: int = 0,
 
     from wayfinder_jax.closedloop.eval_options import EvalOptions
     from wayfinder_jax.closedloop.experiment import run_eval
-    from wayfinder_jax.paths import make_paths
+    from wayfinder_jax.paths.generate import make_paths
     from wayfinder_jax.rundir import usable_run_dir
     from wayfinder_jax.world.grid import Region
     from wayfinder_jax.world.maps import load_map

@@ -1,5 +1,9 @@
 """The cached-grid navigation environment, in gymnax 1.x conventions.
 
+One idea: the environment over a grid cache, its params, episode state, observation,
+reward, transition and gymnax surface (over 400 lines, not split; the mirror augmentation,
+which only the replay sampler uses, is `agent.mirror`'s).
+
 `EnvParams` carries the cache arrays (device arrays, so jit takes them as arguments rather
 than baking gigabytes into the program) and the reward constants; `EnvState` is one episode.
 Observations are gathered from the cache: the tau = 3 newest-first depth frames (uint8, the
@@ -11,9 +15,12 @@ code's 4 features per frame.
     obs, state, reward, terminated, truncated, info = env.step(key, state, action)
 
 `WayFinderEnv` has gymnax 1.x's surface without subclassing it (gymnax is an optional
-extra; `wayfinder_jax.gymnax` registers `WayFinder-<map>` with `gymnax.make`). The
-project's own callers use the module functions: `observe(params, history, target)`,
-`reset_to`, `set_target` and `WayFinderEnv.transition` (the raw step without observation).
+extra; `wayfinder_jax.gymnax` registers `WayFinder-<map>` with `gymnax.make`); its
+`observe(key, state, action, params)` is gymnax 1.x's observation hook (and `get_obs`
+gymnax's legacy one), the observation of an `EnvState` in the env's mode. The project's own
+callers use the module functions: `observe_history(params, history, target)` (the
+observation of a frame history toward a target, as the network consumes it), `reset_to`,
+`set_target` and `WayFinderEnv.transition` (the raw step without observation).
 """
 
 from __future__ import annotations
@@ -29,26 +36,19 @@ from flax import struct
 
 from wayfinder_jax.config import (
     DEPTH_MAX_M,
-    FORWARD,
     HISTORY_LEN,
     NUM_ACTIONS,
     NUM_HEADINGS,
     REACH_RADIUS_M,
-    ROTATE_CCW,
-    ROTATE_CW,
-    STRAFE_LEFT,
-    STRAFE_RIGHT,
 )
-from wayfinder_jax.paths import LEVELS, PathSet, make_paths, sample_path
+from wayfinder_jax.paths.generate import LEVELS, make_paths
+from wayfinder_jax.paths.pathset import PathSet, sample_path
 from wayfinder_jax.world.grid import Grid, load_grid, poses_of_states
 
 MINI_LEVELS = range(2, 7)
-"""`WayFinderEnv.for_map`'s default levels on `mini` (2-16 elsewhere, `paths.LEVELS`)."""
+"""`WayFinderEnv.for_map`'s default levels on `mini` (2-16 elsewhere, `paths.generate.LEVELS`)."""
 NO_FRAME = -1
 FEATURES_PER_FRAME = 4
-MIRRORED_ACTION = np.array([ROTATE_CCW, ROTATE_CW, *STRAFE_LEFT.values(),
-                            *STRAFE_RIGHT.values(), *FORWARD.values()], np.int32)
-"""The action that mirrors each action across the heading axis (cw <-> ccw, right <-> left)."""
 
 
 DEPTH_DTYPES = ("uint8", "float32")
@@ -116,7 +116,7 @@ def frame_features(params: EnvParams, state, target) -> jax.Array:
     ])
 
 
-def _frame_angles(vector):
+def frame_angles(vector):
     """Undo `frame_features`' scaling of a vector `(..., tau * 4)`: the frames
     `(..., tau, 4)`, the world bearing and the heading in radians `(..., tau)`."""
     frames = vector.reshape((*vector.shape[:-1], -1, FEATURES_PER_FRAME))
@@ -132,7 +132,7 @@ def body_frame_vector(vector) -> jax.Array:
     (each scaled to [0.1, 1]; the world bearing has a jump at +-180 degrees), distance to
     the bound ahead (kept); the world heading is dropped. Empty frames (all 0) stay 0.
     """
-    frames, bearing, heading = _frame_angles(vector)
+    frames, bearing, heading = frame_angles(vector)
     relative = bearing - heading
     body = jnp.stack([frames[..., 0], scale_feature(jnp.sin(relative), -1.0, 1.0),
                       scale_feature(jnp.cos(relative), -1.0, 1.0), frames[..., 2]], axis=-1)
@@ -145,18 +145,6 @@ def to_goal_frame(vector, goal_frame: str) -> jax.Array:
     `world`, `body_frame_vector` for `body`."""
     _check_choice("goal_frame", goal_frame, GOAL_FRAMES)
     return body_frame_vector(vector) if goal_frame == "body" else vector
-
-
-def mirror_observation(obs: Observation) -> Observation:
-    """The observation of the world mirrored across the drone's heading axis (a data
-    augmentation): depth columns reversed, world bearing b -> 2 x heading - b; distances and
-    the heading stay. Works on single or batched observations; empty frames stay 0."""
-    frames, bearing, heading = _frame_angles(obs.vector)
-    mirrored = jnp.mod(2 * heading - bearing + jnp.pi, 2 * jnp.pi) - jnp.pi
-    bearing_feature = jnp.where(frames[..., 0] > 0, scale_feature(mirrored, -jnp.pi, jnp.pi),
-                                0.0)
-    frames = frames.at[..., 1].set(bearing_feature)
-    return Observation(depth=obs.depth[..., ::-1], vector=frames.reshape(obs.vector.shape))
 
 
 def depth_to_float(depth) -> jax.Array:
@@ -172,8 +160,8 @@ def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
         raise ValueError(f"{name} {value!r} is not one of {choices}")
 
 
-def observe(params: EnvParams, history, target, depth_dtype: str = "uint8",
-            goal_frame: str = "world") -> Observation:
+def observe_history(params: EnvParams, history, target, depth_dtype: str = "uint8",
+                    goal_frame: str = "world") -> Observation:
     """Gather the observation of a state history `(tau,)` (newest first) from the cache, as
     the network consumes it.
 
@@ -190,10 +178,6 @@ def observe(params: EnvParams, history, target, depth_dtype: str = "uint8",
     vec = jax.vmap(frame_features, in_axes=(None, 0, None))(params, safe, target)
     vec = jnp.where(present[:, None], vec, 0.0)
     return Observation(depth=depth, vector=to_goal_frame(vec.reshape(-1), goal_frame))
-
-
-observe_history = observe
-"""`observe` under the name `WayFinderEnv.observe_history` (the class's `observe` is gymnax's)."""
 
 
 def flat_observation(obs: Observation) -> jax.Array:
@@ -241,7 +225,8 @@ def reset_to(params: EnvParams, start, goal_xy, max_steps,
     """Start an episode at a given state with a given goal (target = goal) and step limit."""
     _check_concrete_range("start state", start, params.next_state.shape[0])
     env_state = start_state(start, goal_xy, max_steps)
-    return observe(params, env_state.history, env_state.goal, goal_frame=goal_frame), env_state
+    return (observe_history(params, env_state.history, env_state.goal, goal_frame=goal_frame),
+            env_state)
 
 
 def set_target(params: EnvParams, env_state: EnvState, target_xy,
@@ -249,7 +234,7 @@ def set_target(params: EnvParams, env_state: EnvState, target_xy,
     """Switch the target (a waypoint, or back to the goal); clears the frame history."""
     target = jnp.asarray(target_xy, jnp.float32)
     new = env_state.replace(target=target, history=fresh_history(env_state.state))
-    return observe(params, new.history, target, goal_frame=goal_frame), new
+    return observe_history(params, new.history, target, goal_frame=goal_frame), new
 
 
 def pose(params: EnvParams, env_state: EnvState) -> jax.Array:
@@ -283,7 +268,7 @@ def _gymnax_spaces():
 def _observation(params: EnvParams, env_state: EnvState, view: tuple[str, str, str]):
     """The observation in `view` = (obs_mode, depth_dtype, goal_frame)."""
     obs_mode, depth_dtype, goal_frame = view
-    obs = observe(params, env_state.history, env_state.target, depth_dtype, goal_frame)
+    obs = observe_history(params, env_state.history, env_state.target, depth_dtype, goal_frame)
     if obs_mode == "dict":
         return {"depth": obs.depth, "vector": obs.vector}
     return flat_observation(obs) if obs_mode == "flat" else obs
@@ -432,11 +417,13 @@ class WayFinderEnv:
         return _observation(params, new, self._view), new, reward, terminated, info
 
     def observe(self, key, env_state: EnvState, action, params: EnvParams):
-        """gymnax's observation hook (this env's mode); key and action are unused."""
+        """gymnax 1.x's observation hook: the observation of `env_state` in this env's mode
+        (`observe_history` of its history toward its target); key and action are unused."""
         del key, action
         return _observation(params, env_state, self._view)
 
     def get_obs(self, env_state: EnvState, params: EnvParams | None = None, key=None):
+        """gymnax's legacy observation hook: `observe` without the action."""
         return self.observe(key, env_state, None, self._resolve(params))
 
     @staticmethod

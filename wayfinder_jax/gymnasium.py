@@ -1,5 +1,8 @@
 """Gymnasium 1.x (and Stable-Baselines3) adapters: one env and a jitted, vmapped vector env.
 
+One idea: `WayFinderEnv` behind Gymnasium's API, a single env and a vector env over the
+same jitted steppers, spaces and env construction (over 400 lines, not split).
+
     import gymnasium, wayfinder_jax.gymnasium           # registers WayFinder-v0, WayFinderFlat-v0
     env = gymnasium.make("WayFinder-v0", map="mini", preset="cpu", render_mode="rgb_array")
     obs, info = env.reset(seed=0)                       # {"depth": uint8, "vector": float32}
@@ -38,7 +41,8 @@ from gymnasium.vector.utils import batch_space
 
 from wayfinder_jax.config import HISTORY_LEN, NUM_ACTIONS, NUM_HEADINGS
 from wayfinder_jax.env import FEATURES_PER_FRAME, WayFinderEnv, pose, reset_to, tree_where
-from wayfinder_jax.paths import LEVELS, optimal_counts, step_limit
+from wayfinder_jax.paths.generate import LEVELS, optimal_counts
+from wayfinder_jax.paths.pathset import step_limit
 from wayfinder_jax.world.grid import Region
 from wayfinder_jax.world.maps import load_map
 from wayfinder_jax.world.topview import crop_top_view, episode_frame
@@ -390,7 +394,7 @@ class WayFinderGymEnv(gymnasium.Env):
         xy = self._state_xy
         box = Region(int(xy[:, 0].min()), int(xy[:, 1].min()), int(xy[:, 0].max()),
                      int(xy[:, 1].max()))
-        scale = max(1, FRAME_SIDE_PX // max(box.x1 - box.x0 + 1, box.y1 - box.y0 + 1))
+        scale = max(1, FRAME_SIDE_PX // max(box.shape))
         return crop_top_view(world, box, scale), box, scale
 
 

@@ -12,12 +12,12 @@ import pytest
 
 from wayfinder_jax.agent.evaluate import policy_digest, run_episodes
 from wayfinder_jax.agent.greedy import GreedyPolicy, greedy_actions
-from wayfinder_jax.agent.lowlevel import load_low_level, low_level_actions
+from wayfinder_jax.agent.lowlevel import load_low_level_policy, low_level_actions
 from wayfinder_jax.cli import main
 from wayfinder_jax.closedloop.eval_options import EvalOptions
 from wayfinder_jax.closedloop.experiment import default_out, run_label
 from wayfinder_jax.env import WayFinderEnv, reset_to
-from wayfinder_jax.paths import make_paths
+from wayfinder_jax.paths.generate import make_paths
 
 
 @pytest.fixture(scope="module")
@@ -108,9 +108,9 @@ def test_digest_dispatch_and_errors():
     with pytest.raises(ValueError, match="unknown low-level policy type"):
         low_level_actions(object(), None, None)
     with pytest.raises(ValueError, match="greedy low level has none"):
-        load_low_level("greedy", "policy.msgpack")
+        load_low_level_policy("greedy", "policy.msgpack")
     with pytest.raises(ValueError, match="unknown low level 'astar'"):
-        load_low_level("astar")
+        load_low_level_policy("astar")
 
 
 @pytest.fixture(scope="module")
@@ -126,7 +126,7 @@ def eval_args(paths_file, tmp_path, *extra):
 
 
 def test_eval_cli_low_level_greedy(paths_file, tmp_path, capsys, mini_grid):
-    from wayfinder_jax.paths import PathRecords
+    from wayfinder_jax.paths.records import PathRecords
 
     assert main(eval_args(paths_file, tmp_path, "--low-level", "greedy")) == 0
     out = capsys.readouterr().out.strip().splitlines()

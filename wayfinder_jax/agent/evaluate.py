@@ -33,7 +33,8 @@ from wayfinder_jax.config import EVAL_MULTIPLIER, EVAL_SLOTS
 from wayfinder_jax.env import EnvParams, WayFinderEnv, reset_to, tree_where
 from wayfinder_jax.episode_pool import Pool, queue_order
 from wayfinder_jax.intervals import ci95
-from wayfinder_jax.paths import BUCKETS, PathRecords, step_limit
+from wayfinder_jax.paths.pathset import step_limit
+from wayfinder_jax.paths.records import BUCKETS, PathRecords
 
 
 @partial(jax.jit, static_argnames=("slots",))
@@ -97,10 +98,6 @@ def summarize(success, optimal) -> dict:
                                    "success_rate": sum(sel) / len(sel) if sel else None,
                                    "success_rate_ci95": ci95(sum(sel), len(sel))}
     return result
-
-
-def success_by_level(optimal: np.ndarray, success: np.ndarray) -> dict[int, float]:
-    return {int(lv): float(success[optimal == lv].mean()) for lv in np.unique(optimal)}
 
 
 def path_key(records: PathRecords, i: int) -> str:
@@ -208,9 +205,8 @@ def evaluate_records(policy: LowLevel, env_params: EnvParams, grid, records: Pat
     """
     t0 = time.perf_counter()
     known = store.load() if store is not None else {}
-    r = grid.region
     base = {"policy": policy_digest(policy), "map": map_name, "map_sha256": grid.map_sha256,
-            "region": [int(r.x0), int(r.y0), int(r.x1), int(r.y1)],
+            "region": [int(v) for v in grid.region.bounds],
             "preset": grid.preset.name, "split": split,
             "high_level": high_level, "multiplier": multiplier}
     keys = [path_key(records, i) for i in range(len(records))]

@@ -1,14 +1,14 @@
 """The pluggable low level: one function that acts for every kind of low-level policy.
 
-    policy = load_low_level("dqn")            # or "greedy"; or load_policy(...) / GreedyPolicy()
+    policy = load_low_level_policy("dqn")     # or "greedy"; or load_policy(...) / GreedyPolicy()
     action = low_level_actions(policy, env_params, env_states)    # int32 (B,)
 
 Both the low-level evaluation (`agent.evaluate.run_episodes`) and the closed loop
 (`closedloop.rollout.advance`) act through `low_level_actions`; it dispatches on the
 policy's Python type at trace time, so each kind compiles to its own program:
 
-- `Policy` (the DQN): observe the frame history from the cache in the policy's goal frame,
-  argmax of the Q-values;
+- `Policy` (the DQN): the observation of the frame history from the cache
+  (`env.observe_history`) in the policy's goal frame, argmax of the Q-values;
 - `GreedyPolicy`: the greedy rule of `agent.greedy` (no observation, no depth).
 """
 
@@ -22,7 +22,7 @@ import jax.numpy as jnp
 from wayfinder_jax.agent.greedy import GreedyPolicy, greedy_actions
 from wayfinder_jax.agent.policy import Policy, load_policy
 from wayfinder_jax.config import LOW_LEVELS
-from wayfinder_jax.env import EnvParams, EnvState, observe
+from wayfinder_jax.env import EnvParams, EnvState, observe_history
 
 LowLevel = Policy | GreedyPolicy
 
@@ -32,7 +32,7 @@ def low_level_actions(policy: LowLevel, env_params: EnvParams, env: EnvState) ->
     if isinstance(policy, GreedyPolicy):
         return greedy_actions(env_params, env.state, env.target)
     if isinstance(policy, Policy):
-        obs = jax.vmap(functools.partial(observe, goal_frame=policy.goal_frame),
+        obs = jax.vmap(functools.partial(observe_history, goal_frame=policy.goal_frame),
                        in_axes=(None, 0, 0))(env_params, env.history, env.target)
         q = policy.net.apply(policy.params, obs.depth, obs.vector)
         return jnp.argmax(q, -1).astype(jnp.int32)
@@ -40,7 +40,7 @@ def low_level_actions(policy: LowLevel, env_params: EnvParams, env: EnvState) ->
                      f"Policy (the DQN) or GreedyPolicy")
 
 
-def load_low_level(kind: str, policy_path=None) -> LowLevel:
+def load_low_level_policy(kind: str, policy_path=None) -> LowLevel:
     """The low level named `kind` (one of `LOW_LEVELS`); `policy_path` is the DQN's file
     (default: the shipped policy) and is refused for the greedy rule."""
     if kind == "dqn":

@@ -23,16 +23,9 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from wayfinder_jax.agent.mirror import mirror_where
 from wayfinder_jax.config import HISTORY_LEN
-from wayfinder_jax.env import (
-    MIRRORED_ACTION,
-    NO_FRAME,
-    EnvParams,
-    Observation,
-    mirror_observation,
-    observe,
-    to_goal_frame,
-)
+from wayfinder_jax.env import NO_FRAME, EnvParams, Observation, observe_history, to_goal_frame
 
 BYTES_PER_TRANSITION = 4 * (HISTORY_LEN + 1) + 8 + 1 + 4 + 1
 
@@ -158,7 +151,7 @@ def replay_sample_nstep(key, buffer: ReplayBuffer, batch_size: int, n_step: int,
 def gather(params: EnvParams, batch: Transition | NStepBatch) -> tuple[Observation,
                                                                       Observation]:
     """Observations `(B, tau, H, W)` / `(B, 12)` of s_tm1 and s_t, gathered from the cache."""
-    obs = jax.vmap(observe, in_axes=(None, 0, 0))
+    obs = jax.vmap(observe_history, in_axes=(None, 0, 0))
     return obs(params, batch.history_tm1, batch.target), obs(params, batch.history_t,
                                                             batch.target)
 
@@ -175,14 +168,6 @@ class ObservedBatch:
     obs_t: Observation
 
 
-def mirror_where(mirror, obs: Observation, action) -> tuple[Observation, jax.Array]:
-    """Batched `(B,)`: the mirrored observation and action where `mirror` is True."""
-    flipped = mirror_observation(obs)
-    pick = lambda a, b: jnp.where(mirror.reshape((-1,) + (1,) * (a.ndim - 1)), a, b)
-    return (jax.tree_util.tree_map(pick, flipped, obs),
-            jnp.where(mirror, jnp.asarray(MIRRORED_ACTION)[action], action))
-
-
 def sample_batch(key, augment_key, buffer: ReplayBuffer, env_params: EnvParams,
                  batch_size: int, *, n_step: int, stride: int, gamma: float,
                  mirror_prob: float, goal_frame: str = "world") -> ObservedBatch:
@@ -190,7 +175,7 @@ def sample_batch(key, augment_key, buffer: ReplayBuffer, env_params: EnvParams,
     their observations from the cache and, with `augment_key`, mirror each with probability
     `mirror_prob` across the heading axis (both observations and the action; 0 = no
     augmentation, as SB3); the vectors are then put in `goal_frame` (the mirror reflects the
-    world bearing, so it acts before the frame change, as `observe` would make them)."""
+    world bearing, so it acts before the frame change, as `observe_history` would make them)."""
     if n_step == 1:
         batch = replay_sample(key, buffer, batch_size)
         discount = gamma * (1.0 - batch.terminated.astype(jnp.float32))

@@ -52,15 +52,15 @@ def register(sub) -> None:
 
 
 def _map_stats(args) -> int:
+    from wayfinder_jax.map_difficulty import map_stats, stats_table
     from wayfinder_jax.world.maps import reference_names
-    from wayfinder_jax.world.stats import map_stats, stats_table
 
     names = args.map or reference_names()
     if args.paths and len(names) != 1:
         raise ValueError("--paths names one path set; give a single --map with it")
     paths = None
     if args.paths:
-        from wayfinder_jax.paths import PathRecords
+        from wayfinder_jax.paths.records import PathRecords
 
         paths = PathRecords.load(args.paths)
     rows = []
@@ -115,7 +115,9 @@ def _paths(args) -> int:
     from pathlib import Path
 
     from wayfinder_jax.cachedir import cache_dir
-    from wayfinder_jax.paths import PATHS_DIR, PathRecords, make_paths, write_committed_sets
+    from wayfinder_jax.paths.committed import PATHS_DIR, write_committed_sets
+    from wayfinder_jax.paths.generate import make_paths
+    from wayfinder_jax.paths.records import PathRecords
     from wayfinder_jax.world.maps import path_slug
 
     if args.write_reference:

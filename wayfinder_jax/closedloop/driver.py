@@ -49,7 +49,8 @@ from wayfinder_jax.highlevel.parser import (
 )
 from wayfinder_jax.highlevel.prompt import Query, build_query_from_context
 from wayfinder_jax.highlevel.raytrace import ground_truth_map
-from wayfinder_jax.paths import PathRecords, step_limit
+from wayfinder_jax.paths.pathset import step_limit
+from wayfinder_jax.paths.records import PathRecords
 from wayfinder_jax.progress import Progress
 from wayfinder_jax.world.grid import poses_of_states
 
@@ -67,7 +68,7 @@ def ground_truth_region(world, region) -> np.ndarray:
     in the ray tracer's height band, `raytrace.ground_truth_map`)."""
     ix0, iy0 = region.x0 - world.origin[0], region.y0 - world.origin[1]
     full = np.asarray(ground_truth_map(world))
-    return full[ix0:ix0 + region.x1 - region.x0 + 1, iy0:iy0 + region.y1 - region.y0 + 1]
+    return full[ix0:ix0 + region.shape[0], iy0:iy0 + region.shape[1]]
 
 
 def decide(answer, ctx: QueryContext, allow_unknown: bool, reject_repeats: bool = True) -> dict:
@@ -135,8 +136,7 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
     every finished episode has gone to `on_episode`.
     """
     region = grid.region
-    origin = (region.x0, region.y0)
-    bounds = (region.x0, region.y0, region.x1, region.y1)
+    origin, bounds = region.origin, region.bounds
     observed = config.effective_observed
     truth = None
     if observed == "full":

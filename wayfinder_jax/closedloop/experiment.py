@@ -105,7 +105,8 @@ def load_split(options: EvalOptions, name: str, preset: str) -> LoadedSplit:
     committed `--split`) after `--limit`; ValueError when the path set was made for another
     map (content hash) or region."""
     from wayfinder_jax.env import WayFinderEnv
-    from wayfinder_jax.paths import PathRecords, load_paths
+    from wayfinder_jax.paths.committed import load_paths
+    from wayfinder_jax.paths.records import PathRecords
     from wayfinder_jax.world.grid import load_grid
     from wayfinder_jax.world.maps import load_map, reference_names
 
@@ -153,7 +154,7 @@ def run_low_level(options: EvalOptions, reporter: Reporter | None = None) -> Low
     """Fly the low level on each map; with several `--policy` files (seeds), each in turn
     and then their mean over seeds with its interval (`intervals.over_seeds`)."""
     from wayfinder_jax.agent.evaluate import policy_digest, summarize
-    from wayfinder_jax.agent.lowlevel import load_low_level
+    from wayfinder_jax.agent.lowlevel import load_low_level_policy
     from wayfinder_jax.intervals import over_seeds
 
     reporter = reporter or Reporter()
@@ -162,7 +163,7 @@ def run_low_level(options: EvalOptions, reporter: Reporter | None = None) -> Low
     files = options.policies or (None,)
     runs = []
     for file in files:
-        policy = load_low_level(options.low_level, file)
+        policy = load_low_level_policy(options.low_level, file)
         digest = policy_digest(policy)
         reporter.policy_started(file, digest)
         per_map, everything = {}, []
@@ -218,7 +219,7 @@ def run_eval(options: EvalOptions, reporter: Reporter | None = None, *,
     """WayFinder on every map of `options` into its run directory (resuming what is there);
     `client`: the high-level client (default: the one the options name)."""
     from wayfinder_jax.agent.evaluate import path_key, policy_digest
-    from wayfinder_jax.agent.lowlevel import load_low_level
+    from wayfinder_jax.agent.lowlevel import load_low_level_policy
     from wayfinder_jax.closedloop.driver import run_wayfinder
     from wayfinder_jax.closedloop.eval_dir import (
         RunLog,
@@ -234,7 +235,7 @@ def run_eval(options: EvalOptions, reporter: Reporter | None = None, *,
     reporter = reporter or Reporter()
     t0 = time.perf_counter()
     config = options.wayfinder
-    policy = load_low_level(options.low_level, options.policy)
+    policy = load_low_level_policy(options.low_level, options.policy)
     client = client or make_client(options)
     label = run_label(client, options.high_level, options.low_level)
     out = Path(options.out) if options.out else default_out(options, label)
@@ -258,8 +259,7 @@ def run_eval(options: EvalOptions, reporter: Reporter | None = None, *,
         add_low_level_outcomes(out, name, {k: bool(low_by_key[k]["success"]) for k in keys})
         chosen = [i for i, k in enumerate(keys)
                   if options.subset == "all" or not low_by_key[k]["success"]]
-        r = split.grid.region
-        log.keep_map_version(name, split.grid.map_sha256, [r.x0, r.y0, r.x1, r.y1])
+        log.keep_map_version(name, split.grid.map_sha256, list(split.grid.region.bounds))
         done = log.done_keys(name)
         todo = [i for i in chosen if keys[i] not in done]
         if todo:
