@@ -24,9 +24,8 @@ def main(args) -> int:
     result = run_demo(out)
     m = result.maps["neighborhood"]
     low, wf, grid = m.low_level, m.summary, m.split.grid
-    r = grid.region
-    print(f"\nWayFinder demo: {low['episodes']} test paths in a [{r.x0}, {r.y0}, {r.x1}, "
-          f"{r.y1}] crop of neighborhood ({grid.num_states} states); cache "
+    print(f"\nWayFinder demo: {low['episodes']} test paths in a {list(grid.region.bounds)} "
+          f"crop of neighborhood ({grid.num_states} states); cache "
           f"{m.seconds['load_s']:.1f} s, low level {m.seconds['low_level_s']:.2f} s, "
           f"WayFinder {m.seconds['wayfinder_s']:.2f} s ({m.resumed} episodes resumed)")
     print(f"{'bucket':8s} {'episodes':>8s} {'low level':>24s} {'WayFinder + planner':>26s}")

@@ -102,8 +102,7 @@ def replay_global_map(grid, record: EpisodeRecord, step: int) -> np.ndarray:
     pose_pad[:len(states)] = poses
     r = grid.region
     out = _replay(jnp.asarray(depth), jnp.asarray(pose_pad), jnp.int32(len(states)),
-                  get_preset(grid.preset).camera, (r.x0, r.y0),
-                  (r.x1 - r.x0 + 1, r.y1 - r.y0 + 1))
+                  get_preset(grid.preset).camera, r.origin, r.shape)
     return np.asarray(out)
 
 
@@ -137,11 +136,11 @@ def query_context(grid, world, record: EpisodeRecord, query_index: int) -> Query
     trajectory = np.asarray(record.trajectory, np.float64).reshape(-1, 3)
     attempted = tuple(tuple(q.waypoint) for q in queries[:query_index]
                       if q.waypoint is not None)
-    return QueryContext(grid=grid_map, origin=(r.x0, r.y0), pose=tuple(trajectory[step]),
+    return QueryContext(grid=grid_map, origin=r.origin, pose=tuple(trajectory[step]),
                         goal=(float(record.goal[0]), float(record.goal[1])),
                         start=(float(trajectory[0, 0]), float(trajectory[0, 1])),
                         path=trajectory[:step + 1], attempted=attempted,
-                        bounds=(r.x0, r.y0, r.x1, r.y1))
+                        bounds=r.bounds)
 
 
 def query_image(grid, world, record: EpisodeRecord, query_index: int) -> bytes:
@@ -265,7 +264,7 @@ def _auto_scale(box: Region, scale: int | None) -> int:
         if scale < 1:
             raise ValueError(f"scale must be >= 1 pixel per metre, got {scale}")
         return int(scale)
-    return max(1, round(TARGET_SIDE_PX / max(box.x1 - box.x0 + 1, box.y1 - box.y0 + 1)))
+    return max(1, round(TARGET_SIDE_PX / max(box.shape)))
 
 
 def _spread(records: Sequence[EpisodeRecord], count: int) -> list[EpisodeRecord]:

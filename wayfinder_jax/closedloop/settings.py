@@ -89,10 +89,9 @@ class WayFinderConfig:
         from wayfinder_jax.config import get_preset
 
         region = grid.region
-        shape = (region.x1 - region.x0 + 1, region.y1 - region.y0 + 1)
-        return LoopStatics(camera=get_preset(grid.preset).camera,
-                           map_origin=(region.x0, region.y0),
-                           map_shape=shape if self.effective_observed == "partial" else None,
+        return LoopStatics(camera=get_preset(grid.preset).camera, map_origin=region.origin,
+                           map_shape=(region.shape if self.effective_observed == "partial"
+                                      else None),
                            window=self.window, epsilon_m=self.epsilon_m,
                            max_queries=self.max_queries, query_batch=self.query_batch)
 
