@@ -9,10 +9,8 @@ from __future__ import annotations
 import io
 import json
 import os
-import signal
 import subprocess
 import sys
-import threading
 import time
 import zipfile
 from pathlib import Path
@@ -31,11 +29,8 @@ from wayfinder_jax import WayFinderEnv  # noqa: E402
 from wayfinder_jax.agent.policy import load_policy, save_policy  # noqa: E402
 from wayfinder_jax.cli import main  # noqa: E402
 from wayfinder_jax.closedloop.runlog import RunLog  # noqa: E402
-from wayfinder_jax.highlevel.concurrency import query_many  # noqa: E402
-from wayfinder_jax.highlevel.http_common import cancel_all  # noqa: E402
 from wayfinder_jax.highlevel.llm import (  # noqa: E402
     LLMBadResponse,
-    LLMCancelled,
     LLMTimeout,
 )
 from wayfinder_jax.highlevel.ollama import OllamaClient  # noqa: E402
@@ -69,35 +64,6 @@ def test_a_trickling_server_is_cut_at_the_deadline_and_not_retried(server, cls):
         client.query("x", PNG)
     assert 0.75 <= time.monotonic() - t0 < 1.5
     assert server.count("/api/chat") + server.count("/v1/chat/completions") == 1
-
-
-def test_cancel_all_ends_waiting_queries_at_once(server):
-    server.push(*[Fault("trickle", interval_s=0.05)] * 3)
-    client = OllamaClient(server.url, MODEL, timeout_s=30, **QUICK)
-    threading.Timer(0.3, cancel_all).start()
-    t0 = time.monotonic()
-    answers = query_many(client, [("a", PNG), ("b", PNG), ("c", PNG)], max_in_flight=3)
-    assert time.monotonic() - t0 < 1.0
-    assert all(isinstance(a, LLMCancelled) for a in answers)
-    assert "[WAYPOINT]" in client.query("after", PNG).text  # later queries run normally
-
-
-def test_ctrl_c_in_query_many_returns_at_once(server):
-    server.push(*[Fault("trickle", interval_s=0.05)] * 2)  # ~10 s each
-    client = OllamaClient(server.url, MODEL, timeout_s=30, **QUICK)
-    sent = []
-
-    def ctrl_c_once_both_are_in_flight():  # (a fixed timer could fire too early under load)
-        deadline = time.monotonic() + 10
-        while server.count("/api/chat") < 2 and time.monotonic() < deadline:
-            time.sleep(0.01)
-        sent.append(time.monotonic())
-        os.kill(os.getpid(), signal.SIGINT)  # a real Ctrl-C
-
-    threading.Thread(target=ctrl_c_once_both_are_in_flight, daemon=True).start()
-    with pytest.raises(KeyboardInterrupt):
-        query_many(client, [("a", PNG), ("b", PNG)], max_in_flight=2)
-    assert time.monotonic() - sent[0] < 1.0
 
 
 # ---------------------------------------------------------------- 5. answers capped, sanitised
@@ -446,15 +412,6 @@ def test_client_inputs_are_checked_before_the_low_level_phase(mini_paths_file, t
     err = capsys.readouterr().err
     assert rc == 2 and "the ollama server is not ready" in err and "--no-check" in err
     assert time.monotonic() - t0 < 10 and not (tmp_path / "low.jsonl").exists()
-
-
-def test_llm_check_ends_within_its_timeout_on_a_trickling_server(server, capsys):
-    server.push(Fault("trickle", interval_s=0.05))
-    t0 = time.monotonic()
-    rc = main(["llm", "check", "--backend", "ollama", "--url", server.url, "--model", MODEL,
-               "--timeout", "1", "--json"])
-    assert rc == 1 and time.monotonic() - t0 < 3.0
-    assert "LLMTimeout" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("extra, message", [

@@ -17,6 +17,7 @@ import binascii
 import collections
 import hashlib
 import json
+import select
 import socket
 import struct
 import threading
@@ -41,7 +42,9 @@ class Fault:
     `interval_s`: a slowloris), "huge" (200 with a valid answer of `size` bytes), "raw" (200
     with exactly `body`, `content_type` as given: NaN counts, HTML, `{}`, nesting bombs),
     "redirect" (307 to the same path: push more than 30 for a loop), "badgzip" (a body
-    that claims gzip).
+    that claims gzip), "hold" (keep the request unanswered until the test sets `release`,
+    then answer normally; a client that closes the connection first is counted in
+    `hung_up`: no clock, so a test can act while the server provably holds a query).
     """
 
     kind: str
@@ -53,6 +56,7 @@ class Fault:
     size: int = 0
     body: bytes = b""
     content_type: str = "application/json"
+    release: threading.Event | None = None
 
 
 def default_answer(prompt: str) -> str:
@@ -74,8 +78,11 @@ class FakeLLMServer:
         self.in_flight = 0
         self.peak_in_flight = 0
         self.problems: list[str] = []
+        self.held = 0     # requests a "hold" fault is holding now
+        self.hung_up = 0  # held requests whose client closed the connection while held
         self._faults: collections.deque[Fault] = collections.deque()
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()
+        self._changed = threading.Condition(self._lock)  # notified when `held`/`hung_up` move
         self._stop = threading.Event()
         self._httpd: ThreadingHTTPServer | None = None
         self._thread: threading.Thread | None = None
@@ -129,6 +136,18 @@ class FakeLLMServer:
 
     def sleep(self, seconds: float) -> None:
         self._stop.wait(seconds)
+
+    def wait_for(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
+        """Block until `predicate()` (read under the server's lock, re-checked whenever
+        `held` or `hung_up` changes) is true; False if `timeout_s` passed first."""
+        with self._changed:
+            return self._changed.wait_for(predicate, timeout_s)
+
+    def _held_change(self, held: int = 0, hung_up: int = 0) -> None:
+        with self._changed:
+            self.held += held
+            self.hung_up += hung_up
+            self._changed.notify_all()
 
 
 class _Handler(BaseHTTPRequestHandler):
@@ -221,6 +240,10 @@ class _Handler(BaseHTTPRequestHandler):
                         "peer": self.client_address[1]}, problems)
         fault = self.fake.next_fault() if self.path in ("/api/chat",
                                                         "/v1/chat/completions") else None
+        if fault is not None and fault.kind == "hold":
+            if not self._hold(fault.release):
+                return
+            fault = None
         delay = self.fake.delay_s + (fault.delay_s if fault else 0.0)
         if delay:
             self.fake.sleep(delay)
@@ -240,6 +263,27 @@ class _Handler(BaseHTTPRequestHandler):
             self._chat(body, openai=True, cutoff=False)
         else:
             self._error(openai, 404, f"no route {self.path}")
+
+    def _hold(self, release: threading.Event) -> bool:
+        """Hold the request until `release` is set (True) or the client hangs up (False)."""
+        self.fake._held_change(held=1)
+        try:
+            while not (release.is_set() or self.fake._stop.is_set()):
+                readable, _, _ = select.select([self.connection], [], [], 0.01)
+                if not readable:
+                    continue
+                try:  # readable and nothing to read: the client closed the connection
+                    gone = not self.connection.recv(1, socket.MSG_PEEK)
+                except OSError:
+                    gone = True
+                if gone:
+                    self.close_connection = True
+                    self.fake._held_change(hung_up=1)
+                    return False
+                release.wait(0.01)  # bytes after the request (no client here sends any)
+            return True
+        finally:
+            self.fake._held_change(held=-1)
 
     def _authorised(self) -> bool:
         key = self.fake.api_key

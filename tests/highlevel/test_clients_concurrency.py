@@ -4,31 +4,100 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
+import os
+import signal
+import threading
 import time
-from pathlib import Path
+from collections.abc import Callable
 
 import numpy as np
 import pytest
+from fake_llm_server import FakeLLMServer, Fault, default_answer, make_png
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from fake_llm_server import FakeLLMServer, Fault, default_answer, make_png  # noqa: E402
-
-from wayfinder_jax.highlevel import llm_cli  # noqa: E402
-from wayfinder_jax.highlevel.concurrency import query_many  # noqa: E402
-from wayfinder_jax.highlevel.llm import (  # noqa: E402
+from wayfinder_jax.cli import main
+from wayfinder_jax.highlevel import concurrency, llm_cli
+from wayfinder_jax.highlevel.concurrency import query_many
+from wayfinder_jax.highlevel.http_common import cancel_all
+from wayfinder_jax.highlevel.llm import (
+    LLMCancelled,
     LLMError,
     LLMHTTPError,
     LLMResponse,
     LLMUnsupported,
     QueryContext,
 )
-from wayfinder_jax.highlevel.ollama import OllamaClient  # noqa: E402
-from wayfinder_jax.highlevel.planner import PlannerClient  # noqa: E402
+from wayfinder_jax.highlevel.ollama import OllamaClient
+from wayfinder_jax.highlevel.planner import PlannerClient
 
 FAST = dict(timeout_s=2.0, connect_timeout_s=1.0, max_retries=1, backoff_s=0.01)
+QUICK = dict(connect_timeout_s=0.5, max_retries=2, backoff_s=0.01, backoff_max_s=0.05,
+             retry_after_max_s=0.1)
 MODEL = "gemma3:27b"
+PNG = make_png(16, 16, seed=3)
+FAILSAFE_S = 120.0
+"""Bounds the waits of the cancellation tests, which never reach it when the code works: a
+bug shows as a failure instead of a hang. Their queries' deadline (600 s) is longer, so
+the deadline never ends a held query first."""
+
+
+@pytest.fixture
+def server():
+    with FakeLLMServer() as srv:
+        yield srv
+
+
+@pytest.fixture
+def sigint_raises():
+    """Ctrl-C raises KeyboardInterrupt during the test. Not a given: a shell without job
+    control starts `python -m pytest ... &` with SIGINT ignored (POSIX), and the earlier
+    Ctrl-C test, run that way, failed with DID NOT RAISE."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
+def act_once(ready: Callable[[], bool], act: Callable[[], None],
+             unblock: Callable[[], None]) -> threading.Event:
+    """In a thread: wait for `ready()` (a blocking wait, False when it gave up), then
+    `act()`. Set the returned event when the test has seen the act take effect; if it did
+    not (or `ready()` gave up), `unblock()` lets the test fail instead of hanging."""
+    seen = threading.Event()
+
+    def run():
+        if ready():
+            act()
+            if seen.wait(FAILSAFE_S):
+                return
+        unblock()
+
+    threading.Thread(target=run, daemon=True).start()
+    return seen
+
+
+def ctrl_c() -> None:
+    os.kill(os.getpid(), signal.SIGINT)  # a real Ctrl-C: the signal, to the process
+
+
+class HeldClient:
+    """A client whose every query waits until the test sets `release` (no network)."""
+
+    model = "held"
+
+    def __init__(self):
+        self.release = threading.Event()
+        self.started: list[str] = []  # prompts, in the order their queries began
+        self._changed = threading.Condition()
+
+    def query(self, prompt, image_png, *, context=None):
+        with self._changed:
+            self.started.append(prompt)
+            self._changed.notify_all()
+        self.release.wait()
+        return LLMResponse(text=prompt, model=self.model, latency_s=0.0)
+
+    def wait_started(self, n: int) -> bool:
+        with self._changed:
+            return self._changed.wait_for(lambda: len(self.started) >= n, FAILSAFE_S)
 
 
 def test_order_concurrency_and_speed():
@@ -69,6 +138,85 @@ def test_non_llm_exceptions_are_wrapped():
     assert query_many(Broken(), [], 4) == []
     with pytest.raises(ValueError):
         query_many(Broken(), [("x", None)], 0)
+
+
+def test_cancel_all_ends_waiting_queries_at_once(server):
+    release = threading.Event()
+    server.push(*[Fault("hold", release=release)] * 3)
+    client = OllamaClient(server.url, MODEL, timeout_s=600, **QUICK)
+    cancelled = act_once(lambda: server.wait_for(lambda: server.held == 3, FAILSAFE_S),
+                         cancel_all, release.set)
+    try:
+        answers = query_many(client, [("a", PNG), ("b", PNG), ("c", PNG)], max_in_flight=3)
+        cancelled.set()
+        assert not release.is_set()  # it returned while the server still held all three
+    finally:
+        release.set()
+    assert all(isinstance(a, LLMCancelled) for a in answers)
+    assert "[WAYPOINT]" in client.query("after", PNG).text  # later queries run normally
+
+
+def test_ctrl_c_in_query_many_returns_at_once(server, sigint_raises):
+    """A real Ctrl-C, sent once the server holds both queries: query_many raises it while
+    the server still holds them (so it waited for neither), and cancels them: both
+    connections closed while held, every thread the call started ended. No clock."""
+    release = threading.Event()
+    server.push(*[Fault("hold", release=release)] * 2)
+    client = OllamaClient(server.url, MODEL, timeout_s=600, **QUICK)
+    before = set(threading.enumerate())
+    interrupted = act_once(lambda: server.wait_for(lambda: server.held == 2, FAILSAFE_S),
+                           ctrl_c, release.set)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            query_many(client, [("a", PNG), ("b", PNG)], max_in_flight=2)
+        interrupted.set()
+        assert not release.is_set()  # raised while both queries were held
+        assert server.wait_for(lambda: server.hung_up == 2, FAILSAFE_S)  # both cancelled
+        started = [t for t in threading.enumerate() if t not in before]
+        for t in started:  # pool workers, exchange threads, the server's handlers, act_once
+            t.join(FAILSAFE_S)
+        assert [t.name for t in started if t.is_alive()] == []
+    finally:
+        release.set()
+    assert server.count("/api/chat") == 2
+    assert "[WAYPOINT]" in client.query("after", PNG).text  # later queries run normally
+
+
+def test_ctrl_c_leaves_no_queued_request_to_start(monkeypatch, sigint_raises):
+    """Four requests, two in flight, Ctrl-C once all four are submitted: the two queued ones
+    never start. The check stands between the cancellation and the rest of the clean-up:
+    when query_many calls `cancel_all`, the held queries are released (as the cancellation
+    ends real ones) and the pool's workers must then end without taking another request."""
+    client = HeldClient()
+    submitted = threading.Semaphore(0)
+
+    class Pool(concurrency.ThreadPoolExecutor):
+        def submit(self, *args, **kwargs):
+            future = super().submit(*args, **kwargs)
+            submitted.release()
+            return future
+
+    def all_submitted_two_started():
+        return all(submitted.acquire(timeout=FAILSAFE_S) for _ in range(4)) and \
+            client.wait_started(2)
+
+    before = set(threading.enumerate())
+    real_cancel_all = concurrency.cancel_all
+
+    def cancel_all_then_free_the_workers():
+        real_cancel_all()
+        client.release.set()
+        for t in set(threading.enumerate()) - before:
+            if t.name.startswith("llm"):
+                t.join(FAILSAFE_S)
+
+    monkeypatch.setattr(concurrency, "ThreadPoolExecutor", Pool)
+    monkeypatch.setattr(concurrency, "cancel_all", cancel_all_then_free_the_workers)
+    interrupted = act_once(all_submitted_two_started, ctrl_c, client.release.set)
+    with pytest.raises(KeyboardInterrupt):
+        query_many(client, [(p, None) for p in "abcd"], max_in_flight=2)
+    interrupted.set()
+    assert sorted(client.started) == ["a", "b"]
 
 
 def test_planner_through_query_many():
@@ -116,3 +264,12 @@ def test_cli_check_failures(capsys):
         rc, out, _ = run_cli(["llm", "check", "--backend", "ollama", "--url", srv.url,
                               "--model", MODEL], capsys)
         assert rc == 0 and "latency_s" in out
+
+
+def test_llm_check_ends_within_its_timeout_on_a_trickling_server(server, capsys):
+    server.push(Fault("trickle", interval_s=0.05))
+    t0 = time.monotonic()
+    rc = main(["llm", "check", "--backend", "ollama", "--url", server.url, "--model", MODEL,
+               "--timeout", "1", "--json"])
+    assert rc == 1 and time.monotonic() - t0 < 3.0
+    assert "LLMTimeout" in capsys.readouterr().out

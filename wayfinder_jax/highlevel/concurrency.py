@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import queue
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ThreadPoolExecutor, wait
+from concurrent.futures import ThreadPoolExecutor
 
 from wayfinder_jax.highlevel.http_common import WAIT_SLICE_S, cancel_all
 from wayfinder_jax.highlevel.llm import LLMClient, LLMError, LLMResponse, QueryContext
@@ -50,12 +51,29 @@ def query_many(client: LLMClient, requests: Sequence[Request],
     if workers == 1:
         return [_one(client, r) for r in reqs]
     pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="llm")
+    finished: queue.SimpleQueue = queue.SimpleQueue()  # one item per finished request
     try:
         futures = [pool.submit(_one, client, r) for r in reqs]
-        while wait(futures, timeout=WAIT_SLICE_S).not_done:
-            pass  # short waits, so the main thread sees Ctrl-C at once
+        for f in futures:
+            f.add_done_callback(finished.put)
+        # Short waits, so the main thread sees Ctrl-C at once, on a queue the workers only
+        # ever put to (a C call that takes no lock a Ctrl-C could leave held: waiting with
+        # `concurrent.futures.wait` takes every future's lock in Python code, and a Ctrl-C
+        # between two of those would leave a lock held that a worker needs to finish).
+        for _ in futures:
+            while True:
+                try:
+                    finished.get(timeout=WAIT_SLICE_S)
+                    break
+                except queue.Empty:
+                    pass
         return [f.result() for f in futures]
     except BaseException:
+        # The queued requests go first: cancelling the running ones frees their workers,
+        # which would otherwise take a queued request and start it as a fresh query that
+        # `cancel_all` (made before it started) does not reach; the interpreter joins the
+        # workers at exit, so a Ctrl-C'd process would wait for that query.
+        pool.shutdown(wait=False, cancel_futures=True)
         cancel_all()
         raise
     finally:
