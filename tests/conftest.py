@@ -1,14 +1,22 @@
-"""Shared fixtures: a private cache directory and the `mini` grid cache, built once."""
+"""Shared fixtures: a private cache directory, the `mini` grid cache built once, a small map
+file; and the loopback model server (tests/highlevel/fake_llm_server.py) on the import path
+of every area's tests."""
 
 from __future__ import annotations
 
 import os
+import sys
 import tempfile
+from pathlib import Path
 
+import numpy as np
 import pytest
 
 # Set before any test imports the cache directory helper.
 os.environ.setdefault("WAYFINDER_CACHE", tempfile.mkdtemp(prefix="wayfinder-test-cache-"))
+# Helper modules sit beside the tests that use them (pytest puts a test file's folder on the
+# path); `fake_llm_server` is the one that tests of several areas import.
+sys.path.insert(0, str(Path(__file__).resolve().parent / "highlevel"))
 
 
 @pytest.fixture(scope="session")
@@ -33,3 +41,23 @@ def mini_paths_file(tmp_path_factory, mini_grid):
     path = tmp_path_factory.mktemp("mini-paths") / "mini_all.npz"
     make_paths("mini", "all", 12, levels=range(2, 7), show_progress=False).save(path)
     return path
+
+
+@pytest.fixture(scope="session")
+def small_world(mini_map):
+    """A 15 x 15 m crop of `mini` (a tiny cache): (lo, hi, terrain) arrays."""
+    sl = (slice(13, 28), slice(13, 28))
+    return mini_map.lo[sl], mini_map.hi[sl], mini_map.terrain[sl]
+
+
+@pytest.fixture
+def write_small_map(small_world):
+    """`write(path, name)`: `small_world` saved as a map file called `name`; returns path."""
+
+    def write(path: Path, name: str, origin=(-7, -7)) -> Path:
+        lo, hi, terrain = small_world
+        np.savez_compressed(path, lo=lo, hi=hi, terrain=terrain, origin=np.asarray(origin),
+                            name=np.asarray(name))
+        return path
+
+    return write

@@ -48,3 +48,31 @@ def test_demo_on_a_small_crop(tmp_path):
     for name in ("trajectories.png", "depth_examples.png"):
         assert (tmp_path / name).stat().st_size > 0
     assert json.loads((tmp_path / "summary.json").read_text()) == summary
+
+
+# ---------------------------------------------------------------- values checked at the command
+# line (moved from tests/test_hard_edges.py)
+
+def test_paths_levels_must_be_ordered(capsys):
+    assert main(["paths", "--map", "mini", "--split", "all", "--levels", "5", "2"]) == 2
+    assert "--levels 5 2: need 1 <= MIN <= MAX" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["eval", "--map", "mini", "--limit", "0"], "argument --limit: 0 is not >= 1"),
+    (["eval", "--map", "mini", "--limit", "-1"], "argument --limit: -1 is not >= 1"),
+    (["eval", "--map", "mini", "--epsilon", "nan"], "argument --epsilon: 'nan' is not a finite"),
+    (["eval", "--map", "mini", "--epsilon", "inf"], "argument --epsilon: 'inf' is not a finite"),
+    (["eval", "--map", "mini", "--timeout", "inf"], "argument --timeout: 'inf' is not a finite"),
+    (["eval", "--map", "mini", "--url", "127.0.0.1:11434"], "is not an http:// or https://"),
+    (["llm", "check", "--backend", "ollama", "--model", "m", "--url",
+      "http://user:secret@host:99999"], "'http://user:***@host:99999' is not a URL"),
+    (["train", "--minutes", "nan"], "argument --minutes: 'nan' is not a finite number"),
+    (["train", "--minutes", "0"], "argument --minutes: 0 is not > 0"),
+])
+def test_bad_values_stop_at_the_command_line(argv, message, capsys):
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and message in err
+    assert "Traceback" not in err and "secret" not in err

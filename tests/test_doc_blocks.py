@@ -15,18 +15,14 @@ from __future__ import annotations
 import argparse
 import re
 import shlex
-import sys
 import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from fake_llm_server import FakeLLMServer
 
-sys.path.insert(0, str(Path(__file__).resolve().parent / "highlevel"))
-
-from fake_llm_server import FakeLLMServer  # noqa: E402
-
-from wayfinder_jax.cli import build_parser, main  # noqa: E402
+from wayfinder_jax.cli import build_parser, main
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]

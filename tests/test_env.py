@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jax.experimental import checkify
 
 from wayfinder_jax import WayFinderEnv, make_paths
 from wayfinder_jax.config import FORWARD, ROTATE_CCW, ROTATE_CW
@@ -261,3 +262,17 @@ def test_make_params_refuses_what_no_episode_can_use(mini_grid):
                         ("reach_radius", 0.0), ("step_penalty", float("inf"))):
         with pytest.raises(ValueError, match=name):
             WayFinderEnv.make_params(mini_grid, good, **{name: value})
+
+
+def test_out_of_range_actions_under_jit_are_caught_by_checkify(mini_grid):
+    paths = make_paths("mini", "all", 2, levels=range(2, 5), show_progress=False)
+    env = WayFinderEnv.from_grid(mini_grid, paths.to_pathset(mini_grid))
+    _, state = env.reset(jax.random.PRNGKey(0))
+    with pytest.raises(ValueError, match="action 20 is out of range"):
+        env.step(jax.random.PRNGKey(1), state, 20)
+    checked = jax.jit(checkify.checkify(env.step, errors=checkify.index_checks))
+    err, _ = checked(jax.random.PRNGKey(1), state, jnp.int32(3))
+    assert err.get() is None
+    for action in (20, 10**6, -21):
+        err, _ = checked(jax.random.PRNGKey(1), state, jnp.int32(action))
+        assert "out-of-bounds indexing" in err.get()

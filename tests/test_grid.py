@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import os
 import warnings
 
 import numpy as np
@@ -9,7 +11,14 @@ import pytest
 
 from wayfinder_jax import load_grid
 from wayfinder_jax.config import ROTATE_CCW, ROTATE_CW
-from wayfinder_jax.world.grid import Region, free_runs, grid_path, transitions
+from wayfinder_jax.world.grid import (
+    Region,
+    free_runs,
+    grid_path,
+    remove_dead_builds,
+    transitions,
+)
+from wayfinder_jax.world.maps import load_map, path_slug
 
 ROT_CW, ROT_CCW = ROTATE_CW, ROTATE_CCW
 RIGHT = {d: 2 + i for i, d in enumerate((1, 2, 4, 8, 16, 32))}
@@ -191,3 +200,35 @@ def test_a_bad_region_is_one_clear_error(mini_map, region, match):
 def test_load_grid_needs_a_map():
     with pytest.raises(ValueError, match="load_grid needs a Map or a map name"):
         load_grid(None)
+
+
+def test_a_hostile_map_name_stays_inside_the_cache(write_small_map, tmp_path, monkeypatch):
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("WAYFINDER_CACHE", str(cache))
+    world = load_map(write_small_map(tmp_path / "evil.npz", "../../x/pwn"))
+    assert world.name == "../../x/pwn" and path_slug(world.name) == "x-pwn"
+    grid = load_grid(world, "cpu", show_progress=False)
+    assert grid.path.resolve().is_relative_to(cache.resolve())
+    assert not (tmp_path / "x").exists() and not (cache.parent.parent / "x").exists()
+
+
+def test_dead_build_temp_dirs_are_removed(tmp_path):
+    dead = tmp_path / "mini-cpu-x.tmp999999999"
+    dead.mkdir()
+    (dead / "depth.npy").write_bytes(b"x" * 1000)
+    alive = tmp_path / f"mini-cpu-y.tmp{os.getpid()}"
+    alive.mkdir()
+    assert remove_dead_builds(tmp_path) == [dead]
+    assert not dead.exists() and alive.exists()
+
+
+def test_a_cache_meta_of_the_wrong_structure_is_rebuilt(write_small_map, tmp_path,
+                                                        monkeypatch):
+    monkeypatch.setenv("WAYFINDER_CACHE", str(tmp_path / "cache"))
+    world = load_map(write_small_map(tmp_path / "small.npz", "small"))
+    grid = load_grid(world, "cpu", show_progress=False)
+    (grid.path / "meta.json").write_text("[]")
+    with pytest.warns(UserWarning, match="meta.json is not a cache description"):
+        again = load_grid(world, "cpu", show_progress=False)
+    assert np.array_equal(again.depth, grid.depth)
+    assert json.loads((grid.path / "meta.json").read_text())["num_states"] == grid.num_states

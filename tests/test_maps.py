@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import io
 import json
+import zipfile
 
 import numpy as np
 import pytest
@@ -329,3 +331,33 @@ def test_a_folder_named_like_a_map_does_not_hide_it(tmp_path, monkeypatch):
     (tmp_path / "x.npz").mkdir()
     with pytest.raises(ValueError, match="x.npz is a directory, not a map file"):
         load_map("x.npz")
+
+
+@pytest.mark.parametrize("name, message", [
+    ("a" * 5000, r"5000 characters\) must be 1-200 printable"),
+    ("bad\x00name", "printable"),
+])
+def test_an_unusable_map_name_is_one_clear_error(write_small_map, tmp_path, name, message):
+    with pytest.raises(ValueError, match=message):
+        load_map(write_small_map(tmp_path / "m.npz", name))
+
+
+def test_a_map_is_checked_before_it_is_inflated(tmp_path):
+    big = np.zeros((8192, 8192, 2), np.float32)  # 512 MB of zeros, ~0.5 MB compressed
+    np.savez_compressed(tmp_path / "bomb.npz", lo=big, hi=big,
+                        terrain=np.zeros((8, 8), np.uint8))
+    del big
+    with pytest.raises(ValueError, match=r"shape \(8192, 8192, 2\); a map side may be at most"):
+        load_map(tmp_path / "bomb.npz")
+    forged = tmp_path / "forged.npz"  # a header claiming (100000, 100000, 4)
+    header = io.BytesIO()
+    np.lib.format.write_array_header_2_0(header, {"descr": "<f4", "fortran_order": False,
+                                                  "shape": (100_000, 100_000, 4)})
+    with zipfile.ZipFile(forged, "w") as z:
+        z.writestr("lo.npy", b"\x93NUMPY\x02\x00" + header.getvalue()[8:])
+        z.writestr("hi.npy", b"\x93NUMPY\x02\x00" + header.getvalue()[8:])
+    with pytest.raises(ValueError, match="a map side may be at most 4096"):
+        load_map(forged)
+    (tmp_path / "garbage.npz").write_bytes(b"PK\x03\x04 not really a zip")
+    with pytest.raises(ValueError, match="not a readable .npz map"):
+        load_map(tmp_path / "garbage.npz")

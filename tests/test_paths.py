@@ -4,6 +4,7 @@ per-goal caps, land-only pools, map identity checks, committed sets, rank correl
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from collections import deque
 
@@ -15,6 +16,7 @@ import pytest
 from wayfinder_jax import make_paths
 from wayfinder_jax.paths import (
     BUCKETS,
+    COLUMNS,
     COMMITTED_SETS,
     REACH_RADIUS_M,
     PathRecords,
@@ -185,6 +187,29 @@ def test_a_set_is_saved_under_the_name_given(tmp_path, mini_all):
     mini_all.save(tmp_path / "set.bin")  # `paths --out set.bin` once wrote set.bin.npz
     assert sorted(p.name for p in tmp_path.iterdir()) == ["set.bin"]
     assert len(PathRecords.load(tmp_path / "set.bin")) == len(mini_all)
+
+
+def test_path_set_files_are_checked(tmp_path, mini_paths_file):
+    good = PathRecords.load(mini_paths_file)
+    cols = {k: getattr(good, k) for k in COLUMNS}
+    np.savez(tmp_path / "ragged.npz", **{**cols, "goal_x": cols["goal_x"][:-1]},
+             meta=np.asarray(json.dumps(good.meta)))
+    with pytest.raises(ValueError, match="columns differ in length"):
+        PathRecords.load(tmp_path / "ragged.npz")
+    np.savez(tmp_path / "zero.npz", **{**cols, "optimal": np.zeros_like(cols["optimal"])},
+             meta=np.asarray(json.dumps(good.meta)))
+    with pytest.raises(ValueError, match="optimal action counts must be >= 1"):
+        PathRecords.load(tmp_path / "zero.npz")
+
+
+def test_generated_path_sets_hold_no_duplicates():
+    # goals drawn with replacement: a tiny pool makes repeated goals certain
+    records = make_paths("mini", "all", 30, levels=range(2, 4), seed=5, goals_per_batch=2,
+                         show_progress=False)
+    keys = list(zip(records.start_x, records.start_y, records.start_heading, records.goal_x,
+                    records.goal_y, strict=True))
+    assert len(keys) == 60 and len(set(keys)) == 60
+    assert records.meta["goals"] < 60  # goals do repeat
 
 
 def test_bad_split_and_missing_set():

@@ -1,5 +1,6 @@
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
 from wayfinder_jax.agent import policy as policy_mod
@@ -44,3 +45,19 @@ def test_policy_config_selects_goal_frame(tmp_path):
     world = load_policy(save_policy(tmp_path / "w.msgpack", params, {"preset": "cpu"}))
     assert body.goal_frame == "body" and world.goal_frame == "world"
     assert body.net == world.net  # the frame is the observation's, not the network's
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda p, c: (jax.tree_util.tree_map(lambda x: np.full_like(x, np.nan), p), c),
+     "NaN or infinite"),
+    (lambda p, c: (jax.tree_util.tree_map(lambda x: np.asarray(x).astype(np.int32), p), c),
+     "dtype int32"),
+    (lambda p, c: (p, {**c, "goal_frame": "bogus"}), "goal_frame must be one of"),
+    (lambda p, c: (p, {**c, "feature_dim": "256"}), "feature_dim must be an integer"),
+])
+def test_a_bad_policy_file_is_refused_at_load(tmp_path, change, message):
+    shipped = load_policy()
+    params, config = change(jax.device_get(shipped.params), shipped.config)
+    save_policy(tmp_path / "bad.msgpack", params, config)
+    with pytest.raises(ValueError, match=message):
+        load_policy(tmp_path / "bad.msgpack")

@@ -215,6 +215,44 @@ def test_a_seed_past_2_to_the_32_is_refused_by_the_cli(capsys):
     assert "more than 4.29497e+09" in capsys.readouterr().err
 
 
+def test_a_train_override_of_the_wrong_type_is_one_line(capsys):
+    from wayfinder_jax.cli import main
+
+    assert main(["train", "--map", "mini", "--set", 'num_envs="x"']) == 2
+    assert "field 'num_envs' must be an integer, got 'x'" in capsys.readouterr().err
+
+
+def _fake_run_dir(path, config: dict):
+    from flax import serialization
+
+    from wayfinder_jax.agent.runner import CHECKPOINT_FORMAT
+
+    path.mkdir()
+    (path / "config.json").write_text(json.dumps(config))
+    (path / "state.msgpack").write_bytes(serialization.msgpack_serialize(
+        {"format": CHECKPOINT_FORMAT, "config": json.dumps(config), "state": {}}))
+    return path
+
+
+def test_resume_refuses_an_edited_config_before_any_work(tmp_path, capsys):
+    from wayfinder_jax.cli import main
+
+    trained = TrainConfig(map="mini").to_json()
+    run = _fake_run_dir(tmp_path / "run", trained)
+    (run / "config.json").write_text(json.dumps({**trained, "learning_rate": 0.1}))
+    assert main(["train", "--resume", str(run)]) == 2
+    err = capsys.readouterr().err
+    assert "differs from the one its checkpoint was trained with" in err
+    assert "'learning_rate': (0.0001, 0.1)" in err
+    (run / "config.json").write_text("[]")
+    assert main(["train", "--resume", str(run)]) == 2
+    assert "config.json holds a list, not a TrainConfig" in capsys.readouterr().err
+    (run / "config.json").write_text(json.dumps(trained))
+    (run / "state.msgpack").write_bytes(b"\x85truncated")
+    assert main(["train", "--resume", str(run)]) == 2
+    assert "is not a readable checkpoint" in capsys.readouterr().err
+
+
 def test_resume_rejects_another_config(small_config, mini_grid, full_run):
     _, run_dir = full_run
     other = TrainingRun(TrainConfig(**{**small_config.to_json(), "hidden": (64, 64, 64),

@@ -252,3 +252,84 @@ def test_a_run_directory_from_before_the_switch_resumes(paths_file, tmp_path, ca
                           "--no-figures")) == 0
     assert "(4 resumed)" in capsys.readouterr().out
     assert json.loads((out / "config.json").read_text())["wayfinder"]["reject_repeats"]
+
+
+# ---------------------------------------------------------------- inputs checked before any work
+# (moved from tests/test_hard_edges.py; their imports are local, so the file's head is as it was)
+
+def console_eval_args(paths_file, out, *extra):
+    return ["eval", "--map", "mini", "--paths", str(paths_file), "--split", "all",
+            "--out", str(out), "--store", str(out.parent / "low.jsonl"), "--quiet",
+            "--no-figures", *extra]
+
+
+def test_http_200_garbage_shows_as_client_errors_on_the_console(mini_paths_file, tmp_path,
+                                                                 capsys):
+    from fake_llm_server import FakeLLMServer, Fault
+
+    with FakeLLMServer() as server:
+        server.push(*[Fault("raw", body=b"{}")] * 200)
+        rc = main(console_eval_args(mini_paths_file, tmp_path / "run", "--high-level",
+                                    "ollama", "--url", server.url, "--timeout", "5",
+                                    "--limit", "12"))
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    errors = json.loads((tmp_path / "run" / "summary.json").read_text())
+    line = next(s for s in out.splitlines() if "client errors" in s)
+    assert f"{errors['maps']['mini']['client_errors']} client errors" in line
+    assert errors["maps"]["mini"]["client_errors"] > 0
+
+
+def test_map_and_paths_must_agree(mini_paths_file, tmp_path, capsys):
+    rc = main(["eval", "--map", "neighborhood", "--paths", str(mini_paths_file), "--split",
+               "all", "--store", str(tmp_path / "low.jsonl"), "--quiet"])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "was made for map 'mini'" in err and "not for --map neighborhood" in err
+
+
+def test_eval_on_your_own_map(write_small_map, tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("WAYFINDER_CACHE", str(tmp_path / "cache"))
+    file = write_small_map(tmp_path / "own.npz", "my own/map")
+    paths = tmp_path / "set.npz"
+    assert main(["paths", "--map", str(file), "--split", "all", "--per-level", "3",
+                 "--levels", "2", "3", "--out", str(paths)]) == 0
+    capsys.readouterr()
+    assert main(["eval", "--map", str(file), "--paths", str(paths), "--split", "all",
+                 "--store", str(tmp_path / "low.jsonl"), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["episodes"] == 6 and "my own/map" in summary["maps"]
+    assert main(["eval", "--map", str(file), "--split", "test"]) == 2
+    assert "make one with `wayfinder paths" in capsys.readouterr().err
+
+
+def test_client_inputs_are_checked_before_the_low_level_phase(mini_paths_file, tmp_path,
+                                                               capsys):
+    import time
+
+    rc = main(console_eval_args(mini_paths_file, tmp_path / "r", "--high-level", "planner",
+                                "--record", str(tmp_path)))
+    assert rc == 2 and "--record" in capsys.readouterr().err
+    t0 = time.monotonic()
+    rc = main(console_eval_args(mini_paths_file, tmp_path / "d", "--high-level", "ollama",
+                                "--url", "http://127.0.0.1:9", "--timeout", "2"))
+    err = capsys.readouterr().err
+    assert rc == 2 and "the ollama server is not ready" in err and "--no-check" in err
+    assert time.monotonic() - t0 < 10 and not (tmp_path / "low.jsonl").exists()
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--map", "nowhere"], "--map nowhere: not a reference map"),
+    (["--map", "mini", "--paths", "missing.npz"], "--paths missing.npz is not a file"),
+    (["--map", "mini", "--map", "blocks", "--paths", __file__], "give a single --map"),
+    (["--map", "mini", "--high-level", "planner", "--ablation", "IX"], "--ablation IX"),
+    (["--map", "mini", "--high-level", "replay"], "needs --recording FILE"),
+    (["--map", "mini", "--out", __file__], "is a file, not a directory"),
+    (["--map", "mini", "--policy", "missing.msgpack"], "--policy missing.msgpack is not"),
+])
+def test_eval_options_are_checked_as_a_whole_before_any_work(extra, message, capsys):
+    import time
+
+    t0 = time.monotonic()
+    assert main(["eval", *extra]) == 2
+    assert message in capsys.readouterr().err and time.monotonic() - t0 < 5

@@ -68,3 +68,41 @@ def test_a_full_disk_keeps_the_episodes_before_it(tmp_path, monkeypatch):
         log.append(episode("p1"))
     monkeypatch.undo()
     assert [r["path"] for r in load_episodes(tmp_path / "run" / "episodes.jsonl")] == ["p0"]
+
+
+# ------------------------------------------------- checked inputs (from tests/test_hard_edges.py)
+
+def test_run_directory_inputs_are_checked(tmp_path, capsys):
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(ValueError, match="is a file, not a directory"):
+        RunLog(tmp_path / "afile", {})
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "episodes.jsonl").write_text("[]\n")
+    with pytest.raises(ValueError, match="line 1 is valid JSON but not an episode"):
+        RunLog(run, {})
+    (run / "episodes.jsonl").unlink()
+    (run / "config.json").write_text("[1, 2]")
+    with pytest.raises(ValueError, match="holds a list, not a run configuration"):
+        RunLog(run, {})
+
+
+def test_a_second_writer_is_refused_until_the_first_dies(tmp_path):
+    import subprocess
+    import sys
+
+    run = tmp_path / "run"
+    run.mkdir()
+    code = ("import sys, time; from pathlib import Path; "
+            "from wayfinder_jax.rundir import lock_run_dir; "
+            f"lock_run_dir(Path({str(run)!r})); print('held', flush=True); time.sleep(60)")
+    holder = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
+                              text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(ValueError, match=f"is being written by pid {holder.pid}"):
+            RunLog(run, {"a": 1})
+    finally:
+        holder.kill()  # kill -9: the kernel drops the lock
+        holder.wait()
+    RunLog(run, {"a": 1})

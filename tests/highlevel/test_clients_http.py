@@ -4,18 +4,13 @@ from __future__ import annotations
 
 import base64
 import json
-import sys
 import time
-from pathlib import Path
 
 import pytest
+from fake_llm_server import FakeLLMServer, Fault, make_png
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from fake_llm_server import FakeLLMServer, Fault, make_png  # noqa: E402
-
-from wayfinder_jax.highlevel.http_common import RetryPolicy, parse_retry_after  # noqa: E402
-from wayfinder_jax.highlevel.llm import (  # noqa: E402
+from wayfinder_jax.highlevel.http_common import RetryPolicy, parse_retry_after
+from wayfinder_jax.highlevel.llm import (
     LLMBadResponse,
     LLMClient,
     LLMConnectionError,
@@ -25,11 +20,13 @@ from wayfinder_jax.highlevel.llm import (  # noqa: E402
     LLMTimeout,
     LLMUnsupported,
 )
-from wayfinder_jax.highlevel.ollama import OllamaClient  # noqa: E402
-from wayfinder_jax.highlevel.openai_compat import OpenAIClient  # noqa: E402
+from wayfinder_jax.highlevel.ollama import OllamaClient
+from wayfinder_jax.highlevel.openai_compat import OpenAIClient
 
 FAST = dict(timeout_s=0.3, connect_timeout_s=0.5, max_retries=2, backoff_s=0.01,
             backoff_max_s=0.05, retry_after_max_s=0.3)
+QUICK = dict(connect_timeout_s=0.5, max_retries=2, backoff_s=0.01, backoff_max_s=0.05,
+             retry_after_max_s=0.1)  # FAST's retries, with the deadline given per test
 PNG = make_png(32, 32, seed=1)
 MODEL = "gemma3:27b"
 
@@ -357,3 +354,45 @@ def test_each_query_has_its_own_connection(server):
         client.query("x", PNG)
     assert len({r["peer"] for r in server.requests}) == 3
     assert json.dumps(server.problems) == "[]"
+
+
+# ---------------------------------------------------------------- a trickle, huge and odd answers
+
+@pytest.mark.parametrize("cls", [OllamaClient, OpenAIClient])
+def test_a_trickling_server_is_cut_at_the_deadline_and_not_retried(server, cls):
+    server.push(Fault("trickle", interval_s=0.05))  # ~200 bytes: 10 s in all
+    client = cls(server.url, MODEL, timeout_s=0.8, **QUICK)
+    t0 = time.monotonic()
+    with pytest.raises(LLMTimeout, match="within 0.8 s"):
+        client.query("x", PNG)
+    assert 0.75 <= time.monotonic() - t0 < 1.5
+    assert server.count("/api/chat") + server.count("/v1/chat/completions") == 1
+
+
+def test_an_oversized_answer_is_cut_and_reported(server):
+    server.push(Fault("huge", size=50_000))
+    client = OllamaClient(server.url, MODEL, timeout_s=5, max_response_bytes=10_000, **QUICK)
+    with pytest.raises(LLMBadResponse, match=r"over max_response_bytes \(10,000 bytes\)"):
+        client.query("x", PNG)
+    assert "[WAYPOINT]" in client.query("x", PNG).text  # the default cap is 1 MiB
+
+
+@pytest.mark.parametrize("counts", [b"NaN", b"1e999", b"-3", b'"12"', b"true"])
+def test_odd_token_counts_become_none(server, counts):
+    server.push(Fault("raw", body=b'{"model": "m", "message": {"content": "[WAYPOINT]: (1, 2)"},'
+                      b' "done": true, "prompt_eval_count": ' + counts +
+                      b', "eval_count": ' + counts + b"}"))
+    resp = OllamaClient(server.url, MODEL, timeout_s=5, **QUICK).query("x", PNG)
+    assert resp.text == "[WAYPOINT]: (1, 2)"
+    assert resp.prompt_tokens is None and resp.completion_tokens is None
+
+
+@pytest.mark.parametrize("body, content_type, message", [
+    (b"[" * 200_000, "application/json", "nested too deeply"),
+    (b"<html><body>502 Bad Gateway</body></html>", "text/html", "malformed JSON"),
+    (b"{}", "application/json", "has no message.content"),
+])
+def test_garbage_with_http_200_is_a_clear_client_error(server, body, content_type, message):
+    server.push(Fault("raw", body=body, content_type=content_type))
+    with pytest.raises(LLMBadResponse, match=message):
+        OllamaClient(server.url, MODEL, timeout_s=5, **QUICK).query("x", PNG)

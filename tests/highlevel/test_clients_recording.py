@@ -7,28 +7,24 @@ from __future__ import annotations
 
 import io
 import json
-import sys
 import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
+from fake_llm_server import FakeLLMServer, Fault, make_png
 from PIL import Image
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from fake_llm_server import FakeLLMServer, Fault, make_png  # noqa: E402
-
-from wayfinder_jax.highlevel.concurrency import query_many  # noqa: E402
-from wayfinder_jax.highlevel.llm import (  # noqa: E402
+from wayfinder_jax.highlevel.concurrency import query_many
+from wayfinder_jax.highlevel.llm import (
     LLMBadResponse,
     LLMConnectionError,
     LLMCutOff,
     LLMResponse,
 )
-from wayfinder_jax.highlevel.ollama import OllamaClient  # noqa: E402
-from wayfinder_jax.highlevel.openai_compat import OpenAIClient  # noqa: E402
-from wayfinder_jax.highlevel.recording import (  # noqa: E402
+from wayfinder_jax.highlevel.ollama import OllamaClient
+from wayfinder_jax.highlevel.openai_compat import OpenAIClient
+from wayfinder_jax.highlevel.recording import (
     MissingRecording,
     RecordingClient,
     ReplayClient,
@@ -288,3 +284,18 @@ if __name__ == "__main__":
     with FakeLLMServer() as srv:
         record_session(GOLDEN, srv.url, srv)
     print(f"wrote {GOLDEN}")
+
+
+def test_a_lone_surrogate_answer_is_recorded_losslessly(tmp_path):
+    path = tmp_path / "rec.jsonl"
+    with FakeLLMServer() as server:
+        server.push(Fault("raw", body=b'{"model": "m", "message": {"content": "[WAYPOINT]: '
+                          b'(1, 2) \\ud800"}, "done": true}'))
+        client = RecordingClient(OllamaClient(server.url, MODEL, timeout_s=5,
+                                              connect_timeout_s=0.5, max_retries=2,
+                                              backoff_s=0.01, backoff_max_s=0.05,
+                                              retry_after_max_s=0.1), path)
+        live = client.query("x", make_png(16, 16, seed=3))
+    assert live.text.endswith("\ud800")
+    replayed = ReplayClient(path).query("x", make_png(16, 16, seed=3))
+    assert replayed.text == live.text

@@ -200,3 +200,22 @@ def test_ground_truth_map_uses_the_ray_tracers_band():
     want[3, 1] = want[2, 3] = 0  # the flight-blocking grid
     np.testing.assert_array_equal(flight, want)
     np.testing.assert_array_equal(flight, m.blocked())
+
+
+def test_garbage_depth_leaves_the_map_unknown():
+    depth = np.full((36, 64), 30.0, np.float32)
+    depth[:, 20:30] = np.nan
+    depth[:, 40:45] = -5.0
+    depth[:, 50:52] = np.inf
+    out = np.asarray(raytrace_update(empty_map((81, 81)), depth, (0.0, 0.0, 0.0), "cpu",
+                                     origin=(-40, -40)))
+    clean = depth.copy()
+    clean[:, 20:52] = 30.0
+    ref = np.asarray(raytrace_update(empty_map((81, 81)), clean, (0.0, 0.0, 0.0), "cpu",
+                                     origin=(-40, -40)))
+    assert (out != -1).sum() < (ref != -1).sum()  # the garbage columns added nothing
+    assert ((out != -1) <= (ref != -1)).all()     # and changed nothing the clean ones saw
+    assert (out[out != -1] == ref[out != -1]).all()
+    all_nan = np.asarray(raytrace_update(empty_map((81, 81)), np.full((36, 64), np.nan),
+                                         (0.0, 0.0, 0.0), "cpu", origin=(-40, -40)))
+    assert (all_nan == -1).all()
