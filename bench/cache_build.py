@@ -5,7 +5,7 @@
 value: images/s of `build_grid` (render + write to a memory-mapped .npy, compile included,
 one JAX CPU device per core as the `wayfinder` command sets up)
 over a region of the map (--quick: an 80 x 80 crop; default: the whole map); baseline: the
-plain NumPy per-pixel renderer of tests/render_reference.py on a few of the same states,
+plain NumPy per-pixel renderer of tests/world/render_reference.py on a few of the same states,
 same run. ratio = value / baseline. Target >= 5,000 images/s on 2 cores.
 """
 
@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
+sys.path[:0] = [str(ROOT), str(ROOT / "tests" / "world")]
 
 from render_reference import render_reference  # noqa: E402
 

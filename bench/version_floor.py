@@ -7,8 +7,8 @@ but `test` (its tools); each is installed as `==`, with pytest unpinned and torc
 checks (default: this interpreter's build, `torch==2.13.0+cpu` here, which pip finds on disk;
 elsewhere set PIP_EXTRA_INDEX_URL=https://download.pytorch.org/whl/cpu, or `--torch ''` to
 skip SB3's checks), then the checkout with `--no-deps`. In the venv: every module of
-wayfinder_jax imported, `wayfinder --help`, and pytest over tests/test_gymnasium.py,
-tests/test_gymnasium_modes.py, tests/test_gymnax.py and tests/test_env.py. `--quick`: no
+wayfinder_jax imported, `wayfinder --help`, and pytest over tests/env/test_gymnasium.py,
+tests/env/test_gymnasium_modes.py, tests/env/test_gymnax.py and tests/env/test_env.py. `--quick`: no
 torch, imports and test_gymnax.py. `--pin` overrides one floor (to look for a new one);
 `--venv` builds (or reuses) the venv in DIR and keeps it. The venv's Python is this interpreter's.
 value: tests passed on the floors; baseline: the same tests collected here, at this
@@ -30,9 +30,9 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-TESTS = ["tests/test_gymnasium.py", "tests/test_gymnasium_modes.py", "tests/test_gymnax.py",
-         "tests/test_env.py"]
-QUICK_TESTS = ["tests/test_gymnax.py"]
+TESTS = ["tests/env/test_gymnasium.py", "tests/env/test_gymnasium_modes.py",
+         "tests/env/test_gymnax.py", "tests/env/test_env.py"]
+QUICK_TESTS = ["tests/env/test_gymnax.py"]
 FLOOR = re.compile(r"^\s*([A-Za-z0-9][A-Za-z0-9._-]*)\s*>=\s*([^,;\s]+)")
 IMPORT_CHECK = """
 import importlib, importlib.metadata, pkgutil, sys

@@ -24,7 +24,7 @@ from fake_llm_server import FakeLLMServer
 
 from wayfinder_jax.cli import build_parser, main
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 LANGUAGES = ("python", "bash")
 SERVER_ADDRESSES = ("127.0.0.1:11434", "127.0.0.1:8000")

@@ -14,7 +14,7 @@ from wayfinder_jax.world.maps import Map
 from wayfinder_jax.world.raytable import column_ray_table
 from wayfinder_jax.world.render import make_scene, render_batch, render_one
 
-GOLDEN = Path(__file__).resolve().parents[1] / "golden" / "depth_mini_cpu.npz"
+GOLDEN = Path(__file__).resolve().parents[2] / "golden" / "depth_mini_cpu.npz"
 GOLDEN_POSES = [  # world (x, y, heading_deg)
     (-9, 3, 90),  # the long wall 3.5 m ahead
     (-1, 4, 90),  # the wall's east end on the left only (asymmetric)

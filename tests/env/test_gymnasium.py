@@ -19,7 +19,7 @@ from wayfinder_jax.env import observe, reset_to
 from wayfinder_jax.gymnasium import ENV_ID, MAX_EPISODE_STEPS, WayFinderGymEnv
 from wayfinder_jax.world.topview import DRONE_RGB, GOAL_RGB, START_RGB
 
-GOLDEN_FRAME = Path(__file__).resolve().parents[1] / "golden" / "gym_render_mini.png"
+GOLDEN_FRAME = Path(__file__).resolve().parents[2] / "golden" / "gym_render_mini.png"
 FLAT = 3 * 36 * 64 + 12
 NO_SB3 = "SB3's check_env needs `pip install -e '.[sb3]'` and torch (.ci/run installs both)"
 
