@@ -15,20 +15,16 @@ from __future__ import annotations
 import argparse
 import re
 import shlex
-import sys
 import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from fake_llm_server import FakeLLMServer
 
-sys.path.insert(0, str(Path(__file__).resolve().parent / "highlevel"))
+from wayfinder_jax.cli import build_parser, main
 
-from fake_llm_server import FakeLLMServer  # noqa: E402
-
-from wayfinder_jax.cli import build_parser, main  # noqa: E402
-
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 LANGUAGES = ("python", "bash")
 SERVER_ADDRESSES = ("127.0.0.1:11434", "127.0.0.1:8000")
