@@ -12,13 +12,36 @@ slots hands them consecutive queue positions. An empty slot holds episode `P`, s
 per-episode write from it (`scatter`, JAX's `mode="drop"`) is dropped. The low level's
 evaluation (`agent.evaluate.run_episodes`) and the closed loop (`closedloop.rollout`) both
 run on it; deterministic policies make every outcome independent of the schedule.
+
+Both compile one program per episode count and pool size, so they pad the episodes to
+`padded_count(P)` (a multiple of `PAD_TO`) with copies of episode 0 at step limit 0, which
+end at their first step and whose outcomes are not read: runs of nearby sizes (a resumed
+run, `--limit`, another map's failures) share one compiled program.
 """
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
+
+PAD_TO = 64
+"""Episode counts and trajectory lengths are padded to a multiple of this."""
+
+
+def padded_count(n: int) -> int:
+    """`n` rounded up to a multiple of `PAD_TO` (at least `PAD_TO`)."""
+    return max(PAD_TO, -(-n // PAD_TO) * PAD_TO)
+
+
+def pad_episodes(start, goal, limit, size: int):
+    """`start` `(P,)`, `goal` `(P, 2)` and `limit` `(P,)` (NumPy) padded to `size` episodes
+    with copies of episode 0 at step limit 0 (they end at their first step)."""
+    extra = size - len(start)
+    return (np.concatenate([start, np.repeat(start[:1], extra, 0)]),
+            np.concatenate([goal, np.repeat(goal[:1], extra, 0)]),
+            np.concatenate([limit, np.zeros(extra, limit.dtype)]))
 
 
 def queue_order(limit) -> jax.Array:

@@ -31,7 +31,7 @@ from wayfinder_jax.agent.greedy import GREEDY_DIGEST, GreedyPolicy
 from wayfinder_jax.agent.lowlevel import LowLevel, low_level_actions
 from wayfinder_jax.config import EVAL_MULTIPLIER, EVAL_SLOTS
 from wayfinder_jax.env import EnvParams, WayFinderEnv, reset_to, tree_where
-from wayfinder_jax.episode_pool import Pool, queue_order
+from wayfinder_jax.episode_pool import Pool, pad_episodes, padded_count, queue_order
 from wayfinder_jax.intervals import ci95
 from wayfinder_jax.paths.pathset import step_limit
 from wayfinder_jax.paths.records import BUCKETS, PathRecords
@@ -222,9 +222,11 @@ def evaluate_records(policy: LowLevel, env_params: EnvParams, grid, records: Pat
         start = grid.states_of(records.start_x[idx], records.start_y[idx],
                                records.start_heading[idx])
         goal = np.stack([records.goal_x[idx], records.goal_y[idx]], 1).astype(np.float32)
+        size = padded_count(len(idx))  # one compiled program for nearby counts
+        start, goal, limit = pad_episodes(start, goal, limits[idx].astype(np.int32), size)
         out = jax.device_get(run_episodes(policy, env_params, jnp.asarray(start),
-                                          jnp.asarray(goal), jnp.asarray(limits[idx]),
-                                          slots=min(slots, len(idx))))
+                                          jnp.asarray(goal), jnp.asarray(limit),
+                                          slots=min(slots, size)))
         for j, i in enumerate(idx):
             fresh[int(i)] = {**wanted[i], "optimal": int(records.optimal[i]),
                              "success": bool(out["success"][j]),

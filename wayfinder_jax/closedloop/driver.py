@@ -39,6 +39,7 @@ from wayfinder_jax.closedloop.rollout import (
 from wayfinder_jax.closedloop.settings import DEFAULTS, WayFinderConfig
 from wayfinder_jax.devices import replicate, shard_tree
 from wayfinder_jax.env import EnvParams
+from wayfinder_jax.episode_pool import pad_episodes, padded_count
 from wayfinder_jax.highlevel.concurrency import query_many
 from wayfinder_jax.highlevel.llm import LLMBadResponse, LLMCutOff, LLMError, QueryContext
 from wayfinder_jax.highlevel.parser import (
@@ -151,9 +152,11 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
     indices = np.arange(n) if indices is None else np.asarray(indices)
     start = grid.states_of(records.start_x, records.start_y, records.start_heading)
     goal = np.stack([records.goal_x, records.goal_y], 1).astype(np.float32)
-    episodes = Episodes.make(start, goal, step_limit(records.optimal, config.multiplier))
+    limit = step_limit(records.optimal, config.multiplier).astype(np.int32)
+    size = n if final_maps else padded_count(n)  # final maps: each episode its own slot
+    episodes = Episodes.make(*pad_episodes(start, goal, limit, size))
     n_dev = jax.local_device_count()
-    pool_size = -(-min(config.slots, n) // n_dev) * n_dev  # a multiple of the devices
+    pool_size = -(-min(config.slots, size) // n_dev) * n_dev  # a multiple of the devices
     env_params, policy = replicate((env_params, policy))  # read by every slot
     slots, out = init_loop(st, env_params, episodes, pool_size)
     slots = shard_tree(slots)
@@ -170,7 +173,7 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
             "low_level": low_level_name(policy)}
 
     def finish(done: np.ndarray, o) -> None:
-        new = np.flatnonzero(done & ~reported)
+        new = np.flatnonzero(done[:n] & ~reported)  # padding episodes are not reported
         if not new.size:
             return
         traj, events = np.asarray(o.trajectory[new]), np.asarray(o.events[new])
@@ -221,7 +224,7 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
                                   jnp.asarray(budget))
     if final_maps:  # episode order[b] ran, alone, in slot b
         maps = np.asarray(slots.global_map)
-        for b, i in enumerate(np.asarray(episodes.order)):
+        for b, i in enumerate(np.asarray(episodes.order)[:n]):
             results[i] = replace(results[i], final_map=maps[b])
     return results  # type: ignore[return-value]
 

@@ -32,7 +32,7 @@ from flax import struct
 from wayfinder_jax.agent.lowlevel import LowLevel, low_level_actions
 from wayfinder_jax.config import Camera
 from wayfinder_jax.env import EnvParams, EnvState, WayFinderEnv, fresh_history, pose, tree_where
-from wayfinder_jax.episode_pool import Pool, queue_order
+from wayfinder_jax.episode_pool import Pool, padded_count, queue_order
 from wayfinder_jax.highlevel.raytrace import UNKNOWN, raytrace_update
 from wayfinder_jax.highlevel.trigger import StallWindow
 
@@ -136,7 +136,7 @@ def init_loop(st: LoopStatics, env_params: EnvParams, episodes: Episodes, slots:
     if st.map_shape is not None:
         maps = jnp.where(pool.active[:, None, None], _raytrace(st, env_params, maps, env),
                          maps)
-    horizon = int(jnp.max(episodes.limit)) + 1
+    horizon = padded_count(int(jnp.max(episodes.limit)) + 1)  # nearby limits share a program
     out = Outcomes(done=jnp.zeros(n, bool), success=jnp.zeros(n, bool),
                    steps=jnp.zeros(n, jnp.int32), final_distance=jnp.zeros(n, jnp.float32),
                    trajectory=jnp.full((n, horizon), NO_STATE, jnp.int32)
