@@ -46,3 +46,33 @@ def test_scatter_writes_only_where_asked_and_drops_empty_slots():
     out = pool.scatter(jnp.zeros(3, jnp.int32), jnp.array([True, False, True, True]),
                        jnp.array([10, 20, 30, 40]))
     assert list(np.asarray(out)) == [30, 10, 0]  # slot 1 not asked, slot 3 empty: dropped
+
+
+def test_padding_rounds_counts_up_and_adds_limit_zero_copies():
+    from wayfinder_jax.episode_pool import PAD_TO, pad_episodes, padded_count
+
+    assert [padded_count(n) for n in (1, PAD_TO, PAD_TO + 1, 1110)] == [
+        PAD_TO, PAD_TO, 2 * PAD_TO, 1152]
+    start, goal, limit = pad_episodes(np.array([7, 8]), np.array([[1.0, 2.0], [3.0, 4.0]]),
+                                      np.array([5, 9], np.int32), 4)
+    assert list(start) == [7, 8, 7, 7] and list(limit) == [5, 9, 0, 0]
+    assert goal.tolist() == [[1.0, 2.0], [3.0, 4.0], [1.0, 2.0], [1.0, 2.0]]
+
+
+def test_nearby_counts_share_one_program_and_keep_their_outcomes(mini_grid):
+    from wayfinder_jax.agent.evaluate import evaluate_records, run_episodes
+    from wayfinder_jax.agent.greedy import GreedyPolicy
+    from wayfinder_jax.env import WayFinderEnv
+    from wayfinder_jax.paths.generate import make_paths
+
+    records = make_paths("mini", "all", 4, levels=range(2, 7), show_progress=False)
+    params = WayFinderEnv.make_params(mini_grid, records.to_pathset(mini_grid))
+    runs = [evaluate_records(GreedyPolicy(), params, mini_grid, records.take(np.arange(n)),
+                             map_name="mini", split="x") for n in (7, 20, 13)]
+    before = run_episodes._cache_size()
+    evaluate_records(GreedyPolicy(), params, mini_grid, records.take(np.arange(5)),
+                     map_name="mini", split="x")
+    assert run_episodes._cache_size() == before  # 5 episodes: the program of 7, 13 and 20
+    alone = [o["success"] for o in runs[1]["outcomes"]]
+    assert [o["success"] for o in runs[0]["outcomes"]] == alone[:7]
+    assert [o["success"] for o in runs[2]["outcomes"]] == alone[:13]
