@@ -63,17 +63,20 @@ def test_learning_rate_falls_linearly_to_the_final_value():
     np.testing.assert_allclose(-float(update), 1e-2, rtol=1e-4)
 
 
+@pytest.mark.slow
 def test_mirrored_loss_is_the_loss_of_the_mirrored_network(small_run):
     """Mirroring a transition (both observations and the action) gives the loss that the
     network Q'(o)[a] = Q(mirror(o))[mirror(a)] has on the unmirrored one; mirror all-False
-    is the plain loss."""
+    is the plain loss. The shipped network (no initialisation to compile) and a scaled copy
+    as the target; each piece jitted (op by op, JAX compiled some 260 kernels)."""
     from wayfinder_jax.agent.dqn import batch_loss
+    from wayfinder_jax.agent.policy import load_policy
     from wayfinder_jax.agent.replay import ObservedBatch, Transition, gather, mirror_where
     from wayfinder_jax.env import MIRRORED_ACTION, mirror_observation
 
-    env_params, net = small_run.env_params, small_run.net
-    params = small_run.init(0).learner.params
-    target_params = small_run.init(1).learner.params
+    shipped = load_policy()
+    env_params, net, params = small_run.env_params, shipped.net, shipped.params
+    target_params = jax.tree_util.tree_map(lambda x: 0.5 * x, params)
     n_states = env_params.next_state.shape[0]
     rng = np.random.default_rng(1)
     states = np.stack([rng.integers(0, n_states, 6) for _ in range(3)] + [np.full(6, -1)], 1)
@@ -84,20 +87,21 @@ def test_mirrored_loss_is_the_loss_of_the_mirrored_network(small_run):
                        action=jnp.asarray(rng.integers(0, 20, 6), jnp.uint8),
                        reward=jnp.asarray(rng.normal(0, 1, 6), jnp.float32),
                        terminated=jnp.asarray([False, True] * 3))
-    obs_tm1, obs_t = gather(env_params, batch)
+    obs_tm1, obs_t = jax.jit(gather)(env_params, batch)
     action = batch.action.astype(jnp.int32)
     discount = 0.9 * (1.0 - batch.terminated.astype(jnp.float32))
 
+    @jax.jit
     def loss_of(mirror):
         o_tm1, a = mirror_where(mirror, obs_tm1, action)
         o_t, _ = mirror_where(mirror, obs_t, action)
         return batch_loss(params, target_params, net.apply,
                           ObservedBatch(o_tm1, a, batch.reward, discount, o_t))[0]
 
-    plain = batch_loss(params, target_params, net.apply,
-                       ObservedBatch(obs_tm1, action, batch.reward, discount, obs_t))[0]
-    q_of = lambda p, o: net.apply(p, *jax.tree_util.tree_leaves(mirror_observation(o)))[
-        :, MIRRORED_ACTION]
+    plain = jax.jit(lambda: batch_loss(params, target_params, net.apply, ObservedBatch(
+        obs_tm1, action, batch.reward, discount, obs_t))[0])()
+    q_of = jax.jit(lambda p, o: net.apply(p, *jax.tree_util.tree_leaves(
+        mirror_observation(o)))[:, MIRRORED_ACTION])
     q_tm1 = np.asarray(q_of(params, obs_tm1))[np.arange(6), np.asarray(batch.action)]
     target = (np.asarray(batch.reward) + 0.9 * (1 - np.asarray(batch.terminated))
               * np.asarray(q_of(target_params, obs_t)).max(1))
