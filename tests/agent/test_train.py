@@ -330,9 +330,11 @@ def test_training_options_run_deterministically(small_config, mini_grid, options
 def test_validation_flies_the_policy_its_file_holds(small_config, mini_grid, tmp_path):
     """Validation (the kept checkpoint, the curriculum) scores the network in the goal frame
     it is trained on, as `wayfinder eval` flies the saved file (issue 24: it once scored a
-    body-frame network on world-frame features)."""
+    body-frame network on world-frame features). With mirrored transitions too: the config
+    of the body-frame case above, whose compiled chunk this reuses."""
     config = TrainConfig(**{**small_config.to_json(), "region": None,
-                            "hidden": tuple(small_config.hidden), "goal_frame": "body"})
+                            "hidden": tuple(small_config.hidden), "goal_frame": "body",
+                            "mirror_prob": 0.5})
     run = TrainingRun(config, grid=mini_grid)
     best = run([0], run_dirs=[tmp_path], max_chunks=2, show_progress=False)[0]["best_params"]
     saved = load_policy(tmp_path / "policy.msgpack")
