@@ -26,6 +26,7 @@ def setup(mini_grid, tmp_path_factory):
     return records, env_params, load_policy(policy_file), policy_file, paths_file, root
 
 
+@pytest.mark.slow
 def test_run_episodes_matches_a_plain_loop(setup, mini_grid):
     records, env_params, policy, *_ = setup
     ps = records.to_pathset(mini_grid)
@@ -59,6 +60,7 @@ def test_evaluate_buckets_and_reuses_outcomes(setup, mini_grid, tmp_path):
     assert again["reused"] == 30 and again["success_rate"] == first["success_rate"]
 
 
+@pytest.mark.slow
 def test_malformed_stored_outcomes_are_flown_again(setup, mini_grid, tmp_path):
     """A stored `"success": "false"` (a truthy string) once counted as a success."""
     records, env_params, policy, *_ = setup
@@ -76,6 +78,7 @@ def test_malformed_stored_outcomes_are_flown_again(setup, mini_grid, tmp_path):
     assert again["reused"] == 27 and again["success_rate"] == first["success_rate"]
 
 
+@pytest.mark.slow
 def test_eval_cli_json(setup, capsys, tmp_path):
     _, _, _, policy_file, paths_file, _ = setup
     parser = argparse.ArgumentParser()

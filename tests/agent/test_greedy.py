@@ -85,6 +85,7 @@ def greedy_reference(next_state, state_xy, states, targets):
     return np.array(actions)
 
 
+@pytest.mark.slow
 def test_actions_match_a_numpy_reference(mini_grid, env_params):
     rng = np.random.default_rng(0)
     states = rng.integers(0, mini_grid.num_states, 3000).astype(np.int32)
@@ -124,6 +125,7 @@ def eval_args(paths_file, tmp_path, *extra):
             "--store", str(tmp_path / "low.jsonl"), "--quiet", *extra]
 
 
+@pytest.mark.slow
 def test_eval_cli_low_level_greedy(paths_file, tmp_path, capsys, mini_grid):
     from wayfinder_jax.paths import PathRecords
 

@@ -34,6 +34,7 @@ def test_param_counts(preset, feature_dim, count):
     assert param_count(shapes(QNetwork(feature_dim=feature_dim), preset)) == count
 
 
+@pytest.mark.slow
 def test_output_shapes_batched_and_single():
     net = QNetwork()
     params = init_network(jax.random.key(0), net, "cpu")
@@ -44,6 +45,7 @@ def test_output_shapes_batched_and_single():
     assert apply(params, depth[0], vec[0]).shape == (20,)
 
 
+@pytest.mark.slow
 def test_patch_conv_matches_flax_conv():
     x = jax.random.uniform(jax.random.key(1), (2, 36, 64, 3))
     for feats, k, s in ((32, 8, 4), (4, 3, 1)):
@@ -80,6 +82,7 @@ def test_observe_emits_the_goal_frame_the_network_consumes(mini_grid):
         observe(params, history[0], target[0], goal_frame="ego")
 
 
+@pytest.mark.slow
 def test_uint8_depth_is_scaled_in_the_network_bit_for_bit():
     """uint8 depth gives exactly the Q-values of the old float path (x / 255 in the env)."""
     net = QNetwork()

@@ -25,6 +25,7 @@ def test_mismatched_checkpoint_is_rejected(tmp_path):
         load_policy(tmp_path / "junk.msgpack")
 
 
+@pytest.mark.slow
 def test_round_trip_and_batched_greedy_act(tmp_path):
     net = QNetwork(feature_dim=256)
     params = init_network(jax.random.key(3), net, "cpu")

@@ -88,6 +88,7 @@ def _nstep_reference(envs, n, gamma, capacity):
     return ref
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("capacity", [100, 10])
 def test_nstep_sample_matches_a_plain_reference(capacity):
     """capacity 10 wraps: the newest steps must not run on into the oldest slots."""

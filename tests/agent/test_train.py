@@ -35,6 +35,7 @@ def test_same_seed_identical_different_seed_differs(small_run, full_run, seed_on
     assert not leaves_equal(first["state"].learner.params, seed_one["state"].learner.params)
 
 
+@pytest.mark.slow
 def test_two_seeds_in_one_call_equal_two_separate_calls(small_run, full_run, seed_one,
                                                         tmp_path):
     """`wayfinder train --seeds 0 1` gives each seed exactly what it gets alone: the whole
@@ -57,6 +58,7 @@ def test_two_seeds_in_one_call_equal_two_separate_calls(small_run, full_run, see
         small_run([3, 3], show_progress=False)
 
 
+@pytest.mark.slow
 def test_a_seed_stopped_by_its_patience_is_kept_as_it_was(small_config, mini_grid):
     """With patience 1 a seed stops at its second evaluation unless it improved; in a
     several-seed call it keeps the state, metrics and stop reason it has alone."""
@@ -261,6 +263,7 @@ def test_resume_rejects_another_config(small_config, mini_grid, full_run):
         other.resume([run_dir], show_progress=False)
 
 
+@pytest.mark.slow
 def test_train_cli_runs_several_seeds_and_resumes(small_config, tmp_path, capsys):
     import argparse
 
@@ -304,6 +307,7 @@ def test_train_help_lists_every_field_with_its_default(capsys):
     assert len(field_docs()) == 38
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("options", [
     {"n_step": 3, "final_learning_rate": 1e-5},
     {"goal_frame": "body", "mirror_prob": 0.5}])
@@ -327,6 +331,7 @@ def test_training_options_run_deterministically(small_config, mini_grid, options
         TrainConfig(map="mini", goal_frame="egocentric")
 
 
+@pytest.mark.slow
 def test_validation_flies_the_policy_its_file_holds(small_config, mini_grid, tmp_path):
     """Validation (the kept checkpoint, the curriculum) scores the network in the goal frame
     it is trained on, as `wayfinder eval` flies the saved file (issue 24: it once scored a

@@ -28,6 +28,7 @@ def lines(path):
     return [json.loads(s) for s in path.read_text().splitlines()]
 
 
+@pytest.mark.slow
 def test_planner_run_writes_resumes_and_refuses_another_config(paths_file, tmp_path, capsys):
     out = tmp_path / "run"
     record = tmp_path / "answers.jsonl"
@@ -75,6 +76,7 @@ def test_planner_run_writes_resumes_and_refuses_another_config(paths_file, tmp_p
                                                         by_path[key]["queries"]]
 
 
+@pytest.mark.slow
 def test_dead_server_stops_with_a_clear_error_and_keeps_episodes(paths_file, tmp_path, capsys):
     out = tmp_path / "dead"
     rc = main(eval_args(paths_file, out, "--high-level", "ollama", "--url",
@@ -92,6 +94,7 @@ def test_subset_without_a_high_level_is_refused(paths_file, tmp_path, capsys):
     assert "needs a high level" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_tables_merge_runs(paths_file, tmp_path, capsys):
     for observed in ("partial", "full"):
         assert main(eval_args(paths_file, tmp_path / observed, "--high-level", "planner",
@@ -110,6 +113,7 @@ def test_tables_merge_runs(paths_file, tmp_path, capsys):
     assert main(["tables", str(tmp_path / "missing")]) == 2
 
 
+@pytest.mark.slow
 def test_subset_of_low_level_failures(paths_file, tmp_path, capsys):
     out = tmp_path / "failures"
     assert main(eval_args(paths_file, out, "--high-level", "planner", "--limit", "12",
@@ -155,6 +159,7 @@ def map_args(out, *maps, extra=()):
             "--high-level", "planner", "--limit", "8", *extra]
 
 
+@pytest.mark.slow
 def test_a_run_made_map_by_map_equals_one_made_with_all(two_maps, tmp_path, capsys):
     by_map = tmp_path / "by-map"
     assert main(map_args(by_map, "mini")) == 0
@@ -180,6 +185,7 @@ def test_a_run_made_map_by_map_equals_one_made_with_all(two_maps, tmp_path, caps
     assert row_i.endswith(" | 1.00 |")  # relative to itself by construction
 
 
+@pytest.mark.slow
 def test_ablation_suite_runs_what_applies_and_resumes(two_maps, tmp_path, capsys):
     args = ["ablations", "--map", "all", "--split", "all", "--out", str(tmp_path / "suite"),
             "--store", str(tmp_path / "low.jsonl"), "--quiet", "--no-figures", "--limit", "4"]
@@ -207,6 +213,7 @@ def test_ablation_suite_runs_what_applies_and_resumes(two_maps, tmp_path, capsys
     assert (suite / "tables.md").read_text() == text
 
 
+@pytest.mark.slow
 def test_repeat_rule_is_a_recorded_switch(paths_file, tmp_path, capsys):
     import argparse
 
@@ -239,6 +246,7 @@ def test_repeat_rule_is_a_recorded_switch(paths_file, tmp_path, capsys):
     assert "differs in wayfinder" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_a_run_directory_from_before_the_switch_resumes(paths_file, tmp_path, capsys):
     out = tmp_path / "old"
     assert main(eval_args(paths_file, out, "--high-level", "planner", "--limit", "4",
@@ -263,6 +271,7 @@ def console_eval_args(paths_file, out, *extra):
             "--no-figures", *extra]
 
 
+@pytest.mark.slow
 def test_http_200_garbage_shows_as_client_errors_on_the_console(mini_paths_file, tmp_path,
                                                                  capsys):
     from fake_llm_server import FakeLLMServer, Fault
@@ -288,6 +297,7 @@ def test_map_and_paths_must_agree(mini_paths_file, tmp_path, capsys):
     assert "was made for map 'mini'" in err and "not for --map neighborhood" in err
 
 
+@pytest.mark.slow
 def test_eval_on_your_own_map(write_small_map, tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("WAYFINDER_CACHE", str(tmp_path / "cache"))
     file = write_small_map(tmp_path / "own.npz", "my own/map")

@@ -67,6 +67,7 @@ def fingerprint(results) -> str:
                             for q in r["queries"]]] for r in results]).encode()).hexdigest()
 
 
+@pytest.mark.slow
 def test_without_triggers_it_is_the_low_level_policy(setup):
     low = setup[5]
     results = run(setup, PlannerClient(), epsilon_m=-1.0)  # progress >= 0 never < -1
@@ -75,6 +76,7 @@ def test_without_triggers_it_is_the_low_level_policy(setup):
     assert all(not r["queries"] and not r["events"] for r in results)
 
 
+@pytest.mark.slow
 def test_garbage_answers_change_nothing_but_are_recorded(setup):
     low = setup[5]
     client = FunctionClient(lambda p, c: "I would go north-east, around the fence.")
@@ -90,6 +92,7 @@ def test_garbage_answers_change_nothing_but_are_recorded(setup):
         assert [t for t, e in r["events"] if e == "trigger"] == steps
 
 
+@pytest.mark.slow
 def test_planner_run_rules(setup, planner_run):
     _, _, records, _, _, low = setup
     n_window = WayFinderConfig().window
@@ -125,10 +128,12 @@ def test_planner_run_rules(setup, planner_run):
     assert not (ll & ~wf).any()
 
 
+@pytest.mark.slow
 def test_results_do_not_depend_on_slot_count(setup, planner_run):
     assert fingerprint(run(setup, PlannerClient(), slots=5)) == fingerprint(planner_run)
 
 
+@pytest.mark.slow
 def test_reask_with_the_reason(setup):
     planner = PlannerClient()
 
@@ -149,6 +154,7 @@ def test_reask_with_the_reason(setup):
     assert pairs > 5
 
 
+@pytest.mark.slow
 def test_dead_server_aborts_after_saving_finished_episodes(setup, planner_run):
     planner = PlannerClient()
     budget = {"left": 12}
@@ -171,6 +177,7 @@ def test_dead_server_aborts_after_saving_finished_episodes(setup, planner_run):
         assert r["trajectory"] == by_index[r["index"]]["trajectory"]
 
 
+@pytest.mark.slow
 def test_fully_observed_uses_the_ground_truth(setup):
     seen = []
 
@@ -187,6 +194,7 @@ def test_fully_observed_uses_the_ground_truth(setup):
     assert all("fully observed" in q["prompt"] for r in results for q in r["queries"])
 
 
+@pytest.mark.slow
 def test_two_devices_give_the_same_trajectories(planner_run, tmp_path):
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
                PYTHONPATH=str(REPO))

@@ -228,6 +228,7 @@ def test_mirror_observation_hand_derived():
     assert (MIRRORED_ACTION[14:] == np.arange(14, 20)).all()
 
 
+@pytest.mark.slow
 def test_env_goal_frame_is_a_static_choice(params):
     """`WayFinderEnv(goal_frame="body")` emits the body-frame vector from reset, step and
     the final observation, with the same episode as the world-frame env; a bad name is
@@ -264,6 +265,7 @@ def test_make_params_refuses_what_no_episode_can_use(mini_grid):
             WayFinderEnv.make_params(mini_grid, good, **{name: value})
 
 
+@pytest.mark.slow
 def test_out_of_range_actions_under_jit_are_caught_by_checkify(mini_grid):
     paths = make_paths("mini", "all", 2, levels=range(2, 5), show_progress=False)
     env = WayFinderEnv.from_grid(mini_grid, paths.to_pathset(mini_grid))

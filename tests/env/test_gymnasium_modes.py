@@ -67,6 +67,7 @@ def test_next_step_is_the_default_and_restarts_on_the_following_step(mini_grid):
         _vector(autoreset_mode=AutoresetMode.DISABLED)
 
 
+@pytest.mark.slow
 def test_gymnasium_vector_wrappers_run_on_the_default_mode(mini_grid):
     envs = RecordEpisodeStatistics(NormalizeObservation(gymnasium.make_vec(
         FLAT_ENV_ID, num_envs=8, vectorization_mode="vector_entry_point", map="mini")))

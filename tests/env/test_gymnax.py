@@ -99,6 +99,7 @@ def test_spaces_describe_observations(params, flat_env):
     np.testing.assert_array_equal(obs, jax.jit(flat_observation)(structured))  # both jitted
 
 
+@pytest.mark.slow
 def test_every_wrapper_runs_unchanged(params, flat_env):
     key = jax.random.PRNGKey(1)
     # LogWrapper: the returned return is the sum of the episode's rewards
@@ -155,6 +156,7 @@ def test_every_wrapper_runs_unchanged(params, flat_env):
     assert len(out) == 5 and bool(out[3]) and bool(out[4]["truncated"])
 
 
+@pytest.mark.slow
 def test_purejaxrl_rollout(params, flat_env):
     """LogWrapper(FlattenObservationWrapper(flat env)), `lax.scan` over `vmap(env.step)`."""
     env = wrappers.LogWrapper(wrappers.FlattenObservationWrapper(flat_env))
@@ -197,6 +199,7 @@ def test_start_state_matches_reset_to(params):
                                   np.asarray(state.history))
 
 
+@pytest.mark.slow
 def test_import_wayfinder_registers_without_importing_gymnax():
     import subprocess
     import sys

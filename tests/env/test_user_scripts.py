@@ -318,6 +318,7 @@ def run_cleanrl(kind: str, seed: int, stop_at: int | None = None):
     return (envs, checks, *cleanrl_dqn(envs, seed, 300, checks, stop_at))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["sync-same-step", "sync-next-step", "jitted-next-step",
                                   "jitted-same-step"])
 def test_cleanrl_dqn(kind):
@@ -888,6 +889,7 @@ def test_sb3_check_env_and_vec_env_infos(sb3, env_id):
     assert not same_obs(other[0], out[0])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("policy, env_id", [("MultiInputPolicy", GYM_ID),
                                             ("MlpPolicy", GYM_FLAT_ID)])
 def test_sb3_dqn_learns_a_few_hundred_steps(sb3, policy, env_id):

@@ -142,6 +142,7 @@ def test_absurd_timeouts_are_refused_at_construction(timeout):
         OllamaClient("http://127.0.0.1:9", MODEL, timeout_s=timeout)
 
 
+@pytest.mark.slow
 def test_an_abandoned_exchange_ends_its_thread_and_socket(server):
     """After 10 timed-out queries to a trickling server, 10 threads and sockets were still
     alive 25 s later (issue 25); now each is shut down at its deadline."""

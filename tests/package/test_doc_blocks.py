@@ -124,7 +124,13 @@ def one_torch_thread():
     torch.set_num_threads(threads)
 
 
-@pytest.mark.parametrize("block", [b for b in BLOCKS if b.lang == "python"], ids=str)
+SLOW_LIBRARIES = ("gymnax", "stable_baselines3")
+"""Blocks that use these compile a whole rollout or train (8 s each): `slow`."""
+
+
+@pytest.mark.parametrize("block", [
+    pytest.param(b, marks=pytest.mark.slow) if any(lib in b.code for lib in SLOW_LIBRARIES)
+    else b for b in BLOCKS if b.lang == "python"], ids=str)
 def test_python_block_runs(block, tmp_path, monkeypatch, fake_url, request):
     if "stable_baselines3" in block.code:
         request.getfixturevalue("one_torch_thread")

@@ -156,6 +156,7 @@ def test_region_crop(mini_map, tmp_path, monkeypatch):
         load_grid(mini_map, "cpu", region=(-30, 0, 0, 0))
 
 
+@pytest.mark.slow
 def test_two_cpu_devices_build_the_same_cache(mini_map, tmp_path):
     """Batches sharded over two CPU devices render exactly what one device renders."""
     import json

@@ -177,6 +177,7 @@ def test_against_brute_force_on_a_random_map():
     assert -1 in want and max(want) > 20  # the test can tell
 
 
+@pytest.mark.slow
 def test_greedy_figures_on_mini_without_a_depth_cache(mini_grid, tmp_path, monkeypatch):
     from wayfinder_jax.agent.evaluate import run_episodes, summarize
     from wayfinder_jax.agent.greedy import GreedyPolicy

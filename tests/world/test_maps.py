@@ -342,6 +342,7 @@ def test_an_unusable_map_name_is_one_clear_error(write_small_map, tmp_path, name
         load_map(write_small_map(tmp_path / "m.npz", name))
 
 
+@pytest.mark.slow
 def test_a_map_is_checked_before_it_is_inflated(tmp_path):
     big = np.zeros((8192, 8192, 2), np.float32)  # 512 MB of zeros, ~0.5 MB compressed
     np.savez_compressed(tmp_path / "bomb.npz", lo=big, hi=big,

@@ -122,6 +122,7 @@ def test_region_splits(mini_grid):
     assert (inside(test.start_x, test.start_y) != inside(test.goal_x, test.goal_y)).all()
 
 
+@pytest.mark.slow
 def test_save_load_and_pathset(tmp_path, mini_grid, mini_all):
     file = tmp_path / "p.npz"
     mini_all.save(file)

@@ -49,6 +49,7 @@ def test_matches_numpy_reference(mini_map):
         np.testing.assert_array_equal(img, ref)
 
 
+@pytest.mark.slow
 def test_random_world_matches_reference():
     """Random heights, overhangs and low bars; off-grid heights exercise the quantization."""
     rng = np.random.default_rng(3)
@@ -131,6 +132,7 @@ def test_paper_preset_shape(mini_map):
     assert img.min() >= 1
 
 
+@pytest.mark.slow
 def test_random_mini_states_match_reference(mini_map, mini_grid):
     """Cached images of random states equal the NumPy renderer (canopies, deck, car)."""
     rng = np.random.default_rng(11)
