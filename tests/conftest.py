@@ -5,6 +5,7 @@ of every area's tests."""
 from __future__ import annotations
 
 import os
+import signal
 import sys
 import tempfile
 from pathlib import Path
@@ -61,3 +62,13 @@ def write_small_map(small_world):
         return path
 
     return write
+
+
+@pytest.fixture
+def sigint_raises():
+    """Ctrl-C raises KeyboardInterrupt during the test. Not a given: a shell without job
+    control starts `python -m pytest ... &` with SIGINT ignored (POSIX), and the earlier
+    Ctrl-C test, run that way, failed with DID NOT RAISE."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)

@@ -150,7 +150,7 @@ def test_a_resume_after_a_kill_writes_no_chunk_twice(small_run, full_run, tmp_pa
 
 
 def test_ctrl_c_checkpoints_and_the_resume_is_bit_identical(small_run, full_run, tmp_path,
-                                                            monkeypatch):
+                                                            monkeypatch, sigint_raises):
     import signal
 
     full, full_dir = full_run

@@ -47,16 +47,6 @@ def server():
         yield srv
 
 
-@pytest.fixture
-def sigint_raises():
-    """Ctrl-C raises KeyboardInterrupt during the test. Not a given: a shell without job
-    control starts `python -m pytest ... &` with SIGINT ignored (POSIX), and the earlier
-    Ctrl-C test, run that way, failed with DID NOT RAISE."""
-    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
-    yield
-    signal.signal(signal.SIGINT, previous)
-
-
 def act_once(ready: Callable[[], bool], act: Callable[[], None],
              unblock: Callable[[], None]) -> threading.Event:
     """In a thread: wait for `ready()` (a blocking wait, False when it gave up), then
