@@ -90,8 +90,7 @@ class FakeLLMServer:
     # lifecycle
     def start(self) -> FakeLLMServer:
         handler = type("Handler", (_Handler,), {"fake": self})
-        self._httpd = ThreadingHTTPServer(("127.0.0.1", 0), handler)
-        self._httpd.daemon_threads = True
+        self._httpd = _Server(("127.0.0.1", 0), handler)
         self._thread = threading.Thread(target=self._httpd.serve_forever,
                                         kwargs={"poll_interval": 0.05}, daemon=True)
         self._thread.start()
@@ -148,6 +147,12 @@ class FakeLLMServer:
             self.held += held
             self.hung_up += hung_up
             self._changed.notify_all()
+
+
+class _Server(ThreadingHTTPServer):
+    daemon_threads = True
+    request_queue_size = 64  # (5 by default: more connects at once than that wait for a
+    # SYN retransmission, 1 s, which a client's connect timeout may not allow on a busy machine)
 
 
 class _Handler(BaseHTTPRequestHandler):

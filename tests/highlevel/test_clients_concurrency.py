@@ -100,15 +100,27 @@ class HeldClient:
             return self._changed.wait_for(lambda: len(self.started) >= n, FAILSAFE_S)
 
 
-def test_order_concurrency_and_speed():
-    with FakeLLMServer(delay_s=0.1) as srv:
-        client = OllamaClient(srv.url, MODEL, **FAST)
-        reqs = [(f"prompt {i}", make_png(8, 8, i)) for i in range(16)]
-        t0 = time.perf_counter()
-        out = query_many(client, reqs, max_in_flight=8)
-        elapsed = time.perf_counter() - t0
-        assert 2 <= srv.peak_in_flight <= 8
-    assert 0.2 <= elapsed < 1.0
+def test_order_and_bounded_concurrency(server):
+    """16 requests, at most 8 in flight: the server holds each until it holds 8 at once, gives
+    a 9th half a second to arrive (a correct query_many sends none: passing never depends on
+    that time), then answers them all; the answers come back in request order. (A timed
+    version, 16 answers of 0.1 s within 0.2-1 s, failed on two loaded cores.)"""
+    release, seen = threading.Event(), []
+    server.push(*[Fault("hold", release=release)] * 16)
+    client = OllamaClient(server.url, MODEL, timeout_s=600, connect_timeout_s=60,
+                          max_retries=0)
+    reqs = [(f"prompt {i}", make_png(8, 8, i)) for i in range(16)]
+
+    def look_then_answer():
+        seen.append(server.wait_for(lambda: server.held > 8, 0.5))
+        seen.append(server.count("/api/chat"))
+        release.set()
+
+    eight = act_once(lambda: server.wait_for(lambda: server.held == 8, FAILSAFE_S),
+                     look_then_answer, release.set)
+    out = query_many(client, reqs, max_in_flight=8)
+    eight.set()
+    assert seen == [False, 8]  # 8 in flight at once, and no more
     assert [r.text for r in out] == [default_answer(p) for p, _ in reqs]
 
 
