@@ -86,6 +86,7 @@ def test_dead_server_stops_with_a_clear_error_and_keeps_episodes(paths_file, tmp
     assert rc == 1
     assert "the high-level client failed" in err and "run the same command again" in err
     saved = lines(out / "episodes.jsonl") if (out / "episodes.jsonl").exists() else []
+    assert f"{len(saved)} finished episodes are saved in {out / 'episodes.jsonl'}" in err
     assert all(not r["queries"] for r in saved)  # only episodes that never needed the model
 
 

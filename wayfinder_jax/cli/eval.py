@@ -146,8 +146,8 @@ def _eval(args) -> int:
     try:
         result = run_eval(options, _Printer(options))
     except LoopAborted as err:
-        print(f"wayfinder eval: the high-level client failed: {err}\nthe finished episodes "
-              f"are saved; run the same command again to resume.", file=sys.stderr)
+        print(f"wayfinder eval: the high-level client failed: {err}; run the same command "
+              f"again to resume.", file=sys.stderr)
         return 1
     _print_tables(result.tables, result.written)
     if options.json:

@@ -220,7 +220,7 @@ def run_eval(options: EvalOptions, reporter: Reporter | None = None, *,
     `client`: the high-level client (default: the one the options name)."""
     from wayfinder_jax.agent.evaluate import path_key, policy_digest
     from wayfinder_jax.agent.lowlevel import load_low_level_policy
-    from wayfinder_jax.closedloop.driver import run_wayfinder
+    from wayfinder_jax.closedloop.driver import LoopAborted, run_wayfinder
     from wayfinder_jax.closedloop.eval_dir import (
         RunLog,
         add_low_level_outcomes,
@@ -263,13 +263,17 @@ def run_eval(options: EvalOptions, reporter: Reporter | None = None, *,
         done = log.done_keys(name)
         todo = [i for i in chosen if keys[i] not in done]
         if todo:
-            run_wayfinder(policy, split.env_params, split.grid, records.take(todo), client,
-                          config, world=split.world, indices=todo,
-                          low_level=([low_by_key[keys[i]]["success"] for i in todo],
-                                     [low_by_key[keys[i]]["steps"] for i in todo]),
-                          split=options.split, high_level=options.high_level,
-                          on_episode=log.append, show_progress=not options.quiet,
-                          label=f"{name} {label}")
+            try:
+                run_wayfinder(policy, split.env_params, split.grid, records.take(todo), client,
+                              config, world=split.world, indices=todo,
+                              low_level=([low_by_key[keys[i]]["success"] for i in todo],
+                                         [low_by_key[keys[i]]["steps"] for i in todo]),
+                              split=options.split, high_level=options.high_level,
+                              on_episode=log.append, show_progress=not options.quiet,
+                              label=f"{name} {label}")
+            except LoopAborted as err:
+                raise LoopAborted(f"{err}\n{len(log.records)} finished episodes are saved in "
+                                  f"{log.episodes_path}") from err
         ref = [r for r in reference if r.map == name] if reference is not None else None
         summary = summarize_run(log.of_map(name), reference=ref)
         if options.subset != "all":  # accuracy and failed recovery need every path
