@@ -1,6 +1,7 @@
 """One writer per run directory: `run.lock`, held with `flock` for the life of the process.
 
     lock_run_dir(Path("runs/x"))   # ValueError naming the holder when another process has it
+    write_atomic(path, data)       # a run directory's whole files: written, then renamed
 
 Eval (`closedloop.runlog.RunLog`) and training (`agent.runner.TrainingRun`) directories take
 the same lock. The kernel drops it when the process dies (kill -9 included), so a stale
@@ -53,6 +54,13 @@ def usable_run_dir(directory: Path) -> Path:
     if not os.access(directory, os.W_OK | os.X_OK):
         raise ValueError(f"--out {directory}: not writable")
     return directory
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write `path` through a temporary file and a rename (readers never see half a file)."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_bytes(data)
+    tmp.replace(path)
 
 
 def redact_command(command: str) -> str:

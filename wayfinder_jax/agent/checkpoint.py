@@ -12,7 +12,7 @@ from flax import serialization
 
 from wayfinder_jax.agent.learning_curve import read_metrics
 from wayfinder_jax.agent.train_config import TrainConfig
-from wayfinder_jax.rundir import lock_run_dir, usable_run_dir
+from wayfinder_jax.rundir import lock_run_dir, usable_run_dir, write_atomic
 
 CHECKPOINT_FORMAT = 5
 """3: the checkpoint holds the config it was trained with, which a resume must match; 4:
@@ -25,13 +25,6 @@ RESUMABLE_FORMATS = (5,)
 RUN_FILES = ("state.msgpack", "metrics.jsonl", "policy.msgpack", "progress.json",
              "config.json", "learning_curve.png")
 """What a training run directory holds (besides `run.lock`): `--overwrite` removes these."""
-
-
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write `path` through a temporary file and a rename (readers never see half a file)."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(data)
-    tmp.replace(path)
 
 
 def holds_run(run_dir: Path) -> bool:

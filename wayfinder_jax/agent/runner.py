@@ -40,7 +40,6 @@ from wayfinder_jax.agent.checkpoint import (
     keep_metrics_until,
     read_checkpoint,
     start_run_dir,
-    write_atomic,
 )
 from wayfinder_jax.agent.curriculum import BestKeeper, Curriculum, advance_on_validation
 from wayfinder_jax.agent.evaluate import EVAL_MULTIPLIER, run_episodes
@@ -53,7 +52,7 @@ from wayfinder_jax.paths.committed import training_paths
 from wayfinder_jax.paths.pathset import step_limit
 from wayfinder_jax.paths.records import PathRecords, subset_per_level
 from wayfinder_jax.progress import Progress
-from wayfinder_jax.rundir import lock_run_dir
+from wayfinder_jax.rundir import lock_run_dir, write_atomic
 
 HOST_ONLY_FIELDS = {"patience": 0, "eval_interval_episodes": 1, "val_paths_per_level": 0}
 """TrainConfig fields the chunk never reads: runs that differ only in them share its

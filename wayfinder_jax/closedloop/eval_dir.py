@@ -24,7 +24,7 @@ import warnings
 from pathlib import Path
 
 from wayfinder_jax.closedloop.records import EpisodeRecord
-from wayfinder_jax.rundir import lock_run_dir, usable_run_dir
+from wayfinder_jax.rundir import lock_run_dir, usable_run_dir, write_atomic
 
 EPISODES_FILE = "episodes.jsonl"
 CONFIG_FILE = "config.json"
@@ -59,7 +59,8 @@ class RunLog:
                     f"{self.dir} holds a run with a different configuration (differs in "
                     f"{', '.join(diff)}); pass another --out, or delete the directory")
         else:
-            config_path.write_text(json.dumps(config, indent=2, sort_keys=True) + "\n")
+            write_atomic(config_path, (json.dumps(config, indent=2, sort_keys=True) + "\n")
+                         .encode())
         self.records = load_episodes(self.episodes_path, repair=True)
 
     @staticmethod
@@ -169,18 +170,15 @@ def read_low_level_outcomes(out: Path) -> dict[str, dict[str, bool]]:
 
 
 def add_low_level_outcomes(out: Path, name: str, outcomes: dict[str, bool]) -> None:
-    """Merge one map's low-level outcomes into `low_level.json` (written whole, then
-    renamed into place)."""
+    """Merge one map's low-level outcomes into `low_level.json` (`write_atomic`)."""
     merged = read_low_level_outcomes(out)
     merged[name] = {**merged.get(name, {}), **outcomes}
-    tmp = Path(out) / (LOW_LEVEL_FILE + ".tmp")
-    tmp.write_text(json.dumps(merged, sort_keys=True) + "\n")
-    tmp.replace(Path(out) / LOW_LEVEL_FILE)
+    write_atomic(Path(out) / LOW_LEVEL_FILE, (json.dumps(merged, sort_keys=True) + "\n").encode())
 
 
 def write_summary(out: Path, summary: dict) -> Path:
     path = Path(out) / SUMMARY_FILE
-    path.write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    write_atomic(path, (json.dumps(summary, indent=2, allow_nan=False) + "\n").encode())
     return path
 
 
