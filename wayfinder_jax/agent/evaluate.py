@@ -75,28 +75,24 @@ def run_episodes(policy: LowLevel, env_params: EnvParams, start, goal, limit,
     return out
 
 
-def bucket_of(optimal: int) -> str:
-    for name, lo, hi in BUCKETS:
-        if lo <= optimal <= hi:
-            return name
-    raise ValueError(f"optimal count {optimal} is in no bucket")
-
-
 def summarize(success, optimal) -> dict:
     """Success rate per bucket (<= 4, 5-13, >= 14) and overall of episodes with outcomes
     `success` `(P,)` and optimal counts `optimal` `(P,)`, each rate with its 95% Wilson
     interval (`success_rate_ci95`, [lo, hi]; None without episodes)."""
-    success = [bool(s) for s in success]
-    buckets = [bucket_of(int(o)) for o in optimal]
-    wins = sum(success)
-    result = {"episodes": len(success),
-              "success_rate": wins / len(success) if success else float("nan"),
-              "success_rate_ci95": ci95(wins, len(success)), "buckets": {}}
-    for name, _, _ in BUCKETS:
-        sel = [s for s, b in zip(success, buckets, strict=True) if b == name]
-        result["buckets"][name] = {"episodes": len(sel),
-                                   "success_rate": sum(sel) / len(sel) if sel else None,
-                                   "success_rate_ci95": ci95(sum(sel), len(sel))}
+    success = np.asarray(success, bool).reshape(-1)
+    optimal = np.asarray(optimal, np.int64).reshape(-1)
+    n, wins = len(success), int(success.sum())
+    result = {"episodes": n, "success_rate": wins / n if n else float("nan"),
+              "success_rate_ci95": ci95(wins, n), "buckets": {}}
+    placed = np.zeros(n, bool)
+    for name, lo, hi in BUCKETS:
+        inside = (optimal >= lo) & (optimal <= hi)
+        placed |= inside
+        k, won = int(inside.sum()), int(success[inside].sum())
+        result["buckets"][name] = {"episodes": k, "success_rate": won / k if k else None,
+                                   "success_rate_ci95": ci95(won, k)}
+    if not placed.all():
+        raise ValueError(f"optimal count {int(optimal[~placed][0])} is in no bucket")
     return result
 
 
@@ -201,7 +197,7 @@ def evaluate_records(policy: LowLevel, env_params: EnvParams, grid, records: Pat
 
     `grid` is the `Grid` whose arrays `env_params` holds (its `map_sha256` and `region` key
     the store). Returns `summarize(...)` plus `wall_s`, `reused` and the per-episode
-    `outcomes`.
+    `outcomes` (in `records` order).
     """
     t0 = time.perf_counter()
     known = store.load() if store is not None else {}
