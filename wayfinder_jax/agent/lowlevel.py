@@ -51,3 +51,8 @@ def load_low_level_policy(kind: str, policy_path=None) -> LowLevel:
                              "none (drop --policy or use --low-level dqn)")
         return GreedyPolicy()
     raise ValueError(f"unknown low level {kind!r}; choose one of {LOW_LEVELS}")
+
+
+def low_level_name(policy: LowLevel) -> str:
+    """The `LOW_LEVELS` name of a low level: `"greedy"` for `GreedyPolicy`, else `"dqn"`."""
+    return "greedy" if isinstance(policy, GreedyPolicy) else "dqn"

@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from wayfinder_jax.agent.evaluate import path_key
+from wayfinder_jax.agent.lowlevel import low_level_name
 from wayfinder_jax.closedloop.records import EpisodeRecord, QueryRecord
 from wayfinder_jax.closedloop.rollout import (
     EVENT_TRIGGER,
@@ -108,15 +109,6 @@ def reask_prompt(prompt: str, result: dict) -> str:
             f"different waypoint in the required format.")
 
 
-
-
-def low_level_name(policy) -> str:
-    """`"greedy"` for the greedy baseline, else `"dqn"` (`agent.lowlevel.LOW_LEVELS`)."""
-    from wayfinder_jax.agent.greedy import GreedyPolicy
-
-    return "greedy" if isinstance(policy, GreedyPolicy) else "dqn"
-
-
 def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, client,
                   config: WayFinderConfig = DEFAULTS, *, world=None,
                   indices=None, low_level=None, split: str | None = None,
@@ -161,7 +153,6 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
     slots, out = init_loop(st, env_params, episodes, pool_size)
     slots = shard_tree(slots)
     state_xy = np.asarray(grid.state_xy())
-    host = _HostRound(client, config, records, state_xy, truth, origin, bounds)
     results: list[EpisodeRecord | None] = [None] * n
     reported = np.zeros(n, bool)
     base = {"backend": getattr(client, "backend", type(client).__name__),
@@ -203,7 +194,7 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
 
     with Progress(n, label, unit="episodes", enabled=show_progress) as bar, \
             ThreadPoolExecutor(max_workers=max(1, config.max_in_flight)) as pool:
-        host.pool = pool
+        host = _HostRound(client, config, records, state_xy, truth, origin, bounds, pool)
         while True:
             slots, out, _ = advance(policy, env_params, episodes, slots, out, st)
             finish(np.asarray(out.done), out)
@@ -234,13 +225,13 @@ class _HostRound:
     log; `answer` asks the client for every waiting slot."""
 
     def __init__(self, client, config: WayFinderConfig, records: PathRecords, state_xy,
-                 truth, origin, bounds):
+                 truth, origin, bounds, pool: ThreadPoolExecutor):
         self.client, self.config, self.records = client, config, records
         self.ablation = config.prompt_ablation()
         self.state_xy, self.truth, self.origin, self.bounds = state_xy, truth, origin, bounds
         self.attempted: list[list[tuple[float, float]]] = [[] for _ in range(len(records))]
         self.queries: list[list[QueryRecord]] = [[] for _ in range(len(records))]
-        self.pool: ThreadPoolExecutor | None = None
+        self.pool = pool  # builds the state maps and prompts in threads
 
     def _contexts(self, waiting, slots, out) -> tuple[np.ndarray, np.ndarray, list]:
         """Episode `(W,)`, step `(W,)` and `QueryContext` of every waiting slot."""

@@ -188,10 +188,10 @@ def advance(policy: LowLevel, env_params: EnvParams, episodes: Episodes, slots: 
                                                           EVENT_NONE)).astype(jnp.int8)
         o = o.replace(events=o.events.at[jnp.where(event > 0, ep, n), env.time].set(
             event, mode="drop"))
-        ended = pool.scatter((o.done, o.success, o.steps, o.final_distance), done,
-                             (done, terminated, env.time, distance))
-        o = o.replace(**dict(zip(("done", "success", "steps", "final_distance"), ended,
-                                 strict=True)))
+        o = o.replace(**pool.scatter(
+            {"done": o.done, "success": o.success, "steps": o.steps,
+             "final_distance": o.final_distance}, done,
+            {"done": done, "success": terminated, "steps": env.time, "final_distance": distance}))
 
         # finished slots take the next queued episodes
         pool, loaded = pool.refill(episodes.order, done)
