@@ -140,6 +140,8 @@ def _eval(args) -> int:
     options = EvalOptions.from_args(args)  # everything checked before any work
     if options.high_level == "none":
         result = run_low_level(options, _Printer(options))
+        if result.over_seeds is not None:
+            _print_over_seeds(result, options.split)
         if options.json:
             print(json.dumps(_low_level_json(result, options), allow_nan=False))
         return 0
@@ -193,6 +195,13 @@ class _Printer:
         if self.several_policies:
             print(f"policy {file} ({digest[:12]}):")
 
+    def policy_done(self, run) -> None:
+        from wayfinder_jax.intervals import format_rate
+
+        if len(self.options.maps) > 1:
+            print(f"overall: {run['episodes']} episodes, success "
+                  f"{format_rate(run['success_rate'], run['success_rate_ci95'])}")
+
     def run_started(self, out, label, options, episodes_path) -> None:
         config = options.wayfinder
         self.label = label
@@ -227,21 +236,27 @@ class _Printer:
               f"rejected, {s['client_errors']} client errors" + extra)
 
 
+def _print_over_seeds(result, split: str) -> None:
+    """Each map's (and the overall) success over several policies, with its interval."""
+    from wayfinder_jax.intervals import format_over_seeds
+
+    runs = result.per_policy
+    for name, summary in result.over_seeds.items():
+        print(f"{name}/{split} over {len(runs)} policies: success "
+              f"{format_over_seeds(summary)}; per policy "
+              + ", ".join(_pct(r["maps"][name]["success_rate"] if name != "overall"
+                               else r["success_rate"]) for r in runs))
+
+
 def _low_level_json(result, options: EvalOptions) -> dict:
     """The `--json` line of a low-level run (over seeds with several policies)."""
     from wayfinder_jax.closedloop.experiment import low_level_label
-    from wayfinder_jax.intervals import format_over_seeds
 
     runs = result.per_policy
     line = {k: runs[0][k] for k in ("success_rate", "success_rate_ci95", "episodes",
                                     "buckets", "maps")}
     if result.over_seeds is not None:
         over = result.over_seeds
-        for name, summary in over.items():
-            print(f"{name}/{options.split} over {len(runs)} policies: success "
-                  f"{format_over_seeds(summary)}; per policy "
-                  + ", ".join(_pct(r["maps"][name]["success_rate"] if name != "overall"
-                                   else r["success_rate"]) for r in runs))
         line = {"success_rate": over["overall"]["mean"],
                 "success_rate_ci95": [over["overall"]["lo"], over["overall"]["hi"]],
                 "interval": over["overall"]["method"], "over_seeds": over,

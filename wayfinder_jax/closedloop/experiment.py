@@ -44,14 +44,13 @@ class LoadedSplit:
 class MapResult:
     """What one map of a run gave. `low_level`: `evaluate_records`'s result (summary,
     `outcomes`, `wall_s`, `reused`); `summary`: WayFinder's (`metrics.summarize_run`; None
-    for a low-level run); `considered` / `resumed`: paths flown by WayFinder in all and
-    taken from an earlier command; `seconds`: wall time per stage."""
+    for a low-level run); `resumed`: paths taken from an earlier command's episodes;
+    `seconds`: wall time per stage."""
 
     name: str
     split: LoadedSplit
     low_level: dict
     summary: dict | None = None
-    considered: int = 0
     resumed: int = 0
     seconds: dict = field(default_factory=dict)
 
@@ -84,6 +83,8 @@ class Reporter:
     """Hears of an evaluation's stages as they happen; each method does nothing here."""
 
     def policy_started(self, file: str | None, digest: str) -> None: ...
+
+    def policy_done(self, run: dict) -> None: ...
 
     def run_started(self, out: Path, label: str, options: EvalOptions,
                     episodes_path: Path) -> None: ...
@@ -180,6 +181,7 @@ def run_low_level(options: EvalOptions, reporter: Reporter | None = None) -> Low
         runs.append({"policy": file, "digest": digest, "maps": per_map,
                      **summarize([o["success"] for o in everything],
                                  [o["optimal"] for o in everything])})
+        reporter.policy_done(runs[-1])
     over = None
     if len(runs) > 1:
         over = {name: over_seeds([r["maps"][name]["success_rate"] for r in runs])
@@ -214,11 +216,9 @@ def default_out(options: EvalOptions, label: str, kind: str = "eval") -> Path:
     return Path("runs") / kind / name
 
 
-def run_eval(options: EvalOptions, reporter: Reporter | None = None, *,
-             client=None) -> RunResult:
-    """WayFinder on every map of `options` into its run directory (resuming what is there);
-    `client`: the high-level client (default: the one the options name)."""
-    from wayfinder_jax.agent.evaluate import path_key, policy_digest
+def run_eval(options: EvalOptions, reporter: Reporter | None = None) -> RunResult:
+    """WayFinder on every map of `options` into its run directory (resuming what is there)."""
+    from wayfinder_jax.agent.evaluate import policy_digest
     from wayfinder_jax.agent.lowlevel import load_low_level_policy
     from wayfinder_jax.closedloop.driver import LoopAborted, run_wayfinder
     from wayfinder_jax.closedloop.eval_dir import (
@@ -236,7 +236,7 @@ def run_eval(options: EvalOptions, reporter: Reporter | None = None, *,
     t0 = time.perf_counter()
     config = options.wayfinder
     policy = load_low_level_policy(options.low_level, options.policy)
-    client = client or make_client(options)
+    client = make_client(options)
     label = run_label(client, options.high_level, options.low_level)
     out = Path(options.out) if options.out else default_out(options, label)
     log = RunLog(out, {"split": options.split, "subset": options.subset, "paths": options.paths,
@@ -253,21 +253,19 @@ def run_eval(options: EvalOptions, reporter: Reporter | None = None, *,
         t2 = time.perf_counter()
         low = _fly_low_level(options, policy, split, store)
         t3 = time.perf_counter()
-        records, name = split.records, split.name
-        keys = [path_key(records, i) for i in range(len(records))]
-        low_by_key = {o["path"]: o for o in low["outcomes"]}
-        add_low_level_outcomes(out, name, {k: bool(low_by_key[k]["success"]) for k in keys})
-        chosen = [i for i, k in enumerate(keys)
-                  if options.subset == "all" or not low_by_key[k]["success"]]
+        records, name, outcomes = split.records, split.name, low["outcomes"]  # records order
+        add_low_level_outcomes(out, name, {o["path"]: o["success"] for o in outcomes})
+        chosen = [i for i, o in enumerate(outcomes)
+                  if options.subset == "all" or not o["success"]]
         log.keep_map_version(name, split.grid.map_sha256, list(split.grid.region.bounds))
         done = log.done_keys(name)
-        todo = [i for i in chosen if keys[i] not in done]
+        todo = [i for i in chosen if outcomes[i]["path"] not in done]
         if todo:
             try:
                 run_wayfinder(policy, split.env_params, split.grid, records.take(todo), client,
                               config, world=split.world, indices=todo,
-                              low_level=([low_by_key[keys[i]]["success"] for i in todo],
-                                         [low_by_key[keys[i]]["steps"] for i in todo]),
+                              low_level=([outcomes[i]["success"] for i in todo],
+                                         [outcomes[i]["steps"] for i in todo]),
                               split=options.split, high_level=options.high_level,
                               on_episode=log.append, show_progress=not options.quiet,
                               label=f"{name} {label}")
@@ -280,7 +278,7 @@ def run_eval(options: EvalOptions, reporter: Reporter | None = None, *,
             summary.update(NEEDS_EVERY_PATH)
         if not options.no_figures:
             write_figures(out, split, log.of_map(name))
-        per_map[name] = MapResult(name, split, low, summary, len(chosen), len(chosen) - len(todo),
+        per_map[name] = MapResult(name, split, low, summary, len(chosen) - len(todo),
                                   {"load_s": t2 - t1, "low_level_s": t3 - t2,
                                    "wayfinder_s": time.perf_counter() - t3})
         reporter.map_done(per_map[name])
@@ -345,10 +343,10 @@ def write_figures(out: Path, split: LoadedSplit, episodes: list) -> list[Path]:
     slug = path_slug(split.name)
     written = [fig_dir / f"trajectories_{slug}.png"]
     trajectory_figure(split.world, episodes).save(written[0])
-    queried = sorted((r for r in episodes if any(q.image_sha256 for q in r.queries)),
-                     key=lambda r: (not (r.success and r.low_level_success is False), r.index))
+    queried = [r for r in episodes if any(q.image_sha256 for q in r.queries)]
     if queried:
-        rec = queried[0]
+        rec = min(queried, key=lambda r: (not (r.success and r.low_level_success is False),
+                                          r.index))
         k = next(i for i, q in enumerate(rec.queries) if q.image_sha256)
         written.append(fig_dir / f"state_map_{slug}_episode{rec.index}_query{k}.png")
         written[-1].write_bytes(query_image(split.grid, split.world, rec, k))
