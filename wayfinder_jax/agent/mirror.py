@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from wayfinder_jax.config import FORWARD, ROTATE_CCW, ROTATE_CW, STRAFE_LEFT, STRAFE_RIGHT
-from wayfinder_jax.env import Observation, frame_angles, scale_feature
+from wayfinder_jax.env import Observation, frame_angles, scale_feature, tree_where
 
 MIRRORED_ACTION = np.array([ROTATE_CCW, ROTATE_CW, *STRAFE_LEFT.values(),
                             *STRAFE_RIGHT.values(), *FORWARD.values()], np.int32)
@@ -34,7 +34,5 @@ def mirror_observation(obs: Observation) -> Observation:
 
 def mirror_where(mirror, obs: Observation, action) -> tuple[Observation, jax.Array]:
     """Batched `(B,)`: the mirrored observation and action where `mirror` is True."""
-    flipped = mirror_observation(obs)
-    pick = lambda a, b: jnp.where(mirror.reshape((-1,) + (1,) * (a.ndim - 1)), a, b)
-    return (jax.tree_util.tree_map(pick, flipped, obs),
+    return (tree_where(mirror, mirror_observation(obs), obs),
             jnp.where(mirror, jnp.asarray(MIRRORED_ACTION)[action], action))
