@@ -22,8 +22,9 @@ import time
 
 import numpy as np
 
-from wayfinder_jax.agent.evaluate import EVAL_MULTIPLIER, evaluate_records
+from wayfinder_jax.agent.evaluate import evaluate_records
 from wayfinder_jax.agent.greedy import GreedyPolicy
+from wayfinder_jax.config import EVAL_MULTIPLIER
 from wayfinder_jax.env import WayFinderEnv
 from wayfinder_jax.intervals import format_rate
 from wayfinder_jax.paths.committed import committed_path_file, load_paths

@@ -42,11 +42,12 @@ from wayfinder_jax.agent.checkpoint import (
     start_run_dir,
 )
 from wayfinder_jax.agent.curriculum import BestKeeper, Curriculum, advance_on_validation
-from wayfinder_jax.agent.evaluate import EVAL_MULTIPLIER, run_episodes
+from wayfinder_jax.agent.evaluate import run_episodes
 from wayfinder_jax.agent.learning_curve import plot_curve
 from wayfinder_jax.agent.policy import Policy, policy_bytes
 from wayfinder_jax.agent.train import RunnerState, TrainFunctions, make_train
 from wayfinder_jax.agent.train_config import TrainConfig
+from wayfinder_jax.config import EVAL_MULTIPLIER
 from wayfinder_jax.env import WayFinderEnv
 from wayfinder_jax.paths.committed import training_paths
 from wayfinder_jax.paths.pathset import step_limit
