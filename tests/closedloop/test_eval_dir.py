@@ -76,7 +76,7 @@ def test_a_line_of_another_format_is_refused_with_its_number(tmp_path):
     file.write_text(json.dumps(good) + "\n" + json.dumps(old) + "\n")
     with pytest.raises(ValueError, match=r"line 2 is valid JSON but not an episode record "
                                          r"\(record version None, this wayfinder reads "
-                                         r"version 2"):
+                                         r"versions 2, 3"):
         load_episodes(file)
     bad_query = {**good, "queries": [{"decision": "maybe"}]}
     file.write_text(json.dumps(bad_query) + "\n")
@@ -91,7 +91,25 @@ def test_records_survive_their_json_round_trip():
                                                          reason="out of bounds")])
     again = type(rec).from_json(json.loads(json.dumps(rec.to_json())))
     assert again == rec and again.queries[0].reason == "out of bounds"
-    assert again.to_json()["version"] == 2
+    assert again.to_json()["version"] == 3
+
+
+def test_a_version_2_line_reads_with_empty_server_fields():
+    """Runs written before queries named their server (version 2) still resume."""
+    from episode_factory import query
+
+    rec = record("p0", True, 4, False, 9, queries=[query("accepted", 1.5, 0.1)])
+    old = rec.to_json()
+    old["version"] = 2
+    for q in old["queries"]:
+        for name in ("server", "retries", "server_errors"):
+            del q[name]
+    again = type(rec).from_json(json.loads(json.dumps(old)))
+    assert again.queries[0].server is None and again.queries[0].retries == 0
+    assert again.queries[0].server_errors == [] and again == rec
+    old["version"] = 3  # a version-3 line must hold them
+    with pytest.raises(ValueError, match="a query must hold exactly"):
+        type(rec).from_json(old)
 
 
 # ------------------------------------------------- checked inputs (from tests/test_hard_edges.py)

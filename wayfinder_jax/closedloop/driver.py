@@ -114,6 +114,7 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
                   indices=None, low_level=None, split: str | None = None,
                   high_level: str | None = None,
                   on_episode: Callable[[EpisodeRecord], None] | None = None,
+                  on_state_map: Callable[[str, bytes], None] | None = None,
                   show_progress: bool = True, label: str = "wayfinder",
                   final_maps: bool = False) -> list[EpisodeRecord]:
     """Fly every path of `records` with WayFinder (the low level `policy`, a DQN `Policy` or
@@ -124,7 +125,8 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
     `low_level` `(success bool (P,), steps int (P,))`: the low level alone on the same
     paths (the records' `low_level_*`; None without). `world` (the grid's `Map`; it names
     the records' map) is needed for `observed="full"`; `env_params` must hold `grid`'s
-    arrays. `final_maps` adds each episode's final ray-traced map (`record.final_map`); it
+    arrays. `on_state_map(sha256, png)` hears of every state map sent (the run directory
+    keeps them for `wayfinder report`). `final_maps` adds each episode's final ray-traced map (`record.final_map`); it
     needs every episode in its own slot. Raises LoopAborted on a fatal client error after
     every finished episode has gone to `on_episode`.
     """
@@ -194,7 +196,8 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
 
     with Progress(n, label, unit="episodes", enabled=show_progress) as bar, \
             ThreadPoolExecutor(max_workers=max(1, config.max_in_flight)) as pool:
-        host = _HostRound(client, config, records, state_xy, truth, origin, bounds, pool)
+        host = _HostRound(client, config, records, state_xy, truth, origin, bounds, pool,
+                          on_state_map)
         while True:
             slots, out, _ = advance(policy, env_params, episodes, slots, out, st)
             finish(np.asarray(out.done), out)
@@ -225,13 +228,15 @@ class _HostRound:
     log; `answer` asks the client for every waiting slot."""
 
     def __init__(self, client, config: WayFinderConfig, records: PathRecords, state_xy,
-                 truth, origin, bounds, pool: ThreadPoolExecutor):
+                 truth, origin, bounds, pool: ThreadPoolExecutor,
+                 on_state_map: Callable[[str, bytes], None] | None = None):
         self.client, self.config, self.records = client, config, records
         self.ablation = config.prompt_ablation()
         self.state_xy, self.truth, self.origin, self.bounds = state_xy, truth, origin, bounds
         self.attempted: list[list[tuple[float, float]]] = [[] for _ in range(len(records))]
         self.queries: list[list[QueryRecord]] = [[] for _ in range(len(records))]
         self.pool = pool  # builds the state maps and prompts in threads
+        self.on_state_map = on_state_map
 
     def _contexts(self, waiting, slots, out) -> tuple[np.ndarray, np.ndarray, list]:
         """Episode `(W,)`, step `(W,)` and `QueryContext` of every waiting slot."""
@@ -278,9 +283,11 @@ class _HostRound:
             result = decide(answer, ctx, self.config.allow_unknown,
                             self.config.reject_repeats)
             left[w] -= 1
-            self.queries[eps[w]].append(_query_record(
-                times[w], ctx.pose, q, answer, result, extra_s + time.perf_counter() - t0,
-                reask))
+            record = _query_record(times[w], ctx.pose, q, answer, result,
+                                   extra_s + time.perf_counter() - t0, reask)
+            self.queries[eps[w]].append(record)
+            if self.on_state_map is not None and q.image_png is not None:
+                self.on_state_map(record.image_sha256, q.image_png)
             if result["waypoint"] is not None:
                 self.attempted[eps[w]].append(tuple(result["waypoint"]))
             if result["decision"] == "accepted":
@@ -314,4 +321,6 @@ def _query_record(step: int, pose, q: Query, answer, result: dict, overhead_s: f
         latency_s=round(answer.latency_s, 6) if ok else None,
         prompt_tokens=answer.prompt_tokens if ok else None,
         completion_tokens=answer.completion_tokens if ok else None,
-        overhead_s=round(overhead_s, 6), reask=reask, **result)
+        overhead_s=round(overhead_s, 6), reask=reask, **result,
+        server=answer.server if ok else None, retries=answer.retries if ok else 0,
+        server_errors=list(getattr(answer, "server_errors", ())))

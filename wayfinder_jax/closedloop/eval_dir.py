@@ -6,6 +6,7 @@
     RUN/summary.json      the table rows and per-map summaries (rewritten by each command)
     RUN/tables.md, *.csv  the paper's Tables I-V (`closedloop.tables`)
     RUN/figures/          trajectories and one state map per map (`closedloop.figures`)
+    RUN/state_maps/       every state map sent, as `<image_sha256>.png` (the queries' field)
 
 Each finished episode is appended as one JSON line, flushed and fsynced, so an interrupted
 run loses nothing it finished; a torn last line (a crash mid-write) is dropped with a
@@ -30,6 +31,7 @@ EPISODES_FILE = "episodes.jsonl"
 CONFIG_FILE = "config.json"
 LOW_LEVEL_FILE = "low_level.json"
 SUMMARY_FILE = "summary.json"
+STATE_MAPS_DIR = "state_maps"
 ROW_FIELDS = ("label", "map", "observed", "ablation", "summary")
 """What every table row of a summary holds."""
 
@@ -62,6 +64,7 @@ class RunLog:
             write_atomic(config_path, (json.dumps(config, indent=2, sort_keys=True) + "\n")
                          .encode())
         self.records = load_episodes(self.episodes_path, repair=True)
+        self._saved: set[str] = set()  # state maps already in state_maps/
 
     @staticmethod
     def read(directory: str | os.PathLike) -> list[EpisodeRecord]:
@@ -90,6 +93,20 @@ class RunLog:
 
     def of_map(self, map_name: str) -> list[EpisodeRecord]:
         return [r for r in self.records if r.map == map_name]
+
+    def save_state_map(self, sha256: str, png: bytes) -> None:
+        """Keep one state map sent as `state_maps/<sha256>.png` (written, then renamed;
+        once per image). Not fsynced: a state map lost to a crash only leaves a gap in
+        `wayfinder report`, and the episode's record names the image it was."""
+        path = self.dir / STATE_MAPS_DIR / f"{sha256}.png"
+        if sha256 in self._saved or path.exists():
+            self._saved.add(sha256)
+            return
+        path.parent.mkdir(exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        tmp.write_bytes(png)
+        os.replace(tmp, path)
+        self._saved.add(sha256)
 
     def append(self, record: EpisodeRecord) -> None:
         """Append one finished episode (flushed, fsynced); ValueError when the disk refuses

@@ -267,7 +267,8 @@ def run_eval(options: EvalOptions, reporter: Reporter | None = None) -> RunResul
                               low_level=([outcomes[i]["success"] for i in todo],
                                          [outcomes[i]["steps"] for i in todo]),
                               split=options.split, high_level=options.high_level,
-                              on_episode=log.append, show_progress=not options.quiet,
+                              on_episode=log.append, on_state_map=log.save_state_map,
+                              show_progress=not options.quiet,
                               label=f"{name} {label}")
             except LoopAborted as err:
                 raise LoopAborted(f"{err}\n{len(log.records)} finished episodes are saved in "

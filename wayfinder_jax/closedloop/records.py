@@ -10,9 +10,12 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
-RECORD_VERSION = 2
-"""Version 2: typed records with `start` and `goal` fields (version 1 lines, without a
-version field, encoded the goal in the path key and are not read)."""
+RECORD_VERSION = 3
+"""Version 3: each query names the server that answered, its retries and the servers that
+failed it first. Version 2 lines (typed records without those three query fields) are read
+with them empty; version 1 lines, without a version field, encoded the goal in the path key
+and are not read."""
+READS = (2, 3)
 DECISIONS = ("accepted", "parse_error", "rejected", "client_error")
 EVENT_KINDS = ("trigger", "waypoint_reached")
 
@@ -44,6 +47,12 @@ class QueryRecord:
     """The parsed waypoint `[x, y]` (accepted: snapped to the cell; None: no waypoint)."""
     reason: str | None
     """Why it was not accepted (a rejection reason or a parse / client error)."""
+    server: str | None = None
+    """The server that answered (None: no server, e.g. the planner or a replay)."""
+    retries: int = 0
+    """Requests the answering server's transport sent again (a 503, a reset)."""
+    server_errors: list[str] = field(default_factory=list)
+    """`"URL: error"` of every server that failed this query before another answered."""
 
 
 @dataclass(frozen=True)
@@ -112,10 +121,11 @@ class EpisodeRecord:
         """The record of one JSON object; ValueError saying what is wrong with it."""
         if not isinstance(d, dict):
             raise ValueError(f"not an object but a {type(d).__name__}")
-        if d.get("version") != RECORD_VERSION:
-            raise ValueError(f"record version {d.get('version')!r}, this wayfinder reads "
-                             f"version {RECORD_VERSION} (a run written by an older version: "
-                             f"fly it again into a new --out)")
+        version = d.get("version")
+        if version not in READS:
+            raise ValueError(f"record version {version!r}, this wayfinder reads versions "
+                             f"{', '.join(map(str, READS))} (a run written by an older "
+                             f"version: fly it again into a new --out)")
         body = {k: v for k, v in d.items() if k != "version"}
         try:
             for name, kind in _CHECKED.items():
@@ -124,7 +134,7 @@ class EpisodeRecord:
                     raise TypeError(f"{name} is not {kind.__name__}")
             if len(body["region"]) != 4 or not all(type(v) is int for v in body["region"]):
                 raise TypeError("region is not [x0, y0, x1, y1]")
-            queries = [_query(q) for q in body.pop("queries")]
+            queries = [_query(q, version) for q in body.pop("queries")]
             return cls(**body, queries=queries)
         except KeyError as err:
             raise ValueError(f"no field {err}") from None
@@ -139,11 +149,16 @@ _CHECKED = {"map": str, "path": str, "index": int, "optimal": int, "steps": int,
 
 
 _QUERY_FIELDS = tuple(f.name for f in fields(QueryRecord))
+_SINCE_3 = ("server", "retries", "server_errors")
+"""Query fields version 2 lines lack (read with their defaults)."""
 
 
-def _query(d: Any) -> QueryRecord:
-    if not isinstance(d, dict) or set(d) != set(_QUERY_FIELDS):
-        raise TypeError(f"a query must hold exactly {list(_QUERY_FIELDS)}")
+def _query(d: Any, version: int) -> QueryRecord:
+    names = set(_QUERY_FIELDS) - (set(_SINCE_3) if version == 2 else set())
+    if not isinstance(d, dict) or set(d) != names:
+        raise TypeError(f"a query must hold exactly {sorted(names)}")
     if d["decision"] not in DECISIONS:
         raise TypeError(f"unknown query decision {d['decision']!r}")
+    if version > 2 and not (type(d["retries"]) is int and isinstance(d["server_errors"], list)):
+        raise TypeError("a query's retries is not an int or its server_errors not a list")
     return QueryRecord(**d)

@@ -161,6 +161,11 @@ class JSONTransport:
 
     def request(self, method: str, url: str, payload: Any | None = None) -> dict:
         """Send, retry by the policy within the deadline, and return the decoded object."""
+        return self.request_counted(method, url, payload)[0]
+
+    def request_counted(self, method: str, url: str,
+                        payload: Any | None = None) -> tuple[dict, int]:
+        """`request`, and how many times the request was sent again (its retries)."""
         data = None if payload is None else json.dumps(payload).encode()
         deadline = time.monotonic() + self.timeout_s
         shown = redact_url(url)
@@ -192,7 +197,7 @@ class JSONTransport:
                                          f"({type(err).__name__}: {_short(err)})") from err
             else:
                 if 200 <= reply.status < 300:
-                    return _decode(reply, shown, self.max_response_bytes)
+                    return _decode(reply, shown, self.max_response_bytes), attempt
                 failure = _status_error(reply, shown)
                 if not _retryable_status(reply.status, failure):
                     raise failure

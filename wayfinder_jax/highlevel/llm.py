@@ -15,7 +15,8 @@ import numpy as np
 @dataclass(frozen=True)
 class LLMResponse:
     """One answer. `latency_s` is client wall-clock for the whole `query` call (retries
-    included); token counts are the server's (None when it did not say)."""
+    included); token counts are the server's (None when it did not say); `server` the URL
+    that answered (None: no server), `retries` the requests it was sent again."""
 
     text: str
     model: str
@@ -24,6 +25,10 @@ class LLMResponse:
     completion_tokens: int | None = None
     finish_reason: str | None = None
     raw: dict[str, Any] | None = field(default=None, compare=False, repr=False)
+    server: str | None = field(default=None, compare=False)
+    retries: int = field(default=0, compare=False)
+    """How it was delivered, not what was answered: not compared (a replay equals the
+    live answer it recorded)."""
 
 
 @dataclass(frozen=True, eq=False)

@@ -78,7 +78,8 @@ class OllamaClient:
         t0 = time.perf_counter()
         url = f"{self._base_url}/api/chat"
         try:
-            obj = self._http.request("POST", url, self.payload(prompt, image_png))
+            obj, retries = self._http.request_counted("POST", url,
+                                                      self.payload(prompt, image_png))
         except LLMHTTPError as err:
             if err.status == 404:
                 raise _not_found(err, self.model, self.base_url) from err
@@ -93,7 +94,7 @@ class OllamaClient:
             text=message["content"], model=text_field(obj.get("model")) or self.model,
             latency_s=latency, prompt_tokens=token_count(obj.get("prompt_eval_count")),
             completion_tokens=token_count(obj.get("eval_count")),
-            finish_reason=text_field(obj.get("done_reason")), raw=obj)
+            finish_reason=text_field(obj.get("done_reason")), raw=obj, server=self.base_url, retries=retries)
         if resp.finish_reason == "length":
             raise LLMCutOff(resp)
         return resp

@@ -89,7 +89,8 @@ class OpenAIClient:
         t0 = time.perf_counter()
         url = f"{self._api_base}/chat/completions"
         try:
-            obj = self._http.request("POST", url, self.payload(prompt, image_png))
+            obj, retries = self._http.request_counted("POST", url,
+                                                      self.payload(prompt, image_png))
         except LLMHTTPError as err:
             if err.status == 404:
                 raise LLMHTTPError(404, err.body, f"model {self.model!r} or endpoint not "
@@ -108,7 +109,7 @@ class OpenAIClient:
             text=text, model=text_field(obj.get("model")) or self.model, latency_s=latency,
             prompt_tokens=token_count(usage.get("prompt_tokens")),
             completion_tokens=token_count(usage.get("completion_tokens")),
-            finish_reason=text_field(choices[0].get("finish_reason")), raw=obj)
+            finish_reason=text_field(choices[0].get("finish_reason")), raw=obj, server=self.base_url, retries=retries)
         if resp.finish_reason == "length":
             raise LLMCutOff(resp)
         return resp
