@@ -19,9 +19,12 @@ def record(path, success, steps, ll_success, ll_steps, optimal=4, queries=(), **
 
 
 def query(decision, latency, overhead, reason=None, prompt=None, completion=None,
-          reask=False):
-    """A query with its decision, latency and host overhead (s) and token counts."""
-    return QueryRecord(step=0, pose=[0.0, 0.0, 0.0], prompt="", image_sha256=None,
-                       answer=None, model=None, decision=decision, reason=reason,
-                       waypoint=None, latency_s=latency, overhead_s=overhead,
-                       prompt_tokens=prompt, completion_tokens=completion, reask=reask)
+          reask=False, **over):
+    """A query with its decision, latency and host overhead (s) and token counts (`over`:
+    any other field, e.g. `server`)."""
+    return QueryRecord(**{"step": 0, "pose": [0.0, 0.0, 0.0], "prompt": "",
+                          "image_sha256": None, "answer": None, "model": None,
+                          "decision": decision, "reason": reason, "waypoint": None,
+                          "latency_s": latency, "overhead_s": overhead,
+                          "prompt_tokens": prompt, "completion_tokens": completion,
+                          "reask": reask, **over})

@@ -334,3 +334,28 @@ def test_write_tables(tmp_path):
     titles = [t["title"] for t in tables.values()]
     assert [md.index(f"**{t}**") for t in titles] == sorted(md.index(f"**{t}**") for t in titles)
     assert written[1].read_text() == tables["table1"]["csv"]
+
+
+def test_accounting_totals_per_map_model_and_server():
+    """Hand-counted: two maps, one server failing a query the other then answered."""
+    from wayfinder_jax.closedloop.metrics import accounting
+
+    a, b = "http://a:1", "http://b:2"
+    nh = record("p0", True, 4, False, 9, queries=[
+        query("accepted", 1.0, 0.1, prompt=100, completion=10, server=a, retries=2),
+        query("rejected", 3.0, 0.1, prompt=120, completion=12, server=b,
+              server_errors=[[a, "LLMTimeout: no reply"]])])
+    blocks = record("p1", False, 9, False, 9, map="blocks", queries=[
+        query("client_error", None, 0.1, reason="LLMBadResponse: empty")])
+    acc = accounting([nh, blocks])
+    assert acc["total"] == {"queries": 3, "client_errors": 1, "retries": 2, "server_errors": 1,
+                            "prompt_tokens": 220, "completion_tokens": 22, "wall_s": 4.0,
+                            "latency_p50_s": 2.0, "latency_p95_s": 2.9}
+    assert acc["per_map"]["neighborhood"]["queries"] == 2
+    assert acc["per_map"]["blocks"] == {**acc["per_map"]["blocks"], "queries": 1,
+                                        "client_errors": 1, "prompt_tokens": None,
+                                        "wall_s": 0.0, "latency_p50_s": None}
+    assert list(acc["per_model"]) == ["gemma3:27b"]
+    assert acc["per_server"] == {
+        a: {"queries": 1, "errors": 1, "latency_p50_s": 1.0, "latency_p95_s": 1.0},
+        b: {"queries": 1, "errors": 0, "latency_p50_s": 3.0, "latency_p95_s": 3.0}}

@@ -75,9 +75,18 @@ def add_eval_arguments(p, *, suite: bool = False) -> None:
                         "recovery-rate protocol; reuses stored low-level outcomes)")
     g.add_argument("--model", help="model name (ollama: gemma3:27b; openai: "
                                    "google/gemma-3-27b-it)")
-    g.add_argument("--url", type=http_url,
+    g.add_argument("--url", type=http_url, action="append", dest="urls", metavar="URL",
                    help="server base URL (ollama: http://127.0.0.1:11434; openai: "
-                        "http://127.0.0.1:8000)")
+                        "http://127.0.0.1:8000); give it several times for several servers "
+                        "of the model: each query goes to the least-loaded one, a failing "
+                        "one is backed off")
+    g.add_argument("--servers", metavar="FILE",
+                   help="a file of server URLs, one per line (# comments), added to --url")
+    g.add_argument("--max-queries-total", type=positive_int, metavar="N",
+                   help="stop cleanly before the round of queries that would take this "
+                        "command past N queries (all maps together; exit status 3): the "
+                        "finished episodes are saved and the same command resumes, with N "
+                        "more")
     g.add_argument("--no-check", action="store_true",
                    help="ollama / openai: skip asking the server for the model before the "
                         "run starts")
@@ -105,7 +114,7 @@ def add_eval_arguments(p, *, suite: bool = False) -> None:
     g.add_argument("--query-batch", type=positive_int, default=DEFAULTS.query_batch,
                    help="answer once this many episodes wait")
     g.add_argument("--max-in-flight", type=positive_int, default=DEFAULTS.max_in_flight,
-                   help="concurrent client calls")
+                   help="concurrent queries per server")
     if not suite:
         g.add_argument("--reference", metavar="DIR",
                        help="run directory whose episodes are the summary's relative-path-"
@@ -152,10 +161,30 @@ def _eval(args) -> int:
               f"again to resume.", file=sys.stderr)
         return 1
     _print_tables(result.tables, result.written)
+    _print_servers(result.out)
     if options.json:
         print(json.dumps(_json_line(result, options), allow_nan=False))
     sys.stdout.flush()
+    if result.stopped:
+        print(f"wayfinder eval: {result.stopped}.", file=sys.stderr)
+        return BUDGET_EXIT
     return 0
+
+
+BUDGET_EXIT = 3
+"""`wayfinder eval`'s exit status when `--max-queries-total` stopped it (resumable)."""
+
+
+def _print_servers(out: Path) -> None:
+    """Per server: queries answered, errors, latency p50 / p95 (runs with servers only)."""
+    from wayfinder_jax.closedloop.eval_dir import SUMMARY_FILE
+
+    servers = json.loads((out / SUMMARY_FILE).read_text())["accounting"]["per_server"]
+    for url, s in servers.items():
+        latency = ("" if s["latency_p50_s"] is None else
+                   f", latency p50 {1000 * s['latency_p50_s']:.1f} ms / p95 "
+                   f"{1000 * s['latency_p95_s']:.1f} ms")
+        print(f"server {url}: {s['queries']} queries answered, {s['errors']} errors{latency}")
 
 
 def _ablations(args) -> int:

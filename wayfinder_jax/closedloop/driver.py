@@ -61,6 +61,11 @@ class LoopAborted(RuntimeError):
     """The high-level client failed in a way the loop cannot carry on from."""
 
 
+class QueryBudgetReached(RuntimeError):
+    """The next round of queries would go over `query_budget`: the run stops there, every
+    episode finished before it handed to `on_episode`."""
+
+
 RECOVERABLE = (LLMBadResponse, LLMCutOff)
 """Client errors that count as a bad answer; every other `LLMError` aborts the run."""
 
@@ -115,6 +120,7 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
                   high_level: str | None = None,
                   on_episode: Callable[[EpisodeRecord], None] | None = None,
                   on_state_map: Callable[[str, bytes], None] | None = None,
+                  query_budget: int | None = None,
                   show_progress: bool = True, label: str = "wayfinder",
                   final_maps: bool = False) -> list[EpisodeRecord]:
     """Fly every path of `records` with WayFinder (the low level `policy`, a DQN `Policy` or
@@ -126,7 +132,10 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
     paths (the records' `low_level_*`; None without). `world` (the grid's `Map`; it names
     the records' map) is needed for `observed="full"`; `env_params` must hold `grid`'s
     arrays. `on_state_map(sha256, png)` hears of every state map sent (the run directory
-    keeps them for `wayfinder report`). `final_maps` adds each episode's final ray-traced map (`record.final_map`); it
+    keeps them for `wayfinder report`). `query_budget`: the most queries to send (None: no
+    limit); the loop raises `QueryBudgetReached` before a round that would go over it (a
+    round is never cut, so the outcomes are those of an unlimited run up to there).
+    `final_maps` adds each episode's final ray-traced map (`record.final_map`); it
     needs every episode in its own slot. Raises LoopAborted on a fatal client error after
     every finished episode has gone to `on_episode`.
     """
@@ -197,7 +206,7 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
     with Progress(n, label, unit="episodes", enabled=show_progress) as bar, \
             ThreadPoolExecutor(max_workers=max(1, config.max_in_flight)) as pool:
         host = _HostRound(client, config, records, state_xy, truth, origin, bounds, pool,
-                          on_state_map)
+                          on_state_map, query_budget)
         while True:
             slots, out, _ = advance(policy, env_params, episodes, slots, out, st)
             finish(np.asarray(out.done), out)
@@ -229,7 +238,8 @@ class _HostRound:
 
     def __init__(self, client, config: WayFinderConfig, records: PathRecords, state_xy,
                  truth, origin, bounds, pool: ThreadPoolExecutor,
-                 on_state_map: Callable[[str, bytes], None] | None = None):
+                 on_state_map: Callable[[str, bytes], None] | None = None,
+                 budget: int | None = None):
         self.client, self.config, self.records = client, config, records
         self.ablation = config.prompt_ablation()
         self.state_xy, self.truth, self.origin, self.bounds = state_xy, truth, origin, bounds
@@ -237,6 +247,10 @@ class _HostRound:
         self.queries: list[list[QueryRecord]] = [[] for _ in range(len(records))]
         self.pool = pool  # builds the state maps and prompts in threads
         self.on_state_map = on_state_map
+        # several servers (`ServerPool`) take `max_in_flight` each
+        self.in_flight = getattr(client, "capacity", None) or config.max_in_flight
+        self.budget = budget  # queries still allowed (None: no limit)
+        self.sent = 0
 
     def _contexts(self, waiting, slots, out) -> tuple[np.ndarray, np.ndarray, list]:
         """Episode `(W,)`, step `(W,)` and `QueryContext` of every waiting slot."""
@@ -262,9 +276,18 @@ class _HostRound:
         return q, time.perf_counter() - t0
 
     def _ask(self, queries: list[Query], contexts: list[QueryContext]) -> list:
+        if self.budget is not None:
+            if len(queries) > self.budget:
+                hint = ("" if self.sent else " (a budget smaller than one round makes no "
+                        "progress: give more, or fewer --slots)")
+                raise QueryBudgetReached(f"the query budget is reached: {self.budget} "
+                                         f"queries left, the next round asks "
+                                         f"{len(queries)}{hint}")
+            self.budget -= len(queries)
+        self.sent += len(queries)
         return query_many(self.client, [(q.prompt, q.image_png, ctx) for q, ctx in
                                         zip(queries, contexts, strict=True)],
-                          self.config.max_in_flight)
+                          self.in_flight)
 
     def answer(self, waiting, slots, out):
         """Query the client for every waiting slot; returns accept `(W,)`, waypoint
@@ -323,4 +346,4 @@ def _query_record(step: int, pose, q: Query, answer, result: dict, overhead_s: f
         completion_tokens=answer.completion_tokens if ok else None,
         overhead_s=round(overhead_s, 6), reask=reask, **result,
         server=answer.server if ok else None, retries=answer.retries if ok else 0,
-        server_errors=list(getattr(answer, "server_errors", ())))
+        server_errors=[list(e) for e in getattr(answer, "server_errors", ())])

@@ -94,6 +94,11 @@ class RunLog:
     def of_map(self, map_name: str) -> list[EpisodeRecord]:
         return [r for r in self.records if r.map == map_name]
 
+    @property
+    def queries_asked(self) -> int:
+        """Queries of the finished episodes."""
+        return sum(len(r.queries) for r in self.records)
+
     def save_state_map(self, sha256: str, png: bytes) -> None:
         """Keep one state map sent as `state_maps/<sha256>.png` (written, then renamed;
         once per image). Not fsynced: a state map lost to a crash only leaves a gap in

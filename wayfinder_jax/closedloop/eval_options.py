@@ -42,7 +42,14 @@ class EvalOptions:
     json: bool = False
     subset: str = "all"
     model: str | None = None
-    url: str | None = None
+    urls: tuple[str, ...] = ()
+    """Server base URLs (several: a `ServerPool`); () takes the backend's default."""
+    servers: str | None = None
+    """A file of server URLs, one per line (`#` comments), added to `urls`."""
+    max_queries_total: int | None = None
+    """Stop this command cleanly before the round of queries that would take it past this
+    many (every map's together); the same command resumes with as many more."""
+    no_report: bool = False
     no_check: bool = False
     api_key_env: str = "OPENAI_API_KEY"
     timeout: float = 120.0
@@ -60,8 +67,12 @@ class EvalOptions:
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> EvalOptions:
         """The options of a parsed command line; ValueError (one line) for what is wrong."""
-        known = {f.name for f in dataclasses.fields(cls)} - {"maps", "policies", "wayfinder"}
+        known = {f.name for f in dataclasses.fields(cls)} - {"maps", "policies", "wayfinder",
+                                                             "urls"}
         values = {k: v for k, v in vars(args).items() if k in known}
+        values["urls"] = tuple(getattr(args, "urls", None) or ())
+        if values.get("servers"):
+            values["urls"] += read_servers(values["servers"])
         maps = tuple(m for name in args.map for m in (LARGE_MAPS if name == "all" else [name]))
         given = getattr(args, "policy", None)
         policies = tuple([given] if isinstance(given, str) else given or ())
@@ -115,6 +126,11 @@ class EvalOptions:
         if self.high_level == "none" and self.subset != "all":
             raise ValueError("--subset low-level-failures needs a high level (e.g. "
                              "--high-level planner)")
+        if self.urls and self.high_level not in ("ollama", "openai"):
+            raise ValueError(f"--url / --servers name model servers; --high-level "
+                             f"{self.high_level} asks none")
+        if len(set(self.urls)) != len(self.urls):
+            raise ValueError(f"a server is named twice: {list(self.urls)}")
         if self.high_level == "replay" and self.recording is None:
             raise ValueError("--high-level replay needs --recording FILE (a store written "
                              "with --record)")
@@ -128,3 +144,25 @@ class EvalOptions:
         if self.store is not None and Path(self.store).is_dir():
             raise ValueError(f"--store {self.store} is a directory; name the outcome file "
                              f"(JSONL) inside it")
+
+
+def read_servers(path: str) -> tuple[str, ...]:
+    """The server URLs of a `--servers` file: one per line, blank lines and `#` comments
+    skipped; ValueError naming the file and line of anything that is not an http(s) URL."""
+    from wayfinder_jax.cli.arg_types import http_url
+
+    file = Path(path)
+    if not file.is_file():
+        raise ValueError(f"--servers {path} is not a file")
+    urls = []
+    for number, line in enumerate(file.read_text().splitlines(), 1):
+        text = line.split("#", 1)[0].strip()
+        if not text:
+            continue
+        try:
+            urls.append(http_url(text))
+        except (argparse.ArgumentTypeError, ValueError) as err:
+            raise ValueError(f"--servers {path}, line {number}: {err}") from None
+    if not urls:
+        raise ValueError(f"--servers {path} names no server")
+    return tuple(urls)

@@ -9,7 +9,8 @@ level on every path (reusing stored outcomes), flies WayFinder on the paths stil
 (each finished `EpisodeRecord` appended to the run directory as it ends), and summarises
 the map; then it builds the tables of the whole directory and writes its summary. A
 `Reporter` hears of each stage as it happens (the CLI prints; the default is silent). A
-fatal client error raises `LoopAborted` after every finished episode is saved.
+fatal client error raises `LoopAborted` after every finished episode is saved; a query
+budget (`--max-queries-total`) ends the run early with `RunResult.stopped` saying so.
 """
 
 from __future__ import annotations
@@ -67,6 +68,8 @@ class RunResult:
     tables: dict
     written: list[Path]
     wall_s: float
+    stopped: str | None = None
+    """Why the run stopped before every path was flown (`--max-queries-total`), or None."""
 
 
 @dataclass(frozen=True)
@@ -220,14 +223,14 @@ def run_eval(options: EvalOptions, reporter: Reporter | None = None) -> RunResul
     """WayFinder on every map of `options` into its run directory (resuming what is there)."""
     from wayfinder_jax.agent.evaluate import policy_digest
     from wayfinder_jax.agent.lowlevel import load_low_level_policy
-    from wayfinder_jax.closedloop.driver import LoopAborted, run_wayfinder
+    from wayfinder_jax.closedloop.driver import LoopAborted, QueryBudgetReached, run_wayfinder
     from wayfinder_jax.closedloop.eval_dir import (
         RunLog,
         add_low_level_outcomes,
         read_low_level_outcomes,
         write_summary,
     )
-    from wayfinder_jax.closedloop.metrics import summarize_run
+    from wayfinder_jax.closedloop.metrics import accounting, summarize_run
     from wayfinder_jax.closedloop.tables import is_low_level, paper_tables, row_key, write_tables
     from wayfinder_jax.highlevel.clients import make_client
     from wayfinder_jax.highlevel.recording import client_options
@@ -247,7 +250,10 @@ def run_eval(options: EvalOptions, reporter: Reporter | None = None) -> RunResul
     store = outcome_store(options)
     reporter.run_started(out, label, options, log.episodes_path)
     per_map: dict[str, MapResult] = {}
+    budget, stopped = options.max_queries_total, None
     for name in options.maps:
+        if stopped:
+            break
         t1 = time.perf_counter()
         split = load_split(options, name, policy.preset)
         t2 = time.perf_counter()
@@ -261,6 +267,7 @@ def run_eval(options: EvalOptions, reporter: Reporter | None = None) -> RunResul
         done = log.done_keys(name)
         todo = [i for i in chosen if outcomes[i]["path"] not in done]
         if todo:
+            asked_before = log.queries_asked
             try:
                 run_wayfinder(policy, split.env_params, split.grid, records.take(todo), client,
                               config, world=split.world, indices=todo,
@@ -268,11 +275,18 @@ def run_eval(options: EvalOptions, reporter: Reporter | None = None) -> RunResul
                                          [outcomes[i]["steps"] for i in todo]),
                               split=options.split, high_level=options.high_level,
                               on_episode=log.append, on_state_map=log.save_state_map,
-                              show_progress=not options.quiet,
+                              query_budget=budget, show_progress=not options.quiet,
                               label=f"{name} {label}")
             except LoopAborted as err:
                 raise LoopAborted(f"{err}\n{len(log.records)} finished episodes are saved in "
                                   f"{log.episodes_path}") from err
+            except QueryBudgetReached as err:
+                stopped = (f"stopped before {name}'s next round: {err} (--max-queries-total "
+                           f"{options.max_queries_total}); the {len(log.records)} finished "
+                           f"episodes are saved in {log.episodes_path}, and the same command "
+                           f"resumes the run")
+            if budget is not None:
+                budget -= log.queries_asked - asked_before
         ref = [r for r in reference if r.map == name] if reference is not None else None
         summary = summarize_run(log.of_map(name), reference=ref)
         if options.subset != "all":  # accuracy and failed recovery need every path
@@ -292,8 +306,9 @@ def run_eval(options: EvalOptions, reporter: Reporter | None = None) -> RunResul
     wall = time.perf_counter() - t0
     written.insert(0, write_summary(out, {
         "label": label, "low_level": options.low_level, "maps": everything,
-        "wall_s": round(wall, 3), "config": config.to_json(), "rows": rows}))
-    return RunResult(out, label, per_map, rows, tables, written, wall)
+        "wall_s": round(wall, 3), "config": config.to_json(), "rows": rows,
+        "accounting": accounting(log.records), "stopped": stopped}))
+    return RunResult(out, label, per_map, rows, tables, written, wall, stopped)
 
 
 def run_rows(records: list, low_level: dict[str, dict[str, bool]], label: str,

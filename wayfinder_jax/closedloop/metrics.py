@@ -135,3 +135,50 @@ def summarize_run(records: list[EpisodeRecord],
         raise ValueError(f"records mix runs {sorted(runs)}; summarize one run on one map")
     return {**_outcomes(records), **_relative_length(records, reference),
             **_query_stats(records)}
+
+
+def _account(pairs: list) -> dict:
+    """Totals of `(record, query)` pairs: queries, errors, retries, tokens, wall time."""
+    queries = [q for _, q in pairs]
+    latency = [q.latency_s for q in queries if q.latency_s is not None]
+    return {
+        "queries": len(queries),
+        "client_errors": sum(q.decision == "client_error" for q in queries),
+        "retries": sum(q.retries for q in queries),
+        "server_errors": sum(len(q.server_errors) for q in queries),
+        "prompt_tokens": _sum_or_none(
+            [q.prompt_tokens for q in queries if q.prompt_tokens is not None]),
+        "completion_tokens": _sum_or_none(
+            [q.completion_tokens for q in queries if q.completion_tokens is not None]),
+        "wall_s": round(float(sum(latency)), 3),
+        "latency_p50_s": _percentile(latency, 50),
+        "latency_p95_s": _percentile(latency, 95),
+    }
+
+
+def accounting(records: list[EpisodeRecord]) -> dict:
+    """What a run's queries cost: `_account` totals per map and per model (the run's
+    `model`, else its backend), and per server its answered queries, its errors (queries
+    it failed that another server then answered, or that failed everywhere) and the
+    latency p50 / p95 of its answers. `wall_s` sums each query's client wall time."""
+    pairs = [(r, q) for r in records for q in r.queries]
+
+    def grouped(key) -> dict:
+        groups: dict[str, list] = {}
+        for r, q in pairs:
+            groups.setdefault(str(key(r, q)), []).append((r, q))
+        return {name: _account(groups[name]) for name in sorted(groups)}
+
+    servers: dict[str, dict] = {}
+    for _, q in pairs:
+        for url, _ in q.server_errors:
+            servers.setdefault(url, {"latencies": [], "errors": 0})["errors"] += 1
+        if q.server is not None:
+            servers.setdefault(q.server, {"latencies": [], "errors": 0})["latencies"].append(
+                q.latency_s)
+    per_server = {url: {"queries": len(s["latencies"]), "errors": s["errors"],
+                        "latency_p50_s": _percentile(s["latencies"], 50),
+                        "latency_p95_s": _percentile(s["latencies"], 95)}
+                  for url, s in sorted(servers.items())}
+    return {"total": _account(pairs), "per_map": grouped(lambda r, q: r.map),
+            "per_model": grouped(lambda r, q: r.model or r.backend), "per_server": per_server}

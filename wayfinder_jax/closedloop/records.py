@@ -51,8 +51,8 @@ class QueryRecord:
     """The server that answered (None: no server, e.g. the planner or a replay)."""
     retries: int = 0
     """Requests the answering server's transport sent again (a 503, a reset)."""
-    server_errors: list[str] = field(default_factory=list)
-    """`"URL: error"` of every server that failed this query before another answered."""
+    server_errors: list[list[str]] = field(default_factory=list)
+    """`[url, error]` of every server that failed this query before another answered."""
 
 
 @dataclass(frozen=True)
@@ -159,6 +159,9 @@ def _query(d: Any, version: int) -> QueryRecord:
         raise TypeError(f"a query must hold exactly {sorted(names)}")
     if d["decision"] not in DECISIONS:
         raise TypeError(f"unknown query decision {d['decision']!r}")
-    if version > 2 and not (type(d["retries"]) is int and isinstance(d["server_errors"], list)):
-        raise TypeError("a query's retries is not an int or its server_errors not a list")
+    if version > 2 and not (type(d["retries"]) is int and isinstance(d["server_errors"], list)
+                            and all(isinstance(e, list) and len(e) == 2
+                                    for e in d["server_errors"])):
+        raise TypeError("a query's retries is not an int or its server_errors not a list of "
+                        "[url, error]")
     return QueryRecord(**d)

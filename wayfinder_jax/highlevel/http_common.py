@@ -55,6 +55,15 @@ def cancel_all() -> None:
     _cancellations[0] += 1
 
 
+def cancellation_mark() -> int:
+    """A mark to compare with later: `cancelled_since(mark)` once `cancel_all` ran."""
+    return _cancellations[0]
+
+
+def cancelled_since(mark: int) -> bool:
+    return _cancellations[0] != mark
+
+
 RETRY_STATUSES = frozenset({429, 502, 503, 504})
 UNSUPPORTED_MARKERS = (
     "does not support vision",

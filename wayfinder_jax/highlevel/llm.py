@@ -16,7 +16,8 @@ import numpy as np
 class LLMResponse:
     """One answer. `latency_s` is client wall-clock for the whole `query` call (retries
     included); token counts are the server's (None when it did not say); `server` the URL
-    that answered (None: no server), `retries` the requests it was sent again."""
+    that answered (None: no server), `retries` the requests it was sent again,
+    `server_errors` the `(url, error)` of servers that failed it first (`ServerPool`)."""
 
     text: str
     model: str
@@ -27,6 +28,7 @@ class LLMResponse:
     raw: dict[str, Any] | None = field(default=None, compare=False, repr=False)
     server: str | None = field(default=None, compare=False)
     retries: int = field(default=0, compare=False)
+    server_errors: tuple[tuple[str, str], ...] = field(default=(), compare=False)
     """How it was delivered, not what was answered: not compared (a replay equals the
     live answer it recorded)."""
 

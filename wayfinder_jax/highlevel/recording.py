@@ -164,6 +164,7 @@ class RecordingClient:
     def __init__(self, inner: LLMClient, path: str | os.PathLike):
         self.inner = inner
         self.model = inner.model
+        self.capacity = getattr(inner, "capacity", None)  # a `ServerPool`'s
         self.path = Path(path)
         self._lock = threading.Lock()
         self.path.parent.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,121 @@
+"""`wayfinder eval` over several model servers, and its query budget, on `mini`."""
+
+from __future__ import annotations
+
+import json
+import threading
+
+import pytest
+from fake_llm_server import FakeLLMServer
+
+from wayfinder_jax.cli import main
+from wayfinder_jax.cli.eval import BUDGET_EXIT
+
+DELIVERY = {"server", "retries", "server_errors", "latency_s", "overhead_s"}
+"""Query fields that say how an answer was delivered, not what it was."""
+
+
+def args(paths_file, out, *extra):
+    return ["eval", "--map", "mini", "--paths", str(paths_file), "--split", "all",
+            "--out", str(out), "--store", str(out.parent / "low.jsonl"), "--quiet",
+            "--no-figures", "--timeout", "5", *extra]
+
+
+def outcomes(out) -> list[dict]:
+    """Each episode of a run as flown, without how its answers were delivered."""
+    episodes = [json.loads(s) for s in (out / "episodes.jsonl").read_text().splitlines()]
+    for e in episodes:
+        e["queries"] = [{k: v for k, v in q.items() if k not in DELIVERY} for q in e["queries"]]
+    return sorted(episodes, key=lambda e: e["index"])
+
+
+class KillAfter:
+    """An answer function that stops its own server after `n` answers (a replica dying
+    mid-run: later connections are refused)."""
+
+    def __init__(self, n: int):
+        self.n, self.seen, self.server = n, 0, None
+        self.lock = threading.Lock()
+
+    def __call__(self, prompt: str) -> str:
+        from fake_llm_server import default_answer
+
+        with self.lock:
+            self.seen += 1
+            if self.seen == self.n:
+                threading.Thread(target=self.server.stop, daemon=True).start()
+        return default_answer(prompt)
+
+
+@pytest.mark.slow
+def test_three_servers_one_killed_mid_run_give_one_servers_outcomes(mini_paths_file, tmp_path,
+                                                                   capsys):
+    with FakeLLMServer() as one:
+        assert main(args(mini_paths_file, tmp_path / "one", "--high-level", "ollama",
+                         "--limit", "30", "--url", one.url)) == 0
+    kill = KillAfter(3)
+    fakes = [FakeLLMServer(delay_s=0.01), FakeLLMServer(answer=kill, delay_s=0.01),
+             FakeLLMServer(delay_s=0.01)]
+    kill.server = fakes[1]
+    for f in fakes:
+        f.start()
+    urls = [f.url for f in fakes]
+    try:
+        rc = main(args(mini_paths_file, tmp_path / "three", "--high-level", "ollama",
+                       "--limit", "30", "--max-in-flight", "2",
+                       *[a for u in urls for a in ("--url", u)]))
+    finally:
+        for f in fakes:
+            f.stop()
+    printed = capsys.readouterr().out
+    assert rc == 0, printed
+    three = outcomes(tmp_path / "three")
+    assert three == outcomes(tmp_path / "one") and len(three) == 30  # nothing lost
+    assert all(q["decision"] != "client_error" for e in three for q in e["queries"])
+    acc = json.loads((tmp_path / "three" / "summary.json").read_text())["accounting"]
+    served = acc["per_server"]
+    assert served[urls[1]]["queries"] == kill.seen >= 3 and served[urls[1]]["errors"] >= 1
+    assert sum(s["queries"] for s in served.values()) == acc["total"]["queries"]
+    assert acc["total"]["server_errors"] == sum(s["errors"] for s in served.values())
+    assert (f"server {urls[1]}: {kill.seen} queries answered, {served[urls[1]]['errors']} "
+            f"errors") in printed
+
+
+@pytest.mark.slow
+def test_a_query_budget_stops_cleanly_and_the_same_command_resumes(mini_paths_file, tmp_path,
+                                                                  capsys):
+    flags = ["--high-level", "planner", "--limit", "30"]
+    whole = tmp_path / "whole"
+    assert main(args(mini_paths_file, whole, *flags)) == 0
+    asked = json.loads((whole / "summary.json").read_text())["accounting"]["total"]["queries"]
+    assert asked > 6
+    part = tmp_path / "part"
+    assert main(args(mini_paths_file, part, *flags, "--max-queries-total", "6")) == BUDGET_EXIT
+    err = capsys.readouterr().err
+    assert "the query budget is reached" in err and "the same command resumes" in err
+    summary = json.loads((part / "summary.json").read_text())
+    assert summary["stopped"] and summary["accounting"]["total"]["queries"] <= 6
+    saved = outcomes(part)
+    assert saved and len(saved) < 30
+    assert all(e in outcomes(whole) for e in saved)  # what was finished is as in a whole run
+    assert main(args(mini_paths_file, part, *flags)) == 0  # resumed without a budget
+    assert outcomes(part) == outcomes(whole)
+    assert json.loads((part / "summary.json").read_text())["stopped"] is None
+
+
+def test_servers_file_is_read_and_checked(tmp_path, capsys):
+    from wayfinder_jax.closedloop.eval_options import read_servers
+
+    good = tmp_path / "servers.txt"
+    good.write_text("# replicas\nhttp://10.0.0.1:8000\n\nhttp://10.0.0.2:8000  # second\n")
+    assert read_servers(str(good)) == ("http://10.0.0.1:8000", "http://10.0.0.2:8000")
+    bad = tmp_path / "bad.txt"
+    bad.write_text("http://10.0.0.1:8000\n10.0.0.2:8000\n")
+    with pytest.raises(ValueError, match=r"bad.txt, line 2: .*not an http:// or https://"):
+        read_servers(str(bad))
+    assert main(["eval", "--map", "mini", "--high-level", "planner", "--url",
+                 "http://10.0.0.1:1"]) == 2
+    assert "--high-level planner asks none" in capsys.readouterr().err
+    assert main(["eval", "--map", "mini", "--high-level", "ollama", "--servers", str(good),
+                 "--url", "http://10.0.0.1:8000"]) == 2
+    assert "a server is named twice" in capsys.readouterr().err
