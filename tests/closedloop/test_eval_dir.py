@@ -148,3 +148,19 @@ def test_a_second_writer_is_refused_until_the_first_dies(tmp_path):
         holder.kill()  # kill -9: the kernel drops the lock
         holder.wait()
     RunLog(run, {"a": 1})
+
+
+def test_a_run_resumes_with_other_transport_settings_only(tmp_path):
+    """`max_in_flight` (how queries travel) may change on resume; what is flown may not."""
+    from wayfinder_jax.closedloop.eval_dir import RunLog
+    from wayfinder_jax.closedloop.settings import WayFinderConfig
+
+    def config(**settings):
+        return {"split": "test", "wayfinder": WayFinderConfig(**settings).to_json()}
+
+    RunLog(tmp_path / "run", config(max_in_flight=4))
+    RunLog(tmp_path / "run", config(max_in_flight=16))
+    with pytest.raises(ValueError, match=r"different configuration \(differs in wayfinder\)"):
+        RunLog(tmp_path / "run", config(max_in_flight=16, window=5))
+    stored = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert "max_in_flight" not in stored["wayfinder"] and stored["wayfinder"]["window"] == 8

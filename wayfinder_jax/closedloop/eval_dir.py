@@ -33,6 +33,9 @@ LOW_LEVEL_FILE = "low_level.json"
 SUMMARY_FILE = "summary.json"
 STATE_MAPS_DIR = "state_maps"
 ROW_FIELDS = ("label", "map", "observed", "ablation", "summary")
+UNPINNED = ("max_in_flight",)
+"""Settings (`config["wayfinder"]`) that shape how queries travel, not what is flown: a run
+resumes with other values of them (more servers, more in flight)."""
 """What every table row of a summary holds."""
 
 
@@ -44,7 +47,7 @@ class RunLog:
         lock_run_dir(self.dir)
         self.episodes_path = self.dir / EPISODES_FILE
         config_path = self.dir / CONFIG_FILE
-        config = json.loads(json.dumps(config))
+        config = _pinned(json.loads(json.dumps(config)))
         if config_path.exists():
             try:
                 stored = json.loads(config_path.read_text())
@@ -54,6 +57,7 @@ class RunLog:
             if not isinstance(stored, dict):
                 raise ValueError(f"{config_path} holds a {type(stored).__name__}, not a run "
                                  f"configuration; delete the directory or pass another --out")
+            stored = _pinned(stored)
             if stored != config:
                 diff = sorted(k for k in set(stored) | set(config)
                               if stored.get(k) != config.get(k))
@@ -127,6 +131,14 @@ class RunLog:
                              f"({err.strerror}); the {len(self.records)} episodes before it "
                              f"are kept: free space and rerun the same command to resume") from err
         self.records.append(record)
+
+
+def _pinned(config: dict) -> dict:
+    """`config` without the `UNPINNED` settings."""
+    settings = config.get("wayfinder")
+    if not isinstance(settings, dict):
+        return config
+    return {**config, "wayfinder": {k: v for k, v in settings.items() if k not in UNPINNED}}
 
 
 def load_episodes(path: Path, *, repair: bool = False) -> list[EpisodeRecord]:
