@@ -7,6 +7,7 @@
     RUN/tables.md, *.csv  the paper's Tables I-V (`closedloop.tables`)
     RUN/figures/          trajectories and one state map per map (`closedloop.figures`)
     RUN/state_maps/       every state map sent, as `<image_sha256>.png` (the queries' field)
+    RUN/report/           `wayfinder report RUN`: a static HTML report (`closedloop.report`)
 
 Each finished episode is appended as one JSON line, flushed and fsynced, so an interrupted
 run loses nothing it finished; a torn last line (a crash mid-write) is dropped with a
@@ -199,9 +200,9 @@ def write_summary(out: Path, summary: dict) -> Path:
     return path
 
 
-def summary_rows(run) -> list[dict]:
-    """The table rows of a run directory's summary.json; ValueError naming the file when it
-    is missing, not JSON, or its rows lack `ROW_FIELDS`."""
+def read_summary(run) -> dict:
+    """A run directory's summary.json; ValueError naming the file when it is missing, not
+    JSON, or its rows lack `ROW_FIELDS`."""
     path = Path(run) / SUMMARY_FILE
     if not path.is_file():
         raise ValueError(f"{run} holds no {SUMMARY_FILE} (is it a finished eval run?)")
@@ -216,7 +217,12 @@ def summary_rows(run) -> list[dict]:
             and isinstance(r["summary"], dict) for r in rows):
         raise ValueError(f"{path}: its rows are not table rows (objects with "
                          f"{', '.join(ROW_FIELDS)}); rerun the run's command to rewrite it")
-    return rows
+    return data
+
+
+def summary_rows(run) -> list[dict]:
+    """The table rows of a run directory's summary.json (`read_summary`)."""
+    return read_summary(run)["rows"]
 
 
 def merged_rows(run_dirs) -> list[dict]:

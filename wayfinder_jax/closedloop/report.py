@@ -1,0 +1,224 @@
+"""`wayfinder report RUN`: a static HTML report of an eval run directory, opened from disk.
+
+    index = write_report("runs/mini")          # runs/mini/report/index.html
+    print(report_size(index.parent))           # bytes on disk
+
+The report is a folder: `index.html`, `report.js` and `report.css` (package data, copied
+verbatim) and `data/`: `index.js` (the run's header, tables and each map's episode list),
+`episodes_<map>_<k>.js` (the episodes' trajectories and queries, `CHUNK_EPISODES` a file,
+inserted by the page when it opens one of them) and one `topview_<map>_<k>.png` per map and
+region (the map seen from above at 1 px per metre; the page draws each trajectory over it
+as SVG). Data files are scripts calling `WF.index(...)` / `WF.chunk(...)` because a page
+opened from file:// may not fetch() its own JSON. The state maps are not copied: each query
+points at `RUN/state_maps/<sha256>.png` by a relative link (the run's images, possibly tens
+of thousands, stay where they are; a report moved away from its run loses only them).
+Nothing is fetched from the network.
+
+The folder is built beside its target and renamed into place, so a reader never meets a
+half-written report; an existing `--out` that is not a report is refused, never replaced.
+Cost: reading episodes.jsonl, plus one top view per map: about 3 s for a synthetic run of
+4,440 episodes and 20,000 queries on 2 busy cores (bench/report.py), so `wayfinder eval`
+can write it at the end of every run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from pathlib import Path
+from urllib.parse import quote
+
+from wayfinder_jax.closedloop import report_data
+from wayfinder_jax.closedloop.eval_dir import (
+    CONFIG_FILE,
+    EPISODES_FILE,
+    STATE_MAPS_DIR,
+    load_episodes,
+    read_summary,
+)
+from wayfinder_jax.closedloop.records import EpisodeRecord
+from wayfinder_jax.closedloop.tables import map_order
+
+REPORT_DIR = "report"
+ASSETS_DIR = Path(__file__).resolve().parent / "report_assets"
+ASSETS = ("index.html", "report.js", "report.css")
+INDEX_DATA = "data/index.js"
+"""The file that marks a folder as a report (`write_report` replaces only those)."""
+CHUNK_EPISODES = 100
+"""Episodes per chunk file: at 4-5 queries an episode, a chunk is about 0.5 MB."""
+REPORT_FORMAT = 1
+
+
+def write_report(run_dir: str | os.PathLike, out: str | os.PathLike | None = None) -> Path:
+    """Write the report of the eval run `run_dir` into `out` (default `RUN/report/`) and
+    return its `index.html`. ValueError naming the problem when `run_dir` is not a finished
+    run (no config.json or summary.json, a malformed file) or `out` is a file or a folder
+    holding something else than a report."""
+    run = Path(run_dir)
+    if not run.is_dir():
+        raise ValueError(f"{run} is not a directory (pass the --out of a `wayfinder eval` run)")
+    if not (run / CONFIG_FILE).is_file():
+        raise ValueError(f"{run} is not an eval run directory: it holds no {CONFIG_FILE} "
+                         f"(pass the --out of a `wayfinder eval` run)")
+    config = _read_config(run / CONFIG_FILE)
+    summary = read_summary(run)
+    records = load_episodes(run / EPISODES_FILE)
+    target = Path(out) if out is not None else run / REPORT_DIR
+    _check_target(target)
+    staging = target.with_name(f".{target.name}.tmp-{os.getpid()}")
+    shutil.rmtree(staging, ignore_errors=True)
+    try:
+        (staging / "data").mkdir(parents=True)
+        _write_site(run, staging, target, config, summary, records)
+        _move_into_place(staging, target)
+    except OSError as err:
+        raise ValueError(f"the report could not be written to {target} ({err.strerror or err}); "
+                         f"pass --out DIR somewhere writable") from err
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return target / "index.html"
+
+
+def report_size(path: str | os.PathLike) -> int:
+    """Bytes on disk (allocated blocks, as `du`) of every file under `path`."""
+    total = 0
+    for root, _, files in os.walk(path):
+        for name in files:
+            st = os.stat(os.path.join(root, name))
+            total += getattr(st, "st_blocks", 0) * 512 or st.st_size
+    return total
+
+
+def _read_config(path: Path) -> dict:
+    try:
+        config = json.loads(path.read_text())
+    except ValueError as err:
+        raise ValueError(f"{path} is not JSON ({err})") from err
+    if not isinstance(config, dict):
+        raise ValueError(f"{path} holds a {type(config).__name__}, not a run configuration")
+    return config
+
+
+def _check_target(target: Path) -> None:
+    if target.is_file():
+        raise ValueError(f"--out {target} is a file, not a directory")
+    if target.is_dir() and any(target.iterdir()) and not (target / INDEX_DATA).is_file():
+        raise ValueError(f"--out {target} holds files that are not a wayfinder report; pass a "
+                         f"new or empty directory")
+
+
+def _move_into_place(staging: Path, target: Path) -> None:
+    """Rename the finished `staging` folder to `target`, replacing an earlier report."""
+    if target.exists():
+        old = target.with_name(f".{target.name}.old-{os.getpid()}")
+        os.replace(target, old)
+        os.replace(staging, target)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(staging, target)
+
+
+def _write_site(run: Path, site: Path, target: Path, config: dict, summary: dict,
+                records: list[EpisodeRecord]) -> None:
+    for name in ASSETS:
+        shutil.copyfile(ASSETS_DIR / name, site / name)
+    state_maps = run / STATE_MAPS_DIR
+    kept = {e.name[:-4] for e in os.scandir(state_maps) if e.name.endswith(".png")} \
+        if state_maps.is_dir() else None
+    frame = report_data.prompt_frame([q.prompt for r in records for q in r.queries])
+    by_map: dict[str, list[EpisodeRecord]] = {}
+    for record in records:
+        by_map.setdefault(record.map, []).append(record)
+    maps, slugs = [], set()
+    for name in map_order(by_map):
+        slug = _unique_slug(name, slugs)
+        maps.append(_write_map(site / "data", slug, name, report_data.ordered(by_map[name]),
+                               frame, kept))
+    tables = report_data.result_tables(summary)
+    if "accounting" in summary:
+        tables += report_data.tables_of("Accounting", summary["accounting"])
+    queries = sum(len(r.queries) for r in records)
+    index = {
+        "format": REPORT_FORMAT, "run": str(run.resolve()), "label": summary.get("label"),
+        "built": time.strftime("%Y-%m-%d %H:%M:%S"), "config": config,
+        "counts": {"episodes": len(records), "successes": sum(r.success for r in records),
+                   "queries": queries, "maps": len(maps)},
+        "state_maps": None if kept is None else _link(state_maps, target),
+        "prompt_head": frame[0], "prompt_tail": frame[1], "tables": tables,
+        "outcomes": report_data.OUTCOMES, "buckets": [b for b, _, _ in report_data.BUCKETS],
+        "maps": maps,
+    }
+    _write_js(site / INDEX_DATA, "index", index)
+
+
+def _unique_slug(name: str, taken: set[str]) -> str:
+    from wayfinder_jax.world.maps import path_slug
+
+    slug, k = path_slug(name), 1
+    while slug in taken:
+        k += 1
+        slug = f"{path_slug(name)}-{k}"
+    taken.add(slug)
+    return slug
+
+
+def _write_map(data: Path, slug: str, name: str, records: list[EpisodeRecord],
+               frame: tuple[str, str], kept: set[str] | None) -> dict:
+    """One map's chunks and top views; its entry of the index."""
+    regions = list(dict.fromkeys(tuple(r.region) for r in records))
+    files = []
+    for k, chunk in enumerate(report_data.chunks(records, CHUNK_EPISODES)):
+        first = k * CHUNK_EPISODES
+        episodes = [report_data.episode_entry(r, first + i, regions.index(tuple(r.region)),
+                                              frame, kept) for i, r in enumerate(chunk)]
+        files.append(f"data/episodes_{slug}_{k}.js")
+        _write_js(data.parent / files[-1], "chunk", slug, k, episodes)
+    return {"name": name, "slug": slug, "chunk_episodes": CHUNK_EPISODES, "chunks": files,
+            "episodes": len(records), "successes": sum(r.success for r in records),
+            "queries": sum(len(r.queries) for r in records),
+            "regions": _top_views(data, slug, name, records, regions),
+            "list": report_data.map_listing(records)}
+
+
+def _top_views(data: Path, slug: str, name: str, records: list[EpisodeRecord],
+               regions: list[tuple]) -> list[dict]:
+    """Per region `{"region", "image", "note"}`: the map's top view cropped to it, or no
+    image and why (the map cannot be loaded, has changed since the run, or does not hold
+    the region): the page then draws on a blank background."""
+    from wayfinder_jax.world.grid import Region
+    from wayfinder_jax.world.maps import load_map
+    from wayfinder_jax.world.topview import crop_top_view
+
+    world, note = None, None
+    try:
+        world = load_map(name)
+    except (ValueError, OSError) as err:
+        note = f"map {name!r} could not be loaded ({err})"
+    flown_on = {r.map_sha256 for r in records} - {None}
+    if world is not None and flown_on and flown_on != {world.sha256()}:
+        world, note = None, f"map {name!r} has changed since the run (another sha256)"
+    views = []
+    for k, region in enumerate(regions):
+        entry = {"region": list(region), "image": None, "note": note}
+        if world is not None:
+            try:
+                box = Region(*region).validate(world)
+            except ValueError as err:
+                entry["note"] = str(err)
+            else:
+                entry["image"] = f"data/topview_{slug}_{k}.png"
+                crop_top_view(world, box, 1).save(data.parent / entry["image"])
+        views.append(entry)
+    return views
+
+
+def _link(path: Path, site: Path) -> str:
+    """A URL relative to the report's folder, ending in `/`."""
+    return quote(Path(os.path.relpath(path.resolve(), site.resolve())).as_posix()) + "/"
+
+
+def _write_js(path: Path, call: str, *args) -> None:
+    text = ", ".join(json.dumps(a, separators=(",", ":"), allow_nan=False) for a in args)
+    path.write_text(f"WF.{call}({text});\n")

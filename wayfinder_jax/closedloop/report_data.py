@@ -1,0 +1,203 @@
+"""What `wayfinder report` shows, as plain JSON-ready values (no files): the episodes'
+categories, each map's episode list, the episode chunks, and the tables, every cell a
+string already formatted (each rate with its 95% interval), so the page only lays them out.
+
+    tags = episode_tags(record)                  # ["failed", "failed recovery"]
+    listing = map_listing(records)                 # columns of the paged list
+    head, tail = prompt_frame(prompts)             # stored once; each prompt as its middle
+    tables = result_tables(summary) + tables_of("accounting", summary["accounting"])
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict
+
+from wayfinder_jax.closedloop.records import EpisodeRecord, QueryRecord
+from wayfinder_jax.intervals import format_rate
+from wayfinder_jax.paths.records import BUCKETS
+
+OUTCOMES = ("reached", "failed", "recovered", "failed recovery")
+"""The outcome filters: recovered = the low level alone failed and WayFinder reached the
+goal; failed recovery = the low level alone reached it and WayFinder failed."""
+
+RESULT_COLUMNS = (
+    ("episodes", "episodes", "count"), ("success", "success_rate", "rate"),
+    ("low level success", "low_level_success_rate", "rate"),
+    ("recovery", "recovery_rate", "rate"), ("failed recovery", "failed_recovery_rate", "rate"),
+    ("SPL", "spl", "{:.3f}"), ("rel. length", "relative_path_length", "{:.2f}"),
+    ("queries", "queries", "count"), ("queries / episode", "queries_per_episode", "{:.2f}"),
+    ("accepted", "accepted", "count"), ("parse errors", "parse_failures", "count"),
+    ("rejected", "rejected", "count"), ("client errors", "client_errors", "count"),
+    ("re-asks", "reasks", "count"), ("latency p50", "latency_p50_s", "{:.2f} s"),
+    ("latency p95", "latency_p95_s", "{:.2f} s"), ("prompt tokens", "prompt_tokens", "count"),
+    ("completion tokens", "completion_tokens", "count"),
+)
+"""(column, summary key, format) of the results table; "rate" prints the key's
+`_ci95` interval beside it."""
+INTERVAL_NOTE = ("[lo, hi]: 95% Wilson interval over the episodes (recovery: over the "
+                 "low-level failures; failed recovery: over the low-level successes)")
+
+
+def bucket_of(optimal: int) -> str:
+    """The difficulty bucket (`paths.records.BUCKETS`) of an optimal action count."""
+    return next(name for name, lo, hi in BUCKETS if lo <= optimal <= hi)
+
+
+def episode_tags(record: EpisodeRecord) -> list[str]:
+    """The `OUTCOMES` an episode belongs to: reached or failed, and recovered or failed
+    recovery where the low level alone did the opposite (neither when it was not flown)."""
+    tags = ["reached" if record.success else "failed"]
+    if record.success and record.low_level_success is False:
+        tags.append("recovered")
+    if not record.success and record.low_level_success is True:
+        tags.append("failed recovery")
+    return tags
+
+
+def ordered(records: list[EpisodeRecord]) -> list[EpisodeRecord]:
+    """One map's records in list order (path-set index, then path key): an episode's
+    position in it is its id in the report."""
+    return sorted(records, key=lambda r: (r.index, r.path))
+
+
+def map_listing(records: list[EpisodeRecord]) -> dict:
+    """Columns of one map's episode list, in `ordered` order (what the list, its filters
+    and its counts need, without trajectories or queries)."""
+    return {
+        "index": [r.index for r in records], "path": [r.path for r in records],
+        "optimal": [r.optimal for r in records], "steps": [r.steps for r in records],
+        "low_level_success": [r.low_level_success for r in records],
+        "queries": [len(r.queries) for r in records],
+        "tags": [episode_tags(r) for r in records],
+        "bucket": [bucket_of(r.optimal) for r in records],
+    }
+
+
+def chunks(records: list, size: int) -> list[list]:
+    """`records` cut into consecutive chunks of `size` (the last one shorter)."""
+    if size < 1:
+        raise ValueError(f"chunk size must be >= 1, got {size}")
+    return [records[k:k + size] for k in range(0, len(records), size)]
+
+
+def prompt_frame(prompts: list[str]) -> tuple[str, str]:
+    """The longest head and tail every prompt shares, never overlapping in any prompt: the
+    report stores them once and each prompt as what lies between."""
+    if not prompts:
+        return "", ""
+    head = os.path.commonprefix(prompts)
+    room = min(map(len, prompts)) - len(head)
+    tail = os.path.commonprefix([p[::-1] for p in prompts])[:room][::-1]
+    return head, tail
+
+
+def query_entry(query: QueryRecord, frame: tuple[str, str], kept: set[str] | None) -> dict:
+    """A query as the page shows it: its record with the prompt's middle (`prompt_frame`)
+    and `state_map`: "kept" (in state_maps/), "missing" (not saved, e.g. a run made before
+    state maps were) or "none" (no image sent)."""
+    head, tail = frame
+    if query.image_sha256 is None:
+        state_map = "none"
+    else:
+        state_map = "kept" if kept is not None and query.image_sha256 in kept else "missing"
+    return {**asdict(query), "prompt": query.prompt[len(head):len(query.prompt) - len(tail)],
+            "state_map": state_map}
+
+
+def episode_entry(record: EpisodeRecord, position: int, region: int,
+                  frame: tuple[str, str], kept: set[str] | None) -> dict:
+    """One episode of a chunk: where it lies in its map's list, its region's number in the
+    map's `regions`, the outcome and everything the picture and the queries need."""
+    fields = ("index", "path", "start", "goal", "optimal", "success", "steps",
+              "final_distance", "trajectory", "events", "waypoints", "low_level_success",
+              "low_level_steps")
+    return {"position": position, "region": region,
+            **{name: getattr(record, name) for name in fields},
+            "queries": [query_entry(q, frame, kept) for q in record.queries]}
+
+
+def _cell(summary: dict, key: str, kind: str) -> str:
+    value = summary.get(key)
+    if kind == "rate":
+        return format_rate(value, summary.get(f"{key}_ci95"))
+    if value is None:
+        return "-"
+    return f"{value:,}" if kind == "count" else kind.format(value)
+
+
+def result_tables(summary: dict) -> list[dict]:
+    """The results table (a row per summary.json row) and WayFinder's success per
+    difficulty bucket on each map: `{"title", "note", "columns", "rows"}`, cells strings."""
+    rows = [[r["label"], r["map"], r["observed"] or "-", r["ablation"] or "-",
+             *(_cell(r["summary"], key, kind) for _, key, kind in RESULT_COLUMNS)]
+            for r in summary["rows"]]
+    results = {"title": "Results", "note": INTERVAL_NOTE, "rows": rows,
+               "columns": ["label", "map", "observed", "ablation",
+                           *(name for name, _, _ in RESULT_COLUMNS)]}
+    buckets = [[name, bucket, _cell(values, "episodes", "count"),
+                _cell(values, "success_rate", "rate")]
+               for name, per_map in summary.get("maps", {}).items()
+               for bucket, values in per_map.get("buckets", {}).items()]
+    by_bucket = {"title": f"{summary.get('label', 'WayFinder')}: success by difficulty "
+                          f"(optimal action count)",
+                 "note": "[lo, hi]: 95% Wilson interval over the bucket's episodes",
+                 "columns": ["map", "optimal", "episodes", "success"], "rows": buckets}
+    return [results, by_bucket] if buckets else [results]
+
+
+def _shown(value) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, int):
+        return f"{value:,}"
+    if isinstance(value, float):
+        return f"{value:,.2f}" if abs(value) >= 100 else f"{value:.4g}"
+    return value if isinstance(value, str) else json.dumps(value)
+
+
+def _row_cells(values: dict, columns: list[str]) -> list[str]:
+    """Cells of one row; a `<name>_rate` with a `<name>_rate_ci95` beside it prints both."""
+    return [format_rate(values[c], values.get(f"{c}_ci95")) if c.endswith("_rate")
+            and isinstance(values.get(c), float) else _shown(values.get(c)) for c in columns]
+
+
+def _columns(rows: list[dict]) -> list[str]:
+    names = list(dict.fromkeys(k for row in rows for k in row))
+    return [n for n in names if not (n.endswith("_ci95") and n[:-5] in names)]
+
+
+def _keyed(value):
+    """A list of dicts as a dict keyed by position ("1", "2", ...); anything else as is."""
+    if isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
+        return {str(k + 1): v for k, v in enumerate(value)}
+    return value
+
+
+def tables_of(title: str, value) -> list[dict]:
+    """Tables of a JSON value whose shape is not known in advance (summary.json's
+    `accounting`): a dict of flat dicts is one table, a row per key; a dict of such dicts a
+    table per key; scalars beside them a two-column table; a list of flat dicts a table."""
+    value = _keyed(value)
+    if not isinstance(value, dict):
+        return [{"title": title, "note": "", "columns": ["value"], "rows": [[_shown(value)]]}]
+    value = {k: _keyed(v) for k, v in value.items()}
+    scalars = {k: v for k, v in value.items() if not isinstance(v, dict)}
+    nested = {k: v for k, v in value.items() if isinstance(v, dict)}
+    tables = []
+    if scalars:
+        tables.append({"title": title, "note": "", "columns": ["", "value"],
+                       "rows": [[k, c] for k, c in zip(scalars, _row_cells(
+                           scalars, list(scalars)), strict=True)
+                                if not (k.endswith("_ci95") and k[:-5] in scalars)]})
+    if nested and not any(isinstance(v, dict) for row in nested.values() for v in row.values()):
+        columns = _columns(list(nested.values()))
+        tables.append({"title": title if not scalars else f"{title}: rows", "note": "",
+                       "columns": ["", *columns],
+                       "rows": [[k, *_row_cells(row, columns)] for k, row in nested.items()]})
+    else:
+        tables += [t for k, v in nested.items() for t in tables_of(f"{title}: {k}", v)]
+    return tables
