@@ -1,6 +1,10 @@
-"""Hand-made `EpisodeRecord`s and `QueryRecord`s for the closed-loop readers' tests."""
+"""Hand-made `EpisodeRecord`s and `QueryRecord`s for the closed-loop readers' tests, and a
+run directory holding them."""
 
 from __future__ import annotations
+
+import json
+from pathlib import Path
 
 from wayfinder_jax.closedloop.records import EpisodeRecord, QueryRecord
 
@@ -19,9 +23,28 @@ def record(path, success, steps, ll_success, ll_steps, optimal=4, queries=(), **
 
 
 def query(decision, latency, overhead, reason=None, prompt=None, completion=None,
-          reask=False):
+          reask=False, **over):
     """A query with its decision, latency and host overhead (s) and token counts."""
-    return QueryRecord(step=0, pose=[0.0, 0.0, 0.0], prompt="", image_sha256=None,
-                       answer=None, model=None, decision=decision, reason=reason,
-                       waypoint=None, latency_s=latency, overhead_s=overhead,
-                       prompt_tokens=prompt, completion_tokens=completion, reask=reask)
+    return QueryRecord(**{"step": 0, "pose": [0.0, 0.0, 0.0], "prompt": "",
+                          "image_sha256": None, "answer": None, "model": None,
+                          "decision": decision, "reason": reason, "waypoint": None,
+                          "latency_s": latency, "overhead_s": overhead, "prompt_tokens": prompt,
+                          "completion_tokens": completion, "reask": reask, **over})
+
+
+def write_run_dir(directory: Path, records: list[EpisodeRecord], label: str = "gemma3:27b",
+                  **summary_keys) -> Path:
+    """A run directory as `wayfinder eval` leaves it (config.json, episodes.jsonl,
+    summary.json with one row per map, `summary_keys` added to summary.json)."""
+    from wayfinder_jax.closedloop.metrics import summarize_run
+
+    directory.mkdir(parents=True)
+    (directory / "config.json").write_text(json.dumps({"split": "test", "model": label}))
+    (directory / "episodes.jsonl").write_text(
+        "".join(json.dumps(r.to_json()) + "\n" for r in records))
+    maps = {m: summarize_run([r for r in records if r.map == m]) for m in {r.map for r in records}}
+    rows = [{"label": label, "map": m, "observed": "partial", "ablation": "I", "summary": s}
+            for m, s in maps.items()]
+    (directory / "summary.json").write_text(json.dumps(
+        {"label": label, "rows": rows, "maps": maps, **summary_keys}))
+    return directory
