@@ -97,8 +97,16 @@ def open_episode(page, path: str) -> None:
 
 
 def images_loaded(page) -> list:
+    """[src, natural width] of every <img> (0: it did not load)."""
     return page.evaluate("Promise.all([...document.images].map(i => i.decode().then(() => "
                          "[i.getAttribute('src'), i.naturalWidth], () => [i.src, 0])))")
+
+
+def top_view_width(page) -> int:
+    """The natural width of the open episode's map picture (0: it did not load)."""
+    return page.evaluate("(() => { const i = new Image(); i.src = document.querySelector("
+                         "'#episode svg image').getAttribute('href'); return i.decode()"
+                         ".then(() => i.naturalWidth, () => 0); })()")
 
 
 def check_counts(page, run: Path) -> list:
@@ -148,6 +156,7 @@ def test_planner_report(runs, page):
     loaded = images_loaded(page)
     assert len(loaded) == len(asked[0].queries) and all(width > 0 for _, width in loaded), loaded
     assert all(src.startswith("../state_maps/") for src, _ in loaded)
+    assert top_view_width(page) == 41  # mini at 1 px per metre
     page.call("Emulation.setDeviceMetricsOverride", width=1280, height=900, deviceScaleFactor=1,
               mobile=False)
     page.evaluate("document.querySelector('#maps').scrollIntoView()")

@@ -65,7 +65,7 @@ def write_report(run_dir: str | os.PathLike, out: str | os.PathLike | None = Non
     config = _read_config(run / CONFIG_FILE)
     summary = read_summary(run)
     records = load_episodes(run / EPISODES_FILE)
-    target = Path(out) if out is not None else run / REPORT_DIR
+    target = (Path(out) if out is not None else run / REPORT_DIR).resolve()
     _check_target(target)
     staging = target.with_name(f".{target.name}.tmp-{os.getpid()}")
     shutil.rmtree(staging, ignore_errors=True)
@@ -113,6 +113,7 @@ def _move_into_place(staging: Path, target: Path) -> None:
     """Rename the finished `staging` folder to `target`, replacing an earlier report."""
     if target.exists():
         old = target.with_name(f".{target.name}.old-{os.getpid()}")
+        shutil.rmtree(old, ignore_errors=True)
         os.replace(target, old)
         os.replace(staging, target)
         shutil.rmtree(old, ignore_errors=True)
