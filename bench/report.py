@@ -15,8 +15,9 @@ maps with --queries (20,000) spread over them; random-walk trajectories, prompts
 `build_prompt` on those walks, made-up answers, and one tiny PNG written under each
 query's image name. It is synthetic: only its sizes are realistic, not its flights.
 
-value: the list-rendered time (ms, median); baseline: the 1 s first-paint target;
-ratio = value / baseline (below 1 meets it). `--quick`: one build and one page load.
+value: the list-rendered time (ms, median); baseline: the first contentful paint of a
+one-paragraph static page in the same browser, same run (the browser's own floor); ratio =
+value / baseline. The target (1 s to the list) is printed beside it. `--quick`: one build and one page load.
 Ends with one JSON line.
 """
 
@@ -104,7 +105,7 @@ def synthetic_run(directory: Path, episodes: int, queries: int, seed: int = 0) -
                     waypoint=None if decision in ("parse_error", "client_error") else [wx, wy],
                     reason=None if decision == "accepted" else "occupied",
                     server=f"http://gpu-{k % 2}:11434", retries=int(rng.random() < 0.05),
-                    server_errors=["http://gpu-1:11434: 503"] if rng.random() < 0.02 else []))
+                    server_errors=[["http://gpu-1:11434", "LLMHTTPError: HTTP 503"]] if rng.random() < 0.02 else []))
             success = bool(rng.random() < 0.8)
             records.append(EpisodeRecord(
                 map=name, index=i, path=f"{start[0]},{start[1]},{start[2]}->{goal[0]},{goal[1]}",
@@ -140,6 +141,16 @@ def page_timings(page, url: str, last_episode: str) -> dict:
     opened = page.evaluate("performance.getEntriesByName('wf-episode-rendered').at(-1).startTime"
                            " - window.asked")
     return {"first_paint_ms": paint, "list_ms": listed, "episode_ms": opened}
+
+
+def blank_paint_ms(page, scratch: Path) -> float:
+    """First contentful paint of a one-paragraph static page: the browser's own floor."""
+    blank = scratch / "blank.html"
+    blank.write_text("<!doctype html><title>blank</title><p>blank</p>")
+    page.navigate("about:blank")
+    page.navigate(blank.as_uri())
+    return page.wait_for("performance.getEntriesByType('paint').find(e => e.name === "
+                         "'first-contentful-paint')?.startTime", 10, "a first paint")
 
 
 def screenshot(page, path: Path, episode: str) -> None:
@@ -194,6 +205,8 @@ def main() -> int:
             page = browser.new_page()
             loads = [page_timings(page, index.as_uri(), last)
                      for _ in range(1 if args.quick else args.loads)]
+            floor = statistics.median(blank_paint_ms(page, scratch)
+                                      for _ in range(1 if args.quick else args.loads))
             if args.screenshot:
                 asked = next((f"map={m['slug']}&episode={i}" for m in maps
                               for i, n in enumerate(m["list"]["queries"]) if n), last)
@@ -207,13 +220,14 @@ def main() -> int:
               f"{report_size(state_maps) / 1e6 if state_maps.is_dir() else 0:.1f} MB (linked, "
               f"not copied); in Chromium (median of {len(loads)}): first contentful paint "
               f"{median['first_paint_ms']:.0f} ms, list rendered {median['list_ms']:.0f} ms, "
-              f"last episode opened in {median['episode_ms']:.0f} ms; load average "
+              f"last episode opened in {median['episode_ms']:.0f} ms (a blank page's "
+              f"first paint {floor:.0f} ms; target {TARGET_MS:.0f} ms); load average "
               f"{os.getloadavg()[0]:.2f}", file=sys.stderr)
         if errors:
             print(f"console errors: {errors}", file=sys.stderr)
         print(json.dumps({"metric": "report_list_rendered_ms", "value": round(median["list_ms"], 1),
-                          "unit": "ms", "baseline": TARGET_MS,
-                          "ratio": round(median["list_ms"] / TARGET_MS, 3)}))
+                          "unit": "ms", "baseline": round(floor, 1),
+                          "ratio": round(median["list_ms"] / floor, 3)}))
         return 1 if errors else 0
     finally:
         shutil.rmtree(scratch, ignore_errors=True)

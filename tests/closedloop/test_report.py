@@ -114,7 +114,7 @@ def run_dir(tmp_path):
     kept_sha = hashlib.sha256(png).hexdigest()
     asked = [query("accepted", 1.5, 0.1, prompt=10, completion=20, image_sha256=kept_sha,
                    answer="[WAYPOINT]: (3, 4)", waypoint=[3, 4], server="http://a",
-                   retries=1, server_errors=["http://b: refused"]),
+                   retries=1, server_errors=[["http://b", "LLMConnectionError: refused"]]),
              query("parse_error", 0.5, 0.1, reason="no [WAYPOINT] tag", image_sha256="f" * 64,
                    answer="I do not know"),
              query("rejected", None, 0.1, reason="occupied", reask=True, waypoint=[1.0, 1.0])]
@@ -154,7 +154,7 @@ def test_report_files_and_data(run_dir, monkeypatch):
     queries = episodes[1]["queries"]
     assert [q["state_map"] for q in queries] == ["kept", "missing", "none"]
     assert [q["decision"] for q in queries] == ["accepted", "parse_error", "rejected"]
-    assert queries[0]["server_errors"] == ["http://b: refused"] and queries[2]["reask"] is True
+    assert queries[0]["server_errors"] == [["http://b", "LLMConnectionError: refused"]] and queries[2]["reask"] is True
     assert read_js(site / "data" / "episodes_mini_2.js", "chunk")[2][0]["path"] == "p4"
     assert report_size(site) >= sum(f.stat().st_size for f in site.rglob("*") if f.is_file())
 

@@ -182,7 +182,7 @@ def test_pages_chunks_and_every_decision(tmp_path, page, monkeypatch):
     """120 hand-made episodes: three pages, two chunks, each decision and a re-ask."""
     asked = [query(d, 0.25, 0.01, reason=None if d == "accepted" else f"why {d}",
                    answer=None if d == "client_error" else f"answer {d}", reask=d == "rejected",
-                   server_errors=["http://b:11434: connection refused"])
+                   server_errors=[["http://b:11434", "LLMConnectionError: connection refused"]])
              for d in ("parse_error", "rejected", "client_error", "accepted")]
     records = [record(f"p{i:03d}", i % 3 > 0, 9, i % 2 > 0, 9, index=i, map="mini",
                       region=[-20, -20, 20, 20], trajectory=[[0, 0, 0], [1, 0, 0]],

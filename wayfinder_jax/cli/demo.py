@@ -41,6 +41,8 @@ def main(args) -> int:
           f"episode), {wf['rejected']} rejected, {wf['parse_failures']} unparsable")
     print("wrote " + ", ".join(str(p) for p in result.written)
           + f", {out / 'episodes.jsonl'}, {out / 'figures'}, {out / 'depth_examples.png'}")
+    if result.report is not None:
+        print(f"browse every episode and query: {result.report} (open it in a browser)")
     print(f"the same run from the command line: wayfinder eval --map neighborhood "
           f"--high-level planner --paths {out / 'paths.npz'} --out {out}")
     print(LIVE_HINT)

@@ -123,6 +123,8 @@ def add_eval_arguments(p, *, suite: bool = False) -> None:
     g.add_argument("--out", metavar="DIR", help="run directory (default runs/eval/<run name>)"
                    if not suite else "suite directory (default runs/ablations/<run name>)")
     g.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    g.add_argument("--no-report", action="store_true",
+                   help="skip RUN/report/index.html (`wayfinder report RUN` writes it later)")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -162,6 +164,9 @@ def _eval(args) -> int:
         return 1
     _print_tables(result.tables, result.written)
     _print_servers(result.out)
+    if result.report is not None:
+        print(f"report: {result.report} (open it in a browser; `wayfinder report "
+              f"{result.out}` rewrites it)")
     if options.json:
         print(json.dumps(_json_line(result, options), allow_nan=False))
     sys.stdout.flush()

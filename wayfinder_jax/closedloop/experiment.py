@@ -70,6 +70,8 @@ class RunResult:
     wall_s: float
     stopped: str | None = None
     """Why the run stopped before every path was flown (`--max-queries-total`), or None."""
+    report: Path | None = None
+    """`RUN/report/index.html` (None: `--no-report`, or it could not be written)."""
 
 
 @dataclass(frozen=True)
@@ -308,7 +310,22 @@ def run_eval(options: EvalOptions, reporter: Reporter | None = None) -> RunResul
         "label": label, "low_level": options.low_level, "maps": everything,
         "wall_s": round(wall, 3), "config": config.to_json(), "rows": rows,
         "accounting": accounting(log.records), "stopped": stopped}))
-    return RunResult(out, label, per_map, rows, tables, written, wall, stopped)
+    report = None if options.no_report else _write_report(out)
+    return RunResult(out, label, per_map, rows, tables, written, wall, stopped, report)
+
+
+def _write_report(out: Path) -> Path | None:
+    """`RUN/report/index.html` (`closedloop.report`), or None with a warning when it cannot
+    be written: the run itself is complete either way."""
+    import warnings
+
+    from wayfinder_jax.closedloop.report import write_report
+
+    try:
+        return write_report(out)
+    except ValueError as err:
+        warnings.warn(f"the run's report was not written: {err}", stacklevel=3)
+        return None
 
 
 def run_rows(records: list, low_level: dict[str, dict[str, bool]], label: str,

@@ -323,7 +323,7 @@ const WF = (() => {
       ["tokens", q.prompt_tokens == null && q.completion_tokens == null ? "not reported"
         : `${q.prompt_tokens ?? "-"} prompt, ${q.completion_tokens ?? "-"} completion`],
       ["retries", String(q.retries)],
-      ["server errors", q.server_errors.length ? q.server_errors.join("\n") : "none"],
+      ["server errors", q.server_errors.length ? q.server_errors.map(e => e.join(": ")).join("\n") : "none"],
     ];
     return el("section", {class: "query", "data-query": k},
       el("h4", {}, `Query ${k + 1} at step ${q.step}: `,
