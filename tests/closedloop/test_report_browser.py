@@ -22,9 +22,11 @@ from wayfinder_jax.closedloop.report import write_report
 
 REPO = Path(__file__).resolve().parents[2]
 CHROMIUM = find_chromium()
-pytestmark = pytest.mark.skipif(
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(
     CHROMIUM is None,
-    reason=f"no headless Chromium (`chromium` on PATH or /usr/bin/chromium): {INSTALL_HINT}")
+    reason=f"no headless Chromium (`chromium` on PATH or /usr/bin/chromium): {INSTALL_HINT}")]
+"""Slow: a planner run and a browser (about 15 s); the quick loop checks the report's data
+without a browser (test_report.py)."""
 
 
 def artifacts() -> Path:
