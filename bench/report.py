@@ -17,7 +17,8 @@ query's image name. It is synthetic: only its sizes are realistic, not its fligh
 
 value: the list-rendered time (ms, median); baseline: the first contentful paint of a
 one-paragraph static page in the same browser, same run (the browser's own floor); ratio =
-value / baseline. The target (1 s to the list) is printed beside it. `--quick`: one build and one page load.
+value / baseline. The target (1 s to the list) is printed beside it. `--quick`: one build
+and one page load.
 Ends with one JSON line.
 """
 
@@ -105,7 +106,8 @@ def synthetic_run(directory: Path, episodes: int, queries: int, seed: int = 0) -
                     waypoint=None if decision in ("parse_error", "client_error") else [wx, wy],
                     reason=None if decision == "accepted" else "occupied",
                     server=f"http://gpu-{k % 2}:11434", retries=int(rng.random() < 0.05),
-                    server_errors=[["http://gpu-1:11434", "LLMHTTPError: HTTP 503"]] if rng.random() < 0.02 else []))
+                    server_errors=([["http://gpu-1:11434", "LLMHTTPError: HTTP 503"]]
+                                   if rng.random() < 0.02 else [])))
             success = bool(rng.random() < 0.8)
             records.append(EpisodeRecord(
                 map=name, index=i, path=f"{start[0]},{start[1]},{start[2]}->{goal[0]},{goal[1]}",

@@ -154,7 +154,8 @@ def test_report_files_and_data(run_dir, monkeypatch):
     queries = episodes[1]["queries"]
     assert [q["state_map"] for q in queries] == ["kept", "missing", "none"]
     assert [q["decision"] for q in queries] == ["accepted", "parse_error", "rejected"]
-    assert queries[0]["server_errors"] == [["http://b", "LLMConnectionError: refused"]] and queries[2]["reask"] is True
+    assert queries[0]["server_errors"] == [["http://b", "LLMConnectionError: refused"]]
+    assert queries[2]["reask"] is True
     assert read_js(site / "data" / "episodes_mini_2.js", "chunk")[2][0]["path"] == "p4"
     assert report_size(site) >= sum(f.stat().st_size for f in site.rglob("*") if f.is_file())
 

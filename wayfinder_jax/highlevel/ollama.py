@@ -94,7 +94,8 @@ class OllamaClient:
             text=message["content"], model=text_field(obj.get("model")) or self.model,
             latency_s=latency, prompt_tokens=token_count(obj.get("prompt_eval_count")),
             completion_tokens=token_count(obj.get("eval_count")),
-            finish_reason=text_field(obj.get("done_reason")), raw=obj, server=self.base_url, retries=retries)
+            finish_reason=text_field(obj.get("done_reason")), raw=obj, server=self.base_url,
+            retries=retries)
         if resp.finish_reason == "length":
             raise LLMCutOff(resp)
         return resp

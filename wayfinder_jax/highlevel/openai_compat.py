@@ -109,7 +109,8 @@ class OpenAIClient:
             text=text, model=text_field(obj.get("model")) or self.model, latency_s=latency,
             prompt_tokens=token_count(usage.get("prompt_tokens")),
             completion_tokens=token_count(usage.get("completion_tokens")),
-            finish_reason=text_field(choices[0].get("finish_reason")), raw=obj, server=self.base_url, retries=retries)
+            finish_reason=text_field(choices[0].get("finish_reason")), raw=obj,
+            server=self.base_url, retries=retries)
         if resp.finish_reason == "length":
             raise LLMCutOff(resp)
         return resp

@@ -4,17 +4,17 @@
     pool.query(prompt, png)          # the least-loaded healthy server answers
 
 A lab serving a large model runs replicas; the serving engine scales, the client spreads
-over it. Each query goes to the server with the fewest queries in flight (ties: the one
-listed first) among those not backed off, waiting while every server is at its own
-in-flight limit; among equally loaded ones, the one given fewest queries so far (then the
-one listed first), so even one query at a time spreads over them. A server that fails a query (no connection, a timeout: one that stalls
-runs into the query's deadline, an HTTP error after its own retries) is backed off for
-`backoff_s * 2**(failures - 1)` seconds (at most `backoff_max_s`), and the query goes to the
-next server at once; the answer names the server that gave it and lists the failures before
-it (`LLMResponse.server`, `.server_errors`). Only when every server has failed the same
-query does it fail, with the last server's error. What was answered never depends on which
-server answered: the servers serve the same model with the same options, so a run's
-outcomes are those of one server (tests/highlevel/test_servers.py kills one of three).
+over it. Each query goes to the server with the fewest queries in flight among those not
+backed off, waiting while every server is at its own in-flight limit; among equally loaded
+ones, the one given fewest queries so far (then the one listed first), so even one query at
+a time spreads over them. A server that fails a query (no connection, a timeout: one that
+stalls runs into the query's deadline, an HTTP error after its own retries) is backed off
+for `backoff_s * 2**(failures - 1)` seconds (at most `backoff_max_s`), and the query goes
+to the next server at once; the answer names the server that gave it and lists the failures
+before it (`LLMResponse.server`, `.server_errors`). Only when every server has failed the
+same query does it fail, with the last server's error. What was answered never depends on
+which server answered: the servers serve the same model with the same options, so a run's
+outcomes are those of one server (tests/closedloop/test_servers_run.py kills one of three).
 """
 
 from __future__ import annotations
@@ -126,8 +126,8 @@ class ServerPool:
                         and self._in_flight[i] < self.max_in_flight_each]
                 if free:
                     up = [i for i in free if self._down_until[i] <= now]
-                    i = (min(up, key=lambda k: (self._in_flight[k], self._sent[k], k)) if up else
-                         min(free, key=lambda k: (self._down_until[k], k)))
+                    i = (min(up, key=lambda k: (self._in_flight[k], self._sent[k], k))
+                         if up else min(free, key=lambda k: (self._down_until[k], k)))
                     self._in_flight[i] += 1
                     self._sent[i] += 1
                     return i
