@@ -86,7 +86,8 @@ def test_a_query_budget_stops_cleanly_and_the_same_command_resumes(mini_paths_fi
                                                                   capsys):
     flags = ["--high-level", "planner", "--limit", "30"]
     whole = tmp_path / "whole"
-    assert main(args(mini_paths_file, whole, *flags)) == 0
+    assert main(args(mini_paths_file, whole, *flags, "--no-report")) == 0
+    assert not (whole / "report").exists() and "report:" not in capsys.readouterr().out
     asked = json.loads((whole / "summary.json").read_text())["accounting"]["total"]["queries"]
     assert asked > 6
     part = tmp_path / "part"
@@ -101,6 +102,8 @@ def test_a_query_budget_stops_cleanly_and_the_same_command_resumes(mini_paths_fi
     assert main(args(mini_paths_file, part, *flags)) == 0  # resumed without a budget
     assert outcomes(part) == outcomes(whole)
     assert json.loads((part / "summary.json").read_text())["stopped"] is None
+    index = part / "report" / "index.html"  # each eval writes the run's report
+    assert index.is_file() and f"report: {index}" in capsys.readouterr().out
 
 
 def test_servers_file_is_read_and_checked(tmp_path, capsys):

@@ -3,7 +3,9 @@
     RUN/config.json       what the run is (split, subset, policy digest, client, settings)
     RUN/episodes.jsonl    one `EpisodeRecord.to_json()` line per finished episode
     RUN/low_level.json    per map, path key -> the low level's success on every path considered
-    RUN/summary.json      the table rows and per-map summaries (rewritten by each command)
+    RUN/summary.json      the table rows, per-map summaries, `accounting` (what the queries
+                          cost per map, model and server) and `stopped` (a query budget's
+                          stop, or null); rewritten by each command
     RUN/tables.md, *.csv  the paper's Tables I-V (`closedloop.tables`)
     RUN/figures/          trajectories and one state map per map (`closedloop.figures`)
     RUN/state_maps/       every state map sent, as `<image_sha256>.png` (the queries' field)
