@@ -85,3 +85,22 @@ def test_bad_values_stop_at_the_command_line(argv, message, capsys):
     err = capsys.readouterr().err
     assert info.value.code == 2 and message in err
     assert "Traceback" not in err and "secret" not in err
+
+
+def test_the_command_keeps_compiled_programs_in_the_cache_dir(tmp_path, monkeypatch):
+    """`use_compilation_cache` points JAX at cache_dir()/jax, and leaves a setting alone."""
+    import jax
+
+    from wayfinder_jax.cachedir import use_compilation_cache
+
+    before = jax.config.jax_compilation_cache_dir
+    monkeypatch.setenv("WAYFINDER_CACHE", str(tmp_path))
+    try:
+        jax.config.update("jax_compilation_cache_dir", None)
+        assert use_compilation_cache() == tmp_path / "jax"
+        assert jax.config.jax_compilation_cache_dir == str(tmp_path / "jax")
+        jax.config.update("jax_compilation_cache_dir", "/elsewhere")
+        assert use_compilation_cache() is None
+        assert jax.config.jax_compilation_cache_dir == "/elsewhere"
+    finally:
+        jax.config.update("jax_compilation_cache_dir", before)

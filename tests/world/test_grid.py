@@ -243,3 +243,26 @@ def test_a_cache_meta_of_the_wrong_structure_is_rebuilt(write_small_map, tmp_pat
         again = load_grid(world, "cpu", show_progress=False)
     assert np.array_equal(again.depth, grid.depth)
     assert json.loads((grid.path / "meta.json").read_text())["num_states"] == grid.num_states
+
+
+def test_a_cache_checked_once_is_not_checked_again_until_a_file_moves(mini_map, tmp_path,
+                                                                       monkeypatch):
+    """verified.json: the CRC-32 runs again only for a file whose size, mtime or inode moved."""
+    import wayfinder_jax.world.grid as grid_module
+
+    monkeypatch.setenv("WAYFINDER_CACHE", str(tmp_path))
+    region = Region(-20, -20, -5, -5)
+    grid = load_grid(mini_map, "cpu", region=region, show_progress=False)
+    path = grid_path(mini_map, grid.preset, region)
+    stamps = json.loads((path / "verified.json").read_text())
+    assert sorted(stamps) == sorted(grid_module.ARRAYS)
+    crcs = []
+    real = grid_module._crc_file
+    monkeypatch.setattr(grid_module, "_crc_file", lambda f: crcs.append(f.name) or real(f))
+    load_grid(mini_map, "cpu", region=region, show_progress=False)
+    assert crcs == []
+    data = (path / "cells.npy").read_bytes()
+    (path / "cells.npy").unlink()
+    (path / "cells.npy").write_bytes(data)  # the same bytes in a new file: checked again
+    load_grid(mini_map, "cpu", region=region, show_progress=False)
+    assert crcs == ["cells.npy"]

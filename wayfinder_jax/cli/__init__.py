@@ -20,9 +20,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)  # --help ends here, before JAX is set up
+    from wayfinder_jax.cachedir import use_compilation_cache
     from wayfinder_jax.devices import use_all_cpu_cores
 
     use_all_cpu_cores()
+    try:
+        use_compilation_cache()
+    except ValueError as err:  # an unusable cache directory: said where it is first needed
+        print(f"wayfinder: compiled programs are not kept ({err})", file=sys.stderr)
     try:
         return int(args.run(args) or 0)
     except ValueError as err:

@@ -275,6 +275,29 @@ def _crc_file(path: Path, chunk: int = 1 << 24) -> int:
 
 
 ARRAYS = ("depth", "next_state", "cells", "cell_index", "bound_distance")
+VERIFIED_FILE = "verified.json"
+"""Each array file's `_stamp` when its CRC-32 last matched: a load recomputes the CRC only of
+a file whose size, modification time or inode moved since (a whole-map depth file's CRC
+costs 0.7 s, on every command)."""
+
+
+def _stamp(file: Path) -> list[int]:
+    st = file.stat()
+    return [st.st_size, st.st_mtime_ns, st.st_ino]
+
+
+def _write_stamps(path: Path, stamps: dict) -> None:
+    tmp = path / f"{VERIFIED_FILE}.{os.getpid()}.tmp"
+    tmp.write_text(json.dumps(stamps, sort_keys=True))
+    os.replace(tmp, path / VERIFIED_FILE)
+
+
+def _read_stamps(path: Path) -> dict:
+    try:
+        stamps = json.loads((path / VERIFIED_FILE).read_text())
+    except (OSError, ValueError):
+        return {}
+    return stamps if isinstance(stamps, dict) else {}
 
 
 def _pid_alive(pid: int) -> bool:
@@ -368,6 +391,7 @@ def build_grid(world: Map, preset: Preset, region: Region, out: Path,
         "crc32": {name: _crc_file(tmp / f"{name}.npy") for name in ARRAYS},
     }
     (tmp / "meta.json").write_text(json.dumps(meta, indent=2))
+    _write_stamps(tmp, {name: _stamp(tmp / f"{name}.npy") for name in ARRAYS})
     shutil.rmtree(out, ignore_errors=True)
     tmp.rename(out)
 
@@ -388,6 +412,7 @@ def _verify(path: Path, world: Map, preset: Preset, region: Region) -> str | Non
         if meta.get(key) != value:
             return f"stale cache: {key} is {meta.get(key)!r}, expected {value!r}"
     n = meta["num_states"]
+    stamps, checked = _read_stamps(path), {}
     shapes = {"depth": ((n, *expected["image_shape"]), np.uint8),
               "next_state": ((n, NUM_ACTIONS), np.int32),
               "cells": ((n // NUM_HEADINGS, 2), np.int32),
@@ -401,8 +426,14 @@ def _verify(path: Path, world: Map, preset: Preset, region: Region) -> str | Non
             return f"{name}.npy unreadable ({err})"
         if arr.shape != tuple(shape) or arr.dtype != dtype:
             return f"{name}.npy has shape {arr.shape} {arr.dtype}, expected {shape} {dtype}"
-        if _crc_file(file) != meta["crc32"].get(name):
+        checked[name] = _stamp(file)
+        if stamps.get(name) != checked[name] and _crc_file(file) != meta["crc32"].get(name):
             return f"{name}.npy fails its CRC-32 check (corrupt)"
+    if checked != stamps:
+        try:
+            _write_stamps(path, checked)
+        except OSError:
+            pass  # a read-only cache is checked in full every time
     return None
 
 
