@@ -178,9 +178,11 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
         new = np.flatnonzero(done[:n] & ~reported)  # padding episodes are not reported
         if not new.size:
             return
-        traj, events = np.asarray(o.trajectory[new]), np.asarray(o.events[new])
-        success, steps = np.asarray(o.success[new]), np.asarray(o.steps[new])
-        final = np.asarray(o.final_distance[new])
+        # whole arrays to the host, then indexed there: a device gather with `new`'s
+        # ever-changing length would compile a program per length
+        traj, events = np.asarray(o.trajectory)[new], np.asarray(o.events)[new]
+        success, steps = np.asarray(o.success)[new], np.asarray(o.steps)[new]
+        final = np.asarray(o.final_distance)[new]
         for j, i in enumerate(new):
             k = int(steps[j])
             ev = [[int(t), "trigger" if e == EVENT_TRIGGER else "waypoint_reached"]
@@ -257,9 +259,8 @@ class _HostRound:
         eps = np.asarray(slots.pool.episode)[waiting]
         times = np.asarray(slots.env.time)[waiting]
         goals = np.asarray(slots.env.goal)[waiting]
-        maps = (np.asarray(slots.global_map[jnp.asarray(waiting)]) if self.truth is None
-                else None)
-        traj = np.asarray(out.trajectory[jnp.asarray(eps)])
+        maps = np.asarray(slots.global_map)[waiting] if self.truth is None else None
+        traj = np.asarray(out.trajectory)[eps]  # host-side indexing, as in `finish`
         contexts = []
         for w, ep in enumerate(eps):
             path = poses_of_states(self.state_xy, traj[w][:times[w] + 1]).astype(float)

@@ -27,6 +27,7 @@ from functools import partial
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from wayfinder_jax.agent.lowlevel import LowLevel, low_level_actions
@@ -126,7 +127,15 @@ def _load(env_params: EnvParams, episodes: Episodes, episode):
 
 
 def init_loop(st: LoopStatics, env_params: EnvParams, episodes: Episodes, slots: int):
-    """Slots holding the first `slots` queued episodes, and empty outcomes."""
+    """Slots holding the first `slots` queued episodes, and empty outcomes (one compiled
+    program: run op by op, its few hundred operations would each compile on their own)."""
+    horizon = padded_count(int(np.max(np.asarray(episodes.limit))) + 1)  # nearby limits
+    return _init_loop(st, env_params, episodes, slots, horizon)       # share a program
+
+
+@partial(jax.jit, static_argnames=("st", "slots", "horizon"))
+def _init_loop(st: LoopStatics, env_params: EnvParams, episodes: Episodes, slots: int,
+               horizon: int):
     n = episodes.size
     pool = Pool.start(episodes.order, slots)
     env = _load(env_params, episodes, pool.episode)
@@ -136,7 +145,6 @@ def init_loop(st: LoopStatics, env_params: EnvParams, episodes: Episodes, slots:
     if st.map_shape is not None:
         maps = jnp.where(pool.active[:, None, None], _raytrace(st, env_params, maps, env),
                          maps)
-    horizon = padded_count(int(jnp.max(episodes.limit)) + 1)  # nearby limits share a program
     out = Outcomes(done=jnp.zeros(n, bool), success=jnp.zeros(n, bool),
                    steps=jnp.zeros(n, jnp.int32), final_distance=jnp.zeros(n, jnp.float32),
                    trajectory=jnp.full((n, horizon), NO_STATE, jnp.int32)
