@@ -4,8 +4,9 @@
 
 value: seconds of `python -m wayfinder_jax.cli demo` in a fresh process with an empty
 `WAYFINDER_CACHE` (crop cache build, paths, low level, WayFinder + planner, figures;
-target <= 300 s on 2 cores). baseline: the same command again with the cache built (what a
-second run costs), same run; ratio = value / baseline. `--quick` is the same run (it takes
+target <= 300 s on 2 cores). baseline: the same command again into a new run directory with
+the caches built (depth, low-level outcomes, compiled programs: what a second run costs),
+same run; ratio = value / baseline. `--quick` is the same run (it takes
 under a minute). Ends with one JSON line.
 """
 
@@ -38,15 +39,16 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         cache, out = Path(tmp) / "cache", Path(tmp) / "demo"
         cold = timed_demo(cache, out)
-        warm = timed_demo(cache, out)
+        warm = timed_demo(cache, Path(tmp) / "again")  # a new run dir: nothing resumed
         summary = json.loads((out / "summary.json").read_text())
-    wf = summary["wayfinder_planner"]
-    print(f"demo from an empty cache {cold:.1f} s, with the cache {warm:.1f} s; low level "
-          f"{summary['low_level']['success_rate']:.3f}, WayFinder + planner "
-          f"{wf['success_rate']:.3f} on {summary['episodes']} paths")
+    low, wf = (next(r["summary"] for r in summary["rows"] if r["label"] == label)
+               for label in ("none", "planner"))
+    print(f"demo from an empty cache {cold:.1f} s, with the caches built {warm:.1f} s; low "
+          f"level {low['success_rate']:.3f}, WayFinder + planner {wf['success_rate']:.3f} on "
+          f"{wf['episodes']} paths")
     print(json.dumps({"metric": "demo_wall_s", "value": round(cold, 3), "unit": "s",
                       "baseline": round(warm, 3), "ratio": round(cold / warm, 3),
-                      "episodes": summary["episodes"]}))
+                      "episodes": wf["episodes"]}))
     return 0
 
 
