@@ -116,6 +116,6 @@ def test_query_from_a_clients_query_context():
     q = build_query_from_context(ctx)
     assert "(18, -38, 90)" in q.prompt and "(120, 60)" in q.prompt and "[(0, 20)]" in q.prompt
     assert "[(-60, -40, 0), (18, -38, 90)]" in q.prompt and "green cross" not in q.prompt
-    img = np.asarray(Image.open(io.BytesIO(q.image_png)))
+    img = np.asarray(Image.open(io.BytesIO(q.image_png)).convert("RGB"))
     assert img.shape == (896, 896, 3)
     assert build_query_from_context(ctx, ablation="VI").image_png is None

@@ -11,9 +11,12 @@ from wayfinder_jax.highlevel.statemap import render_state_map
 
 
 def _decode(png: bytes) -> np.ndarray:
+    """RGB pixels of a state map: an opaque palette PNG (no transparency), as every decoder
+    expands it (PIL's convert("RGB"), Ollama's Go image/png, vLLM's RGB mode)."""
     img = Image.open(io.BytesIO(png))
-    assert img.format == "PNG" and img.mode == "RGB"
-    return np.asarray(img)
+    assert img.format == "PNG" and img.mode == "P" and "transparency" not in img.info
+    assert len(img.getpalette()) == 3 * len(sm._COLOURS)
+    return np.asarray(img.convert("RGB"))
 
 
 def test_golden_state_map_pixel_by_pixel():

@@ -3,9 +3,13 @@
 Bottom to top: free black, obstacles white, unknown gray; path history (purple lines and
 circles), previous waypoints (red triangles), start (green cross), robot (blue square), target
 (yellow star); x and y axes with ticks every 40 m labelled in world metres; y up. Colours are
-the released code's. Square (896 x 896 by default, Gemma 3's fixed input), opaque RGB, Pillow's
-bundled bitmap font; PNG written here (Up filter, zlib level 1, run-length strategy: about
-twice as fast as Pillow's encoder at level 1); the pixels depend only on the inputs.
+the released code's. Square (896 x 896 by default, Gemma 3's fixed input), opaque, Pillow's
+bundled bitmap font. Drawn as palette indices (one byte a pixel; every colour is one of
+`_COLOURS`) and written here as an indexed PNG (colour type 3: Up filter, zlib level 1,
+run-length strategy): 3.6 ms a map instead of 13.3 ms for the same picture drawn and written
+as RGB, and its pixels decode to exactly those RGB values (every PNG decoder expands the
+palette: PIL, Ollama's Go image/png, vLLM's RGB conversion); the pixels depend only on the
+inputs.
 """
 
 from __future__ import annotations
@@ -35,7 +39,13 @@ TARGET_RGB = (0xFF, 0xFF, 0x00)
 BACKGROUND_RGB = (255, 255, 255)
 AXIS_RGB = (0, 0, 0)
 
-_PALETTE = [c for rgb in (UNKNOWN_RGB, FREE_RGB, OCCUPIED_RGB) for c in rgb]  # index = value + 1
+_COLOURS = (UNKNOWN_RGB, FREE_RGB, OCCUPIED_RGB, PATH_RGB, WAYPOINT_RGB, START_RGB, ROBOT_RGB,
+            TARGET_RGB)
+"""The palette: index = ternary value + 1 for the first three; every colour drawn is one of
+these (the background is the obstacles' white, the axes the free cells' black)."""
+UNKNOWN, FREE, OCCUPIED, PATH, WAYPOINT, START, ROBOT, TARGET = range(len(_COLOURS))
+BACKGROUND, AXIS = _COLOURS.index(BACKGROUND_RGB), _COLOURS.index(AXIS_RGB)
+_PALETTE = [c for rgb in _COLOURS for c in rgb]
 
 
 def bitmap_font() -> ImageFont.ImageFont:
@@ -67,11 +77,11 @@ class _Frame:
 
 
 def _grid_image(grid: np.ndarray, frame: _Frame) -> Image.Image:
-    """The ternary grid `[ix, iy]` as an RGB plot image `pw x ph` with y up (nearest sampling)."""
+    """The ternary grid `[ix, iy]` as a palette plot image `pw x ph` with y up (nearest
+    sampling)."""
     codes = np.clip(np.asarray(grid).astype(np.int16) + 1, 0, 2).astype(np.uint8)
-    small = Image.fromarray(np.ascontiguousarray(codes.T[::-1]), "P")  # rows = north first
-    small.putpalette(_PALETTE)
-    return small.resize((frame.pw, frame.ph), Image.Resampling.NEAREST).convert("RGB")
+    small = Image.fromarray(np.ascontiguousarray(codes.T[::-1]), "L")  # rows = north first
+    return small.resize((frame.pw, frame.ph), Image.Resampling.NEAREST)
 
 
 def _text(canvas: Image.Image, xy: tuple[float, float], s: str, anchor: str,
@@ -89,22 +99,22 @@ def _text(canvas: Image.Image, xy: tuple[float, float], s: str, anchor: str,
         pos = (round(xy[0] - sw / 2), round(xy[1]))
     else:
         pos = (round(xy[0] - sw), round(xy[1] - sh / 2))
-    canvas.paste(Image.new("RGB", stamp.size, AXIS_RGB), pos, stamp)
+    canvas.paste(AXIS, (*pos, pos[0] + sw, pos[1] + sh), stamp)
 
 
 def _axes(canvas: Image.Image, draw: ImageDraw.ImageDraw, frame: _Frame) -> None:
     left, top, right, bottom = frame.left, frame.top, frame.left + frame.pw, frame.top + frame.ph
-    draw.line([(left - 1, top), (left - 1, bottom), (right, bottom)], fill=AXIS_RGB, width=2)
+    draw.line([(left - 1, top), (left - 1, bottom), (right, bottom)], fill=AXIS, width=2)
     tick = max(round(frame.marker * 0.75), 3)
     for v in range(math.ceil(frame.x0 / TICK_SPACING_M) * TICK_SPACING_M,
                    frame.x0 + frame.nx, TICK_SPACING_M):
         u = round(frame.px(v, frame.y0)[0])
-        draw.line([(u, bottom), (u, bottom + tick)], fill=AXIS_RGB, width=2)
+        draw.line([(u, bottom), (u, bottom + tick)], fill=AXIS, width=2)
         _text(canvas, (u, bottom + tick + 2), str(v), "n", frame.text_scale)
     for v in range(math.ceil(frame.y0 / TICK_SPACING_M) * TICK_SPACING_M,
                    frame.y0 + frame.ny, TICK_SPACING_M):
         w = round(frame.px(frame.x0, v)[1])
-        draw.line([(left - 1 - tick, w), (left - 1, w)], fill=AXIS_RGB, width=2)
+        draw.line([(left - 1 - tick, w), (left - 1, w)], fill=AXIS, width=2)
         _text(canvas, (left - tick - 4, w), str(v), "e", frame.text_scale)
 
 
@@ -112,7 +122,7 @@ def _axes(canvas: Image.Image, draw: ImageDraw.ImageDraw, frame: _Frame) -> None
 def _background(shape: tuple[int, int], x0: int, y0: int, size: int, axes: bool) -> Image.Image:
     """The white canvas with the axes and tick labels (cached; callers copy it)."""
     frame = _Frame(shape, (x0, y0), size)
-    canvas = Image.new("RGB", (size, size), BACKGROUND_RGB)
+    canvas = Image.new("L", (size, size), BACKGROUND)  # palette indices
     if axes:
         _axes(canvas, ImageDraw.Draw(canvas), frame)
     return canvas
@@ -151,24 +161,24 @@ def render_state_map(global_map, *, robot: Sequence[float], target: Sequence[flo
 
     pts = [frame.px(p[0], p[1]) for p in (() if path is None else path)]
     if len(pts) > 1:
-        draw.line(pts, fill=PATH_RGB, width=max(round(m / 4), 1), joint="curve")
+        draw.line(pts, fill=PATH, width=max(round(m / 4), 1), joint="curve")
     r = max(m * 0.4, 1.5)
     for u, v in pts:
-        draw.ellipse([u - r, v - r, u + r, v + r], fill=PATH_RGB)
+        draw.ellipse([u - r, v - r, u + r, v + r], fill=PATH)
     for w in () if waypoints is None else waypoints:
         u, v = frame.px(w[0], w[1])
-        draw.polygon([(u, v - m), (u - m, v + 0.8 * m), (u + m, v + 0.8 * m)], fill=WAYPOINT_RGB)
+        draw.polygon([(u, v - m), (u - m, v + 0.8 * m), (u + m, v + 0.8 * m)], fill=WAYPOINT)
     if start is not None:
         u, v = frame.px(start[0], start[1])
         arm, half = m * 1.1, max(m * 0.3, 1.0)
-        draw.rectangle([u - arm, v - half, u + arm, v + half], fill=START_RGB)
-        draw.rectangle([u - half, v - arm, u + half, v + arm], fill=START_RGB)
+        draw.rectangle([u - arm, v - half, u + arm, v + half], fill=START)
+        draw.rectangle([u - half, v - arm, u + half, v + arm], fill=START)
     u, v = frame.px(robot[0], robot[1])
-    draw.rectangle([u - m * 0.8, v - m * 0.8, u + m * 0.8, v + m * 0.8], fill=ROBOT_RGB)
+    draw.rectangle([u - m * 0.8, v - m * 0.8, u + m * 0.8, v + m * 0.8], fill=ROBOT)
     u, v = frame.px(target[0], target[1])
-    draw.polygon(_star(u, v, m * 1.5, m * 0.6), fill=TARGET_RGB)
+    draw.polygon(_star(u, v, m * 1.5, m * 0.6), fill=TARGET)
 
-    return encode_png(np.asarray(canvas))
+    return encode_png(np.asarray(canvas), _PALETTE)
 
 
 def _chunk(tag: bytes, data: bytes) -> bytes:
@@ -176,19 +186,20 @@ def _chunk(tag: bytes, data: bytes) -> bytes:
         ">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
 
 
-def encode_png(rgb: np.ndarray, level: int = PNG_COMPRESS_LEVEL) -> bytes:
-    """A standard 8-bit RGB PNG of `rgb (H, W, 3) uint8`: "Up" filter on every row but the
-    first, zlib at `level` with the run-length strategy (the map is mostly flat colour)."""
-    rgb = np.ascontiguousarray(rgb, np.uint8)
-    h, w, _ = rgb.shape
-    rows = rgb.reshape(h, w * 3)
-    raw = np.empty((h, w * 3 + 1), np.uint8)
+def encode_png(indices: np.ndarray, palette: Sequence[int],
+               level: int = PNG_COMPRESS_LEVEL) -> bytes:
+    """A standard 8-bit indexed PNG of `indices (H, W) uint8` into `palette` (flat RGB
+    triples): "Up" filter on every row but the first, zlib at `level` with the run-length
+    strategy (the map is mostly flat colour)."""
+    rows = np.ascontiguousarray(indices, np.uint8)
+    h, w = rows.shape
+    raw = np.empty((h, w + 1), np.uint8)
     raw[:, 0] = 2  # filter type Up
     raw[0, 0] = 0
     raw[0, 1:] = rows[0]
     np.subtract(rows[1:], rows[:-1], out=raw[1:, 1:])  # uint8 wrap-around, as PNG specifies
     z = zlib.compressobj(level, zlib.DEFLATED, 15, 9, zlib.Z_RLE)
     idat = z.compress(raw) + z.flush()
-    ihdr = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)  # 8-bit truecolour, no interlace
-    return b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", ihdr) + _chunk(b"IDAT", idat) + _chunk(
-        b"IEND", b"")
+    ihdr = struct.pack(">IIBBBBB", w, h, 8, 3, 0, 0, 0)  # 8-bit indexed colour, no interlace
+    return (b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", ihdr) + _chunk(b"PLTE", bytes(palette))
+            + _chunk(b"IDAT", idat) + _chunk(b"IEND", b""))
