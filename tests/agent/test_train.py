@@ -362,3 +362,12 @@ def test_removed_options_load_only_at_their_old_defaults():
     with pytest.raises(ValueError, match="field 'target_actions' = 4 was removed"):
         TrainConfig.from_json({**old, "target_actions": 4})
 
+
+
+def test_a_reporting_layout_is_never_trained_on(small_config):
+    """neighborhood-s24 is only flown to report (docs/protocol.md): the trainer refuses it
+    before building anything."""
+    config = TrainConfig(**{**small_config.to_json(), "map": "neighborhood-s24",
+                            "region": None, "hidden": tuple(small_config.hidden)})
+    with pytest.raises(ValueError, match="neighborhood-s24 is a reporting layout"):
+        TrainingRun(config)

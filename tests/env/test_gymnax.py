@@ -39,7 +39,8 @@ def flat_env(params):
 def test_make_registers_every_reference_map():
     ids = [i for i in gymnax.registered_envs if i.startswith("WayFinder-")]
     assert sorted(ids) == ["WayFinder-blocks", "WayFinder-city", "WayFinder-coastline",
-                           "WayFinder-mini", "WayFinder-neighborhood"]
+                           "WayFinder-mini", "WayFinder-neighborhood",
+                           "WayFinder-neighborhood-s24"]
     env, env_params = gymnax.make("WayFinder-mini")
     assert env.name == "WayFinder-mini" and env_params is env.default_params
     assert env_params.depth.shape == (6384, 36, 64) and env_params.depth.dtype == jnp.uint8

@@ -14,8 +14,10 @@ from wayfinder_jax.demo import run_demo
 def test_maps_lists_the_manifest(capsys):
     assert main(["maps", "--json"]) == 0
     entries = json.loads(capsys.readouterr().out)
-    assert set(entries) == {"blocks", "city", "coastline", "mini", "neighborhood"}
+    assert set(entries) == {"blocks", "city", "coastline", "mini", "neighborhood",
+                            "neighborhood-s24"}
     assert entries["mini"]["size"] == [41, 41]
+    assert entries["neighborhood-s24"]["role"] == "reporting layout"
 
 
 def test_cache_build_and_paths_summary(capsys):

@@ -32,6 +32,7 @@ FREE_RANGES = {
     "mini": (0.75, 0.98),
     "blocks": (0.88, 0.95),
     "neighborhood": (0.70, 0.80),
+    "neighborhood-s24": (0.70, 0.80),  # the same generator: the same range
     "city": (0.55, 0.67),
     "coastline": (0.85, 0.95),
 }
@@ -362,3 +363,33 @@ def test_a_map_is_checked_before_it_is_inflated(tmp_path):
     (tmp_path / "garbage.npz").write_bytes(b"PK\x03\x04 not really a zip")
     with pytest.raises(ValueError, match="not a readable .npz map"):
         load_map(tmp_path / "garbage.npz")
+
+
+def test_the_seed_24_reporting_layout_is_pinned():
+    """neighborhood at generator seed 24 (issue 29): the training world's vocabulary in another
+    arrangement, committed with its 1,110-path test set, pinned by hashes, never trained on."""
+    import hashlib
+
+    from wayfinder_jax.paths.committed import load_paths
+    from wayfinder_jax.world.maps import reporting_layouts
+
+    name = "neighborhood-s24"
+    manifest = json.loads((REFERENCE_DIR / MANIFEST).read_text())["maps"]
+    entry = manifest[name]
+    assert reporting_layouts() == [name]
+    assert (entry["generator"], entry["seed"], entry["role"]) == ("neighborhood", 24,
+                                                                  "reporting layout")
+    layout = load_map(name)
+    assert layout.sha256() == entry["sha256"] == S24_MAP_SHA256
+    assert layout.sha256() != load_map("neighborhood").sha256()
+    test = load_paths(name, "test")
+    assert len(test) == 1110 and test.meta["map_sha256"] == S24_MAP_SHA256
+    h = hashlib.sha256()
+    for field in ("start_x", "start_y", "start_heading", "goal_x", "goal_y", "optimal"):
+        h.update(np.ascontiguousarray(getattr(test, field)).tobytes())
+    assert h.hexdigest() == S24_TEST_SHA256
+
+
+S24_MAP_SHA256 = "f44ce0dd12f383599a699e2dc2732fec79d7fcf4b95fcbdb8b2e5662658fd448"
+S24_TEST_SHA256 = "5e0d0813d48e6e3e8fbd7910cd3a0df0dcdc8afbef37ab03620dd3a48b23a7f8"
+"""The reporting layout and its test set (start, goal and optimal arrays), pinned."""

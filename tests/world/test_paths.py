@@ -403,7 +403,8 @@ def test_committed_test_sets(name):
         assert dist[g, s] == records.optimal[i]
 
 
-@pytest.mark.parametrize("name", ["neighborhood", "blocks", "city", "coastline"])
+@pytest.mark.parametrize("name", ["neighborhood", "blocks", "city", "coastline",
+                                  "neighborhood-s24"])
 def test_committed_test_set_layout(name):
     """One start per goal and level, at most 5 paths per goal (>= 222 goals); coastline's
     goals and starts on land or shore."""

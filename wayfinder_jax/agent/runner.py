@@ -86,7 +86,12 @@ class TrainingRun:
 
     def __init__(self, config: TrainConfig, grid=None):
         from wayfinder_jax.world.grid import load_grid
+        from wayfinder_jax.world.maps import reporting_layouts
 
+        if str(config.map) in reporting_layouts():
+            raise ValueError(f"--map {config.map} is a reporting layout: it is only flown to "
+                             f"report, never trained on (docs/protocol.md); train on "
+                             f"neighborhood")
         self.config = config
         self.grid = grid if grid is not None else load_grid(config.map, config.preset,
                                                              region=config.region,

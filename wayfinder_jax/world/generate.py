@@ -41,8 +41,13 @@ REFERENCE_SPECS: dict[str, dict] = {
     "neighborhood": {"seed": 23, "size": FULL, "origin": FULL_ORIGIN},
     "city": {"seed": 37, "size": FULL, "origin": FULL_ORIGIN},
     "coastline": {"seed": 41, "size": FULL, "origin": FULL_ORIGIN},
+    "neighborhood-s24": {"seed": 24, "size": FULL, "origin": FULL_ORIGIN,
+                         "generator": "neighborhood", "role": "reporting layout"},
 }
-"""name -> seed, size (NX, NY) and origin (world x, y of cell [0, 0])."""
+"""name -> seed, size (NX, NY) and origin (world x, y of cell [0, 0]); `generator` when the
+map is another layout of a generator named otherwise, and `role`: "reporting layout" for a
+layout of the training world that is only ever flown to report (issue 29: never trained on,
+never used for a choice)."""
 
 
 
@@ -62,7 +67,7 @@ def generate_map(name: str, seed: int | None = None) -> Map:
     spec = REFERENCE_SPECS[name]
     seed = spec["seed"] if seed is None else int(seed)
     nx, ny = spec["size"]
-    canvas = _GENERATORS[name](np.random.default_rng(seed), nx, ny)
+    canvas = _GENERATORS[spec.get("generator", name)](np.random.default_rng(seed), nx, ny)
     return canvas.to_map(name, spec["origin"])
 
 
@@ -126,6 +131,8 @@ def write_reference_maps(out_dir: str | Path = REFERENCE_DIR, png_dir: str | Pat
             "size": [int(m.shape[0]), int(m.shape[1])],
             "origin": [int(m.origin[0]), int(m.origin[1])],
             "free_fraction": round(m.free_fraction(), 4),
+            **({"generator": spec["generator"]} if "generator" in spec else {}),
+            **({"role": spec["role"]} if "role" in spec else {}),
         }
     manifest = {"generator_version": GENERATOR_VERSION, "maps": dict(sorted(entries.items()))}
     manifest_path.write_text(json.dumps(manifest, indent=2) + "\n")

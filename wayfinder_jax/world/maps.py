@@ -254,6 +254,20 @@ def reference_names() -> list[str]:
     return sorted(json.loads(manifest.read_text())["maps"])
 
 
+REPORTING_ROLE = "reporting layout"
+
+
+def reporting_layouts() -> list[str]:
+    """Reference maps that are only ever flown to report (`role` in the manifest: e.g.
+    `neighborhood-s24`, the training world's generator at another seed); no trainer takes
+    them (docs/protocol.md)."""
+    manifest = REFERENCE_DIR / MANIFEST
+    if not manifest.exists():
+        return []
+    maps = json.loads(manifest.read_text())["maps"]
+    return sorted(n for n, e in maps.items() if e.get("role") == REPORTING_ROLE)
+
+
 def load_map(name_or_path: str | Path) -> Map:
     """A reference map by name (`wayfinder maps` lists them) or a user's `.npz` by path.
 
