@@ -9,7 +9,9 @@ depth (/ 255 in the env, the old path), (4) a plain NumPy loop stepping one env 
 with the float observation assembly. Outputs are summed into the scan carry so XLA cannot
 drop work. JSON lines: state-only vs NumPy, float32 observations vs NumPy (best env count),
 and last the uint8 rate as value with the float32 rate as baseline, both at the first
-`--envs` count.
+`--envs` count, and the fraction of the roofline it reaches: the rate at which the same
+program shape gathers one random frame per env and step from the whole depth table (what a
+step must at least read; measured in the same run, `gather_roofline`).
 Targets: >= 10,000,000 state-only steps/s and >= 500,000 with observations on 2 cores.
 """
 
@@ -64,6 +66,22 @@ def make_rollouts(env, params, n_envs: int, steps: int):
         return acc
 
     return jax.jit(full), jax.jit(state_only)
+
+
+def gather_roofline(depth, n_envs: int, steps: int):
+    """The step's memory floor as a program: per step, `n_envs` random frames gathered from
+    the whole depth table and summed (one new frame per env is what a step must read)."""
+    num_states = depth.shape[0]
+
+    def run(key):
+        def body(acc, k):
+            rows = jax.random.randint(k, (n_envs,), 0, num_states)
+            return acc + depth[rows].sum(dtype=jnp.float32), None
+
+        acc, _ = jax.lax.scan(body, jnp.float32(0.0), jax.random.split(key, steps))
+        return acc
+
+    return jax.jit(run)
 
 
 def numpy_loop(grid, paths, steps: int) -> float:
@@ -128,9 +146,13 @@ def main() -> None:
             full, state_only = make_rollouts(env, params, n, steps)
             rates[dtype] = best_rate(full, key, n * steps, repeats)
         rates["state"] = best_rate(state_only, key, n * steps, 3)
+        rates["roofline"] = best_rate(gather_roofline(params.depth, n, steps), key, n * steps,
+                                      repeats)
         results[n] = rates
-        print(f"{n} envs: {rates['uint8']:,.0f} steps/s with uint8 observations, "
-              f"{rates['float32']:,.0f} with float32 observations, "
+        print(f"{n} envs: {rates['uint8']:,.0f} steps/s with uint8 observations "
+              f"({rates['uint8'] / rates['roofline']:.0%} of the roofline: "
+              f"{rates['roofline']:,.0f} random {params.depth[0].nbytes:,}-byte frames "
+              f"gathered per second), {rates['float32']:,.0f} with float32 observations, "
               f"{rates['state']:,.0f} state-only", file=sys.stderr)
     baseline = numpy_loop(grid, paths, 2000 if args.quick else 10000)
     print(f"NumPy one-env loop (float32 observations): {baseline:,.0f} steps/s",
@@ -147,7 +169,9 @@ def main() -> None:
     print(json.dumps({"metric": "env_steps_per_s_with_obs", "value": round(at["uint8"]),
                       "value_dtype": "uint8", "envs": args.envs[0], "unit": "steps/s",
                       "baseline": round(at["float32"]), "baseline_dtype": "float32",
-                      "ratio": round(at["uint8"] / at["float32"], 2)}))
+                      "ratio": round(at["uint8"] / at["float32"], 2),
+                      "roofline": round(at["roofline"]),
+                      "roofline_fraction": round(at["uint8"] / at["roofline"], 3)}))
 
 
 if __name__ == "__main__":
