@@ -57,8 +57,9 @@ def usable_run_dir(directory: Path) -> Path:
 
 
 def write_atomic(path: Path, data: bytes) -> None:
-    """Write `path` through a temporary file and a rename (readers never see half a file)."""
-    tmp = path.with_name(f".{path.name}.tmp")
+    """Write `path` through a temporary file and a rename (readers never see half a file;
+    the temporary is this process's own, so two processes writing one file never mix)."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     tmp.write_bytes(data)
     tmp.replace(path)
 

@@ -17,6 +17,7 @@ ALLOWED = {
     "wayfinder_jax.devices",  # sharding the cache build over CPU devices
     "wayfinder_jax.npzfile",  # .npz member headers read before inflating (map loading)
     "wayfinder_jax.progress",  # progress bars (cache build)
+    "wayfinder_jax.rundir",  # write_atomic (the cache's verified stamps)
 }
 """What world/ may import from outside itself: what it imports today, all below it."""
 

@@ -36,10 +36,10 @@ LOW_LEVEL_FILE = "low_level.json"
 SUMMARY_FILE = "summary.json"
 STATE_MAPS_DIR = "state_maps"
 ROW_FIELDS = ("label", "map", "observed", "ablation", "summary")
+"""What every table row of a summary holds."""
 UNPINNED = ("max_in_flight",)
 """Settings (`config["wayfinder"]`) that shape how queries travel, not what is flown: a run
 resumes with other values of them (more servers, more in flight)."""
-"""What every table row of a summary holds."""
 
 
 class RunLog:
@@ -107,17 +107,13 @@ class RunLog:
         return sum(len(r.queries) for r in self.records)
 
     def save_state_map(self, sha256: str, png: bytes) -> None:
-        """Keep one state map sent as `state_maps/<sha256>.png` (written, then renamed;
-        once per image). Not fsynced: a state map lost to a crash only leaves a gap in
-        `wayfinder report`, and the episode's record names the image it was."""
+        """Keep one state map sent as `state_maps/<sha256>.png` (`write_atomic`; once per
+        image). Not fsynced: a state map lost to a crash only leaves a gap in `wayfinder
+        report`, and the episode's record names the image it was."""
         path = self.dir / STATE_MAPS_DIR / f"{sha256}.png"
-        if sha256 in self._saved or path.exists():
-            self._saved.add(sha256)
-            return
-        path.parent.mkdir(exist_ok=True)
-        tmp = path.with_suffix(".tmp")
-        tmp.write_bytes(png)
-        os.replace(tmp, path)
+        if sha256 not in self._saved and not path.exists():
+            path.parent.mkdir(exist_ok=True)
+            write_atomic(path, png)
         self._saved.add(sha256)
 
     def append(self, record: EpisodeRecord) -> None:

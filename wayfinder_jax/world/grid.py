@@ -42,6 +42,7 @@ from wayfinder_jax.config import (
 )
 from wayfinder_jax.devices import shard_leading
 from wayfinder_jax.progress import Progress
+from wayfinder_jax.rundir import write_atomic
 from wayfinder_jax.world.maps import Map, load_map, path_slug
 from wayfinder_jax.world.render import make_scene, render_batch
 
@@ -287,9 +288,7 @@ def _stamp(file: Path) -> list[int]:
 
 
 def _write_stamps(path: Path, stamps: dict) -> None:
-    tmp = path / f"{VERIFIED_FILE}.{os.getpid()}.tmp"
-    tmp.write_text(json.dumps(stamps, sort_keys=True))
-    os.replace(tmp, path / VERIFIED_FILE)
+    write_atomic(path / VERIFIED_FILE, json.dumps(stamps, sort_keys=True).encode())
 
 
 def _read_stamps(path: Path) -> dict:
