@@ -18,7 +18,7 @@ from collections import Counter
 import numpy as np
 
 from wayfinder_jax.agent.evaluate import summarize
-from wayfinder_jax.closedloop.records import DECISIONS, EpisodeRecord
+from wayfinder_jax.closedloop.records import DECISIONS, EpisodeRecord, QueryRecord
 from wayfinder_jax.intervals import ci95
 
 
@@ -99,27 +99,25 @@ def _query_stats(records: list[EpisodeRecord]) -> dict:
     if unknown:
         raise ValueError(f"unknown query decisions {sorted(unknown)}; expected {DECISIONS}")
     reasons = Counter(q.reason for q in queries if q.decision == "rejected")
-    latency = [q.latency_s for q in queries if q.latency_s is not None]
     overhead = [q.overhead_s for q in queries]
+    cost = _account(queries)
     return {
-        "queries": len(queries),
+        "queries": cost["queries"],
         "queries_per_episode": _rate(len(queries), len(records)),
         "reasks": sum(bool(q.reask) for q in queries),
         "accepted": decisions["accepted"],
         "parse_failures": decisions["parse_error"],
-        "client_errors": decisions["client_error"],
+        "client_errors": cost["client_errors"],
         "rejected": decisions["rejected"],
         "rejected_by_reason": {str(k): reasons[k] for k in sorted(reasons, key=str)},
         "episodes_with_queries": sum(bool(r.queries) for r in records),
-        "latency_p50_s": _percentile(latency, 50),
-        "latency_p95_s": _percentile(latency, 95),
+        "latency_p50_s": cost["latency_p50_s"],
+        "latency_p95_s": cost["latency_p95_s"],
         "overhead_p50_s": _percentile(overhead, 50),
         "overhead_p95_s": _percentile(overhead, 95),
         "overhead_mean_s": _mean(overhead),
-        "prompt_tokens": _sum_or_none(
-            [q.prompt_tokens for q in queries if q.prompt_tokens is not None]),
-        "completion_tokens": _sum_or_none(
-            [q.completion_tokens for q in queries if q.completion_tokens is not None]),
+        "prompt_tokens": cost["prompt_tokens"],
+        "completion_tokens": cost["completion_tokens"],
     }
 
 
@@ -137,9 +135,9 @@ def summarize_run(records: list[EpisodeRecord],
             **_query_stats(records)}
 
 
-def _account(pairs: list) -> dict:
-    """Totals of `(record, query)` pairs: queries, errors, retries, tokens, wall time."""
-    queries = [q for _, q in pairs]
+def _account(queries: list[QueryRecord]) -> dict:
+    """Totals of queries: count, client errors, retries, server errors, tokens, wall time
+    and latency p50 / p95 (the query statistics of `summarize_run` share them)."""
     latency = [q.latency_s for q in queries if q.latency_s is not None]
     return {
         "queries": len(queries),
@@ -167,7 +165,7 @@ def accounting(records: list[EpisodeRecord]) -> dict:
         groups: dict[str, list] = {}
         for r, q in pairs:
             groups.setdefault(str(key(r, q)), []).append((r, q))
-        return {name: _account(groups[name]) for name in sorted(groups)}
+        return {name: _account([q for _, q in groups[name]]) for name in sorted(groups)}
 
     servers: dict[str, dict] = {}
     for _, q in pairs:
@@ -180,5 +178,5 @@ def accounting(records: list[EpisodeRecord]) -> dict:
                         "latency_p50_s": _percentile(s["latencies"], 50),
                         "latency_p95_s": _percentile(s["latencies"], 95)}
                   for url, s in sorted(servers.items())}
-    return {"total": _account(pairs), "per_map": grouped(lambda r, q: r.map),
+    return {"total": _account([q for _, q in pairs]), "per_map": grouped(lambda r, q: r.map),
             "per_model": grouped(lambda r, q: r.model or r.backend), "per_server": per_server}

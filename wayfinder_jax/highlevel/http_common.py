@@ -226,7 +226,7 @@ class JSONTransport:
         `deadline` (monotonic seconds) or `cancel_all`; an abandoned exchange has its
         socket shut down, so its thread ends at once instead of reading on from a trickling
         server."""
-        cancellations = _cancellations[0]
+        mark = cancellation_mark()
         session = _tracked_session()
         box: dict = {}
 
@@ -255,7 +255,7 @@ class JSONTransport:
                 left = deadline - time.monotonic()
                 if left <= 0:
                     raise requests.exceptions.Timeout("deadline")
-                if _cancellations[0] != cancellations:
+                if cancelled_since(mark):
                     raise LLMCancelled(f"query to {redact_url(url)} cancelled")
                 worker.join(min(WAIT_SLICE_S, left))
         finally:
