@@ -312,7 +312,7 @@ def check_episode_inputs(num_states: int, paths: PathSet, constants: dict) -> No
         if name in ("reach_radius", "step_multiplier") and value <= 0:
             raise ValueError(f"{name} must be > 0, got {value!r}")
 
-def _device_array(array) -> jax.Array:
+def device_array(array) -> jax.Array:
     """`array` on the device. A read-only one (the cache's memory-mapped depth file) is
     handed over without a copy (the CPU backend aliases it: 0.01 s instead of 0.8 s for a
     whole map's 1.7 GB, and no second copy in memory); a writable one is copied, so that
@@ -392,7 +392,7 @@ class WayFinderEnv:
         finite number (`reach_radius` and `step_multiplier` also > 0)."""
         check_episode_inputs(grid.num_states, paths, constants)
         return EnvParams(
-            depth=_device_array(grid.depth),
+            depth=device_array(grid.depth),
             next_state=jnp.asarray(grid.next_state),
             state_xy=jnp.asarray(grid.state_xy()),
             bound_distance=jnp.asarray(grid.bound_distance),

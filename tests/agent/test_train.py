@@ -281,7 +281,8 @@ def test_train_cli_runs_several_seeds_and_resumes(small_config, tmp_path, capsys
     assert "seed 0: stopped (total_timesteps)" in out and "seed 1: stopped" in out
     for seed in (0, 1):
         assert load_policy(tmp_path / f"seed{seed}" / "policy.msgpack").config == (
-            small_config.to_json() | {"hidden": list(small_config.hidden)})
+            small_config.to_json() | {"hidden": list(small_config.hidden), "layouts": [],
+                                      "val_layouts": []})
     assert not (tmp_path / "seed0" / ".state.msgpack.tmp").exists()
     args = parser.parse_args(["train", "--resume", str(tmp_path), "--quiet"])
     assert args.run(args) == 0  # the parent directory resumes both seeds
@@ -304,7 +305,7 @@ def test_train_help_lists_every_field_with_its_default(capsys):
     for name, default, _ in field_docs():
         assert f"  {name} = {json.dumps(default)}\n" in text
     assert "  learning_rate = 0.0001\n      Adam step size." in text
-    assert len(field_docs()) == 38
+    assert len(field_docs()) == 40
 
 
 @pytest.mark.slow
@@ -345,8 +346,8 @@ def test_validation_flies_the_policy_its_file_holds(small_config, mini_grid, tmp
     saved = load_policy(tmp_path / "policy.msgpack")
     assert run.policy(best).goal_frame == "body" == saved.goal_frame
     assert run.policy(best).config == saved.config
-    start, goal, limit, _ = run._val
-    flown = run_episodes(saved, run.env_params, start, goal, limit)
+    [(_, env_params, start, goal, limit, _)] = run._val
+    flown = run_episodes(saved, env_params, start, goal, limit)
     assert run.validate(best)["accuracy"] == float(np.mean(np.asarray(flown["success"])))
 
 

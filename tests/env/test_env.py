@@ -284,15 +284,15 @@ def test_out_of_range_actions_under_jit_are_caught_by_checkify(mini_grid):
 def test_a_read_only_depth_file_is_aliased_and_a_writable_array_copied(tmp_path):
     """`make_params` hands the cache's read-only memmap to the device without a copy; a
     writable array is copied, so changing it afterwards leaves the device array alone."""
-    from wayfinder_jax.env import _device_array
+    from wayfinder_jax.env import device_array
 
     data = np.arange(4096, dtype=np.uint8).reshape(64, 64)
     np.save(tmp_path / "d.npy", data)
     mapped = np.load(tmp_path / "d.npy", mmap_mode="r")
-    aliased = _device_array(mapped)
+    aliased = device_array(mapped)
     assert aliased.unsafe_buffer_pointer() == np.asarray(mapped).ctypes.data
     np.testing.assert_array_equal(np.asarray(aliased), data)
     writable = data.copy()
-    copied = _device_array(writable)
+    copied = device_array(writable)
     writable[0, 0] = 7
     assert int(copied[0, 0]) == 0

@@ -40,6 +40,8 @@ def test_make_registers_every_reference_map():
     ids = [i for i in gymnax.registered_envs if i.startswith("WayFinder-")]
     assert sorted(ids) == ["WayFinder-blocks", "WayFinder-city", "WayFinder-coastline",
                            "WayFinder-mini", "WayFinder-neighborhood",
+                           "WayFinder-neighborhood-s101", "WayFinder-neighborhood-s102",
+                           "WayFinder-neighborhood-s103", "WayFinder-neighborhood-s104",
                            "WayFinder-neighborhood-s24"]
     env, env_params = gymnax.make("WayFinder-mini")
     assert env.name == "WayFinder-mini" and env_params is env.default_params

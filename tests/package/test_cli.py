@@ -15,9 +15,11 @@ def test_maps_lists_the_manifest(capsys):
     assert main(["maps", "--json"]) == 0
     entries = json.loads(capsys.readouterr().out)
     assert set(entries) == {"blocks", "city", "coastline", "mini", "neighborhood",
-                            "neighborhood-s24"}
+                            "neighborhood-s24", "neighborhood-s101", "neighborhood-s102",
+                            "neighborhood-s103", "neighborhood-s104"}
     assert entries["mini"]["size"] == [41, 41]
     assert entries["neighborhood-s24"]["role"] == "reporting layout"
+    assert entries["neighborhood-s104"]["role"] == "validation layout"
 
 
 def test_cache_build_and_paths_summary(capsys):

@@ -33,6 +33,7 @@ FREE_RANGES = {
     "blocks": (0.88, 0.95),
     "neighborhood": (0.70, 0.80),
     "neighborhood-s24": (0.70, 0.80),  # the same generator: the same range
+    **{f"neighborhood-s{seed}": (0.70, 0.80) for seed in (101, 102, 103, 104)},
     "city": (0.55, 0.67),
     "coastline": (0.85, 0.95),
 }
@@ -390,6 +391,40 @@ def test_the_seed_24_reporting_layout_is_pinned():
     assert h.hexdigest() == S24_TEST_SHA256
 
 
+def test_the_layout_family_is_pinned():
+    """issue 29: neighborhood at generator seeds 101-103 (training layouts) and 104 (the
+    held-out validation layout, with a committed 450-path validation set), never seed 23's
+    own file nor the reporting seed 24, each pinned by its sha256."""
+    import hashlib
+
+    from wayfinder_jax.paths.committed import load_paths
+    from wayfinder_jax.world.maps import layout_family
+
+    manifest = json.loads((REFERENCE_DIR / MANIFEST).read_text())["maps"]
+    training, validation = layout_family("neighborhood")
+    assert (training, validation) == (["neighborhood-s101", "neighborhood-s102",
+                                       "neighborhood-s103"], ["neighborhood-s104"])
+    for name in training + validation:
+        entry = manifest[name]
+        assert entry["generator"] == "neighborhood" and entry["seed"] not in (23, 24)
+        assert load_map(name).sha256() == entry["sha256"] == FAMILY_SHA256[name]
+    val = load_paths("neighborhood-s104", "val")
+    assert len(val) == 450 and val.meta["map_sha256"] == FAMILY_SHA256["neighborhood-s104"]
+    assert len(set(zip(val.goal_x.tolist(), val.goal_y.tolist(), strict=True))) == 450
+    h = hashlib.sha256()
+    for field in ("start_x", "start_y", "start_heading", "goal_x", "goal_y", "optimal"):
+        h.update(np.ascontiguousarray(getattr(val, field)).tobytes())
+    assert h.hexdigest() == S104_VAL_SHA256
+
+
 S24_MAP_SHA256 = "f44ce0dd12f383599a699e2dc2732fec79d7fcf4b95fcbdb8b2e5662658fd448"
 S24_TEST_SHA256 = "5e0d0813d48e6e3e8fbd7910cd3a0df0dcdc8afbef37ab03620dd3a48b23a7f8"
 """The reporting layout and its test set (start, goal and optimal arrays), pinned."""
+FAMILY_SHA256 = {
+    "neighborhood-s101": "85411bbfdb51ab3f1411dcd026c82635824f927ccb952268a0f4aeeeced35040",
+    "neighborhood-s102": "1f0b8c48e593361e0f0b19fee8764fa81a374eb7b04a6c8b2048fcd1cef2815e",
+    "neighborhood-s103": "343b761083ab140a0ac5ec297187d47006ed1667f102ffe0241009f861953d39",
+    "neighborhood-s104": "f4f21b2c7be28b279427ebb81630c7d2604247cbaae40967837633a84f94b785",
+}
+S104_VAL_SHA256 = "a0e971c687d883c98ca5d53a93bcff704a99b674f286b9f8dd624fd013bcbfe1"
+"""The layout family (issue 29) and the validation layout's set, pinned."""

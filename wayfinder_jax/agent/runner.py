@@ -49,13 +49,15 @@ from wayfinder_jax.agent.train import RunnerState, TrainFunctions, make_train
 from wayfinder_jax.agent.train_config import TrainConfig
 from wayfinder_jax.config import EVAL_MULTIPLIER
 from wayfinder_jax.env import WayFinderEnv
-from wayfinder_jax.paths.committed import training_paths
+from wayfinder_jax.layouts import stack_layouts
+from wayfinder_jax.paths.committed import committed_path_file, training_paths
 from wayfinder_jax.paths.pathset import step_limit
 from wayfinder_jax.paths.records import PathRecords, subset_per_level
 from wayfinder_jax.progress import Progress
 from wayfinder_jax.rundir import lock_run_dir, write_atomic
 
-HOST_ONLY_FIELDS = {"patience": 0, "eval_interval_episodes": 1, "val_paths_per_level": 0}
+HOST_ONLY_FIELDS = {"patience": 0, "eval_interval_episodes": 1, "val_paths_per_level": 0,
+                    "layouts": (), "val_layouts": ()}
 """TrainConfig fields the chunk never reads: runs that differ only in them share its
 compiled code."""
 
@@ -86,39 +88,58 @@ class TrainingRun:
 
     def __init__(self, config: TrainConfig, grid=None):
         from wayfinder_jax.world.grid import load_grid
-        from wayfinder_jax.world.maps import reporting_layouts
 
-        if str(config.map) in reporting_layouts():
-            raise ValueError(f"--map {config.map} is a reporting layout: it is only flown to "
-                             f"report, never trained on (docs/protocol.md); train on "
-                             f"neighborhood")
+        check_trainable(config)
         self.config = config
         self.grid = grid if grid is not None else load_grid(config.map, config.preset,
                                                              region=config.region,
                                                              show_progress=False)
         paths = self._paths("train", config.train_paths_per_level).to_pathset(self.grid)
-        self.env_params = WayFinderEnv.make_params(self.grid, paths,
-                                                   step_multiplier=config.step_multiplier)
+        constants = {"step_multiplier": config.step_multiplier}
+        self.layouts = None
+        if config.layouts:
+            grids = [self.grid] + [load_grid(name, config.preset, show_progress=False)
+                                   for name in config.layouts]
+            pathsets = [paths] + [
+                self._layout_paths(name, g, "all", config.train_paths_per_level).to_pathset(g)
+                for name, g in zip(config.layouts, grids[1:], strict=True)]
+            self.layouts = stack_layouts(grids, pathsets, **constants)
+            self.env_params = self.layouts.params
+        else:
+            self.env_params = WayFinderEnv.make_params(self.grid, paths, **constants)
         self.functions, self._init, self._chunk = compiled_train(config)
         self.net = self.functions.network
         self.curriculum = Curriculum(**config.curriculum_kwargs())
-        self.val_records = None
+        self._val = []  # (layout name, env params, start, goal, limit, optimal) per set
         if config.val_paths_per_level > 0:
             try:
                 val = self._paths("val", config.val_paths_per_level)
-                self.val_records = subset_per_level(val, config.val_paths_per_level)
+                self._add_validation(config.map, self.grid, self.env_params, val)
             except ValueError:
-                self.val_records = None  # a region without validation paths
-        if self.val_records is not None:
-            pathset = self.val_records.to_pathset(self.grid)  # sorted by optimal (stable)
-            optimal = np.sort(self.val_records.optimal, kind="stable")
-            self._val = (jnp.asarray(pathset.start), jnp.asarray(pathset.goal),
-                         jnp.asarray(step_limit(optimal, EVAL_MULTIPLIER)), optimal)
+                pass  # a region without validation paths
+            for name in config.val_layouts:
+                g = load_grid(name, config.preset, show_progress=False)
+                split = "val" if committed_path_file(name, "val").exists() else "all"
+                records = self._layout_paths(name, g, split, config.val_paths_per_level)
+                params = WayFinderEnv.make_params(g, records.to_pathset(g), **constants)
+                self._add_validation(name, g, params, records)
+
+    def _add_validation(self, name: str, grid, params, records: PathRecords) -> None:
+        records = subset_per_level(records, self.config.val_paths_per_level)
+        pathset = records.to_pathset(grid)  # sorted by optimal (stable)
+        optimal = np.sort(records.optimal, kind="stable")
+        self._val.append((name, params, jnp.asarray(pathset.start), jnp.asarray(pathset.goal),
+                          jnp.asarray(step_limit(optimal, EVAL_MULTIPLIER)), optimal))
 
     def _paths(self, split: str, per_level: int) -> PathRecords:
         c = self.config
         return training_paths(c.map, split, per_level, self.grid, levels=(c.min_level,
                               c.max_level), seed=c.paths_seed, whole_map=c.region is None)
+
+    def _layout_paths(self, name: str, grid, split: str, per_level: int) -> PathRecords:
+        c = self.config
+        return training_paths(name, split, per_level, grid, levels=(c.min_level, c.max_level),
+                              seed=c.paths_seed, whole_map=True)
 
     # -- the pure pieces -------------------------------------------------------------
     def init(self, seed: int) -> RunnerState:
@@ -136,16 +157,24 @@ class TrainingRun:
                       config_json=json.dumps(self.config.to_json(), sort_keys=True))
 
     def validate(self, params) -> dict | None:
-        """Greedy success of one seed's `params` on the validation subset, overall and per
-        level (None without validation paths)."""
-        if self.val_records is None:
+        """Greedy success of one seed's `params` on the validation subsets, pooled over every
+        set, overall and per level, with each layout's own accuracy under `per_layout` when
+        there are several (None without validation paths)."""
+        if not self._val:
             return None
-        start, goal, limit, optimal = self._val
-        out = run_episodes(self.policy(params), self.env_params, start, goal, limit,
-                           slots=min(256, len(optimal)))
-        success = np.asarray(out["success"])
+        successes, optimals, per_layout = [], [], {}
+        for name, env_params, start, goal, limit, optimal in self._val:
+            out = run_episodes(self.policy(params), env_params, start, goal, limit,
+                               slots=min(256, len(optimal)))
+            successes.append(np.asarray(out["success"]))
+            optimals.append(optimal)
+            per_layout[name] = float(successes[-1].mean())
+        success, optimal = np.concatenate(successes), np.concatenate(optimals)
         per_level = {int(lv): float(success[optimal == lv].mean()) for lv in np.unique(optimal)}
-        return {"accuracy": float(success.mean()), "per_level": per_level}
+        result = {"accuracy": float(success.mean()), "per_level": per_level}
+        if len(self._val) > 1:
+            result["per_layout"] = per_layout
+        return result
 
     # -- checkpoints ----------------------------------------------------------------------
     def save(self, run_dir: Path, state: RunnerState, host: dict, best: BestKeeper) -> None:
@@ -296,13 +325,15 @@ class TrainingRun:
         c = self.config
         record = self._record(state, m, host)
         episodes = int(state.episodes)
-        if self.val_records is not None and (episodes >= host["next_eval"]
+        if self._val and (episodes >= host["next_eval"]
                                              or host["chunks"] == total_chunks):
             while host["next_eval"] <= episodes:
                 host["next_eval"] += c.eval_interval_episodes
             val = self.validate(state.learner.params)
             record["val_accuracy"] = val["accuracy"]
             record["val_per_level"] = val["per_level"]
+            if "per_layout" in val:
+                record["val_per_layout"] = val["per_layout"]
             record["val_best"] = best.update(val["accuracy"], state.learner.params)
             if c.curriculum_mode in ("validation", "both"):
                 level = int(state.level)
@@ -334,6 +365,24 @@ class TrainingRun:
                 "reward_per_step": float(m["reward"]) / (self.config.chunk_iterations
                                                          * self.config.env_steps_per_iteration),
                 "wall_s": round(host["wall_s"], 3)}
+
+
+def check_trainable(config: TrainConfig) -> None:
+    """ValueError when `config` would train or validate on what only reports (docs/protocol.md):
+    a reporting layout anywhere, or as a whole-map layout a map with a committed test split."""
+    from wayfinder_jax.world.maps import reference_names, reporting_layouts
+
+    for name in (config.map, *config.layouts, *config.val_layouts):
+        if str(name) in reporting_layouts():
+            raise ValueError(f"{name} is a reporting layout: it is only flown to report, never "
+                             f"trained or validated on (docs/protocol.md); train on "
+                             f"neighborhood")
+    tested = [n for n in (*config.layouts, *config.val_layouts)
+              if n in reference_names() and committed_path_file(n, "test").exists()]
+    if tested:
+        raise ValueError(f"{tested}: a layout is used whole, and these maps' test splits lie "
+                         f"on them; only `map` is trained on its training split "
+                         f"(docs/protocol.md)")
 
 
 @contextmanager

@@ -59,6 +59,13 @@ class TrainConfig:
     preset: str = _field("cpu", "Sensor preset: `cpu` (36 x 64) or `paper` (144 x 256).")
     region: tuple[int, int, int, int] | None = _field(None,
         "Optional inclusive world box (x0, y0, x1, y1) to train in (a smaller cache).")
+    layouts: tuple[str, ...] = _field((),
+        "Other layouts (map names or .npz paths) trained on beside `map`, each on its whole "
+        "map: every level's episodes are drawn from all of them (`--layouts K` takes the "
+        "manifest's training layouts of `map`; docs/protocol.md).")
+    val_layouts: tuple[str, ...] = _field((),
+        "Held-out layouts whose validation paths join `map`'s at every validation (their "
+        "committed `val` set, else one generated over the whole map); never trained on.")
     total_timesteps: int = _field(2_000_000,
         "Env steps (all envs together) of the whole run; the epsilon schedule spans it.")
     num_envs: int = _field(1, "Parallel envs stepped together (SB3: one DummyVecEnv env).")
@@ -149,6 +156,13 @@ class TrainConfig:
         if self.goal_frame not in GOAL_FRAMES:
             raise ValueError(f"goal_frame must be one of {GOAL_FRAMES}, got "
                              f"{self.goal_frame!r}")
+        layouts = (self.map, *self.layouts, *self.val_layouts)
+        if len(set(layouts)) != len(layouts):
+            raise ValueError(f"map, layouts and val_layouts must name distinct maps, got "
+                             f"{self.map!r}, {list(self.layouts)} and {list(self.val_layouts)}")
+        if self.region is not None and len(layouts) > 1:
+            raise ValueError("layouts and val_layouts are whole maps: they cannot be combined "
+                             "with a region")
         if self.num_envs > self.buffer_size:
             raise ValueError("buffer_size must hold at least one step of every env")
         from wayfinder_jax.agent.curriculum import Curriculum  # (jax: not on `--help`)
@@ -208,6 +222,11 @@ def _checked_field(name: str, default, value, source: str):
             return None
         if not isinstance(value, list | tuple) or len(value) != 4 or not all(map(is_int, value)):
             raise bad("null or four integers (x0, y0, x1, y1)")
+        return tuple(value)
+    if name in ("layouts", "val_layouts"):
+        if not isinstance(value, list | tuple) or not all(isinstance(v, str) and v
+                                                           for v in value):
+            raise bad("a list of map names or .npz paths")
         return tuple(value)
     if name == "hidden":
         if not isinstance(value, list | tuple) or not value or not all(

@@ -7,7 +7,7 @@ import json
 import textwrap
 from pathlib import Path
 
-from wayfinder_jax.cli.arg_types import positive_float, seed_value
+from wayfinder_jax.cli.arg_types import positive_float, positive_int, seed_value
 
 
 def fields_epilog() -> str:
@@ -44,6 +44,13 @@ def register(sub) -> None:
     p.add_argument("--profile", choices=["released", "cpu-hour"], default="released",
                    help="released: the SB3 defaults; cpu-hour: the one-hour CPU config "
                         "(docs/policy.md and docs/fidelity.md)")
+    p.add_argument("--layouts", type=positive_int, metavar="K",
+                   help="train on K layouts of --map's world: the map itself (its training "
+                        "split) and the first K-1 training layouts of its family in "
+                        "reference_maps/manifest.json, each whole; validation adds the "
+                        "family's held-out validation layout (issue 29, docs/protocol.md; "
+                        "about 1.7 GB of memory per whole-map cpu layout). Default 1: --map "
+                        "alone")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a TrainConfig field (listed below), e.g. --set "
                         "num_envs=16; with --resume only total_timesteps may change")
@@ -65,6 +72,22 @@ def parse_overrides(items: list[str]) -> dict:
         except ValueError:
             out[name] = value
     return out
+
+
+def family_layouts(map_name: str, k: int | None) -> dict:
+    """The `layouts` / `val_layouts` fields of `--layouts K` on `map_name` ({} for K None or
+    1); ValueError when its family has fewer than K-1 training layouts."""
+    from wayfinder_jax.world.maps import layout_family
+
+    if k is None or k == 1:
+        return {}
+    training, validation = layout_family(map_name)
+    if len(training) < k - 1:
+        raise ValueError(f"--layouts {k}: {map_name!r} has {len(training)} training layouts "
+                         f"in reference_maps/manifest.json ({training or 'none'}), so at "
+                         f"most --layouts {len(training) + 1}; other layouts: --set "
+                         f"layouts='[\"a.npz\", ...]'")
+    return {"layouts": training[:k - 1], "val_layouts": validation}
 
 
 def resume_dirs(given: list[str]) -> list[Path]:
@@ -115,7 +138,8 @@ def _train(args) -> int:
     else:
         fields = {"map": args.map, "preset": args.preset,
                   "region": tuple(args.region) if args.region else None,
-                  **(CPU_HOUR if args.profile == "cpu-hour" else {}), **overrides}
+                  **(CPU_HOUR if args.profile == "cpu-hour" else {}),
+                  **family_layouts(args.map, args.layouts), **overrides}
         config = TrainConfig.from_json(fields)
         seeds = args.seeds
         if len(set(seeds)) != len(seeds):

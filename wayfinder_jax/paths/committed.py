@@ -46,12 +46,15 @@ COMMITTED_SETS = {  # (map, file split): spec
     ("city", "test"): SetSpec("all", 74),
     ("coastline", "test"): SetSpec("all", 74, land_only=True),
     ("neighborhood-s24", "test"): SetSpec("all", 74),
+    ("neighborhood-s104", "val"): SetSpec("all", 30, max_per_goal=1),
 }
 """Test sets: one start per goal and level, at most 5 paths per goal (>= 222 goals). The
 neighborhood validation set is built like its test set (crossing the quadrant border), one
 path per goal (450 goals), from its own seed stream and away from the test goals. The
 reporting layout `neighborhood-s24` (the training world's generator at seed 24, never trained
-on) is tested on its whole map, like the unseen worlds."""
+on) is tested on its whole map, like the unseen worlds. The validation layout
+`neighborhood-s104` (held out from `wayfinder train --layouts K`) is validated on its whole
+map, one path per goal (450 goals), like neighborhood's own validation set."""
 
 
 def make_committed_set(name: str, file_split: str, avoid_goals=None,

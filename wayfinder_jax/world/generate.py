@@ -43,11 +43,18 @@ REFERENCE_SPECS: dict[str, dict] = {
     "coastline": {"seed": 41, "size": FULL, "origin": FULL_ORIGIN},
     "neighborhood-s24": {"seed": 24, "size": FULL, "origin": FULL_ORIGIN,
                          "generator": "neighborhood", "role": "reporting layout"},
+    **{f"neighborhood-s{seed}": {"seed": seed, "size": FULL, "origin": FULL_ORIGIN,
+                                 "generator": "neighborhood", "role": "training layout"}
+       for seed in (101, 102, 103)},
+    "neighborhood-s104": {"seed": 104, "size": FULL, "origin": FULL_ORIGIN,
+                          "generator": "neighborhood", "role": "validation layout"},
 }
 """name -> seed, size (NX, NY) and origin (world x, y of cell [0, 0]); `generator` when the
-map is another layout of a generator named otherwise, and `role`: "reporting layout" for a
-layout of the training world that is only ever flown to report (issue 29: never trained on,
-never used for a choice)."""
+map is another layout of a generator named otherwise, and its `role` (issue 29):
+"reporting layout" for a layout of the training world that is only ever flown to report
+(never trained on, never used for a choice), "training layout" for one a trainer may learn on
+whole (`wayfinder train --layouts K`), "validation layout" for one held out to validate such
+a trainer on."""
 
 
 

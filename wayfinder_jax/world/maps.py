@@ -268,6 +268,20 @@ def reporting_layouts() -> list[str]:
     return sorted(n for n, e in maps.items() if e.get("role") == REPORTING_ROLE)
 
 
+TRAINING_ROLE, VALIDATION_ROLE = "training layout", "validation layout"
+
+
+def layout_family(map_name: str) -> tuple[list[str], list[str]]:
+    """`(training, validation)`: the reference maps the manifest marks as training and as
+    validation layouts of `map_name`'s generator (issue 29: e.g. `neighborhood-s101`), in name
+    order; both empty for a map without a family."""
+    manifest = REFERENCE_DIR / MANIFEST
+    maps = json.loads(manifest.read_text())["maps"] if manifest.exists() else {}
+    family = {n: e for n, e in maps.items() if e.get("generator") == map_name}
+    return ([n for n in sorted(family) if family[n].get("role") == TRAINING_ROLE],
+            [n for n in sorted(family) if family[n].get("role") == VALIDATION_ROLE])
+
+
 def load_map(name_or_path: str | Path) -> Map:
     """A reference map by name (`wayfinder maps` lists them) or a user's `.npz` by path.
 

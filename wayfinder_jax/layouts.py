@@ -1,0 +1,94 @@
+"""Several layouts in one env: their grid caches stacked into one `EnvParams`.
+
+    stack = stack_layouts([grid_a, grid_b], [paths_a, paths_b])   # each grid's own PathSet
+    stack.params    # EnvParams over N_a + N_b states: jit, reset and step as for one grid
+    stack.offsets   # int (K + 1,): layout k owns the states [offsets[k], offsets[k + 1])
+
+A layout keeps its states in their order, shifted by its offset, and its `next_state` rows
+point into its own block only, so an episode (and every transition the replay buffer keeps
+as state indices) stays in the layout it started in. The path sets are merged and stay sorted
+by optimal count, so every curriculum level draws from all layouts, each in proportion to its
+paths at that level. The stacked depth is one read-only host array handed to the device
+without a second copy (`env.device_array`); memory: `layout_bytes`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import jax.numpy as jnp
+import numpy as np
+
+from wayfinder_jax.env import EnvParams, check_episode_inputs, device_array
+from wayfinder_jax.paths.pathset import PathSet
+from wayfinder_jax.world.grid import Grid
+
+
+@dataclass(frozen=True)
+class LayoutStack:
+    """`stack_layouts`' result: the env params over every layout, each layout's first state
+    `offsets` int64 `(K + 1,)` (the last entry is the total) and the layouts' map names."""
+
+    params: EnvParams
+    offsets: np.ndarray
+    names: tuple[str, ...]
+
+    def layout_of(self, states) -> np.ndarray:
+        """int `(...)`: the layout index of each (stacked) state index."""
+        return np.searchsorted(self.offsets, np.asarray(states), side="right") - 1
+
+
+def layout_bytes(grid: Grid) -> int:
+    """Host bytes one layout adds to a stack: its depth, transition, position and bound
+    tables."""
+    return (grid.depth.nbytes + grid.next_state.nbytes + grid.num_states * 2 * 4
+            + grid.bound_distance.nbytes)
+
+
+def merge_pathsets(pathsets: Sequence[PathSet], offsets: Sequence[int]) -> PathSet:
+    """One `PathSet` of several layouts' sets, starts shifted by their layout's offset, sorted
+    by optimal count (stable: layout order, then each set's own order, within a level)."""
+    start = np.concatenate([np.asarray(p.start, np.int64) + off
+                            for p, off in zip(pathsets, offsets, strict=True)])
+    goal = np.concatenate([np.asarray(p.goal) for p in pathsets])
+    optimal = np.concatenate([np.asarray(p.optimal) for p in pathsets])
+    order = np.argsort(optimal, kind="stable")
+    optimal = optimal[order].astype(np.int32)
+    level_offsets = np.searchsorted(optimal, np.arange(optimal.max() + 2)).astype(np.int32)
+    return PathSet(jnp.asarray(start[order].astype(np.int32)), jnp.asarray(goal[order]),
+                   jnp.asarray(optimal), jnp.asarray(level_offsets))
+
+
+def stack_layouts(grids: Sequence[Grid], pathsets: Sequence[PathSet],
+                  **constants) -> LayoutStack:
+    """The env params of several layouts (grids of one preset) with their path sets (each in
+    its own grid's state indices); `constants` as `WayFinderEnv.make_params`. ValueError when
+    the grids' images differ in size, a path set does not fit its grid, or the stack would
+    overflow int32 state indices."""
+    if not grids or len(grids) != len(pathsets):
+        raise ValueError(f"stack_layouts needs one path set per grid, got {len(grids)} grids "
+                         f"and {len(pathsets)} path sets")
+    shapes = {g.depth.shape[1:] for g in grids}
+    if len(shapes) > 1:
+        raise ValueError(f"layouts must share one sensor preset; their images are "
+                         f"{sorted(shapes)} ({[g.map_name for g in grids]})")
+    sizes = [g.num_states for g in grids]
+    offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    if offsets[-1] >= 2 ** 31:
+        raise ValueError(f"{offsets[-1]:,} states in all do not fit int32 state indices")
+    for grid, paths in zip(grids, pathsets, strict=True):
+        check_episode_inputs(grid.num_states, paths, constants)
+    depth = np.concatenate([g.depth for g in grids])
+    depth.flags.writeable = False  # handed to the device without a copy
+    next_state = np.concatenate([g.next_state.astype(np.int64) + off
+                                 for g, off in zip(grids, offsets, strict=False)])
+    params = EnvParams(
+        depth=device_array(depth),
+        next_state=jnp.asarray(next_state.astype(np.int32)),
+        state_xy=jnp.asarray(np.concatenate([g.state_xy() for g in grids])),
+        bound_distance=jnp.asarray(np.concatenate([g.bound_distance for g in grids])),
+        paths=merge_pathsets(pathsets, offsets[:-1]),
+        **constants,
+    )
+    return LayoutStack(params, offsets, tuple(g.map_name for g in grids))
