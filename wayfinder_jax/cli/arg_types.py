@@ -44,9 +44,9 @@ non_negative_float = _at_least(float, 0.0, strict=False)
 seconds = _at_least(float, 0.0, strict=True, high=86_400.0)
 """A wait in seconds: > 0 and at most a day."""
 small_count = _at_least(int, 1, strict=False, high=10_000)
+"""A count that sizes per-episode work (a window, queries): 1 to 10,000."""
 seed_value = _at_least(int, 0, strict=False, high=2 ** 32 - 1)
 """A random seed: 0 to 2^32 - 1 (a PRNG key's range)."""
-"""A count that sizes per-episode work (a window, queries): 1 to 10,000."""
 
 
 def http_url(text: str) -> str:
