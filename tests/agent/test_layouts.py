@@ -185,3 +185,16 @@ def test_the_layouts_option_takes_the_manifest_family():
         family_layouts("neighborhood", 5)
     with pytest.raises(ValueError, match="'mini' has 0 training layouts"):
         family_layouts("mini", 2)
+
+
+def test_the_cli_resolves_layouts_before_any_work(capsys, tmp_path):
+    """`wayfinder train --layouts K` reaches TrainConfig through the family; a map without
+    one is one line, before any cache is built."""
+    from wayfinder_jax.cli import main
+
+    assert main(["train", "--map", "mini", "--layouts", "2", "--out", str(tmp_path / "r")]) == 2
+    assert "'mini' has 0 training layouts" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+    assert main(["train", "--map", "neighborhood", "--layouts", "2", "--region", "0", "0", "9",
+                 "9", "--out", str(tmp_path / "r")]) == 2
+    assert "cannot be combined with a region" in capsys.readouterr().err
