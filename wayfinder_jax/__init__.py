@@ -35,6 +35,8 @@ _EXPORTS = {  # public name -> the module that defines it
     "EnvState": "wayfinder_jax.env",
     "Observation": "wayfinder_jax.env",
     "WayFinderEnv": "wayfinder_jax.env",
+    "LayoutStack": "wayfinder_jax.layouts",
+    "stack_layouts": "wayfinder_jax.layouts",
     "query_many": "wayfinder_jax.highlevel.concurrency",
     "LLMError": "wayfinder_jax.highlevel.llm",
     "LLMResponse": "wayfinder_jax.highlevel.llm",
