@@ -14,6 +14,11 @@ keeps its best parameters (`BestKeeper`), stops it when its patience runs out (i
 kept as it was then), writes its metrics line and, at every evaluation and at the end, an
 atomic checkpoint into its run directory (whose files and checkpoint format are
 `agent.checkpoint`'s).
+
+With `config.layouts` the env is `layouts.stack_layouts` of the map and those layouts (each
+layout's training paths merged into one set); validation pools the map's validation paths
+with each of `config.val_layouts`' (flown on that layout's own grid) and logs each set's
+accuracy (`val_per_layout`).
 """
 
 from __future__ import annotations
@@ -114,9 +119,10 @@ class TrainingRun:
         if config.val_paths_per_level > 0:
             try:
                 val = self._paths("val", config.val_paths_per_level)
-                self._add_validation(config.map, self.grid, self.env_params, val)
             except ValueError:
-                pass  # a region without validation paths
+                val = None  # a region without validation paths
+            if val is not None:
+                self._add_validation(config.map, self.grid, self.env_params, val)
             for name in config.val_layouts:
                 g = load_grid(name, config.preset, show_progress=False)
                 split = "val" if committed_path_file(name, "val").exists() else "all"
@@ -325,8 +331,7 @@ class TrainingRun:
         c = self.config
         record = self._record(state, m, host)
         episodes = int(state.episodes)
-        if self._val and (episodes >= host["next_eval"]
-                                             or host["chunks"] == total_chunks):
+        if self._val and (episodes >= host["next_eval"] or host["chunks"] == total_chunks):
             while host["next_eval"] <= episodes:
                 host["next_eval"] += c.eval_interval_episodes
             val = self.validate(state.learner.params)
