@@ -198,3 +198,39 @@ def test_the_cli_resolves_layouts_before_any_work(capsys, tmp_path):
     assert main(["train", "--map", "neighborhood", "--layouts", "2", "--region", "0", "0", "9",
                  "9", "--out", str(tmp_path / "r")]) == 2
     assert "cannot be combined with a region" in capsys.readouterr().err
+
+
+def test_the_layouts_policy_ships_beside_the_shipped_one():
+    """issue 29: the validation-best layouts seed ships as `--policy layouts`; the NH-only
+    policy stays the default (the paper's protocol row)."""
+    from pathlib import Path
+
+    from wayfinder_jax.agent.policy import (
+        DEFAULT_POLICY,
+        LAYOUTS_POLICY,
+        load_policy,
+        policy_file,
+    )
+
+    root = Path(__file__).resolve().parents[2]
+    assert LAYOUTS_POLICY.read_bytes() == (
+        root / "docs/training/issue29/seed1/policy.msgpack").read_bytes()
+    config = load_policy(LAYOUTS_POLICY).config
+    assert config["layouts"] == ["neighborhood-s101", "neighborhood-s102", "neighborhood-s103"]
+    assert config["val_layouts"] == ["neighborhood-s104"]
+    assert "layouts" not in load_policy().config or load_policy().config["layouts"] == []
+    assert policy_file("layouts") == str(LAYOUTS_POLICY)
+    assert policy_file("shipped") == str(DEFAULT_POLICY)
+    assert policy_file("runs/x/policy.msgpack") == "runs/x/policy.msgpack"
+
+
+def test_eval_takes_the_layouts_policy_by_name():
+    from wayfinder_jax.agent.policy import LAYOUTS_POLICY
+    from wayfinder_jax.cli import build_parser
+    from wayfinder_jax.closedloop.eval_options import EvalOptions
+
+    args = build_parser().parse_args(["eval", "--map", "neighborhood", "--split", "test",
+                                      "--high-level", "none", "--policy", "layouts", "shipped"])
+    options = EvalOptions.from_args(args)
+    assert options.policies[0] == str(LAYOUTS_POLICY) and options.policies[1].endswith(
+        "data/policy.msgpack")

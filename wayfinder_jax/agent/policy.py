@@ -22,6 +22,16 @@ from wayfinder_jax.env import GOAL_FRAMES, Observation
 
 POLICY_FORMAT = 1
 DEFAULT_POLICY = Path(__file__).resolve().parents[1] / "data" / "policy.msgpack"
+LAYOUTS_POLICY = DEFAULT_POLICY.with_name("policy-layouts.msgpack")
+SHIPPED_POLICIES = {"shipped": DEFAULT_POLICY, "layouts": LAYOUTS_POLICY}
+"""The policy files in the package, by the names `--policy` takes: `shipped` (the NH-only
+default, the paper's protocol row) and `layouts` (issue 29: trained on four layouts of the
+training world, docs/training/issue29)."""
+
+
+def policy_file(name_or_path: str | Path) -> str:
+    """The file of a `SHIPPED_POLICIES` name, else `name_or_path` unchanged (a path)."""
+    return str(SHIPPED_POLICIES.get(str(name_or_path), name_or_path))
 TRAIN_HINT = ("train one with `wayfinder train --map neighborhood --preset cpu --minutes 60` "
               "and pass its run directory's policy.msgpack, or copy that file to {default}")
 

@@ -55,7 +55,8 @@ def add_eval_arguments(p, *, suite: bool = False) -> None:
                    help="dqn: the Q-network policy (--policy); greedy: the memoryless "
                         "greedy baseline (the move that most shortens the distance)")
     p.add_argument("--policy", nargs="+" if not suite else None,
-                   help="DQN policy file (default: the shipped one)" + ("" if suite else
+                   help="DQN policy file, or `shipped` (the default) or `layouts` (the "
+                        "policy trained on four layouts, issue 29)" + ("" if suite else
                         "; with --high-level none several files (one per seed) are each "
                         "flown and then summarised as a mean with its interval over seeds"))
     p.add_argument("--paths", help="path-set .npz to use instead of the committed split")

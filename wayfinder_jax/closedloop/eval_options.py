@@ -74,8 +74,10 @@ class EvalOptions:
         if values.get("servers"):
             values["urls"] += read_servers(values["servers"])
         maps = tuple(m for name in args.map for m in (LARGE_MAPS if name == "all" else [name]))
+        from wayfinder_jax.agent.policy import policy_file
+
         given = getattr(args, "policy", None)
-        policies = tuple([given] if isinstance(given, str) else given or ())
+        policies = tuple(map(policy_file, [given] if isinstance(given, str) else given or ()))
         ablation = getattr(args, "ablation", DEFAULTS.ablation)
         if str(ablation).upper() not in ABLATION_NAMES:
             raise ValueError(f"--ablation {ablation}: choose one of {', '.join(ABLATION_NAMES)}")
