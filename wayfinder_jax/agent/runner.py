@@ -91,19 +91,21 @@ class TrainingRun:
     """The grid, training and validation paths and compiled chunk of one config; calling it
     trains seeds (see the module docstring)."""
 
-    def __init__(self, config: TrainConfig, grid=None):
+    def __init__(self, config: TrainConfig, grid=None, show_progress: bool = False):
+        """`show_progress`: a progress bar for each grid cache that has to be built first
+        (about 2 minutes per whole map)."""
         from wayfinder_jax.world.grid import load_grid
 
         check_trainable(config)
         self.config = config
         self.grid = grid if grid is not None else load_grid(config.map, config.preset,
                                                              region=config.region,
-                                                             show_progress=False)
+                                                             show_progress=show_progress)
         paths = self._paths("train", config.train_paths_per_level).to_pathset(self.grid)
         constants = {"step_multiplier": config.step_multiplier}
         self.layouts = None
         if config.layouts:
-            grids = [self.grid] + [load_grid(name, config.preset, show_progress=False)
+            grids = [self.grid] + [load_grid(name, config.preset, show_progress=show_progress)
                                    for name in config.layouts]
             pathsets = [paths] + [
                 self._layout_paths(name, g, "all", config.train_paths_per_level).to_pathset(g)
@@ -124,7 +126,7 @@ class TrainingRun:
             if val is not None:
                 self._add_validation(config.map, self.grid, self.env_params, val)
             for name in config.val_layouts:
-                g = load_grid(name, config.preset, show_progress=False)
+                g = load_grid(name, config.preset, show_progress=show_progress)
                 split = "val" if committed_path_file(name, "val").exists() else "all"
                 records = self._layout_paths(name, g, split, config.val_paths_per_level)
                 params = WayFinderEnv.make_params(g, records.to_pathset(g), **constants)

@@ -133,8 +133,8 @@ def _train(args) -> int:
         config = configs[0]
         for d in dirs:
             check_resume(d, config)  # before any cache is loaded or built
-        results = TrainingRun(config).resume(dirs, minutes=args.minutes,
-                                             show_progress=not args.quiet)
+        run = TrainingRun(config, show_progress=not args.quiet)
+        results = run.resume(dirs, minutes=args.minutes, show_progress=not args.quiet)
     else:
         fields = {"map": args.map, "preset": args.preset,
                   "region": tuple(args.region) if args.region else None,
@@ -159,8 +159,9 @@ def _train(args) -> int:
                     raise ValueError(f"{d} holds a training run ({describe_run(d)}); continue "
                                      f"it with `wayfinder train --resume {d}`, or pass "
                                      f"--overwrite to replace it")
-        results = TrainingRun(config)(seeds, run_dirs=dirs, minutes=args.minutes,
-                                      show_progress=not args.quiet, overwrite=args.overwrite)
+        run = TrainingRun(config, show_progress=not args.quiet)
+        results = run(seeds, run_dirs=dirs, minutes=args.minutes, show_progress=not args.quiet,
+                      overwrite=args.overwrite)
     for result in results:
         state = result["state"]
         print(f"seed {result['seed']}: stopped ({result['stopped']}) at "
