@@ -321,6 +321,16 @@ def device_array(array) -> jax.Array:
     return jnp.asarray(host) if host.flags.writeable else jax.device_put(host)
 
 
+def params_from_tables(depth, next_state, state_xy, bound_distance, paths: PathSet,
+                       **constants) -> EnvParams:
+    """`EnvParams` of a cache's host tables (depth `(N, H, W)` through `device_array`, the
+    rest copied to the device); `make_params` and `layouts.stack_layouts` check their inputs
+    first."""
+    return EnvParams(depth=device_array(depth), next_state=jnp.asarray(next_state),
+                     state_xy=jnp.asarray(state_xy),
+                     bound_distance=jnp.asarray(bound_distance), paths=paths, **constants)
+
+
 class WayFinderEnv:
     """gymnax 1.x's `Environment` surface over a grid cache (gymnax is not needed to step).
 
@@ -391,14 +401,8 @@ class WayFinderEnv:
         for a start off the grid, a goal that is not finite, or a constant that is not a
         finite number (`reach_radius` and `step_multiplier` also > 0)."""
         check_episode_inputs(grid.num_states, paths, constants)
-        return EnvParams(
-            depth=device_array(grid.depth),
-            next_state=jnp.asarray(grid.next_state),
-            state_xy=jnp.asarray(grid.state_xy()),
-            bound_distance=jnp.asarray(grid.bound_distance),
-            paths=paths,
-            **constants,
-        )
+        return params_from_tables(grid.depth, grid.next_state, grid.state_xy(),
+                                  grid.bound_distance, paths, **constants)
 
     def reset(self, key, params: EnvParams | None = None):
         """Draw a path from `params.paths` with the whole key (limit = ceil(multiplier x

@@ -20,8 +20,8 @@ from dataclasses import dataclass
 import jax.numpy as jnp
 import numpy as np
 
-from wayfinder_jax.env import EnvParams, check_episode_inputs, device_array
-from wayfinder_jax.paths.pathset import PathSet
+from wayfinder_jax.env import EnvParams, check_episode_inputs, params_from_tables
+from wayfinder_jax.paths.pathset import PathSet, level_offsets
 from wayfinder_jax.world.grid import Grid
 
 
@@ -42,7 +42,7 @@ class LayoutStack:
 def layout_bytes(grid: Grid) -> int:
     """Host bytes one layout adds to a stack: its depth, transition, position and bound
     tables."""
-    return (grid.depth.nbytes + grid.next_state.nbytes + grid.num_states * 2 * 4
+    return (grid.depth.nbytes + grid.next_state.nbytes + grid.state_xy().nbytes
             + grid.bound_distance.nbytes)
 
 
@@ -55,9 +55,8 @@ def merge_pathsets(pathsets: Sequence[PathSet], offsets: Sequence[int]) -> PathS
     optimal = np.concatenate([np.asarray(p.optimal) for p in pathsets])
     order = np.argsort(optimal, kind="stable")
     optimal = optimal[order].astype(np.int32)
-    level_offsets = np.searchsorted(optimal, np.arange(optimal.max() + 2)).astype(np.int32)
     return PathSet(jnp.asarray(start[order].astype(np.int32)), jnp.asarray(goal[order]),
-                   jnp.asarray(optimal), jnp.asarray(level_offsets))
+                   jnp.asarray(optimal), jnp.asarray(level_offsets(optimal)))
 
 
 def stack_layouts(grids: Sequence[Grid], pathsets: Sequence[PathSet],
@@ -81,14 +80,10 @@ def stack_layouts(grids: Sequence[Grid], pathsets: Sequence[PathSet],
         check_episode_inputs(grid.num_states, paths, constants)
     depth = np.concatenate([g.depth for g in grids])
     depth.flags.writeable = False  # handed to the device without a copy
-    next_state = np.concatenate([g.next_state.astype(np.int64) + off
-                                 for g, off in zip(grids, offsets, strict=False)])
-    params = EnvParams(
-        depth=device_array(depth),
-        next_state=jnp.asarray(next_state.astype(np.int32)),
-        state_xy=jnp.asarray(np.concatenate([g.state_xy() for g in grids])),
-        bound_distance=jnp.asarray(np.concatenate([g.bound_distance for g in grids])),
-        paths=merge_pathsets(pathsets, offsets[:-1]),
-        **constants,
-    )
+    next_state = np.concatenate([g.next_state + np.int32(off)
+                                 for g, off in zip(grids, offsets[:-1], strict=True)])
+    params = params_from_tables(depth, next_state,
+                                np.concatenate([g.state_xy() for g in grids]),
+                                np.concatenate([g.bound_distance for g in grids]),
+                                merge_pathsets(pathsets, offsets[:-1]), **constants)
     return LayoutStack(params, offsets, tuple(g.map_name for g in grids))

@@ -79,7 +79,7 @@ def test_stacking_offsets_states_and_merges_the_path_sets(mini_grid, mirrored_mi
     assert layout_bytes(mini_grid) == (mini_grid.depth.nbytes + n * (20 * 4 + 2 * 4 + 4))
 
 
-def test_the_stacked_depth_is_handed_over_without_a_copy(mini_grid, mirrored_minis):
+def test_the_stack_holds_every_state_and_wants_a_path_set_per_grid(mini_grid, mirrored_minis):
     other = load_grid(mirrored_minis[0], "cpu", show_progress=False)
     paths = make_paths("mini", "all", 2, levels=range(2, 4), show_progress=False)
     stack = stack_layouts([mini_grid, other], [paths.to_pathset(mini_grid)] * 2)
@@ -89,12 +89,12 @@ def test_the_stacked_depth_is_handed_over_without_a_copy(mini_grid, mirrored_min
 
 
 def test_merge_keeps_each_level_of_every_layout():
-    from wayfinder_jax.paths.pathset import PathSet
+    from wayfinder_jax.paths.pathset import PathSet, level_offsets
 
     def pathset(start, optimal):
         optimal = np.asarray(optimal, np.int32)
         return PathSet(np.asarray(start, np.int32), np.zeros((len(start), 2), np.float32),
-                       optimal, np.searchsorted(optimal, np.arange(optimal.max() + 2)))
+                       optimal, level_offsets(optimal))
 
     merged = merge_pathsets([pathset([5, 6, 7], [2, 2, 3]), pathset([1, 2], [3, 4])], [0, 100])
     assert np.asarray(merged.start).tolist() == [5, 6, 7, 101, 102]
@@ -139,7 +139,7 @@ def test_validation_pools_the_held_out_layout(layout_run, two_layouts):
     val = layout_run.validate(params)
     names = list(val["per_layout"])
     assert names == ["mini", two_layouts.val_layouts[0]]
-    sizes = [len(entry[-1]) for entry in layout_run._val]
+    sizes = [len(val.optimal) for val in layout_run._val]
     pooled = np.dot([val["per_layout"][n] for n in names], sizes) / sum(sizes)
     assert val["accuracy"] == pytest.approx(pooled)
 

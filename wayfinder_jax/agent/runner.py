@@ -33,6 +33,7 @@ import time
 from collections.abc import Callable, Sequence
 from contextlib import contextmanager
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -53,7 +54,7 @@ from wayfinder_jax.agent.policy import Policy, policy_bytes
 from wayfinder_jax.agent.train import RunnerState, TrainFunctions, make_train
 from wayfinder_jax.agent.train_config import TrainConfig
 from wayfinder_jax.config import EVAL_MULTIPLIER
-from wayfinder_jax.env import WayFinderEnv
+from wayfinder_jax.env import EnvParams, WayFinderEnv
 from wayfinder_jax.layouts import stack_layouts
 from wayfinder_jax.paths.committed import committed_path_file, training_paths
 from wayfinder_jax.paths.pathset import step_limit
@@ -87,6 +88,19 @@ def _distinct_buffers(tree):
     return jax.tree_util.tree_map(lambda x: jnp.array(x, copy=True), tree)
 
 
+class ValidationSet(NamedTuple):
+    """One validation set: its map or layout name, the env params it is flown on, the
+    episodes' starts `(V,)`, goals `(V, 2)`, step limits `(V,)` and optimal counts `(V,)`
+    (NumPy), sorted by optimal count."""
+
+    name: str
+    params: EnvParams
+    start: jax.Array
+    goal: jax.Array
+    limit: jax.Array
+    optimal: np.ndarray
+
+
 class TrainingRun:
     """The grid, training and validation paths and compiled chunk of one config; calling it
     trains seeds (see the module docstring)."""
@@ -101,14 +115,15 @@ class TrainingRun:
         self.grid = grid if grid is not None else load_grid(config.map, config.preset,
                                                              region=config.region,
                                                              show_progress=show_progress)
-        paths = self._paths("train", config.train_paths_per_level).to_pathset(self.grid)
+        paths = self._paths(config.map, self.grid, "train",
+                            config.train_paths_per_level).to_pathset(self.grid)
         constants = {"step_multiplier": config.step_multiplier}
         self.layouts = None
         if config.layouts:
             grids = [self.grid] + [load_grid(name, config.preset, show_progress=show_progress)
                                    for name in config.layouts]
             pathsets = [paths] + [
-                self._layout_paths(name, g, "all", config.train_paths_per_level).to_pathset(g)
+                self._paths(name, g, "all", config.train_paths_per_level).to_pathset(g)
                 for name, g in zip(config.layouts, grids[1:], strict=True)]
             self.layouts = stack_layouts(grids, pathsets, **constants)
             self.env_params = self.layouts.params
@@ -117,10 +132,10 @@ class TrainingRun:
         self.functions, self._init, self._chunk = compiled_train(config)
         self.net = self.functions.network
         self.curriculum = Curriculum(**config.curriculum_kwargs())
-        self._val = []  # (layout name, env params, start, goal, limit, optimal) per set
+        self._val: list[ValidationSet] = []
         if config.val_paths_per_level > 0:
             try:
-                val = self._paths("val", config.val_paths_per_level)
+                val = self._paths(config.map, self.grid, "val", config.val_paths_per_level)
             except ValueError:
                 val = None  # a region without validation paths
             if val is not None:
@@ -128,7 +143,7 @@ class TrainingRun:
             for name in config.val_layouts:
                 g = load_grid(name, config.preset, show_progress=show_progress)
                 split = "val" if committed_path_file(name, "val").exists() else "all"
-                records = self._layout_paths(name, g, split, config.val_paths_per_level)
+                records = self._paths(name, g, split, config.val_paths_per_level)
                 params = WayFinderEnv.make_params(g, records.to_pathset(g), **constants)
                 self._add_validation(name, g, params, records)
 
@@ -136,18 +151,17 @@ class TrainingRun:
         records = subset_per_level(records, self.config.val_paths_per_level)
         pathset = records.to_pathset(grid)  # sorted by optimal (stable)
         optimal = np.sort(records.optimal, kind="stable")
-        self._val.append((name, params, jnp.asarray(pathset.start), jnp.asarray(pathset.goal),
-                          jnp.asarray(step_limit(optimal, EVAL_MULTIPLIER)), optimal))
+        self._val.append(ValidationSet(name, params, jnp.asarray(pathset.start),
+                                       jnp.asarray(pathset.goal),
+                                       jnp.asarray(step_limit(optimal, EVAL_MULTIPLIER)),
+                                       optimal))
 
-    def _paths(self, split: str, per_level: int) -> PathRecords:
-        c = self.config
-        return training_paths(c.map, split, per_level, self.grid, levels=(c.min_level,
-                              c.max_level), seed=c.paths_seed, whole_map=c.region is None)
-
-    def _layout_paths(self, name: str, grid, split: str, per_level: int) -> PathRecords:
+    def _paths(self, name: str, grid, split: str, per_level: int) -> PathRecords:
+        """A split of the map or layout `name` on `grid` (layouts are whole maps: a config with
+        layouts has no region)."""
         c = self.config
         return training_paths(name, split, per_level, grid, levels=(c.min_level, c.max_level),
-                              seed=c.paths_seed, whole_map=True)
+                              seed=c.paths_seed, whole_map=c.region is None)
 
     # -- the pure pieces -------------------------------------------------------------
     def init(self, seed: int) -> RunnerState:
@@ -171,12 +185,12 @@ class TrainingRun:
         if not self._val:
             return None
         successes, optimals, per_layout = [], [], {}
-        for name, env_params, start, goal, limit, optimal in self._val:
-            out = run_episodes(self.policy(params), env_params, start, goal, limit,
-                               slots=min(256, len(optimal)))
+        for val in self._val:
+            out = run_episodes(self.policy(params), val.params, val.start, val.goal, val.limit,
+                               slots=min(256, len(val.optimal)))
             successes.append(np.asarray(out["success"]))
-            optimals.append(optimal)
-            per_layout[name] = float(successes[-1].mean())
+            optimals.append(val.optimal)
+            per_layout[val.name] = float(successes[-1].mean())
         success, optimal = np.concatenate(successes), np.concatenate(optimals)
         per_level = {int(lv): float(success[optimal == lv].mean()) for lv in np.unique(optimal)}
         result = {"accuracy": float(success.mean()), "per_level": per_level}

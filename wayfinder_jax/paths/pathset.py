@@ -33,6 +33,11 @@ class PathSet:
         return int(self.start.shape[0])
 
 
+def level_offsets(optimal: np.ndarray) -> np.ndarray:
+    """int32 `(max + 2,)` `PathSet.level_offsets` of optimal counts sorted ascending."""
+    return np.searchsorted(optimal, np.arange(optimal.max() + 2)).astype(np.int32)
+
+
 def sample_path(key, paths: PathSet, multiplier: float):
     """Uniformly draw `(start_state, goal_xy, step_limit)`; pure and vmappable over keys."""
     i = jax.random.randint(key, (), 0, paths.start.shape[0])

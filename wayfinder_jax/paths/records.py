@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from wayfinder_jax.npzfile import npz_headers, values
-from wayfinder_jax.paths.pathset import PathSet
+from wayfinder_jax.paths.pathset import PathSet, level_offsets
 from wayfinder_jax.world.grid import Grid
 
 PATHS_FORMAT_VERSION = 1
@@ -101,7 +101,7 @@ class PathRecords:
         order = np.argsort(self.optimal, kind="stable")
         start = self.start_states(grid, order)
         optimal = self.optimal[order].astype(np.int32)
-        offsets = np.searchsorted(optimal, np.arange(optimal.max() + 2)).astype(np.int32)
+        offsets = level_offsets(optimal)
         goal = np.stack([self.goal_x[order], self.goal_y[order]], 1).astype(np.float32)
         return PathSet(jnp.asarray(start), jnp.asarray(goal), jnp.asarray(optimal),
                        jnp.asarray(offsets))
