@@ -53,11 +53,12 @@ def main(argv=None):
     depth = jnp.asarray(scenes(rng, camera, b))
     pose = jnp.asarray(poses(rng, b))
     maps = jnp.full((b, 481, 481), -1, jnp.int8)
-    step = jax.jit(jax.vmap(raytrace_update, in_axes=(0, 0, 0, None)), static_argnums=3,
-                   donate_argnums=0)
-    maps = step(maps, depth, pose, camera).block_until_ready()  # compile + warm
-    single = jax.jit(raytrace_update, static_argnums=3)
-    one = single(maps[0], depth[0], pose[0], camera).block_until_ready()
+    origin = (-240, -240)
+    step = jax.jit(jax.vmap(raytrace_update, in_axes=(0, 0, 0, None, None)),
+                   static_argnums=(3, 4), donate_argnums=0)
+    maps = step(maps, depth, pose, camera, origin).block_until_ready()  # compile + warm
+    single = jax.jit(raytrace_update, static_argnums=(3, 4))
+    one = single(maps[0], depth[0], pose[0], camera, origin).block_until_ready()
     gm = np.full((481, 481), -1, np.int8)
     depth_np, pose_np = np.asarray(depth), np.asarray(pose)
 
@@ -68,21 +69,21 @@ def main(argv=None):
     for _ in range(rounds):
         t0 = time.perf_counter()
         while time.perf_counter() - t0 < seconds / rounds:
-            maps = step(maps, depth, pose, camera)  # the output feeds the next call
+            maps = step(maps, depth, pose, camera, origin)  # the output feeds the next call
             jax_calls += b
         maps.block_until_ready()
         jax_s += time.perf_counter() - t0
         t0 = time.perf_counter()
         while time.perf_counter() - t0 < seconds / rounds / 3:
             k = one_calls % b
-            one = single(one, depth[k], pose[k], camera)
+            one = single(one, depth[k], pose[k], camera, origin)
             one_calls += 1
         one.block_until_ready()
         one_s += time.perf_counter() - t0
         t0 = time.perf_counter()
         while time.perf_counter() - t0 < seconds / rounds:
             k = ref_calls % b
-            gm = raytrace_update_reference(gm, depth_np[k], tuple(pose_np[k]), camera)
+            gm = raytrace_update_reference(gm, depth_np[k], tuple(pose_np[k]), camera, origin)
             ref_calls += 1
         ref_s += time.perf_counter() - t0
     jax_rate, ref_rate, one_rate = jax_calls / jax_s, ref_calls / ref_s, one_calls / one_s

@@ -54,6 +54,7 @@ _EXPORTS = {  # public name -> the module that defines it
     "build_query": "wayfinder_jax.highlevel.prompt",
     "empty_map": "wayfinder_jax.highlevel.raytrace",
     "ground_truth_map": "wayfinder_jax.highlevel.raytrace",
+    "raytrace_grid_update": "wayfinder_jax.highlevel.raytrace",
     "raytrace_update": "wayfinder_jax.highlevel.raytrace",
     "MissingRecording": "wayfinder_jax.highlevel.recording",
     "RecordingClient": "wayfinder_jax.highlevel.recording",

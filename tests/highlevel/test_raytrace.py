@@ -7,13 +7,15 @@ import pytest
 from hl_support import wall_depth
 from raytrace_reference import raytrace_update_reference
 
-from wayfinder_jax.config import FLIGHT_BAND_M, PRESETS
+from wayfinder_jax.config import FLIGHT_BAND_M, PRESETS, Camera
 from wayfinder_jax.highlevel.raytrace import (
     SENSED_BAND_M,
     column_obstacles,
     empty_map,
     ground_truth_map,
+    raytrace_grid_update,
     raytrace_update,
+    view_tiles,
 )
 from wayfinder_jax.world.maps import Map
 
@@ -158,6 +160,45 @@ def test_matches_released_style_numpy_reference(preset):
         np.testing.assert_array_equal(got[k], want, err_msg=f"pose {poses[k]}")
         changed += int((want != grids[k]).sum())
     assert changed > 1000
+
+
+@pytest.mark.parametrize("preset", ["cpu", "paper"])
+@pytest.mark.parametrize("shape, origin", [((481, 481), ORIGIN), ((100, 100), (-50, -50)),
+                                           ((121, 90), (-30, -70)), ((40, 300), (-5, -150))])
+def test_grid_update_equals_the_whole_map_update(preset, shape, origin):
+    """The tiled update marks exactly the cells the whole-map one does, for grid poses in
+    and around maps smaller and larger than a tile, three updates in a row."""
+    camera = PRESETS[preset].camera
+    rng = np.random.default_rng(sum(shape))
+    b = 8
+    grids = jnp.asarray(rng.integers(-1, 2, (b, *shape)).astype(np.int8))
+    whole = jax.jit(jax.vmap(lambda g, d, p: raytrace_update(g, d, p, camera, origin)))
+    tiled = jax.jit(jax.vmap(lambda g, d, p: raytrace_grid_update(g, d, p, camera, origin)))
+    want, got, changed = grids, grids, 0
+    for _ in range(3):
+        depths = jnp.asarray(np.stack([_random_scene(rng, camera) for _ in range(b)]))
+        poses = jnp.asarray(np.stack(
+            [rng.integers(origin[0] - 20, origin[0] + shape[0] + 20, b),
+             rng.integers(origin[1] - 20, origin[1] + shape[1] + 20, b),
+             rng.integers(0, 4, b) * 90], axis=1), jnp.float32)
+        before = want
+        want, got = whole(want, depths, poses), tiled(got, depths, poses)
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+        changed += int((want != before).sum())
+    assert changed > 100
+
+
+def test_view_tiles_cover_the_90_degree_wedge_only():
+    # forward tile 0 (0..127 m ahead) sees laterally up to 127 m: lateral tile 1 is skipped
+    assert view_tiles("cpu") == view_tiles("paper") == ((0, 0), (1, 0), (1, 1))
+    wide = Camera(height=36, width=64, fov_deg=120.0)
+    assert view_tiles(wide) is None  # reaches 442 m to a side: the whole map instead
+    rng = np.random.default_rng(5)
+    grid = jnp.asarray(rng.integers(-1, 2, (481, 481)).astype(np.int8))
+    depth = jnp.asarray(_random_scene(rng, wide))
+    pose = jnp.asarray([12.0, -7.0, 90.0])
+    np.testing.assert_array_equal(np.asarray(raytrace_grid_update(grid, depth, pose, wide, ORIGIN)),
+                                  np.asarray(raytrace_update(grid, depth, pose, wide, ORIGIN)))
 
 
 def test_vmap_equals_single_calls(cpu_camera):

@@ -4,7 +4,7 @@
     episode_figure(grid, world, record).save("episode.png")
     png = query_image(grid, world, record, 0)  # sha256 == record.queries[0].image_sha256
 
-The replay rebuilds a query from the record alone: the ray-traced map is `raytrace_update`
+The replay rebuilds a query from the record alone: the ray-traced map is `raytrace_grid_update`
 applied to the cached depth frame of every trajectory pose up to the query's step, and the
 context (pose, path, goal, start, attempted waypoints) comes from the trajectory, the
 goal and the earlier queries, so the PNG is byte for byte the one the model saw.
@@ -27,7 +27,7 @@ from wayfinder_jax.closedloop.settings import WayFinderConfig
 from wayfinder_jax.config import get_preset
 from wayfinder_jax.highlevel.llm import QueryContext
 from wayfinder_jax.highlevel.prompt import build_query_from_context, get_ablation
-from wayfinder_jax.highlevel.raytrace import UNKNOWN, raytrace_update
+from wayfinder_jax.highlevel.raytrace import UNKNOWN, raytrace_grid_update
 from wayfinder_jax.highlevel.statemap import bitmap_font
 from wayfinder_jax.world.grid import Region
 from wayfinder_jax.world.topview import (
@@ -80,7 +80,7 @@ def _replay(depth: jax.Array, poses: jax.Array, count: jax.Array, camera,
     """int8 `shape` map after the first `count` frames of depth `(T, H, W)` at poses
     `(T, 3)` (T padded; frames past `count` are ignored)."""
     def body(i, grid_map):
-        return raytrace_update(grid_map, depth[i], poses[i], camera, origin)
+        return raytrace_grid_update(grid_map, depth[i], poses[i], camera, origin)
 
     return jax.lax.fori_loop(0, count, body, jnp.full(shape, UNKNOWN, jnp.int8))
 

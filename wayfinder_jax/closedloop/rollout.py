@@ -34,7 +34,7 @@ from wayfinder_jax.agent.lowlevel import LowLevel, low_level_actions
 from wayfinder_jax.config import Camera
 from wayfinder_jax.env import EnvParams, EnvState, WayFinderEnv, fresh_history, pose, tree_where
 from wayfinder_jax.episode_pool import Pool, padded_count, queue_order
-from wayfinder_jax.highlevel.raytrace import UNKNOWN, raytrace_update
+from wayfinder_jax.highlevel.raytrace import UNKNOWN, raytrace_grid_update
 from wayfinder_jax.highlevel.trigger import StallWindow
 
 NO_STATE = -1
@@ -114,7 +114,7 @@ def _distance_to_goal(env_params: EnvParams, env: EnvState) -> jax.Array:
 def _raytrace(st: LoopStatics, env_params: EnvParams, maps, env: EnvState):
     poses = jax.vmap(pose, in_axes=(None, 0))(env_params, env)
     depth = env_params.depth[env.state]
-    return jax.vmap(raytrace_update, in_axes=(0, 0, 0, None, None))(
+    return jax.vmap(raytrace_grid_update, in_axes=(0, 0, 0, None, None))(
         maps, depth, poses, st.camera, st.map_origin)
 
 

@@ -97,6 +97,33 @@ def _axis_snap(v: jax.Array) -> jax.Array:
     return jnp.where(jnp.abs(v - r) < 1e-6, r, v)
 
 
+def _rotation(heading_deg: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """cos and sin of a heading (degrees), exact at multiples of 90 degrees."""
+    theta = jnp.deg2rad(heading_deg)
+    rot = jnp.stack([_axis_snap(jnp.cos(theta)), _axis_snap(jnp.sin(theta))])
+    # keep cos/sin out of the per-cell loop: XLA would otherwise fuse (and recompute) them
+    # for every cell, which makes an unbatched call ~8x slower
+    rot = jax.lax.optimization_barrier(rot)
+    return rot[0], rot[1]
+
+
+def _mark(cells: jax.Array, dx: jax.Array, dy: jax.Array, c, s, obstacle: jax.Array,
+          cam: Camera) -> jax.Array:
+    """Steps 3-5 for a block of map cells: int8 `cells (X, Y)` with offsets from the robot
+    `dx (X, 1)`, `dy (1, Y)` (m), heading cos/sin `c, s`, column obstacles `(W,)`."""
+    forward = dx * c + dy * s  # (X, Y)
+    right = dx * s - dy * c
+    t = right / jnp.where(forward > 0, forward, 1.0) * np.float32(cam.fx) + np.float32(cam.cx)
+    in_view = ((forward > 0.5) & (forward < HORIZON_M + 0.5)
+               & (t >= -FOV_TOLERANCE_PX) & (t <= cam.width + FOV_TOLERANCE_PX))
+    col = jnp.clip(jnp.floor(t).astype(jnp.int32), 0, cam.width - 1)
+    obs = obstacle.at[col].get(mode="promise_in_bounds")
+    occupied = in_view & (jnp.abs(forward - obs) <= OCCUPIED_TOLERANCE_M)
+    free = in_view & (forward < obs - FREE_MARGIN_M)
+    out = jnp.where(free, jnp.int8(FREE), cells.astype(jnp.int8))
+    return jnp.where(occupied, jnp.int8(OCCUPIED), out)
+
+
 @partial(jax.jit, static_argnames=("camera", "origin"))
 def raytrace_update(global_map: jax.Array, depth: jax.Array, pose, camera,
                     origin: tuple[int, int]) -> jax.Array:
@@ -105,31 +132,78 @@ def raytrace_update(global_map: jax.Array, depth: jax.Array, pose, camera,
     `global_map`: int8 `(NX, NY)` (-1 unknown, 0 free, 1 occupied), indexed `[x - x0, y - y0]`
     with `origin = (x0, y0)`; `depth`: metres `(H, W)`; `pose`: `(x, y, heading_deg)`;
     `camera`: a Camera, Preset or preset name (static). Returns the updated int8 `(NX, NY)` map.
-    Vmap over `(global_map, depth, pose)` for a batch.
+    Vmap over `(global_map, depth, pose)` for a batch. Every cell of the map is tested; for
+    grid poses `raytrace_grid_update` gives the same map from the camera's wedge alone.
     """
     cam = as_camera(camera)
     obstacle = column_obstacles(depth, cam)  # (W,)
     pose = jnp.asarray(pose, jnp.float32)
-    theta = jnp.deg2rad(pose[2])
-    rot = jnp.stack([_axis_snap(jnp.cos(theta)), _axis_snap(jnp.sin(theta))])
-    # keep cos/sin out of the per-cell loop: XLA would otherwise fuse (and recompute) them
-    # for every cell, which makes an unbatched call ~8x slower
-    rot = jax.lax.optimization_barrier(rot)
-    c, s = rot[0], rot[1]
+    c, s = _rotation(pose[2])
     nx, ny = global_map.shape
     dx = (jnp.arange(nx, dtype=jnp.float32) + origin[0] - pose[0])[:, None]
     dy = (jnp.arange(ny, dtype=jnp.float32) + origin[1] - pose[1])[None, :]
-    forward = dx * c + dy * s  # (NX, NY)
-    right = dx * s - dy * c
-    t = right / jnp.where(forward > 0, forward, 1.0) * np.float32(cam.fx) + np.float32(cam.cx)
-    in_view = ((forward > 0.5) & (forward < HORIZON_M + 0.5)
-               & (t >= -FOV_TOLERANCE_PX) & (t <= cam.width + FOV_TOLERANCE_PX))
-    col = jnp.clip(jnp.floor(t).astype(jnp.int32), 0, cam.width - 1)
-    obs = obstacle[col]
-    occupied = in_view & (jnp.abs(forward - obs) <= OCCUPIED_TOLERANCE_M)
-    free = in_view & (forward < obs - FREE_MARGIN_M)
-    out = jnp.where(free, jnp.int8(FREE), global_map.astype(jnp.int8))
-    return jnp.where(occupied, jnp.int8(OCCUPIED), out)
+    return _mark(global_map, dx, dy, c, s, obstacle, cam)
+
+
+VIEW_CELLS = int(HORIZON_M) + 1
+"""Cells a grid pose's view spans ahead (forward 0..255; in range: 0.5 < f < 255.5) and to
+each side of the line of sight (0..255 for a 90-degree field)."""
+TILE_CELLS = 128
+"""Side of the square blocks `raytrace_grid_update` tiles the view with."""
+
+
+def view_tiles(camera: Camera | Preset | str) -> tuple[tuple[int, int], ...] | None:
+    """The `(forward, lateral)` tile indices (units of `TILE_CELLS`, lateral counted away from
+    the line of sight on one side) that hold some cell of the camera's view; None when the
+    view reaches further than `VIEW_CELLS - 1` to a side (wider than 90 degrees)."""
+    cam = as_camera(camera)
+    slope = max(cam.cx, cam.width - cam.cx) / cam.fx  # lateral cells per forward cell
+    if np.floor(HORIZON_M * slope + FOV_TOLERANCE_PX) > VIEW_CELLS - 1:
+        return None
+    n = -(-VIEW_CELLS // TILE_CELLS)
+    return tuple((i, j) for i in range(n) for j in range(n)
+                 if j * TILE_CELLS <= ((i + 1) * TILE_CELLS - 1) * slope + 1)
+
+
+@partial(jax.jit, static_argnames=("camera", "origin"))
+def raytrace_grid_update(global_map: jax.Array, depth: jax.Array, pose, camera,
+                         origin: tuple[int, int]) -> jax.Array:
+    """`raytrace_update` for a grid pose (integer cell, heading a multiple of 90 degrees):
+    cell for cell the same map, computed only on the `TILE_CELLS` blocks that hold the
+    camera's view (`view_tiles`, both sides of the line of sight) instead of the whole map.
+
+    Same arguments and shapes as `raytrace_update`; any other pose gives a wrong map (an
+    oblique view leaves the tiles). A camera wider than 90 degrees falls back to the whole
+    map. Each tile is clamped into the map on its own, so it still holds its in-map cells;
+    tiles that overlap then mark the same cells alike.
+    """
+    cam = as_camera(camera)
+    tiles = view_tiles(cam)
+    if tiles is None:
+        return raytrace_update(global_map, depth, pose, cam, origin)
+    obstacle = column_obstacles(depth, cam)  # (W,)
+    pose = jnp.asarray(pose, jnp.float32)
+    c, s = _rotation(pose[2])
+    shape = np.asarray(global_map.shape)
+    size = np.minimum(shape, TILE_CELLS)
+    here = pose[:2].astype(jnp.int32) - np.asarray(origin, np.int32)  # the robot's cell
+    along_x = jnp.abs(c) > 0.5
+    ahead = jnp.where(along_x, c, s) > 0
+    grid_map = global_map.astype(jnp.int8)
+    for i, j in tiles:
+        forward = jnp.where(ahead, i * TILE_CELLS, 1 - (i + 1) * TILE_CELLS)
+        for lateral in (j * TILE_CELLS, 1 - (j + 1) * TILE_CELLS):  # both sides
+            offset = jnp.where(along_x, jnp.stack([forward, lateral]),
+                               jnp.stack([lateral, forward]))
+            start = jnp.clip(here + offset, 0, shape - size)
+            block = jax.lax.dynamic_slice(grid_map, (start[0], start[1]), tuple(size))
+            dx = ((jnp.arange(size[0]) + start[0]).astype(jnp.float32) + origin[0]
+                  - pose[0])[:, None]
+            dy = ((jnp.arange(size[1]) + start[1]).astype(jnp.float32) + origin[1]
+                  - pose[1])[None, :]
+            block = _mark(block, dx, dy, c, s, obstacle, cam)
+            grid_map = jax.lax.dynamic_update_slice(grid_map, block, (start[0], start[1]))
+    return grid_map
 
 
 def ground_truth_map(world_map: Map, band=SENSED_BAND_M) -> jax.Array:
