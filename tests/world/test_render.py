@@ -10,9 +10,9 @@ import pytest
 from render_reference import render_reference
 
 from wayfinder_jax import PRESETS
-from wayfinder_jax.world.maps import Map
+from wayfinder_jax.world.maps import Map, load_map
 from wayfinder_jax.world.raytable import column_ray_table
-from wayfinder_jax.world.render import make_scene, render_batch, render_one
+from wayfinder_jax.world.render import make_scene, render_batch, render_one, step_bands
 
 GOLDEN = Path(__file__).resolve().parents[2] / "golden" / "depth_mini_cpu.npz"
 GOLDEN_POSES = [  # world (x, y, heading_deg)
@@ -38,6 +38,37 @@ def test_golden_depth_images(mini_map):
     golden = np.load(GOLDEN, allow_pickle=False)
     assert golden["poses"].tolist() == [list(p) for p in GOLDEN_POSES]
     np.testing.assert_array_equal(images, golden["depth"])
+
+
+def test_step_bands_hand_derived():
+    # rows' last useful steps 2, 5, 9, 5, 2 of 10: rows 1-3 live past step 2, row 2 past 5
+    last = np.array([2, 5, 9, 5, 2])
+    assert step_bands(last, 10, count=1) == ((0, 10, 0, 5),)  # 50 row-steps
+    # [0, 3) + [3, 10) costs 15 + 21 = 36; [0, 6) + [6, 10) costs 30 + 4 = 34
+    assert step_bands(last, 10, count=2) == ((0, 6, 0, 5), (6, 10, 2, 3))
+    assert step_bands(last, 10, count=3) == ((0, 3, 0, 5), (3, 6, 1, 4), (6, 10, 2, 3))
+    assert step_bands(np.array([-1, 4, -1]), 10) == ((0, 5, 1, 2),)  # rows 0, 2 meet nothing
+
+
+@pytest.mark.parametrize("name, preset, share", [("neighborhood", "cpu", 0.37),
+                                                 ("city", "paper", 0.62)])
+def test_step_bands_render_what_the_full_march_does(name, preset, share):
+    """Marching only the rows that can still meet something changes no pixel (city's tower
+    keeps its upward rows marching further than neighborhood's roofs)."""
+    world = load_map(name)
+    scene = make_scene(world, PRESETS[preset].camera)
+    steps, height = scene.top_q.shape[0], scene.image_shape[0]
+    marched = sum((s1 - s0) * (r1 - r0) for s0, s1, r0, r1 in scene.bands)
+    assert marched < share * steps * height
+    full = scene.replace(bands=((0, steps, 0, height),))
+    rng = np.random.default_rng(4)
+    free = np.argwhere(~world.blocked())
+    cells = free[rng.choice(len(free), 24, replace=False)]
+    ix, iy = jnp.asarray(cells[:, 0]), jnp.asarray(cells[:, 1])
+    hd = jnp.asarray(rng.integers(0, 4, 24))
+    images = np.asarray(render_batch(scene, ix, iy, hd))
+    np.testing.assert_array_equal(images, np.asarray(render_batch(full, ix, iy, hd)))
+    assert (images < 255).mean() > 0.3 and (images == 255).any()  # near hits and open sky
 
 
 def test_matches_numpy_reference(mini_map):

@@ -12,6 +12,8 @@ clipped to [1, 255], rounded to uint8. See docs/architecture.md for the measurem
 
 from __future__ import annotations
 
+from itertools import pairwise
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -28,12 +30,22 @@ MAX_LEVEL = 254
 "never" sentinel of the thresholds."""
 
 
+BANDS = 4
+"""Step bands of the ray march: in each, only the image rows whose rays can still meet
+something are marched (`step_bands`)."""
+
+
+def quantized_levels(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """uint32 0.5 m levels of the intervals `(NX, NY, K)`; empty slots become (0, 0)."""
+    q = lambda a: np.clip(np.floor(a / HEIGHT_STEP_M + 0.5), 0, MAX_LEVEL).astype(np.uint32)
+    present = hi > lo
+    return np.where(present, q(lo), 0), np.where(present, q(hi), 0)
+
+
 def pack_levels(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """uint32 `(NX, NY, ceil(K / 2))`: the level bytes lo0, hi0, lo1, hi1 of each slot pair
     (little end first); empty slots become (0, 0)."""
-    q = lambda a: np.clip(np.floor(a / HEIGHT_STEP_M + 0.5), 0, MAX_LEVEL).astype(np.uint32)
-    present = hi > lo
-    ql, qh = np.where(present, q(lo), 0), np.where(present, q(hi), 0)
+    ql, qh = quantized_levels(lo, hi)
     if lo.shape[-1] % 2:
         ql, qh = (np.concatenate([a, np.zeros_like(a[..., :1])], -1) for a in (ql, qh))
     words = ql[..., 0::2] | qh[..., 0::2] << 8 | ql[..., 1::2] << 16 | qh[..., 1::2] << 24
@@ -54,11 +66,12 @@ class Scene:
 
     cells: uint32 `(NXp * NYp, ceil(K / 2))` packed quantized padded intervals (NXp = NX + 2
     PAD; one word gathers two slots);
-    offsets: int32 `(4, W, S)` flat cell offsets per heading (padded steps point past the
-    end, which clips to an empty corner cell); s_in, s_out: float32 `(W, S)`;
+    offsets: int32 `(S, W, 4)` flat cell offsets per step, column and heading (padded steps
+    point past the end, which clips to an empty corner cell); s_in, s_out: float32 `(W, S)`;
     top_q, bottom_q: uint8 `(S, W, H)` thresholds: the pixel's ray meets [lo, hi] over the
     step's cell iff `hi_q >= top_q` and `lo_q < bottom_q`; slope: float32 `(H, W)` height
-    lost per horizontal metre; depth_per_s: float32 `(H, W)` depth per horizontal metre.
+    lost per horizontal metre; depth_per_s: float32 `(H, W)` depth per horizontal metre;
+    bands: `(step0, step1, row0, row1)` per band of the march (`step_bands`).
     """
 
     cells: jax.Array
@@ -70,6 +83,7 @@ class Scene:
     slope: jax.Array
     depth_per_s: jax.Array
     padded_ny: int = struct.field(pytree_node=False)
+    bands: tuple[tuple[int, int, int, int], ...] = struct.field(pytree_node=False)
 
     @property
     def image_shape(self) -> tuple[int, int]:
@@ -95,6 +109,39 @@ def _thresholds(s_in: np.ndarray, s_out: np.ndarray, slope: np.ndarray):
     return top.astype(np.uint8), bottom.astype(np.uint8)
 
 
+def last_useful_steps(top_q: np.ndarray, bottom_q: np.ndarray, max_level: int) -> np.ndarray:
+    """int `(H,)`: per image row, the last ray step at which some column's ray could still
+    meet a slot (-1: never). A slot meets where `hi >= top` and `lo < bottom`, and no slot
+    of the map reaches above `max_level` (levels start at 0), so a step whose thresholds
+    are `top > max_level` or `bottom == 0` everywhere in the row meets nothing."""
+    possible = (top_q <= max_level) & (bottom_q >= 1)  # (S, W, H)
+    step = np.arange(top_q.shape[0])[:, None]
+    return np.where(possible.any(axis=1), step, -1).max(axis=0)
+
+
+def step_bands(last: np.ndarray, steps: int, count: int = BANDS):
+    """At most `count` bands `(step0, step1, row0, row1)` that split steps `0..steps`: band
+    `k` marches rows `row0..row1 - 1`, the hull of the rows whose `last` useful step is
+    `>= step0`. The boundaries minimise the steps x rows marched (dynamic programming over
+    the steps where a row drops out); rows that never meet anything are never marched."""
+    def rows(start):
+        live = np.nonzero(last >= start)[0]
+        return (int(live.min()), int(live.max()) + 1) if live.size else (0, 0)
+
+    starts = sorted({0} | {int(v) + 1 for v in last if 0 < v + 1 < steps})
+    n = len(starts)
+    cost = lambda i, end: (end - starts[i]) * (rows(starts[i])[1] - rows(starts[i])[0])
+    # best[i] = (work, first bands) covering starts[i]..steps with the bands allowed so far
+    best = [(cost(i, steps), (i,)) for i in range(n)]
+    for _ in range(count - 1):
+        best = [min([best[i]] + [(cost(i, starts[j]) + best[j][0], (i,) + best[j][1])
+                                 for j in range(i + 1, n)]) for i in range(n)]
+    chosen = best[0][1]
+    bounds = [starts[i] for i in chosen] + [steps]
+    return tuple((a, b, *rows(a)) for a, b in pairwise(bounds)
+                 if rows(a)[1] > rows(a)[0])
+
+
 def make_scene(world: Map, camera: Camera) -> Scene:
     """Quantize and pad the map, and precompute the camera's column rays and thresholds."""
     rays = column_ray_table(camera)
@@ -108,9 +155,11 @@ def make_scene(world: Map, camera: Camera) -> Scene:
     slope = yn[:, None] / h[None, :]
     top_q, bottom_q = _thresholds(rays.s_in.astype(np.float64), rays.s_out.astype(np.float64),
                                   slope)
+    max_level = int(quantized_levels(world.lo, world.hi)[1].max(initial=0))
+    last = last_useful_steps(top_q, bottom_q, max_level)
     return Scene(
         cells=jnp.asarray(packed.reshape(-1, packed.shape[-1])),
-        offsets=jnp.asarray(flat_off, jnp.int32),
+        offsets=jnp.asarray(np.transpose(flat_off, (2, 1, 0)), jnp.int32),
         s_in=jnp.asarray(rays.s_in),
         s_out=jnp.asarray(rays.s_out),
         top_q=jnp.asarray(top_q),
@@ -119,6 +168,7 @@ def make_scene(world: Map, camera: Camera) -> Scene:
         depth_per_s=jnp.asarray(np.sqrt(1 + xn[None] ** 2 + yn[:, None] ** 2) / h[None],
                                 jnp.float32),
         padded_ny=nyp,
+        bands=step_bands(last, top_q.shape[0]),
     )
 
 
@@ -134,19 +184,20 @@ def _entry_distance(slope, s_in, s_out, lo, hi):
     return jnp.clip(first, s_in, s_out)
 
 
+@jax.jit
 def _first_meeting_step(scene: Scene, idx) -> jax.Array:
     """int16 `(W, H, B)`: first step whose cell meets each pixel's ray (S if none).
 
-    idx: int32 `(S, W, B)` flat cell index along each column ray. The cells are gathered in
-    one pass (a scalar uint32 gather is fast; many small ones inside a loop are not); a scan
-    over steps then keeps every operation an elementwise pass over `(W, H, B)` with the
-    batch as the long minor axis, which XLA vectorizes well on CPU.
+    idx: int32 `(S, W, B)` flat cell index along each column ray. Each band's cells are
+    gathered in one pass (a scalar uint32 gather is fast; many small ones inside a loop are
+    not); a scan over steps then keeps every operation an elementwise pass over
+    `(W, rows, B)` with the batch as the long minor axis, which XLA vectorizes well on CPU.
+    Each of `scene.bands` scans its steps over its rows only: the others meet nothing there.
     """
     steps, width, batch = idx.shape
-    words = jnp.take(scene.cells, idx, axis=0, mode="clip")  # (S, W, B, ceil(K / 2))
 
     def step(best, xs):
-        words_s, top, bottom, i = xs  # (W, B, words), (W, H, 1) x 2, ()
+        words_s, top, bottom, i = xs  # (W, B, words), (W, rows, 1) x 2, ()
         meets = None
         for j in range(words_s.shape[-1]):
             w = words_s[:, None, :, j]  # (W, 1, B)
@@ -156,10 +207,17 @@ def _first_meeting_step(scene: Scene, idx) -> jax.Array:
                 meets = m if meets is None else meets | m
         return jnp.minimum(best, jnp.where(meets, i, jnp.int16(steps))), None
 
-    init = jnp.full((width, scene.image_shape[0], batch), steps, jnp.int16)
-    xs = (words, scene.top_q[..., None].astype(jnp.uint32),
-          scene.bottom_q[..., None].astype(jnp.uint32), jnp.arange(steps, dtype=jnp.int16))
-    first, _ = jax.lax.scan(step, init, xs)
+    height = scene.image_shape[0]
+    first = None
+    for s0, s1, r0, r1 in scene.bands:
+        words = jnp.take(scene.cells, idx[s0:s1], axis=0, mode="clip")  # (s, W, B, words)
+        xs = (words, scene.top_q[s0:s1, :, r0:r1, None].astype(jnp.uint32),
+              scene.bottom_q[s0:s1, :, r0:r1, None].astype(jnp.uint32),
+              jnp.arange(s0, s1, dtype=jnp.int16))
+        init = jnp.full((width, r1 - r0, batch), steps, jnp.int16)
+        band, _ = jax.lax.scan(step, init, xs)
+        band = jnp.pad(band, ((0, 0), (r0, height - r1), (0, 0)), constant_values=steps)
+        first = band if first is None else jnp.minimum(first, band)
     return first
 
 
@@ -172,20 +230,33 @@ def _flat_take(array, *index):
     return jnp.take(array.reshape(-1), flat, mode="clip")
 
 
-@jax.jit
 def render_batch(scene: Scene, ix, iy, heading_index) -> jax.Array:
-    """uint8 `(B, H, W)` depth images for int arrays `(B,)` of cells and heading indices 0-3."""
+    """uint8 `(B, H, W)` depth images for int arrays `(B,)` of cells and heading indices 0-3.
+
+    Two compiled programs: the rays' cell indices, then the march and the depths (in one
+    program XLA folds the index arithmetic into every band's gather, which halves the rate).
+    """
+    first = _first_meeting_step(scene, ray_cells(scene, ix, iy, heading_index))
+    return _render_from_first(scene, first, ix, iy, heading_index)
+
+
+@jax.jit
+def ray_cells(scene: Scene, ix, iy, heading_index) -> jax.Array:
+    """int32 `(S, W, B)` flat padded-cell index of every step of every column ray."""
+    return scene.flat_index(ix, iy) + jnp.take(scene.offsets, heading_index, axis=2)
+
+
+@jax.jit
+def _render_from_first(scene: Scene, first, ix, iy, heading_index) -> jax.Array:
     height, width = scene.image_shape
     steps = scene.s_in.shape[1]
     base = scene.flat_index(ix, iy)  # (B,)
-    idx = base + jnp.transpose(scene.offsets[heading_index], (2, 1, 0))  # (S, W, B)
-    first = _first_meeting_step(scene, idx)  # (W, H, B)
     first = jnp.transpose(first, (2, 1, 0)).astype(jnp.int32)  # (B, H, W)
     step = jnp.minimum(first, steps - 1)
     cols = jnp.arange(width)[None, None, :]
     rows = jnp.arange(height)[None, :, None]
-    hit_cell = base[:, None, None] + _flat_take(scene.offsets, heading_index[:, None, None],
-                                                cols, step)  # (B, H, W)
+    hit_cell = base[:, None, None] + _flat_take(scene.offsets, step, cols,
+                                                heading_index[:, None, None])  # (B, H, W)
     q_lo, q_hi = unpack_levels(jnp.take(scene.cells, hit_cell, axis=0, mode="clip"))
     top = _flat_take(scene.top_q, step, cols, rows)[..., None]  # (B, H, W, 1)
     bottom = _flat_take(scene.bottom_q, step, cols, rows)[..., None]
