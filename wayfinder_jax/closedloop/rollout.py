@@ -111,11 +111,22 @@ def _distance_to_goal(env_params: EnvParams, env: EnvState) -> jax.Array:
     return jnp.linalg.norm(env_params.state_xy[env.state] - env.goal, axis=-1)
 
 
-def _raytrace(st: LoopStatics, env_params: EnvParams, maps, env: EnvState):
+def _raytrace(st: LoopStatics, env_params: EnvParams, maps, env: EnvState, sees):
+    """Each slot's map `(B, NX, NY)` with its current frame written in where `sees` `(B,)`;
+    elsewhere the map is left as it is: the frame is replaced by NaN depths, which mark no
+    cell (`raytrace.column_obstacles`), so no whole-map select is needed."""
     poses = jax.vmap(pose, in_axes=(None, 0))(env_params, env)
-    depth = env_params.depth[env.state]
+    depth = env_params.depth[env.state].astype(jnp.float32)  # uint8 -> float32: exact
+    depth = jnp.where(sees[:, None, None], depth, jnp.nan)
     return jax.vmap(raytrace_grid_update, in_axes=(0, 0, 0, None, None))(
         maps, depth, poses, st.camera, st.map_origin)
+
+
+def _forget(maps, where):
+    """`maps` `(B, NX, NY)` with the slots `where` `(B,)` all unknown again (a scatter of
+    those slots only)."""
+    slot = jnp.where(where, jnp.arange(maps.shape[0]), maps.shape[0])
+    return maps.at[slot].set(jnp.int8(UNKNOWN), mode="drop")
 
 
 def _load(env_params: EnvParams, episodes: Episodes, episode):
@@ -143,8 +154,7 @@ def _init_loop(st: LoopStatics, env_params: EnvParams, episodes: Episodes, slots
     shape = st.map_shape or (1, 1)
     maps = jnp.full((slots, *shape), UNKNOWN, jnp.int8)
     if st.map_shape is not None:
-        maps = jnp.where(pool.active[:, None, None], _raytrace(st, env_params, maps, env),
-                         maps)
+        maps = _raytrace(st, env_params, maps, env, pool.active)
     out = Outcomes(done=jnp.zeros(n, bool), success=jnp.zeros(n, bool),
                    steps=jnp.zeros(n, jnp.int32), final_distance=jnp.zeros(n, jnp.float32),
                    trajectory=jnp.full((n, horizon), NO_STATE, jnp.int32)
@@ -211,8 +221,7 @@ def advance(policy: LowLevel, env_params: EnvParams, episodes: Episodes, slots: 
             fresh.state, mode="drop"))
         maps = s.global_map
         if st.map_shape is not None:
-            base = jnp.where(loaded[:, None, None], jnp.int8(UNKNOWN), maps)
-            maps = jnp.where(moved[:, None, None], _raytrace(st, env_params, base, env), maps)
+            maps = _raytrace(st, env_params, _forget(maps, loaded), env, moved)
         s = Slots(env=env, window=window, global_map=maps, pool=pool,
                   waiting=(s.waiting | fired) & ~done,
                   on_waypoint=s.on_waypoint & ~reached & ~done,
