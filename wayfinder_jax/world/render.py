@@ -185,7 +185,7 @@ def _entry_distance(slope, s_in, s_out, lo, hi):
 
 
 @jax.jit
-def _first_meeting_step(scene: Scene, idx) -> jax.Array:
+def first_meeting_step(scene: Scene, idx) -> jax.Array:
     """int16 `(W, H, B)`: first step whose cell meets each pixel's ray (S if none).
 
     idx: int32 `(S, W, B)` flat cell index along each column ray. Each band's cells are
@@ -236,7 +236,7 @@ def render_batch(scene: Scene, ix, iy, heading_index) -> jax.Array:
     Two compiled programs: the rays' cell indices, then the march and the depths (in one
     program XLA folds the index arithmetic into every band's gather, which halves the rate).
     """
-    first = _first_meeting_step(scene, ray_cells(scene, ix, iy, heading_index))
+    first = first_meeting_step(scene, ray_cells(scene, ix, iy, heading_index))
     return _render_from_first(scene, first, ix, iy, heading_index)
 
 
