@@ -167,7 +167,8 @@ def test_matches_released_style_numpy_reference(preset):
                                            ((121, 90), (-30, -70)), ((40, 300), (-5, -150))])
 def test_grid_update_equals_the_whole_map_update(preset, shape, origin):
     """The tiled update marks exactly the cells the whole-map one does, for grid poses in
-    and around maps smaller and larger than a tile, three updates in a row."""
+    and around maps smaller and larger than a tile (the last round up to 300 cells
+    outside, where the column table's windows are clamped), three updates in a row."""
     camera = PRESETS[preset].camera
     rng = np.random.default_rng(sum(shape))
     b = 8
@@ -175,11 +176,11 @@ def test_grid_update_equals_the_whole_map_update(preset, shape, origin):
     whole = jax.jit(jax.vmap(lambda g, d, p: raytrace_update(g, d, p, camera, origin)))
     tiled = jax.jit(jax.vmap(lambda g, d, p: raytrace_grid_update(g, d, p, camera, origin)))
     want, got, changed = grids, grids, 0
-    for _ in range(3):
+    for outside in (20, 20, 300):
         depths = jnp.asarray(np.stack([_random_scene(rng, camera) for _ in range(b)]))
         poses = jnp.asarray(np.stack(
-            [rng.integers(origin[0] - 20, origin[0] + shape[0] + 20, b),
-             rng.integers(origin[1] - 20, origin[1] + shape[1] + 20, b),
+            [rng.integers(origin[0] - outside, origin[0] + shape[0] + outside, b),
+             rng.integers(origin[1] - outside, origin[1] + shape[1] + outside, b),
              rng.integers(0, 4, b) * 90], axis=1), jnp.float32)
         before = want
         want, got = whole(want, depths, poses), tiled(got, depths, poses)
@@ -241,6 +242,19 @@ def test_ground_truth_map_uses_the_ray_tracers_band():
     want[3, 1] = want[2, 3] = 0  # the flight-blocking grid
     np.testing.assert_array_equal(flight, want)
     np.testing.assert_array_equal(flight, m.blocked())
+
+
+def test_one_garbage_pixel_voids_its_column_only():
+    depth = np.full((36, 64), 30.0, np.float32)  # an obstacle in every column
+    depth[0, 3] = np.nan   # first row
+    depth[35, 7] = -1.0    # last row
+    depth[17, 60] = np.inf
+    got = np.asarray(column_obstacles(depth, "cpu"))
+    want = np.asarray(column_obstacles(np.full((36, 64), 30.0, np.float32), "cpu"))
+    assert np.isnan(got[[3, 7, 60]]).all()
+    keep = np.setdiff1d(np.arange(64), [3, 7, 60])
+    assert np.isfinite(want[keep]).all()
+    np.testing.assert_array_equal(got[keep], want[keep])
 
 
 def test_garbage_depth_leaves_the_map_unknown():

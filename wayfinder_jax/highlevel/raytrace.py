@@ -24,7 +24,7 @@ one update can disagree about a cell), fully vectorized, static shapes, vmappabl
 
 from __future__ import annotations
 
-from functools import partial
+from functools import lru_cache, partial
 
 import jax
 import jax.numpy as jnp
@@ -86,9 +86,11 @@ def column_obstacles(depth: jax.Array, camera: Camera | Preset | str) -> jax.Arr
     height = yn * z
     lo, hi = HEIGHT_RANGE_M
     keep = valid & (z > 0.0) & (z < HORIZON_M) & (height > lo) & (height < hi)
-    nearest = jnp.min(jnp.where(keep, z, jnp.inf), axis=0)
-    garbage = jnp.any(~jnp.isfinite(d) | (d < 0.0), axis=0)
-    return jnp.where(garbage, jnp.nan, nearest)
+    garbage = ~jnp.isfinite(d) | (d < 0.0)
+    # one reduction: a garbage pixel enters as -1 (kept depths are > 0), which wins the min
+    # (a NaN would not: some of XLA's CPU reductions drop NaNs)
+    nearest = jnp.min(jnp.where(garbage, -1.0, jnp.where(keep, z, jnp.inf)), axis=0)
+    return jnp.where(nearest < 0.0, jnp.nan, nearest)
 
 
 def _axis_snap(v: jax.Array) -> jax.Array:
@@ -165,12 +167,55 @@ def view_tiles(camera: Camera | Preset | str) -> tuple[tuple[int, int], ...] | N
                  if j * TILE_CELLS <= ((i + 1) * TILE_CELLS - 1) * slope + 1)
 
 
+TABLE_REACH = VIEW_CELLS + TILE_CELLS - 1
+"""Cells to each side of the robot that `view_columns` covers: a tile window starting
+further out holds no cell of the view, and neither does the table's edge window it is
+clamped to."""
+
+
+@lru_cache(maxsize=8)
+def view_columns(camera: Camera) -> np.ndarray:
+    """The image column that sees each cell around a grid pose: `(4, 2R + 1, 2R + 1)`
+    (R = `TABLE_REACH`), index `[k, du + R, dv + R]` for heading `k x 90` degrees and the
+    cell `(du, dv)` cells from the robot; `camera.width` where no column sees it. Step 3's
+    float32 arithmetic (`_mark`) done once per camera, so a grid pose's update looks a
+    column up instead of computing it."""
+    d = np.arange(-TABLE_REACH, TABLE_REACH + 1, dtype=np.float32)
+    dx, dy = d[:, None], d[None, :]
+    fx, cx = np.float32(camera.fx), np.float32(camera.cx)
+    dtype = np.uint8 if camera.width < 255 else np.uint16
+    tables = []
+    for c, s in ((1, 0), (0, 1), (-1, 0), (0, -1)):
+        c, s = np.float32(c), np.float32(s)
+        forward = dx * c + dy * s
+        right = dx * s - dy * c
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = right / np.where(forward > 0, forward, np.float32(1.0)) * fx + cx
+        in_view = ((forward > 0.5) & (forward < HORIZON_M + 0.5)
+                   & (t >= -FOV_TOLERANCE_PX) & (t <= camera.width + FOV_TOLERANCE_PX))
+        col = np.clip(np.floor(t), 0, camera.width - 1)
+        tables.append(np.where(in_view, col, camera.width).astype(dtype))
+    return np.stack(tables)
+
+
+def _mark_seen(cells: jax.Array, forward: jax.Array, col: jax.Array,
+               obstacle: jax.Array) -> jax.Array:
+    """Steps 4-5 for a block of cells whose columns are known: `col (X, Y)` (the image
+    column, or W: none), `forward (X, Y)` (m), `obstacle (W + 1,)` with NaN last."""
+    obs = obstacle.at[col].get(mode="promise_in_bounds")
+    occupied = jnp.abs(forward - obs) <= OCCUPIED_TOLERANCE_M  # NaN: neither
+    free = forward < obs - FREE_MARGIN_M
+    out = jnp.where(free, jnp.int8(FREE), cells.astype(jnp.int8))
+    return jnp.where(occupied, jnp.int8(OCCUPIED), out)
+
+
 @partial(jax.jit, static_argnames=("camera", "origin"))
 def raytrace_grid_update(global_map: jax.Array, depth: jax.Array, pose, camera,
                          origin: tuple[int, int]) -> jax.Array:
     """`raytrace_update` for a grid pose (integer cell, heading a multiple of 90 degrees):
     cell for cell the same map, computed only on the `TILE_CELLS` blocks that hold the
-    camera's view (`view_tiles`, both sides of the line of sight) instead of the whole map.
+    camera's view (`view_tiles`, both sides of the line of sight) instead of the whole map,
+    with each cell's image column read from `view_columns` instead of computed.
 
     Same arguments and shapes as `raytrace_update`; any other pose gives a wrong map (an
     oblique view leaves the tiles). A camera wider than 90 degrees falls back to the whole
@@ -181,9 +226,11 @@ def raytrace_grid_update(global_map: jax.Array, depth: jax.Array, pose, camera,
     tiles = view_tiles(cam)
     if tiles is None:
         return raytrace_update(global_map, depth, pose, cam, origin)
-    obstacle = column_obstacles(depth, cam)  # (W,)
+    obstacle = jnp.append(column_obstacles(depth, cam), jnp.nan)  # (W + 1,): W = no column
+    columns = view_columns(cam)
     pose = jnp.asarray(pose, jnp.float32)
     c, s = _rotation(pose[2])
+    heading = jnp.mod(jnp.round(pose[2] / 90.0), 4).astype(jnp.int32)
     shape = np.asarray(global_map.shape)
     size = np.minimum(shape, TILE_CELLS)
     here = pose[:2].astype(jnp.int32) - np.asarray(origin, np.int32)  # the robot's cell
@@ -197,11 +244,13 @@ def raytrace_grid_update(global_map: jax.Array, depth: jax.Array, pose, camera,
                                jnp.stack([lateral, forward]))
             start = jnp.clip(here + offset, 0, shape - size)
             block = jax.lax.dynamic_slice(grid_map, (start[0], start[1]), tuple(size))
+            du = start - here + TABLE_REACH  # clamped into the table: see TABLE_REACH
+            col = jax.lax.dynamic_slice(columns, (heading, du[0], du[1]), (1, *size))[0]
             dx = ((jnp.arange(size[0]) + start[0]).astype(jnp.float32) + origin[0]
                   - pose[0])[:, None]
             dy = ((jnp.arange(size[1]) + start[1]).astype(jnp.float32) + origin[1]
                   - pose[1])[None, :]
-            block = _mark(block, dx, dy, c, s, obstacle, cam)
+            block = _mark_seen(block, dx * c + dy * s, col, obstacle)
             grid_map = jax.lax.dynamic_update_slice(grid_map, block, (start[0], start[1]))
     return grid_map
 
