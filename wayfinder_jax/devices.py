@@ -27,8 +27,13 @@ def use_all_cpu_cores() -> int:
     return int(cores or 1)
 
 
+def batch_mesh() -> Mesh:
+    """The local devices as one mesh axis, "batch"."""
+    return Mesh(np.array(jax.local_devices()), ("batch",))
+
+
 def _sharding(spec: PartitionSpec) -> NamedSharding:
-    return NamedSharding(Mesh(np.array(jax.local_devices()), ("batch",)), spec)
+    return NamedSharding(batch_mesh(), spec)
 
 
 def shard_leading(*arrays):

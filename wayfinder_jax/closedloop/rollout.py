@@ -29,9 +29,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
+from jax.sharding import PartitionSpec
+
+try:
+    from jax import shard_map
+except ImportError:  # jax < 0.7
+    from jax.experimental.shard_map import shard_map
 
 from wayfinder_jax.agent.lowlevel import LowLevel, low_level_actions
 from wayfinder_jax.config import Camera
+from wayfinder_jax.devices import batch_mesh
 from wayfinder_jax.env import EnvParams, EnvState, WayFinderEnv, fresh_history, pose, tree_where
 from wayfinder_jax.episode_pool import Pool, padded_count, queue_order
 from wayfinder_jax.highlevel.raytrace import UNKNOWN, raytrace_grid_update
@@ -123,10 +130,18 @@ def _raytrace(st: LoopStatics, env_params: EnvParams, maps, env: EnvState, sees)
 
 
 def _forget(maps, where):
-    """`maps` `(B, NX, NY)` with the slots `where` `(B,)` all unknown again (a scatter of
-    those slots only)."""
-    slot = jnp.where(where, jnp.arange(maps.shape[0]), maps.shape[0])
-    return maps.at[slot].set(jnp.int8(UNKNOWN), mode="drop")
+    """`maps` `(B, NX, NY)` with the slots `where` `(B,)` all unknown again: each device
+    writes a blank map into its own such slots, one at a time (a scatter over the batch
+    would build a `(B, NX, NY)` block of updates every step)."""
+    def local(m, w):
+        slots = jnp.nonzero(w, size=w.shape[0], fill_value=0)[0]
+        blank = jnp.full((1, *m.shape[1:]), UNKNOWN, jnp.int8)
+        return jax.lax.fori_loop(0, w.sum(), lambda k, m: jax.lax.dynamic_update_slice(
+            m, blank, (slots[k], 0, 0)), m)
+
+    batch = PartitionSpec("batch")
+    return shard_map(local, mesh=batch_mesh(), in_specs=(batch, batch),
+                     out_specs=batch)(maps, where)
 
 
 def _load(env_params: EnvParams, episodes: Episodes, episode):
