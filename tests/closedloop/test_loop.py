@@ -222,3 +222,30 @@ def setup_plain(client):
     params = WayFinderEnv.make_params(grid, records.to_pathset(grid))
     return run_wayfinder(load_policy(), params, grid, records, client,
                          WayFinderConfig(slots=16), world=world, show_progress=False)
+
+
+WAITING_MAPS_CHECK = """
+import numpy as np, jax, jax.numpy as jnp
+from wayfinder_jax.closedloop.driver import waiting_maps
+from wayfinder_jax.devices import shard_tree
+maps = np.random.default_rng(0).integers(-1, 2, (12, 9, 7), dtype=np.int8)
+on_devices = shard_tree(jnp.asarray(maps))
+print(len(on_devices.sharding.device_set))
+for waiting in ([0], [11], [5, 6], [0, 1, 2, 3, 4], [1, 6, 7, 11], list(range(12))):
+    got = waiting_maps(on_devices, np.asarray(waiting))
+    assert got.shape == (len(waiting), 9, 7) and np.array_equal(got, maps[waiting]), waiting
+print("ok")
+"""
+
+
+@pytest.mark.parametrize("devices", [1, 2])
+def test_waiting_maps_are_the_waiting_slots_maps(devices):
+    """Only the waiting slots' maps leave the devices, each from the device that holds it:
+    the same rows as the whole array's, for one slot, all slots, runs that straddle the
+    devices' halves and counts that are not powers of two."""
+    env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}",
+               PYTHONPATH=str(REPO))
+    out = subprocess.run([sys.executable, "-c", WAITING_MAPS_CHECK], env=env,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split() == [str(devices), "ok"]

@@ -234,6 +234,29 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
     return results  # type: ignore[return-value]
 
 
+@jax.jit
+def _take_rows(block: jax.Array, rows: jax.Array) -> jax.Array:
+    return block[rows]
+
+
+def waiting_maps(global_map: jax.Array, waiting: np.ndarray) -> np.ndarray:
+    """The maps `(W, NX, NY)` of the slots `waiting (W,)` (sorted), each gathered on the
+    device that holds it: only these leave the devices, not the whole `(B, NX, NY)` (59 MB
+    at 256 slots on a 481 x 481 map). A device's row index is padded to a power of two, so
+    a run compiles a handful of gathers, not one per count of waiting slots."""
+    out = np.empty((len(waiting), *global_map.shape[1:]), global_map.dtype)
+    for shard in global_map.addressable_shards:
+        first = shard.index[0].start or 0
+        mine = np.flatnonzero((waiting >= first) & (waiting < first + shard.data.shape[0]))
+        if not mine.size:
+            continue
+        rows = np.full(1 << (mine.size - 1).bit_length(), waiting[mine[0]] - first, np.int32)
+        rows[:mine.size] = waiting[mine] - first
+        taken = _take_rows(shard.data, jax.device_put(rows, shard.device))
+        out[mine] = np.asarray(taken)[:mine.size]
+    return out
+
+
 class _HostRound:
     """The host's side of every round: per episode, the attempted waypoints and the query
     log; `answer` asks the client for every waiting slot."""
@@ -259,7 +282,7 @@ class _HostRound:
         eps = np.asarray(slots.pool.episode)[waiting]
         times = np.asarray(slots.env.time)[waiting]
         goals = np.asarray(slots.env.goal)[waiting]
-        maps = np.asarray(slots.global_map)[waiting] if self.truth is None else None
+        maps = waiting_maps(slots.global_map, waiting) if self.truth is None else None
         traj = np.asarray(out.trajectory)[eps]  # host-side indexing, as in `finish`
         contexts = []
         for w, ep in enumerate(eps):
