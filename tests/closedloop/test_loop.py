@@ -204,11 +204,15 @@ def test_two_devices_give_the_same_trajectories(planner_run, tmp_path):
         f"import sys, jax\nsys.path.insert(0, {here!r})\n"
         "from test_loop import setup_plain, fingerprint\n"
         "from wayfinder_jax.highlevel.planner import PlannerClient\n"
+        "from wayfinder_jax.closedloop.rollout import advance\n"
         "assert len(jax.local_devices()) == 2\n"
-        "print(fingerprint(setup_plain(PlannerClient())))\n")
+        "print(fingerprint(setup_plain(PlannerClient())))\n"
+        "print(advance._cache_size())\n")
     out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
                          text=True, timeout=300, check=True)
-    assert out.stdout.strip().splitlines()[-1] == fingerprint(planner_run)
+    *_, trajectories, programs = out.stdout.split()
+    assert trajectories == fingerprint(planner_run)
+    assert programs == "1"  # every round's slots laid out alike: one compiled device loop
 
 
 def setup_plain(client):

@@ -227,6 +227,7 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
             budget[waiting] = left
             slots = apply_answers(env_params, slots, jnp.asarray(acc), jnp.asarray(wp),
                                   jnp.asarray(budget))
+            slots = shard_tree(slots)  # laid out as in the first round: `advance` compiles once
     if final_maps:  # episode order[b] ran, alone, in slot b
         maps = np.asarray(slots.global_map)
         for b, i in enumerate(np.asarray(episodes.order)[:n]):
