@@ -236,22 +236,28 @@ def raytrace_grid_update(global_map: jax.Array, depth: jax.Array, pose, camera,
     here = pose[:2].astype(jnp.int32) - np.asarray(origin, np.int32)  # the robot's cell
     along_x = jnp.abs(c) > 0.5
     ahead = jnp.where(along_x, c, s) > 0
-    grid_map = global_map.astype(jnp.int8)
-    for i, j in tiles:
+    # the tiles in one rolled loop (one copy of the code to compile, not one per tile)
+    rows = jnp.asarray([i for i, _ in tiles for _ in (0, 1)], jnp.int32)
+    lateral = jnp.asarray([x for _, j in tiles for x in (j * TILE_CELLS, 1 - (j + 1) * TILE_CELLS)],
+                          jnp.int32)  # both sides of the line of sight
+
+    def tile(k, grid_map):
+        i = rows[k]
         forward = jnp.where(ahead, i * TILE_CELLS, 1 - (i + 1) * TILE_CELLS)
-        for lateral in (j * TILE_CELLS, 1 - (j + 1) * TILE_CELLS):  # both sides
-            offset = jnp.where(along_x, jnp.stack([forward, lateral]),
-                               jnp.stack([lateral, forward]))
-            start = jnp.clip(here + offset, 0, shape - size)
-            block = jax.lax.dynamic_slice(grid_map, (start[0], start[1]), tuple(size))
-            du = start - here + TABLE_REACH  # clamped into the table: see TABLE_REACH
-            col = jax.lax.dynamic_slice(columns, (heading, du[0], du[1]), (1, *size))[0]
-            dx = ((jnp.arange(size[0]) + start[0]).astype(jnp.float32) + origin[0]
-                  - pose[0])[:, None]
-            dy = ((jnp.arange(size[1]) + start[1]).astype(jnp.float32) + origin[1]
-                  - pose[1])[None, :]
-            block = _mark_seen(block, dx * c + dy * s, col, obstacle)
-            grid_map = jax.lax.dynamic_update_slice(grid_map, block, (start[0], start[1]))
+        offset = jnp.where(along_x, jnp.stack([forward, lateral[k]]),
+                           jnp.stack([lateral[k], forward]))
+        start = jnp.clip(here + offset, 0, shape - size)
+        block = jax.lax.dynamic_slice(grid_map, (start[0], start[1]), tuple(size))
+        du = start - here + TABLE_REACH  # clamped into the table: see TABLE_REACH
+        col = jax.lax.dynamic_slice(columns, (heading, du[0], du[1]), (1, *size))[0]
+        dx = ((jnp.arange(size[0]) + start[0]).astype(jnp.float32) + origin[0]
+              - pose[0])[:, None]
+        dy = ((jnp.arange(size[1]) + start[1]).astype(jnp.float32) + origin[1]
+              - pose[1])[None, :]
+        block = _mark_seen(block, dx * c + dy * s, col, obstacle)
+        return jax.lax.dynamic_update_slice(grid_map, block, (start[0], start[1]))
+
+    grid_map = jax.lax.fori_loop(0, len(tiles) * 2, tile, global_map.astype(jnp.int8))
     return grid_map
 
 
