@@ -242,14 +242,15 @@ print("ok")
 """
 
 
-@pytest.mark.parametrize("devices", [1, 2])
-def test_waiting_maps_are_the_waiting_slots_maps(devices):
+def test_waiting_maps_are_the_waiting_slots_maps():
     """Only the waiting slots' maps leave the devices, each from the device that holds it:
     the same rows as the whole array's, for one slot, all slots, runs that straddle the
-    devices' halves and counts that are not powers of two."""
-    env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}",
+    devices' halves and counts that are not powers of two; here on this process's one
+    device, and on two in a subprocess."""
+    exec(WAITING_MAPS_CHECK, {"print": lambda *a: None})
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
                PYTHONPATH=str(REPO))
     out = subprocess.run([sys.executable, "-c", WAITING_MAPS_CHECK], env=env,
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
-    assert out.stdout.split() == [str(devices), "ok"]
+    assert out.stdout.split() == ["2", "ok"]
