@@ -109,16 +109,23 @@ def _rotation(heading_deg: jax.Array) -> tuple[jax.Array, jax.Array]:
     return rot[0], rot[1]
 
 
+def _image_column(forward, right, cam: Camera, xp):
+    """Step 3 for cells `forward`, `right` (m) of the robot, in NumPy or JAX (`xp`, the
+    same float32 arithmetic): whether each is in view, and the int32 image column it
+    projects into (clipped into the image)."""
+    t = right / xp.where(forward > 0, forward, np.float32(1.0)) * np.float32(cam.fx) \
+        + np.float32(cam.cx)
+    in_view = ((forward > 0.5) & (forward < HORIZON_M + 0.5)
+               & (t >= -FOV_TOLERANCE_PX) & (t <= cam.width + FOV_TOLERANCE_PX))
+    return in_view, xp.clip(xp.floor(t), 0, cam.width - 1).astype(xp.int32)
+
+
 def _mark(cells: jax.Array, dx: jax.Array, dy: jax.Array, c, s, obstacle: jax.Array,
           cam: Camera) -> jax.Array:
     """Steps 3-5 for a block of map cells: int8 `cells (X, Y)` with offsets from the robot
     `dx (X, 1)`, `dy (1, Y)` (m), heading cos/sin `c, s`, column obstacles `(W,)`."""
     forward = dx * c + dy * s  # (X, Y)
-    right = dx * s - dy * c
-    t = right / jnp.where(forward > 0, forward, 1.0) * np.float32(cam.fx) + np.float32(cam.cx)
-    in_view = ((forward > 0.5) & (forward < HORIZON_M + 0.5)
-               & (t >= -FOV_TOLERANCE_PX) & (t <= cam.width + FOV_TOLERANCE_PX))
-    col = jnp.clip(jnp.floor(t).astype(jnp.int32), 0, cam.width - 1)
+    in_view, col = _image_column(forward, dx * s - dy * c, cam, jnp)
     obs = obstacle.at[col].get(mode="promise_in_bounds")
     occupied = in_view & (jnp.abs(forward - obs) <= OCCUPIED_TOLERANCE_M)
     free = in_view & (forward < obs - FREE_MARGIN_M)
@@ -177,23 +184,16 @@ clamped to."""
 def view_columns(camera: Camera) -> np.ndarray:
     """The image column that sees each cell around a grid pose: `(4, 2R + 1, 2R + 1)`
     (R = `TABLE_REACH`), index `[k, du + R, dv + R]` for heading `k x 90` degrees and the
-    cell `(du, dv)` cells from the robot; `camera.width` where no column sees it. Step 3's
-    float32 arithmetic (`_mark`) done once per camera, so a grid pose's update looks a
-    column up instead of computing it."""
+    cell `(du, dv)` cells from the robot; `camera.width` where no column sees it. Step 3
+    (`_image_column`) done once per camera, so a grid pose's update looks a column up
+    instead of computing it."""
     d = np.arange(-TABLE_REACH, TABLE_REACH + 1, dtype=np.float32)
     dx, dy = d[:, None], d[None, :]
-    fx, cx = np.float32(camera.fx), np.float32(camera.cx)
     dtype = np.uint8 if camera.width < 255 else np.uint16
     tables = []
     for c, s in ((1, 0), (0, 1), (-1, 0), (0, -1)):
         c, s = np.float32(c), np.float32(s)
-        forward = dx * c + dy * s
-        right = dx * s - dy * c
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = right / np.where(forward > 0, forward, np.float32(1.0)) * fx + cx
-        in_view = ((forward > 0.5) & (forward < HORIZON_M + 0.5)
-                   & (t >= -FOV_TOLERANCE_PX) & (t <= camera.width + FOV_TOLERANCE_PX))
-        col = np.clip(np.floor(t), 0, camera.width - 1)
+        in_view, col = _image_column(dx * c + dy * s, dx * s - dy * c, camera, np)
         tables.append(np.where(in_view, col, camera.width).astype(dtype))
     return np.stack(tables)
 
@@ -238,8 +238,8 @@ def raytrace_grid_update(global_map: jax.Array, depth: jax.Array, pose, camera,
     ahead = jnp.where(along_x, c, s) > 0
     # the tiles in one rolled loop (one copy of the code to compile, not one per tile)
     rows = jnp.asarray([i for i, _ in tiles for _ in (0, 1)], jnp.int32)
-    lateral = jnp.asarray([x for _, j in tiles for x in (j * TILE_CELLS, 1 - (j + 1) * TILE_CELLS)],
-                          jnp.int32)  # both sides of the line of sight
+    lateral = jnp.asarray([x for _, j in tiles  # both sides of the line of sight
+                           for x in (j * TILE_CELLS, 1 - (j + 1) * TILE_CELLS)], jnp.int32)
 
     def tile(k, grid_map):
         i = rows[k]
@@ -257,8 +257,7 @@ def raytrace_grid_update(global_map: jax.Array, depth: jax.Array, pose, camera,
         block = _mark_seen(block, dx * c + dy * s, col, obstacle)
         return jax.lax.dynamic_update_slice(grid_map, block, (start[0], start[1]))
 
-    grid_map = jax.lax.fori_loop(0, len(tiles) * 2, tile, global_map.astype(jnp.int8))
-    return grid_map
+    return jax.lax.fori_loop(0, len(tiles) * 2, tile, global_map.astype(jnp.int8))
 
 
 def ground_truth_map(world_map: Map, band=SENSED_BAND_M) -> jax.Array:
