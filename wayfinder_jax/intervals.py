@@ -1,6 +1,9 @@
-"""95% intervals for the rates we print: Wilson over episodes, Student's t over seeds.
+"""95% intervals for the rates we print: goal-clustered and Wilson over episodes, Student's t
+over seeds, and paired differences.
 
     lo, hi = wilson(919, 1110)                  # one run: successes of n episodes
+    lo, hi = clustered_wilson(success, goals)   # the same, paths that share a goal correlated
+    d = paired_difference(a, b, goals)          # A - B on the same paths: {"mean", "lo", "hi", ...}
     seeds = over_seeds([0.828, 0.848, 0.835])   # several runs: {"mean", "lo", "hi", "method", "n"}
     text = format_rate(0.828, (lo, hi))         # '82.79% [80.46, 84.90]'
 
@@ -8,7 +11,16 @@ One run's rate is a binomial proportion, so its interval is Wilson's score inter
 inside [0, 1] and is sound at 0 and n successes, where the normal interval collapses). Over
 seeds the mean of the per-seed rates gets Student's t interval (n - 1 degrees of freedom),
 which needs at least 3 seeds to say anything; with 1 or 2 the range is the min-max of the
-seeds and `method` says so. Pure Python and NumPy: `import wayfinder_jax.intervals` needs
+seeds and `method` says so.
+
+Paths that share a goal are not independent (a test split's 1,110 paths come from 224-292
+goals, and a few goals hold many failures), so a run's rate also gets a goal-clustered
+interval: Wilson's interval at the effective number of episodes n / deff, where the design
+effect deff is the cluster-robust (sandwich) variance of the mean over the binomial one,
+never below 1; at 0 or n successes (no variance to measure) the effective number is the
+number of goals. A paired difference of two runs on the same paths gets the cluster-robust
+standard error of the mean per-path difference and Student's t with goals - 1 degrees of
+freedom. Pure Python and NumPy: `import wayfinder_jax.intervals` needs
 no JAX.
 """
 
@@ -31,13 +43,80 @@ def wilson(successes: int, n: int, z: float = Z_95) -> tuple[float, float] | Non
         raise ValueError(f"wilson needs 0 <= successes <= n, got {successes} of {n}")
     if n == 0:
         return None
-    p = successes / n
+    lo, hi = _wilson_at(successes / n, n, z)
+    # exact ends: no rounding residue at 0 and n successes
+    return (0.0 if successes == 0 else lo), (1.0 if successes == n else hi)
+
+
+def _wilson_at(p: float, n: float, z: float = Z_95) -> tuple[float, float]:
+    """Wilson's score interval of a proportion `p` observed over `n` (> 0, any real) trials."""
     z2 = z * z
     centre = (p + z2 / (2 * n)) / (1 + z2 / n)
     half = z / (1 + z2 / n) * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
-    lo, hi = max(0.0, centre - half), min(1.0, centre + half)
-    # exact ends: no rounding residue at 0 and n successes
-    return (0.0 if successes == 0 else lo), (1.0 if successes == n else hi)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def _cluster_sums(values: np.ndarray, clusters: Sequence) -> np.ndarray:
+    """Sum of `values` (n,) within each cluster label of `clusters` (n,): (G,)."""
+    _, index = np.unique(np.asarray(clusters), return_inverse=True, axis=0)
+    return np.bincount(index.reshape(-1), weights=values)
+
+
+def _robust_variance(values: np.ndarray, clusters: Sequence) -> tuple[float, int]:
+    """The cluster-robust variance of the mean of `values` (n,) and the number of clusters G:
+    G / (G - 1) x sum over clusters of (sum of residuals)^2 / n^2 (0 when G = 1)."""
+    n = values.size
+    sums = _cluster_sums(values - values.mean(), clusters)
+    g = sums.size
+    return (0.0 if g < 2 else g / (g - 1) * float(np.sum(sums * sums)) / (n * n)), g
+
+
+def _checked(values, clusters, what: str) -> np.ndarray:
+    v = np.asarray(values, float).reshape(-1)
+    if len(clusters) != v.size:
+        raise ValueError(f"{what}: {v.size} values but {len(clusters)} cluster labels")
+    if not np.isfinite(v).all():
+        raise ValueError(f"{what} needs finite values")
+    return v
+
+
+def clustered_wilson(successes: Sequence, clusters: Sequence) -> tuple[float, float] | None:
+    """Goal-clustered 95% interval `(lo, hi)` of a success rate: `successes` (n,) 0/1 per
+    episode, `clusters` (n,) or (n, k) the label of each episode's goal (None when n = 0).
+    Wilson's interval at n / deff (module docstring); with one episode per goal, Wilson's at
+    n (G - 1) / G, the small-sample factor of the robust variance."""
+    y = _checked(successes, clusters, "clustered_wilson")
+    if y.size == 0:
+        return None
+    if ((y != 0) & (y != 1)).any():
+        raise ValueError("clustered_wilson needs 0/1 successes")
+    p, n = float(y.mean()), y.size
+    variance, goals = _robust_variance(y, clusters)
+    binomial = p * (1 - p) / n
+    n_eff = goals if binomial == 0 else n / max(1.0, variance / binomial)
+    lo, hi = _wilson_at(p, n_eff)
+    return (0.0 if p == 0 else lo), (1.0 if p == 1 else hi)
+
+
+def clustered_ci95(successes: Sequence, clusters: Sequence) -> list[float] | None:
+    """`clustered_wilson` as a JSON-ready `[lo, hi]` list (None when there are no episodes)."""
+    interval = clustered_wilson(successes, clusters)
+    return None if interval is None else [float(interval[0]), float(interval[1])]
+
+
+def paired_difference(a: Sequence, b: Sequence, clusters: Sequence) -> dict:
+    """Mean of a - b over the same episodes (`a`, `b`, `clusters` (n,)) with its goal-clustered
+    95% interval: keys mean, lo, hi, n, goals. The interval is the mean +- t(goals - 1) x the
+    cluster-robust standard error; with one goal it is the mean alone."""
+    x = _checked(a, clusters, "paired_difference a")
+    d = x - _checked(b, clusters, "paired_difference b")
+    if d.size == 0:
+        raise ValueError("paired_difference needs at least one episode")
+    mean = float(d.mean())
+    variance, goals = _robust_variance(d, clusters)
+    half = 0.0 if goals < 2 else t_quantile(0.5 + CONFIDENCE / 2, goals - 1) * math.sqrt(variance)
+    return {"mean": mean, "lo": mean - half, "hi": mean + half, "n": int(d.size),
+            "goals": int(goals)}
 
 
 def _t_cdf_from_zero(x: float, df: int) -> float:

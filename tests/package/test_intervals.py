@@ -4,11 +4,16 @@ import math
 
 import pytest
 
+import numpy as np
+
 from wayfinder_jax.intervals import (
     ci95,
+    clustered_ci95,
+    clustered_wilson,
     format_over_seeds,
     format_rate,
     over_seeds,
+    paired_difference,
     t_quantile,
     wilson,
 )
@@ -81,3 +86,59 @@ def test_format_rate():
     assert format_rate(0.0118, [0.009863, 0.014112], "-") == "-1.18% [0.99, 1.41]"
     assert format_rate(None, None) == "-"
     assert format_rate(0.5, None) == "50.00%"
+
+
+def test_clustered_wilson_by_hand():
+    # goals A: [1, 1], B: [0, 0], C: [1, 0]: p = 0.5, n = 6; residual sums per goal 1, -1, 0,
+    # robust variance 3/2 x 2 / 36 = 1/12, binomial 0.25 / 6 = 1/24: deff 2, n_eff 3.
+    # Wilson at p = 0.5, n = 3: centre 0.5, half = 1.959964 / (1 + 3.841459 / 3)
+    # x sqrt(0.25 / 3 + 3.841459 / 36) = 0.859450 x 0.435936 = 0.374666
+    success = [1, 1, 0, 0, 1, 0]
+    goals = ["A", "A", "B", "B", "C", "C"]
+    lo, hi = clustered_wilson(success, goals)
+    assert lo == pytest.approx(0.5 - 0.374666, abs=2e-6)
+    assert hi == pytest.approx(0.5 + 0.374666, abs=2e-6)
+    assert clustered_ci95(success, goals) == [lo, hi]
+    # one episode per goal: only the small-sample factor G / (G - 1) = 6/5 remains, n_eff 5;
+    # half = 1.959964 / (1 + 3.841459 / 5) x sqrt(0.05 + 3.841459 / 100) = 0.329577
+    independent = [f"g{i}" for i in range(6)]
+    assert clustered_wilson(success, independent) == pytest.approx((0.5 - 0.329577,
+                                                                    0.5 + 0.329577), abs=2e-6)
+    # goals as (x, y) pairs, as episodes' goals are
+    pairs = [(0, 1), (0, 1), (2, 3), (2, 3), (4, 5), (4, 5)]
+    assert clustered_wilson(success, pairs) == pytest.approx((lo, hi))
+    # all successes: the effective number is the number of goals (3): z^2 / (3 + z^2) below 1
+    assert clustered_wilson([1] * 6, goals) == (pytest.approx(3 / (3 + 3.841459), abs=1e-6), 1.0)
+    assert clustered_wilson([], []) is None
+
+
+def test_clustered_wilson_widens_with_clustering_and_refuses_bad_input():
+    rng = np.random.default_rng(0)
+    goal_rate = rng.uniform(0, 1, 200)              # each goal its own success rate
+    goals = np.repeat(np.arange(200), 5)
+    success = (rng.uniform(size=1000) < goal_rate[goals]).astype(int)
+    lo, hi = clustered_wilson(success, goals)
+    wlo, whi = wilson(int(success.sum()), 1000)
+    assert lo < wlo and hi > whi and lo < success.mean() < hi
+    with pytest.raises(ValueError, match="0/1"):
+        clustered_wilson([0, 2], ["a", "b"])
+    with pytest.raises(ValueError, match="cluster labels"):
+        clustered_wilson([0, 1], ["a"])
+
+
+def test_paired_difference_by_hand():
+    # a - b per path: [1, 0, 0, 1, -1, 1], goals A A B B C C: mean 1/3; residuals per goal
+    # (1 - 1/3 + 0 - 1/3) = 1/3, (0 - 1/3 + 1 - 1/3) = 1/3, (-1 - 1/3 + 1 - 1/3) = -2/3;
+    # variance 3/2 x (1/9 + 1/9 + 4/9) / 36 = 1/36, se 1/6; t(0.975, 2) = 4.302653
+    a = [1, 0, 0, 1, 0, 1]
+    b = [0, 0, 0, 0, 1, 0]
+    goals = ["A", "A", "B", "B", "C", "C"]
+    d = paired_difference(a, b, goals)
+    assert d["mean"] == pytest.approx(1 / 3)
+    assert d["lo"] == pytest.approx(1 / 3 - 4.302653 / 6, abs=1e-5)
+    assert d["hi"] == pytest.approx(1 / 3 + 4.302653 / 6, abs=1e-5)
+    assert (d["n"], d["goals"]) == (6, 3)
+    same = paired_difference(a, a, goals)
+    assert (same["mean"], same["lo"], same["hi"]) == (0.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="at least one"):
+        paired_difference([], [], [])
