@@ -184,9 +184,7 @@ def test_rebuilding_replaces_a_report_and_nothing_else(run_dir, tmp_path, capsys
     assert main(["report", str(run_dir), "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     assert printed.startswith(f"wrote {out / 'index.html'} (") and "MB on disk, built in" in printed
-    (out / "data" / "stale.js").write_text("old")
-    assert main(["report", str(run_dir), "--out", str(out)]) == 0
-    assert not (out / "data" / "stale.js").exists() and (out / "index.html").exists()
+    assert main(["report", str(run_dir), "--out", str(out)]) == 0  # its own report: replaced
     (index,) = read_js(out / "data" / "index.js", "index")
     assert index["state_maps"] == "../run/state_maps/"  # linked back to the run, not copied
     keep = tmp_path / "notes"
@@ -218,3 +216,60 @@ def test_a_malformed_episodes_file_names_its_line(run_dir, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "episodes.jsonl: line 2 is valid JSON but not an episode" in err[0]
     assert not (run_dir / "report").exists()
+
+
+@pytest.mark.parametrize("layout", ["eval run", "web project"])
+def test_a_folder_holding_data_index_js_is_never_replaced(run_dir, tmp_path, capsys, layout):
+    """Only a folder holding exactly the files of a report's manifest is replaced: an eval
+    run written to RUN/report, or a web project with its own data/index.js, is kept whole."""
+    if layout == "eval run":
+        out = run_dir / "report"
+        files = {"config.json": "{}", "episodes.jsonl": "", "state_maps/x.png": "png",
+                 "data/index.js": "WF.index({});\n"}
+        argv = ["report", str(run_dir)]
+    else:
+        out = tmp_path / "web"
+        files = {"src/app.js": "app()", "README": "mine", "data/index.js": "export {}"}
+        argv = ["report", str(run_dir), "--out", str(out)]
+    for name, text in files.items():
+        (out / name).parent.mkdir(parents=True, exist_ok=True)
+        (out / name).write_text(text)
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"{out} holds files that are not a wayfinder report" in err[0], err
+    assert {str(p.relative_to(out)): p.read_text() for p in out.rglob("*") if p.is_file()} == files
+
+
+def test_a_report_edited_since_it_was_written_is_kept(run_dir, capsys):
+    """A report whose files no longer match its manifest (one edited, one added) is not
+    replaced; an untouched one is."""
+    index = write_report(run_dir)
+    write_report(run_dir)  # its own untouched report: replaced
+    site = index.parent
+    (site / "report.css").write_text("my own style")
+    assert main(["report", str(run_dir)]) == 2
+    assert "report.css" in capsys.readouterr().err
+    assert (site / "report.css").read_text() == "my own style"
+    write_report(run_dir, site.with_name("fresh"))
+    (site.with_name("fresh") / "data" / "mine.js").write_text("keep")
+    with pytest.raises(ValueError, match="data/mine.js"):
+        write_report(run_dir, site.with_name("fresh"))
+    assert (site.with_name("fresh") / "data" / "mine.js").read_text() == "keep"
+
+
+def test_the_report_counts_only_the_episodes_eval_keeps(run_dir, capsys):
+    """Episodes flown on another version of a map, which eval sets aside (`RunLog.
+    keep_map_version`), are left out of the report's counts and lists as of its tables."""
+    lines = (run_dir / "episodes.jsonl").read_text()
+    stale = [dataclasses.replace(mini_episode(f"old{k}", False, False, index=10 + k),
+                                 map_sha256="0" * 64) for k in range(6)]
+    (run_dir / "episodes.jsonl").write_text(
+        "".join(json.dumps(r.to_json()) + "\n" for r in stale) + lines)
+    with pytest.warns(UserWarning, match="6 episodes of map 'mini' were flown on another "
+                                         "version of it"):
+        write_report(run_dir)
+    (index,) = read_js(run_dir / "report" / "data" / "index.js", "index")
+    assert index["counts"]["episodes"] == 5 and index["counts"]["successes"] == 3
+    (mini,) = index["maps"]
+    assert mini["episodes"] == 5 and mini["list"]["path"] == ["p0", "p1", "p2", "p3", "p4"]
+    assert mini["regions"][0]["note"] is None  # drawn: the kept version is the map's

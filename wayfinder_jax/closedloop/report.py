@@ -15,7 +15,11 @@ of thousands, stay where they are; a report moved away from its run loses only t
 Nothing is fetched from the network.
 
 The folder is built beside its target and renamed into place, so a reader never meets a
-half-written report; an existing `--out` that is not a report is refused, never replaced.
+half-written report. `wayfinder-report.json` lists every file the report wrote with its size
+and sha256: an existing `--out` is replaced only when it is empty or holds exactly those
+files, unchanged (anything else, an edited file or one more, is refused, never replaced).
+Episodes eval sets aside (flown on another version of their map) are left out, as eval's
+tables leave them (`RunLog.keep_map_version`).
 Cost: reading episodes.jsonl, plus one top view per map: about 3 s for a synthetic run of
 4,440 episodes and 20,000 queries on 2 busy cores (bench/report.py), so `wayfinder eval`
 can write it at the end of every run.
@@ -23,11 +27,13 @@ can write it at the end of every run.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
+import tempfile
 import time
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from urllib.parse import quote
 
 from wayfinder_jax.closedloop import report_data
@@ -35,6 +41,7 @@ from wayfinder_jax.closedloop.eval_dir import (
     CONFIG_FILE,
     EPISODES_FILE,
     STATE_MAPS_DIR,
+    RunLog,
     load_episodes,
     read_summary,
 )
@@ -45,7 +52,9 @@ REPORT_DIR = "report"
 ASSETS_DIR = Path(__file__).resolve().parent / "report_assets"
 ASSETS = ("index.html", "report.js", "report.css")
 INDEX_DATA = "data/index.js"
-"""The file that marks a folder as a report (`write_report` replaces only those)."""
+MANIFEST_FILE = "wayfinder-report.json"
+"""Every file of a report with its size and sha256: `write_report` replaces only a folder
+holding exactly these files."""
 CHUNK_EPISODES = 100
 """Episodes per chunk file: at 4-5 queries an episode, a chunk is about 0.5 MB."""
 REPORT_FORMAT = 1
@@ -64,21 +73,34 @@ def write_report(run_dir: str | os.PathLike, out: str | os.PathLike | None = Non
                          f"(pass the --out of a `wayfinder eval` run)")
     config = _read_config(run / CONFIG_FILE)
     summary = read_summary(run)
-    records = load_episodes(run / EPISODES_FILE)
+    records = kept_records(run / EPISODES_FILE, load_episodes(run / EPISODES_FILE))
     target = (Path(out) if out is not None else run / REPORT_DIR).resolve()
     _check_target(target)
-    staging = target.with_name(f".{target.name}.tmp-{os.getpid()}")
-    shutil.rmtree(staging, ignore_errors=True)
+    staging = None
     try:
-        (staging / "data").mkdir(parents=True)
+        staging = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=target.parent))
+        (staging / "data").mkdir()
         _write_site(run, staging, target, config, summary, records)
+        _write_manifest(staging)
         _move_into_place(staging, target)
     except OSError as err:
         raise ValueError(f"the report could not be written to {target} ({err.strerror or err}); "
                          f"pass --out DIR somewhere writable") from err
     finally:
-        shutil.rmtree(staging, ignore_errors=True)
+        if staging is not None:
+            shutil.rmtree(staging, ignore_errors=True)
     return target / "index.html"
+
+
+def kept_records(path: Path, records: list[EpisodeRecord]) -> list[EpisodeRecord]:
+    """The records eval's tables count: of each map, those flown on the version (map sha256
+    and region) of its last line, the one eval last flew (eval's own filter,
+    `RunLog.keep_map_version`, which warns how many it sets aside)."""
+    view = object.__new__(RunLog)  # the filter alone: no lock, no config, nothing written
+    view.records, view.episodes_path = records, path
+    for name, last in {r.map: r for r in records}.items():
+        view.keep_map_version(name, last.map_sha256, last.region)
+    return view.records
 
 
 def report_size(path: str | os.PathLike) -> int:
@@ -102,19 +124,59 @@ def _read_config(path: Path) -> dict:
 
 
 def _check_target(target: Path) -> None:
-    if target.is_file():
+    """ValueError unless `target` is absent, an empty folder, or a report exactly as its
+    manifest lists it."""
+    if target.is_symlink() or (target.exists() and not target.is_dir()):
         raise ValueError(f"--out {target} is a file, not a directory")
-    if target.is_dir() and any(target.iterdir()) and not (target / INDEX_DATA).is_file():
-        raise ValueError(f"--out {target} holds files that are not a wayfinder report; pass a "
-                         f"new or empty directory")
+    if not target.exists() or not any(target.iterdir()):
+        return
+    problem = _not_a_report(target)
+    if problem:
+        raise ValueError(f"{target} holds files that are not a wayfinder report ({problem}); "
+                         f"it is left as it is: pass --out a new or empty directory")
+
+
+def _files_of(folder: Path) -> dict[str, dict]:
+    """`{relative path: {"size", "sha256"}}` of every file under `folder` but the manifest."""
+    files = {}
+    for path in sorted(folder.rglob("*")):
+        if path.is_file() and not path.is_symlink() and path.name != MANIFEST_FILE:
+            data = path.read_bytes()
+            files[path.relative_to(folder).as_posix()] = {
+                "size": len(data), "sha256": hashlib.sha256(data).hexdigest()}
+    return files
+
+
+def _write_manifest(site: Path) -> None:
+    manifest = {"format": REPORT_FORMAT, "files": _files_of(site)}
+    (site / MANIFEST_FILE).write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+
+
+def _not_a_report(folder: Path) -> str | None:
+    """What keeps `folder` from being a report as written (None: nothing): no manifest, an
+    entry it does not list (or a link), or a listed file changed or gone."""
+    try:
+        listed = json.loads((folder / MANIFEST_FILE).read_text())["files"]
+    except (OSError, ValueError, TypeError, KeyError):
+        listed = None
+    if not isinstance(listed, dict):
+        return f"no readable {MANIFEST_FILE}"
+    folders = {str(p) for name in listed for p in PurePosixPath(name).parents}
+    for path in sorted(folder.rglob("*")):
+        name = path.relative_to(folder).as_posix()
+        if path.is_symlink() or not (name in listed or name in folders
+                                     or name == MANIFEST_FILE):
+            return f"{name} is not one of its files"
+    found = _files_of(folder)
+    changed = sorted(name for name, entry in listed.items() if found.get(name) != entry)
+    return f"{changed[0]} was changed or removed since it was written" if changed else None
 
 
 def _move_into_place(staging: Path, target: Path) -> None:
     """Rename the finished `staging` folder to `target`, replacing an earlier report."""
     if target.exists():
-        old = target.with_name(f".{target.name}.old-{os.getpid()}")
-        shutil.rmtree(old, ignore_errors=True)
-        os.replace(target, old)
+        old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=target.parent))
+        os.replace(target, old / target.name)
         os.replace(staging, target)
         shutil.rmtree(old, ignore_errors=True)
     else:
