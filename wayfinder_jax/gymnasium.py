@@ -233,16 +233,41 @@ def _numpy_obs(obs):
     return obs
 
 
+def _numbers(value) -> np.ndarray | None:
+    """`value` (a number or a sequence of numbers) as a float64 array; None when a part of
+    it is a bool, a string or anything else that is not a real number."""
+    parts = value if isinstance(value, list | tuple) else [value]
+    a = np.asarray(value)
+    if any(isinstance(v, bool | np.bool_) for v in parts) or a.dtype.kind not in "iuf":
+        return None
+    return a.astype(np.float64)
+
+
+def _whole(a: np.ndarray) -> bool:
+    """Every value of `a` a whole number (integers, or finite floats with no fraction)."""
+    return a.dtype.kind in "iu" or (a.dtype.kind == "f" and bool(np.isfinite(a).all())
+                                    and bool((a == np.round(a)).all()))
+
+
 def valid_actions(actions, shape: tuple[int, ...]) -> np.ndarray:
     """`actions` as int32 of `shape` when each is a whole number in [0, NUM_ACTIONS);
     ValueError otherwise (NaN, 2.5 or -1 are not actions: NaN passed a range check once)."""
     a = np.asarray(actions)
-    whole = a.dtype.kind in "iu" or (a.dtype.kind == "f" and bool(np.isfinite(a).all())
-                                     and bool((a == np.round(a)).all()))
-    if a.shape != shape or not whole or (a.size and (a.min() < 0 or a.max() >= NUM_ACTIONS)):
+    if a.shape != shape or not _whole(a) or (a.size and (a.min() < 0
+                                                         or a.max() >= NUM_ACTIONS)):
         what = "an integer" if shape == () else f"{shape[0]} integers"
         raise ValueError(f"actions must be {what} in [0, {NUM_ACTIONS}), got {actions!r}")
     return a.astype(np.int32)
+
+
+def _whole_option(options: dict, name: str) -> int | None:
+    """`options[name]` as an int when it is one whole number (as an action is checked: 2.0
+    is 2; 2.7, True, "5" and NaN are not), else None."""
+    value = _numbers(options[name])
+    if value is None or value.shape != () or not _whole(value):
+        return None
+    return int(value)
+
 
 class WayFinderGymEnv(gymnasium.Env):
     """One WayFinder episode at a time, numpy in and out.
@@ -275,6 +300,9 @@ class WayFinderGymEnv(gymnasium.Env):
         self.action_space = spaces.Discrete(NUM_ACTIONS)
         self.render_mode = render_mode
         self._state_xy = np.asarray(self.params.state_xy)
+        xy = self._state_xy
+        self._box = Region(int(xy[:, 0].min()), int(xy[:, 1].min()), int(xy[:, 0].max()),
+                           int(xy[:, 1].max()))  # where a goal may be, what render draws
         self._map = map
         self._view = None
         self._env_state = None
@@ -340,39 +368,48 @@ class WayFinderGymEnv(gymnasium.Env):
         return {"reached_target": reached, "pose": info["pose"], "time": int(info["time"]),
                 "max_steps": int(info["max_steps"])}
 
-    def _start_index(self, start) -> int:
-        if np.ndim(start) == 0:
-            index = int(start)
-        elif np.shape(start) == (3,):
-            x, y, heading = (float(v) for v in start)
+    def _start_index(self, options: dict) -> int:
+        start = options["start"]
+        values = _numbers(start)
+        if values is not None and values.shape == (3,) and np.isfinite(values).all():
+            x, y, heading = values
             matches = np.flatnonzero(np.all(self._state_xy == (x, y), axis=1))
             if heading % 90 or not len(matches):
                 raise ValueError(f"options['start'] {tuple(start)} is not a free cell and a "
                                  f"heading in 0/90/180/270 of this grid")
             index = int(matches[0] - matches[0] % NUM_HEADINGS) + int(heading // 90) % 4
         else:
-            raise ValueError(f"options['start'] must be a state index or (x, y, heading_deg), "
-                             f"got {start!r}")
+            index = _whole_option(options, "start")
+        if index is None:
+            raise ValueError(f"options['start'] must be a state index (a whole number) or "
+                             f"(x, y, heading_deg), got {start!r}")
         if not 0 <= index < self.num_states:
             raise ValueError(f"options['start'] state {index} is out of range "
                              f"[0, {self.num_states})")
         return index
 
+    def _goal(self, options: dict) -> np.ndarray:
+        """float32 (x, y) of `options["goal"]`: two finite numbers within the grid's box."""
+        goal, box = _numbers(options["goal"]), self._box
+        if goal is None or goal.shape != (2,) or not np.isfinite(goal).all():
+            raise ValueError(f"options['goal'] must be finite (x, y), got {options['goal']!r}")
+        if not (box.x0 <= goal[0] <= box.x1 and box.y0 <= goal[1] <= box.y1):
+            raise ValueError(f"options['goal'] ({goal[0]:g}, {goal[1]:g}) is off the grid: "
+                             f"x in [{box.x0}, {box.x1}], y in [{box.y0}, {box.y1}]")
+        return goal.astype(np.float32)
+
     def _reset_to_options(self, options: dict):
         if "start" not in options or "goal" not in options:
             raise ValueError("reset options need both 'start' and 'goal' (and optionally "
                              "'max_steps')")
-        start = self._start_index(options["start"])
-        goal = np.asarray(options["goal"], np.float32)
-        if goal.shape != (2,) or not np.isfinite(goal).all():
-            raise ValueError(f"options['goal'] must be finite (x, y), got {options['goal']!r}")
-        max_steps = options.get("max_steps")
-        if max_steps is None:
+        start, goal = self._start_index(options), self._goal(options)
+        if options.get("max_steps") is None:
             optimal = self.optimal_actions(start, goal)
-            max_steps = step_limit(optimal, float(self.params.step_multiplier))
-        if not isinstance(max_steps, int | np.integer) or not 1 <= max_steps <= MAX_RESET_STEPS:
+            options["max_steps"] = step_limit(optimal, float(self.params.step_multiplier))
+        max_steps = _whole_option(options, "max_steps")
+        if max_steps is None or not 1 <= max_steps <= MAX_RESET_STEPS:
             raise ValueError(f"options['max_steps'] must be an integer in [1, "
-                             f"{MAX_RESET_STEPS:,}], got {max_steps!r}")
+                             f"{MAX_RESET_STEPS:,}], got {options['max_steps']!r}")
         return reset_to(self.params, start, goal, int(max_steps))[1]
 
     def optimal_actions(self, start: int, goal) -> int:
@@ -391,11 +428,8 @@ class WayFinderGymEnv(gymnasium.Env):
 
     def _make_view(self):
         world = load_map(self._map) if isinstance(self._map, str) else self._map
-        xy = self._state_xy
-        box = Region(int(xy[:, 0].min()), int(xy[:, 1].min()), int(xy[:, 0].max()),
-                     int(xy[:, 1].max()))
-        scale = max(1, FRAME_SIDE_PX // max(box.shape))
-        return crop_top_view(world, box, scale), box, scale
+        scale = max(1, FRAME_SIDE_PX // max(self._box.shape))
+        return crop_top_view(world, self._box, scale), self._box, scale
 
 
 def _autoreset_mode(mode) -> AutoresetMode:

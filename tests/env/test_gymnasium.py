@@ -112,6 +112,28 @@ def test_reset_options_errors_name_the_problem(env, options, message):
         env.reset(options=options)
 
 
+@pytest.mark.parametrize("options, message", [
+    ({"start": 2.7, "goal": (0, 0)}, r"options\['start'\] must be a state index"),
+    ({"start": True, "goal": (0, 0)}, r"options\['start'\] must be a state index"),
+    ({"start": "5", "goal": (0, 0)}, r"options\['start'\] must be a state index"),
+    ({"start": (True, 3, 90), "goal": (0, 0)}, r"options\['start'\] must be a state index"),
+    ({"start": 0, "goal": (3e38, 3e38)}, r"options\['goal'\] .* is off the grid: x in "
+                                         r"\[-20, 20\], y in \[-20, 20\]"),
+    ({"start": 0, "goal": (0, 0), "max_steps": True}, r"options\['max_steps'\] must be an "
+                                                      r"integer in \[1, "),
+], ids=["2.7", "True", "str", "bool-x", "off-map-goal", "max_steps-True"])
+def test_reset_options_are_checked_as_actions_are(env, options, message):
+    """2.7 was state 2, True and "5" were starts, an off-map goal gave a NaN reward."""
+    with pytest.raises(ValueError, match=message):
+        env.reset(options=options)
+
+
+def test_a_whole_float_start_is_the_state_as_a_whole_float_action_is_the_action(env):
+    _, by_float = env.reset(options={"start": np.float64(2.0), "goal": (10, -1)})
+    _, by_int = env.reset(options={"start": 2, "goal": (10, -1)})
+    np.testing.assert_array_equal(by_float["pose"], by_int["pose"])
+
+
 def test_steps_match_the_jax_env(env, mini_grid):
     params = env.unwrapped.params
     state = mini_grid.state_of(-9, 3, 90)
