@@ -10,10 +10,10 @@ import sys
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="wayfinder", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
-    from wayfinder_jax.cli import demo, llm, report, show, train, world
+    from wayfinder_jax.cli import demo, llm, report, results, show, train, world
     from wayfinder_jax.cli import eval as evaluate
 
-    for area in (demo, train, evaluate, world, llm, show, report):
+    for area in (demo, train, evaluate, world, llm, show, report, results):
         area.register(sub)
     return parser
 

@@ -1,0 +1,118 @@
+"""WayFinder-Bench 1.0: the pinned splits, results files, validation and paired comparison."""
+
+import gzip
+import json
+
+import pytest
+
+from wayfinder_jax import benchmark as bench
+from wayfinder_jax.cli import main
+from wayfinder_jax.intervals import clustered_ci95, wilson
+
+# A stand-in split for neighborhood: 6 paths on 3 goals (the real one is checked below).
+KEYS = {"0,0,0->5,5": 2, "1,0,0->5,5": 3, "0,1,0->7,7": 2, "1,1,0->7,7": 4,
+        "2,2,0->9,9": 2, "3,2,0->9,9": 5}
+SPLIT = {"neighborhood": KEYS}
+N = bench.SPLITS["neighborhood"]
+
+
+def _rows(successes):
+    return [{"map": "neighborhood", "key": k, "success": bool(s), "steps": 3, "queries": 0,
+             "low_level_success": None} for k, s in zip(KEYS, successes, strict=True)]
+
+
+def _header():
+    return {"label": "test", "high_level": "none", "low_level": "dqn", "policy_sha256": "ab",
+            "preset": "cpu", "command": "wayfinder eval ...", "commit": "c0", "machine": "m",
+            "date": "2026-12-25",
+            "maps": {"neighborhood": {"split": "test", "map_sha256": N.map_sha256,
+                                      "paths_sha256": N.paths_sha256}}}
+
+
+def _write(tmp_path, rows, name="r.jsonl.gz"):
+    return bench.write_results(tmp_path / name, _header(), rows)
+
+
+def test_the_committed_splits_are_the_pinned_ones():
+    from wayfinder_jax.paths.committed import load_paths
+
+    for name, split in bench.SPLITS.items():
+        records = load_paths(name, "test")
+        assert records.meta["map_sha256"] == split.map_sha256
+        assert bench.paths_sha256(records) == split.paths_sha256
+        assert len(records) == split.episodes == len(bench.split_keys(name))
+
+
+def test_a_results_file_round_trips_and_validates(tmp_path):
+    success = [1, 1, 0, 0, 1, 0]
+    path = _write(tmp_path, _rows(success))
+    assert path.read_bytes() == _write(tmp_path, _rows(success), "again.jsonl.gz").read_bytes()
+    table = bench.validate(bench.read_results(path), SPLIT)
+    s = table["neighborhood"]
+    goals = ["5,5", "5,5", "7,7", "7,7", "9,9", "9,9"]
+    assert (s["episodes"], s["goals"], s["success_rate"]) == (6, 3, 0.5)
+    assert s["success_ci95"] == clustered_ci95(success, goals)
+    assert s["success_ci95_wilson"] == list(wilson(3, 6))
+    assert "| neighborhood | 6 | 3 | 50.00% [12.53, 87.47] |" in bench.format_table(table)
+
+
+def test_validation_names_each_missing_duplicated_or_foreign_path(tmp_path):
+    rows = _rows([1] * 6)
+    rows = rows[1:] + [rows[1], {**rows[2], "key": "9,9,0->1,1"}]
+    path = _write(tmp_path, rows)
+    with pytest.raises(bench.ResultsError) as err:
+        bench.validate(bench.read_results(path), SPLIT)
+    lines = str(err.value).splitlines()[1:]
+    assert sorted(lines) == sorted(["neighborhood: path 1,0,0->5,5 appears twice",
+                                    "neighborhood: path '9,9,0->1,1' is not in the split",
+                                    "neighborhood: path 0,0,0->5,5 is missing"])
+
+
+def test_validation_refuses_edited_summaries_hashes_and_values(tmp_path):
+    path = _write(tmp_path, _rows([1, 0, 1, 0, 1, 0]))
+    lines = gzip.decompress(path.read_bytes()).decode().splitlines()
+    head = json.loads(lines[0])
+    head["maps"]["neighborhood"]["success_rate"] = 0.6
+    head["maps"]["neighborhood"]["paths_sha256"] = "0" * 64
+    row = json.loads(lines[1])
+    row["steps"] = 17  # over ceil(8 x 2)
+    edited = tmp_path / "edited.jsonl"
+    edited.write_text("\n".join([json.dumps(head), json.dumps(row)] + lines[2:]) + "\n")
+    with pytest.raises(bench.ResultsError) as err:
+        bench.validate(bench.read_results(edited), SPLIT)
+    text = str(err.value)
+    assert "paths_sha256 '000" in text and "steps 17 is not a whole number in [0, 16]" in text
+    head["maps"]["neighborhood"]["paths_sha256"] = N.paths_sha256
+    row["steps"] = 3
+    edited.write_text("\n".join([json.dumps(head), json.dumps(row)] + lines[2:]) + "\n")
+    with pytest.raises(bench.ResultsError, match="header's success_rate differ"):
+        bench.validate(bench.read_results(edited), SPLIT)
+    edited.write_text("not json\n")
+    with pytest.raises(bench.ResultsError, match=r"edited.jsonl:1: not JSON"):
+        bench.read_results(edited)
+
+
+def test_compare_gives_the_paired_difference_on_the_same_paths(tmp_path):
+    a = bench.read_results(_write(tmp_path, _rows([1, 0, 0, 1, 0, 1]), "a.jsonl.gz"))
+    b = bench.read_results(_write(tmp_path, _rows([0, 0, 0, 0, 1, 0]), "b.jsonl.gz"))
+    d = bench.compare(a, b)["neighborhood"]
+    # the hand case of tests/package/test_intervals.py: +1/3, se 1/6, t(0.975, 2) = 4.302653
+    assert d["mean"] == pytest.approx(1 / 3) and d["goals"] == 3
+    assert d["hi"] == pytest.approx(1 / 3 + 4.302653 / 6, abs=1e-5)
+    assert "A - B +33.33 points [-38.38, +105.04]" in bench.format_comparison({"nh": d})
+    assert "no difference shown" in bench.format_comparison({"nh": d})
+    short = bench.read_results(_write(tmp_path, _rows([1] * 6)[:5], "c.jsonl.gz"))
+    with pytest.raises(bench.ResultsError, match="fly different paths"):
+        bench.compare(a, short)
+
+
+def test_cli_validate_exits_1_with_one_line_per_problem(tmp_path, capsys):
+    rows = _rows([1] * 6)[:5]
+    path = _write(tmp_path, rows)
+    assert main(["results", "validate", str(path)]) == 1
+    lines = capsys.readouterr().err.splitlines()
+    # against the real split: our 5 paths are foreign and its 1,110 are missing
+    assert lines[0].endswith("is not a valid WayFinder-Bench 1.0 result:")
+    assert lines[1] == "neighborhood: path '0,0,0->5,5' is not in the split"
+    assert lines[-1] == f"... and {1115 - bench.MAX_PROBLEM_LINES} more"
+    assert len(lines) == bench.MAX_PROBLEM_LINES + 2
