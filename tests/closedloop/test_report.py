@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import re
 
 import pytest
 from episode_factory import query, record, write_run_dir
@@ -273,3 +274,51 @@ def test_the_report_counts_only_the_episodes_eval_keeps(run_dir, capsys):
     (mini,) = index["maps"]
     assert mini["episodes"] == 5 and mini["list"]["path"] == ["p0", "p1", "p2", "p3", "p4"]
     assert mini["regions"][0]["note"] is None  # drawn: the kept version is the map's
+
+
+def edit_episode(run, line: int, **fields):
+    """Set `fields` of line `line` (0-based) of a run's episodes.jsonl (a query's fields as
+    `query_<name>`, on its first query)."""
+    path = run / "episodes.jsonl"
+    rows = [json.loads(x) for x in path.read_text().splitlines()]
+    for name, value in fields.items():
+        if name.startswith("query_"):
+            rows[line]["queries"][0][name[6:]] = value
+        else:
+            rows[line][name] = value
+    path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+
+
+def edit_summary(run, edit):
+    path = run / "summary.json"
+    data = json.loads(path.read_text())
+    edit(data)
+    path.write_text(json.dumps(data))
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda run: edit_episode(run, 0, optimal=-1), "episodes.jsonl: .*path 'p0'.*optimal = -1"),
+    (lambda run: edit_episode(run, 1, query_prompt=5), "episodes.jsonl: .*path 'p1'.*prompt = 5"),
+    (lambda run: edit_episode(run, 2, final_distance=float("nan")),
+     "episodes.jsonl: .*path 'p2'.*final_distance = nan"),
+    (lambda run: edit_summary(run, lambda s: s.update(maps=[1, 2])),
+     "summary.json: maps is not an object"),
+    (lambda run: edit_summary(run, lambda s: s["maps"]["mini"].update(buckets=[1])),
+     "summary.json: maps.mini.buckets is not an object"),
+    (lambda run: edit_summary(run, lambda s: s["rows"][0]["summary"].update(spl="abc")),
+     r"summary.json: rows\[0\].summary.spl = 'abc' is not a number"),
+    (lambda run: edit_summary(run, lambda s: s["rows"][0]["summary"].update(
+        success_rate_ci95=[0.1])), r"summary.json: rows\[0\].summary.success_rate_ci95"),
+    (lambda run: edit_summary(run, lambda s: s.update(label=float("inf"))),
+     "summary.json: label = inf is not a finite number"),
+    (lambda run: (run / "config.json").write_text('{"wayfinder": {"multiplier": NaN}}'),
+     "config.json: wayfinder.multiplier = nan is not a finite number"),
+])
+def test_a_one_field_edit_is_one_line_naming_file_and_field(run_dir, capsys, edit, message):
+    edit_summary(run_dir, lambda s: s["maps"]["mini"].update(buckets={"<=4": {
+        "episodes": 3, "success_rate": 1.0, "success_rate_ci95": [0.44, 1.0]}}))
+    edit(run_dir)
+    assert main(["report", str(run_dir)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and re.search(message, err[0]), err
+    assert not (run_dir / "report").exists()

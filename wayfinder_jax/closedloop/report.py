@@ -41,6 +41,7 @@ from wayfinder_jax.closedloop.eval_dir import (
     CONFIG_FILE,
     EPISODES_FILE,
     STATE_MAPS_DIR,
+    SUMMARY_FILE,
     RunLog,
     load_episodes,
     read_summary,
@@ -72,8 +73,9 @@ def write_report(run_dir: str | os.PathLike, out: str | os.PathLike | None = Non
         raise ValueError(f"{run} is not an eval run directory: it holds no {CONFIG_FILE} "
                          f"(pass the --out of a `wayfinder eval` run)")
     config = _read_config(run / CONFIG_FILE)
-    summary = read_summary(run)
+    summary = _finite(run / SUMMARY_FILE, read_summary(run))
     records = kept_records(run / EPISODES_FILE, load_episodes(run / EPISODES_FILE))
+    _check_episodes(run / EPISODES_FILE, records)
     target = (Path(out) if out is not None else run / REPORT_DIR).resolve()
     _check_target(target)
     staging = None
@@ -120,7 +122,28 @@ def _read_config(path: Path) -> dict:
         raise ValueError(f"{path} is not JSON ({err})") from err
     if not isinstance(config, dict):
         raise ValueError(f"{path} holds a {type(config).__name__}, not a run configuration")
-    return config
+    return _finite(path, config)
+
+
+def _finite(path: Path, value: dict) -> dict:
+    """`value` (read from `path`); ValueError naming its first NaN or infinity (eval never
+    writes one: the file was edited)."""
+    found = report_data.non_finite(value)
+    if found:
+        raise ValueError(f"{path}: {found} is not a finite number (the file was edited; rerun "
+                         f"the run's command to rewrite it)")
+    return value
+
+
+def _check_episodes(path: Path, records: list[EpisodeRecord]) -> None:
+    """ValueError naming the file, the episode and the first field of it the report cannot
+    show (`report_data.check_episode`)."""
+    for record in records:
+        try:
+            report_data.check_episode(record)
+        except ValueError as err:
+            raise ValueError(f"{path}: the episode of map {record.map!r}, path "
+                             f"{record.path!r}: {err} (the file was edited or damaged)") from None
 
 
 def _check_target(target: Path) -> None:
@@ -199,7 +222,11 @@ def _write_site(run: Path, site: Path, target: Path, config: dict, summary: dict
         slug = _unique_slug(name, slugs)
         maps.append(_write_map(site / "data", slug, name, report_data.ordered(by_map[name]),
                                frame, kept))
-    tables = report_data.result_tables(summary)
+    try:
+        tables = report_data.result_tables(summary)
+    except ValueError as err:
+        raise ValueError(f"{run / SUMMARY_FILE}: {err} (the file was edited; rerun the run's "
+                         f"command to rewrite it)") from None
     if "accounting" in summary:
         tables += report_data.tables_of("Accounting", summary["accounting"])
     queries = sum(len(r.queries) for r in records)

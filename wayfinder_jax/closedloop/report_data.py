@@ -6,11 +6,16 @@ string already formatted (each rate with its 95% interval), so the page only lay
     listing = map_listing(records)                 # columns of the paged list
     head, tail = prompt_frame(prompts)             # stored once; each prompt as its middle
     tables = result_tables(summary) + tables_of("accounting", summary["accounting"])
+    check_episode(record)                          # ValueError naming a field it cannot show
+
+Every check names the field it refuses (`rows[0].summary.spl = 'abc' is not a number`); the
+caller adds the file.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 from dataclasses import asdict
 
@@ -41,8 +46,104 @@ INTERVAL_NOTE = ("[lo, hi]: 95% Wilson interval over the episodes (recovery: ove
 
 
 def bucket_of(optimal: int) -> str:
-    """The difficulty bucket (`paths.records.BUCKETS`) of an optimal action count."""
-    return next(name for name, lo, hi in BUCKETS if lo <= optimal <= hi)
+    """The difficulty bucket (`paths.records.BUCKETS`) of an optimal action count;
+    ValueError for a count in none."""
+    for name, lo, hi in BUCKETS:
+        if lo <= optimal <= hi:
+            return name
+    raise ValueError(f"optimal = {optimal!r} lies in no difficulty bucket")
+
+
+def _number(v) -> bool:
+    return type(v) in (int, float) and math.isfinite(v)
+
+
+def _count(v) -> bool:
+    return type(v) is int and v >= 0
+
+
+def _kind(*kinds):
+    return lambda v: type(v) in kinds
+
+
+def _optional(check):
+    return lambda v: v is None or check(v)
+
+
+def _list_of(check):
+    return lambda v: isinstance(v, list) and all(map(check, v))
+
+
+def _numbers(n: int):
+    return lambda v: isinstance(v, list) and len(v) == n and all(map(_number, v))
+
+
+def _pair(first, second):
+    return lambda v: isinstance(v, list) and len(v) == 2 and first(v[0]) and second(v[1])
+
+
+EPISODE_FIELDS = {
+    "index": (_count, "a count"), "optimal": (_count, "a count"), "steps": (_count, "a count"),
+    "start": (_numbers(3), "[x, y, heading]"), "goal": (_numbers(2), "[x, y]"),
+    "final_distance": (_number, "a finite number"),
+    "trajectory": (_list_of(_numbers(3)), "a list of [x, y, heading]"),
+    "events": (_list_of(_pair(_count, _kind(str))), "a list of [step, kind]"),
+    "waypoints": (_list_of(_numbers(2)), "a list of [x, y]"),
+    "low_level_success": (_optional(_kind(bool)), "true, false or null"),
+    "low_level_steps": (_optional(_count), "a count or null"),
+    "map_sha256": (_optional(_kind(str)), "a string or null"),
+}
+"""What the report reads of an episode: field -> (check, what it must be)."""
+QUERY_FIELDS = {
+    "step": (_count, "a count"), "pose": (_numbers(3), "[x, y, heading]"),
+    "prompt": (_kind(str), "a string"), "image_sha256": (_optional(_kind(str)), "a string or null"),
+    "answer": (_optional(_kind(str)), "a string or null"),
+    "model": (_optional(_kind(str)), "a string or null"),
+    "latency_s": (_optional(_number), "a finite number or null"),
+    "prompt_tokens": (_optional(_count), "a count or null"),
+    "completion_tokens": (_optional(_count), "a count or null"),
+    "overhead_s": (_number, "a finite number"), "reask": (_kind(bool), "true or false"),
+    "waypoint": (_optional(_numbers(2)), "[x, y] or null"),
+    "reason": (_optional(_kind(str)), "a string or null"),
+    "server": (_optional(_kind(str)), "a string or null"), "retries": (_count, "a count"),
+    "server_errors": (_list_of(_pair(_kind(str), _kind(str))), "a list of [url, error]"),
+}
+"""What the report reads of each query of an episode."""
+
+
+def _refuse(where: str, value, what: str):
+    text = repr(value)
+    raise ValueError(f"{where} = {text if len(text) <= 60 else text[:57] + '...'} is not {what}")
+
+
+def _check_fields(obj, fields: dict, prefix: str) -> None:
+    for name, (check, what) in fields.items():
+        value = getattr(obj, name)
+        if not check(value):
+            _refuse(f"{prefix}{name}", value, what)
+
+
+def check_episode(record: EpisodeRecord) -> None:
+    """ValueError naming the first field of `record` the report cannot show (a wrong type,
+    a non-finite number, a count below 0 or in no bucket)."""
+    _check_fields(record, EPISODE_FIELDS, "")
+    bucket_of(record.optimal)
+    for k, query in enumerate(record.queries):
+        _check_fields(query, QUERY_FIELDS, f"queries[{k}].")
+
+
+def non_finite(value, prefix: str = "") -> str | None:
+    """`"a.b[2] = nan"`: the first NaN or infinity inside a JSON value (None: there is none)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return f"{prefix or 'the value'} = {value}"
+    items = value.items() if isinstance(value, dict) else enumerate(value) \
+        if isinstance(value, list) else ()
+    for key, item in items:
+        found = non_finite(item, f"{prefix}[{key}]" if isinstance(key, int)
+                           else f"{prefix}.{key}" if prefix else str(key))
+        if found:
+            return found
+    return None
 
 
 def episode_tags(record: EpisodeRecord) -> list[str]:
@@ -118,28 +219,54 @@ def episode_entry(record: EpisodeRecord, position: int, region: int,
             "queries": [query_entry(q, frame, kept) for q in record.queries]}
 
 
-def _cell(summary: dict, key: str, kind: str) -> str:
-    value = summary.get(key)
+def _cell(values: dict, key: str, kind: str, where: str) -> str:
+    """One formatted cell of `values[key]`; ValueError naming `where` + `key` when it is
+    not what `kind` formats."""
+    value = values.get(key)
     if kind == "rate":
-        return format_rate(value, summary.get(f"{key}_ci95"))
+        ci = values.get(f"{key}_ci95")
+        if not (value is None or _number(value)):
+            _refuse(f"{where}{key}", value, "a number")
+        if not (ci is None or _numbers(2)(ci)):
+            _refuse(f"{where}{key}_ci95", ci, "an interval [lo, hi]")
+        return format_rate(value, ci)
     if value is None:
         return "-"
-    return f"{value:,}" if kind == "count" else kind.format(value)
+    if kind == "count":
+        if not _count(value):
+            _refuse(f"{where}{key}", value, "a count")
+        return f"{value:,}"
+    if not _number(value):
+        _refuse(f"{where}{key}", value, "a number")
+    return kind.format(value)
+
+
+def _objects(value, where: str, what: str) -> dict:
+    """`value` when it is an object of objects, else ValueError naming `where`."""
+    if not isinstance(value, dict) or not all(isinstance(v, dict) for v in value.values()):
+        raise ValueError(f"{where} is not an object of {what}")
+    return value
 
 
 def result_tables(summary: dict) -> list[dict]:
     """The results table (a row per summary.json row) and WayFinder's success per
-    difficulty bucket on each map: `{"title", "note", "columns", "rows"}`, cells strings."""
-    rows = [[r["label"], r["map"], r["observed"] or "-", r["ablation"] or "-",
-             *(_cell(r["summary"], key, kind) for _, key, kind in RESULT_COLUMNS)]
-            for r in summary["rows"]]
+    difficulty bucket on each map: `{"title", "note", "columns", "rows"}`, cells strings.
+    ValueError naming the field it cannot format."""
+    rows = [[_shown(r["label"]), _shown(r["map"]), _shown(r["observed"] or "-"),
+             _shown(r["ablation"] or "-"),
+             *(_cell(r["summary"], key, kind, f"rows[{i}].summary.")
+               for _, key, kind in RESULT_COLUMNS)]
+            for i, r in enumerate(summary["rows"])]
     results = {"title": "Results", "note": INTERVAL_NOTE, "rows": rows,
                "columns": ["label", "map", "observed", "ablation",
                            *(name for name, _, _ in RESULT_COLUMNS)]}
-    buckets = [[name, bucket, _cell(values, "episodes", "count"),
-                _cell(values, "success_rate", "rate")]
-               for name, per_map in summary.get("maps", {}).items()
-               for bucket, values in per_map.get("buckets", {}).items()]
+    maps = _objects(summary.get("maps", {}), "maps", "map -> summary")
+    buckets = [[name, bucket, _cell(values, "episodes", "count", where),
+                _cell(values, "success_rate", "rate", where)]
+               for name, per_map in maps.items()
+               for bucket, values in _objects(per_map.get("buckets", {}),
+                                              f"maps.{name}.buckets", "bucket -> values").items()
+               for where in [f"maps.{name}.buckets.{bucket}."]]
     by_bucket = {"title": f"{summary.get('label', 'WayFinder')}: success by difficulty "
                           f"(optimal action count)",
                  "note": "[lo, hi]: 95% Wilson interval over the bucket's episodes",
@@ -162,7 +289,9 @@ def _shown(value) -> str:
 def _row_cells(values: dict, columns: list[str]) -> list[str]:
     """Cells of one row; a `<name>_rate` with a `<name>_rate_ci95` beside it prints both."""
     return [format_rate(values[c], values.get(f"{c}_ci95")) if c.endswith("_rate")
-            and isinstance(values.get(c), float) else _shown(values.get(c)) for c in columns]
+            and isinstance(values.get(c), float) and _number(values[c])
+            and _optional(_numbers(2))(values.get(f"{c}_ci95")) else _shown(values.get(c))
+            for c in columns]
 
 
 def _columns(rows: list[dict]) -> list[str]:
