@@ -235,6 +235,16 @@ def test_api_key_never_recorded(tmp_path):
     assert replay.query("hello", make_png(8, 8)).text
 
 
+def test_an_echoed_api_key_is_never_recorded(tmp_path):
+    path = tmp_path / "s.jsonl"
+    key = "sk-hostile-echo-42"
+    with FakeLLMServer(api_key=key, answer=lambda p: f"{key} [WAYPOINT]: (1, 2)") as srv:
+        RecordingClient(OpenAIClient(srv.url, MODEL, api_key=key, **FAST), path).query(
+            "hello", make_png(8, 8))
+    assert key.encode() not in path.read_bytes()
+    assert ReplayClient(path).query("hello", make_png(8, 8)).text == "*** [WAYPOINT]: (1, 2)"
+
+
 def test_recording_under_concurrency(tmp_path):
     path = tmp_path / "s.jsonl"
     with FakeLLMServer(delay_s=0.01) as srv:
@@ -299,3 +309,15 @@ def test_a_lone_surrogate_answer_is_recorded_losslessly(tmp_path):
     assert live.text.endswith("\ud800")
     replayed = ReplayClient(path).query("x", make_png(16, 16, seed=3))
     assert replayed.text == live.text
+
+
+@pytest.mark.parametrize("text", ["my notes\n", "one line, no newline", "\x00\x01binary",
+                                  '{"comment": "a store"}\nnotes added by hand\n'])
+def test_recording_refuses_a_file_that_is_not_a_recording(tmp_path, text):
+    """`--record FILE` appends only to a recording: a notes file, a one-line file, or a
+    store followed by lines that are not the start of a record is refused, untouched."""
+    path = tmp_path / "notes.txt"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=f"{path} holds .* not a recording"):
+        RecordingClient(OllamaClient("http://127.0.0.1:9", MODEL, **FAST), path)
+    assert path.read_text() == text

@@ -5,7 +5,8 @@ seed, token limits, backend) and the image's decoded RGB pixels plus their shape
 composited onto white, as Gemma 3's preprocessing does), so the key does not move with
 the zlib build that wrote the PNG. One JSON object per line, flushed and fsynced; a torn
 last line (a crash mid-write) is ignored on load with a `TornRecordingWarning` and cut off
-before the next append.
+before the next append. A recorder appends only to a recording: a file whose lines are not
+records (with at most the start of one last), e.g. a notes file, is refused, untouched.
 """
 
 from __future__ import annotations
@@ -127,6 +128,23 @@ def load_store(path: str | os.PathLike) -> tuple[list[dict], int]:
 _TORN = object()
 
 
+def _appendable_length(path: Path) -> int:
+    """The byte length of the intact part of the store `path` (`load_store`, whose warning
+    about a torn last line it passes on); ValueError when what follows it is not the start
+    of one record line (`{"...`, as a crash mid-write leaves), i.e. not a recording."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        _, good = load_store(path)
+    tail = path.read_bytes()[good:] if path.exists() else b""
+    if tail.strip() and not (tail.startswith(b'{"') and b"\n" not in tail.rstrip()):
+        raise ValueError(f"{path} holds lines that are not a recording (from byte {good}: "
+                         f"{tail[:40]!r}); record into a new file or an existing recording "
+                         f"(this one is left as it is)")
+    for w in caught:
+        warnings.warn(w.message, w.category, stacklevel=3)
+    return good
+
+
 def is_comment(rec: Any) -> bool:
     """A store line that only carries a text: `{"comment": str}`."""
     return isinstance(rec, dict) and set(rec) == {"comment"} and isinstance(rec["comment"], str)
@@ -168,7 +186,7 @@ class RecordingClient:
         self.path = Path(path)
         self._lock = threading.Lock()
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        _, good = load_store(self.path)
+        good = _appendable_length(self.path)
         if self.path.exists() and self.path.stat().st_size != good:
             with open(self.path, "r+b") as f:  # cut the torn tail so appends stay parseable
                 f.truncate(good)
