@@ -65,7 +65,9 @@ def write_atomic(path: Path, data: bytes) -> None:
 
 
 def redact_command(command: str) -> str:
-    """`command` with the password of every URL in it replaced by `***` (the lock file is
-    read by other processes and printed in their refusal)."""
-    return re.sub(r"(://[^/\s:@]*):[^/\s@]*@", r"\1:***@", command)
+    """`command` with the secret of every URL in it replaced by `***`: the password of a
+    `user:password@`, the whole userinfo of a `token@` (the lock file is read by other
+    processes and printed in their refusal)."""
+    command = re.sub(r"(://[^/\s:@]*):[^/\s@]*@", r"\1:***@", command)
+    return re.sub(r"://[^/\s:@]+@", "://***@", command)
 

@@ -164,3 +164,14 @@ def test_a_run_resumes_with_other_transport_settings_only(tmp_path):
         RunLog(tmp_path / "run", config(max_in_flight=16, window=5))
     stored = json.loads((tmp_path / "run" / "config.json").read_text())
     assert "max_in_flight" not in stored["wayfinder"] and stored["wayfinder"]["window"] == 8
+
+
+def test_the_lock_file_holds_no_url_token(tmp_path, monkeypatch):
+    import sys
+
+    monkeypatch.setattr(sys, "argv", ["wayfinder", "eval", "--url", "http://sk-TOKEN@h:1",
+                                      "--url", "http://me:PW@h:2"])
+    RunLog(tmp_path / "run", {})
+    held = (tmp_path / "run" / "run.lock").read_text()
+    assert "http://***@h:1" in held and "http://me:***@h:2" in held
+    assert "sk-TOKEN" not in held and "PW" not in held

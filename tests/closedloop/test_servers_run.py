@@ -122,3 +122,10 @@ def test_servers_file_is_read_and_checked(tmp_path, capsys):
     assert main(["eval", "--map", "mini", "--high-level", "ollama", "--servers", str(good),
                  "--url", "http://10.0.0.1:8000"]) == 2
     assert "a server is named twice" in capsys.readouterr().err
+
+
+def test_one_server_with_two_tokens_is_named_twice_and_no_token_is_shown(capsys):
+    assert main(["eval", "--map", "mini", "--high-level", "ollama", "--url",
+                 "http://sk-AAAA@10.0.0.1:8000", "--url", "http://sk-BBBB@10.0.0.1:8000/"]) == 2
+    err = capsys.readouterr().err
+    assert "a server is named twice" in err and "sk-" not in err

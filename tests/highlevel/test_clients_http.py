@@ -397,3 +397,42 @@ def test_garbage_with_http_200_is_a_clear_client_error(server, body, content_typ
     server.push(Fault("raw", body=body, content_type=content_type))
     with pytest.raises(LLMBadResponse, match=message):
         OllamaClient(server.url, MODEL, timeout_s=5, **QUICK).query("x", PNG)
+
+
+def test_a_url_token_is_never_shown_nor_echoed_back(server):
+    from wayfinder_jax.highlevel.http_common import redact_url
+
+    assert redact_url("http://sk-TOKEN@h:1/v1") == "http://***@h:1/v1"
+    assert redact_url("http://me:pw@h:1") == "http://me:***@h:1"
+    server.answer = lambda prompt: "I saw sk-TOKEN-7 in the URL [WAYPOINT]: (1, 2)"
+    url = server.url.replace("http://", "http://sk-TOKEN-7@")
+    client = OllamaClient(url, MODEL, **FAST)
+    resp = client.query("x", PNG)
+    assert resp.server == server.url.replace("http://", "http://***@")
+    assert resp.text == "I saw *** in the URL [WAYPOINT]: (1, 2)"
+    assert "sk-TOKEN" not in repr(client) + repr(resp) + json.dumps(resp.raw)
+    server.push(Fault("status", status=400, message="who is sk-TOKEN-7?"))
+    with pytest.raises(LLMHTTPError) as info:
+        client.query("x", PNG)
+    assert "sk-TOKEN" not in str(info.value) and "***@" in str(info.value)
+
+
+def test_an_api_key_a_hostile_server_echoes_is_scrubbed_everywhere(monkeypatch):
+    key = "sk-hostile-echo-42"
+    monkeypatch.setenv("WF_TEST_KEY", key)
+    escaped = "".join(f"\\u{ord(c):04x}" for c in key)  # a JSON escape hides it from bytes
+    with FakeLLMServer(api_key=key, answer=lambda p: f"key {key} [WAYPOINT]: (1, 2)") as srv:
+        client = OpenAIClient(srv.url, MODEL, api_key_env="WF_TEST_KEY", **FAST)
+        resp = client.query("x", PNG)
+        assert resp.text == "key *** [WAYPOINT]: (1, 2)" and key not in json.dumps(resp.raw)
+        srv.push(Fault("raw", body=('{"model": "%s", "choices": [{"message": {"content": '
+                                    '"%s [WAYPOINT]: (3, 4)"}}]}' % (MODEL, escaped)).encode()))
+        assert client.query("x", PNG).text == "*** [WAYPOINT]: (3, 4)"
+        srv.push(Fault("status", status=400, message=f"bad key {key}"))
+        with pytest.raises(LLMHTTPError) as info:
+            client.query("x", PNG)
+        assert key not in str(info.value) and key not in info.value.body
+        srv.push(Fault("raw", body=f"<html>{key}</html>".encode(), content_type="text/html"))
+        with pytest.raises(LLMBadResponse) as bad:
+            client.query("x", PNG)
+        assert key not in str(bad.value)

@@ -126,3 +126,18 @@ def test_a_pool_is_one_model_with_one_set_of_options():
         ServerPool([ollama("http://127.0.0.1:1"), ollama("http://127.0.0.1:1")], 1)
     with pytest.raises(ValueError, match="at least one server"):
         ServerPool([], 1)
+
+
+def test_one_server_with_other_credentials_or_spelling_is_listed_twice():
+    from wayfinder_jax.highlevel.openai_compat import OpenAIClient
+
+    for a, b in [("http://sk-A@127.0.0.1:1", "http://sk-B@127.0.0.1:1"),
+                 ("http://u:p@127.0.0.1:1", "http://127.0.0.1:1/"),
+                 ("http://LOCALHOST", "http://localhost:80")]:
+        with pytest.raises(ValueError, match="listed twice") as info:
+            ServerPool([ollama(a), ollama(b)], 1)
+        assert "sk-" not in str(info.value)
+    with pytest.raises(ValueError, match="listed twice"):
+        ServerPool([OpenAIClient("http://127.0.0.1:1", "m"),
+                    OpenAIClient("http://127.0.0.1:1/v1", "m")], 1)
+    assert ServerPool([ollama("http://127.0.0.1:1"), ollama("http://127.0.0.1:1/b")], 1)

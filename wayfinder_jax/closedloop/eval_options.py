@@ -101,6 +101,7 @@ class EvalOptions:
         return self.policies[0] if self.policies else None
 
     def check(self) -> None:
+        from wayfinder_jax.highlevel.http_common import redact_url, server_id
         from wayfinder_jax.world.maps import reference_names
 
         names = reference_names()
@@ -131,8 +132,9 @@ class EvalOptions:
         if self.urls and self.high_level not in ("ollama", "openai"):
             raise ValueError(f"--url / --servers name model servers; --high-level "
                              f"{self.high_level} asks none")
-        if len(set(self.urls)) != len(self.urls):
-            raise ValueError(f"a server is named twice: {list(self.urls)}")
+        ids = [server_id(url) for url in self.urls]  # credentials do not make a server
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"a server is named twice: {[redact_url(u) for u in self.urls]}")
         if self.high_level == "replay" and self.recording is None:
             raise ValueError("--high-level replay needs --recording FILE (a store written "
                              "with --record)")

@@ -25,9 +25,9 @@ import socket
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
-from urllib.parse import urlsplit, urlunsplit
+from urllib.parse import unquote, urlsplit, urlunsplit
 
 import requests
 import urllib3
@@ -147,10 +147,11 @@ class _Reply:
 class JSONTransport:
     """JSON over HTTP with the shared policy; safe to use from `query_many`'s worker threads
     (each exchange has its own connection). Extra headers (an API key) are kept private and
-    never appear in errors or reprs."""
+    never appear in errors or reprs; `secrets` (the key, a URL's token) are scrubbed from
+    everything a server sends back (`Scrubber`) before anyone reads it."""
 
     def __init__(self, *, timeout_s: float, connect_timeout_s: float, policy: RetryPolicy,
-                 headers: dict[str, str] | None = None,
+                 headers: dict[str, str] | None = None, secrets=(),
                  max_response_bytes: int = MAX_RESPONSE_BYTES,
                  sleep: Callable[[float], None] = time.sleep):
         self.timeout_s, self.connect_timeout_s = float(timeout_s), float(connect_timeout_s)
@@ -161,6 +162,7 @@ class JSONTransport:
         self.policy = policy
         self.max_response_bytes = int(max_response_bytes)
         self._headers = {"Content-Type": "application/json", **(headers or {})}
+        self._scrub = Scrubber(secrets)
         self._sleep = sleep
 
     def __repr__(self) -> str:
@@ -192,22 +194,25 @@ class JSONTransport:
                     requests.exceptions.ChunkedEncodingError) as err:
                 if time.monotonic() >= deadline:  # a read timed out at the deadline
                     raise self._timeout(shown, attempt) from err
-                failure = LLMConnectionError(
-                    f"connection to {shown} failed ({attempt + 1} attempts): {_short(err)}")
+                failure = LLMConnectionError(f"connection to {shown} failed ({attempt + 1} "
+                                             f"attempts): {self._scrub.text(_short(err))}")
                 failure.__cause__ = err
             except requests.exceptions.Timeout as err:
                 raise self._timeout(shown, attempt) from err
             except (requests.exceptions.ContentDecodingError,
                     requests.exceptions.TooManyRedirects) as err:
                 raise LLMBadResponse(f"the reply from {shown} could not be read "
-                                     f"({type(err).__name__}: {_short(err)})") from err
+                                     f"({type(err).__name__}: {self._scrub.text(_short(err))})"
+                                     ) from err
             except requests.exceptions.RequestException as err:  # InvalidURL, InvalidSchema..
                 raise LLMConnectionError(f"no request could be sent to {shown} "
-                                         f"({type(err).__name__}: {_short(err)})") from err
+                                         f"({type(err).__name__}: {self._scrub.text(_short(err))})"
+                                         ) from err
             else:
+                reply = replace(reply, body=self._scrub.bytes(reply.body))
                 if 200 <= reply.status < 300:
-                    return _decode(reply, shown, self.max_response_bytes), attempt
-                failure = _status_error(reply, shown)
+                    return self._decoded(reply, shown), attempt
+                failure = _status_error(reply, shown, self._scrub)
                 if not _retryable_status(reply.status, failure):
                     raise failure
                 retry_after = parse_retry_after(reply.headers.get("Retry-After"))
@@ -216,6 +221,15 @@ class JSONTransport:
                 raise failure
             self._sleep(wait)
             attempt += 1
+
+    def _decoded(self, reply: _Reply, url: str) -> dict:
+        obj = _decode(reply, url, self.max_response_bytes)
+        if not self._scrub:
+            return obj
+        try:
+            return self._scrub.tree(obj)
+        except RecursionError as err:
+            raise LLMBadResponse(f"JSON from {url} is nested too deeply to read") from err
 
     def _timeout(self, url: str, attempt: int) -> LLMTimeout:
         return LLMTimeout(f"no complete reply from {url} within {self.timeout_s} s "
@@ -335,9 +349,9 @@ def _decode(reply: _Reply, url: str, cap: int) -> dict:
     return obj
 
 
-def _status_error(reply: _Reply, url: str) -> Exception:
+def _status_error(reply: _Reply, url: str, scrub: Scrubber) -> Exception:
     body = reply.body.decode("utf-8", "replace")[:BODY_EXCERPT]
-    msg = error_message(body)
+    msg = scrub.text(error_message(body))
     status = reply.status
     if any(m in msg.lower() for m in UNSUPPORTED_MARKERS):
         return LLMUnsupported(f"HTTP {status} from {url}: {msg}", status=status, body=body)
@@ -355,16 +369,81 @@ def _retryable_status(status: int, failure: Exception) -> bool:
 
 
 def redact_url(url: str) -> str:
-    """`url` with any password replaced by `***` (what errors and reprs show)."""
+    """`url` with its secret replaced by `***` (what errors and reprs show): the password of
+    a `user:password@`, or the whole userinfo when it has no password (a token as user)."""
     try:
         parts = urlsplit(url)
     except ValueError:
         return url.split("@")[-1] if "@" in url else url
-    if parts.password is None:
+    userinfo, at, host = parts.netloc.rpartition("@")
+    if not at:
         return url
-    netloc = parts.netloc.rpartition("@")
-    user = netloc[0].split(":")[0]
-    return urlunsplit(parts._replace(netloc=f"{user}:***@{netloc[2]}"))
+    user, colon, _ = userinfo.partition(":")
+    return urlunsplit(parts._replace(netloc=f"{user}:***@{host}" if colon else f"***@{host}"))
+
+
+def url_secrets(url: str) -> tuple[str, ...]:
+    """The secret of `url`'s userinfo (what `redact_url` hides), as written and decoded."""
+    userinfo, at, _ = url.partition("://")[2].split("/", 1)[0].rpartition("@")
+    if not at:
+        return ()
+    user, colon, password = userinfo.partition(":")
+    secret = password if colon else user
+    return tuple(s for s in {secret, unquote(secret)} if s)
+
+
+def server_id(url: str) -> str:
+    """What a server is: the scheme, host, port (the default written out) and path of `url`,
+    without its userinfo or a trailing slash; one server named twice (other credentials,
+    another spelling) has one id (a URL that does not parse: itself, redacted)."""
+    try:
+        parts = urlsplit(url)
+        port = parts.port or {"http": 80, "https": 443}.get(parts.scheme.lower())
+    except ValueError:
+        return redact_url(url).rstrip("/")
+    scheme = parts.scheme.lower()
+    host = parts.hostname or ""
+    host = f"[{host}]" if ":" in host else host
+    return f"{scheme}://{host}:{port}{parts.path.rstrip('/')}"
+
+
+MIN_SECRET_CHARS = 4
+"""Secrets shorter than this are hidden in URLs but not searched for in answers (a short
+one cannot be told from ordinary text, and hiding it would rewrite answers)."""
+
+
+class Scrubber:
+    """Replaces secrets (an API key, a URL's token) by `***` in text a server sent, so a
+    hostile server that echoes one back never gets it into an answer, an error, a record or
+    the console."""
+
+    def __init__(self, secrets=()):
+        self._secrets = sorted({s for s in secrets if len(s) >= MIN_SECRET_CHARS},
+                               key=len, reverse=True)
+
+    def __bool__(self) -> bool:
+        return bool(self._secrets)
+
+    def text(self, text: str) -> str:
+        for secret in self._secrets:
+            text = text.replace(secret, "***")
+        return text
+
+    def bytes(self, data: bytes) -> bytes:
+        for secret in self._secrets:
+            data = data.replace(secret.encode("utf-8", "surrogatepass"), b"***")
+        return data
+
+    def tree(self, obj):
+        """Decoded JSON with every string (keys included) scrubbed; JSON escapes or another
+        encoding cannot hide a secret from it."""
+        if isinstance(obj, str):
+            return self.text(obj)
+        if isinstance(obj, dict):
+            return {self.text(k): self.tree(v) for k, v in obj.items()}
+        if isinstance(obj, list):
+            return [self.tree(v) for v in obj]
+        return obj
 
 
 def token_count(value) -> int | None:

@@ -11,8 +11,10 @@ from wayfinder_jax.highlevel.http_common import (
     RetryPolicy,
     encode_image,
     redact_url,
+    server_id,
     text_field,
     token_count,
+    url_secrets,
 )
 from wayfinder_jax.highlevel.llm import (
     LLMBadResponse,
@@ -41,6 +43,7 @@ class OllamaClient:
                  sleep: Callable[[float], None] = time.sleep):
         self._base_url = base_url.rstrip("/")
         self.base_url = redact_url(self._base_url)  # what messages show (no password)
+        self.server_id = server_id(self._base_url)
         self.model = model
         self.seed, self.num_ctx, self.num_predict = seed, num_ctx, num_predict
         self.keep_alive = keep_alive
@@ -48,8 +51,8 @@ class OllamaClient:
                                   backoff_max_s=backoff_max_s,
                                   retry_after_max_s=retry_after_max_s)
         self._http = JSONTransport(timeout_s=timeout_s, connect_timeout_s=connect_timeout_s,
-                                   policy=self.policy, max_response_bytes=max_response_bytes,
-                                   sleep=sleep)
+                                   policy=self.policy, secrets=url_secrets(self._base_url),
+                                   max_response_bytes=max_response_bytes, sleep=sleep)
 
     def __repr__(self) -> str:
         return f"OllamaClient({self.base_url!r}, {self.model!r}, options={self.options()})"

@@ -12,8 +12,10 @@ from wayfinder_jax.highlevel.http_common import (
     RetryPolicy,
     encode_image,
     redact_url,
+    server_id,
     text_field,
     token_count,
+    url_secrets,
 )
 from wayfinder_jax.highlevel.llm import (
     LLMBadResponse,
@@ -28,7 +30,8 @@ class OpenAIClient:
     """`POST {base}/v1/chat/completions` with a text part and an `image_url` data-URI
     part; temperature 0, seed and the token limit always sent (servers' defaults differ).
     The API key comes from `api_key` or the environment variable `api_key_env`; it is only
-    ever put in the `Authorization` header, never in reprs, errors or recordings.
+    ever put in the `Authorization` header, never in reprs, errors or recordings, and
+    scrubbed from whatever the server sends back (an echoed key becomes `***`).
     `finish_reason == "length"` raises `LLMCutOff`. `base_url` may end in `/v1` or not."""
 
     backend = "openai"
@@ -46,6 +49,7 @@ class OpenAIClient:
         self._api_base = base if base.endswith("/v1") else base + "/v1"
         self.api_base = redact_url(self._api_base)  # what messages show (no password)
         self.base_url = redact_url(base)
+        self.server_id = server_id(self._api_base)
         self.model = model
         self.seed, self.max_tokens, self.token_param = seed, max_tokens, token_param
         key = api_key if api_key is not None else os.environ.get(api_key_env)
@@ -60,6 +64,7 @@ class OpenAIClient:
         headers = {"Authorization": f"Bearer {key}"} if key else {}
         self._http = JSONTransport(timeout_s=timeout_s, connect_timeout_s=connect_timeout_s,
                                    policy=self.policy, headers=headers,
+                                   secrets=(*url_secrets(base), *([key] if key else [])),
                                    max_response_bytes=max_response_bytes, sleep=sleep)
 
     def __repr__(self) -> str:

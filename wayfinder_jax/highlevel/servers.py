@@ -53,9 +53,9 @@ class ServerPool:
         if len(shapes) > 1:
             raise ValueError(f"the servers of a pool must serve one model with one set of "
                              f"options, got {sorted(shapes)}")
-        urls = [c.base_url for c in clients]
-        if len(set(urls)) != len(urls):
-            raise ValueError(f"a server is listed twice: {urls}")
+        ids = [c.server_id for c in clients]  # scheme, host, port, path: not credentials
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"a server is listed twice: {[c.base_url for c in clients]}")
         self.clients = list(clients)
         self.model = clients[0].model
         self.backend = getattr(clients[0], "backend", type(clients[0]).__name__)
