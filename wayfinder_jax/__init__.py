@@ -6,6 +6,7 @@ The names below are imported on first use (PEP 562), so `import wayfinder_jax.co
 
 from __future__ import annotations
 
+from wayfinder_jax._fork import install as _install_fork_hook
 from wayfinder_jax._gymnax_hook import install as _install_gymnax_hook
 from wayfinder_jax._lazy import lazy_exports
 
@@ -81,4 +82,5 @@ __all__ = sorted(_EXPORTS)
 __getattr__, __dir__ = lazy_exports(__name__, globals(), _EXPORTS)
 
 
+_install_fork_hook()
 _install_gymnax_hook()

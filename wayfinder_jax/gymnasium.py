@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import functools
 import math
-import os
 
 import gymnasium
 import jax
@@ -39,6 +38,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from wayfinder_jax._fork import forked_after_jax
 from wayfinder_jax.config import HISTORY_LEN, NUM_ACTIONS, NUM_HEADINGS
 from wayfinder_jax.env import FEATURES_PER_FRAME, WayFinderEnv, pose, reset_to, tree_where
 from wayfinder_jax.paths.generate import LEVELS, optimal_counts
@@ -184,25 +184,8 @@ def _key_from(rng: np.random.Generator) -> jax.Array:
     return jax.random.PRNGKey(int(rng.integers(0, 2**31 - 1)))
 
 
-_forked_after_jax = False
-
-
-def _note_fork() -> None:
-    """In a forked child: remember whether the parent had started JAX (it then deadlocks)."""
-    global _forked_after_jax
-    try:
-        from jax._src.xla_bridge import backends_are_initialized
-    except ImportError:  # a JAX without it: assume started, the safe side
-        _forked_after_jax = True
-    else:
-        _forked_after_jax = backends_are_initialized()
-
-
-os.register_at_fork(after_in_child=_note_fork)
-
-
 def _refuse_forked_jax() -> None:
-    if _forked_after_jax:
+    if forked_after_jax():
         raise RuntimeError(
             "a WayFinder env cannot start in a process forked after JAX started (JAX "
             "deadlocks there): use gymnasium.vector.AsyncVectorEnv(..., context='spawn'), "

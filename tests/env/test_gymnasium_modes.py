@@ -4,6 +4,8 @@ one compile for N sub-envs, and subprocess vector envs (spawn works, a fork is r
 from __future__ import annotations
 
 import multiprocessing
+import subprocess
+import sys
 
 import gymnasium
 import numpy as np
@@ -117,6 +119,42 @@ def test_a_process_forked_after_jax_started_refuses_with_the_way_out(mini_grid):
     assert "forked after JAX started" in message and "context='spawn'" in message
     assert "start_method='spawn'" in message and "vector_entry_point" in message
     assert QUALIFIED_ID in message
+
+
+FORK_WITHOUT_THE_MODULE = f"""
+import os, signal, time, warnings
+import jax, wayfinder_jax  # JAX starts in the parent; wayfinder_jax.gymnasium is not imported
+jax.numpy.zeros(1).block_until_ready()
+warnings.simplefilter("ignore")  # JAX's own fork warning
+pid = os.fork()
+if pid == 0:
+    import gymnasium
+    try:
+        gymnasium.make({QUALIFIED_ID!r}, map="mini")
+    except RuntimeError as err:
+        print(err, flush=True)
+        os._exit(3)
+    os._exit(0)
+for _ in range(300):  # 30 s, then the hung child is killed (no orphan outlives the test)
+    done, status = os.waitpid(pid, os.WNOHANG)
+    if done:
+        os._exit(os.waitstatus_to_exitcode(status))
+    time.sleep(0.1)
+os.kill(pid, signal.SIGKILL)
+os._exit(4)
+"""
+
+
+def test_the_fork_refusal_holds_when_the_parent_never_imported_the_gymnasium_module(mini_grid):
+    """It hung: the refusal was keyed on a fork hook this module installs, not on JAX."""
+    try:
+        done = subprocess.run([sys.executable, "-c", FORK_WITHOUT_THE_MODULE], timeout=90,
+                              capture_output=True, text=True)
+    except subprocess.TimeoutExpired:
+        pytest.fail("the parent of the fork hung")
+    assert done.returncode != 4, "the forked child hung instead of refusing"
+    assert done.returncode == 3, done.stderr
+    assert "forked after JAX started" in done.stdout and QUALIFIED_ID in done.stdout
 
 
 @pytest.mark.slow
