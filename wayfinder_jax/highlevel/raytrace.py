@@ -64,7 +64,7 @@ def empty_map(shape: tuple[int, int]) -> jax.Array:
 def camera_rays(camera: Camera | Preset | str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """float32 `xn (1, W)`, `yn (H, 1)` and the inverse ray length `1 / sqrt(xn^2 + yn^2 + 1)`.
 
-    Eq. 9 divides by the ray length; both implementations multiply by this float32 constant.
+    Eq. 7 divides by the ray length; both implementations multiply by this float32 constant.
     """
     cam = as_camera(camera)
     xn = cam.normalized_columns().astype(np.float32)[None, :]

@@ -17,13 +17,13 @@ from wayfinder_jax.config import DEFAULT_EPSILON_M, DEFAULT_WINDOW
 
 
 def stall_progress(distances) -> jax.Array:
-    """Eq. 6: distance at the start of the window minus the minimum within it. `(T,) -> ()`."""
+    """Eq. 4: distance at the start of the window minus the minimum within it. `(T,) -> ()`."""
     d = jnp.asarray(distances, jnp.float32)
     return d[..., 0] - jnp.min(d, axis=-1)
 
 
 def stall_trigger(distances, n: int = DEFAULT_WINDOW, epsilon: float = DEFAULT_EPSILON_M):
-    """Eq. 7 over the distances to the goal since the last reset, oldest first, `(T,)`.
+    """Eq. 5 over the distances to the goal since the last reset, oldest first, `(T,)`.
 
     False while `T < n + 1`; otherwise True when the progress over the last `n + 1` distances
     is below `epsilon`. Returns a bool scalar (a JAX array).
@@ -71,12 +71,12 @@ class StallWindow:
                             count=jnp.where(mask, 0, self.count))
 
     def progress(self) -> jax.Array:
-        """Eq. 6 over the window (meaningful once `full()`)."""
+        """Eq. 4 over the window (meaningful once `full()`)."""
         return stall_progress(self.distances)
 
     def full(self) -> jax.Array:
         return self.count >= self.n + 1
 
     def triggered(self, epsilon: float = DEFAULT_EPSILON_M) -> jax.Array:
-        """Eq. 7: the window is full and its progress is below `epsilon`."""
+        """Eq. 5: the window is full and its progress is below `epsilon`."""
         return self.full() & (self.progress() < epsilon)
