@@ -356,6 +356,11 @@ def test_accounting_totals_per_map_model_and_server():
                                         "client_errors": 1, "prompt_tokens": None,
                                         "wall_s": 0.0, "latency_p50_s": None}
     assert list(acc["per_model"]) == ["gemma3:27b"]
+    other = record("p2", True, 4, True, 4, queries=[
+        query("accepted", 2.0, 0.1, model="gemma3:4b", server=b),
+        query("client_error", None, 0.1, reason="LLMBadResponse: empty")])
+    by_model = accounting([nh, other])["per_model"]  # by the model that answered
+    assert {m: s["queries"] for m, s in by_model.items()} == {"gemma3:27b": 3, "gemma3:4b": 1}
     assert acc["per_server"] == {
         a: {"queries": 1, "errors": 1, "latency_p50_s": 1.0, "latency_p95_s": 1.0},
         b: {"queries": 1, "errors": 0, "latency_p50_s": 3.0, "latency_p95_s": 3.0}}

@@ -48,37 +48,55 @@ class KillAfter:
 
 
 @pytest.mark.slow
-def test_three_servers_one_killed_mid_run_give_one_servers_outcomes(mini_paths_file, tmp_path,
-                                                                   capsys):
+def test_four_servers_one_killed_one_garbage_one_of_another_model_give_one_servers_outcomes(
+        mini_paths_file, tmp_path, capsys):
+    """Replicas that die, answer HTTP 200 garbage or serve another model are failed over,
+    backed off and named; the outcomes are one good server's; a URL token is never shown."""
+    from fake_llm_server import Fault
+
     with FakeLLMServer() as one:
         assert main(args(mini_paths_file, tmp_path / "one", "--high-level", "ollama",
                          "--limit", "30", "--url", one.url)) == 0
     kill = KillAfter(3)
     fakes = [FakeLLMServer(delay_s=0.01), FakeLLMServer(answer=kill, delay_s=0.01),
-             FakeLLMServer(delay_s=0.01)]
+             FakeLLMServer(delay_s=0.01), FakeLLMServer(delay_s=0.01, serves="gemma3:4b")]
     kill.server = fakes[1]
+    fakes[2].push(*[Fault("raw", body=b'{"model": "gemma3:27b"}')] * 1000)
     for f in fakes:
         f.start()
     urls = [f.url for f in fakes]
+    given = [urls[0].replace("http://", "http://sk-TOKEN-1@"), *urls[1:]]
     try:
-        rc = main(args(mini_paths_file, tmp_path / "three", "--high-level", "ollama",
+        rc = main(args(mini_paths_file, tmp_path / "four", "--high-level", "ollama",
                        "--limit", "30", "--max-in-flight", "2",
-                       *[a for u in urls for a in ("--url", u)]))
+                       *[a for u in given for a in ("--url", u)]))
     finally:
         for f in fakes:
             f.stop()
-    printed = capsys.readouterr().out
+    printed = capsys.readouterr()
     assert rc == 0, printed
-    three = outcomes(tmp_path / "three")
-    assert three == outcomes(tmp_path / "one") and len(three) == 30  # nothing lost
-    assert all(q["decision"] != "client_error" for e in three for q in e["queries"])
-    acc = json.loads((tmp_path / "three" / "summary.json").read_text())["accounting"]
+    four = outcomes(tmp_path / "four")
+    assert four == outcomes(tmp_path / "one") and len(four) == 30  # nothing lost
+    assert all(q["decision"] != "client_error" and q["model"] == "gemma3:27b"
+               for e in four for q in e["queries"])
+    acc = json.loads((tmp_path / "four" / "summary.json").read_text())["accounting"]
+    assert list(acc["per_model"]) == ["gemma3:27b"]
     served = acc["per_server"]
+    shown = [given[0].replace("sk-TOKEN-1", "***"), *urls[1:]]
+    assert sorted(served) == sorted(shown)
     assert served[urls[1]]["queries"] == kill.seen >= 3 and served[urls[1]]["errors"] >= 1
+    for bad in urls[2:]:
+        assert served[bad]["queries"] == 0 and served[bad]["errors"] >= 1
+        assert f"server {bad}: 0 queries answered, {served[bad]['errors']} errors" in printed.out
     assert sum(s["queries"] for s in served.values()) == acc["total"]["queries"]
     assert acc["total"]["server_errors"] == sum(s["errors"] for s in served.values())
     assert (f"server {urls[1]}: {kill.seen} queries answered, {served[urls[1]]['errors']} "
-            f"errors") in printed
+            f"errors") in printed.out
+    assert f"server {shown[0]}: " in printed.out
+    stored = [p for p in (tmp_path / "four").rglob("*") if p.is_file()]
+    assert any(p.name == "run.lock" for p in stored) and any(p.suffix == ".html" for p in stored)
+    assert all(b"sk-TOKEN" not in p.read_bytes() for p in stored)
+    assert "sk-TOKEN" not in printed.out + printed.err
 
 
 @pytest.mark.slow

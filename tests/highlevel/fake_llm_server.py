@@ -68,12 +68,15 @@ def default_answer(prompt: str) -> str:
 class FakeLLMServer:
     def __init__(self, *, models: dict[str, list[str]] | None = None,
                  answer: Callable[[str], str] = default_answer, delay_s: float = 0.0,
-                 api_key: str | None = None):
+                 api_key: str | None = None, serves: str | None = None):
+        """`serves`: the model every answer names (a replica serving another model than
+        the one asked); None names the one asked."""
         self.models = models if models is not None else {
             "gemma3:27b": ["completion", "vision"], "gemma3:1b": ["completion"]}
         self.answer = answer
         self.delay_s = delay_s
         self.api_key = api_key
+        self.serves = serves
         self.requests: list[dict] = []
         self.in_flight = 0
         self.peak_in_flight = 0
@@ -372,6 +375,7 @@ class _Handler(BaseHTTPRequestHandler):
                 self._error(False, 400, f"model '{name}' does not support vision")
             return
         text = self.fake.answer(prompt)
+        name = self.fake.serves or name
         limit = (body.get("options", {}).get("num_predict") if not openai
                  else body.get("max_tokens", body.get("max_completion_tokens")))
         if cutoff:

@@ -19,6 +19,7 @@ from wayfinder_jax.highlevel.llm import (
     LLMHTTPError,
     LLMTimeout,
     LLMUnsupported,
+    LLMWrongModel,
 )
 from wayfinder_jax.highlevel.ollama import OllamaClient
 from wayfinder_jax.highlevel.openai_compat import OpenAIClient
@@ -380,7 +381,8 @@ def test_an_oversized_answer_is_cut_and_reported(server):
 
 @pytest.mark.parametrize("counts", [b"NaN", b"1e999", b"-3", b'"12"', b"true"])
 def test_odd_token_counts_become_none(server, counts):
-    server.push(Fault("raw", body=b'{"model": "m", "message": {"content": "[WAYPOINT]: (1, 2)"},'
+    server.push(Fault("raw", body=b'{"model": "gemma3:27b", "message": {"content": "[WAYPOINT]: '
+                      b'(1, 2)"},'
                       b' "done": true, "prompt_eval_count": ' + counts +
                       b', "eval_count": ' + counts + b"}"))
     resp = OllamaClient(server.url, MODEL, timeout_s=5, **QUICK).query("x", PNG)
@@ -436,3 +438,13 @@ def test_an_api_key_a_hostile_server_echoes_is_scrubbed_everywhere(monkeypatch):
         with pytest.raises(LLMBadResponse) as bad:
             client.query("x", PNG)
         assert key not in str(bad.value)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_an_answer_naming_another_model_is_refused(backend):
+    with FakeLLMServer(serves="gemma3:4b") as srv:
+        with pytest.raises(LLMWrongModel, match=f"{srv.url} answered with model 'gemma3:4b', "
+                                                f"not 'gemma3:27b'"):
+            make(backend, srv.url).query("x", PNG)
+    with FakeLLMServer(models={"gemma3": ["vision"]}, serves="gemma3:latest") as srv:
+        assert make(backend, srv.url, "gemma3").query("x", PNG).model == "gemma3"

@@ -82,6 +82,27 @@ def test_a_dead_server_is_backed_off_and_its_queries_move(servers):
                                        "backed_off_s": 20.0}
 
 
+def test_a_server_answering_garbage_or_another_model_is_failed_over_and_backed_off():
+    clock = Clock()
+    garbage, other, good = FakeLLMServer(), FakeLLMServer(serves="gemma3:4b"), FakeLLMServer()
+    garbage.push(*[Fault("raw", body=b"{}")] * 10)
+    fakes = [garbage.start(), other.start(), good.start()]
+    try:
+        pool = ServerPool([ollama(s.url) for s in fakes], max_in_flight_each=1,
+                          backoff_s=10.0, clock=clock)
+        first = pool.query("a", PNG)
+        assert (first.server, first.model, first.text) == (good.url, "gemma3:27b",
+                                                           default_answer("a"))
+        assert [(url, e.split(":")[0]) for url, e in first.server_errors] == [
+            (garbage.url, "LLMBadResponse"), (other.url, "LLMWrongModel")]
+        assert [s["failures"] for s in pool.server_states()] == [1, 1, 0]
+        assert pool.query("b", PNG).server_errors == ()  # both backed off: not asked
+        assert [chats(s) for s in fakes] == [1, 1, 2]
+    finally:
+        for f in fakes:
+            f.stop()
+
+
 def test_a_stalled_server_times_out_and_the_next_answers(servers):
     release = threading.Event()
     servers[0].push(Fault("hold", release=release))
@@ -95,14 +116,14 @@ def test_a_stalled_server_times_out_and_the_next_answers(servers):
     assert resp.latency_s >= 0.5  # the answer's wall time covers the wait on the stalled one
 
 
-def test_every_server_failing_raises_the_last_error_naming_the_others(servers):
+def test_every_server_failing_raises_the_last_error_naming_them_all(servers):
     urls = [s.url for s in servers]
     for s in servers:
         s.stop()
     pool = ServerPool([ollama(u) for u in urls], max_in_flight_each=1)
     with pytest.raises(LLMConnectionError) as info:
         pool.query("x", PNG)
-    assert [url for url, _ in info.value.server_errors] == urls[:2]
+    assert [url for url, _ in info.value.server_errors] == urls
     assert urls[2] in str(info.value)
 
 

@@ -155,8 +155,8 @@ def _account(queries: list[QueryRecord]) -> dict:
 
 
 def accounting(records: list[EpisodeRecord]) -> dict:
-    """What a run's queries cost: `_account` totals per map and per model (the run's
-    `model`, else its backend), and per server its answered queries, its errors (queries
+    """What a run's queries cost: `_account` totals per map and per model (the model that
+    answered; a query without an answer: the run's `model`, else its backend), and per server its answered queries, its errors (queries
     it failed that another server then answered, or that failed everywhere) and the
     latency p50 / p95 of its answers. `wall_s` sums each query's client wall time."""
     pairs = [(r, q) for r in records for q in r.queries]
@@ -179,4 +179,5 @@ def accounting(records: list[EpisodeRecord]) -> dict:
                         "latency_p95_s": _percentile(s["latencies"], 95)}
                   for url, s in sorted(servers.items())}
     return {"total": _account([q for _, q in pairs]), "per_map": grouped(lambda r, q: r.map),
-            "per_model": grouped(lambda r, q: r.model or r.backend), "per_server": per_server}
+            "per_model": grouped(lambda r, q: q.model or r.model or r.backend),
+            "per_server": per_server}

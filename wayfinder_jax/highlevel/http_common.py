@@ -39,6 +39,7 @@ from wayfinder_jax.highlevel.llm import (
     LLMHTTPError,
     LLMTimeout,
     LLMUnsupported,
+    LLMWrongModel,
 )
 
 MAX_RESPONSE_BYTES = 1 << 20
@@ -459,6 +460,20 @@ def token_count(value) -> int | None:
 def text_field(value) -> str | None:
     """A server's short string field (a finish reason, a model name), or None."""
     return value[:200] if isinstance(value, str) else None
+
+
+def answering_model(obj: dict, asked: str, url: str) -> str:
+    """The model a reply names (the one asked when it names none); `LLMWrongModel` when it
+    names another (Ollama's implicit `:latest` tag aside)."""
+    named = text_field(obj.get("model"))
+    if named is None or _tagged(named) == _tagged(asked):
+        return asked
+    raise LLMWrongModel(f"{url} answered with model {named!r}, not {asked!r} (a server "
+                        f"serving another model: fix it or leave it out)")
+
+
+def _tagged(model: str) -> str:
+    return model if ":" in model.rpartition("/")[2] else model + ":latest"
 
 
 def encode_image(image_png: bytes) -> str:

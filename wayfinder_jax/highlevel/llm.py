@@ -17,7 +17,8 @@ class LLMResponse:
     """One answer. `latency_s` is client wall-clock for the whole `query` call (retries
     included); token counts are the server's (None when it did not say); `server` the URL
     that answered (None: no server), `retries` the requests it was sent again,
-    `server_errors` the `(url, error)` of servers that failed it first (`ServerPool`)."""
+    `server_errors` the `(url, error)` of servers that failed it first (`ServerPool`; an
+    error after every server failed lists them all)."""
 
     text: str
     model: str
@@ -105,6 +106,11 @@ class LLMUnsupported(LLMError):
 
 class LLMBadResponse(LLMError):
     """A success status with an unusable body (empty, malformed JSON, missing fields)."""
+
+
+class LLMWrongModel(LLMError):
+    """The server answered with another model than the one asked (a replica serving
+    another model): its answer is not the run's."""
 
 
 class LLMCutOff(LLMError):

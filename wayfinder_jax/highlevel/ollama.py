@@ -9,6 +9,7 @@ from wayfinder_jax.highlevel.http_common import (
     MAX_RESPONSE_BYTES,
     JSONTransport,
     RetryPolicy,
+    answering_model,
     encode_image,
     redact_url,
     server_id,
@@ -30,7 +31,7 @@ class OllamaClient:
     """A live Ollama server. One user message with the prompt and the PNG as bare base64
     in `images`; `stream: false`; `options` carries temperature 0, seed, num_ctx and
     num_predict (None leaves one to the server). `done_reason == "length"` raises
-    `LLMCutOff`."""
+    `LLMCutOff`; a reply naming another model raises `LLMWrongModel`."""
 
     backend = "ollama"
 
@@ -94,7 +95,7 @@ class OllamaClient:
                 raise LLMBadResponse(f"error from {url}: {obj['error']}")
             raise LLMBadResponse(f"reply from {url} has no message.content: {str(obj)[:200]}")
         resp = LLMResponse(
-            text=message["content"], model=text_field(obj.get("model")) or self.model,
+            text=message["content"], model=answering_model(obj, self.model, self.base_url),
             latency_s=latency, prompt_tokens=token_count(obj.get("prompt_eval_count")),
             completion_tokens=token_count(obj.get("eval_count")),
             finish_reason=text_field(obj.get("done_reason")), raw=obj, server=self.base_url,

@@ -10,6 +10,7 @@ from wayfinder_jax.highlevel.http_common import (
     MAX_RESPONSE_BYTES,
     JSONTransport,
     RetryPolicy,
+    answering_model,
     encode_image,
     redact_url,
     server_id,
@@ -32,7 +33,8 @@ class OpenAIClient:
     The API key comes from `api_key` or the environment variable `api_key_env`; it is only
     ever put in the `Authorization` header, never in reprs, errors or recordings, and
     scrubbed from whatever the server sends back (an echoed key becomes `***`).
-    `finish_reason == "length"` raises `LLMCutOff`. `base_url` may end in `/v1` or not."""
+    `finish_reason == "length"` raises `LLMCutOff`, a reply naming another model
+    `LLMWrongModel`. `base_url` may end in `/v1` or not."""
 
     backend = "openai"
 
@@ -111,7 +113,8 @@ class OpenAIClient:
         text = _text_of(message["content"])
         usage = obj.get("usage") if isinstance(obj.get("usage"), dict) else {}
         resp = LLMResponse(
-            text=text, model=text_field(obj.get("model")) or self.model, latency_s=latency,
+            text=text, model=answering_model(obj, self.model, self.base_url),
+            latency_s=latency,
             prompt_tokens=token_count(usage.get("prompt_tokens")),
             completion_tokens=token_count(usage.get("completion_tokens")),
             finish_reason=text_field(choices[0].get("finish_reason")), raw=obj,

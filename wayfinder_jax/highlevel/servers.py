@@ -8,13 +8,18 @@ over it. Each query goes to the server with the fewest queries in flight among t
 backed off, waiting while every server is at its own in-flight limit; among equally loaded
 ones, the one given fewest queries so far (then the one listed first), so even one query at
 a time spreads over them. A server that fails a query (no connection, a timeout: one that
-stalls runs into the query's deadline, an HTTP error after its own retries) is backed off
+stalls runs into the query's deadline, an HTTP error after its own retries, an HTTP 200
+whose body is no answer, an answer naming another model than the pool's) is backed off
 for `backoff_s * 2**(failures - 1)` seconds (at most `backoff_max_s`), and the query goes
 to the next server at once; the answer names the server that gave it and lists the failures
 before it (`LLMResponse.server`, `.server_errors`). Only when every server has failed the
-same query does it fail, with the last server's error. What was answered never depends on
-which server answered: the servers serve the same model with the same options, so a run's
-outcomes are those of one server (tests/closedloop/test_servers_run.py kills one of three).
+same query does it fail, with the last server's error, its `server_errors` naming every
+server's. What was answered never depends on which server answered: the servers serve the
+same model with the same options, and an answer that names another model is refused
+(`LLMWrongModel`: a replica serving another model would otherwise mix two models' answers
+under one label), so a run's outcomes are those of one server
+(tests/closedloop/test_servers_run.py kills one of four, one answers garbage, one serves
+another model).
 """
 
 from __future__ import annotations
@@ -26,17 +31,20 @@ from dataclasses import replace
 
 from wayfinder_jax.highlevel.http_common import cancellation_mark, cancelled_since
 from wayfinder_jax.highlevel.llm import (
+    LLMBadResponse,
     LLMCancelled,
     LLMConnectionError,
     LLMHTTPError,
     LLMResponse,
     LLMTimeout,
+    LLMWrongModel,
     QueryContext,
 )
 
-FAILOVER = (LLMConnectionError, LLMTimeout, LLMHTTPError)
-"""Errors that are the server's, not the model's: the query moves to another server. Bad
-or cut-off answers, capability errors and Ctrl-C pass through as from one server."""
+FAILOVER = (LLMConnectionError, LLMTimeout, LLMHTTPError, LLMBadResponse, LLMWrongModel)
+"""Errors that are the server's, not the model's: the query moves to another server (an
+unreadable 200 and an answer of another model included). Cut-off answers, capability
+errors and Ctrl-C pass through as from one server: every replica would give them."""
 
 
 class ServerPool:
@@ -103,7 +111,7 @@ class ServerPool:
                 failed.append(i)
                 errors.append((self.clients[i].base_url, f"{type(err).__name__}: {err}"))
                 if len(failed) == len(self.clients):
-                    err.server_errors = tuple(errors[:-1])
+                    err.server_errors = tuple(errors)
                     raise
                 continue
             except BaseException:
