@@ -2,6 +2,7 @@
 
     lock_run_dir(Path("runs/x"))   # ValueError naming the holder when another process has it
     write_atomic(path, data)       # a run directory's whole files: written, then renamed
+    refuse_other_run(Path("runs/x"), "eval")   # ValueError when it holds a training run
 
 Eval (`closedloop.runlog.RunLog`) and training (`agent.runner.TrainingRun`) directories take
 the same lock. The kernel drops it when the process dies (kill -9 included), so a stale
@@ -16,6 +17,9 @@ import sys
 from pathlib import Path
 
 LOCK_FILE = "run.lock"
+KIND_FILES = {"eval": ("episodes.jsonl", "low_level.json", "summary.json"),
+              "training": ("state.msgpack", "metrics.jsonl", "policy.msgpack", "progress.json")}
+"""Files only one kind of run directory holds (both hold a config.json)."""
 _held_locks: dict[Path, int] = {}  # run dirs this process holds: path -> open lock fd
 
 
@@ -40,6 +44,21 @@ def lock_run_dir(directory: Path) -> None:
     os.ftruncate(fd, 0)
     os.write(fd, f"pid {os.getpid()} ({redact_command(' '.join(sys.argv))[:300]})\n".encode())
     _held_locks[key] = fd
+
+
+def refuse_other_run(directory: Path, kind: str) -> None:
+    """ValueError when `directory` holds files only another kind of run than `kind`
+    (`KIND_FILES`) writes: neither kind writes into (or replaces the config.json of) the
+    other's directory."""
+    if kind not in KIND_FILES:
+        raise ValueError(f"unknown run kind {kind!r} (one of {', '.join(KIND_FILES)})")
+    for other, names in KIND_FILES.items():
+        found = [name for name in names if (directory / name).exists()]
+        if other != kind and found:
+            article = "an" if other[0] in "aeiou" else "a"
+            raise ValueError(f"{directory} holds {article} {other} run's files "
+                             f"({', '.join(found)}); {'an' if kind[0] in 'aeiou' else 'a'} "
+                             f"{kind} run never writes into it: pass another --out")
 
 
 def usable_run_dir(directory: Path) -> Path:

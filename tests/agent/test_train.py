@@ -372,3 +372,24 @@ def test_a_reporting_layout_is_never_trained_on(small_config):
                             "region": None, "hidden": tuple(small_config.hidden)})
     with pytest.raises(ValueError, match="neighborhood-s24 is a reporting layout"):
         TrainingRun(config)
+
+
+@pytest.mark.parametrize("files, overwrite", [
+    ({"config.json": '{"split": "test"}', "episodes.jsonl": "", "summary.json": "{}"}, False),
+    ({"config.json": '{"split": "test"}', "low_level.json": "{}"}, True),
+    ({"config.json": '{"split": "test"}'}, False),  # an eval stopped before its low level
+])
+def test_train_refuses_an_eval_run_directory(tmp_path, capsys, files, overwrite):
+    """`train --out` an eval run directory (`--overwrite` or not) is one line before any
+    work, and the eval run keeps every file: it can still resume."""
+    from wayfinder_jax.cli import main
+
+    for name, text in files.items():
+        (tmp_path / name).write_text(text)
+    argv = ["train", "--map", "mini", "--out", str(tmp_path), "--minutes", "0.001", "--quiet",
+            "--set", "num_envs=4", "--set", "chunk_iterations=8", "--set", "buffer_size=256"]
+    assert main(argv + ["--overwrite"] * overwrite) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"{tmp_path} holds " in err[0] and "pass another --out" in err[0]
+    assert {p.name: p.read_text() for p in tmp_path.iterdir() if p.name in files} == files
+    assert not (tmp_path / "metrics.jsonl").exists()

@@ -32,3 +32,27 @@ def test_a_second_writer_is_refused_without_the_password(tmp_path):
         holder.kill()
         holder.wait()
     lock_run_dir(tmp_path)  # the kernel dropped the dead holder's lock
+
+
+def test_eval_refuses_a_training_run_directory(tmp_path):
+    """A training run killed before its first checkpoint holds only metrics.jsonl: eval
+    neither writes its config.json there nor takes it as its own."""
+    from wayfinder_jax.closedloop.eval_dir import RunLog
+
+    (tmp_path / "metrics.jsonl").write_text("")
+    with pytest.raises(ValueError, match=f"{tmp_path} holds a training run's files "
+                                         r"\(metrics.jsonl\); an eval run never writes"):
+        RunLog(tmp_path, {"split": "test"})
+    assert [p.name for p in tmp_path.iterdir()] == ["metrics.jsonl"]
+
+
+def test_each_kind_refuses_the_other_and_takes_its_own(tmp_path):
+    from wayfinder_jax.rundir import refuse_other_run
+
+    (tmp_path / "summary.json").write_text("{}")
+    refuse_other_run(tmp_path, "eval")
+    with pytest.raises(ValueError, match=r"holds an eval run's files \(summary.json\); a "
+                                         r"training run never writes into it"):
+        refuse_other_run(tmp_path, "training")
+    with pytest.raises(ValueError, match="unknown run kind"):
+        refuse_other_run(tmp_path, "demo")

@@ -12,7 +12,7 @@ from flax import serialization
 
 from wayfinder_jax.agent.learning_curve import read_metrics
 from wayfinder_jax.agent.train_config import TrainConfig
-from wayfinder_jax.rundir import lock_run_dir, usable_run_dir, write_atomic
+from wayfinder_jax.rundir import lock_run_dir, refuse_other_run, usable_run_dir, write_atomic
 
 CHECKPOINT_FORMAT = 5
 """3: the checkpoint holds the config it was trained with, which a resume must match; 4:
@@ -34,17 +34,31 @@ def holds_run(run_dir: Path) -> bool:
             or (metrics.exists() and metrics.stat().st_size > 0))
 
 
+def check_new_run_dir(run_dir: Path, overwrite: bool) -> None:
+    """ValueError when a new run may not start in `run_dir`: it is a file, holds another
+    kind of run (`rundir.refuse_other_run`) or a config.json without a checkpoint (not a
+    training run's), or holds a training run and not `overwrite` (naming `--resume` and
+    `--overwrite`)."""
+    if run_dir.exists() and not run_dir.is_dir():
+        raise ValueError(f"--out {run_dir} is a file, not a directory")
+    refuse_other_run(run_dir, "training")
+    if (run_dir / "config.json").exists() and not (run_dir / "state.msgpack").exists():
+        raise ValueError(f"{run_dir} holds a config.json but no training checkpoint: it is "
+                         f"not a training run's, and a training run never replaces it: pass "
+                         f"another --out")
+    if holds_run(run_dir) and not overwrite:
+        raise ValueError(f"{run_dir} holds a training run ({describe_run(run_dir)}); "
+                         f"continue it with `wayfinder train --resume {run_dir}`, or pass "
+                         f"--overwrite to replace it")
+
+
 def start_run_dir(run_dir: Path, overwrite: bool) -> None:
-    """Make and lock a new run's directory, with an empty `metrics.jsonl`; ValueError when it
-    holds a run, naming `--resume` and `--overwrite` (which removes the run's files)."""
+    """Make and lock a new run's directory (`check_new_run_dir`), with an empty
+    `metrics.jsonl`; `overwrite` removes a training run's files first."""
     lock_run_dir(usable_run_dir(run_dir))
-    if holds_run(run_dir):
-        if not overwrite:
-            raise ValueError(f"{run_dir} holds a training run ({describe_run(run_dir)}); "
-                             f"continue it with `wayfinder train --resume {run_dir}`, or pass "
-                             f"--overwrite to replace it")
-        for name in RUN_FILES:
-            (run_dir / name).unlink(missing_ok=True)
+    check_new_run_dir(run_dir, overwrite)
+    for name in RUN_FILES:
+        (run_dir / name).unlink(missing_ok=True)
     (run_dir / "metrics.jsonl").write_text("")
 
 

@@ -118,7 +118,7 @@ def _stored_config(run_dir: Path, overrides: dict):
 
 
 def _train(args) -> int:
-    from wayfinder_jax.agent.checkpoint import check_resume, describe_run, holds_run
+    from wayfinder_jax.agent.checkpoint import check_new_run_dir, check_resume
     from wayfinder_jax.agent.runner import TrainingRun
     from wayfinder_jax.agent.train_config import CPU_HOUR, TrainConfig
     from wayfinder_jax.world.maps import path_slug
@@ -151,14 +151,7 @@ def _train(args) -> int:
             dirs = [Path(args.out) / f"seed{s}" if args.out else Path(f"runs/{stem}-seed{s}")
                     for s in seeds]
         for d in dirs:  # before any cache is loaded or built
-            if d.exists() and not d.is_dir():
-                raise ValueError(f"--out {d} is a file, not a directory")
-        if not args.overwrite:
-            for d in dirs:
-                if holds_run(d):
-                    raise ValueError(f"{d} holds a training run ({describe_run(d)}); continue "
-                                     f"it with `wayfinder train --resume {d}`, or pass "
-                                     f"--overwrite to replace it")
+            check_new_run_dir(d, args.overwrite)
         run = TrainingRun(config, show_progress=not args.quiet)
         results = run(seeds, run_dirs=dirs, minutes=args.minutes, show_progress=not args.quiet,
                       overwrite=args.overwrite)

@@ -28,7 +28,7 @@ import warnings
 from pathlib import Path
 
 from wayfinder_jax.closedloop.records import EpisodeRecord
-from wayfinder_jax.rundir import lock_run_dir, usable_run_dir, write_atomic
+from wayfinder_jax.rundir import lock_run_dir, refuse_other_run, usable_run_dir, write_atomic
 
 EPISODES_FILE = "episodes.jsonl"
 CONFIG_FILE = "config.json"
@@ -47,6 +47,7 @@ class RunLog:
 
     def __init__(self, directory: str | os.PathLike, config: dict):
         self.dir = usable_run_dir(Path(directory))
+        refuse_other_run(self.dir, "eval")
         lock_run_dir(self.dir)
         self.episodes_path = self.dir / EPISODES_FILE
         config_path = self.dir / CONFIG_FILE
