@@ -287,26 +287,41 @@ def validate(results: Results, splits: dict[str, dict[str, int]] | None = None) 
     return {name: map_summary(groups[name]) for name in sorted(groups)}
 
 
-def compare(a: Results, b: Results) -> dict:
-    """Per map both files hold, the paired difference of success A - B on the same paths
-    (`intervals.paired_difference`, goals as clusters): ResultsError when a map's paths
-    differ. Keys per map: a_rate, b_rate, mean, lo, hi, n, goals."""
-    ga, gb = a.by_map(), b.by_map()
+def _same_paths(name: str, source_a: str, a: set, source_b: str, b: set) -> None:
+    if a != b:
+        raise ResultsError(f"{name}: {source_a} and {source_b} fly different paths "
+                           f"({len(a ^ b)} not in both); a paired difference needs the same "
+                           f"paths")
+
+
+def _success_by_path(side: list[Results], name: str) -> dict[str, float]:
+    """Path key -> success averaged over the files of one side (seeds), on map `name`;
+    ResultsError when the files fly different paths."""
+    per_file = [{r["key"]: float(r["success"]) for r in res.by_map()[name]} for res in side]
+    for res, found in zip(side, per_file, strict=True):
+        _same_paths(name, side[0].source, set(per_file[0]), res.source, set(found))
+    keys = per_file[0]
+    return {k: float(np.mean([f[k] for f in per_file])) for k in keys}
+
+
+def compare(a: Results | list[Results], b: Results | list[Results]) -> dict:
+    """Per map every file holds, the paired difference A - B of per-path success on the same
+    paths (`intervals.paired_difference`, goals as clusters); several files on a side (seeds)
+    are averaged per path first. ResultsError when a map's paths differ. Keys per map: a_rate,
+    b_rate, mean, lo, hi, n, goals."""
+    a, b = ([a] if isinstance(a, Results) else list(a)), ([b] if isinstance(b, Results) else list(b))
+    shared = set.intersection(*[set(r.by_map()) for r in a + b])
     out = {}
-    for name in sorted(set(ga) & set(gb)):
-        sa = {r["key"]: bool(r["success"]) for r in ga[name]}
-        sb = {r["key"]: bool(r["success"]) for r in gb[name]}
-        if set(sa) != set(sb):
-            raise ResultsError(f"{name}: {a.source} and {b.source} fly different paths "
-                               f"({len(set(sa) ^ set(sb))} not in both); a paired difference "
-                               f"needs the same paths")
+    for name in sorted(shared):
+        sa, sb = _success_by_path(a, name), _success_by_path(b, name)
+        _same_paths(name, a[0].source, set(sa), b[0].source, set(sb))
         keys = sorted(sa)
         diff = paired_difference([sa[k] for k in keys], [sb[k] for k in keys],
                                  [goal_of(k) for k in keys])
         out[name] = {"a_rate": float(np.mean([sa[k] for k in keys])),
                      "b_rate": float(np.mean([sb[k] for k in keys])), **diff}
     if not out:
-        raise ResultsError(f"{a.source} and {b.source} share no map")
+        raise ResultsError(f"{', '.join(r.source for r in a + b)} share no map")
     return out
 
 

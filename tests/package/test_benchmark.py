@@ -101,9 +101,22 @@ def test_compare_gives_the_paired_difference_on_the_same_paths(tmp_path):
     assert d["hi"] == pytest.approx(1 / 3 + 4.302653 / 6, abs=1e-5)
     assert "A - B +33.33 points [-38.38, +105.04]" in bench.format_comparison({"nh": d})
     assert "no difference shown" in bench.format_comparison({"nh": d})
+    # seeds on a side are averaged per path: B and B' average to 0.5 on paths 1 and 5
+    b2 = bench.read_results(_write(tmp_path, _rows([1, 0, 0, 0, 0, 0]), "b2.jsonl.gz"))
+    two = bench.compare(a, [b, b2])["neighborhood"]
+    assert two["b_rate"] == pytest.approx((1 / 6 + 1 / 6) / 2)
+    assert two["mean"] == pytest.approx(0.5 - 1 / 6)
     short = bench.read_results(_write(tmp_path, _rows([1] * 6)[:5], "c.jsonl.gz"))
     with pytest.raises(bench.ResultsError, match="fly different paths"):
         bench.compare(a, short)
+
+
+def test_cli_compare_prints_each_map(tmp_path, capsys):
+    a = _write(tmp_path, _rows([1, 0, 0, 1, 0, 1]), "a.jsonl.gz")
+    b = _write(tmp_path, _rows([0, 0, 0, 0, 1, 0]), "b.jsonl.gz")
+    assert main(["results", "compare", str(a), "--against", str(b)]) == 0
+    out = capsys.readouterr().out
+    assert "neighborhood: A 50.00%, B 16.67%, A - B +33.33 points" in out
 
 
 def test_cli_validate_exits_1_with_one_line_per_problem(tmp_path, capsys):

@@ -3,7 +3,7 @@
     wayfinder results export --store S.jsonl --policy P --map all --label shipped --out F.jsonl.gz
     wayfinder results export --run runs/planner --map neighborhood --label planner --out F.jsonl.gz
     wayfinder results validate F.jsonl.gz          # every path once, hashes match: its table
-    wayfinder results compare A.jsonl.gz B.jsonl.gz  # per map: A - B on the same paths
+    wayfinder results compare A.jsonl.gz --against B1.jsonl.gz B2.jsonl.gz  # A - B per map
 
 A file that fails validation exits 1 with one line per problem.
 """
@@ -41,9 +41,11 @@ def register(sub) -> None:
                                           "and print its table")
     v.add_argument("file")
     v.set_defaults(run=_validate)
-    c = verbs.add_parser("compare", help="paired differences A - B on the same paths, per map")
-    c.add_argument("a")
-    c.add_argument("b")
+    c = verbs.add_parser("compare", help="paired differences A - B on the same paths, per map "
+                                         "(several files a side: seeds, averaged per path)")
+    c.add_argument("a", nargs="+", help="results file(s) of A")
+    c.add_argument("--against", nargs="+", required=True, metavar="B",
+                   help="results file(s) of B")
     c.set_defaults(run=_compare)
 
 
@@ -119,7 +121,9 @@ def _validate(args) -> int:
 def _compare(args) -> int:
     from wayfinder_jax import benchmark as bench
 
-    a, b = bench.read_results(args.a), bench.read_results(args.b)
-    print(f"A = {a.header.get('label')} ({args.a}), B = {b.header.get('label')} ({args.b})")
+    a = [bench.read_results(f) for f in args.a]
+    b = [bench.read_results(f) for f in args.against]
+    for side, files in (("A", a), ("B", b)):
+        print(f"{side} = " + "; ".join(f"{r.header.get('label')} ({r.source})" for r in files))
     print(bench.format_comparison(bench.compare(a, b)))
     return 0
