@@ -427,8 +427,8 @@ def test_an_api_key_a_hostile_server_echoes_is_scrubbed_everywhere(monkeypatch):
         client = OpenAIClient(srv.url, MODEL, api_key_env="WF_TEST_KEY", **FAST)
         resp = client.query("x", PNG)
         assert resp.text == "key *** [WAYPOINT]: (1, 2)" and key not in json.dumps(resp.raw)
-        srv.push(Fault("raw", body=('{"model": "%s", "choices": [{"message": {"content": '
-                                    '"%s [WAYPOINT]: (3, 4)"}}]}' % (MODEL, escaped)).encode()))
+        srv.push(Fault("raw", body=json.dumps({"model": MODEL, "choices": [{"message": {
+            "content": "KEY [WAYPOINT]: (3, 4)"}}]}).replace("KEY", escaped).encode()))
         assert client.query("x", PNG).text == "*** [WAYPOINT]: (3, 4)"
         srv.push(Fault("status", status=400, message=f"bad key {key}"))
         with pytest.raises(LLMHTTPError) as info:

@@ -299,8 +299,8 @@ if __name__ == "__main__":
 def test_a_lone_surrogate_answer_is_recorded_losslessly(tmp_path):
     path = tmp_path / "rec.jsonl"
     with FakeLLMServer() as server:
-        server.push(Fault("raw", body=b'{"model": "m", "message": {"content": "[WAYPOINT]: '
-                          b'(1, 2) \\ud800"}, "done": true}'))
+        server.push(Fault("raw", body=b'{"model": "gemma3:27b", "message": {"content": '
+                          b'"[WAYPOINT]: (1, 2) \\ud800"}, "done": true}'))
         client = RecordingClient(OllamaClient(server.url, MODEL, timeout_s=5,
                                               connect_timeout_s=0.5, max_retries=2,
                                               backoff_s=0.01, backoff_max_s=0.05,

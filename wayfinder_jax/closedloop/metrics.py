@@ -156,9 +156,10 @@ def _account(queries: list[QueryRecord]) -> dict:
 
 def accounting(records: list[EpisodeRecord]) -> dict:
     """What a run's queries cost: `_account` totals per map and per model (the model that
-    answered; a query without an answer: the run's `model`, else its backend), and per server its answered queries, its errors (queries
-    it failed that another server then answered, or that failed everywhere) and the
-    latency p50 / p95 of its answers. `wall_s` sums each query's client wall time."""
+    answered; a query without an answer: the run's `model`, else its backend), and per
+    server its answered queries, its errors (queries it failed that another server then
+    answered, or that failed everywhere) and the latency p50 / p95 of its answers. `wall_s`
+    sums each query's client wall time."""
     pairs = [(r, q) for r in records for q in r.queries]
 
     def grouped(key) -> dict:
