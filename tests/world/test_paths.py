@@ -195,6 +195,22 @@ def test_path_set_files_are_checked(tmp_path, mini_paths_file):
         PathRecords.load(tmp_path / "zero.npz")
 
 
+def test_a_path_set_holding_a_path_twice_is_refused_at_load(tmp_path, mini_all):
+    rows = np.r_[np.arange(len(mini_all)), 3]  # path 3 again, as the last row
+    twice = mini_all.take(rows)
+    twice.save(tmp_path / "twice.npz")
+    with pytest.raises(ValueError, match=rf"twice.npz: rows 3 and {len(mini_all)} are the same "
+                                         rf"path \(.+->.+\); a path set holds each path once"):
+        PathRecords.load(tmp_path / "twice.npz")
+    cols = {k: getattr(twice, k) for k in COLUMNS}  # the same start and goal, another count
+    cols["optimal"] = cols["optimal"] + (np.arange(len(rows)) == len(mini_all))
+    PathRecords(meta=twice.meta, **cols).save(tmp_path / "relabelled.npz")
+    with pytest.raises(ValueError, match="are the same path"):
+        PathRecords.load(tmp_path / "relabelled.npz")
+    mini_all.save(tmp_path / "once.npz")
+    assert len(PathRecords.load(tmp_path / "once.npz")) == len(mini_all)
+
+
 def test_generated_path_sets_hold_no_duplicates():
     # goals drawn with replacement: a tiny pool makes repeated goals certain
     records = make_paths("mini", "all", 30, levels=range(2, 4), seed=5, goals_per_batch=2,

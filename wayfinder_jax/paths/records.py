@@ -21,6 +21,8 @@ from wayfinder_jax.world.grid import Grid
 PATHS_FORMAT_VERSION = 1
 BUCKETS = (("<=4", 0, 4), ("5-13", 5, 13), (">=14", 14, 10**6))
 COLUMNS = ("start_x", "start_y", "start_heading", "goal_x", "goal_y", "optimal")
+PATH_COLUMNS = COLUMNS[:5]
+"""What a path is (its start pose and goal; `agent.evaluate.path_key`): a set holds each once."""
 
 MAX_PATHS = 1 << 22
 """Rows a path-set file may hold (the largest generated set has 120,000)."""
@@ -117,7 +119,8 @@ class PathRecords:
     @classmethod
     def load(cls, path: str | Path) -> PathRecords:
         """A path-set `.npz`; ValueError naming what is wrong (unreadable, a missing or
-        ragged column, a meta that is not an object, optimal counts below 1)."""
+        ragged column, a meta that is not an object, optimal counts below 1, a path held
+        twice)."""
         try:
             check_path_set_headers(path, npz_headers(path))
             with np.load(path, allow_pickle=False) as z:
@@ -141,11 +144,26 @@ class PathRecords:
             raise ValueError(f"{path}: optimal action counts must be <= {MAX_OPTIMAL} (got "
                              f"{int(cols['optimal'].max())}; the step limit is 8 x optimal "
                              f"and every episode runs to it)")
+        check_each_path_once(path, cols)
         return cls(meta=meta, **cols)
 
     def bucket_counts(self) -> dict[str, int]:
         return {name: int(((self.optimal >= lo) & (self.optimal <= hi)).sum())
                 for name, lo, hi in BUCKETS}
+
+
+def check_each_path_once(path, cols: dict[str, np.ndarray]) -> None:
+    """ValueError naming the first two rows of `cols` that are one path (`PATH_COLUMNS`):
+    a path flown twice would count twice in one run, then once on resume."""
+    keys = np.stack([cols[k] for k in PATH_COLUMNS], 1)
+    _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    if len(first) == len(keys):
+        return
+    again = int(np.flatnonzero(first[inverse.reshape(-1)] != np.arange(len(keys)))[0])
+    x, y, heading, gx, gy = (int(v) for v in keys[again])
+    raise ValueError(f"{path}: rows {int(first[inverse.reshape(-1)[again]])} and {again} are "
+                     f"the same path ({x},{y},{heading}->{gx},{gy}); a path set holds each "
+                     f"path once: remove the repeats")
 
 
 def grid_meta(grid: Grid) -> dict:
