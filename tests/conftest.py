@@ -5,6 +5,7 @@ of every area's tests."""
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import sys
 import tempfile
@@ -32,6 +33,16 @@ def mini_grid(mini_map):
     from wayfinder_jax import load_grid
 
     return load_grid(mini_map, "cpu", show_progress=False)
+
+
+@pytest.fixture
+def mini_cache_copy(mini_grid, tmp_path, monkeypatch):
+    """A copy of the `mini` grid cache in a private WAYFINDER_CACHE: the copy's folder (for
+    tests that corrupt a cache)."""
+    copy = tmp_path / "cache" / "grids" / mini_grid.path.name
+    shutil.copytree(mini_grid.path, copy)
+    monkeypatch.setenv("WAYFINDER_CACHE", str(tmp_path / "cache"))
+    return copy
 
 
 @pytest.fixture(scope="session")

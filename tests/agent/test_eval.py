@@ -160,3 +160,22 @@ def test_store_keys_policy_map_version_region_and_limit(setup, mini_grid, tmp_pa
         warnings.simplefilter("error")
         assert evaluate_records(GreedyPolicy(), env_params, mini_grid, records,
                                 multiplier=4.0, **kw)["reused"] == 0
+
+
+def test_outcomes_flown_on_another_build_of_the_cache_are_not_reused(setup, mini_grid,
+                                                                     tmp_path):
+    """A rebuilt (or corrupted, then rebuilt) cache once shared the old build's outcomes."""
+    import dataclasses
+
+    from wayfinder_jax.agent.greedy import GreedyPolicy
+
+    records, env_params, *_ = setup
+    kw = dict(map_name="mini", split="test", store=OutcomeStore(tmp_path / "outcomes.jsonl"))
+    first = evaluate_records(GreedyPolicy(), env_params, mini_grid, records, **kw)
+    assert {o["cache"] for o in first["outcomes"]} == {mini_grid.build_stamp}
+    rebuilt = dataclasses.replace(mini_grid, build_stamp="0123456789abcdef")
+    again = evaluate_records(GreedyPolicy(), env_params, rebuilt, records, **kw)
+    assert again["reused"] == 0
+    assert {o["cache"] for o in again["outcomes"]} == {"0123456789abcdef"}
+    assert evaluate_records(GreedyPolicy(), env_params, mini_grid, records, **kw)[
+        "reused"] == 30

@@ -1,8 +1,10 @@
-"""Smoke tests of the real entry points: `wayfinder maps | cache build | paths | demo`."""
+"""Smoke tests of the real entry points: `wayfinder maps | cache build | cache verify |
+paths | demo`."""
 
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -28,6 +30,26 @@ def test_cache_build_and_paths_summary(capsys):
     assert main(["paths", "--map", "neighborhood"]) == 0
     out = capsys.readouterr().out
     assert "neighborhood-test.npz" in out and "1110 paths" in out
+
+
+def test_cache_verify_names_the_corrupt_file_and_exits_non_zero(mini_cache_copy, capsys):
+    """An edit in place that kept the file's size and mtime passes a load; not this."""
+    assert main(["cache", "verify"]) == 0
+    out, err = capsys.readouterr()
+    assert "1 grid cache(s) intact" in out and "verify grid caches [####" in err
+    depth = mini_cache_copy / "depth.npy"
+    before = depth.stat()
+    with open(depth, "r+b") as f:
+        f.seek(-100, 2)
+        byte = f.read(1)
+        f.seek(-100, 2)
+        f.write(bytes([byte[0] ^ 0xFF]))
+    os.utime(depth, ns=(before.st_atime_ns, before.st_mtime_ns))
+    assert main(["cache", "verify", "--map", "mini"]) == 2
+    err = capsys.readouterr().err
+    assert f"{depth} fails its CRC-32 check (corrupt)" in err
+    assert main(["cache", "verify", "--map", "city"]) == 0
+    assert "no grid caches of city" in capsys.readouterr().out
 
 
 def test_bad_input_is_a_clear_error(capsys):
@@ -69,6 +91,47 @@ def test_demo_on_a_small_crop(tmp_path):
 def test_paths_levels_must_be_ordered(capsys):
     assert main(["paths", "--map", "mini", "--split", "all", "--levels", "5", "2"]) == 2
     assert "--levels 5 2: need 1 <= MIN <= MAX" in capsys.readouterr().err
+
+
+def _issue42_program(x):
+    return x * 3.0 + 1.0
+
+
+def test_an_unreadable_compiled_program_is_removed_with_one_line(tmp_path, monkeypatch,
+                                                                 recwarn, capsys):
+    """After a full disk JAX warned on every command and recompiled, never replacing the
+    entry (its cache skips a key that exists); now the entry is removed and written again."""
+    import jax
+    from jax._src import compilation_cache  # JAX makes its cache object once
+
+    from wayfinder_jax.cachedir import use_compilation_cache
+
+    before = (jax.config.jax_compilation_cache_dir,
+              jax.config.jax_persistent_cache_min_compile_time_secs)
+    monkeypatch.setenv("WAYFINDER_CACHE", str(tmp_path))
+    program, x = jax.jit(_issue42_program), np.float32(2.0)
+    try:
+        jax.config.update("jax_compilation_cache_dir", None)
+        folder = use_compilation_cache()
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
+        compilation_cache.reset_cache()
+        program(x)
+        (entry,) = folder.glob("jit__issue42_program-*-cache")
+        entry.write_bytes(entry.read_bytes()[:20])  # what a full disk leaves
+        jax.clear_caches()
+        assert float(program(x)) == 7.0
+        assert not [w for w in recwarn if "persistent compilation cache" in str(w.message)]
+        err = capsys.readouterr().err
+        assert err == (f"wayfinder: removed an unreadable compiled program from JAX's cache "
+                       f"(it is compiled and kept again): {entry}\n")
+        compilation_cache.decompress_executable(entry.read_bytes())  # whole again
+        jax.clear_caches()
+        program(x)
+        assert capsys.readouterr().err == "" and not recwarn
+    finally:
+        jax.config.update("jax_compilation_cache_dir", before[0])
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", before[1])
+        compilation_cache.reset_cache()
 
 
 @pytest.mark.parametrize("argv, message", [

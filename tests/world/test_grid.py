@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,7 +17,9 @@ from wayfinder_jax.world.grid import (
     free_runs,
     grid_path,
     remove_dead_builds,
+    transition_grid,
     transitions,
+    verify_cache,
 )
 from wayfinder_jax.world.maps import load_map, path_slug
 
@@ -266,3 +269,44 @@ def test_a_cache_checked_once_is_not_checked_again_until_a_file_moves(mini_map, 
     (path / "cells.npy").write_bytes(data)  # the same bytes in a new file: checked again
     load_grid(mini_map, "cpu", region=region, show_progress=False)
     assert crcs == ["cells.npy"]
+
+
+def _corrupt_in_place(file: Path) -> None:
+    """Flip one byte through a writable memory map and put the mtime back."""
+    before = file.stat()
+    data = np.load(file, mmap_mode="r+")
+    data.reshape(-1)[-100] ^= 0xFF
+    data.flush()
+    del data
+    os.utime(file, ns=(before.st_atime_ns, before.st_mtime_ns))
+
+
+def test_the_full_check_finds_an_edit_in_place_the_quick_check_misses(mini_map,
+                                                                       mini_cache_copy):
+    """Accepted at load (the trade-off: size + mtime + inode stamps); `verify_cache` names
+    the file, and the next load checks in full (a stale stamp can no longer pass it)."""
+    assert load_grid(mini_map, "cpu", show_progress=False).path == mini_cache_copy
+    assert verify_cache(mini_cache_copy) == []
+    _corrupt_in_place(mini_cache_copy / "depth.npy")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        load_grid(mini_map, "cpu", show_progress=False)  # the quick check passes it
+    read = []
+    assert verify_cache(mini_cache_copy, read.append) == [
+        f"{mini_cache_copy / 'depth.npy'} fails its CRC-32 check (corrupt)"]
+    assert sum(read) == sum(f.stat().st_size for f in mini_cache_copy.glob("*.npy"))
+    with pytest.raises(ValueError, match="depth.npy fails its CRC-32 check"):
+        load_grid(mini_map, "cpu", build=False)
+
+
+def test_each_build_of_a_cache_has_its_own_stamp(mini_map, mini_grid, tmp_path, monkeypatch):
+    """The outcome store keys outcomes by it: a rebuilt cache's are not the old one's."""
+    assert load_grid(mini_map, "cpu", show_progress=False).build_stamp == mini_grid.build_stamp
+    monkeypatch.setenv("WAYFINDER_CACHE", str(tmp_path))
+    region = Region(-20, -20, -16, -16)
+    first = load_grid(mini_map, "cpu", region=region, show_progress=False)
+    (first.path / "meta.json").write_text("{")
+    with pytest.warns(UserWarning, match="rebuilding"):
+        second = load_grid(mini_map, "cpu", region=region, show_progress=False)
+    assert len(first.build_stamp) == 16 and second.build_stamp != first.build_stamp
+    assert transition_grid(mini_map).build_stamp == "none"

@@ -8,9 +8,10 @@ every outcome independent of the slot schedule. The low level is any policy
 `agent.lowlevel.low_level_actions` knows (the DQN `Policy`, the `GreedyPolicy` baseline).
 
 Per-episode outcomes are stored as JSONL (`OutcomeStore`), keyed by the policy's digest,
-the map's name and content sha256, the grid region, the split, the step-limit multiplier,
-the path and its step limit, so a later run (a larger `--limit`, another map) reuses what
-was already run and a regenerated map is flown again.
+the map's name and content sha256, the grid region, the build of the grid cache, the split,
+the step-limit multiplier, the path and its step limit, so a later run (a larger `--limit`,
+another map) reuses what was already run, and a regenerated map or rebuilt cache is flown
+again.
 """
 
 from __future__ import annotations
@@ -101,11 +102,12 @@ def path_key(records: PathRecords, i: int) -> str:
             f"{records.goal_x[i]},{records.goal_y[i]}")
 
 
-STORE_KEY = ("policy", "map", "map_sha256", "region", "preset", "split", "high_level",
-             "multiplier", "limit", "path")
+STORE_KEY = ("policy", "map", "map_sha256", "region", "preset", "cache", "split",
+             "high_level", "multiplier", "limit", "path")
 """The fields of an outcome record that identify it (`OutcomeStore` keys): everything the
 outcome depends on (the low level's digest, the map's content and region, the sensor
-preset, the start, goal and step limit); lines written before a field existed never match."""
+preset, the build of the grid cache it was flown on (`Grid.build_stamp`), the start, goal
+and step limit); lines written before a field existed never match."""
 
 
 def store_key(record: dict) -> tuple:
@@ -195,15 +197,15 @@ def evaluate_records(policy: LowLevel, env_params: EnvParams, grid, records: Pat
                      multiplier: float = EVAL_MULTIPLIER) -> dict:
     """Evaluate the low level `policy` on every path of `records`, reusing stored outcomes.
 
-    `grid` is the `Grid` whose arrays `env_params` holds (its `map_sha256` and `region` key
-    the store). Returns `summarize(...)` plus `wall_s`, `reused` and the per-episode
-    `outcomes` (in `records` order).
+    `grid` is the `Grid` whose arrays `env_params` holds (its `map_sha256`, `region` and
+    `build_stamp` key the store). Returns `summarize(...)` plus `wall_s`, `reused` and the
+    per-episode `outcomes` (in `records` order).
     """
     t0 = time.perf_counter()
     known = store.load() if store is not None else {}
     base = {"policy": policy_digest(policy), "map": map_name, "map_sha256": grid.map_sha256,
             "region": [int(v) for v in grid.region.bounds],
-            "preset": grid.preset.name, "split": split,
+            "preset": grid.preset.name, "cache": grid.build_stamp, "split": split,
             "high_level": high_level, "multiplier": multiplier}
     keys = [path_key(records, i) for i in range(len(records))]
     limits = step_limit(records.optimal, multiplier)

@@ -1,4 +1,5 @@
-"""`wayfinder maps` (`--stats`: difficulty figures), `wayfinder cache build`, `wayfinder paths`."""
+"""`wayfinder maps` (`--stats`: difficulty figures), `wayfinder cache build | verify`,
+`wayfinder paths`."""
 
 from __future__ import annotations
 
@@ -30,6 +31,12 @@ def register(sub) -> None:
     b.add_argument("--region", nargs=4, type=int, metavar=("X0", "Y0", "X1", "Y1"),
                    help="build only the states inside this world box (inclusive)")
     b.set_defaults(run=_cache_build)
+    v = cache_sub.add_parser("verify", help="recompute every cache file's CRC-32 against the "
+                                            "one recorded at its build (a load checks only "
+                                            "sizes and times)")
+    v.add_argument("--map", help="only the caches of this reference map or .npz (default: "
+                                 "every cache in the cache directory)")
+    v.set_defaults(run=_cache_verify)
 
     p = sub.add_parser("paths", help="optimal-path sets: summarize committed ones or make new")
     p.add_argument("--map", help="map name or .npz (default: neighborhood; with "
@@ -109,6 +116,44 @@ def _cache_build(args) -> int:
     print(f"grid cache {grid.map_name}/{grid.preset.name}: {grid.num_states} states, "
           f"depth {size:,.1f} MiB at {grid.path}")
     return 0
+
+
+def _cache_verify(args) -> int:
+    from wayfinder_jax.cachedir import cache_dir
+    from wayfinder_jax.progress import Progress
+    from wayfinder_jax.world.grid import cache_bytes, grid_caches, verify_cache
+    from wayfinder_jax.world.maps import load_map
+
+    caches = grid_caches(cache_dir() / "grids")
+    if args.map:
+        sha = load_map(args.map).sha256()
+        caches = [c for c in caches if _meta_field(c, "map_sha256") == sha]
+    if not caches:
+        print(f"no grid caches{f' of {args.map}' if args.map else ''} in "
+              f"{cache_dir() / 'grids'}")
+        return 0
+    bad, read = [], [0]  # read: bytes not yet on the bar, which counts whole MiB
+    with Progress(sum(map(cache_bytes, caches)) >> 20, "verify grid caches", unit="MiB") as bar:
+        def advance(n: int) -> None:
+            read[0] += n
+            bar.update(read[0] >> 20)
+            read[0] &= (1 << 20) - 1
+
+        for cache in caches:
+            bad += verify_cache(cache, advance)
+    if bad:
+        raise ValueError(f"{len(bad)} grid cache file(s) failed the full check: "
+                         f"{'; '.join(bad)}; the next command that loads it rebuilds it")
+    print(f"{len(caches)} grid cache(s) intact (every file's CRC-32 as recorded at its build)")
+    return 0
+
+
+def _meta_field(cache, key: str):
+    """A field of a grid cache's meta.json; None when it is unreadable."""
+    try:
+        return json.loads((cache / "meta.json").read_text()).get(key)
+    except (OSError, ValueError, AttributeError):
+        return None
 
 
 def _paths(args) -> int:

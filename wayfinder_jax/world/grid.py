@@ -6,8 +6,10 @@ verifying and loading it (over 400 lines, not split: each part exists for the ca
 A state is one integer: `state = cell_id * 4 + heading_index`, with `cell_id` counting the
 free cells of the region in `[ix, iy]` row-major order. Stored in the user cache directory
 (`cachedir.cache_dir()`), keyed by map sha256 + preset + region + `CACHE_FORMAT_VERSION`,
-and verified on load (shapes, dtypes, CRC-32 of every file): a corrupt or stale cache is
-rebuilt with a warning, never used.
+and checked on load (shapes, dtypes, and the CRC-32 of every file whose size, mtime or inode
+moved since its CRC last matched): a corrupt or stale cache is rebuilt with a warning, never
+used. The quick check misses an edit in place that keeps size, mtime and inode;
+`verify_cache` (`wayfinder cache verify`) recomputes every file's CRC-32.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import shutil
 import warnings
 import zlib
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 
 import jax
@@ -51,6 +54,8 @@ DIRECTIONS = np.array([(1, 0), (0, 1), (-1, 0), (0, -1)], np.int32)  # heading i
 RENDER_BATCH = 256
 NO_DEPTH = Preset("no-depth", Camera(height=0, width=0))
 """The preset of a `transition_grid`: no camera, empty `(N, 0, 0)` depth."""
+NO_CACHE = "none"
+"""The `Grid.build_stamp` of a grid read from no cache."""
 
 
 @dataclass(frozen=True)
@@ -165,6 +170,8 @@ class Grid:
     depth: uint8 `(N, H, W)`; next_state: int32 `(N, 20)`; cells: int32 `(C, 2)` grid
     indices of the free cells, N = 4 C; cell_index: int32 `(NX, NY)`; bound_distance:
     float32 `(N,)` metres from the state's cell to the region bound along its heading.
+    build_stamp: which build of the cache this is (`build_stamp`), `NO_CACHE` for a grid
+    read from no cache (`transition_grid`).
     """
 
     map_name: str
@@ -178,6 +185,7 @@ class Grid:
     cell_index: np.ndarray
     bound_distance: np.ndarray
     path: Path | None = None
+    build_stamp: str = NO_CACHE
 
     @property
     def num_states(self) -> int:
@@ -267,11 +275,14 @@ def grid_path(world: Map, preset: Preset, region: Region) -> Path:
     return cache_dir() / "grids" / f"{path_slug(world.name)}-{preset.name}-{region.key()}-{key}"
 
 
-def _crc_file(path: Path, chunk: int = 1 << 24) -> int:
+def _crc_file(path: Path, advance=None, chunk: int = 1 << 24) -> int:
+    """The CRC-32 of a file's bytes; `advance(n)` after each block read (a progress bar)."""
     crc = 0
     with open(path, "rb") as f:
         while block := f.read(chunk):
             crc = zlib.crc32(block, crc)
+            if advance is not None:
+                advance(len(block))
     return crc
 
 
@@ -309,13 +320,19 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
+def _build_pid(folder: Path) -> int | None:
+    """The PID of the process building into `folder` (`<cache>.tmp<PID>`), else None."""
+    pid = folder.name.rpartition(".tmp")[2]
+    return int(pid) if ".tmp" in folder.name and pid.isdigit() else None
+
+
 def remove_dead_builds(folder: Path) -> list[Path]:
     """Delete the `<cache>.tmp<PID>` folders in `folder` whose building process is gone (an
     interrupted build leaves one, hundreds of MB); the removed paths."""
     removed = []
     for tmp in folder.glob("*.tmp*"):
-        pid = tmp.name.rpartition(".tmp")[2]
-        if tmp.is_dir() and pid.isdigit() and not _pid_alive(int(pid)):
+        pid = _build_pid(tmp)
+        if tmp.is_dir() and pid is not None and not _pid_alive(pid):
             shutil.rmtree(tmp, ignore_errors=True)
             removed.append(tmp)
     return removed
@@ -388,6 +405,7 @@ def build_grid(world: Map, preset: Preset, region: Region, out: Path,
         "origin": list(world.origin),
         "num_states": int(n),
         "crc32": {name: _crc_file(tmp / f"{name}.npy") for name in ARRAYS},
+        "built": datetime.now(UTC).isoformat(),  # each build its own build_stamp
     }
     (tmp / "meta.json").write_text(json.dumps(meta, indent=2))
     _write_stamps(tmp, {name: _stamp(tmp / f"{name}.npy") for name in ARRAYS})
@@ -464,4 +482,40 @@ def load_grid(world: Map | str, preset: Preset | str = "cpu",
         build_grid(world, preset, region, path, show_progress=show_progress)
     arrays = {name: np.load(path / f"{name}.npy", mmap_mode="r" if name == "depth" else None,
                             allow_pickle=False) for name in ARRAYS}
-    return Grid(world.name, world.sha256(), preset, region, world.origin, path=path, **arrays)
+    return Grid(world.name, world.sha256(), preset, region, world.origin, path=path,
+                build_stamp=build_stamp(path), **arrays)
+
+
+def build_stamp(path: Path) -> str:
+    """16 hex digits of the sha256 of the cache's meta.json, which holds its build time and
+    CRCs: every build of a cache has its own, so outcomes keyed by it (`OutcomeStore`) never
+    mix two builds."""
+    return hashlib.sha256((path / "meta.json").read_bytes()).hexdigest()[:16]
+
+
+def grid_caches(root: Path) -> list[Path]:
+    """The finished grid caches in `root` (`cache_dir()/grids`), sorted (no builds in
+    progress: those are `<cache>.tmp<PID>`)."""
+    return sorted(p for p in root.glob("*") if p.is_dir() and _build_pid(p) is None)
+
+
+def cache_bytes(path: Path) -> int:
+    """The bytes `verify_cache` reads: the array files of the cache at `path`."""
+    return sum(f.stat().st_size for name in ARRAYS if (f := path / f"{name}.npy").is_file())
+
+
+def verify_cache(path: Path, advance=None) -> list[str]:
+    """The full check of the cache at `path`: every array file's CRC-32 recomputed against
+    the one meta.json recorded at the build (`advance(n)` per block read). Returns the bad
+    files, each with what is wrong (none: intact); a bad cache's verified.json is removed,
+    so the next load checks it in full and rebuilds it."""
+    try:
+        recorded = json.loads((path / "meta.json").read_text())["crc32"]
+        problems = [f"{path / f'{name}.npy'} fails its CRC-32 check (corrupt)"
+                    for name in ARRAYS
+                    if _crc_file(path / f"{name}.npy", advance) != recorded[name]]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        problems = [f"{path} is unreadable ({type(err).__name__}: {err})"]
+    if problems:
+        (path / VERIFIED_FILE).unlink(missing_ok=True)
+    return problems
