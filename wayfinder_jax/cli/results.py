@@ -29,6 +29,8 @@ def register(sub) -> None:
     source.add_argument("--run", help="run directory of `wayfinder eval --high-level ...`")
     e.add_argument("--policy", default=None, help="the policy the store's outcomes were "
                                                   "flown with (file, `shipped`, `layouts`)")
+    e.add_argument("--low-level", choices=("dqn", "greedy"), default="dqn",
+                   help="greedy: the store's outcomes of the greedy baseline (no --policy)")
     e.add_argument("--map", action="append", required=True,
                    help="benchmark map (repeatable), or 'all' for the five")
     e.add_argument("--label", required=True, help="what the file reports, e.g. 'shipped'")
@@ -80,12 +82,15 @@ def _export(args) -> int:
         from wayfinder_jax.agent.lowlevel import load_low_level_policy
         from wayfinder_jax.agent.policy import SHIPPED_POLICIES
 
-        file = Path(SHIPPED_POLICIES.get(args.policy or "shipped", args.policy))
-        digest = policy_digest(load_low_level_policy("dqn", str(file)))
-        policy_sha = hashlib.sha256(file.read_bytes()).hexdigest()
+        if args.low_level == "greedy":
+            digest = policy_digest(load_low_level_policy("greedy"))
+        else:
+            file = Path(SHIPPED_POLICIES.get(args.policy or "shipped", args.policy))
+            digest = policy_digest(load_low_level_policy("dqn", str(file)))
+            policy_sha = hashlib.sha256(file.read_bytes()).hexdigest()
         rows = [r for m in maps for r in bench.rows_from_store(args.store, m, digest,
                                                                args.preset)]
-        high_level, low_level = "none", "dqn"
+        high_level, low_level = "none", args.low_level
     else:
         from wayfinder_jax.closedloop.eval_dir import read_summary
 
