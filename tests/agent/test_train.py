@@ -393,3 +393,39 @@ def test_train_refuses_an_eval_run_directory(tmp_path, capsys, files, overwrite)
     assert len(err) == 1 and f"{tmp_path} holds " in err[0] and "pass another --out" in err[0]
     assert {p.name: p.read_text() for p in tmp_path.iterdir() if p.name in files} == files
     assert not (tmp_path / "metrics.jsonl").exists()
+
+
+def test_resume_paths_are_canonical_and_counted_once(tmp_path, monkeypatch):
+    """`--resume D D`, `D ./D/ /abs/D`, or a several-seed directory beside one of its seeds:
+    each run directory once (else every chunk trained and logged twice)."""
+    from wayfinder_jax.cli.train import resume_dirs
+
+    monkeypatch.chdir(tmp_path)
+    for d in ("D", "M/seed0", "M/seed1"):
+        (tmp_path / d).mkdir(parents=True)
+        (tmp_path / d / "state.msgpack").write_bytes(b"")
+    assert resume_dirs(["D", "D", "./D/", str(tmp_path / "D")]) == [tmp_path / "D"]
+    assert resume_dirs(["M", "M/seed1", "D"]) == [tmp_path / "M" / "seed0",
+                                                   tmp_path / "M" / "seed1", tmp_path / "D"]
+
+
+def test_the_runner_refuses_one_directory_twice(small_run, tmp_path):
+    with pytest.raises(ValueError, match="run directory .* is named twice"):
+        small_run.resume([tmp_path, tmp_path / "." / ".." / tmp_path.name], show_progress=False)
+    with pytest.raises(ValueError, match="run directory .* is named twice"):
+        small_run([0, 1], run_dirs=[tmp_path, tmp_path], show_progress=False)
+    assert not list(tmp_path.iterdir())  # refused before anything was written
+
+
+@pytest.mark.parametrize("extra", [["--out", "elsewhere"], ["--map", "neighborhood"],
+                                   ["--seeds", "0", "1"], ["--preset", "cpu"],
+                                   ["--overwrite"], ["--profile", "released"],
+                                   ["--layouts", "1"], ["--region", "0", "0", "9", "9"]])
+def test_resume_refuses_the_options_it_would_ignore(tmp_path, capsys, extra):
+    """A resume continues the run as its checkpoint holds it: an option it would ignore,
+    even at its default value, is one line, before any work."""
+    from wayfinder_jax.cli import main
+
+    assert main(["train", "--resume", str(tmp_path), *extra]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"--resume ignores {extra[0]}" in err[0], err

@@ -262,7 +262,7 @@ class TrainingRun:
             raise ValueError(f"minutes must be a positive number (None: no limit), got "
                              f"{minutes!r}")
         if resume is not None:
-            dirs = [Path(d) for d in resume]
+            dirs = _distinct_dirs([Path(d) for d in resume])
             for d in dirs:
                 lock_run_dir(d)
             loaded = [self.load(d) for d in dirs]
@@ -278,8 +278,8 @@ class TrainingRun:
             seeds = list(seeds)
             if not seeds or len(set(seeds)) != len(seeds):
                 raise ValueError(f"seeds must be distinct and at least one, got {seeds}")
-            dirs = [Path(d) if d is not None else None
-                    for d in (run_dirs if run_dirs is not None else [None] * len(seeds))]
+            dirs = _distinct_dirs([Path(d) if d is not None else None for d in (
+                run_dirs if run_dirs is not None else [None] * len(seeds))])
             if len(dirs) != len(seeds):
                 raise ValueError(f"{len(seeds)} seeds but {len(dirs)} run directories")
             states = [self.init(s) for s in seeds]
@@ -386,6 +386,17 @@ class TrainingRun:
                 "reward_per_step": float(m["reward"]) / (self.config.chunk_iterations
                                                          * self.config.env_steps_per_iteration),
                 "wall_s": round(host["wall_s"], 3)}
+
+
+def _distinct_dirs(dirs: list[Path | None]) -> list[Path | None]:
+    """`dirs`; ValueError when two name one directory (`./D` and its absolute path too):
+    its seed would be trained, and each chunk logged, twice."""
+    seen: dict[Path, Path] = {}
+    for d in dirs:
+        if d is not None and seen.setdefault(d.resolve(), d) is not d:
+            raise ValueError(f"the run directory {d.resolve()} is named twice "
+                             f"({seen[d.resolve()]} and {d}); name each run directory once")
+    return dirs
 
 
 def check_trainable(config: TrainConfig) -> None:

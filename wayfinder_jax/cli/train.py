@@ -9,6 +9,13 @@ from pathlib import Path
 
 from wayfinder_jax.cli.arg_types import positive_float, positive_int, seed_value
 
+DEFAULTS = {"map": "neighborhood", "preset": "cpu", "seeds": [0], "profile": "released"}
+"""A new run's options left out; their parser default is None, so a `--resume` beside one
+(which it would ignore) is seen even at this value."""
+NEW_RUN_OPTIONS = ("map", "preset", "out", "region", "seeds", "profile", "layouts",
+                   "overwrite")
+"""Options of a new run: a resume continues its checkpoint's run, and refuses them."""
+
 
 def fields_epilog() -> str:
     """`train --help`'s list of every TrainConfig field with its default and meaning."""
@@ -26,24 +33,26 @@ def register(sub) -> None:
     p = sub.add_parser("train", help="train the low-level DQN policy (fused JAX loop)",
                        epilog=fields_epilog(),
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--map", default="neighborhood", help="map to train on")
-    p.add_argument("--preset", default="cpu", choices=["cpu", "paper"])
+    p.add_argument("--map", help=f"map to train on (default {DEFAULTS['map']})")
+    p.add_argument("--preset", choices=["cpu", "paper"],
+                   help=f"sensor preset (default {DEFAULTS['preset']})")
     p.add_argument("--minutes", type=positive_float,
                    help="stop (and checkpoint) after this wall time (default: no limit)")
     p.add_argument("--resume", metavar="DIR", nargs="+",
                    help="continue the runs saved in these directories (one seed each, or the "
-                        "--out directory of a several-seed run)")
+                        "--out directory of a several-seed run), as their checkpoints hold "
+                        "them: with only --minutes, --quiet and --set total_timesteps=N")
     p.add_argument("--out", metavar="DIR",
                    help="run directory (default runs/<map>-seed<S>); with several seeds, "
                         "one subdirectory seed<S> per seed")
     p.add_argument("--region", nargs=4, type=int, metavar=("X0", "Y0", "X1", "Y1"),
                    help="train inside this world box only (a smaller cache)")
-    p.add_argument("--seeds", "--seed", type=seed_value, nargs="+", default=[0],
-                   metavar="S", help="seeds to train together in one process, each "
-                                     "bit-identical to a run of it alone (default 0)")
-    p.add_argument("--profile", choices=["released", "cpu-hour"], default="released",
-                   help="released: the SB3 defaults; cpu-hour: the one-hour CPU config "
-                        "(docs/policy.md and docs/fidelity.md)")
+    p.add_argument("--seeds", "--seed", type=seed_value, nargs="+", metavar="S",
+                   help="seeds to train together in one process, each bit-identical to a run "
+                        "of it alone (default 0)")
+    p.add_argument("--profile", choices=["released", "cpu-hour"],
+                   help="released (the default): the SB3 defaults; cpu-hour: the one-hour "
+                        "CPU config (docs/policy.md and docs/fidelity.md)")
     p.add_argument("--layouts", type=positive_int, metavar="K",
                    help="train on K layouts of --map's world: the map itself (its training "
                         "split) and the first K-1 training layouts of its family in "
@@ -91,16 +100,26 @@ def family_layouts(map_name: str, k: int | None) -> dict:
 
 
 def resume_dirs(given: list[str]) -> list[Path]:
-    """The run directories of `--resume`: each given directory, or the seed* directories
-    inside a several-seed `--out` directory."""
+    """The run directories of `--resume`, canonical (`Path.resolve`) and each once: each
+    given directory, or the seed* directories inside a several-seed `--out` directory."""
     dirs = []
-    for d in map(Path, given):
+    for d in (Path(g).resolve() for g in given):
         inside = sorted(d.glob("seed*/state.msgpack"))
         if not (d / "state.msgpack").exists() and inside:
             dirs += [p.parent for p in inside]
         else:
             dirs.append(d)
-    return dirs
+    return list(dict.fromkeys(dirs))
+
+
+def refuse_new_run_options(args) -> None:
+    """ValueError naming the first option of a new run (`NEW_RUN_OPTIONS`) given beside
+    `--resume`, which would ignore it."""
+    for name in NEW_RUN_OPTIONS:
+        if getattr(args, name) not in (None, False):
+            raise ValueError(f"--resume ignores --{name}: a resume continues each run as its "
+                             f"checkpoint holds it (its map, preset, seed and directory); "
+                             f"drop --{name}, or start a new run without --resume")
 
 
 def _stored_config(run_dir: Path, overrides: dict):
@@ -125,6 +144,7 @@ def _train(args) -> int:
 
     overrides = parse_overrides(args.set)
     if args.resume:
+        refuse_new_run_options(args)
         dirs = resume_dirs(args.resume)
         configs = [_stored_config(d, overrides) for d in dirs]
         if any(cfg != configs[0] for cfg in configs):
@@ -136,12 +156,13 @@ def _train(args) -> int:
         run = TrainingRun(config, show_progress=not args.quiet)
         results = run.resume(dirs, minutes=args.minutes, show_progress=not args.quiet)
     else:
-        fields = {"map": args.map, "preset": args.preset,
+        map_name = args.map or DEFAULTS["map"]
+        fields = {"map": map_name, "preset": args.preset or DEFAULTS["preset"],
                   "region": tuple(args.region) if args.region else None,
                   **(CPU_HOUR if args.profile == "cpu-hour" else {}),
-                  **family_layouts(args.map, args.layouts), **overrides}
+                  **family_layouts(map_name, args.layouts), **overrides}
         config = TrainConfig.from_json(fields)
-        seeds = args.seeds
+        seeds = args.seeds or DEFAULTS["seeds"]
         if len(set(seeds)) != len(seeds):
             raise ValueError(f"--seeds must be distinct, got {seeds}")
         stem = path_slug(Path(config.map).stem)
