@@ -251,6 +251,35 @@ def test_repeat_rule_is_a_recorded_switch(paths_file, tmp_path, capsys):
     assert "differs in wayfinder" in capsys.readouterr().err
 
 
+PINNED_FLAGS = ("--high-level", "planner", "--limit", "3", "--no-figures", "--no-report")
+
+
+def test_a_run_pins_its_path_set_by_content(paths_file, tmp_path, capsys):
+    import numpy as np
+
+    from wayfinder_jax.paths.records import PathRecords
+
+    file = tmp_path / "set.npz"
+    whole = PathRecords.load(paths_file)
+    whole.save(file)
+    out = tmp_path / "run"
+    assert main(eval_args(file, out, *PINNED_FLAGS)) == 0
+    whole.take(np.arange(0, len(whole), 2)).save(file)  # another set under the same name
+    capsys.readouterr()
+    assert main(eval_args(file, out, *PINNED_FLAGS)) == 2
+    assert "differs in paths_sha256" in capsys.readouterr().err
+    assert len(lines(out / "episodes.jsonl")) == 3  # nothing lost, nothing mixed in
+    sha = json.loads((out / "config.json").read_text())["paths_sha256"]
+    assert len(sha) == 64 and int(sha, 16) >= 0
+
+
+def test_a_run_on_a_path_set_file_says_it_flew_that_file(paths_file, tmp_path):
+    out = tmp_path / "run"
+    assert main(eval_args(paths_file, out, *PINNED_FLAGS)) == 0
+    assert json.loads((out / "config.json").read_text())["split"] == str(paths_file)
+    assert {e["split"] for e in lines(out / "episodes.jsonl")} == {str(paths_file)}
+
+
 # ---------------------------------------------------------------- inputs checked before any work
 # (moved from tests/test_hard_edges.py; their imports are local, so the file's head is as it was)
 

@@ -96,6 +96,12 @@ class EvalOptions:
                                                                        **changes))
 
     @property
+    def flown_split(self) -> str:
+        """What the run flies: the `--paths` file when given (then `--split` names nothing
+        flown), else the committed `--split`."""
+        return self.paths if self.paths is not None else self.split
+
+    @property
     def policy(self) -> str | None:
         """The one DQN policy file of a WayFinder run (None: the shipped policy)."""
         return self.policies[0] if self.policies else None

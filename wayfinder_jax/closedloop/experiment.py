@@ -139,6 +139,15 @@ def load_split(options: EvalOptions, name: str, preset: str) -> LoadedSplit:
     return LoadedSplit(world, records, grid, WayFinderEnv.make_params(grid, pathset))
 
 
+def path_set_sha256(options: EvalOptions) -> str | None:
+    """The `--paths` set's content hash (`PathRecords.content_sha256`), which a run directory
+    pins: another set under the same file name is refused, not mixed in. None for the
+    committed splits (fixed by the code and the map, whose hash each episode carries)."""
+    from wayfinder_jax.paths.records import PathRecords
+
+    return PathRecords.load(options.paths).content_sha256() if options.paths else None
+
+
 def outcome_store(options: EvalOptions):
     """The low level's outcome store: `--store`, else `eval/outcomes.jsonl` in the cache."""
     from wayfinder_jax.agent.evaluate import OutcomeStore
@@ -244,7 +253,8 @@ def run_eval(options: EvalOptions, reporter: Reporter | None = None) -> RunResul
     client = make_client(options)
     label = run_label(client, options.high_level, options.low_level)
     out = Path(options.out) if options.out else default_out(options, label)
-    log = RunLog(out, {"split": options.split, "subset": options.subset, "paths": options.paths,
+    log = RunLog(out, {"split": options.flown_split, "subset": options.subset,
+                       "paths": options.paths, "paths_sha256": path_set_sha256(options),
                        "high_level": options.high_level, "model": client.model,
                        "client_options": client_options(client),
                        "policy": policy_digest(policy), "wayfinder": config.to_json()})
@@ -275,7 +285,7 @@ def run_eval(options: EvalOptions, reporter: Reporter | None = None) -> RunResul
                               config, world=split.world, indices=todo,
                               low_level=([outcomes[i]["success"] for i in todo],
                                          [outcomes[i]["steps"] for i in todo]),
-                              split=options.split, high_level=options.high_level,
+                              split=options.flown_split, high_level=options.high_level,
                               on_episode=log.append, on_state_map=log.save_state_map,
                               query_budget=budget, show_progress=not options.quiet,
                               label=f"{name} {label}")

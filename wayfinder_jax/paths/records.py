@@ -7,6 +7,7 @@ grid of another map or region (`PathRecords.to_pathset`, `start_states`) raises 
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -146,6 +147,14 @@ class PathRecords:
                              f"and every episode runs to it)")
         check_each_path_once(path, cols)
         return cls(meta=meta, **cols)
+
+    def content_sha256(self) -> str:
+        """sha256 of the paths themselves (every column's int32 values, in order; not the
+        meta or the file's bytes): what a run directory pins of its path set."""
+        h = hashlib.sha256()
+        for k in COLUMNS:
+            h.update(k.encode() + b"\0" + np.ascontiguousarray(getattr(self, k), "<i4").tobytes())
+        return h.hexdigest()
 
     def bucket_counts(self) -> dict[str, int]:
         return {name: int(((self.optimal >= lo) & (self.optimal <= hi)).sum())
