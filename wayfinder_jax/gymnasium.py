@@ -236,8 +236,8 @@ def valid_actions(actions, shape: tuple[int, ...]) -> np.ndarray:
     """`actions` as int32 of `shape` when each is a whole number in [0, NUM_ACTIONS);
     ValueError otherwise (NaN, 2.5 or -1 are not actions: NaN passed a range check once)."""
     a = np.asarray(actions)
-    if a.shape != shape or not _whole(a) or (a.size and (a.min() < 0
-                                                         or a.max() >= NUM_ACTIONS)):
+    whole = _whole(a)
+    if a.shape != shape or not whole or (a.size and (a.min() < 0 or a.max() >= NUM_ACTIONS)):
         what = "an integer" if shape == () else f"{shape[0]} integers"
         raise ValueError(f"actions must be {what} in [0, {NUM_ACTIONS}), got {actions!r}")
     return a.astype(np.int32)
