@@ -133,7 +133,8 @@ def _cache_verify(args) -> int:
               f"{cache_dir() / 'grids'}")
         return 0
     bad, read = [], [0]  # read: bytes not yet on the bar, which counts whole MiB
-    with Progress(sum(map(cache_bytes, caches)) >> 20, "verify grid caches", unit="MiB") as bar:
+    total = -(-sum(map(cache_bytes, caches)) >> 20)  # rounded up
+    with Progress(total, "verify grid caches", unit="MiB") as bar:
         def advance(n: int) -> None:
             read[0] += n
             bar.update(read[0] >> 20)
@@ -141,6 +142,7 @@ def _cache_verify(args) -> int:
 
         for cache in caches:
             bad += verify_cache(cache, advance)
+        bar.update(total)  # the last part of a MiB
     if bad:
         raise ValueError(f"{len(bad)} grid cache file(s) failed the full check: "
                          f"{'; '.join(bad)}; the next command that loads it rebuilds it")
