@@ -145,7 +145,7 @@ def _cache_verify(args) -> int:
         bar.update(total)  # the last part of a MiB
     if bad:
         raise ValueError(f"{len(bad)} grid cache file(s) failed the full check: "
-                         f"{'; '.join(bad)}; the next command that loads it rebuilds it")
+                         f"{'; '.join(bad)}; the next command that loads a bad cache rebuilds it")
     print(f"{len(caches)} grid cache(s) intact (every file's CRC-32 as recorded at its build)")
     return 0
 
