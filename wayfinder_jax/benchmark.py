@@ -175,7 +175,8 @@ def read_results(path) -> Results:
 def rows_from_store(store_path, name: str, policy_digest: str, preset: str) -> list[dict]:
     """The low level's rows of map `name`'s split from an outcome store (`wayfinder eval
     --high-level none --store FILE`): the lines of `policy_digest` (`evaluate.policy_digest`)
-    on the benchmark's map version, split and step limit; ResultsError when a path has none."""
+    on the benchmark's map version, split and step limit; ResultsError when a path has none
+    or the lines come from several builds of the map's cache."""
     from wayfinder_jax.agent.evaluate import OutcomeStore
 
     keys = split_keys(name)
@@ -186,6 +187,11 @@ def rows_from_store(store_path, name: str, policy_digest: str, preset: str) -> l
                 name, policy_digest, SPLITS[name].map_sha256, preset, "test", "none",
                 STEP_MULTIPLIER) and rec["path"] in keys:
             found[rec["path"]] = rec
+    builds = sorted({str(r.get("cache")) for r in found.values()})
+    if len(builds) > 1:
+        raise ResultsError(f"{store_path}: {name}'s outcomes were flown on {len(builds)} builds "
+                           f"of its cache ({', '.join(builds)}); export from a store of one "
+                           f"build (a new --store file)")
     missing = len(keys) - len(found)
     if missing:
         raise ResultsError(f"{store_path}: {missing} of {name}'s {len(keys)} test paths have no "

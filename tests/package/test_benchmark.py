@@ -129,3 +129,29 @@ def test_cli_validate_exits_1_with_one_line_per_problem(tmp_path, capsys):
     assert lines[1] == "neighborhood: path '0,0,0->5,5' is not in the split"
     assert lines[-1] == f"... and {1115 - bench.MAX_PROBLEM_LINES} more"
     assert len(lines) == bench.MAX_PROBLEM_LINES + 2
+
+
+def _store_line(key, optimal, cache="c1", policy="p1", success=True):
+    return {"cache": cache, "final_distance": 0.0, "high_level": "none", "limit": 8 * optimal,
+            "map": "neighborhood", "map_sha256": N.map_sha256, "multiplier": 8.0,
+            "optimal": optimal, "path": key, "policy": policy, "preset": "cpu",
+            "region": [-240, -240, 240, 240], "split": "test", "steps": optimal,
+            "success": success}
+
+
+def test_rows_from_a_store_take_one_policy_on_one_cache_build(tmp_path):
+    keys = bench.split_keys("neighborhood")
+    lines = [_store_line(k, o, success=i % 3 > 0) for i, (k, o) in enumerate(keys.items())]
+    lines.append(_store_line(next(iter(keys)), 2, policy="other"))  # another policy: ignored
+    store = tmp_path / "store.jsonl"
+    store.write_text("".join(json.dumps(line) + "\n" for line in lines))
+    rows = bench.rows_from_store(store, "neighborhood", "p1", "cpu")
+    assert len(rows) == 1110 and sum(r["success"] for r in rows) == 740
+    assert {r["queries"] for r in rows} == {0} and {r["low_level_success"] for r in rows} == {None}
+    mixed = [dict(line, cache="c2") if i % 2 else line for i, line in enumerate(lines)]
+    store.write_text("".join(json.dumps(line) + "\n" for line in mixed))
+    with pytest.raises(bench.ResultsError, match="2 builds of its cache"):
+        bench.rows_from_store(store, "neighborhood", "p1", "cpu")
+    store.write_text("".join(json.dumps(line) + "\n" for line in lines[:1000]))
+    with pytest.raises(bench.ResultsError, match="110 of neighborhood's 1110 test paths"):
+        bench.rows_from_store(store, "neighborhood", "p1", "cpu")
