@@ -42,7 +42,7 @@ from wayfinder_jax.config import (
     REACH_RADIUS_M,
 )
 from wayfinder_jax.paths.generate import LEVELS, make_paths
-from wayfinder_jax.paths.pathset import PathSet, sample_path
+from wayfinder_jax.paths.pathset import PathSet, sample_path, step_limit
 from wayfinder_jax.world.grid import Grid, load_grid, poses_of_states
 
 MINI_LEVELS = range(2, 7)
@@ -90,6 +90,11 @@ class EnvParams:
     state_xy: jax.Array  # float32 (N, 2)
     bound_distance: jax.Array  # float32 (N,)
     paths: PathSet
+    max_steps_in_episode: int
+    """The longest episode `reset` draws (gymnax's field; its `RolloutWrapper` scans this
+    many steps): a drawn path's limit is min(ceil(step_multiplier x optimal), this).
+    `params_from_tables` sets the path set's longest limit, so by default it cuts nothing;
+    `reset_to`'s explicit limits and the trainer's own sampler ignore it."""
     step_penalty: float = 1.0
     distance_weight: float = 1.0
     reach_bonus: float = 40.0
@@ -274,9 +279,16 @@ def _observation(params: EnvParams, env_state: EnvState, view: tuple[str, str, s
     return flat_observation(obs) if obs_mode == "flat" else obs
 
 
+def draw_episode(key, params: EnvParams) -> EnvState:
+    """The first state of a path drawn from `params.paths`, its limit capped at
+    `params.max_steps_in_episode`."""
+    start, goal, limit = sample_path(key, params.paths, params.step_multiplier)
+    return start_state(start, goal, jnp.minimum(limit, params.max_steps_in_episode))
+
+
 @functools.partial(jax.jit, static_argnames=("view",))
 def _reset(key, params: EnvParams, view: tuple[str, str, str]):
-    env_state = start_state(*sample_path(key, params.paths, params.step_multiplier))
+    env_state = draw_episode(key, params)
     return _observation(params, env_state, view), env_state
 
 
@@ -286,7 +298,7 @@ def _auto_reset_step(key, env_state: EnvState, action, params: EnvParams,
     _, key_reset = jax.random.split(key)
     new, reward, terminated, truncated, info = WayFinderEnv.transition(env_state, action,
                                                                        params)
-    fresh = start_state(*sample_path(key_reset, params.paths, params.step_multiplier))
+    fresh = draw_episode(key_reset, params)
     done = terminated | truncated
     nxt = tree_where(done, fresh, new)
     obs = _observation(params, nxt, view)  # after the auto-reset
@@ -309,8 +321,10 @@ def check_episode_inputs(num_states: int, paths: PathSet, constants: dict) -> No
         if (not isinstance(value, numbers.Real) or isinstance(value, bool)
                 or not math.isfinite(float(value))):
             raise ValueError(f"{name} must be a finite number, got {value!r}")
-        if name in ("reach_radius", "step_multiplier") and value <= 0:
+        if name in ("reach_radius", "step_multiplier", "max_steps_in_episode") and value <= 0:
             raise ValueError(f"{name} must be > 0, got {value!r}")
+        if name == "max_steps_in_episode" and value != int(value):
+            raise ValueError(f"{name} must be a whole number of steps, got {value!r}")
 
 def device_array(array) -> jax.Array:
     """`array` on the device. A read-only one (the cache's memory-mapped depth file) is
@@ -321,14 +335,23 @@ def device_array(array) -> jax.Array:
     return jnp.asarray(host) if host.flags.writeable else jax.device_put(host)
 
 
+def longest_limit(paths: PathSet, step_multiplier: float) -> int:
+    """The longest step limit a draw from `paths` can have (1 for an empty path set)."""
+    optimal = np.asarray(paths.optimal)
+    return max(1, int(step_limit(int(optimal.max()), step_multiplier)) if optimal.size else 1)
+
+
 def params_from_tables(depth, next_state, state_xy, bound_distance, paths: PathSet,
                        **constants) -> EnvParams:
     """`EnvParams` of a cache's host tables (depth `(N, H, W)` through `device_array`, the
-    rest copied to the device); `make_params` and `layouts.stack_layouts` check their inputs
-    first."""
+    rest copied to the device); `max_steps_in_episode` defaults to the path set's
+    `longest_limit`. `make_params` and `layouts.stack_layouts` check their inputs first."""
+    multiplier = constants.get("step_multiplier", EnvParams.step_multiplier)
+    longest = int(constants.pop("max_steps_in_episode", longest_limit(paths, multiplier)))
     return EnvParams(depth=device_array(depth), next_state=jnp.asarray(next_state),
                      state_xy=jnp.asarray(state_xy),
-                     bound_distance=jnp.asarray(bound_distance), paths=paths, **constants)
+                     bound_distance=jnp.asarray(bound_distance), paths=paths,
+                     max_steps_in_episode=longest, **constants)
 
 
 class WayFinderEnv:
@@ -448,8 +471,8 @@ class WayFinderEnv:
         return self.is_terminated(env_state, params)
 
     def is_truncated(self, env_state: EnvState, params: EnvParams) -> jax.Array:
-        """The episode's own limit `state.max_steps` (gymnax: params.max_steps_in_episode);
-        a step that reaches the goal is not truncated."""
+        """The episode's own limit `state.max_steps` (drawn capped at
+        `params.max_steps_in_episode`); a step that reaches the goal is not truncated."""
         return (env_state.time >= env_state.max_steps) & ~self.is_terminated(env_state, params)
 
     def discount(self, env_state: EnvState, params: EnvParams) -> jax.Array:

@@ -261,7 +261,8 @@ def test_make_params_refuses_what_no_episode_can_use(mini_grid):
     with pytest.raises(ValueError, match="path 1 has goal"):
         WayFinderEnv.from_grid(mini_grid, nan)
     for name, value in (("reach_radius", float("nan")), ("step_multiplier", -1.0),
-                        ("reach_radius", 0.0), ("step_penalty", float("inf"))):
+                        ("reach_radius", 0.0), ("step_penalty", float("inf")),
+                        ("max_steps_in_episode", 0), ("max_steps_in_episode", 2.5)):
         with pytest.raises(ValueError, match=name):
             WayFinderEnv.make_params(mini_grid, good, **{name: value})
 

@@ -218,3 +218,26 @@ def test_import_wayfinder_registers_without_importing_gymnax():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.split()
     assert out == ["False", "True"]
+
+
+def test_gymnax_rollout_wrapper_runs_for_max_steps_in_episode(params):
+    """gymnax's own `RolloutWrapper` scans `params.max_steps_in_episode` steps: the longest
+    limit a reset draws (ceil(4 x the longest optimal count)), so each rollout holds one
+    whole first episode; lowering the field caps the limits `reset` draws."""
+    from gymnax.experimental import RolloutWrapper
+
+    longest = int(np.ceil(4.0 * int(np.max(np.asarray(params.paths.optimal)))))
+    assert params.max_steps_in_episode == longest == 24  # levels 2-6 on mini
+    rollout = RolloutWrapper(env=WayFinderEnv(params, obs_mode="flat"))
+    assert rollout.num_env_steps == longest
+    obs, action, reward, next_obs, done, cum_return = rollout.batch_rollout(
+        jax.random.split(jax.random.PRNGKey(0), 3), None)
+    assert obs.shape == (3, longest, FLAT) and done.shape == (3, longest)
+    first_end = np.argmax(np.asarray(done), axis=1)
+    assert np.asarray(done).any(axis=1).all()  # every first episode ends in the scan
+    np.testing.assert_allclose(np.asarray(cum_return)[:, 0], [
+        float(np.asarray(reward)[i, :first_end[i] + 1].sum()) for i in range(3)], rtol=1e-5)
+    capped = params.replace(max_steps_in_episode=3)
+    _, states = jax.vmap(WayFinderEnv(capped).reset, in_axes=(0, None))(
+        jax.random.split(jax.random.PRNGKey(1), 32), capped)
+    assert int(states.max_steps.max()) == 3
