@@ -364,3 +364,19 @@ def test_accounting_totals_per_map_model_and_server():
     assert acc["per_server"] == {
         a: {"queries": 1, "errors": 1, "latency_p50_s": 1.0, "latency_p95_s": 1.0},
         b: {"queries": 1, "errors": 0, "latency_p50_s": 3.0, "latency_p95_s": 3.0}}
+
+
+def test_accounting_counts_the_queries_of_abandoned_episodes():
+    """An episode a budget stop left in flight was answered: its queries are paid for."""
+    from wayfinder_jax.closedloop.metrics import accounting
+    from wayfinder_jax.closedloop.records import AbandonedEpisode
+
+    done = record("p0", True, 4, False, 9, queries=[query("accepted", 1.0, 0.1, server="s")])
+    left = AbandonedEpisode("blocks", "p1", 1, "ollama", "gemma3:27b", [
+        query("rejected", 2.0, 0.1, server="s"), query("accepted", 4.0, 0.1, server="s")])
+    assert AbandonedEpisode.from_json(json.loads(json.dumps(left.to_json()))) == left
+    acc = accounting([done], [left])
+    assert acc["total"]["queries"] == 3 and acc["total"]["wall_s"] == 7.0
+    assert acc["abandoned"]["queries"] == 2 and acc["per_map"]["blocks"]["queries"] == 2
+    assert acc["per_server"]["s"]["queries"] == 3
+    assert accounting([done])["abandoned"]["queries"] == 0

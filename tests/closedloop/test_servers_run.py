@@ -9,7 +9,7 @@ import pytest
 from fake_llm_server import FakeLLMServer
 
 from wayfinder_jax.cli import main
-from wayfinder_jax.cli.eval import BUDGET_EXIT
+from wayfinder_jax.cli.eval import BUDGET_EXIT, STALLED_EXIT
 
 DELIVERY = {"server", "retries", "server_errors", "latency_s", "overhead_s"}
 """Query fields that say how an answer was delivered, not what it was."""
@@ -122,6 +122,33 @@ def test_a_query_budget_stops_cleanly_and_the_same_command_resumes(mini_paths_fi
     assert json.loads((part / "summary.json").read_text())["stopped"] is None
     index = part / "report" / "index.html"  # each eval writes the run's report
     assert index.is_file() and f"report: {index}" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_a_budget_that_finishes_nothing_says_so_and_every_answer_is_counted(mini_paths_file,
+                                                                          tmp_path, capsys):
+    out = tmp_path / "run"
+
+    def command(budget: int) -> tuple[int, str, int]:
+        """Exit status, stderr and the accounting's total after one command."""
+        rc = main(args(mini_paths_file, out, "--high-level", "ollama", "--url", server.url,
+                       "--limit", "30", "--no-report", "--max-queries-total", str(budget)))
+        total = json.loads((out / "summary.json").read_text())["accounting"]["total"]
+        return rc, capsys.readouterr().err, total["queries"]
+
+    with FakeLLMServer() as server:
+        rc, err, counted = command(6)  # the first command finishes the easy paths
+        assert rc == BUDGET_EXIT and "the same command resumes" in err
+        assert counted == server.count("/api/chat") == 6  # in-flight episodes' included
+        done = len(outcomes(out))
+        rc, err, counted = command(6)  # the rest need more than 6 queries to finish one
+        assert rc == STALLED_EXIT and "the same command resumes" not in err
+        assert "no episode finished, so the same command would stop here again" in err
+        assert len(outcomes(out)) == done and counted == server.count("/api/chat") > 6
+        enough = int(err.split("--max-queries-total ")[-1].split()[0])
+        assert f"{enough} is sure to finish one ({30 - done} episodes in flight x " \
+               f"--max-queries 10" in err
+        assert command(enough)[0] in (0, BUDGET_EXIT) and len(outcomes(out)) > done
 
 
 def test_servers_file_is_read_and_checked(tmp_path, capsys):

@@ -87,7 +87,8 @@ def add_eval_arguments(p, *, suite: bool = False) -> None:
                    help="stop cleanly before the round of queries that would take this "
                         "command past N queries (all maps together; exit status 3): the "
                         "finished episodes are saved and the same command resumes, with N "
-                        "more")
+                        "more; exit status 4 when no episode finished (the same command "
+                        "would stop there again: the message says what N would not)")
     g.add_argument("--no-check", action="store_true",
                    help="ollama / openai: skip asking the server for the model before the "
                         "run starts")
@@ -173,12 +174,14 @@ def _eval(args) -> int:
     sys.stdout.flush()
     if result.stopped:
         print(f"wayfinder eval: {result.stopped}.", file=sys.stderr)
-        return BUDGET_EXIT
+        return STALLED_EXIT if result.stalled else BUDGET_EXIT
     return 0
 
 
 BUDGET_EXIT = 3
 """`wayfinder eval`'s exit status when `--max-queries-total` stopped it (resumable)."""
+STALLED_EXIT = 4
+"""... and when that stop finished no episode: the same command would stop there again."""
 
 
 def _print_servers(out: Path) -> None:

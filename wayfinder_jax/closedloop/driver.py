@@ -28,7 +28,7 @@ import numpy as np
 
 from wayfinder_jax.agent.evaluate import path_key
 from wayfinder_jax.agent.lowlevel import low_level_name
-from wayfinder_jax.closedloop.records import EpisodeRecord, QueryRecord
+from wayfinder_jax.closedloop.records import AbandonedEpisode, EpisodeRecord, QueryRecord
 from wayfinder_jax.closedloop.rollout import (
     EVENT_TRIGGER,
     EVENT_WAYPOINT_REACHED,
@@ -58,12 +58,21 @@ from wayfinder_jax.world.grid import poses_of_states
 
 
 class LoopAborted(RuntimeError):
-    """The high-level client failed in a way the loop cannot carry on from."""
+    """The high-level client failed in a way the loop cannot carry on from. `abandoned`:
+    the answered queries of the episodes it left in flight (`AbandonedEpisode`)."""
+
+    abandoned: list[AbandonedEpisode] = []
 
 
 class QueryBudgetReached(RuntimeError):
     """The next round of queries would go over `query_budget`: the run stops there, every
-    episode finished before it handed to `on_episode`."""
+    episode finished before it handed to `on_episode`. `abandoned`: the answered queries of
+    the episodes in flight (flown again from their start on resume); `in_flight`: how many
+    episodes the loop flies at once (`slots`, or fewer paths): while none has finished, at
+    most `in_flight * max_queries` queries are asked, so that budget is sure to finish one."""
+
+    abandoned: list[AbandonedEpisode] = []
+    in_flight: int = 0
 
 
 RECOVERABLE = (LLMBadResponse, LLMCutOff)
@@ -137,7 +146,8 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
     round is never cut, so the outcomes are those of an unlimited run up to there).
     `final_maps` adds each episode's final ray-traced map (`record.final_map`); it
     needs every episode in its own slot. Raises LoopAborted on a fatal client error after
-    every finished episode has gone to `on_episode`.
+    every finished episode has gone to `on_episode`; both errors carry the queries of the
+    episodes left in flight (`abandoned`).
     """
     region = grid.region
     origin, bounds = region.origin, region.bounds
@@ -217,7 +227,15 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
                 if not np.asarray(slots.pool.active).any():
                     break
                 continue  # max_iterations reached
-            accept, waypoint, left = host.answer(waiting, slots, out)
+            try:
+                accept, waypoint, left = host.answer(waiting, slots, out)
+            except (QueryBudgetReached, LoopAborted) as err:
+                err.abandoned = [AbandonedEpisode(
+                    base["map"], path_key(records, i), int(indices[i]), base["backend"],
+                    base["model"], host.queries[i])
+                    for i in range(n) if not reported[i] and host.queries[i]]
+                err.in_flight = min(n, pool_size)
+                raise
             b = int(slots.waiting.shape[0])
             acc = np.zeros(b, bool)
             acc[waiting] = accept
@@ -276,7 +294,6 @@ class _HostRound:
         # several servers (`ServerPool`) take `max_in_flight` each
         self.in_flight = getattr(client, "capacity", None) or config.max_in_flight
         self.budget = budget  # queries still allowed (None: no limit)
-        self.sent = 0
 
     def _contexts(self, waiting, slots, out) -> tuple[np.ndarray, np.ndarray, list]:
         """Episode `(W,)`, step `(W,)` and `QueryContext` of every waiting slot."""
@@ -303,13 +320,9 @@ class _HostRound:
     def _ask(self, queries: list[Query], contexts: list[QueryContext]) -> list:
         if self.budget is not None:
             if len(queries) > self.budget:
-                hint = ("" if self.sent else " (a budget smaller than one round makes no "
-                        "progress: give more, or fewer --slots)")
                 raise QueryBudgetReached(f"the query budget is reached: {self.budget} "
-                                         f"queries left, the next round asks "
-                                         f"{len(queries)}{hint}")
+                                         f"queries left, the next round asks {len(queries)}")
             self.budget -= len(queries)
-        self.sent += len(queries)
         return query_many(self.client, [(q.prompt, q.image_png, ctx) for q, ctx in
                                         zip(queries, contexts, strict=True)],
                           self.in_flight)

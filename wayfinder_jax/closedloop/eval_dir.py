@@ -2,6 +2,9 @@
 
     RUN/config.json       what the run is (split, subset, policy digest, client, settings)
     RUN/episodes.jsonl    one `EpisodeRecord.to_json()` line per finished episode
+    RUN/abandoned.jsonl   one `AbandonedEpisode.to_json()` line per episode a stop left in
+                          flight: its answered queries, in the accounting though it is flown
+                          again on resume
     RUN/low_level.json    per map, path key -> the low level's success on every path considered
     RUN/summary.json      the table rows, per-map summaries, `accounting` (what the queries
                           cost per map, model and server) and `stopped` (a query budget's
@@ -27,10 +30,11 @@ import os
 import warnings
 from pathlib import Path
 
-from wayfinder_jax.closedloop.records import EpisodeRecord
+from wayfinder_jax.closedloop.records import AbandonedEpisode, EpisodeRecord
 from wayfinder_jax.rundir import lock_run_dir, refuse_other_run, usable_run_dir, write_atomic
 
 EPISODES_FILE = "episodes.jsonl"
+ABANDONED_FILE = "abandoned.jsonl"
 CONFIG_FILE = "config.json"
 LOW_LEVEL_FILE = "low_level.json"
 SUMMARY_FILE = "summary.json"
@@ -72,6 +76,11 @@ class RunLog:
             write_atomic(config_path, (json.dumps(config, indent=2, sort_keys=True) + "\n")
                          .encode())
         self.records = load_episodes(self.episodes_path, repair=True)
+        self.abandoned_path = self.dir / ABANDONED_FILE
+        self.abandoned = [a for _, a in json_lines(
+            self.abandoned_path, AbandonedEpisode.from_json, "an abandoned episode's queries",
+            "an abandoned-queries file", repair=True)]
+        self.appended = 0  # episodes this command finished
         self._saved: set[str] = set()  # state maps already in state_maps/
 
     @staticmethod
@@ -104,8 +113,8 @@ class RunLog:
 
     @property
     def queries_asked(self) -> int:
-        """Queries of the finished episodes."""
-        return sum(len(r.queries) for r in self.records)
+        """Queries answered into this directory: the finished episodes' and the abandoned."""
+        return sum(len(r.queries) for r in [*self.records, *self.abandoned])
 
     def save_state_map(self, sha256: str, png: bytes) -> None:
         """Keep one state map sent as `state_maps/<sha256>.png` (`write_atomic`; once per
@@ -120,17 +129,33 @@ class RunLog:
     def append(self, record: EpisodeRecord) -> None:
         """Append one finished episode (flushed, fsynced); ValueError when the disk refuses
         it (full, read-only): the episodes before it are kept, and rerunning resumes."""
-        line = json.dumps(record.to_json(), sort_keys=True, allow_nan=False) + "\n"
-        try:
-            with open(self.episodes_path, "a") as f:
-                f.write(line)
-                f.flush()
-                os.fsync(f.fileno())
-        except OSError as err:
-            raise ValueError(f"{self.episodes_path}: an episode could not be written "
-                             f"({err.strerror}); the {len(self.records)} episodes before it "
-                             f"are kept: free space and rerun the same command to resume") from err
+        _append_lines(self.episodes_path, [record], "an episode",
+                      f"the {len(self.records)} episodes before it are kept")
         self.records.append(record)
+        self.appended += 1
+
+    def append_abandoned(self, abandoned: list[AbandonedEpisode]) -> None:
+        """Append the queries of episodes a stop left in flight (flushed, fsynced), so the
+        accounting of every later command counts them; ValueError like `append`."""
+        if abandoned:
+            _append_lines(self.abandoned_path, abandoned, "the queries of abandoned episodes",
+                          f"the {len(self.records)} finished episodes are kept")
+            self.abandoned += abandoned
+
+
+def _append_lines(path: Path, records: list, what: str, kept: str) -> None:
+    """Append one `to_json()` line per record to `path`, flushed and fsynced; ValueError
+    saying what is kept when the disk refuses it (full, read-only)."""
+    text = "".join(json.dumps(r.to_json(), sort_keys=True, allow_nan=False) + "\n"
+                   for r in records)
+    try:
+        with open(path, "a") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+    except OSError as err:
+        raise ValueError(f"{path}: {what} could not be written ({err.strerror}); {kept}: free "
+                         f"space and rerun the same command to resume") from err
 
 
 def _pinned(config: dict) -> dict:
@@ -142,36 +167,12 @@ def _pinned(config: dict) -> dict:
 
 
 def load_episodes(path: Path, *, repair: bool = False) -> list[EpisodeRecord]:
-    """Records of an episodes JSONL. A torn last line is dropped with a warning (and cut
-    off the file when `repair`); a malformed line elsewhere, or valid JSON that is not an
-    episode record (`EpisodeRecord.from_json`), raises ValueError naming the line and what
-    is wrong; a line repeating an earlier episode (`EpisodeRecord.key`) is counted once,
-    with a warning."""
-    if not path.exists():
-        return []
-    data = path.read_bytes()
-    records, good, number = [], 0, 0
-    first_line: dict[tuple, int] = {}
-    for line in data.splitlines(keepends=True):
-        try:
-            if not line.endswith(b"\n"):
-                raise ValueError("no newline")
-            record = json.loads(line)
-        except ValueError:
-            if data[good + len(line):].strip():
-                raise ValueError(f"{path}: line {number + 1} is not valid JSON") from None
-            warnings.warn(f"{path}: dropping a torn last line ({len(line)} bytes) from an "
-                          "interrupted run", stacklevel=3)
-            if repair:
-                with open(path, "r+b") as f:
-                    f.truncate(good)
-            break
-        number += 1
-        try:
-            record = EpisodeRecord.from_json(record)
-        except ValueError as err:
-            raise ValueError(f"{path}: line {number} is valid JSON but not an episode record "
-                             f"({err}); the file was edited or is not an episodes file") from None
+    """Records of an episodes JSONL (`json_lines`: a torn last line dropped, a bad line
+    elsewhere refused); a line repeating an earlier episode (`EpisodeRecord.key`) is counted
+    once, with a warning."""
+    records, first_line = [], {}
+    for number, record in json_lines(path, EpisodeRecord.from_json, "an episode record",
+                                     "an episodes file", repair=repair):
         key = record.key
         if key in first_line:
             warnings.warn(f"{path}: line {number} repeats the episode of line "
@@ -180,8 +181,40 @@ def load_episodes(path: Path, *, repair: bool = False) -> list[EpisodeRecord]:
         else:
             first_line[key] = number
             records.append(record)
-        good += len(line)
     return records
+
+
+def json_lines(path: Path, parse, what: str, kind: str, *, repair: bool = False) -> list:
+    """`(line number, parse(object))` of every line of a JSONL file ([] without it). A torn
+    last line is dropped with a warning (and cut off the file when `repair`); a malformed
+    line elsewhere, or valid JSON that `parse` refuses (ValueError), raises ValueError naming
+    the line and what is wrong (`what` a line should be, `kind` of file)."""
+    if not path.exists():
+        return []
+    data = path.read_bytes()
+    parsed, good, number = [], 0, 0
+    for line in data.splitlines(keepends=True):
+        try:
+            if not line.endswith(b"\n"):
+                raise ValueError("no newline")
+            obj = json.loads(line)
+        except ValueError:
+            if data[good + len(line):].strip():
+                raise ValueError(f"{path}: line {number + 1} is not valid JSON") from None
+            warnings.warn(f"{path}: dropping a torn last line ({len(line)} bytes) from an "
+                          "interrupted run", stacklevel=4)
+            if repair:
+                with open(path, "r+b") as f:
+                    f.truncate(good)
+            break
+        number += 1
+        try:
+            parsed.append((number, parse(obj)))
+        except ValueError as err:
+            raise ValueError(f"{path}: line {number} is valid JSON but not {what} ({err}); "
+                             f"the file was edited or is not {kind}") from None
+        good += len(line)
+    return parsed
 
 
 def read_low_level_outcomes(out: Path) -> dict[str, dict[str, bool]]:

@@ -72,6 +72,8 @@ class RunResult:
     """Why the run stopped before every path was flown (`--max-queries-total`), or None."""
     report: Path | None = None
     """`RUN/report/index.html` (None: `--no-report`, or it could not be written)."""
+    stalled: bool = False
+    """The budget stopped a command that finished no episode (`budget_stop`)."""
 
 
 @dataclass(frozen=True)
@@ -262,7 +264,7 @@ def run_eval(options: EvalOptions, reporter: Reporter | None = None) -> RunResul
     store = outcome_store(options)
     reporter.run_started(out, label, options, log.episodes_path)
     per_map: dict[str, MapResult] = {}
-    budget, stopped = options.max_queries_total, None
+    budget, stopped, stalled = options.max_queries_total, None, False
     for name in options.maps:
         if stopped:
             break
@@ -290,13 +292,12 @@ def run_eval(options: EvalOptions, reporter: Reporter | None = None) -> RunResul
                               query_budget=budget, show_progress=not options.quiet,
                               label=f"{name} {label}")
             except LoopAborted as err:
+                log.append_abandoned(err.abandoned)
                 raise LoopAborted(f"{err}\n{len(log.records)} finished episodes are saved in "
                                   f"{log.episodes_path}") from err
             except QueryBudgetReached as err:
-                stopped = (f"stopped before {name}'s next round: {err} (--max-queries-total "
-                           f"{options.max_queries_total}); the {len(log.records)} finished "
-                           f"episodes are saved in {log.episodes_path}, and the same command "
-                           f"resumes the run")
+                log.append_abandoned(err.abandoned)
+                stopped, stalled = budget_stop(name, err, options, log)
             if budget is not None:
                 budget -= log.queries_asked - asked_before
         ref = [r for r in reference if r.map == name] if reference is not None else None
@@ -319,9 +320,28 @@ def run_eval(options: EvalOptions, reporter: Reporter | None = None) -> RunResul
     written.insert(0, write_summary(out, {
         "label": label, "low_level": options.low_level, "maps": everything,
         "wall_s": round(wall, 3), "config": config.to_json(), "rows": rows,
-        "accounting": accounting(log.records), "stopped": stopped}))
+        "accounting": accounting(log.records, log.abandoned), "stopped": stopped}))
     report = None if options.no_report else _write_report(out)
-    return RunResult(out, label, per_map, rows, tables, written, wall, stopped, report)
+    return RunResult(out, label, per_map, rows, tables, written, wall, stopped, report, stalled)
+
+
+def budget_stop(name: str, err, options: EvalOptions, log) -> tuple[str, bool]:
+    """Why a run stopped at its query budget (`QueryBudgetReached` on map `name`), and
+    whether the command finished no episode: then a rerun with the same budget would spend
+    it on the same episodes and stop at the same place, so it says what budget would not."""
+    spent = sum(len(a.queries) for a in err.abandoned)
+    head = (f"stopped before {name}'s next round: {err} (--max-queries-total "
+            f"{options.max_queries_total}); the {spent} queries of the {len(err.abandoned)} "
+            f"episodes in flight are in the accounting, and those episodes are flown again "
+            f"from their start")
+    if log.appended:
+        return (f"{head}; the {len(log.records)} finished episodes are saved in "
+                f"{log.episodes_path}, and the same command resumes the run"), False
+    enough = err.in_flight * options.wayfinder.max_queries
+    return (f"{head}; no episode finished, so the same command would stop here again: "
+            f"--max-queries-total {enough} is sure to finish one ({err.in_flight} episodes "
+            f"in flight x --max-queries {options.wayfinder.max_queries}; fewer --slots "
+            f"need less)"), True
 
 
 def _write_report(out: Path) -> Path | None:

@@ -18,7 +18,12 @@ from collections import Counter
 import numpy as np
 
 from wayfinder_jax.agent.evaluate import summarize
-from wayfinder_jax.closedloop.records import DECISIONS, EpisodeRecord, QueryRecord
+from wayfinder_jax.closedloop.records import (
+    DECISIONS,
+    AbandonedEpisode,
+    EpisodeRecord,
+    QueryRecord,
+)
 from wayfinder_jax.intervals import ci95
 
 
@@ -154,13 +159,14 @@ def _account(queries: list[QueryRecord]) -> dict:
     }
 
 
-def accounting(records: list[EpisodeRecord]) -> dict:
-    """What a run's queries cost: `_account` totals per map and per model (the model that
-    answered; a query without an answer: the run's `model`, else its backend), and per
-    server its answered queries, its errors (queries it failed that another server then
-    answered, or that failed everywhere) and the latency p50 / p95 of its answers. `wall_s`
-    sums each query's client wall time."""
-    pairs = [(r, q) for r in records for q in r.queries]
+def accounting(records: list[EpisodeRecord], abandoned: list[AbandonedEpisode] = ()) -> dict:
+    """What a run's queries cost, those of the episodes a stop `abandoned` in flight included
+    (they were answered; `abandoned` totals them apart): `_account` totals per map and per
+    model (the model that answered; a query without an answer: the run's `model`, else its
+    backend), and per server its answered queries, its errors (queries it failed that another
+    server then answered, or that failed everywhere) and the latency p50 / p95 of its answers.
+    `wall_s` sums each query's client wall time."""
+    pairs = [(r, q) for r in [*records, *abandoned] for q in r.queries]
 
     def grouped(key) -> dict:
         groups: dict[str, list] = {}
@@ -179,6 +185,8 @@ def accounting(records: list[EpisodeRecord]) -> dict:
                         "latency_p50_s": _percentile(s["latencies"], 50),
                         "latency_p95_s": _percentile(s["latencies"], 95)}
                   for url, s in sorted(servers.items())}
-    return {"total": _account([q for _, q in pairs]), "per_map": grouped(lambda r, q: r.map),
+    return {"total": _account([q for _, q in pairs]),
+            "abandoned": _account([q for a in abandoned for q in a.queries]),
+            "per_map": grouped(lambda r, q: r.map),
             "per_model": grouped(lambda r, q: q.model or r.model or r.backend),
             "per_server": per_server}

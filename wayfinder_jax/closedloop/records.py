@@ -142,6 +142,40 @@ class EpisodeRecord:
             raise ValueError(str(err)) from None
 
 
+@dataclass(frozen=True)
+class AbandonedEpisode:
+    """The queries of an episode a run stopped in flight (a query budget, a dead server):
+    answered, so they are in the run's accounting, though the episode is flown again from its
+    start on resume. One `to_json()` per line of `abandoned.jsonl`."""
+
+    map: str
+    path: str
+    index: int
+    backend: str
+    model: str | None
+    queries: list[QueryRecord]
+
+    def to_json(self) -> dict:
+        return {"version": RECORD_VERSION, **asdict(self)}
+
+    @classmethod
+    def from_json(cls, d: Any) -> AbandonedEpisode:
+        """The record of one JSON object; ValueError saying what is wrong with it."""
+        if not isinstance(d, dict) or d.get("version") != RECORD_VERSION:
+            raise ValueError(f"not an object of version {RECORD_VERSION}")
+        body = {k: v for k, v in d.items() if k != "version"}
+        try:
+            if not (isinstance(body["map"], str) and isinstance(body["path"], str)
+                    and isinstance(body["queries"], list)):
+                raise TypeError("map and path are not strings or queries not a list")
+            queries = [_query(q, RECORD_VERSION) for q in body.pop("queries")]
+            return cls(**body, queries=queries)
+        except KeyError as err:
+            raise ValueError(f"no field {err}") from None
+        except TypeError as err:
+            raise ValueError(str(err)) from None
+
+
 _CHECKED = {"map": str, "path": str, "index": int, "optimal": int, "steps": int,
             "success": bool, "region": list, "queries": list, "trajectory": list,
             "events": list, "waypoints": list}
