@@ -28,6 +28,7 @@ from __future__ import annotations
 import functools
 import math
 import numbers
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -44,6 +45,7 @@ from wayfinder_jax.config import (
 from wayfinder_jax.paths.generate import LEVELS, make_paths
 from wayfinder_jax.paths.pathset import PathSet, sample_path, step_limit
 from wayfinder_jax.world.grid import Grid, load_grid, poses_of_states
+from wayfinder_jax.world.maps import Map, load_map
 
 MINI_LEVELS = range(2, 7)
 """`WayFinderEnv.for_map`'s default levels on `mini` (2-16 elsewhere, `paths.generate.LEVELS`)."""
@@ -354,6 +356,19 @@ def params_from_tables(depth, next_state, state_xy, bound_distance, paths: PathS
                      max_steps_in_episode=longest, **constants)
 
 
+def _load_or_build(world: Map, preset: str) -> Grid:
+    """The grid cache of `world`, built (after a line on stderr naming the build) when it is
+    missing: `gymnax.make` and `gymnasium.make` would otherwise start minutes of work
+    unannounced."""
+    try:
+        return load_grid(world, preset, build=False)
+    except ValueError as err:
+        print(f"{err}: building the {preset} grid cache of {world.name} once (a whole "
+              f"reference map: minutes and about 1.7 GB; later makes load it)",
+              file=sys.stderr, flush=True)
+    return load_grid(world, preset)
+
+
 class WayFinderEnv:
     """gymnax 1.x's `Environment` surface over a grid cache (gymnax is not needed to step).
 
@@ -395,8 +410,8 @@ class WayFinderEnv:
                 levels=None, seed: int = 0, **constants) -> WayFinderEnv:
         """The env of a reference map (or `.npz` file) with a whole-map path set (split `all`,
         `per_level` paths per level; levels 2-6 on `mini`, else 2-16) as default params;
-        builds the map's cache once, into the user cache dir."""
-        grid = load_grid(map_name, preset)
+        builds the map's cache once, into the user cache dir, saying so first."""
+        grid = _load_or_build(load_map(map_name), preset)
         if levels is None:
             levels = MINI_LEVELS if grid.map_name == "mini" else LEVELS
         records = make_paths(map_name, "all", per_level, levels=levels, seed=seed,

@@ -35,6 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from gymnasium import spaces
+from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
@@ -149,19 +150,36 @@ def _capped(env_state, cap):
     return env_state.replace(max_steps=jnp.minimum(env_state.max_steps, cap))
 
 
+def _vector_info(params, env_state, reached, success) -> dict:
+    """The vector env's info, per env: `WayFinderGymEnv`'s keys."""
+    return {"reached_target": reached, "is_success": success,
+            **jax.vmap(_episode_info, in_axes=(None, 0))(params, env_state)}
+
+
 @functools.partial(jax.jit, static_argnums=0)
 def _vector_reset(stepper: WayFinderEnv, keys, params, cap):
     obs, env_state = jax.vmap(stepper.reset, in_axes=(0, None))(keys, params)
-    return obs, _capped(env_state, cap)
+    env_state = _capped(env_state, cap)
+    no = jnp.zeros(keys.shape[0], bool)
+    return env_state, (obs, _vector_info(params, env_state, no, no))
 
 
 @functools.partial(jax.jit, static_argnums=0)
 def _vector_step_same(stepper: WayFinderEnv, key, env_state, actions, params, cap):
     """SAME_STEP: each env steps; a finished one restarts in the same call."""
     keys = jax.random.split(key, actions.shape[0])
+    final = jax.vmap(stepper.transition, in_axes=(0, 0, None))(env_state, actions, params)[0]
     obs, env_state, reward, terminated, truncated, info = jax.vmap(
         stepper.step, in_axes=(0, 0, 0, None))(keys, env_state, actions, params)
-    return _capped(env_state, cap), (obs, reward, terminated, truncated, info)
+    env_state = _capped(env_state, cap)
+    no = jnp.zeros(actions.shape[0], bool)
+    infos = {**_vector_info(params, env_state, no, no),
+             "final_info": _vector_info(params, final, info["reached_target"], terminated)}
+    done = terminated | truncated
+    infos.update({k: jnp.where(done, infos[k], infos["final_info"][k])
+                  for k in ("reached_target", "is_success")})
+    return env_state, (obs, reward, terminated, truncated, infos,
+                       info["final_observation"])
 
 
 @functools.partial(jax.jit, static_argnums=0)
@@ -175,9 +193,10 @@ def _vector_step_next(stepper: WayFinderEnv, key, env_state, actions, params, ca
         stepper.transition, in_axes=(0, 0, None))(env_state, actions, params)
     nxt = _capped(tree_where(restart, fresh, new), cap)
     obs = jax.vmap(stepper.get_obs, in_axes=(0, None))(nxt, params)
-    info = {"reached_target": info["reached_target"] & ~restart}
-    return nxt, (obs, jnp.where(restart, 0.0, reward), terminated & ~restart,
-                 truncated & ~restart, info)
+    terminated = terminated & ~restart
+    info = _vector_info(params, nxt, info["reached_target"] & ~restart, terminated)
+    return nxt, (obs, jnp.where(restart, 0.0, reward), terminated, truncated & ~restart,
+                 info)
 
 
 def _key_from(rng: np.random.Generator) -> jax.Array:
@@ -311,7 +330,7 @@ class WayFinderGymEnv(gymnasium.Env):
                                                  self.params)
         obs, info = jax.device_get(out)
         self._trajectory = []
-        return _numpy_obs(obs), self._info(info, reached=False)
+        return _numpy_obs(obs), self._info(info, reached=False, success=False)
 
     def step(self, action):
         """One jitted call (transition, pose, observation) and one transfer to numpy."""
@@ -322,7 +341,8 @@ class WayFinderGymEnv(gymnasium.Env):
         obs, reward, terminated, truncated, info = _from_bytes(np.asarray(buffer),
                                                                self._step_layout)
         return (_numpy_obs(obs), float(reward), bool(terminated), bool(truncated),
-                self._info(info, reached=bool(info["reached_target"])))
+                self._info(info, reached=bool(info["reached_target"]),
+                           success=bool(terminated)))
 
     def render(self):
         """uint8 `(H, W, 3)` top view: the flown path, start, goal, target and the drone
@@ -344,12 +364,13 @@ class WayFinderGymEnv(gymnasium.Env):
         """The shapes and dtypes of an episode state (for the step's byte layout)."""
         return jax.eval_shape(self._stepper.reset, jax.random.PRNGKey(0), self.params)[1]
 
-    def _info(self, info: dict, reached: bool) -> dict:
-        """numpy/Python values: reached_target, pose float32 (x, y, heading_deg), time,
-        max_steps; the pose joins the trajectory `render` draws."""
+    def _info(self, info: dict, reached: bool, success: bool) -> dict:
+        """numpy/Python values: reached_target, is_success (the goal reached: SB3's and
+        CleanRL's success rate read it where an episode ends), pose float32 (x, y,
+        heading_deg), time, max_steps; the pose joins the trajectory `render` draws."""
         self._trajectory.append(tuple(float(v) for v in info["pose"]))
-        return {"reached_target": reached, "pose": info["pose"], "time": int(info["time"]),
-                "max_steps": int(info["max_steps"])}
+        return {"reached_target": reached, "is_success": success, "pose": info["pose"],
+                "time": int(info["time"]), "max_steps": int(info["max_steps"])}
 
     def _start_index(self, options: dict) -> int:
         start = options["start"]
@@ -470,18 +491,23 @@ class WayFinderVectorEnv(VectorEnv):
         self._restart = np.zeros(num_envs, bool)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """Draw `num_envs` paths; `seed` seeds `np_random` and the JAX key stream."""
-        super().reset(seed=seed)
+        """Draw `num_envs` paths: `seed` (an int) seeds `np_random` and one JAX key stream
+        for all envs; a list of `num_envs` seeds (None for a random one) draws env i's path
+        as `WayFinderGymEnv.reset(seed=seed[i])` (SyncVectorEnv's sub-env i) does. Infos as
+        `step`'s."""
         if options:
             raise ValueError(f"WayFinderVectorEnv.reset takes no options, got "
                              f"{sorted(options)}")
-        self._key, k_reset = jax.random.split(_key_from(self.np_random))
-        obs, self._env_state = _vector_reset(
-            self._stepper, jax.random.split(k_reset, self.num_envs), self.params, self._cap)
+        keys = self._reset_keys(seed)
+        self._env_state, out = _vector_reset(self._stepper, keys, self.params, self._cap)
         self._restart = np.zeros(self.num_envs, bool)
-        return _numpy_obs(jax.device_get(obs)), {}
+        obs, info = jax.device_get(out)
+        return _numpy_obs(obs), self._infos(info)
 
     def step(self, actions):
+        """Infos as `SyncVectorEnv` of `WayFinderGymEnv`s gives them: reached_target,
+        is_success, pose, time and max_steps per env (each with its `_key` mask);
+        SAME_STEP adds final_obs and final_info where an episode ended."""
         if self._env_state is None:
             raise RuntimeError("call reset() before step()")
         actions = valid_actions(actions, (self.num_envs,))
@@ -492,29 +518,48 @@ class WayFinderVectorEnv(VectorEnv):
                 self._restart)
             obs, reward, terminated, truncated, info = jax.device_get(out)
             self._restart = terminated | truncated
-            return (_numpy_obs(obs), reward, terminated, truncated,
-                    self._infos(info["reached_target"]))
+            return _numpy_obs(obs), reward, terminated, truncated, self._infos(info)
         self._env_state, out = _vector_step_same(
             self._stepper, k_step, self._env_state, actions, self.params, self._cap)
-        final = out[4].pop("final_observation")
-        obs, reward, terminated, truncated, info = jax.device_get(out)
-        infos = self._infos(info["reached_target"])
+        obs, reward, terminated, truncated, info = jax.device_get(out[:5])
         done = terminated | truncated
+        final_info = info.pop("final_info")
+        infos = self._infos(info)
         if done.any():
-            final = _numpy_obs(jax.device_get(final))
+            final = _numpy_obs(jax.device_get(out[5]))
             final_obs = np.full(self.num_envs, None, dtype=object)
             for i in np.flatnonzero(done):  # finished envs only (a handful per step)
                 final_obs[i] = (final[i] if isinstance(final, np.ndarray)
                                 else {k: v[i] for k, v in final.items()})
             infos.update(final_obs=final_obs, _final_obs=done,
-                         final_info={"reached_target": np.where(done, infos["reached_target"],
-                                                                False),
-                                     "_reached_target": done},
-                         _final_info=done)
+                         final_info=self._infos(final_info, done), _final_info=done)
         return _numpy_obs(obs), reward, terminated, truncated, infos
 
-    def _infos(self, reached) -> dict:
-        return {"reached_target": reached, "_reached_target": np.ones(self.num_envs, bool)}
+    def _reset_keys(self, seed) -> jax.Array:
+        """One reset key per env (`reset`'s seeding); sets the step key stream."""
+        if not isinstance(seed, list | tuple):
+            super().reset(seed=seed)
+            self._key, k_reset = jax.random.split(_key_from(self.np_random))
+            return jax.random.split(k_reset, self.num_envs)
+        if len(seed) != self.num_envs:
+            raise ValueError(f"reset(seed=...) takes one int or {self.num_envs} seeds, one "
+                             f"per env; got {len(seed)}")
+        super().reset(seed=next((s for s in seed if s is not None), None))
+        self._key = _key_from(self.np_random)
+        return jnp.stack([_key_from(self.np_random if s is None else seeding.np_random(s)[0])
+                          for s in seed])
+
+    def _infos(self, info: dict, mask: np.ndarray | None = None) -> dict:
+        """Per-env info arrays with their `_key` masks (`mask`, default every env), in the
+        dtypes `SyncVectorEnv` batches `WayFinderGymEnv`'s Python values to."""
+        mask = np.ones(self.num_envs, bool) if mask is None else mask
+        infos = {}
+        for key, value in info.items():
+            value = np.asarray(value, np.int64 if key in ("time", "max_steps") else None)
+            value = np.where(mask.reshape(-1, *[1] * (value.ndim - 1)), value,
+                             np.zeros((), value.dtype))  # SyncVectorEnv's 0 where masked
+            infos.update({key: value, f"_{key}": mask.copy()})
+        return infos
 
 
 def _register() -> None:

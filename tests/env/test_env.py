@@ -297,3 +297,16 @@ def test_a_read_only_depth_file_is_aliased_and_a_writable_array_copied(tmp_path)
     copied = device_array(writable)
     writable[0, 0] = 7
     assert int(copied[0, 0]) == 0
+
+
+def test_for_map_says_when_it_has_to_build_a_cache(tmp_path, monkeypatch, capsys,
+                                                  write_small_map):
+    """`gymnax.make` and `gymnasium.make` (both `for_map`) name the build before it starts
+    (a whole map's takes minutes and 1.7 GB), once: the second make loads the cache."""
+    monkeypatch.setenv("WAYFINDER_CACHE", str(tmp_path / "cache"))
+    small = write_small_map(tmp_path / "small.npz", "small")
+    WayFinderEnv.for_map(str(small), levels=range(2, 4), per_level=2)
+    err = capsys.readouterr().err
+    assert "building the cpu grid cache of small once" in err and str(tmp_path) in err
+    WayFinderEnv.for_map(str(small), levels=range(2, 4), per_level=2)
+    assert "building" not in capsys.readouterr().err

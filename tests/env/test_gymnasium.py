@@ -61,7 +61,7 @@ def test_spaces_and_numpy_outputs(env):
     for _ in range(6):
         obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
         assert space.contains(obs) and type(reward) is float and type(terminated) is bool
-    assert set(info) == {"reached_target", "pose", "time", "max_steps"}
+    assert set(info) == {"reached_target", "is_success", "pose", "time", "max_steps"}
     assert isinstance(info["pose"], np.ndarray) and info["time"] == 6
 
 
@@ -229,3 +229,33 @@ def test_a_cache_path_that_is_a_file_is_one_clear_error(tmp_path, monkeypatch):
     monkeypatch.setenv("WAYFINDER_CACHE", str(tmp_path / "cache" / "below"))
     with pytest.raises(ValueError, match="cannot be created"):
         cache_dir()
+
+
+def test_every_finished_episode_says_is_success(env, mini_grid):
+    """SB3's success rate (and CleanRL's) reads `info["is_success"]` where an episode ends:
+    True where it reached the goal, False where it ran out of steps (and before the end)."""
+    start = mini_grid.state_of(-9, 3, 90)
+    obs, info = env.reset(options={"start": start, "goal": (10, -1), "max_steps": 40})
+    assert info["is_success"] is False
+    *_, info = env.step(FORWARD[8])
+    ahead = tuple(float(v) for v in info["pose"][:2])
+    env.reset(options={"start": start, "goal": ahead, "max_steps": 5})
+    _, _, terminated, truncated, info = env.step(FORWARD[8])
+    assert terminated and not truncated and info["is_success"] is True
+    env.reset(options={"start": start, "goal": (10, -1), "max_steps": 2})
+    *_, info = env.step(ROTATE_CW)
+    assert info["is_success"] is False
+    _, _, terminated, truncated, info = env.step(ROTATE_CW)
+    assert truncated and not terminated and info["is_success"] is False
+
+
+def test_render_passes_no_mode_to_pillow(monkeypatch):
+    """Pillow 11.3 deprecates `Image.fromarray(..., mode)` (Pillow 11 is what moviepy pins
+    for `RecordVideo`): the top view lets Pillow read RGB off the uint8 (H, W, 3) array."""
+    real, calls = Image.fromarray, []
+    monkeypatch.setattr(Image, "fromarray",
+                        lambda obj, *args, **kw: calls.append(args or kw) or real(obj))
+    made = gymnasium.make(ENV_ID, map="mini", render_mode="rgb_array")
+    made.reset(seed=0)
+    assert made.render().shape[2] == 3 and len(calls) >= 1
+    assert all(not c for c in calls), calls

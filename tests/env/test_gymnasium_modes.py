@@ -179,3 +179,44 @@ def test_subprocess_vector_envs_with_the_qualified_id(mini_grid):
     obs, reward, done, infos = sb3.step(np.array([3, 4]))
     assert obs.shape == (2, FLAT) and len(infos) == 2
     sb3.close()
+
+
+def _same_infos(mine: dict, sync: dict) -> None:
+    assert sorted(mine) == sorted(sync)
+    for key in sync:
+        if isinstance(sync[key], dict):
+            _same_infos(mine[key], sync[key])
+        elif key != "final_obs":
+            assert mine[key].dtype == sync[key].dtype, key
+            np.testing.assert_array_equal(mine[key], sync[key], err_msg=key)
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_a_list_of_seeds_and_the_infos_match_sync_vector_env(mini_grid, mode):
+    """`reset(seed=[...])` seeds env i as `SyncVectorEnv` seeds its sub-env i (the same
+    first observations), and the infos hold SyncVectorEnv's keys, masks, dtypes and values
+    (reached_target, is_success, pose, time, max_steps; SAME_STEP's final_info), up to the
+    first episode's end: rotating in place, each truncates at its own path's limit."""
+    shared = WayFinderGymEnv(map="mini").jax_env
+    seeds = [3, 1, 4]
+    mine = gymnasium.make_vec(ENV_ID, num_envs=3, vectorization_mode="vector_entry_point",
+                              env=shared, autoreset_mode=mode)
+    sync = SyncVectorEnv([lambda: gymnasium.make(ENV_ID, env=shared)] * 3, autoreset_mode=mode)
+    (obs, infos), (want, want_infos) = mine.reset(seed=seeds), sync.reset(seed=seeds)
+    np.testing.assert_array_equal(obs["depth"], want["depth"])
+    _same_infos(infos, want_infos)
+    done = np.zeros(3, bool)
+    while not done.any():
+        *_, terminated, truncated, infos = mine.step(np.zeros(3, np.int64))
+        *_, want_done, want_truncated, want_infos = sync.step(np.zeros(3, np.int64))
+        done = terminated | truncated
+        np.testing.assert_array_equal(done, want_done | want_truncated)
+    if mode == AutoresetMode.SAME_STEP:  # the next episodes' paths: each its own key stream
+        for key in ("pose", "max_steps"):
+            infos[key][done] = want_infos[key][done]
+    _same_infos(infos, want_infos)
+    final = infos.get("final_info", infos)  # the finished episodes' own step
+    np.testing.assert_array_equal(final["time"][done], final["max_steps"][done])
+    assert not final["is_success"][done].any()
+    with pytest.raises(ValueError, match="3 seeds, one per env"):
+        mine.reset(seed=[1, 2])

@@ -187,9 +187,9 @@ class GymVectorChecks:
         done = terms | truncs
         eps = finished_episodes(infos)
         assert sorted(eps) == list(np.flatnonzero(done))
-        # per-env info keys of WayFinderGymEnv (SyncVectorEnv only; the jitted env has
-        # reached_target alone); in SAME_STEP mode the finished step's are in final_info
-        per_env = "max_steps" in infos
+        # per-env info keys of WayFinderGymEnv (SyncVectorEnv's and the jitted env's alike);
+        # in SAME_STEP mode the finished step's are in final_info
+        assert "max_steps" in infos and "is_success" in infos
         finals = infos.get("final_info", {}) if self.same_step else infos
         for i in range(n):
             if self.autoreset[i]:  # NEXT_STEP: this step only reset env i
@@ -216,15 +216,16 @@ class GymVectorChecks:
             assert_follows(obs[i], final)
             self.truncated_finals += int(truncs[i])
             r, length = eps[i]
-            want_r, want_len = self.ret[i], self.len[i]
+            want_r, want_len = flown = self.ret[i], self.len[i]
             if self.stats_skip_first and self.episode_index[i] > 0 and length == want_len - 1:
                 want_r, want_len = want_r - self.first_reward[i], want_len - 1
             assert length == want_len and 1 <= length <= self.limit
             assert np.isfinite(r) and r == pytest.approx(want_r, rel=1e-5, abs=1e-5)
-            if per_env:
-                assert finals["_time"][i] and finals["time"][i] == length
-                assert length <= finals["max_steps"][i]
-                assert (length == finals["max_steps"][i]) == bool(truncs[i]) or terms[i]
+            # the steps flown (the statistics may count one fewer, above)
+            assert finals["_time"][i] and finals["time"][i] == flown[1]
+            assert flown[1] <= finals["max_steps"][i]
+            assert (flown[1] == finals["max_steps"][i]) == bool(truncs[i]) or terms[i]
+            assert finals["is_success"][i] == terms[i]  # SB3's and CleanRL's success rate
             self.episodes.append((r, length, bool(truncs[i])))
             self.ret[i], self.len[i] = 0.0, 0
             self.episode_index[i] += 1

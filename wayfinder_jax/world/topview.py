@@ -57,8 +57,8 @@ def render_top_view(m: Map, scale: int = 1, legend: bool = True) -> Image.Image:
     (non-blocking, below 2 m) are yellow. With `legend`, a strip below names the colours
     and the world bounds.
     """
-    rgb = top_view_rgb(m)
-    img = Image.fromarray(np.ascontiguousarray(rgb[:, ::-1].transpose(1, 0, 2)), "RGB")
+    rgb = top_view_rgb(m)  # uint8 (H, W, 3): Pillow reads RGB (a mode argument warns in 11.3)
+    img = Image.fromarray(np.ascontiguousarray(rgb[:, ::-1].transpose(1, 0, 2)))
     if scale != 1:
         img = img.resize((img.width * scale, img.height * scale), Image.NEAREST)
     if not legend:
