@@ -26,9 +26,11 @@ observation of a frame history toward a target, as the network consumes it), `re
 from __future__ import annotations
 
 import functools
+import importlib
 import math
 import numbers
 import sys
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -52,6 +54,11 @@ MINI_LEVELS = range(2, 7)
 NO_FRAME = -1
 FEATURES_PER_FRAME = 4
 
+
+LARGE_CACHE_BYTES = 256 << 20
+"""A depth cache above this size (a whole reference map's is 1.6 GB; mini's 15 MB, the demo's
+crop 65 MB) closed over by a jitted function draws `warn_if_closed_over`'s warning."""
+_closure_warned = False
 
 DEPTH_DTYPES = ("uint8", "float32")
 OBS_MODES = ("structured", "dict", "flat")
@@ -263,6 +270,33 @@ def move_reward(params: EnvParams, prev_xy, xy, target):
     return reward, reached
 
 
+def _under_jit() -> bool:
+    """Whether a jit or a scan is tracing (JAX's own check, private; True where a JAX lacks
+    it, the caller having seen a tracer)."""
+    check = getattr(importlib.import_module("jax._src.core"), "unsafe_am_i_under_a_jit", None)
+    return True if check is None else bool(check())
+
+
+def warn_if_closed_over(params: EnvParams, *traced) -> None:
+    """Warn once per process when a jit traces the env with concrete `params` of a large
+    cache (`traced`, the call's key, state or action, hold tracers): the jitted function
+    closes over them, and XLA compiles the cache into the program as a constant."""
+    global _closure_warned
+    depth = params.depth
+    if (_closure_warned or isinstance(depth, jax.core.Tracer)
+            or depth.nbytes <= LARGE_CACHE_BYTES
+            or not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(traced))
+            or not _under_jit()):
+        return
+    _closure_warned = True
+    warnings.warn(
+        f"a jitted function closed over WayFinder env params ({depth.nbytes / 2**30:.1f} GB "
+        f"of cache): XLA compiles them into the program (a whole map: about 140 s and 12 GB "
+        f"to compile, against seconds). pass params as an argument of the jitted function, "
+        f"e.g. jax.jit(make_train(config))(key, env_params) (examples/purejaxrl_ppo.py)",
+        stacklevel=3)
+
+
 def _gymnax_spaces():
     try:
         from gymnax.environments import spaces
@@ -445,7 +479,9 @@ class WayFinderEnv:
     def reset(self, key, params: EnvParams | None = None):
         """Draw a path from `params.paths` with the whole key (limit = ceil(multiplier x
         optimal)) and start it: (obs, state)."""
-        return _reset(key, self._resolve(params), self._view)
+        params = self._resolve(params)
+        warn_if_closed_over(params, key)
+        return _reset(key, params, self._view)
 
     def reset_env(self, key, params: EnvParams):
         return self.reset(key, params)
@@ -458,12 +494,15 @@ class WayFinderEnv:
         `final_observation` (the observation before the reset) to `reached_target`.
         """
         _check_concrete_range("action", action, NUM_ACTIONS)
-        return _auto_reset_step(key, env_state, action, self._resolve(params), self._view)
+        params = self._resolve(params)
+        warn_if_closed_over(params, key, env_state, action)
+        return _auto_reset_step(key, env_state, action, params, self._view)
 
     def step_env(self, key, env_state: EnvState, action, params: EnvParams):
         """gymnax's raw transition: (obs, state, reward, terminated, info); no reset, and
         the step limit is not folded into `terminated` (the reward's timeout penalty is)."""
         del key
+        warn_if_closed_over(params, env_state, action)
         new, reward, terminated, _, info = self.transition(env_state, action, params)
         return _observation(params, new, self._view), new, reward, terminated, info
 
@@ -471,6 +510,7 @@ class WayFinderEnv:
         """gymnax 1.x's observation hook: the observation of `env_state` in this env's mode
         (`observe_history` of its history toward its target); key and action are unused."""
         del key, action
+        warn_if_closed_over(params, env_state)
         return _observation(params, env_state, self._view)
 
     def get_obs(self, env_state: EnvState, params: EnvParams | None = None, key=None):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -310,3 +312,30 @@ def test_for_map_says_when_it_has_to_build_a_cache(tmp_path, monkeypatch, capsys
     assert "building the cpu grid cache of small once" in err and str(tmp_path) in err
     WayFinderEnv.for_map(str(small), levels=range(2, 4), per_level=2)
     assert "building" not in capsys.readouterr().err
+
+
+def test_a_jit_closing_over_a_large_maps_params_warns_once_naming_the_fix(params,
+                                                                          monkeypatch):
+    """PureJaxRL's `make_train` closes over `env_params`: under `jit` the cache becomes a
+    compile-time constant (a whole map: 140 s and 12 GB to compile). Tracing reset or step
+    with concrete params of a large cache warns once; params passed as an argument (or an
+    un-jitted call, or a small cache) do not."""
+    import wayfinder_jax.env as env_module
+
+    env = WayFinderEnv(params, obs_mode="flat")
+    _, state = env.reset(jax.random.PRNGKey(0))
+    key = jax.random.PRNGKey(1)
+    monkeypatch.setattr(env_module, "_closure_warned", False)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        jax.jit(lambda k: env.step(k, state, 3, params)[2])(key)  # mini is small
+        monkeypatch.setattr(env_module, "LARGE_CACHE_BYTES", params.depth.nbytes - 1)
+        env.step(key, state, 3, params)  # not traced
+        jax.jit(lambda k, p: env.step(k, state, 3, p)[2])(key, params)  # an argument
+        assert caught == []
+        jax.jit(lambda k: env.reset(k, params)[0])(key)  # closed over
+        jax.jit(lambda k: env.step(k, state, 3)[2])(key)  # the default params: closed too
+    assert len(caught) == 1, [str(w.message) for w in caught]
+    message = str(caught[0].message)
+    assert "closed over" in message and "pass params as an argument" in message
+    assert "examples/purejaxrl_ppo.py" in message
