@@ -10,10 +10,17 @@ as state indices) stays in the layout it started in. The path sets are merged an
 by optimal count, so every curriculum level draws from all layouts, each in proportion to its
 paths at that level. The stacked depth is one read-only host array handed to the device
 without a second copy (`env.device_array`); memory: `layout_bytes`.
+
+    reference_of("runs/copy.npz")   # "neighborhood-s24" when the file holds that map
+
+A layout is known by its content: `map_sha256` of a reference name is the manifest's, of a
+file its arrays' (`Map.sha256`), so a reference map passed by path or copied under another
+name is that reference map to the training guards (`agent.runner.check_trainable`).
 """
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -37,6 +44,30 @@ class LayoutStack:
     def layout_of(self, states) -> np.ndarray:
         """int `(...)`: the layout index of each (stacked) state index."""
         return np.searchsorted(self.offsets, np.asarray(states), side="right") - 1
+
+
+def _manifest_maps() -> dict[str, dict]:
+    from wayfinder_jax.world.maps import MANIFEST, REFERENCE_DIR
+
+    path = REFERENCE_DIR / MANIFEST
+    return json.loads(path.read_text())["maps"] if path.is_file() else {}
+
+
+def map_sha256(name: str) -> str:
+    """The content sha256 of a map: a reference name's from the manifest, a map file's from
+    its arrays (`Map.sha256`, its name aside); ValueError when it is neither."""
+    from wayfinder_jax.world.maps import load_map
+
+    entry = _manifest_maps().get(str(name))
+    return entry["sha256"] if entry is not None else load_map(name).sha256()
+
+
+def reference_of(name: str) -> str | None:
+    """The reference map whose content `name` (a reference name or a map file) holds, or
+    None for a map of one's own."""
+    sha = map_sha256(name)
+    return next((ref for ref, entry in sorted(_manifest_maps().items())
+                 if entry["sha256"] == sha), None)
 
 
 def layout_bytes(grid: Grid) -> int:

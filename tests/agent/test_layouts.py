@@ -234,3 +234,37 @@ def test_eval_takes_the_layouts_policy_by_name():
     options = EvalOptions.from_args(args)
     assert options.policies[0] == str(LAYOUTS_POLICY) and options.policies[1].endswith(
         "data/policy.msgpack")
+
+
+def reference_file(name: str, copy_to=None) -> str:
+    """The path of a reference map's file, or of a copy of it at `copy_to`."""
+    import shutil
+
+    from wayfinder_jax.world.maps import REFERENCE_DIR
+
+    source = REFERENCE_DIR / f"{name}.npz"
+    return str(shutil.copyfile(source, copy_to) if copy_to else source)
+
+
+@pytest.mark.parametrize("change, match", [
+    (lambda tmp: {"layouts": (reference_file("neighborhood"),)},
+     r"neighborhood.npz \(the reference map 'neighborhood',.*: a layout is used whole"),
+    (lambda tmp: {"layouts": (reference_file("neighborhood-s24", tmp / "mine.npz"),)},
+     r"mine.npz \(the reference map 'neighborhood-s24',.*\) is a reporting layout"),
+    (lambda tmp: {"map": reference_file("neighborhood-s24")},
+     r"neighborhood-s24.npz \(the reference map 'neighborhood-s24',.*\) is a reporting"),
+    (lambda tmp: {"val_layouts": (reference_file("blocks", tmp / "b.npz"),)},
+     r"b.npz \(the reference map 'blocks',.*: a layout is used whole"),
+    (lambda tmp: {"layouts": ("neighborhood-s101",),
+                  "val_layouts": (reference_file("neighborhood-s101", tmp / "v.npz"),)},
+     r"v.npz holds the same map as neighborhood-s101"),
+])
+def test_the_layout_guards_compare_contents_not_names(small_config, tmp_path, change, match):
+    """A reference map passed as a path, or copied under another name, is the reference map
+    (its content sha256, as the manifest pins it): a protocol leak is refused either way
+    (`TrainingRun` checks it first, before any cache is built)."""
+    from wayfinder_jax.agent.runner import check_trainable
+
+    config = dataclasses.replace(small_config, **change(tmp_path))
+    with pytest.raises(ValueError, match=match):
+        check_trainable(config)

@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -429,3 +430,44 @@ def test_resume_refuses_the_options_it_would_ignore(tmp_path, capsys, extra):
     assert main(["train", "--resume", str(tmp_path), *extra]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and f"--resume ignores {extra[0]}" in err[0], err
+
+
+class Killed(BaseException):
+    """A kill -9 at one write: nothing after it runs (no handler catches it)."""
+
+
+def test_a_kill_at_any_write_drops_or_repeats_no_chunk(small_run, full_run, tmp_path,
+                                                        monkeypatch):
+    """Killed at each write of chunk 1's `_after_chunk` in turn (its metrics line, then the
+    checkpoint's four files: it validates), or just after it, then resumed (or restarted,
+    when killed before its first checkpoint) to chunk 2: the metrics lines are the
+    uninterrupted run's, each chunk once."""
+    from wayfinder_jax.agent import runner
+
+    expected = strip_wall(metric_rows(full_run[1]))
+    writes = {"done": [], "kill_at": 0}
+
+    def killing(write):
+        def wrapped(path, *args):
+            if len(writes["done"]) == writes["kill_at"]:
+                raise Killed
+            writes["done"].append(Path(path).name)
+            return write(path, *args)
+        return wrapped
+
+    monkeypatch.setattr(runner, "write_atomic", killing(runner.write_atomic))
+    monkeypatch.setattr(runner, "_append_metrics", killing(runner._append_metrics))
+    for kill_at in range(6):
+        run_dir = tmp_path / f"killed-at-write-{kill_at}"
+        writes.update(done=[], kill_at=kill_at)
+        with pytest.raises(Killed):
+            small_run([0], run_dirs=[run_dir], show_progress=False)
+        before_kill, writes["kill_at"] = list(writes["done"]), -1
+        if (run_dir / "state.msgpack").exists():  # to chunk 2, the uninterrupted run's
+            small_run.resume([run_dir], max_chunks=1, show_progress=False)
+        else:
+            small_run([0], run_dirs=[run_dir], overwrite=True, max_chunks=2,
+                      show_progress=False)
+        assert strip_wall(metric_rows(run_dir)) == expected[:2], kill_at
+    assert before_kill == [run_dir.name, "state.msgpack", "config.json", "progress.json",
+                           "policy.msgpack"]  # the last kill came after chunk 1's writes

@@ -11,8 +11,8 @@ Several seeds train together, each chunk of each seed in turn through the one co
 the last bits, and was only 6% faster on 2 cores; docs/fidelity.md). Between chunks the
 host evaluates each seed on the validation paths, advances its curriculum on validation,
 keeps its best parameters (`BestKeeper`), stops it when its patience runs out (its state is
-kept as it was then), writes its metrics line and, at every evaluation and at the end, an
-atomic checkpoint into its run directory (whose files and checkpoint format are
+kept as it was then), appends its metrics line and then, at every evaluation and at the end,
+an atomic checkpoint into its run directory (whose files and checkpoint format are
 `agent.checkpoint`'s).
 
 With `config.layouts` the env is `layouts.stack_layouts` of the map and those layouts (each
@@ -342,12 +342,16 @@ class TrainingRun:
     def _after_chunk(self, state: RunnerState, m: dict, host: dict, best: BestKeeper,
                      run_dir: Path | None, history: list[dict],
                      total_chunks: int) -> RunnerState:
-        """A seed's host work after a chunk: its metrics line, and when due its validation
-        (curriculum level, best parameters, checkpoint); returns its state."""
+        """A seed's host work after a chunk: when due its validation (curriculum level, best
+        parameters), its metrics line, then when validated the checkpoint that covers that
+        line (a kill between the two leaves a line past the checkpoint, which the resume
+        drops and trains again; never a checkpoint past its line); returns its state."""
         c = self.config
         record = self._record(state, m, host)
         episodes = int(state.episodes)
-        if self._val and (episodes >= host["next_eval"] or host["chunks"] == total_chunks):
+        validated = self._val and (episodes >= host["next_eval"]
+                                   or host["chunks"] == total_chunks)
+        if validated:
             while host["next_eval"] <= episodes:
                 host["next_eval"] += c.eval_interval_episodes
             val = self.validate(state.learner.params)
@@ -361,12 +365,11 @@ class TrainingRun:
                 acc = val["per_level"].get(level, val["accuracy"])
                 state = state.replace(level=jnp.int32(advance_on_validation(
                     level, acc, self.curriculum)))
-            if run_dir is not None:
-                self.save(run_dir, state, host, best)
         history.append(record)
         if run_dir is not None:
-            with open(run_dir / "metrics.jsonl", "a") as f:
-                f.write(json.dumps(record) + "\n")
+            _append_metrics(run_dir, record)
+            if validated:
+                self.save(run_dir, state, host, best)
         return state
 
     def _record(self, state: RunnerState, m: dict, host: dict) -> dict:
@@ -388,6 +391,12 @@ class TrainingRun:
                 "wall_s": round(host["wall_s"], 3)}
 
 
+def _append_metrics(run_dir: Path, record: dict) -> None:
+    """Append one chunk's metrics line to `run_dir/metrics.jsonl`."""
+    with open(run_dir / "metrics.jsonl", "a") as f:
+        f.write(json.dumps(record) + "\n")
+
+
 def _distinct_dirs(dirs: list[Path | None]) -> list[Path | None]:
     """`dirs`; ValueError when two name one directory (`./D` and its absolute path too):
     its seed would be trained, and each chunk logged, twice."""
@@ -401,20 +410,37 @@ def _distinct_dirs(dirs: list[Path | None]) -> list[Path | None]:
 
 def check_trainable(config: TrainConfig) -> None:
     """ValueError when `config` would train or validate on what only reports (docs/protocol.md):
-    a reporting layout anywhere, or as a whole-map layout a map with a committed test split."""
-    from wayfinder_jax.world.maps import reference_names, reporting_layouts
+    a reporting layout anywhere, as a whole-map layout a map with a committed test split, or
+    one map twice. Maps are compared by content (`layouts.reference_of`): a reference map by
+    path or under another name is that reference map."""
+    from wayfinder_jax.layouts import map_sha256, reference_of
+    from wayfinder_jax.world.maps import reporting_layouts
 
-    for name in (config.map, *config.layouts, *config.val_layouts):
-        if str(name) in reporting_layouts():
-            raise ValueError(f"{name} is a reporting layout: it is only flown to report, never "
-                             f"trained or validated on (docs/protocol.md); train on "
+    names = (config.map, *config.layouts, *config.val_layouts)
+    refs = {name: reference_of(name) for name in names}
+
+    def shown(name) -> str:
+        ref = refs[name]
+        return str(name) if ref in (None, str(name)) else (
+            f"{name} (the reference map {ref!r}, by its content sha256)")
+
+    for name in names:
+        if refs[name] in reporting_layouts():
+            raise ValueError(f"{shown(name)} is a reporting layout: it is only flown to report, "
+                             f"never trained or validated on (docs/protocol.md); train on "
                              f"neighborhood")
-    tested = [n for n in (*config.layouts, *config.val_layouts)
-              if n in reference_names() and committed_path_file(n, "test").exists()]
+    tested = [n for n in names[1:] if refs[n] is not None
+              and committed_path_file(refs[n], "test").exists()]
     if tested:
-        raise ValueError(f"{tested}: a layout is used whole, and these maps' test splits lie "
-                         f"on them; only `map` is trained on its training split "
-                         f"(docs/protocol.md)")
+        raise ValueError(f"{[shown(n) for n in tested]}: a layout is used whole, and these "
+                         f"maps' test splits lie on them; only `map` is trained on its training "
+                         f"split (docs/protocol.md)")
+    seen: dict[str, str] = {}
+    for name in names:
+        first = seen.setdefault(map_sha256(name), name)
+        if first != name:
+            raise ValueError(f"{name} holds the same map as {first} (one content sha256): map, "
+                             f"layouts and val_layouts must be distinct maps")
 
 
 @contextmanager
