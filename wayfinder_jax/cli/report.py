@@ -26,6 +26,6 @@ def register(sub) -> None:
     p = sub.add_parser("report", help="write a static HTML report of an eval run directory")
     p.add_argument("run_path", metavar="RUN", help="an eval run directory (`wayfinder eval --out`)")
     p.add_argument("--out", default=None, metavar="DIR",
-                   help="the report's folder (default: RUN/report; replaced when it holds an "
-                        "earlier report)")
+                   help="the report's folder (default: RUN/report; replaced only when it "
+                        "holds exactly a report this command wrote, unchanged)")
     p.set_defaults(run=main)
