@@ -151,6 +151,21 @@ def test_a_budget_that_finishes_nothing_says_so_and_every_answer_is_counted(mini
         assert command(enough)[0] in (0, BUDGET_EXIT) and len(outcomes(out)) > done
 
 
+@pytest.mark.slow
+def test_the_answers_of_episodes_a_dead_server_leaves_in_flight_are_kept(mini_paths_file,
+                                                                        tmp_path, capsys):
+    from wayfinder_jax.closedloop.eval_dir import RunLog
+
+    kill = KillAfter(3)
+    with FakeLLMServer(answer=kill) as server:
+        kill.server = server
+        rc = main(args(mini_paths_file, tmp_path / "run", "--high-level", "ollama", "--url",
+                       server.url, "--limit", "30", "--no-report", "--timeout", "2"))
+    assert rc == 1 and "the high-level client failed" in capsys.readouterr().err
+    log = RunLog(tmp_path / "run", json.loads((tmp_path / "run" / "config.json").read_text()))
+    assert log.abandoned and log.queries_asked == kill.seen == 3  # every answer is kept
+
+
 def test_servers_file_is_read_and_checked(tmp_path, capsys):
     from wayfinder_jax.closedloop.eval_options import read_servers
 

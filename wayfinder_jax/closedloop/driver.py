@@ -92,9 +92,10 @@ def decide(answer, ctx: QueryContext, allow_unknown: bool, reject_repeats: bool 
     `{"decision", "waypoint", "reason"}` where decision is accepted, parse_error, rejected
     or client_error (raises LoopAborted on fatal errors). Without `reject_repeats` a
     waypoint near an earlier one (`ctx.attempted`) is accepted."""
+    fatal = fatal_error(answer)
+    if fatal is not None:
+        raise fatal
     if isinstance(answer, LLMError):
-        if not isinstance(answer, RECOVERABLE):
-            raise LoopAborted(f"{type(answer).__name__}: {answer}")
         return {"decision": "client_error", "waypoint": None,
                 "reason": f"{type(answer).__name__}: {answer}"}
     try:
@@ -110,6 +111,14 @@ def decide(answer, ctx: QueryContext, allow_unknown: bool, reject_repeats: bool 
                 "reason": verdict.value}
     return {"decision": "accepted", "waypoint": [int(verdict[0]), int(verdict[1])],
             "reason": None}
+
+
+def fatal_error(answer) -> LoopAborted | None:
+    """The `LoopAborted` of an answer the loop cannot carry on from (an `LLMError` that is
+    not `RECOVERABLE`), else None."""
+    if isinstance(answer, LLMError) and not isinstance(answer, RECOVERABLE):
+        return LoopAborted(f"{type(answer).__name__}: {answer}")
+    return None
 
 
 def reask_prompt(prompt: str, result: dict) -> str:
@@ -356,19 +365,28 @@ class _HostRound:
                 waypoint[w] = result["waypoint"]
             return result
 
-        retry = []
-        for w, ((q, build_s), ctx) in enumerate(zip(built, contexts, strict=True)):
-            result = settle(w, q, ctx, answers[w], build_s, reask=False)
-            if (result["decision"] != "accepted" and self.config.retry == "reask"
-                    and left[w] > 0):
-                retry.append((w, result))
+        def settle_round(batch: list[tuple], answers: list, reask: bool) -> list[tuple]:
+            """`settle` each `(w, query, context, extra_s)` of one round with its answer, then
+            raise the first fatal error's `LoopAborted`: the round's other answers are kept
+            (in the episodes the abort leaves in flight)."""
+            settled = [(w, settle(w, q, ctx, answer, extra_s, reask))
+                       for (w, q, ctx, extra_s), answer in zip(batch, answers, strict=True)
+                       if fatal_error(answer) is None]
+            fatal = next((e for e in map(fatal_error, answers) if e is not None), None)
+            if fatal is not None:
+                raise fatal
+            return settled
+
+        first = settle_round([(w, q, ctx, build_s) for w, ((q, build_s), ctx)
+                              in enumerate(zip(built, contexts, strict=True))], answers, False)
+        retry = [(w, result) for w, result in first if result["decision"] != "accepted"
+                 and self.config.retry == "reask" and left[w] > 0]
         if retry:
-            follow = [(Query(reask_prompt(built[w][0].prompt, result), built[w][0].image_png),
-                       replace(contexts[w], attempted=tuple(self.attempted[eps[w]])))
+            follow = [(w, Query(reask_prompt(built[w][0].prompt, result), built[w][0].image_png),
+                       replace(contexts[w], attempted=tuple(self.attempted[eps[w]])), 0.0)
                       for w, result in retry]
-            again = self._ask([q for q, _ in follow], [ctx for _, ctx in follow])
-            for (w, _), (q, ctx), answer in zip(retry, follow, again, strict=True):
-                settle(w, q, ctx, answer, 0.0, reask=True)
+            settle_round(follow, self._ask([q for _, q, _, _ in follow],
+                                           [ctx for _, _, ctx, _ in follow]), True)
         return accept, waypoint, left
 
 
