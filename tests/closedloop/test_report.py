@@ -251,11 +251,12 @@ def test_a_report_edited_since_it_was_written_is_kept(run_dir, capsys):
     assert main(["report", str(run_dir)]) == 2
     assert "report.css" in capsys.readouterr().err
     assert (site / "report.css").read_text() == "my own style"
-    write_report(run_dir, site.with_name("fresh"))
-    (site.with_name("fresh") / "data" / "mine.js").write_text("keep")
-    with pytest.raises(ValueError, match="data/mine.js"):
-        write_report(run_dir, site.with_name("fresh"))
-    assert (site.with_name("fresh") / "data" / "mine.js").read_text() == "keep"
+    fresh = write_report(run_dir, site.with_name("new") / "deep" / "fresh").parent
+    assert fresh.is_dir()  # its parents made
+    (fresh / "data" / "mine.js").write_text("keep")
+    with pytest.raises(ValueError, match="data/mine.js is not one of its files"):
+        write_report(run_dir, fresh)
+    assert (fresh / "data" / "mine.js").read_text() == "keep"
 
 
 def test_the_report_counts_only_the_episodes_eval_keeps(run_dir, capsys):

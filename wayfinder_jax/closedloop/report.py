@@ -80,6 +80,7 @@ def write_report(run_dir: str | os.PathLike, out: str | os.PathLike | None = Non
     _check_target(target)
     staging = None
     try:
+        target.parent.mkdir(parents=True, exist_ok=True)
         staging = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=target.parent))
         (staging / "data").mkdir()
         _write_site(run, staging, target, config, summary, records)
@@ -149,7 +150,7 @@ def _check_episodes(path: Path, records: list[EpisodeRecord]) -> None:
 def _check_target(target: Path) -> None:
     """ValueError unless `target` is absent, an empty folder, or a report exactly as its
     manifest lists it."""
-    if target.is_symlink() or (target.exists() and not target.is_dir()):
+    if target.exists() and not target.is_dir():
         raise ValueError(f"--out {target} is a file, not a directory")
     if not target.exists() or not any(target.iterdir()):
         return
