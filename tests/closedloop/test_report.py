@@ -268,7 +268,7 @@ def test_the_report_counts_only_the_episodes_eval_keeps(run_dir, capsys):
     (run_dir / "episodes.jsonl").write_text(
         "".join(json.dumps(r.to_json()) + "\n" for r in stale) + lines)
     with pytest.warns(UserWarning, match="6 episodes of map 'mini' were flown on another "
-                                         "version of it"):
+                                         "version of it .* the report leaves them out"):
         write_report(run_dir)
     (index,) = read_js(run_dir / "report" / "data" / "index.js", "index")
     assert index["counts"]["episodes"] == 5 and index["counts"]["successes"] == 3

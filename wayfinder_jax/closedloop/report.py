@@ -33,6 +33,7 @@ import os
 import shutil
 import tempfile
 import time
+import warnings
 from pathlib import Path, PurePosixPath
 from urllib.parse import quote
 
@@ -98,11 +99,19 @@ def write_report(run_dir: str | os.PathLike, out: str | os.PathLike | None = Non
 def kept_records(path: Path, records: list[EpisodeRecord]) -> list[EpisodeRecord]:
     """The records eval's tables count: of each map, those flown on the version (map sha256
     and region) of its last line, the one eval last flew (eval's own filter,
-    `RunLog.keep_map_version`, which warns how many it sets aside)."""
+    `RunLog.keep_map_version`), with a warning naming how many it leaves out."""
     view = object.__new__(RunLog)  # the filter alone: no lock, no config, nothing written
     view.records, view.episodes_path = records, path
     for name, last in {r.map: r for r in records}.items():
-        view.keep_map_version(name, last.map_sha256, last.region)
+        before = len(view.records)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # eval's warning says they are flown again
+            view.keep_map_version(name, last.map_sha256, last.region)
+        if len(view.records) < before:
+            warnings.warn(f"{path}: {before - len(view.records)} episodes of map {name!r} were "
+                          f"flown on another version of it (map sha256 or region) than its "
+                          f"last line; the report leaves them out, as eval's tables do",
+                          stacklevel=3)
     return view.records
 
 
