@@ -471,3 +471,21 @@ def test_a_kill_at_any_write_drops_or_repeats_no_chunk(small_run, full_run, tmp_
         assert strip_wall(metric_rows(run_dir)) == expected[:2], kill_at
     assert before_kill == [run_dir.name, "state.msgpack", "config.json", "progress.json",
                            "policy.msgpack"]  # the last kill came after chunk 1's writes
+
+
+@pytest.mark.parametrize("files", [{"policy.msgpack": "a policy of mine"},
+                                   {"state.msgpack": "not a checkpoint", "notes": "mine"}])
+def test_overwrite_replaces_only_a_training_run(tmp_path, capsys, files):
+    """`--overwrite` removes a run's files only when the directory provably holds a training
+    run (a checkpoint, or before the first one only metrics.jsonl): a policy file or a
+    state.msgpack that is no checkpoint is kept."""
+    from wayfinder_jax.cli import main
+
+    for name, text in files.items():
+        (tmp_path / name).write_text(text)
+    assert main(["train", "--map", "mini", "--out", str(tmp_path), "--overwrite", "--quiet",
+                 "--minutes", "0.001", "--set", "num_envs=4", "--set", "chunk_iterations=8",
+                 "--set", "buffer_size=256"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--overwrite replaces only a training run" in err[0], err
+    assert {p.name: p.read_text() for p in tmp_path.iterdir()} == files

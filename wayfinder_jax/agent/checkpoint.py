@@ -50,6 +50,28 @@ def check_new_run_dir(run_dir: Path, overwrite: bool) -> None:
         raise ValueError(f"{run_dir} holds a training run ({describe_run(run_dir)}); "
                          f"continue it with `wayfinder train --resume {run_dir}`, or pass "
                          f"--overwrite to replace it")
+    if holds_run(run_dir):
+        _check_replaceable(run_dir)
+
+
+def _check_replaceable(run_dir: Path) -> None:
+    """ValueError unless the run files of `run_dir` are provably a training run's, which
+    `--overwrite` removes: a checkpoint (of any format), or before the first one no file
+    but metrics.jsonl (and its curve)."""
+    state = run_dir / "state.msgpack"
+    if state.exists():
+        try:
+            _restore(state)
+            return
+        except ValueError as err:
+            problem = str(err)
+    else:
+        found = [n for n in ("policy.msgpack", "progress.json") if (run_dir / n).exists()]
+        if not found:
+            return
+        problem = f"{run_dir} holds {', '.join(found)} but no checkpoint"
+    raise ValueError(f"--overwrite replaces only a training run: {problem}; it is left as it "
+                     f"is: delete it yourself or pass another --out")
 
 
 def start_run_dir(run_dir: Path, overwrite: bool) -> None:
@@ -81,16 +103,27 @@ def keep_metrics_until(path: Path, chunks: int) -> None:
         write_atomic(path, text.encode())
 
 
-def read_checkpoint(run_dir: Path) -> dict:
-    """The raw checkpoint of a run directory; ValueError when it is missing, unreadable or
-    of a format this version cannot resume."""
-    path = Path(run_dir) / "state.msgpack"
+def _restore(path: Path) -> dict:
+    """The raw checkpoint at `path`, of any format; ValueError when it is missing or not
+    one (not msgpack, or no `format`)."""
     try:
         raw = serialization.msgpack_restore(path.read_bytes())
     except Exception as err:  # msgpack raises several unrelated types on garbage
         raise ValueError(f"{path} is not a readable checkpoint ({type(err).__name__}: "
-                         f"{err}); start a new run") from err
-    fmt = raw.get("format") if isinstance(raw, dict) else None
+                         f"{err})") from err
+    if not isinstance(raw, dict) or "format" not in raw:
+        raise ValueError(f"{path} is not a readable checkpoint (msgpack without a format)")
+    return raw
+
+
+def read_checkpoint(run_dir: Path) -> dict:
+    """The raw checkpoint of a run directory; ValueError when it is missing, unreadable or
+    of a format this version cannot resume."""
+    try:
+        raw = _restore(Path(run_dir) / "state.msgpack")
+    except ValueError as err:
+        raise ValueError(f"{err}; start a new run") from err
+    fmt = raw["format"]
     if fmt not in RESUMABLE_FORMATS:
         raise ValueError(f"{run_dir}: checkpoint format {fmt!r} cannot be resumed by this "
                          f"version (formats {RESUMABLE_FORMATS}); start a new run")
