@@ -9,9 +9,11 @@ and one numpy conversion per output. (2) The same through `gymnasium.make` (Time
 order and checker wrappers). (3) `SyncVectorEnv` of 16 `gymnasium.make` sub-envs over its
 first 100 steps, compiles included, and how many step programs the process holds. (4) The in-process
 `WayFinderVectorEnv` of 16 envs (one jitted vmap per call), in env steps/s. (5) Gymnasium's
-`AsyncVectorEnv` of 2 spawned sub-envs (not with --quick).
-Target (issue 27): >= 5,000 single-env steps/s. The last line is the JSON record: value =
-today's single-env rate, baseline = the old step's.
+`AsyncVectorEnv` of 2 spawned sub-envs (not with --quick). (6) The flat id against the Dict id:
+one `WayFinderFlat-v0` env, and both ids' vector envs of `--vector-envs` (1,024) envs.
+Targets: >= 5,000 single-env steps/s (issue 27; issue 43: the flat id's too); the flat vector
+env >= 0.8x the Dict one's steps/s (issue 43). The last line is the JSON record: value =
+today's single-env rate, baseline = the old step's, plus the flat figures.
 """
 
 from __future__ import annotations
@@ -97,6 +99,19 @@ def single_env_rates(steps: int) -> dict:
     return rates
 
 
+def flat_single_rate(steps: int) -> float:
+    """One unwrapped `WayFinderFlat-v0` env's steps/s (the best of two runs)."""
+    raw = gymnasium.make(wf_gym.FLAT_ENV_ID, map="mini").unwrapped
+    raw.reset(seed=0)
+
+    def step(a):
+        if any(raw.step(a)[2:4]):
+            raw.reset()
+
+    actions = np.random.default_rng(0).integers(0, 20, steps)
+    return max(rate(step, actions) for _ in range(2))
+
+
 def sync_vector_rate(num_envs: int = 16, steps: int = 100) -> tuple[float, int]:
     start = time.perf_counter()
     envs = gymnasium.vector.SyncVectorEnv(
@@ -128,6 +143,8 @@ def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer steps, no subprocesses")
     parser.add_argument("--steps", type=int, default=3000, help="single-env steps per side")
+    parser.add_argument("--vector-envs", type=int, default=1024,
+                        help="envs of the flat-against-Dict vector runs")
     args = parser.parse_args(argv)
     steps = 1000 if args.quick else args.steps
     single = single_env_rates(steps)
@@ -146,9 +163,26 @@ def main(argv=None) -> dict:
         spawned = vector_rate(lambda: gymnasium.vector.AsyncVectorEnv(
             [lambda: gymnasium.make(QUALIFIED_ID, map="mini")] * 2, context="spawn"), 2, 500)
         print(f"AsyncVectorEnv x2 (spawn)  {spawned:9,.0f} env steps/s")
+    flat_single = flat_single_rate(steps)
+    print(f"one env, {wf_gym.FLAT_ENV_ID}  {flat_single:9,.0f} steps/s (target >= 5,000)")
+    n = args.vector_envs
+    by_id = {}
+    for _ in range(2):  # interleaved twice: a loaded core hits both sides alike
+        for env_id in (wf_gym.ENV_ID, wf_gym.FLAT_ENV_ID):
+            by_id[env_id] = max(by_id.get(env_id, 0.0), vector_rate(
+                lambda env_id=env_id: gymnasium.make_vec(
+                    env_id, num_envs=n, vectorization_mode="vector_entry_point", map="mini"),
+                n, 10 if args.quick else 40))
+    flat_ratio = by_id[wf_gym.FLAT_ENV_ID] / by_id[wf_gym.ENV_ID]
+    print(f"WayFinderVectorEnv x{n:,}: Dict {by_id[wf_gym.ENV_ID]:9,.0f}, flat "
+          f"{by_id[wf_gym.FLAT_ENV_ID]:9,.0f} env steps/s ({flat_ratio:.2f}x, target >= 0.8)")
     record = {"metric": "gym_single_env_steps_per_s", "value": round(single["fused"]),
               "unit": "steps/s", "baseline": round(single["old"]),
-              "ratio": round(single["fused"] / single["old"], 2)}
+              "ratio": round(single["fused"] / single["old"], 2),
+              "flat_single_env_steps_per_s": round(flat_single),
+              "vector_envs": n, "vector_dict_steps_per_s": round(by_id[wf_gym.ENV_ID]),
+              "vector_flat_steps_per_s": round(by_id[wf_gym.FLAT_ENV_ID]),
+              "vector_flat_ratio": round(flat_ratio, 2)}
     print(json.dumps(record))
     return record
 
