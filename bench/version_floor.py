@@ -6,13 +6,18 @@ The floors are every `>=` bound of pyproject.toml's `[project].dependencies` and
 but `test` (its tools); each is installed as `==`, with pytest unpinned and torch for SB3's
 checks (default: this interpreter's build, `torch==2.13.0+cpu` here, which pip finds on disk;
 elsewhere set PIP_EXTRA_INDEX_URL=https://download.pytorch.org/whl/cpu, or `--torch ''` to
-skip SB3's checks), then the checkout with `--no-deps`. In the venv: every module of
-wayfinder_jax imported, `wayfinder --help`, and pytest over tests/env/test_gymnasium.py,
-tests/env/test_gymnasium_modes.py, tests/env/test_gymnax.py and tests/env/test_env.py. `--quick`: no
-torch, imports and test_gymnax.py. `--pin` overrides one floor (to look for a new one);
-`--venv` builds (or reuses) the venv in DIR and keeps it. The venv's Python is this interpreter's.
+skip SB3's checks), then the checkout with `--no-deps`. In the venv, the whole product, each a
+command as a user runs it, with a private cache dir: every module of wayfinder_jax imported,
+`wayfinder --help`, `wayfinder demo` (its crop's cache built, the shipped policy's
+`load_policy`, the planner-driven eval, the figures), a one-chunk `wayfinder train` on `mini`,
+`wayfinder eval` of that trained policy on five `mini` paths, `load_policy` of it; then
+pytest over tests/env/test_gymnasium.py, tests/env/test_gymnasium_modes.py,
+tests/env/test_gymnax.py and tests/env/test_env.py. `--quick`: no torch, no product run, imports
+and test_gymnax.py. `--pin` overrides one floor (to look for a new one); `--venv` builds (or
+reuses) the venv in DIR and keeps it. The venv's Python is this interpreter's.
 value: tests passed on the floors; baseline: the same tests collected here, at this
-interpreter's versions; ratio = value / baseline. Ends with one JSON line.
+interpreter's versions; ratio = value / baseline; `product` says whether every product command
+passed. Ends with one JSON line.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from __future__ import annotations
 import argparse
 import importlib.metadata
 import json
+import os
 import re
 import subprocess
 import sys
@@ -41,6 +47,32 @@ for module in pkgutil.walk_packages(wayfinder_jax.__path__, "wayfinder_jax."):
     importlib.import_module(module.name)
 print(" ".join(f"{name}=={importlib.metadata.version(name)}" for name in sys.argv[1:]))
 """
+
+
+MINI_TRAIN = ["max_level=6", "train_paths_per_level=8", "val_paths_per_level=3", "num_envs=4",
+              "chunk_iterations=8", "total_timesteps=128", "buffer_size=256",
+              "learning_starts=20", "batch_size=8", "target_update_interval=64",
+              "burn_in_episodes=4", "episodes_per_level=4", "eval_interval_episodes=6"]
+"""`wayfinder train --set`s for one chunk on `mini` (4 envs x 8 iterations x train_freq 4)."""
+MINI_PATHS = ("from wayfinder_jax import make_paths; import sys; make_paths('mini', 'all', 2, "
+              "levels=range(2, 7), show_progress=False).save(sys.argv[1])")
+LOAD_POLICY = ("from wayfinder_jax import load_policy; import sys; "
+               "print([type(load_policy(p or None)).__name__ for p in sys.argv[1:]])")
+
+
+def product_steps(venv: Path, tmp: Path) -> list[tuple[str, list[str]]]:
+    """The product as a user runs it: the demo, a one-chunk train, its eval, load_policy."""
+    wayfinder, python = str(venv / "bin" / "wayfinder"), str(venv / "bin" / "python")
+    train, paths = tmp / "train", tmp / "mini-paths.npz"
+    return [("wayfinder demo", [wayfinder, "demo", "--out", str(tmp / "demo")]),
+            ("one-chunk train", [wayfinder, "train", "--map", "mini", "--out", str(train),
+                                 "--quiet", *[a for kv in MINI_TRAIN for a in ("--set", kv)]]),
+            ("mini paths", [python, "-c", MINI_PATHS, str(paths)]),
+            ("eval of the trained policy", [
+                wayfinder, "eval", "--map", "mini", "--paths", str(paths), "--limit", "5",
+                "--high-level", "planner", "--policy", str(train / "policy.msgpack"),
+                "--out", str(tmp / "eval"), "--no-figures", "--no-report", "--quiet"]),
+            ("load_policy", [python, "-c", LOAD_POLICY, "", str(train / "policy.msgpack")])]
 
 
 def norm(name: str) -> str:
@@ -124,9 +156,12 @@ def main() -> int:
                  ("install checkout", [*pip, "--no-deps", "-e", str(REPO)]),
                  ("import every module", [str(python), "-c", IMPORT_CHECK, *pins]),
                  ("wayfinder --help", [str(venv / "bin" / "wayfinder"), "--help"])]
+        if not args.quick:
+            steps += product_steps(venv, Path(tmp))
+        env = {**os.environ, "WAYFINDER_CACHE": str(Path(tmp) / "cache")}
         for what, cmd in steps:
             if ok:
-                ok, out, phases[what] = run(cmd, what, cwd=tmp)
+                ok, out, phases[what] = run(cmd, what, cwd=tmp, env=env)
                 if ok and what == "import every module":
                     print(f"version floor: in the venv {out.strip().splitlines()[-1]}",
                           file=sys.stderr)
@@ -145,7 +180,8 @@ def main() -> int:
           + ", ".join(f"{what} {s:.0f} s" for what, s in phases.items()), file=sys.stderr)
     print(json.dumps({"metric": "floor_tests_passed", "value": counts["passed"],
                       "unit": "tests", "baseline": baseline,
-                      "ratio": round(counts["passed"] / baseline, 3) if baseline else 0.0}))
+                      "ratio": round(counts["passed"] / baseline, 3) if baseline else 0.0,
+                      "product": ok and not args.quick}))
     return 0 if ok and counts["failed"] == 0 and counts["passed"] else 1
 
 

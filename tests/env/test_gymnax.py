@@ -220,24 +220,29 @@ def test_import_wayfinder_registers_without_importing_gymnax():
     assert out == ["False", "True"]
 
 
-def test_gymnax_rollout_wrapper_runs_for_max_steps_in_episode(params):
-    """gymnax's own `RolloutWrapper` scans `params.max_steps_in_episode` steps: the longest
-    limit a reset draws (ceil(4 x the longest optimal count)), so each rollout holds one
-    whole first episode; lowering the field caps the limits `reset` draws."""
-    from gymnax.experimental import RolloutWrapper
-
+def test_max_steps_in_episode_is_the_longest_limit_and_caps_reset_when_lowered(params):
+    """gymnax's field: the longest limit a reset draws (ceil(4 x the longest optimal count),
+    so by default it cuts nothing); lowered, it caps the limits `reset` draws."""
     longest = int(np.ceil(4.0 * int(np.max(np.asarray(params.paths.optimal)))))
     assert params.max_steps_in_episode == longest == 24  # levels 2-6 on mini
-    rollout = RolloutWrapper(env=WayFinderEnv(params, obs_mode="flat"))
-    assert rollout.num_env_steps == longest
+    capped, env = params.replace(max_steps_in_episode=3), WayFinderEnv(params)
+    keys = jax.random.split(jax.random.PRNGKey(1), 8)
+    assert max(int(env.reset(k, capped)[1].max_steps) for k in keys) == 3
+    assert max(int(env.reset(k)[1].max_steps) for k in keys) > 3
+
+
+@pytest.mark.slow  # 8-12 s on 2 loaded cores: compiling gymnax's scan
+def test_gymnax_rollout_wrapper_runs_for_max_steps_in_episode(params):
+    """gymnax's own `RolloutWrapper` scans `params.max_steps_in_episode` steps, so each
+    rollout holds one whole first episode, whose return it sums."""
+    from gymnax.experimental import RolloutWrapper
+
+    rollout = RolloutWrapper(env=WayFinderEnv(params))
+    assert rollout.num_env_steps == params.max_steps_in_episode == 24
     obs, action, reward, next_obs, done, cum_return = rollout.batch_rollout(
         jax.random.split(jax.random.PRNGKey(0), 3), None)
-    assert obs.shape == (3, longest, FLAT) and done.shape == (3, longest)
+    assert obs.depth.shape == (3, 24, 3, 36, 64) and done.shape == (3, 24)
     first_end = np.argmax(np.asarray(done), axis=1)
     assert np.asarray(done).any(axis=1).all()  # every first episode ends in the scan
     np.testing.assert_allclose(np.asarray(cum_return)[:, 0], [
         float(np.asarray(reward)[i, :first_end[i] + 1].sum()) for i in range(3)], rtol=1e-5)
-    capped = params.replace(max_steps_in_episode=3)
-    _, states = jax.vmap(WayFinderEnv(capped).reset, in_axes=(0, None))(
-        jax.random.split(jax.random.PRNGKey(1), 32), capped)
-    assert int(states.max_steps.max()) == 3
