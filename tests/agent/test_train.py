@@ -306,7 +306,7 @@ def test_train_help_lists_every_field_with_its_default(capsys):
     for name, default, _ in field_docs():
         assert f"  {name} = {json.dumps(default)}\n" in text
     assert "  learning_rate = 0.0001\n      Adam step size." in text
-    assert len(field_docs()) == 40
+    assert len(field_docs()) == 41
 
 
 @pytest.mark.slow
@@ -489,3 +489,34 @@ def test_overwrite_replaces_only_a_training_run(tmp_path, capsys, files):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--overwrite replaces only a training run" in err[0], err
     assert {p.name: p.read_text() for p in tmp_path.iterdir()} == files
+
+
+def test_the_kept_checkpoint_is_chosen_on_the_selection_set(small_config, mini_grid, tmp_path,
+                                                             monkeypatch):
+    """issue 38: with `selection_split` the kept parameters are those of the best accuracy on
+    that committed set, flown whole, while the curriculum still reads `val`."""
+    import wayfinder_jax.paths.committed as committed
+    from wayfinder_jax.paths.generate import make_paths
+
+    far = make_paths("mini", "val_cross", 2, levels=range(2, 7), seed=1, per_goal_level=1,
+                     max_per_goal=1, show_progress=False)
+    monkeypatch.setattr(committed, "PATHS_DIR", tmp_path)
+    far.save(tmp_path / "mini-val-far.npz")
+    config = TrainConfig(**{**small_config.to_json(), "region": None,
+                            "hidden": tuple(small_config.hidden), "selection_split": "val-far"})
+    run = TrainingRun(config, grid=mini_grid)
+    out = tmp_path / "run"
+    best = run([0], run_dirs=[out], max_chunks=3, show_progress=False)[0]["best_params"]
+    lines = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    validated = [r for r in lines if "val_accuracy" in r]
+    assert validated and all("selection_accuracy" in r for r in validated)
+    top = max(r["selection_accuracy"] for r in validated)
+    assert json.loads((out / "progress.json").read_text())["best_accuracy"] == top
+    [chosen] = run._selection
+    assert len(chosen.optimal) == len(far) == 10  # flown whole, not cut to val_paths_per_level
+    flown = run_episodes(load_policy(out / "policy.msgpack"), *chosen[1:5])
+    assert float(np.mean(np.asarray(flown["success"]))) == top
+    assert run.validate(best, run._selection)["accuracy"] == top
+    with pytest.raises(ValueError, match="committed set of the whole map"):
+        TrainingRun(TrainConfig(**{**config.to_json(), "hidden": tuple(config.hidden),
+                                   "region": (-10, -10, 10, 10)}))

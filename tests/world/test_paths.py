@@ -456,6 +456,32 @@ def test_committed_neighborhood_val_set():
     assert val.meta["map_sha256"] == test.meta["map_sha256"]
 
 
+def test_committed_neighborhood_val_far_set():
+    """issue 38's selection set: built like the test split, 900 paths, one per goal, every goal
+    at least 20 m from every test goal (so no choice looks at a test neighbourhood), from its
+    own seed (1), pinned by content."""
+    from wayfinder_jax.benchmark import paths_sha256
+
+    far, test = load_paths("neighborhood", "val-far"), load_paths("neighborhood", "test")
+    assert len(far) == 900 and far.meta["split"] == "val_cross" and far.meta["seed"] == 1
+    np.testing.assert_array_equal(np.bincount(far.optimal)[2:17], [60] * 15)
+    assert far.meta["goals"] == len(per_goal_counts(far)) == 900
+    assert (inside(far.start_x, far.start_y) != inside(far.goal_x, far.goal_y)).all()
+    assert min_goal_distance(far, test) >= 20.0 and far.meta["avoid_radius_m"] == 20.0
+    assert paths_sha256(far) == (
+        "bcb9586dfbac2fa3cc4d45035ea7cdee78cae6a95b70bb2c0f3ab2a3e22d8c72")
+
+
+def test_the_avoid_radius_widens_the_gap():
+    mini_test = make_paths("mini", "all", 6, levels=range(2, 5), seed=0, max_per_goal=1,
+                           per_goal_level=1, show_progress=False)
+    near, wide = (make_paths("mini", "val_cross", 3, levels=range(2, 4), seed=0,
+                             per_goal_level=1, max_per_goal=1, avoid_goals=goals_of(mini_test),
+                             avoid_radius_m=r, show_progress=False) for r in (4.0, 8.0))
+    assert min_goal_distance(near, mini_test) < 8.0 <= min_goal_distance(wide, mini_test)
+    assert wide.meta["avoid_radius_m"] == 8.0 and "avoid_radius_m" not in near.meta
+
+
 @pytest.mark.slow
 def test_committed_neighborhood_val_set_regenerates():
     """`wayfinder paths --write-reference` reproduces the committed validation arrays (same

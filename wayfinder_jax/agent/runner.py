@@ -10,7 +10,8 @@ Several seeds train together, each chunk of each seed in turn through the one co
 (`jax.vmap` over seeds batches their gradient reductions, which then round differently in
 the last bits, and was only 6% faster on 2 cores; docs/fidelity.md). Between chunks the
 host evaluates each seed on the validation paths, advances its curriculum on validation,
-keeps its best parameters (`BestKeeper`), stops it when its patience runs out (its state is
+keeps its best parameters (`BestKeeper`; chosen on `config.selection_split` when that is
+another committed set than `val`, so the curriculum and the choice read different paths), stops it when its patience runs out (its state is
 kept as it was then), appends its metrics line and then, at every evaluation and at the end,
 an atomic checkpoint into its run directory (whose files and checkpoint format are
 `agent.checkpoint`'s).
@@ -56,14 +57,14 @@ from wayfinder_jax.agent.train_config import TrainConfig
 from wayfinder_jax.config import EVAL_MULTIPLIER
 from wayfinder_jax.env import EnvParams, WayFinderEnv
 from wayfinder_jax.layouts import stack_layouts
-from wayfinder_jax.paths.committed import committed_path_file, training_paths
+from wayfinder_jax.paths.committed import committed_path_file, load_paths, training_paths
 from wayfinder_jax.paths.pathset import step_limit
 from wayfinder_jax.paths.records import PathRecords, subset_per_level
 from wayfinder_jax.progress import Progress
 from wayfinder_jax.rundir import lock_run_dir, write_atomic
 
 HOST_ONLY_FIELDS = {"patience": 0, "eval_interval_episodes": 1, "val_paths_per_level": 0,
-                    "layouts": (), "val_layouts": ()}
+                    "layouts": (), "val_layouts": (), "selection_split": "val"}
 """TrainConfig fields the chunk never reads: runs that differ only in them share its
 compiled code."""
 
@@ -101,6 +102,14 @@ class ValidationSet(NamedTuple):
     optimal: np.ndarray
 
 
+def _validation_set(name: str, grid, params, records: PathRecords) -> ValidationSet:
+    """`records` flown on `grid` / `params`, sorted by optimal (stable), with step limits."""
+    pathset = records.to_pathset(grid)
+    optimal = np.sort(records.optimal, kind="stable")
+    return ValidationSet(name, params, jnp.asarray(pathset.start), jnp.asarray(pathset.goal),
+                         jnp.asarray(step_limit(optimal, EVAL_MULTIPLIER)), optimal)
+
+
 class TrainingRun:
     """The grid, training and validation paths and compiled chunk of one config; calling it
     trains seeds (see the module docstring)."""
@@ -111,6 +120,9 @@ class TrainingRun:
         from wayfinder_jax.world.grid import load_grid
 
         check_trainable(config)
+        if config.selection_split != "val" and (config.region is not None or config.layouts):
+            raise ValueError(f"selection_split {config.selection_split!r} is a committed set of "
+                             f"the whole map: a run with a region or layouts chooses on `val`")
         self.config = config
         self.grid = grid if grid is not None else load_grid(config.map, config.preset,
                                                              region=config.region,
@@ -146,15 +158,15 @@ class TrainingRun:
                 records = self._paths(name, g, split, config.val_paths_per_level)
                 params = WayFinderEnv.make_params(g, records.to_pathset(g), **constants)
                 self._add_validation(name, g, params, records)
+        self._selection: list[ValidationSet] = []
+        if config.selection_split != "val":
+            records = load_paths(config.map, config.selection_split)
+            self._selection.append(_validation_set(config.map, self.grid, self.env_params,
+                                                   records))
 
     def _add_validation(self, name: str, grid, params, records: PathRecords) -> None:
         records = subset_per_level(records, self.config.val_paths_per_level)
-        pathset = records.to_pathset(grid)  # sorted by optimal (stable)
-        optimal = np.sort(records.optimal, kind="stable")
-        self._val.append(ValidationSet(name, params, jnp.asarray(pathset.start),
-                                       jnp.asarray(pathset.goal),
-                                       jnp.asarray(step_limit(optimal, EVAL_MULTIPLIER)),
-                                       optimal))
+        self._val.append(_validation_set(name, grid, params, records))
 
     def _paths(self, name: str, grid, split: str, per_level: int) -> PathRecords:
         """A split of the map or layout `name` on `grid` (layouts are whole maps: a config with
@@ -178,14 +190,15 @@ class TrainingRun:
         return Policy(params=params, net=self.net,
                       config_json=json.dumps(self.config.to_json(), sort_keys=True))
 
-    def validate(self, params) -> dict | None:
-        """Greedy success of one seed's `params` on the validation subsets, pooled over every
-        set, overall and per level, with each layout's own accuracy under `per_layout` when
-        there are several (None without validation paths)."""
-        if not self._val:
+    def validate(self, params, sets: list[ValidationSet] | None = None) -> dict | None:
+        """Greedy success of one seed's `params` on the validation subsets (or `sets`),
+        pooled over every set, overall and per level, with each layout's own accuracy under
+        `per_layout` when there are several (None without validation paths)."""
+        sets = self._val if sets is None else sets
+        if not sets:
             return None
         successes, optimals, per_layout = [], [], {}
-        for val in self._val:
+        for val in sets:
             out = run_episodes(self.policy(params), val.params, val.start, val.goal, val.limit,
                                slots=min(256, len(val.optimal)))
             successes.append(np.asarray(out["success"]))
@@ -194,7 +207,7 @@ class TrainingRun:
         success, optimal = np.concatenate(successes), np.concatenate(optimals)
         per_level = {int(lv): float(success[optimal == lv].mean()) for lv in np.unique(optimal)}
         result = {"accuracy": float(success.mean()), "per_level": per_level}
-        if len(self._val) > 1:
+        if len(sets) > 1:
             result["per_layout"] = per_layout
         return result
 
@@ -359,7 +372,11 @@ class TrainingRun:
             record["val_per_level"] = val["per_level"]
             if "per_layout" in val:
                 record["val_per_layout"] = val["per_layout"]
-            record["val_best"] = best.update(val["accuracy"], state.learner.params)
+            chosen_on = val["accuracy"]
+            if self._selection:  # the kept checkpoint is chosen on another set than `val`
+                chosen_on = self.validate(state.learner.params, self._selection)["accuracy"]
+                record["selection_accuracy"] = chosen_on
+            record["val_best"] = best.update(chosen_on, state.learner.params)
             if c.curriculum_mode in ("validation", "both"):
                 level = int(state.level)
                 acc = val["per_level"].get(level, val["accuracy"])

@@ -123,6 +123,10 @@ class TrainConfig:
         "Finished training episodes between validation evaluations (and checkpoints).")
     val_paths_per_level: int = _field(20,
         "Validation paths per level used at each evaluation (0 = no validation).")
+    selection_split: str = _field("val",
+        "The map's committed set the kept checkpoint is chosen on: `val` (also the set the "
+        "curriculum advances on) or another one, such as `val-far` (issue 38: a set no "
+        "test goal lies within 20 m of, flown whole; the curriculum keeps `val`).")
     train_paths_per_level: int = _field(200,
         "Training paths per level to generate when no committed training set exists.")
     patience: int = _field(0,

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from wayfinder_jax.config import REACH_RADIUS_M
 from wayfinder_jax.paths.generate import LEVELS, make_paths
 from wayfinder_jax.paths.records import PathRecords
 from wayfinder_jax.world.grid import Grid
@@ -28,7 +29,7 @@ PATHS_DIR = REFERENCE_DIR / "paths"
 class SetSpec:
     """How a committed set is made (seed 0): `make_paths(map, split, per_level, levels=...,
     per_goal_level=..., max_per_goal=..., land_only=...)`; `avoid` names a file split of the
-    same map whose goals this set keeps more than `REACH_RADIUS_M` away from."""
+    same map whose goals this set keeps more than `avoid_radius_m` away from."""
 
     split: str
     per_level: int
@@ -37,11 +38,15 @@ class SetSpec:
     max_per_goal: int | None = 5
     land_only: bool = False
     avoid: str | None = None
+    avoid_radius_m: float = REACH_RADIUS_M
+    seed: int = 0
 
 
 COMMITTED_SETS = {  # (map, file split): spec
     ("neighborhood", "test"): SetSpec("test", 74),
     ("neighborhood", "val"): SetSpec("val_cross", 30, max_per_goal=1, avoid="test"),
+    ("neighborhood", "val-far"): SetSpec("val_cross", 60, max_per_goal=1, avoid="test",
+                                         avoid_radius_m=20.0, seed=1),
     ("blocks", "test"): SetSpec("all", 74),
     ("city", "test"): SetSpec("all", 74),
     ("coastline", "test"): SetSpec("all", 74, land_only=True),
@@ -54,7 +59,9 @@ path per goal (450 goals), from its own seed stream and away from the test goals
 reporting layout `neighborhood-s24` (the training world's generator at seed 24, never trained
 on) is tested on its whole map, like the unseen worlds. The validation layout
 `neighborhood-s104` (held out from `wayfinder train --layouts K`) is validated on its whole
-map, one path per goal (450 goals), like neighborhood's own validation set."""
+map, one path per goal (450 goals), like neighborhood's own validation set. `val-far`
+(issue 38's selection set, docs/protocol.md) is built like `val` from another seed, 900 paths,
+one per goal, every goal at least 20 m from every test goal."""
 
 
 def make_committed_set(name: str, file_split: str, avoid_goals=None,
@@ -71,10 +78,10 @@ def make_committed_set(name: str, file_split: str, avoid_goals=None,
     if spec.avoid is not None and avoid_goals is None:
         other = load_paths(name, spec.avoid)
         avoid_goals = np.stack([other.goal_x, other.goal_y], 1)
-    return make_paths(name, spec.split, spec.per_level, levels=spec.levels, seed=0,
+    return make_paths(name, spec.split, spec.per_level, levels=spec.levels, seed=spec.seed,
                       per_goal_level=spec.per_goal_level, max_per_goal=spec.max_per_goal,
                       land_only=spec.land_only, avoid_goals=avoid_goals,
-                      show_progress=show_progress)
+                      avoid_radius_m=spec.avoid_radius_m, show_progress=show_progress)
 
 
 def write_committed_sets(names=None, show_progress: bool = True) -> list[Path]:

@@ -150,7 +150,8 @@ def _split_starts(split: str, nxt_dev, goal_states, dist, goal_inside, state_ins
 def make_paths(world: Map | str, split: str, per_level: int, *, levels=LEVELS, seed: int = 0,
                region: Region | None = None, goals_per_batch: int = GOALS_PER_WORD,
                per_goal_level: int = 4, max_per_goal: int | None = None,
-               land_only: bool = False, avoid_goals=None, max_goals: int = 4096,
+               land_only: bool = False, avoid_goals=None,
+               avoid_radius_m: float = REACH_RADIUS_M, max_goals: int = 4096,
                show_progress: bool = True) -> PathRecords:
     """Label `per_level` optimal paths at each difficulty in `levels` for a split.
 
@@ -160,7 +161,8 @@ def make_paths(world: Map | str, split: str, per_level: int, *, levels=LEVELS, s
     are drawn without replacement, each contributes at most `max_per_goal` paths in all,
     and the levels it fills are drawn at random among those it can still fill, so every
     level gets many goals. `land_only` keeps goals and starts on `land_cells`;
-    `avoid_goals` (world `(K, 2)`) drops goals within `REACH_RADIUS_M` of those points.
+    `avoid_goals` (world `(K, 2)`) drops goals within `avoid_radius_m` of those points
+    (default `REACH_RADIUS_M`: no goal the avoided set's episodes would count as reached).
     Deterministic for a given seed; `meta["goals"]` counts the distinct goal cells.
     """
     levels = _checked_request(split, per_level, levels, goals_per_batch, max_goals,
@@ -176,7 +178,7 @@ def make_paths(world: Map | str, split: str, per_level: int, *, levels=LEVELS, s
         goal_ok &= land_cells(world)[cells[:, 0], cells[:, 1]]
     state_ok = np.repeat(goal_ok, NUM_HEADINGS)  # starts: land (or all) cells
     if avoid_goals is not None and len(avoid_goals):
-        near_avoided = within_distance(_goal_mask(world, avoid_goals), REACH_RADIUS_M)
+        near_avoided = within_distance(_goal_mask(world, avoid_goals), avoid_radius_m)
         goal_ok &= ~near_avoided[cells[:, 0], cells[:, 1]]
     side = {"val": inside, "train": ~inside}.get(split, np.ones(len(cells), bool))
     goal_pool = np.flatnonzero(side & goal_ok)
@@ -250,6 +252,8 @@ def make_paths(world: Map | str, split: str, per_level: int, *, levels=LEVELS, s
             "max_per_goal": max_per_goal, "land_only": land_only,
             "avoided_goals": 0 if avoid_goals is None else int(len(np.unique(
                 np.floor(np.asarray(avoid_goals, np.float64) + 0.5), axis=0)))}
+    if avoid_radius_m != REACH_RADIUS_M:  # the sets made before the radius was a knob: as they were
+        meta["avoid_radius_m"] = float(avoid_radius_m)
     sx, sy = xy[start // NUM_HEADINGS].T.astype(np.int32)
     gx, gy = xy[goal].T.astype(np.int32)
     return PathRecords(sx, sy, (start % NUM_HEADINGS * 90).astype(np.int32), gx, gy,
