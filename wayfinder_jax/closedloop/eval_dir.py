@@ -46,6 +46,14 @@ UNPINNED = ("max_in_flight",)
 resumes with other values of them (more servers, more in flight)."""
 
 
+def other_map_versions(records: list[EpisodeRecord], map_name: str, sha256: str,
+                       region) -> list[EpisodeRecord]:
+    """The records of `map_name` flown on another version of it than (`sha256`, `region`):
+    what eval sets aside (`RunLog.keep_map_version`) and its tables and report leave out."""
+    want = (sha256, tuple(region))
+    return [r for r in records if r.map == map_name and r.key[1:3] != want]
+
+
 class RunLog:
     """`RunLog(dir, config)`: creates the directory or checks that it holds the same run."""
 
@@ -95,8 +103,7 @@ class RunLog:
         """Set aside (in memory; the file keeps them) the episodes of `map_name` flown on
         another version of it (content hash or region), with a warning naming how many:
         a map changed under the same name is flown again, not resumed."""
-        want = (sha256, tuple(region))
-        stale = [r for r in self.records if r.map == map_name and r.key[1:3] != want]
+        stale = other_map_versions(self.records, map_name, sha256, region)
         if stale:
             seen = sorted({str(r.map_sha256)[:12] for r in stale})
             warnings.warn(f"{self.episodes_path}: {len(stale)} episodes of map {map_name!r} "

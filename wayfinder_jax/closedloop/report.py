@@ -19,7 +19,7 @@ half-written report. `wayfinder-report.json` lists every file the report wrote w
 and sha256: an existing `--out` is replaced only when it is empty or holds exactly those
 files, unchanged (anything else, an edited file or one more, is refused, never replaced).
 Episodes eval sets aside (flown on another version of their map) are left out, as eval's
-tables leave them (`RunLog.keep_map_version`).
+tables leave them (`eval_dir.other_map_versions`).
 Cost: reading episodes.jsonl, plus one top view per map: about 3 s for a synthetic run of
 4,440 episodes and 20,000 queries on 2 busy cores (bench/report.py), so `wayfinder eval`
 can write it at the end of every run.
@@ -43,8 +43,8 @@ from wayfinder_jax.closedloop.eval_dir import (
     EPISODES_FILE,
     STATE_MAPS_DIR,
     SUMMARY_FILE,
-    RunLog,
     load_episodes,
+    other_map_versions,
     read_summary,
 )
 from wayfinder_jax.closedloop.records import EpisodeRecord
@@ -99,20 +99,15 @@ def write_report(run_dir: str | os.PathLike, out: str | os.PathLike | None = Non
 def kept_records(path: Path, records: list[EpisodeRecord]) -> list[EpisodeRecord]:
     """The records eval's tables count: of each map, those flown on the version (map sha256
     and region) of its last line, the one eval last flew (eval's own filter,
-    `RunLog.keep_map_version`), with a warning naming how many it leaves out."""
-    view = object.__new__(RunLog)  # the filter alone: no lock, no config, nothing written
-    view.records, view.episodes_path = records, path
+    `eval_dir.other_map_versions`), with a warning naming how many it leaves out."""
     for name, last in {r.map: r for r in records}.items():
-        before = len(view.records)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # eval's warning says they are flown again
-            view.keep_map_version(name, last.map_sha256, last.region)
-        if len(view.records) < before:
-            warnings.warn(f"{path}: {before - len(view.records)} episodes of map {name!r} were "
-                          f"flown on another version of it (map sha256 or region) than its "
-                          f"last line; the report leaves them out, as eval's tables do",
-                          stacklevel=3)
-    return view.records
+        stale = other_map_versions(records, name, last.map_sha256, last.region)
+        if stale:
+            warnings.warn(f"{path}: {len(stale)} episodes of map {name!r} were flown on another "
+                          f"version of it (map sha256 or region) than its last line; the report "
+                          f"leaves them out, as eval's tables do", stacklevel=3)
+            records = [r for r in records if not any(r is x for x in stale)]
+    return records
 
 
 def report_size(path: str | os.PathLike) -> int:
