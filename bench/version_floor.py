@@ -44,7 +44,8 @@ IMPORT_CHECK = """
 import importlib, importlib.metadata, pkgutil, sys
 import wayfinder_jax
 for module in pkgutil.walk_packages(wayfinder_jax.__path__, "wayfinder_jax."):
-    importlib.import_module(module.name)
+    if not module.name.endswith(".__main__"):  # `python -m` entry points run the CLI
+        importlib.import_module(module.name)
 print(" ".join(f"{name}=={importlib.metadata.version(name)}" for name in sys.argv[1:]))
 """
 
