@@ -199,6 +199,20 @@ def _vector_step_next(stepper: WayFinderEnv, key, env_state, actions, params, ca
                  info)
 
 
+def _grid_box(state_xy: np.ndarray) -> Region:
+    """The grid's bounding box: where a goal may be, what `render` draws."""
+    return Region(int(state_xy[:, 0].min()), int(state_xy[:, 1].min()),
+                  int(state_xy[:, 0].max()), int(state_xy[:, 1].max()))
+
+
+def _top_view(map, box: Region):
+    """(`crop_top_view` of `box` at about `FRAME_SIDE_PX`, box, scale) of `map` (a name, a
+    map file or a `Map`): what `episode_frame` draws on."""
+    world = load_map(map) if isinstance(map, str) else map
+    scale = max(1, FRAME_SIDE_PX // max(box.shape))
+    return crop_top_view(world, box, scale), box, scale
+
+
 def _key_from(rng: np.random.Generator) -> jax.Array:
     return jax.random.PRNGKey(int(rng.integers(0, 2**31 - 1)))
 
@@ -302,9 +316,7 @@ class WayFinderGymEnv(gymnasium.Env):
         self.action_space = spaces.Discrete(NUM_ACTIONS)
         self.render_mode = render_mode
         self._state_xy = np.asarray(self.params.state_xy)
-        xy = self._state_xy
-        self._box = Region(int(xy[:, 0].min()), int(xy[:, 1].min()), int(xy[:, 0].max()),
-                           int(xy[:, 1].max()))  # where a goal may be, what render draws
+        self._box = _grid_box(self._state_xy)
         self._map = map
         self._view = None
         self._env_state = None
@@ -352,7 +364,7 @@ class WayFinderGymEnv(gymnasium.Env):
         if self._env_state is None:
             raise RuntimeError("call reset() before render()")
         if self._view is None:
-            self._view = self._make_view()
+            self._view = _top_view(self._map, self._box)
         view, box, scale = self._view
         goal = np.asarray(self._env_state.goal, np.float64)
         target = np.asarray(self._env_state.target, np.float64)
@@ -430,10 +442,6 @@ class WayFinderGymEnv(gymnasium.Env):
                              f"{tuple(goal.tolist())}; pass options['max_steps'] yourself")
         return optimal
 
-    def _make_view(self):
-        world = load_map(self._map) if isinstance(self._map, str) else self._map
-        scale = max(1, FRAME_SIDE_PX // max(self._box.shape))
-        return crop_top_view(world, self._box, scale), self._box, scale
 
 
 def _autoreset_mode(mode) -> AutoresetMode:
@@ -458,18 +466,21 @@ class WayFinderVectorEnv(VectorEnv):
     ignored, reward 0, not done); `AutoresetMode.SAME_STEP` returns the next episode's first
     observation at once, the last in `infos["final_obs"][i]` (an object array, None
     elsewhere; mask `infos["_final_obs"]`), that step's info in `infos["final_info"]`.
-    Other arguments as `WayFinderGymEnv` (no render).
+    `render_mode="rgb_array"`: `render()` tiles every env's `WayFinderGymEnv` frame in a
+    square grid, row-major. Other arguments as `WayFinderGymEnv`.
     """
 
-    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": ["rgb_array"],
+                "render_fps": 4}
 
     def __init__(self, num_envs: int = 8, map="mini", preset: str = "cpu",
                  obs_mode: str = "dict", per_level: int = 10, levels=None,
                  path_seed: int = 0, env: WayFinderEnv | None = None,
                  render_mode: str | None = None, max_episode_steps: int | None = None,
                  autoreset_mode=AutoresetMode.NEXT_STEP, **constants):
-        if render_mode is not None:
-            raise ValueError("WayFinderVectorEnv does not render; use WayFinderGymEnv")
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"render_mode {render_mode!r} is not None or one of "
+                             f"{self.metadata['render_modes']}")
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         if max_episode_steps is not None and max_episode_steps < 1:
@@ -485,7 +496,9 @@ class WayFinderVectorEnv(VectorEnv):
         self.single_action_space = spaces.Discrete(NUM_ACTIONS)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
-        self.render_mode = None
+        self.render_mode, self._map = render_mode, map
+        self._view = None
+        self._trajectories: list[list[tuple[float, float, float]]] = []
         self._env_state = None
         self._key = None
         self._restart = np.zeros(num_envs, bool)
@@ -502,6 +515,7 @@ class WayFinderVectorEnv(VectorEnv):
         self._env_state, out = _vector_reset(self._stepper, keys, self.params, self._cap)
         self._restart = np.zeros(self.num_envs, bool)
         obs, info = jax.device_get(out)
+        self._track(info["pose"], np.ones(self.num_envs, bool))
         return _numpy_obs(obs), self._infos(info)
 
     def step(self, actions):
@@ -517,6 +531,7 @@ class WayFinderVectorEnv(VectorEnv):
                 self._stepper, k_step, self._env_state, actions, self.params, self._cap,
                 self._restart)
             obs, reward, terminated, truncated, info = jax.device_get(out)
+            self._track(info["pose"], self._restart)
             self._restart = terminated | truncated
             return _numpy_obs(obs), reward, terminated, truncated, self._infos(info)
         self._env_state, out = _vector_step_same(
@@ -524,6 +539,7 @@ class WayFinderVectorEnv(VectorEnv):
         obs, reward, terminated, truncated, info = jax.device_get(out[:5])
         done = terminated | truncated
         final_info = info.pop("final_info")
+        self._track(info["pose"], done)
         infos = self._infos(info)
         if done.any():
             final = _numpy_obs(jax.device_get(out[5]))
@@ -534,6 +550,38 @@ class WayFinderVectorEnv(VectorEnv):
             infos.update(final_obs=final_obs, _final_obs=done,
                          final_info=self._infos(final_info, done), _final_info=done)
         return _numpy_obs(obs), reward, terminated, truncated, infos
+
+    def render(self):
+        """uint8 `(rows H, cols W, 3)`: each env's frame (`WayFinderGymEnv.render`'s) in a
+        square grid of `cols = ceil(sqrt(num_envs))`, row-major, empty cells black; None
+        without a render mode."""
+        if self.render_mode is None:
+            return None
+        if self._env_state is None:
+            raise RuntimeError("call reset() before render()")
+        if self._view is None:
+            self._view = _top_view(self._map, _grid_box(np.asarray(self.params.state_xy)))
+        goals, targets = jax.device_get((self._env_state.goal, self._env_state.target))
+        frames = [episode_frame(*self._view, trajectory, goals[i].astype(np.float64),
+                                targets[i].astype(np.float64))
+                  for i, trajectory in enumerate(self._trajectories)]
+        h, w, _ = frames[0].shape
+        cols = math.ceil(math.sqrt(self.num_envs))
+        tiled = np.zeros((math.ceil(self.num_envs / cols) * h, cols * w, 3), np.uint8)
+        for i, frame in enumerate(frames):
+            tiled[i // cols * h:(i // cols + 1) * h, i % cols * w:(i % cols + 1) * w] = frame
+        return tiled
+
+    def _track(self, poses: np.ndarray, fresh: np.ndarray) -> None:
+        """Each env's flown poses for `render`: `fresh` envs start a new episode's."""
+        if self.render_mode is None:
+            return
+        if not self._trajectories:
+            self._trajectories = [[] for _ in range(self.num_envs)]
+        for i, pose_i in enumerate(np.asarray(poses, np.float64)):
+            if fresh[i]:
+                self._trajectories[i] = []
+            self._trajectories[i].append(tuple(pose_i))
 
     def _reset_keys(self, seed) -> jax.Array:
         """One reset key per env (`reset`'s seeding); sets the step key stream."""

@@ -220,3 +220,25 @@ def test_a_list_of_seeds_and_the_infos_match_sync_vector_env(mini_grid, mode):
     assert not final["is_success"][done].any()
     with pytest.raises(ValueError, match="3 seeds, one per env"):
         mine.reset(seed=[1, 2])
+
+
+def test_the_vector_env_renders_its_envs_tiled(mini_grid):
+    """`render_mode="rgb_array"`: one uint8 image, env i's frame (as `WayFinderGymEnv` draws
+    it for the same seed and actions) in row i // cols, column i % cols of a square grid."""
+    shared = WayFinderGymEnv(map="mini", render_mode="rgb_array")
+    envs = gymnasium.make_vec(ENV_ID, num_envs=3, vectorization_mode="vector_entry_point",
+                              map="mini", env=shared.jax_env, render_mode="rgb_array")
+    envs.reset(seed=[7, 8, 9])
+    for _ in range(2):
+        envs.step(np.full(3, 14))
+    tiled = envs.render()
+    shared.reset(seed=8)
+    for _ in range(2):
+        shared.step(14)
+    one = shared.render()
+    h, w, _ = one.shape
+    assert tiled.shape == (2 * h, 2 * w, 3) and tiled.dtype == np.uint8
+    np.testing.assert_array_equal(tiled[:h, w:], one)  # env 1: row 0, column 1
+    assert (tiled[h:, w:] == 0).all()  # the fourth cell is empty
+    assert gymnasium.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point",
+                              map="mini").render() is None
