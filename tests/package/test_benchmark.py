@@ -155,3 +155,13 @@ def test_rows_from_a_store_take_one_policy_on_one_cache_build(tmp_path):
     store.write_text("".join(json.dumps(line) + "\n" for line in lines[:1000]))
     with pytest.raises(bench.ResultsError, match="110 of neighborhood's 1110 test paths"):
         bench.rows_from_store(store, "neighborhood", "p1", "cpu")
+
+
+def test_export_parses_both_sources_and_keeps_its_command():
+    from wayfinder_jax.cli import build_parser
+
+    parser = build_parser()
+    for source in (["--run", "runs/x"], ["--store", "s.jsonl", "--policy", "shipped"]):
+        args = parser.parse_args(["results", "export", *source, "--map", "all", "--label", "l",
+                                  "--out", "o.jsonl.gz"])
+        assert callable(args.run)  # the subcommand, not shadowed by an option's value

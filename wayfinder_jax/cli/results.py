@@ -26,7 +26,8 @@ def register(sub) -> None:
                                         "level) or an eval run directory (WayFinder)")
     source = e.add_mutually_exclusive_group(required=True)
     source.add_argument("--store", help="outcome store of `wayfinder eval --high-level none`")
-    source.add_argument("--run", help="run directory of `wayfinder eval --high-level ...`")
+    source.add_argument("--run", dest="run_dir",
+                        help="run directory of `wayfinder eval --high-level ...`")
     e.add_argument("--policy", default=None, help="the policy the store's outcomes were "
                                                   "flown with (file, `shipped`, `layouts`)")
     e.add_argument("--low-level", choices=("dqn", "greedy"), default="dqn",
@@ -94,8 +95,8 @@ def _export(args) -> int:
     else:
         from wayfinder_jax.closedloop.eval_dir import read_summary
 
-        rows = [r for m in maps for r in bench.rows_from_run(args.run, m)]
-        first = read_summary(args.run)["rows"][0]
+        rows = [r for m in maps for r in bench.rows_from_run(args.run_dir, m)]
+        first = read_summary(args.run_dir)["rows"][0]
         high_level, low_level = str(first.get("label")), "dqn"
     header = {"label": args.label, "high_level": high_level, "low_level": low_level,
               "policy_sha256": policy_sha, "preset": args.preset, "command": args.flown_by,
