@@ -51,3 +51,14 @@ print(f"\nover the {len(diffs)} test-like replicas: 12-14 s0 - i24 mean = {diffs
       f"(sd {diffs.std(ddof=1):.2f}, 95% t [{diffs.mean() - 2.571 * diffs.std(ddof=1) / np.sqrt(len(diffs)):+.2f}, "
       f"{diffs.mean() + 2.571 * diffs.std(ddof=1) / np.sqrt(len(diffs)):+.2f}]); "
       f"the committed test split (docs): 82.79 - 78.62 = +4.17")
+
+# each policy over the replicas, beside its one committed test figure (docs; not flown here)
+TEST = {"1214s0": 82.79, "i24s0": 79.28, "i24s1": 77.93, "i24s2": 78.65}
+per = np.array([100 * load(f"tl{s}")[0].mean(0) for s in range(40, 46)])
+print("\n| policy | test-like replicas: mean | sd over 6 sets | Wilson sd at n=1110 | "
+      "committed test split | test - replica mean |")
+print("|---|---|---|---|---|---|")
+for i, p in enumerate(POLICIES):
+    m, sd = per[:, i].mean(), per[:, i].std(ddof=1)
+    wsd = 100 * np.sqrt(m / 100 * (1 - m / 100) / 1110)
+    print(f"| {p} | {m:.2f}% | {sd:.2f} | {wsd:.2f} | {TEST[p]:.2f}% | {TEST[p] - m:+.2f} |")
