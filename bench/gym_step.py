@@ -10,7 +10,8 @@ order and checker wrappers). (3) `SyncVectorEnv` of 16 `gymnasium.make` sub-envs
 first 100 steps, compiles included, and how many step programs the process holds. (4) The in-process
 `WayFinderVectorEnv` of 16 envs (one jitted vmap per call), in env steps/s. (5) Gymnasium's
 `AsyncVectorEnv` of 2 spawned sub-envs (not with --quick). (6) The flat id against the Dict id:
-one `WayFinderFlat-v0` env, and both ids' vector envs of `--vector-envs` (1,024) envs.
+one `WayFinderFlat-v0` env (interleaved with (1)), and both ids' vector envs of
+`--vector-envs` (1,024) envs.
 Targets: >= 5,000 single-env steps/s (issue 27; issue 43: the flat id's too); the flat vector
 env >= 0.8x the Dict one's steps/s (issue 43). The last line is the JSON record: value =
 today's single-env rate, baseline = the old step's, plus the flat figures.
@@ -91,25 +92,21 @@ def single_env_rates(steps: int) -> dict:
         if out[2] or out[3]:
             env.reset()
 
+    flat_raw = gymnasium.make(wf_gym.FLAT_ENV_ID, map="mini").unwrapped
+    flat_raw.reset(seed=0)
+
+    def flat(a):
+        out = flat_raw.step(a)
+        if out[2] or out[3]:
+            flat_raw.reset()
+
     old = OldStep(raw)
     rates = {}
     for _ in range(2):  # interleaved twice: a loaded core hits both sides alike
-        for name, step in (("old", old.step), ("fused", fused), ("wrapped", wrapped)):
+        for name, step in (("old", old.step), ("fused", fused), ("wrapped", wrapped),
+                           ("flat", flat)):
             rates[name] = max(rates.get(name, 0.0), rate(step, actions))
     return rates
-
-
-def flat_single_rate(steps: int) -> float:
-    """One unwrapped `WayFinderFlat-v0` env's steps/s (the best of two runs)."""
-    raw = gymnasium.make(wf_gym.FLAT_ENV_ID, map="mini").unwrapped
-    raw.reset(seed=0)
-
-    def step(a):
-        if any(raw.step(a)[2:4]):
-            raw.reset()
-
-    actions = np.random.default_rng(0).integers(0, 20, steps)
-    return max(rate(step, actions) for _ in range(2))
 
 
 def sync_vector_rate(num_envs: int = 16, steps: int = 100) -> tuple[float, int]:
@@ -163,7 +160,7 @@ def main(argv=None) -> dict:
         spawned = vector_rate(lambda: gymnasium.vector.AsyncVectorEnv(
             [lambda: gymnasium.make(QUALIFIED_ID, map="mini")] * 2, context="spawn"), 2, 500)
         print(f"AsyncVectorEnv x2 (spawn)  {spawned:9,.0f} env steps/s")
-    flat_single = flat_single_rate(steps)
+    flat_single = single["flat"]
     print(f"one env, {wf_gym.FLAT_ENV_ID}  {flat_single:9,.0f} steps/s (target >= 5,000)")
     n = args.vector_envs
     by_id = {}

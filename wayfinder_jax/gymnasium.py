@@ -12,7 +12,8 @@ same jitted steppers, spaces and env construction (over 400 lines, not split).
                               vectorization_mode="vector_entry_point")
 
 `WayFinderGymEnv` steps the same transition as `WayFinderEnv`, with the pose, the
-observation and the numpy conversion in one jitted call and one transfer; its episodes end
+observation and the numpy conversion in one jitted call and one transfer (a flat env's array
+is made by numpy from the uint8 depth, bit for bit the device's); its episodes end
 by the env's own per-path limit (`truncated`), which is never above the registered
 `max_episode_steps` (64) for the shipped path sets (levels <= 16 x multiplier 4);
 `gymnasium.make`'s TimeLimit cuts longer ones, so a longer `options["max_steps"]` (the
@@ -89,7 +90,9 @@ def _stepper(obs_mode: str, depth_dtype: str, goal_frame: str) -> WayFinderEnv:
 
 
 def _stepper_of(env: WayFinderEnv) -> WayFinderEnv:
-    return _stepper(env.obs_mode, env.depth_dtype, env.goal_frame)
+    """`env`'s stepper; a flat env's is the dict one (`_numpy_obs` flattens on the host)."""
+    mode = "dict" if env.obs_mode == "flat" else env.obs_mode
+    return _stepper(mode, env.depth_dtype, env.goal_frame)
 
 
 def _episode_info(params, env_state):
@@ -241,12 +244,28 @@ def _jax_env(env: WayFinderEnv | None, map, preset: str, obs_mode: str, per_leve
                                 **{"step_multiplier": TRAIN_MULTIPLIER, **constants})
 
 
-def _numpy_obs(obs):
-    """The env's observation, already numpy, as Gymnasium's: a `structured` env's
-    `Observation` (an `env=` of the user's) becomes the dict its space describes."""
+def _numpy_obs(obs, flat: bool):
+    """The stepper's observation, already numpy, as Gymnasium's: a dict (a `structured`
+    env's `Observation`, an `env=` of the user's, becomes one), or for a flat env
+    `env.flat_observation`'s array, made here: the device sends the uint8 depth, a quarter of
+    the float32 bytes, and numpy converts it (XLA's CPU conversion and 6,924-wide row
+    concatenation took 4-10x the Dict step's time)."""
     if hasattr(obs, "depth") and not isinstance(obs, dict):
-        return {"depth": obs.depth, "vector": obs.vector}
-    return obs
+        obs = {"depth": obs.depth, "vector": obs.vector}
+    if not flat:
+        return obs
+    depth, vector = obs["depth"], obs["vector"]
+    batch = vector.shape[:-1]
+    depth = depth.reshape((*batch, -1))
+    out = np.empty((*batch, depth.shape[-1] + vector.shape[-1]), np.float32)
+    if depth.dtype == np.uint8:
+        # XLA's `/ 255.0` is a multiply by the float32 reciprocal: the same bits here
+        np.multiply(depth, np.float32(1 / 255), out=out[..., :depth.shape[-1]],
+                    dtype=np.float32)
+    else:
+        out[..., :depth.shape[-1]] = depth
+    out[..., depth.shape[-1]:] = vector
+    return out
 
 
 def _numbers(value) -> np.ndarray | None:
@@ -307,6 +326,7 @@ class WayFinderGymEnv(gymnasium.Env):
         self.jax_env = _jax_env(env, map, preset, obs_mode, per_level, levels, path_seed,
                                 constants)
         self._stepper = _stepper_of(self.jax_env)
+        self._flat = self.jax_env.obs_mode == "flat"
         self.params = self.jax_env.default_params
         self.num_states = self.params.next_state.shape[0]
         self._step_layout = jax.eval_shape(
@@ -342,7 +362,7 @@ class WayFinderGymEnv(gymnasium.Env):
                                                  self.params)
         obs, info = jax.device_get(out)
         self._trajectory = []
-        return _numpy_obs(obs), self._info(info, reached=False, success=False)
+        return _numpy_obs(obs, self._flat), self._info(info, reached=False, success=False)
 
     def step(self, action):
         """One jitted call (transition, pose, observation) and one transfer to numpy."""
@@ -352,7 +372,7 @@ class WayFinderGymEnv(gymnasium.Env):
                                                valid_actions(action, ()), self.params)
         obs, reward, terminated, truncated, info = _from_bytes(np.asarray(buffer),
                                                                self._step_layout)
-        return (_numpy_obs(obs), float(reward), bool(terminated), bool(truncated),
+        return (_numpy_obs(obs, self._flat), float(reward), bool(terminated), bool(truncated),
                 self._info(info, reached=bool(info["reached_target"]),
                            success=bool(terminated)))
 
@@ -489,6 +509,7 @@ class WayFinderVectorEnv(VectorEnv):
         self.jax_env = _jax_env(env, map, preset, obs_mode, per_level, levels, path_seed,
                                 constants)
         self._stepper = _stepper_of(self.jax_env)
+        self._flat = self.jax_env.obs_mode == "flat"
         self.params = self.jax_env.default_params
         self.num_envs = num_envs
         self._cap = jnp.int32(max_episode_steps or np.iinfo(np.int32).max)
@@ -516,7 +537,7 @@ class WayFinderVectorEnv(VectorEnv):
         self._restart = np.zeros(self.num_envs, bool)
         obs, info = jax.device_get(out)
         self._track(info["pose"], np.ones(self.num_envs, bool))
-        return _numpy_obs(obs), self._infos(info)
+        return _numpy_obs(obs, self._flat), self._infos(info)
 
     def step(self, actions):
         """Infos as `SyncVectorEnv` of `WayFinderGymEnv`s gives them: reached_target,
@@ -533,7 +554,7 @@ class WayFinderVectorEnv(VectorEnv):
             obs, reward, terminated, truncated, info = jax.device_get(out)
             self._track(info["pose"], self._restart)
             self._restart = terminated | truncated
-            return _numpy_obs(obs), reward, terminated, truncated, self._infos(info)
+            return _numpy_obs(obs, self._flat), reward, terminated, truncated, self._infos(info)
         self._env_state, out = _vector_step_same(
             self._stepper, k_step, self._env_state, actions, self.params, self._cap)
         obs, reward, terminated, truncated, info = jax.device_get(out[:5])
@@ -542,14 +563,14 @@ class WayFinderVectorEnv(VectorEnv):
         self._track(info["pose"], done)
         infos = self._infos(info)
         if done.any():
-            final = _numpy_obs(jax.device_get(out[5]))
+            final = _numpy_obs(jax.device_get(out[5]), self._flat)
             final_obs = np.full(self.num_envs, None, dtype=object)
             for i in np.flatnonzero(done):  # finished envs only (a handful per step)
                 final_obs[i] = (final[i] if isinstance(final, np.ndarray)
                                 else {k: v[i] for k, v in final.items()})
             infos.update(final_obs=final_obs, _final_obs=done,
                          final_info=self._infos(final_info, done), _final_info=done)
-        return _numpy_obs(obs), reward, terminated, truncated, infos
+        return _numpy_obs(obs, self._flat), reward, terminated, truncated, infos
 
     def render(self):
         """uint8 `(rows H, cols W, 3)`: each env's frame (`WayFinderGymEnv.render`'s) in a

@@ -242,3 +242,27 @@ def test_the_vector_env_renders_its_envs_tiled(mini_grid):
     assert (tiled[h:, w:] == 0).all()  # the fourth cell is empty
     assert gymnasium.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point",
                               map="mini").render() is None
+
+
+def test_the_flat_id_is_the_envs_flat_observation_bit_for_bit(mini_grid):
+    """The flat id's array, made on the host from the device's uint8 depth, equals the
+    jitted `flat_observation` of the same state, for the single and the vector env."""
+    import jax
+
+    from wayfinder_jax.env import flat_observation, observe_history
+
+    env = WayFinderGymEnv(map="mini", obs_mode="flat")
+    params = env.params
+    flat = jax.jit(jax.vmap(lambda h, t: flat_observation(observe_history(params, h, t))))
+    obs, _ = env.reset(seed=3)
+    obs, *_ = env.step(15)
+    state = env._env_state
+    want = flat(state.history[None], state.target[None])[0]
+    assert obs.dtype == np.float32
+    np.testing.assert_array_equal(obs, np.asarray(want))
+    vec = gymnasium.make_vec(FLAT_ENV_ID, num_envs=3, vectorization_mode="vector_entry_point",
+                             env=env.jax_env)
+    vec.reset(seed=[3, 4, 5])
+    obs, *_ = vec.step(np.array([14, 15, 16]))
+    np.testing.assert_array_equal(obs, np.asarray(flat(vec._env_state.history,
+                                                       vec._env_state.target)))
