@@ -1,6 +1,6 @@
 """A fresh validation-like path set on neighborhood that no policy was selected on (issue 38).
 
-    PYTHONPATH=/tmp/wt-head python docs/training/issue38/make_fresh_val.py docs/training/issue38/fresh-val-s38-pl150.npz 150
+    PYTHONPATH=/tmp/wt-head python docs/training/issue38/make_fresh_val.py OUT.npz [PER_LEVEL=150] [SEED=38]
 
 Built like the committed validation set (`val_cross`: start and goal on opposite sides of
 the north-west-quadrant border, one path per goal) but from seed 38 instead of 0, with
@@ -21,7 +21,8 @@ sets = [PathRecords.load(f) for f in ("/work/main/reference_maps/paths/neighborh
                                       "/tmp/i38/old-val.npz")]
 avoid = np.concatenate([np.stack([r.goal_x, r.goal_y], 1) for r in sets])
 per_level = int(sys.argv[2]) if len(sys.argv) > 2 else 150
-records = make_paths("neighborhood", "val_cross", per_level, seed=38, per_goal_level=1,
+seed = int(sys.argv[3]) if len(sys.argv) > 3 else 38
+records = make_paths("neighborhood", "val_cross", per_level, seed=seed, per_goal_level=1,
                      max_per_goal=1, avoid_goals=avoid, show_progress=False)
 records.save(sys.argv[1])
 print(len(records.optimal), "paths,", records.meta.get("goals"), "goals ->", sys.argv[1])

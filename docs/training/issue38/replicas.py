@@ -12,7 +12,9 @@ from pathlib import Path
 import numpy as np
 
 POLICIES = ["1214s0", "i24s0", "i24s1", "i24s2"]
-SETS = {f"test-like s{s}": f"tl{s}" for s in range(40, 46)} | {"fresh one-per-goal": "fresh-f150"}
+SETS = ({f"test-like s{s}": f"tl{s}" for s in range(40, 46)}
+        | {"fresh one-per-goal s38": "fresh-f150", "fresh one-per-goal s39": "fresh-f150s39",
+           "neighborhood-s104 val (other layout)": "s104-val"})
 HERE = Path(__file__).parent
 
 
@@ -29,7 +31,7 @@ rng = np.random.default_rng(38)
 print("| set | paths / goals | 12-14 s0 | i24 s0 | i24 s1 | i24 s2 | i24 mean | "
       "12-14 - i24 mean | 95% goal-bootstrap |")
 print("|---|---|---|---|---|---|---|---|---|")
-diffs = []
+diffs, all_nh = [], []
 for name, tag in SETS.items():
     x, goals = load(tag)
     d = x[:, 0] - x[:, 1:].mean(1)
@@ -44,6 +46,8 @@ for name, tag in SETS.items():
     rates = 100 * x.mean(0)
     if name.startswith("test-like"):
         diffs.append(100 * d.mean())
+    if not name.startswith("neighborhood-s104"):
+        all_nh.append(100 * d.mean())
     print(f"| {name} | {len(x)} / {len(ug)} | " + " | ".join(f"{r:.2f}%" for r in rates)
           + f" | {rates[1:].mean():.2f}% | {100 * d.mean():+.2f} | [{100 * lo:+.2f}, {100 * hi:+.2f}] |")
 diffs = np.array(diffs)
@@ -51,6 +55,10 @@ print(f"\nover the {len(diffs)} test-like replicas: 12-14 s0 - i24 mean = {diffs
       f"(sd {diffs.std(ddof=1):.2f}, 95% t [{diffs.mean() - 2.571 * diffs.std(ddof=1) / np.sqrt(len(diffs)):+.2f}, "
       f"{diffs.mean() + 2.571 * diffs.std(ddof=1) / np.sqrt(len(diffs)):+.2f}]); "
       f"the committed test split (docs): 82.79 - 78.62 = +4.17")
+all_nh = np.array(all_nh)
+print(f"over all {len(all_nh)} neighborhood sets (6 test-like, 2 one-per-goal): "
+      f"{all_nh.mean():+.2f} (sd {all_nh.std(ddof=1):.2f}, min {all_nh.min():+.2f}, "
+      f"max {all_nh.max():+.2f})")
 
 # each policy over the replicas, beside its one committed test figure (docs; not flown here)
 TEST = {"1214s0": 82.79, "i24s0": 79.28, "i24s1": 77.93, "i24s2": 78.65}

@@ -26,7 +26,8 @@ def load(tags):
 print("| set | goals in the NW quadrant | paths | 12-14 s0 | i24 mean | 12-14 - i24 mean |")
 print("|---|---|---|---|---|---|")
 for name, tags in {"test-like s40-s45 pooled": [f"tl{s}" for s in range(40, 46)],
-                   "fresh one-per-goal": ["fresh-f150"]}.items():
+                   "fresh one-per-goal s38": ["fresh-f150"],
+                   "fresh one-per-goal s39": ["fresh-f150s39"]}.items():
     x, inside = load(tags)
     for label, m in (("inside", inside), ("outside", ~inside), ("all", np.ones_like(inside))):
         a, b = 100 * x[m, 0].mean(), 100 * x[m, 1:].mean()
