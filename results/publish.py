@@ -69,7 +69,8 @@ def layouts_vs_nh_only() -> str:
              + " | ".join(_over_seeds(NH_ONLY, m) for m in MAPS) + " |",
              "| 4 layouts, 2 seeds (issue 29): mean [min-max] | "
              + " | ".join(_over_seeds(LAYOUTS, m) for m in MAPS) + " |",
-             "| 4 layouts, seed 1 (`--policy layouts`, the better on validation) [goal-clustered] | "
+             "| 4 layouts, seed 1 (`--policy layouts`, the better on validation) "
+             "[goal-clustered] | "
              + " | ".join(_rate(shipped[m]["success_rate"], shipped[m]["success_ci95"])
                           for m in MAPS) + " |",
              "| layouts - NH-only, points, paired per path (these seeds averaged; their "

@@ -119,7 +119,8 @@ def map_summary(rows: list[dict]) -> dict:
     won = sum(success)
     out = {"episodes": len(rows), "goals": len(set(goals)),
            "success_rate": won / len(rows) if rows else None,
-           "success_ci95": clustered_ci95(success, goals), "success_ci95_wilson": ci95(won, len(rows)),
+           "success_ci95": clustered_ci95(success, goals),
+           "success_ci95_wilson": ci95(won, len(rows)),
            "queries": sum(int(r["queries"]) for r in rows)}
     low = [r["low_level_success"] for r in rows]
     if rows and all(isinstance(v, bool) for v in low):
@@ -315,7 +316,8 @@ def compare(a: Results | list[Results], b: Results | list[Results]) -> dict:
     paths (`intervals.paired_difference`, goals as clusters); several files on a side (seeds)
     are averaged per path first. ResultsError when a map's paths differ. Keys per map: a_rate,
     b_rate, mean, lo, hi, n, goals."""
-    a, b = ([a] if isinstance(a, Results) else list(a)), ([b] if isinstance(b, Results) else list(b))
+    a = [a] if isinstance(a, Results) else list(a)
+    b = [b] if isinstance(b, Results) else list(b)
     shared = set.intersection(*[set(r.by_map()) for r in a + b])
     out = {}
     for name in sorted(shared):

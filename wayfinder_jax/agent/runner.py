@@ -11,9 +11,10 @@ Several seeds train together, each chunk of each seed in turn through the one co
 the last bits, and was only 6% faster on 2 cores; docs/fidelity.md). Between chunks the
 host evaluates each seed on the validation paths, advances its curriculum on validation,
 keeps its best parameters (`BestKeeper`; chosen on `config.selection_split` when that is
-another committed set than `val`, so the curriculum and the choice read different paths), stops it when its patience runs out (its state is
-kept as it was then), appends its metrics line and then, at every evaluation and at the end,
-an atomic checkpoint into its run directory (whose files and checkpoint format are
+another committed set than `val`, so the curriculum and the choice read different paths),
+stops it when its patience runs out (its state is kept as it was then), appends its metrics
+line and then, at every evaluation and at the end, an atomic checkpoint into its run
+directory (whose files and checkpoint format are
 `agent.checkpoint`'s).
 
 With `config.layouts` the env is `layouts.stack_layouts` of the map and those layouts (each

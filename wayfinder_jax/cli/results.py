@@ -102,7 +102,7 @@ def _export(args) -> int:
               "policy_sha256": policy_sha, "preset": args.preset, "command": args.flown_by,
               "commit": _commit(), "machine": f"{platform.machine()} {os.cpu_count()} cores "
                                               f"{platform.system()}",
-              "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d"),
+              "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d"),
               "maps": {m: {"split": "test", "map_sha256": bench.SPLITS[m].map_sha256,
                            "paths_sha256": bench.SPLITS[m].paths_sha256} for m in maps}}
     out = bench.write_results(Path(args.out), header, rows)
