@@ -31,10 +31,12 @@ def outcomes(out) -> list[dict]:
 
 class KillAfter:
     """An answer function that stops its own server after `n` answers (a replica dying
-    mid-run: later connections are refused)."""
+    mid-run: later connections are refused). With `exactly`, the queries already in flight
+    past the n-th get no answer either (their connection is dropped), so exactly `n` answers
+    leave the server however slowly the machine runs."""
 
-    def __init__(self, n: int):
-        self.n, self.seen, self.server = n, 0, None
+    def __init__(self, n: int, exactly: bool = False):
+        self.n, self.seen, self.server, self.exactly = n, 0, None, exactly
         self.lock = threading.Lock()
 
     def __call__(self, prompt: str) -> str:
@@ -44,6 +46,9 @@ class KillAfter:
             self.seen += 1
             if self.seen == self.n:
                 threading.Thread(target=self.server.stop, daemon=True).start()
+            if self.exactly and self.seen > self.n:
+                self.seen -= 1
+                raise ConnectionAbortedError("the replica died before answering")
         return default_answer(prompt)
 
 
@@ -156,11 +161,11 @@ def test_the_answers_of_episodes_a_dead_server_leaves_in_flight_are_kept(mini_pa
                                                                         tmp_path, capsys):
     from wayfinder_jax.closedloop.eval_dir import RunLog
 
-    kill = KillAfter(3)
+    kill = KillAfter(3, exactly=True)
     with FakeLLMServer(answer=kill) as server:
         kill.server = server
         rc = main(args(mini_paths_file, tmp_path / "run", "--high-level", "ollama", "--url",
-                       server.url, "--limit", "30", "--no-report", "--timeout", "2"))
+                       server.url, "--limit", "30", "--no-report", "--timeout", "30"))
     assert rc == 1 and "the high-level client failed" in capsys.readouterr().err
     log = RunLog(tmp_path / "run", json.loads((tmp_path / "run" / "config.json").read_text()))
     assert log.abandoned and log.queries_asked == kill.seen == 3  # every answer is kept
