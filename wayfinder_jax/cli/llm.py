@@ -34,7 +34,7 @@ def probe_image(size: int = 64) -> bytes:
     img[:, size // 2 - 2:size // 2 + 2] = 255
     img[size // 4 - 3:size // 4 + 3, size // 4 - 3:size // 4 + 3] = (0, 0, 139)
     buf = io.BytesIO()
-    Image.fromarray(img, "RGB").save(buf, format="PNG")
+    Image.fromarray(img).save(buf, format="PNG")  # uint8 (H, W, 3): RGB
     return buf.getvalue()
 
 

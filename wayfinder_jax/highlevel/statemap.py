@@ -80,7 +80,7 @@ def _grid_image(grid: np.ndarray, frame: _Frame) -> Image.Image:
     """The ternary grid `[ix, iy]` as a palette plot image `pw x ph` with y up (nearest
     sampling)."""
     codes = np.clip(np.asarray(grid).astype(np.int16) + 1, 0, 2).astype(np.uint8)
-    small = Image.fromarray(np.ascontiguousarray(codes.T[::-1]), "L")  # rows = north first
+    small = Image.fromarray(np.ascontiguousarray(codes.T[::-1]))  # uint8 2-D: "L"; north first
     return small.resize((frame.pw, frame.ph), Image.Resampling.NEAREST)
 
 
