@@ -21,7 +21,6 @@ on it (None when not flown). Pure Python and NumPy: no JAX unless a policy is re
 from __future__ import annotations
 
 import gzip
-import hashlib
 import json
 import math
 from dataclasses import dataclass
@@ -45,7 +44,7 @@ class Split:
     map: str
     map_sha256: str
     paths_sha256: str
-    """sha256 of the set's columns (`paths_sha256`)."""
+    """sha256 of the set's columns (`PathRecords.content_sha256`)."""
     episodes: int
 
 
@@ -71,14 +70,6 @@ MAX_PROBLEM_LINES = 20
 
 class ResultsError(ValueError):
     """A results file that is not a valid WayFinder-Bench result: one line per problem."""
-
-
-def paths_sha256(records) -> str:
-    """The content sha256 of a path set (`PathRecords`): its six columns' bytes in order."""
-    h = hashlib.sha256()
-    for name in ("start_x", "start_y", "start_heading", "goal_x", "goal_y", "optimal"):
-        h.update(np.ascontiguousarray(getattr(records, name)).tobytes())
-    return h.hexdigest()
 
 
 def split_keys(name: str) -> dict[str, int]:

@@ -39,7 +39,7 @@ def test_the_committed_splits_are_the_pinned_ones():
     for name, split in bench.SPLITS.items():
         records = load_paths(name, "test")
         assert records.meta["map_sha256"] == split.map_sha256
-        assert bench.paths_sha256(records) == split.paths_sha256
+        assert records.content_sha256() == split.paths_sha256
         assert len(records) == split.episodes == len(bench.split_keys(name))
 
 

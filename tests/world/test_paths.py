@@ -460,15 +460,13 @@ def test_committed_neighborhood_val_far_set():
     """issue 38's selection set: built like the test split, 900 paths, one per goal, every goal
     at least 20 m from every test goal (so no choice looks at a test neighbourhood), from its
     own seed (1), pinned by content."""
-    from wayfinder_jax.benchmark import paths_sha256
-
     far, test = load_paths("neighborhood", "val-far"), load_paths("neighborhood", "test")
     assert len(far) == 900 and far.meta["split"] == "val_cross" and far.meta["seed"] == 1
     np.testing.assert_array_equal(np.bincount(far.optimal)[2:17], [60] * 15)
     assert far.meta["goals"] == len(per_goal_counts(far)) == 900
     assert (inside(far.start_x, far.start_y) != inside(far.goal_x, far.goal_y)).all()
     assert min_goal_distance(far, test) >= 20.0 and far.meta["avoid_radius_m"] == 20.0
-    assert paths_sha256(far) == (
+    assert far.content_sha256() == (
         "bcb9586dfbac2fa3cc4d45035ea7cdee78cae6a95b70bb2c0f3ab2a3e22d8c72")
 
 

@@ -149,11 +149,12 @@ class PathRecords:
         return cls(meta=meta, **cols)
 
     def content_sha256(self) -> str:
-        """sha256 of the paths themselves (every column's int32 values, in order; not the
-        meta or the file's bytes): what a run directory pins of its path set."""
+        """sha256 of the paths themselves (the `COLUMNS`' int32 little-endian bytes, in
+        order; not the meta or the file's bytes): what a run directory pins of its path set
+        and what pins the committed sets (tests, `benchmark.SPLITS`)."""
         h = hashlib.sha256()
         for k in COLUMNS:
-            h.update(k.encode() + b"\0" + np.ascontiguousarray(getattr(self, k), "<i4").tobytes())
+            h.update(np.ascontiguousarray(getattr(self, k), "<i4").tobytes())
         return h.hexdigest()
 
     def bucket_counts(self) -> dict[str, int]:
