@@ -110,7 +110,8 @@ class RunLog:
                           f"were flown on another version of it (map sha256 {', '.join(seen)}"
                           f"..., now {sha256[:12]}..., or another region); they are ignored "
                           f"and those paths are flown again", stacklevel=2)
-            self.records = [r for r in self.records if not any(r is x for x in stale)]
+            gone = {id(r) for r in stale}
+            self.records = [r for r in self.records if id(r) not in gone]
 
     def done_keys(self, map_name: str) -> set[str]:
         return {r.path for r in self.records if r.map == map_name}

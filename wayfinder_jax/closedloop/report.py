@@ -106,7 +106,8 @@ def kept_records(path: Path, records: list[EpisodeRecord]) -> list[EpisodeRecord
             warnings.warn(f"{path}: {len(stale)} episodes of map {name!r} were flown on another "
                           f"version of it (map sha256 or region) than its last line; the report "
                           f"leaves them out, as eval's tables do", stacklevel=3)
-            records = [r for r in records if not any(r is x for x in stale)]
+            gone = {id(r) for r in stale}
+            records = [r for r in records if id(r) not in gone]
     return records
 
 
