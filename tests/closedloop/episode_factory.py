@@ -35,18 +35,18 @@ def query(decision, latency, overhead, reason=None, prompt=None, completion=None
 
 
 def write_run_dir(directory: Path, records: list[EpisodeRecord], label: str = "gemma3:27b",
-                  **summary_keys) -> Path:
+                  accounting: dict | None = None) -> Path:
     """A run directory as `wayfinder eval` leaves it (config.json, episodes.jsonl,
-    summary.json with one row per map, `summary_keys` added to summary.json)."""
-    from wayfinder_jax.closedloop.metrics import summarize_run
+    summary.json with one row per map; `accounting` its accounting, default empty)."""
+    from wayfinder_jax.closedloop.eval_dir import write_summary
+    from wayfinder_jax.closedloop.metrics import RunSummary, SummaryRow, summarize_run
 
     directory.mkdir(parents=True)
     (directory / "config.json").write_text(json.dumps({"split": "test", "model": label}))
     (directory / "episodes.jsonl").write_text(
         "".join(json.dumps(r.to_json()) + "\n" for r in records))
-    maps = {m: summarize_run([r for r in records if r.map == m]) for m in {r.map for r in records}}
-    rows = [{"label": label, "map": m, "observed": "partial", "ablation": "I", "summary": s}
-            for m, s in maps.items()]
-    (directory / "summary.json").write_text(json.dumps(
-        {"label": label, "rows": rows, "maps": maps, **summary_keys}))
+    maps = {m: summarize_run([r for r in records if r.map == m])
+            for m in sorted({r.map for r in records})}
+    rows = tuple(SummaryRow(label, m, "partial", "I", s) for m, s in maps.items())
+    write_summary(directory, RunSummary(label, "dqn", maps, rows, 1.0, {}, accounting or {}))
     return directory

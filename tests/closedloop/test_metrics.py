@@ -3,13 +3,24 @@
 import csv
 import io
 import json
+from types import SimpleNamespace
 
 import pytest
 from episode_factory import query, record
 
-from wayfinder_jax.closedloop.metrics import summarize_run
+from wayfinder_jax.closedloop.metrics import (
+    INTERVAL_NOTE,
+    SUMMARY_FORMAT,
+    MapSummary,
+    Rate,
+    RunSummary,
+    SummaryRow,
+    accounting,
+    pool,
+    summarize_low_level,
+    summarize_run,
+)
 from wayfinder_jax.closedloop.tables import paper_tables, write_tables
-from wayfinder_jax.intervals import ci95
 
 
 def paired_records():
@@ -29,41 +40,136 @@ def dumps(summary):
 
 def test_accuracy_recovery_and_buckets():
     s = summarize_run(paired_records())
-    assert s["episodes"] == 5
-    assert s["success_rate"] == pytest.approx(3 / 5)
-    assert s["low_level_success_rate"] == pytest.approx(3 / 5)
-    assert (s["recovered"], s["low_level_failures"]) == (1, 2)
-    assert s["recovery_rate"] == pytest.approx(1 / 2)
-    assert (s["broken"], s["low_level_successes"]) == (1, 3)
-    assert s["failed_recovery_rate"] == pytest.approx(1 / 3)
+    assert s.episodes == 5 and s.goals == 1  # the factory's records share goal (5, 5)
+    assert s.success.value == pytest.approx(3 / 5)
+    assert s.low_level_success.value == pytest.approx(3 / 5)
+    assert (s.recovery.count, s.recovery.n) == (1, 2)
+    assert s.recovery.value == pytest.approx(1 / 2)
+    assert (s.failed_recovery.count, s.failed_recovery.n) == (1, 3)
+    assert s.failed_recovery.value == pytest.approx(1 / 3)
+    # One goal: no between-goal variance, so the clustered interval is Wilson's at n.
     # Wilson by hand: 1 of 2 -> [0.5 - 0.40547, 0.5 + 0.40547]; 1 of 3 -> 0.42691 -+ 0.36543
-    assert s["recovery_rate_ci95"] == pytest.approx([0.094531, 0.905469], abs=1e-6)
-    assert s["failed_recovery_rate_ci95"] == pytest.approx([0.061490, 0.792340], abs=1e-5)
+    assert s.recovery.ci95 == pytest.approx([0.094531, 0.905469], abs=1e-6)
+    assert s.recovery.wilson_ci95 == pytest.approx([0.094531, 0.905469], abs=1e-6)
+    assert s.failed_recovery.ci95 == pytest.approx([0.061490, 0.792340], abs=1e-5)
     # Wilson by hand (z = 1.96): 1 of 2 -> 0.5 -+ 0.40547; 1 of 1 -> lo 0.60327 - 0.39672
     half = pytest.approx([0.094531, 0.905469], abs=1e-6)
-    assert s["buckets"] == {"<=4": {"episodes": 2, "success_rate": 0.5, "success_rate_ci95": half},
-                            "5-13": {"episodes": 2, "success_rate": 0.5,
-                                     "success_rate_ci95": half},
-                            ">=14": {"episodes": 1, "success_rate": 1.0,
-                                     "success_rate_ci95": pytest.approx([0.206549, 1.0],
-                                                                        abs=1e-6)}}
-    dumps(s)
+    assert {b: (r.n, r.value) for b, r in s.buckets.items()} == {
+        "<=4": (2, 0.5), "5-13": (2, 0.5), ">=14": (1, 1.0)}
+    assert s.buckets["<=4"].ci95 == half and s.buckets["5-13"].ci95 == half
+    assert s.buckets[">=14"].ci95 == pytest.approx([0.206549, 1.0], abs=1e-6)
+    dumps(s.to_json())
+
+
+def test_goal_clustered_interval_by_hand_in_the_tables_and_the_json_line():
+    """Three goals: A 3 of 4 paths reached, B 0 of 3, C 3 of 3; n = 10, p = 0.6.
+    Residuals per goal (successes - p x paths): A 3 - 2.4 = 0.6, B -1.8, C 1.2; squares sum
+    to 5.04. Cluster-robust variance: G / (G - 1) x 5.04 / n^2 = 1.5 x 0.0504 = 0.0756;
+    binomial p (1 - p) / n = 0.024; design effect 3.15, effective n = 10 / 3.15 = 3.1746.
+    Wilson at p = 0.6, n = 3.1746 (z^2 = 3.8415, z^2 / n = 1.2101): centre (0.6 + 0.60503)
+    / 2.2101 = 0.54524, half 1.96 / 2.2101 x sqrt(0.0756 + 0.095293) = 0.36661 ->
+    [0.17864, 0.91186]; Wilson over the 10 episodes as if independent: [0.31267, 0.83182]."""
+    from wayfinder_jax.cli.eval import _json_line
+
+    outcomes = {(1, 1): [True, True, True, False], (2, 2): [False] * 3, (3, 3): [True] * 3}
+    records = [record(f"0,0,{k}->{gx},{gy}", hit, 4, False, 16, goal=[gx, gy])
+               for (gx, gy), hits in outcomes.items() for k, hit in enumerate(hits)]
+    s = summarize_run(records)
+    assert (s.success.count, s.success.n, s.goals) == (6, 10, 3)
+    assert s.success.ci95 == pytest.approx([0.17864, 0.91186], abs=1e-5)
+    assert s.success.wilson_ci95 == pytest.approx([0.31267, 0.83182], abs=1e-5)
+    table = paper_tables([row("planner", "m1", "partial", "I", s)])["table4_accuracy"]
+    assert "| planner | 60.00% [17.86, 91.19] |" in table["markdown"]
+    assert table["csv"].splitlines()[1] == "planner,0.6,0.178637,0.911858"
+    assert INTERVAL_NOTE in table["markdown"]
+    result = SimpleNamespace(maps={"m1": SimpleNamespace(summary=s)}, wall_s=1.0,
+                             label="planner")
+    options = SimpleNamespace(high_level="planner", low_level="dqn", split="test",
+                              subset="all")
+    line = json.loads(dumps(_json_line(result, options)))
+    assert line["format"] == SUMMARY_FORMAT and line["episodes"] == 10
+    assert line["success"]["rate"] == 0.6 and line["success"]["goals"] == 3
+    assert line["success"]["ci95"] == pytest.approx([0.17864, 0.91186], abs=1e-5)
+    assert line["success"]["ci95_wilson"] == pytest.approx([0.31267, 0.83182], abs=1e-5)
+    assert line["maps"]["m1"] == json.loads(dumps(s.to_json()))
+
+
+def test_the_json_line_pools_the_maps_from_counts():
+    """m1: 1 of 3 reached (goal (1, 1)); m2: 2 of 2 (goal (2, 2)). Pooled from counts: 3 of
+    5 = 0.6, where the mean of the per-map rates would give 0.667 and rates rounded to two
+    digits 0.33 x 3 + 1.00 x 2 = 2.99 of 5. Clustered over the two goals: residuals 1 - 1.8
+    = -0.8 and 2 - 1.2 = 0.8, variance 2 x 1.28 / 25 = 0.1024 over binomial 0.048: design
+    effect 2.1333, effective n 2.3438; Wilson there (z^2 / n = 1.63904): centre (0.6 +
+    0.81952) / 2.63904 = 0.53789, half 1.96 / 2.63904 x sqrt(0.1024 + 0.17483) = 0.39105 ->
+    [0.14685, 0.92894].
+    Recovery (every low-level outcome a failure) pools the same way; a rate one map cannot
+    know (`every_path=False`) makes the pooled rate unknown."""
+    from wayfinder_jax.cli.eval import _json_line
+
+    m1 = summarize_run([record(f"0,0,{k}->1,1", k == 0, 4, False, 9, goal=[1, 1])
+                        for k in range(3)])
+    m2 = summarize_run([record(f"0,0,{k}->2,2", True, 4, False, 9, goal=[2, 2],
+                               map="blocks") for k in range(2)])
+    pooled = pool([m1, m2])
+    assert (pooled.episodes, pooled.success.count, pooled.success.n) == (5, 3, 5)
+    assert pooled.success.ci95 == pytest.approx([0.14685, 0.92894], abs=1e-5)
+    assert pooled.recovery == pooled.success
+    result = SimpleNamespace(maps={"neighborhood": SimpleNamespace(summary=m1),
+                                   "blocks": SimpleNamespace(summary=m2)},
+                             wall_s=2.5, label="planner")
+    options = SimpleNamespace(high_level="planner", low_level="dqn", split="test",
+                              subset="all")
+    line = _json_line(result, options)
+    assert line["success"]["rate"] == 0.6 and line["success"]["count"] == 3
+    assert line["success"]["ci95"] == pytest.approx([0.14685, 0.92894], abs=1e-5)
+    assert line["recovery"]["rate"] == 0.6 and line["failed_recovery"]["n"] == 0
+    assert list(line["maps"]) == ["neighborhood", "blocks"]
+    unknown = summarize_run([record("0,0,0->2,2", True, 4, False, 9, goal=[2, 2],
+                                    map="blocks")], every_path=False)
+    partial = pool([m1, unknown])
+    assert partial.success is None and partial.failed_recovery is None
+    assert (partial.recovery.count, partial.recovery.n) == (2, 4)
+
+
+def test_a_summary_round_trips_through_json_and_refuses_the_old_format():
+    s = summarize_run(paired_records())
+    low = summarize_low_level(["0,0,0->1,1", "0,0,0->2,2"], [True, False], [3, 20])
+    rows = (SummaryRow("none", "m1", None, None, low), SummaryRow("planner", "m1", "partial",
+                                                                  "I", s))
+    run = RunSummary("planner", "dqn", {"m1": s}, rows, 1.5, {"observed": "partial"},
+                     accounting([]), None)
+    text = dumps(run.to_json())
+    assert RunSummary.from_json(json.loads(text)) == run
+    assert low.success.per_goal == ((1, 1), (0, 1)) and low.buckets["5-13"].n == 0
+    old = {"label": "planner", "rows": [{"label": "none", "map": "m1", "observed": None,
+                                         "ablation": None, "summary": {"success_rate": 0.5}}]}
+    with pytest.raises(ValueError, match="summary format 1, not 2 .*rerun the run's "
+                                         "`wayfinder eval` command"):
+        RunSummary.from_json(old)
+    edited = json.loads(text)
+    edited["rows"][1]["summary"]["success"]["count"] = 4
+    with pytest.raises(ValueError, match=r"rows\[1\]\.summary\.success\.count = 4 is not 3"):
+        RunSummary.from_json(edited)
+    edited = json.loads(text)
+    edited["maps"]["m1"]["spl"] = "abc"
+    with pytest.raises(ValueError, match=r"maps\.m1\.spl = 'abc' is not a number or null"):
+        RunSummary.from_json(edited)
 
 
 def test_spl_uses_action_counts():
     s = summarize_run(paired_records())
     # A 2/4, C 5/5, E 14/28; failures count 0.
-    assert s["spl"] == pytest.approx((0.5 + 1.0 + 0.5) / 5)
+    assert s.spl == pytest.approx((0.5 + 1.0 + 0.5) / 5)
     # Low level: C 5/10, D 13/13, E 14/14.
-    assert s["low_level_spl"] == pytest.approx((0.5 + 1.0 + 1.0) / 5)
+    assert s.low_level_spl == pytest.approx((0.5 + 1.0 + 1.0) / 5)
 
 
 def test_relative_length_against_low_level():
     s = summarize_run(paired_records())
     # Common successes C (5/10) and E (28/14).
-    assert s["relative_path_length"] == pytest.approx((0.5 + 2.0) / 2)
-    assert s["relative_path_length_episodes"] == 2
-    assert s["reference"] == "low-level"
+    assert s.relative_path_length == pytest.approx((0.5 + 2.0) / 2)
+    assert s.relative_path_length_episodes == 2
+    assert s.reference == "low-level"
 
 
 def test_relative_length_against_reference_records():
@@ -76,9 +182,9 @@ def test_relative_length_against_reference_records():
         record("Z", True, 1, True, 1, **ref),  # not in the run: ignored
     ]
     s = summarize_run(paired_records(), reference=reference)
-    assert s["relative_path_length"] == pytest.approx((4 / 8 + 28 / 7) / 2)
-    assert s["relative_path_length_episodes"] == 2
-    assert s["reference"] == "planner/classical-planner/full/VIII"
+    assert s.relative_path_length == pytest.approx((4 / 8 + 28 / 7) / 2)
+    assert s.relative_path_length_episodes == 2
+    assert s.reference == "planner/classical-planner/full/VIII"
     with pytest.raises(ValueError, match="twice"):
         summarize_run(paired_records(), reference=reference + reference[:1])
 
@@ -98,45 +204,44 @@ def test_query_counts_percentiles_and_tokens():
         record("C", True, 4, True, 4),
     ]
     s = summarize_run(records)
-    assert (s["queries"], s["reasks"], s["episodes_with_queries"]) == (6, 2, 2)
-    assert s["queries_per_episode"] == pytest.approx(2.0)
-    assert (s["accepted"], s["parse_failures"], s["client_errors"], s["rejected"]) == (1, 1, 1, 3)
-    assert s["rejected_by_reason"] == {"on an obstacle": 2, "out of bounds": 1}
+    assert (s.queries, s.reasks, s.episodes_with_queries) == (6, 2, 2)
+    assert s.queries_per_episode == pytest.approx(2.0)
+    assert (s.accepted, s.parse_failures, s.client_errors, s.rejected) == (1, 1, 1, 3)
+    assert s.rejected_by_reason == {"on an obstacle": 2, "out of bounds": 1}
     # Latencies 1..5 (the client error has none): linear percentiles.
-    assert s["latency_p50_s"] == pytest.approx(3.0)
-    assert s["latency_p95_s"] == pytest.approx(4.8)
+    assert s.latency_p50_s == pytest.approx(3.0)
+    assert s.latency_p95_s == pytest.approx(4.8)
     # Overheads 0.1..0.6: p50 at index 2.5, p95 at index 4.75.
-    assert s["overhead_p50_s"] == pytest.approx(0.35)
-    assert s["overhead_p95_s"] == pytest.approx(0.575)
-    assert s["overhead_mean_s"] == pytest.approx(0.35)
-    assert (s["prompt_tokens"], s["completion_tokens"]) == (300, 10)
-    dumps(s)
+    assert s.overhead_p50_s == pytest.approx(0.35)
+    assert s.overhead_p95_s == pytest.approx(0.575)
+    assert s.overhead_mean_s == pytest.approx(0.35)
+    assert (s.prompt_tokens, s.completion_tokens) == (300, 10)
+    dumps(s.to_json())
 
 
 def test_undefined_values_are_none():
     empty = summarize_run([])
-    assert empty["episodes"] == 0 and empty["queries"] == 0
-    for key in ("success_rate", "low_level_success_rate", "recovery_rate",
-                "failed_recovery_rate", "success_rate_ci95", "low_level_success_rate_ci95",
-                "recovery_rate_ci95", "failed_recovery_rate_ci95", "relative_path_length",
-                "spl", "low_level_spl",
-                "queries_per_episode", "latency_p50_s", "latency_p95_s", "overhead_p50_s",
-                "overhead_p95_s", "overhead_mean_s", "prompt_tokens", "completion_tokens"):
-        assert empty[key] is None, key
-    assert empty["buckets"]["<=4"] == {"episodes": 0, "success_rate": None,
-                                       "success_rate_ci95": None}
-    assert empty["rejected_by_reason"] == {}
-    dumps(empty)
+    assert empty.episodes == 0 and empty.queries == 0
+    for name in ("success", "low_level_success", "recovery", "failed_recovery"):
+        rate = getattr(empty, name)
+        assert (rate.n, rate.value, rate.ci95, rate.wilson_ci95) == (0, None, None, None), name
+    for key in ("relative_path_length", "spl", "low_level_spl", "queries_per_episode",
+                "latency_p50_s", "latency_p95_s", "overhead_p50_s", "overhead_p95_s",
+                "overhead_mean_s", "prompt_tokens", "completion_tokens"):
+        assert getattr(empty, key) is None, key
+    assert empty.buckets["<=4"] == Rate(()) and empty.buckets["<=4"].value is None
+    assert empty.rejected_by_reason == {}
+    dumps(empty.to_json())
 
     all_kept = summarize_run([record("A", True, 4, True, 4)])
-    assert all_kept["recovery_rate"] is None and all_kept["failed_recovery_rate"] == 0.0
+    assert all_kept.recovery.value is None and all_kept.failed_recovery.value == 0.0
     all_lost = summarize_run([record("A", True, 4, False, 16, queries=[
         query("client_error", None, 0.2)])])
-    assert all_lost["failed_recovery_rate"] is None and all_lost["recovery_rate"] == 1.0
-    assert all_lost["relative_path_length"] is None
-    assert all_lost["latency_p50_s"] is None and all_lost["overhead_p50_s"] == 0.2
-    assert all_lost["prompt_tokens"] is None
-    dumps(all_lost)
+    assert all_lost.failed_recovery.value is None and all_lost.recovery.value == 1.0
+    assert all_lost.relative_path_length is None
+    assert all_lost.latency_p50_s is None and all_lost.overhead_p50_s == 0.2
+    assert all_lost.prompt_tokens is None
+    dumps(all_lost.to_json())
 
 
 def test_rejects_mixed_runs_and_unknown_decisions():
@@ -146,31 +251,33 @@ def test_rejects_mixed_runs_and_unknown_decisions():
         summarize_run([record("A", True, 4, True, 4, queries=[query("maybe", 1.0, 0.1)])])
 
 
+def rate(count, n):
+    """A `Rate` whose goal-clustered interval is Wilson's at n, so that the hand values of
+    the layout tests below are Wilson's: one goal (no between-goal variance) for 0 < count
+    < n, else one goal per episode (at 0 or n successes the effective n is the number of
+    goals)."""
+    if 0 < count < n:
+        return Rate(((count, n),))
+    return Rate(((1 if count else 0, 1),) * n)
+
+
 def summary(success_rate=None, recovered=0, failures=0, broken=0, successes=0,
             length=None, length_episodes=0, reference="ollama/gemma3:27b/partial/I",
             episodes=10000):
     wins = None if success_rate is None else round(success_rate * episodes)
-    return {"success_rate": success_rate,
-            "success_rate_ci95": None if wins is None else ci95(wins, episodes),
-            "recovered": recovered, "low_level_failures": failures,
-            "recovery_rate": recovered / failures if failures else None,
-            "recovery_rate_ci95": ci95(recovered, failures), "broken": broken,
-            "low_level_successes": successes,
-            "failed_recovery_rate": broken / successes if successes else None,
-            "failed_recovery_rate_ci95": ci95(broken, successes),
-            "relative_path_length": length, "relative_path_length_episodes": length_episodes,
-            "reference": reference}
+    return MapSummary(episodes, success=None if wins is None else rate(wins, episodes),
+                      recovery=rate(recovered, failures),
+                      failed_recovery=rate(broken, successes), relative_path_length=length,
+                      relative_path_length_episodes=length_episodes, reference=reference)
 
 
 def low_row(label, map_name, success_rate, episodes):
-    return row(label, map_name, None, None, {
-        "success_rate": success_rate, "episodes": episodes,
-        "success_rate_ci95": ci95(round(success_rate * episodes), episodes)})
+    return row(label, map_name, None, None, MapSummary(
+        episodes, success=rate(round(success_rate * episodes), episodes)))
 
 
 def row(label, map_name, observed, ablation, summ):
-    return {"label": label, "map": map_name, "observed": observed, "ablation": ablation,
-            "summary": summ}
+    return SummaryRow(label, map_name, observed, ablation, summ)
 
 
 def map_rows():
@@ -192,7 +299,7 @@ def test_accuracy_table_layout():
     assert t1["markdown"] == (
         "**Navigation accuracy, fully observed map**\n\n"
         "_Paper maps: blocks ~ Blocks, city ~ CityEnviron_\n"
-        "_[lo, hi]: 95% Wilson interval over the episodes, in points_\n\n"
+        f"_{INTERVAL_NOTE}_\n\n"
         "| MLLM model | blocks | city | alpha |\n"
         "|---|---|---|---|\n"
         "| none | 83.71% [82.97, 84.42] | 44.55% [43.58, 45.53] | - |\n"
@@ -280,14 +387,19 @@ def test_ablation_table_pools_over_maps():
     t5 = paper_tables(rows, episodes)["table5"]
     # Pooled (I): 10 of 12 failures (per-map means would give 70%); the summary's own
     # length (3.0, against the low level) is not used. (IV): (1.5 + 1.5 + 0.5) / 3 pairs
-    # (per-map means would give 1.00).
+    # (per-map means would give 1.00). Intervals clustered over both maps' goals: (I) m1's
+    # one goal 1 of 2, m2's 9 of 10; p = 10/12, residuals -0.6667 and 0.6667, variance
+    # 2 x 0.8889 / 144 = 0.012346 over binomial 0.011574: effective n 12 / 1.0667 = 11.25,
+    # Wilson there [54.22, 95.48] (Wilson at 12: [55.20, 95.30]). (IV) m1 0 of 4 on four
+    # goals, m2 1 of 1: p = 0.2, residuals -0.2 x 4 and 0.8, variance 5/4 x 0.8 / 25 = 0.04
+    # over 0.032: effective n 4, Wilson at (0.2, 4) [3.08, 66.32].
     assert t5["markdown"].splitlines()[5:] == [
         "| Configuration | Recovery Rate | Rel. Length |",
         "|---|---|---|",
-        "| (I) WayFinder (default settings) | 83.33% [55.20, 95.30] | 1.00 |",
+        "| (I) WayFinder (default settings) | 83.33% [54.22, 95.48] | 1.00 |",
         "| (I) gemma3:4b | 25.00% [4.56, 69.94] | - |",
         "| (II) Using gemma3:12b | - | - |",
-        "| (IV) No Coordinates in Language | 20.00% [3.62, 62.45] | 1.17 |",
+        "| (IV) No Coordinates in Language | 20.00% [3.08, 66.32] | 1.17 |",
         "| (VIII) Ground Truth Occupancy Grid | 75.00% [30.06, 95.44] | 0.90 |",
     ]
     assert "so (I) is 1.00 by construction; default model gemma3:27b" in t5["markdown"]
@@ -296,11 +408,11 @@ def test_ablation_table_pools_over_maps():
                         "recovery_rate_hi", "relative_path_length"]
     assert cells[1][0] == "(I) WayFinder (default settings)"
     assert float(cells[1][1]) == pytest.approx(10 / 12, abs=1e-6)
-    assert [float(c) for c in cells[1][2:4]] == pytest.approx([0.551969, 0.953035], abs=1e-6)
+    assert [float(c) for c in cells[1][2:4]] == pytest.approx([0.542202, 0.954768], abs=1e-6)
     assert float(cells[1][4]) == 1.0
     assert cells[2][4] == ""
     assert float(cells[4][4]) == pytest.approx(3.5 / 3, abs=1e-6)
-    assert "| (IV) No Coordinates in Language | 20.00% [3.62, 62.45] | - |" in paper_tables(rows)[
+    assert "| (IV) No Coordinates in Language | 20.00% [3.08, 66.32] | - |" in paper_tables(rows)[
         "table5"]["markdown"]  # without episodes there is no length
 
 
@@ -323,7 +435,7 @@ def test_duplicate_cells_and_empty_input():
     with pytest.raises(ValueError, match="two rows"):
         paper_tables(rows + rows[:1])
     assert paper_tables([]) == {}
-    assert paper_tables([row("none", "m1", None, None, {"success_rate": 0.5})]) == {}
+    assert paper_tables([low_row("none", "m1", 0.5, 2)]) == {}
 
 
 def test_write_tables(tmp_path):

@@ -67,24 +67,32 @@ def test_prompt_frame_keeps_every_prompt(prompts, head, tail):
         assert head + middle + tail == p
 
 
-def test_tables_print_every_rate_with_its_interval():
-    summary = {"label": "gemma3:27b", "rows": [
-        {"label": "none", "map": "mini", "observed": None, "ablation": None,
-         "summary": {"episodes": 12, "success_rate": 0.45, "success_rate_ci95": [0.3639, 0.5392]}},
-        {"label": "gemma3:27b", "map": "mini", "observed": "partial", "ablation": "I",
-         "summary": {"episodes": 1110, "success_rate": 0.5, "success_rate_ci95": [0.4, 0.6],
-                     "recovery_rate": None, "recovery_rate_ci95": None, "latency_p50_s": 1.234,
-                     "queries": 2345}}],
-        "maps": {"mini": {"buckets": {"<=4": {"episodes": 3, "success_rate": 1.0,
-                                               "success_rate_ci95": [0.44, 1.0]}}}}}
+def test_tables_print_every_rate_with_its_goal_clustered_interval():
+    """Low level 5 of 12 on one goal: no between-goal variance, so Wilson's interval at 12
+    (5/12 -> [19.33, 68.05]). WayFinder 3 of 4 on goals (1 of 2) and (2 of 2): p = 0.75,
+    residuals 1 - 1.5 = -0.5 and 0.5, variance 2 x 0.5 / 16 = 0.0625 over binomial
+    0.046875: effective n 3; Wilson at (0.75, 3): z^2 / n = 1.28049, centre (0.75 + 0.64024)
+    / 2.28049 = 0.60963, half 1.96 / 2.28049 x sqrt(0.0625 + 0.10671) = 0.35354 ->
+    [25.61, 96.32]."""
+    from wayfinder_jax.closedloop.metrics import MapSummary, Rate, RunSummary, SummaryRow
+
+    low = MapSummary(12, success=Rate(((5, 12),)))
+    wayfinder = MapSummary(4, success=Rate(((1, 2), (2, 2))), recovery=Rate(()),
+                           latency_p50_s=1.234, queries=2345,
+                           buckets={"<=4": Rate(((1, 2), (2, 2)))})
+    summary = RunSummary("gemma3:27b", "dqn", {"mini": wayfinder}, (
+        SummaryRow("none", "mini", None, None, low),
+        SummaryRow("gemma3:27b", "mini", "partial", "I", wayfinder)), 1.0, {}, {})
     results, buckets = report_data.result_tables(summary)
     columns = results["columns"]
     low, wayfinder = (dict(zip(columns, row, strict=True)) for row in results["rows"])
-    assert low["success"] == "45.00% [36.39, 53.92]" and low["observed"] == "-"
-    assert wayfinder["success"] == "50.00% [40.00, 60.00]" and wayfinder["recovery"] == "-"
-    assert wayfinder["episodes"] == "1,110" and wayfinder["queries"] == "2,345"
+    assert low["success"] == "41.67% [19.33, 68.05]" and low["observed"] == "-"
+    assert wayfinder["success"] == "75.00% [25.61, 96.32]" and wayfinder["recovery"] == "-"
+    assert wayfinder["goals"] == "2" and low["recovery"] == "-"
+    assert wayfinder["episodes"] == "4" and wayfinder["queries"] == "2,345"
     assert wayfinder["latency p50"] == "1.23 s"
-    assert buckets["rows"] == [["mini", "<=4", "3", "100.00% [44.00, 100.00]"]]
+    assert buckets["rows"] == [["mini", "<=4", "4", "75.00% [25.61, 96.32]"]]
+    assert "goal-clustered" in results["note"] and "goal-clustered" in buckets["note"]
 
 
 def test_accounting_of_any_shape_becomes_tables():
@@ -303,21 +311,22 @@ def edit_summary(run, edit):
     (lambda run: edit_episode(run, 2, final_distance=float("nan")),
      "episodes.jsonl: .*path 'p2'.*final_distance = nan"),
     (lambda run: edit_summary(run, lambda s: s.update(maps=[1, 2])),
-     "summary.json: maps is not an object"),
+     r"summary.json: maps = \[1, 2\] is not an object"),
     (lambda run: edit_summary(run, lambda s: s["maps"]["mini"].update(buckets=[1])),
-     "summary.json: maps.mini.buckets is not an object"),
+     r"summary.json: maps.mini.buckets = \[1\] is not an object"),
     (lambda run: edit_summary(run, lambda s: s["rows"][0]["summary"].update(spl="abc")),
      r"summary.json: rows\[0\].summary.spl = 'abc' is not a number"),
-    (lambda run: edit_summary(run, lambda s: s["rows"][0]["summary"].update(
-        success_rate_ci95=[0.1])), r"summary.json: rows\[0\].summary.success_rate_ci95"),
+    (lambda run: edit_summary(run, lambda s: s["rows"][0]["summary"]["success"].update(
+        per_goal=[[2, 1]])), r"summary.json: rows\[0\].summary.success.per_goal\[0\] = "
+                             r"\[2, 1\] is not \[count, n\]"),
     (lambda run: edit_summary(run, lambda s: s.update(label=float("inf"))),
-     "summary.json: label = inf is not a finite number"),
+     "summary.json: label = inf is not a string"),
+    (lambda run: edit_summary(run, lambda s: s["accounting"].update(wall_s=float("nan"))),
+     "summary.json: accounting.wall_s = nan is not a finite number"),
     (lambda run: (run / "config.json").write_text('{"wayfinder": {"multiplier": NaN}}'),
      "config.json: wayfinder.multiplier = nan is not a finite number"),
 ])
 def test_a_one_field_edit_is_one_line_naming_file_and_field(run_dir, capsys, edit, message):
-    edit_summary(run_dir, lambda s: s["maps"]["mini"].update(buckets={"<=4": {
-        "episodes": 3, "success_rate": 1.0, "success_rate_ci95": [0.44, 1.0]}}))
     edit(run_dir)
     assert main(["report", str(run_dir)]) == 2
     err = capsys.readouterr().err.strip().splitlines()

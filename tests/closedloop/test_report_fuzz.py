@@ -36,10 +36,6 @@ def good_run(tmp_path_factory):
     run = write_run_dir(tmp_path_factory.mktemp("fuzz") / "run", records,
                         accounting={"total": {"queries": 2, "error_rate": 0.5,
                                               "error_rate_ci95": [0.1, 0.9]}})
-    summary = json.loads((run / "summary.json").read_text())
-    summary["maps"]["mini"]["buckets"] = {"<=4": {"episodes": 1, "success_rate": 1.0,
-                                                  "success_rate_ci95": [0.2, 1.0]}}
-    (run / "summary.json").write_text(json.dumps(summary))
     return run
 
 

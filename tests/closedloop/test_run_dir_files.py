@@ -47,8 +47,11 @@ def test_sizes_that_would_hang_are_refused_by_argparse(capsys, flag, value):
 @pytest.mark.parametrize("text, match", [
     ("{broken", "summary.json is not JSON"),
     ('{"rows": [{"label": "none", "observed": null, "ablation": null, "summary": {}}]}',
-     "its rows are not table rows"),
-    ('[1, 2]', "its rows are not table rows")])
+     "it is summary format 1, not 2 (typed summaries, goal-clustered intervals); rerun the "
+     "run's `wayfinder eval` command to rewrite it from episodes.jsonl"),
+    ('{"format": 2, "label": "x", "low_level": "dqn", "maps": {}, "rows": [{"label": "none"}]}',
+     "summary.json: rows[0].map is missing (the file was edited; rerun"),
+    ('[1, 2]', "summary.json: it is not a JSON object")])
 def test_tables_name_a_garbled_summary(tmp_path, capsys, text, match):
     run = tmp_path / "run"
     run.mkdir()

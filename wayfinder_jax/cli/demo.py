@@ -8,11 +8,14 @@ from pathlib import Path
 from wayfinder_jax.intervals import format_rate
 
 
-def _row(name: str, low, wf) -> str:
-    def rate(s):
-        return format_rate(s["success_rate"], s["success_rate_ci95"])
+def _rate(rate) -> str:
+    """A `metrics.Rate` with its goal-clustered interval ('-' for None)."""
+    return "-" if rate is None else format_rate(rate.value, rate.ci95)
 
-    return f"{name:8s} {low['episodes']:8d} {rate(low):>24s} {rate(wf):>26s}"
+
+def _row(name: str, low, wf) -> str:
+    """One line of the table: the low level's and WayFinder's success `Rate`s."""
+    return f"{name:8s} {low.n:8d} {_rate(low):>24s} {_rate(wf):>26s}"
 
 
 def main(args) -> int:
@@ -23,22 +26,20 @@ def main(args) -> int:
         raise ValueError(f"--out {out} is a file, not a directory")
     result = run_demo(out)
     m = result.maps["neighborhood"]
-    low, wf, grid = m.low_level, m.summary, m.split.grid
-    print(f"\nWayFinder demo: {low['episodes']} test paths in a {list(grid.region.bounds)} "
+    low, wf, grid = m.low_level_summary, m.summary, m.split.grid
+    print(f"\nWayFinder demo: {low.episodes} test paths in a {list(grid.region.bounds)} "
           f"crop of neighborhood ({grid.num_states} states); cache "
           f"{m.seconds['load_s']:.1f} s, low level {m.seconds['low_level_s']:.2f} s, "
           f"WayFinder {m.seconds['wayfinder_s']:.2f} s ({m.resumed} episodes resumed)")
     print(f"{'bucket':8s} {'episodes':>8s} {'low level':>24s} {'WayFinder + planner':>26s}")
-    for bucket, b in low["buckets"].items():
-        print(_row(bucket, b, wf["buckets"][bucket]))
-    print(_row("all", low, wf))
-    print(f"recovery rate {format_rate(wf['recovery_rate'], wf['recovery_rate_ci95'])} "
-          f"({wf['recovered']} of {wf['low_level_failures']} low-level failures), failed "
-          f"recovery rate "
-          f"{format_rate(wf['failed_recovery_rate'], wf['failed_recovery_rate_ci95'])} "
-          f"({wf['broken']} of {wf['low_level_successes']}"
-          f" successes); {wf['queries']} queries ({wf['queries_per_episode']:.2f} per "
-          f"episode), {wf['rejected']} rejected, {wf['parse_failures']} unparsable")
+    for bucket, b in low.buckets.items():
+        print(_row(bucket, b, wf.buckets[bucket]))
+    print(_row("all", low.success, wf.success))
+    print(f"recovery rate {_rate(wf.recovery)} ({wf.recovery.count} of {wf.recovery.n} "
+          f"low-level failures), failed recovery rate {_rate(wf.failed_recovery)} "
+          f"({wf.failed_recovery.count} of {wf.failed_recovery.n} successes); {wf.queries} "
+          f"queries ({wf.queries_per_episode:.2f} per episode), {wf.rejected} rejected, "
+          f"{wf.parse_failures} unparsable; [lo, hi]: goal-clustered 95% intervals")
     print("wrote " + ", ".join(str(p) for p in result.written)
           + f", {out / 'episodes.jsonl'}, {out / 'figures'}, {out / 'depth_examples.png'}")
     if result.report is not None:

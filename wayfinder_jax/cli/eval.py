@@ -165,7 +165,7 @@ def _eval(args) -> int:
               f"again to resume.", file=sys.stderr)
         return 1
     _print_tables(result.tables, result.written)
-    _print_servers(result.out)
+    _print_servers(result.summary.accounting)
     if result.report is not None:
         print(f"report: {result.report} (open it in a browser; `wayfinder report "
               f"{result.out}` rewrites it)")
@@ -184,12 +184,9 @@ STALLED_EXIT = 4
 """... and when that stop finished no episode: the same command would stop there again."""
 
 
-def _print_servers(out: Path) -> None:
+def _print_servers(accounting: dict) -> None:
     """Per server: queries answered, errors, latency p50 / p95 (runs with servers only)."""
-    from wayfinder_jax.closedloop.eval_dir import SUMMARY_FILE
-
-    servers = json.loads((out / SUMMARY_FILE).read_text())["accounting"]["per_server"]
-    for url, s in servers.items():
+    for url, s in accounting["per_server"].items():
         latency = ("" if s["latency_p50_s"] is None else
                    f", latency p50 {1000 * s['latency_p50_s']:.1f} ms / p95 "
                    f"{1000 * s['latency_p95_s']:.1f} ms")
@@ -222,6 +219,13 @@ def _pct(v) -> str:
     return "-" if v is None else f"{100 * v:.2f}%"
 
 
+def _rate(rate) -> str:
+    """A `metrics.Rate` with its goal-clustered interval ('-' for None)."""
+    from wayfinder_jax.intervals import format_rate
+
+    return "-" if rate is None else format_rate(rate.value, rate.ci95)
+
+
 class _Printer:
     """The console side of an evaluation (`experiment.Reporter`)."""
 
@@ -234,11 +238,9 @@ class _Printer:
             print(f"policy {file} ({digest[:12]}):")
 
     def policy_done(self, run) -> None:
-        from wayfinder_jax.intervals import format_rate
-
         if len(self.options.maps) > 1:
-            print(f"overall: {run['episodes']} episodes, success "
-                  f"{format_rate(run['success_rate'], run['success_rate_ci95'])}")
+            overall = run.overall
+            print(f"overall: {overall.episodes} episodes, success {_rate(overall.success)}")
 
     def run_started(self, out, label, options, episodes_path) -> None:
         config = options.wayfinder
@@ -247,31 +249,24 @@ class _Printer:
               f"{config.ablation}); episodes go to {episodes_path} as they finish")
 
     def map_done(self, result) -> None:
-        from wayfinder_jax.intervals import format_rate
-
-        o, low, s = self.options, result.low_level, result.summary
+        o, low, s = self.options, result.low_level_summary, result.summary
         tag = "" if o.low_level == "dqn" else f" low-level {o.low_level}"
         if s is None:
-            buckets = ", ".join(f"{b} {format_rate(v['success_rate'], v['success_rate_ci95'])} "
-                                f"(n={v['episodes']})" for b, v in low["buckets"].items())
-            print(f"{result.name}/{o.split} high-level none{tag}: {low['episodes']} episodes, "
-                  f"success {format_rate(low['success_rate'], low['success_rate_ci95'])}  "
-                  f"[{buckets}]  {low['wall_s']:.1f} s ({low['reused']} reused)")
+            buckets = ", ".join(f"{b} {_rate(v)} (n={v.n})" for b, v in low.buckets.items())
+            print(f"{result.name}/{o.split} high-level none{tag}: {low.episodes} episodes, "
+                  f"success {_rate(low.success)}  [{buckets}]  "
+                  f"{result.low_level['wall_s']:.1f} s ({result.low_level['reused']} reused)")
             return
-
-        def rate(key, summary=s):
-            return format_rate(summary[key], summary.get(f"{key}_ci95"))
-
         extra = ""
-        if s.get("latency_p50_s") is not None:
-            extra = (f", latency p50 {1000 * s['latency_p50_s']:.1f} ms / p95 "
-                     f"{1000 * s['latency_p95_s']:.1f} ms")
-        print(f"{result.name}/{o.split} {self.label}: {s['episodes']} episodes "
-              f"({result.resumed} resumed), success {rate('success_rate')} (low level{tag} "
-              f"{rate('success_rate', low)}), recovery {rate('recovery_rate')}, failed "
-              f"recovery {rate('failed_recovery_rate')}, {s['queries_per_episode'] or 0:.2f} "
-              f"queries/episode, {s['parse_failures']} parse failures, {s['rejected']} "
-              f"rejected, {s['client_errors']} client errors" + extra)
+        if s.latency_p50_s is not None:
+            extra = (f", latency p50 {1000 * s.latency_p50_s:.1f} ms / p95 "
+                     f"{1000 * s.latency_p95_s:.1f} ms")
+        print(f"{result.name}/{o.split} {self.label}: {s.episodes} episodes "
+              f"({result.resumed} resumed), success {_rate(s.success)} (low level{tag} "
+              f"{_rate(low.success)}), recovery {_rate(s.recovery)}, failed "
+              f"recovery {_rate(s.failed_recovery)}, {s.queries_per_episode or 0:.2f} "
+              f"queries/episode, {s.parse_failures} parse failures, {s.rejected} "
+              f"rejected, {s.client_errors} client errors" + extra)
 
 
 def _print_over_seeds(result, split: str) -> None:
@@ -282,51 +277,43 @@ def _print_over_seeds(result, split: str) -> None:
     for name, summary in result.over_seeds.items():
         print(f"{name}/{split} over {len(runs)} policies: success "
               f"{format_over_seeds(summary)}; per policy "
-              + ", ".join(_pct(r["maps"][name]["success_rate"] if name != "overall"
-                               else r["success_rate"]) for r in runs))
+              + ", ".join(_pct((r.maps[name] if name != "overall" else r.overall)
+                               .success.value) for r in runs))
 
 
 def _low_level_json(result, options: EvalOptions) -> dict:
-    """The `--json` line of a low-level run (over seeds with several policies)."""
+    """The `--json` line of a low-level run (`metrics.SUMMARY_FORMAT`): the rates pooled over
+    the maps and each map's summary; with several policies the success over seeds (its
+    `interval` "t" or "min-max", `intervals.over_seeds`) and each policy's line."""
     from wayfinder_jax.closedloop.experiment import low_level_label
+    from wayfinder_jax.closedloop.metrics import SUMMARY_FORMAT
+
+    def policy_line(run):
+        return {**run.overall.to_json(), "policy": run.policy, "digest": run.digest,
+                "maps": {name: s.to_json() for name, s in run.maps.items()}}
 
     runs = result.per_policy
-    line = {k: runs[0][k] for k in ("success_rate", "success_rate_ci95", "episodes",
-                                    "buckets", "maps")}
+    line = policy_line(runs[0])
     if result.over_seeds is not None:
-        over = result.over_seeds
-        line = {"success_rate": over["overall"]["mean"],
-                "success_rate_ci95": [over["overall"]["lo"], over["overall"]["hi"]],
-                "interval": over["overall"]["method"], "over_seeds": over,
-                "episodes": runs[0]["episodes"], "per_policy": runs}
-    return {**line, "wall_s": round(result.wall_s, 3), "split": options.split,
-            "high_level": "none", "low_level": options.low_level,
+        over = result.over_seeds["overall"]
+        line = {"success": {"rate": over["mean"], "ci95": [over["lo"], over["hi"]],
+                            "interval": over["method"], "seeds": over["n"]},
+                "over_seeds": result.over_seeds, "episodes": line["episodes"],
+                "per_policy": [policy_line(r) for r in runs]}
+    return {"format": SUMMARY_FORMAT, **line, "wall_s": round(result.wall_s, 3),
+            "split": options.split, "high_level": "none", "low_level": options.low_level,
             "label": low_level_label(options.low_level)}
 
 
 def _json_line(result, options: EvalOptions) -> dict:
-    """The `--json` line of a WayFinder run: rates pooled over the maps' episodes, each
-    with its Wilson interval (`<rate>_ci95`)."""
-    from wayfinder_jax.intervals import ci95
+    """The `--json` line of a WayFinder run (`metrics.SUMMARY_FORMAT`): its rates pooled
+    over this command's maps from their counts (`metrics.pool`: goal-clustered intervals
+    over every map's goals) and each map's summary as summary.json holds it."""
+    from wayfinder_jax.closedloop.metrics import SUMMARY_FORMAT, pool
 
     per_map = {name: m.summary for name, m in result.maps.items()}
-
-    def counts(num: str, den: str) -> tuple[int, int]:
-        return (sum(s[num] for s in per_map.values()), sum(s[den] for s in per_map.values()))
-
-    episodes = sum(s["episodes"] for s in per_map.values())
-    wins = sum(round(s["success_rate"] * s["episodes"]) for s in per_map.values()
-               if s["success_rate"] is not None)
-    full = options.subset == "all" and episodes
-    rec, broken = counts("recovered", "low_level_failures"), counts("broken",
-                                                                   "low_level_successes")
-    return {"success_rate": wins / episodes if full else None,
-            "success_rate_ci95": ci95(wins, episodes) if full else None,
-            "episodes": episodes, "wall_s": round(result.wall_s, 3),
-            "recovery_rate": rec[0] / rec[1] if rec[1] else None,
-            "recovery_rate_ci95": ci95(*rec),
-            "failed_recovery_rate": broken[0] / broken[1] if full and broken[1] else None,
-            "failed_recovery_rate_ci95": ci95(*broken) if options.subset == "all" else None,
-            "high_level": options.high_level, "low_level": options.low_level,
-            "label": result.label, "split": options.split, "subset": options.subset,
-            "maps": per_map}
+    return {"format": SUMMARY_FORMAT, **pool(per_map.values()).to_json(),
+            "wall_s": round(result.wall_s, 3), "high_level": options.high_level,
+            "low_level": options.low_level, "label": result.label, "split": options.split,
+            "subset": options.subset,
+            "maps": {name: s.to_json() for name, s in per_map.items()}}

@@ -96,8 +96,7 @@ def _export(args) -> int:
         from wayfinder_jax.closedloop.eval_dir import read_summary
 
         rows = [r for m in maps for r in bench.rows_from_run(args.run_dir, m)]
-        first = read_summary(args.run_dir)["rows"][0]
-        high_level, low_level = str(first.get("label")), "dqn"
+        high_level, low_level = read_summary(args.run_dir).rows[0].label, "dqn"
     header = {"label": args.label, "high_level": high_level, "low_level": low_level,
               "policy_sha256": policy_sha, "preset": args.preset, "command": args.flown_by,
               "commit": _commit(), "machine": f"{platform.machine()} {os.cpu_count()} cores "

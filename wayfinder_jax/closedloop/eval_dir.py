@@ -6,9 +6,10 @@
                           flight: its answered queries, in the accounting though it is flown
                           again on resume
     RUN/low_level.json    per map, path key -> the low level's success on every path considered
-    RUN/summary.json      the table rows, per-map summaries, `accounting` (what the queries
-                          cost per map, model and server) and `stopped` (a query budget's
-                          stop, or null); rewritten by each command
+    RUN/summary.json      `metrics.RunSummary.to_json()`: the table rows, per-map summaries,
+                          `accounting` (what the queries cost per map, model and server) and
+                          `stopped` (a query budget's stop, or null); rewritten by each
+                          command from episodes.jsonl and low_level.json
     RUN/tables.md, *.csv  the paper's Tables I-V (`closedloop.tables`)
     RUN/figures/          trajectories and one state map per map (`closedloop.figures`)
     RUN/state_maps/       every state map sent, as `<image_sha256>.png` (the queries' field)
@@ -39,8 +40,6 @@ CONFIG_FILE = "config.json"
 LOW_LEVEL_FILE = "low_level.json"
 SUMMARY_FILE = "summary.json"
 STATE_MAPS_DIR = "state_maps"
-ROW_FIELDS = ("label", "map", "observed", "ablation", "summary")
-"""What every table row of a summary holds."""
 UNPINNED = ("max_in_flight",)
 """Settings (`config["wayfinder"]`) that shape how queries travel, not what is flown: a run
 resumes with other values of them (more servers, more in flight)."""
@@ -251,15 +250,19 @@ def add_low_level_outcomes(out: Path, name: str, outcomes: dict[str, bool]) -> N
     write_atomic(Path(out) / LOW_LEVEL_FILE, (json.dumps(merged, sort_keys=True) + "\n").encode())
 
 
-def write_summary(out: Path, summary: dict) -> Path:
+def write_summary(out: Path, summary) -> Path:
+    """Write a `metrics.RunSummary` as the run's summary.json (`RunSummary.to_json`)."""
     path = Path(out) / SUMMARY_FILE
-    write_atomic(path, (json.dumps(summary, indent=2, allow_nan=False) + "\n").encode())
+    write_atomic(path, (json.dumps(summary.to_json(), indent=2, allow_nan=False) + "\n")
+                 .encode())
     return path
 
 
-def read_summary(run) -> dict:
-    """A run directory's summary.json; ValueError naming the file when it is missing, not
-    JSON, or its rows lack `ROW_FIELDS`."""
+def read_summary(run):
+    """A run directory's summary.json as a `metrics.RunSummary`; ValueError naming the file
+    when it is missing, not JSON, of an older format or not a summary (the field refused)."""
+    from wayfinder_jax.closedloop.metrics import RunSummary
+
     path = Path(run) / SUMMARY_FILE
     if not path.is_file():
         raise ValueError(f"{run} holds no {SUMMARY_FILE} (is it a finished eval run?)")
@@ -268,45 +271,38 @@ def read_summary(run) -> dict:
     except ValueError as err:
         raise ValueError(f"{path} is not JSON ({err}); rerun the run's command to rewrite "
                          f"it") from err
-    rows = data.get("rows") if isinstance(data, dict) else None
-    if not isinstance(rows, list) or not all(
-            isinstance(r, dict) and all(k in r for k in ROW_FIELDS)
-            and isinstance(r["summary"], dict) for r in rows):
-        raise ValueError(f"{path}: its rows are not table rows (objects with "
-                         f"{', '.join(ROW_FIELDS)}); rerun the run's command to rewrite it")
-    return data
+    try:
+        return RunSummary.from_json(data)
+    except ValueError as err:
+        raise ValueError(f"{path}: {err}" + ("" if "rerun" in str(err) else
+                         " (the file was edited; rerun the run's command to rewrite it)")) \
+            from None
 
 
-def summary_rows(run) -> list[dict]:
-    """The table rows of a run directory's summary.json (`read_summary`)."""
-    return read_summary(run)["rows"]
-
-
-def merged_rows(run_dirs) -> list[dict]:
-    """The table rows of several runs; each low-level row ("none", "greedy") of a map is kept
-    once."""
+def merged_rows(run_dirs) -> list:
+    """The table rows (`metrics.SummaryRow`) of several runs; each low-level row ("none",
+    "greedy") of a map is kept once."""
     from wayfinder_jax.closedloop.tables import is_low_level
 
     rows, seen = [], set()
     for run in run_dirs:
-        for row in summary_rows(run):
-            key = (row["label"], row["map"], row["observed"], row["ablation"])
-            if is_low_level(row) and key in seen:
+        for row in read_summary(run).rows:
+            if is_low_level(row) and row.key in seen:
                 continue
-            seen.add(key)
+            seen.add(row.key)
             rows.append(row)
     return rows
 
 
 def merged_episodes(run_dirs) -> dict[tuple, list[EpisodeRecord]]:
-    """`row_key` -> episode records of every WayFinder row of the runs (Table V's lengths)."""
-    from wayfinder_jax.closedloop.tables import is_low_level, row_key
+    """`SummaryRow.key` -> episode records of every WayFinder row of the runs (Table V)."""
+    from wayfinder_jax.closedloop.tables import is_low_level
 
     episodes = {}
     for run in run_dirs:
-        rows = summary_rows(run)
+        rows = read_summary(run).rows
         records = load_episodes(Path(run) / EPISODES_FILE)  # none when no path needed one
         for row in rows:
             if not is_low_level(row):
-                episodes[row_key(row)] = [r for r in records if r.map == row["map"]]
+                episodes[row.key] = [r for r in records if r.map == row.map]
     return episodes

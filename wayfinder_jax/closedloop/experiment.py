@@ -22,10 +22,6 @@ from pathlib import Path
 
 from wayfinder_jax.closedloop.eval_options import EvalOptions
 
-NEEDS_EVERY_PATH = {"success_rate": None, "success_rate_ci95": None,
-                    "failed_recovery_rate": None, "failed_recovery_rate_ci95": None}
-"""Summary values a `--subset low-level-failures` run cannot know (they need every path)."""
-
 
 @dataclass(frozen=True)
 class LoadedSplit:
@@ -44,27 +40,30 @@ class LoadedSplit:
 @dataclass(frozen=True)
 class MapResult:
     """What one map of a run gave. `low_level`: `evaluate_records`'s result (summary,
-    `outcomes`, `wall_s`, `reused`); `summary`: WayFinder's (`metrics.summarize_run`; None
-    for a low-level run); `resumed`: paths taken from an earlier command's episodes;
-    `seconds`: wall time per stage."""
+    `outcomes`, `wall_s`, `reused`) and `low_level_summary` its `metrics.MapSummary`
+    (success overall and per bucket, goal-clustered intervals); `summary`: WayFinder's
+    `MapSummary` (None for a low-level run); `resumed`: paths taken from an earlier
+    command's episodes; `seconds`: wall time per stage."""
 
     name: str
     split: LoadedSplit
     low_level: dict
-    summary: dict | None = None
+    low_level_summary: object
+    summary: object | None = None
     resumed: int = 0
     seconds: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
 class RunResult:
-    """A WayFinder run: its directory, row label, per-map results, table rows and the
-    tables written."""
+    """A WayFinder run: its directory, row label, per-map results, its summary
+    (`metrics.RunSummary`, what summary.json holds: the table rows among it) and the tables
+    written."""
 
     out: Path
     label: str
     maps: dict[str, MapResult]
-    rows: list[dict]
+    summary: object
     tables: dict
     written: list[Path]
     wall_s: float
@@ -77,11 +76,27 @@ class RunResult:
 
 
 @dataclass(frozen=True)
-class LowLevelResult:
-    """A low-level run: per policy file, its digest, per-map results and the pooled summary
-    (`per_policy`); with several policies, the mean over them (`over_seeds`)."""
+class PolicyRun:
+    """One policy file of a low-level run: its digest and per-map `metrics.MapSummary`s."""
 
-    per_policy: list[dict]
+    policy: str | None
+    digest: str
+    maps: dict
+
+    @property
+    def overall(self):
+        """The maps pooled (`metrics.pool`)."""
+        from wayfinder_jax.closedloop.metrics import pool
+
+        return pool(self.maps.values())
+
+
+@dataclass(frozen=True)
+class LowLevelResult:
+    """A low-level run: per policy file its `PolicyRun` (`per_policy`); with several
+    policies, the mean over them (`over_seeds`: map or "overall" -> `intervals.over_seeds`)."""
+
+    per_policy: list[PolicyRun]
     over_seeds: dict | None
     wall_s: float
 
@@ -91,7 +106,7 @@ class Reporter:
 
     def policy_started(self, file: str | None, digest: str) -> None: ...
 
-    def policy_done(self, run: dict) -> None: ...
+    def policy_done(self, run: PolicyRun) -> None: ...
 
     def run_started(self, out: Path, label: str, options: EvalOptions,
                     episodes_path: Path) -> None: ...
@@ -167,10 +182,19 @@ def _fly_low_level(options: EvalOptions, policy, split: LoadedSplit, store) -> d
                             slots=options.wayfinder.slots)
 
 
+def _low_level_summary(low: dict):
+    """The `metrics.MapSummary` of the low level's outcomes on one map (`_fly_low_level`)."""
+    from wayfinder_jax.closedloop.metrics import summarize_low_level
+
+    outcomes = low["outcomes"]
+    return summarize_low_level([o["path"] for o in outcomes], [o["success"] for o in outcomes],
+                               [o["optimal"] for o in outcomes])
+
+
 def run_low_level(options: EvalOptions, reporter: Reporter | None = None) -> LowLevelResult:
     """Fly the low level on each map; with several `--policy` files (seeds), each in turn
     and then their mean over seeds with its interval (`intervals.over_seeds`)."""
-    from wayfinder_jax.agent.evaluate import policy_digest, summarize
+    from wayfinder_jax.agent.evaluate import policy_digest
     from wayfinder_jax.agent.lowlevel import load_low_level_policy
     from wayfinder_jax.intervals import over_seeds
 
@@ -183,26 +207,23 @@ def run_low_level(options: EvalOptions, reporter: Reporter | None = None) -> Low
         policy = load_low_level_policy(options.low_level, file)
         digest = policy_digest(policy)
         reporter.policy_started(file, digest)
-        per_map, everything = {}, []
+        per_map = {}
         for name in options.maps:
             t1 = time.perf_counter()
             split = load_split(options, name, policy.preset)
             t2 = time.perf_counter()
             low = _fly_low_level(options, policy, split, store)
-            everything += low["outcomes"]
-            result = MapResult(split.name, split, low, seconds={
+            result = MapResult(split.name, split, low, _low_level_summary(low), seconds={
                 "load_s": t2 - t1, "low_level_s": time.perf_counter() - t2})
             reporter.map_done(result)
-            per_map[split.name] = {k: v for k, v in low.items() if k != "outcomes"}
-        runs.append({"policy": file, "digest": digest, "maps": per_map,
-                     **summarize([o["success"] for o in everything],
-                                 [o["optimal"] for o in everything])})
+            per_map[split.name] = result.low_level_summary
+        runs.append(PolicyRun(file, digest, per_map))
         reporter.policy_done(runs[-1])
     over = None
     if len(runs) > 1:
-        over = {name: over_seeds([r["maps"][name]["success_rate"] for r in runs])
-                for name in runs[0]["maps"]}
-        over["overall"] = over_seeds([r["success_rate"] for r in runs])
+        over = {name: over_seeds([r.maps[name].success.value for r in runs])
+                for name in runs[0].maps}
+        over["overall"] = over_seeds([r.overall.success.value for r in runs])
     return LowLevelResult(runs, over, time.perf_counter() - t0)
 
 
@@ -243,8 +264,8 @@ def run_eval(options: EvalOptions, reporter: Reporter | None = None) -> RunResul
         read_low_level_outcomes,
         write_summary,
     )
-    from wayfinder_jax.closedloop.metrics import accounting, summarize_run
-    from wayfinder_jax.closedloop.tables import is_low_level, paper_tables, row_key, write_tables
+    from wayfinder_jax.closedloop.metrics import RunSummary, accounting, summarize_run
+    from wayfinder_jax.closedloop.tables import is_low_level, paper_tables, write_tables
     from wayfinder_jax.highlevel.clients import make_client
     from wayfinder_jax.highlevel.recording import client_options
 
@@ -301,28 +322,27 @@ def run_eval(options: EvalOptions, reporter: Reporter | None = None) -> RunResul
             if budget is not None:
                 budget -= log.queries_asked - asked_before
         ref = [r for r in reference if r.map == name] if reference is not None else None
-        summary = summarize_run(log.of_map(name), reference=ref)
-        if options.subset != "all":  # accuracy and failed recovery need every path
-            summary.update(NEEDS_EVERY_PATH)
+        summary = summarize_run(log.of_map(name), reference=ref,
+                                every_path=options.subset == "all")
         if not options.no_figures:
             write_figures(out, split, log.of_map(name))
-        per_map[name] = MapResult(name, split, low, summary, len(chosen) - len(todo),
+        per_map[name] = MapResult(name, split, low, _low_level_summary(low), summary,
+                                  len(chosen) - len(todo),
                                   {"load_s": t2 - t1, "low_level_s": t3 - t2,
                                    "wayfinder_s": time.perf_counter() - t3})
         reporter.map_done(per_map[name])
     rows, everything = run_rows(log.records, read_low_level_outcomes(out), label,
                                 low_level_label(options.low_level), options,
                                 own={n: m.summary for n, m in per_map.items()})
-    tables = paper_tables(rows, {row_key(r): log.of_map(r["map"]) for r in rows
-                                 if not is_low_level(r)})
+    tables = paper_tables(rows, {r.key: log.of_map(r.map) for r in rows if not is_low_level(r)})
     written = write_tables(tables, out)
     wall = time.perf_counter() - t0
-    written.insert(0, write_summary(out, {
-        "label": label, "low_level": options.low_level, "maps": everything,
-        "wall_s": round(wall, 3), "config": config.to_json(), "rows": rows,
-        "accounting": accounting(log.records, log.abandoned), "stopped": stopped}))
+    summary = RunSummary(label, options.low_level, everything, tuple(rows), round(wall, 3),
+                         config.to_json(), accounting(log.records, log.abandoned), stopped)
+    written.insert(0, write_summary(out, summary))
     report = None if options.no_report else _write_report(out)
-    return RunResult(out, label, per_map, rows, tables, written, wall, stopped, report, stalled)
+    return RunResult(out, label, per_map, summary, tables, written, wall, stopped, report,
+                     stalled)
 
 
 def budget_stop(name: str, err, options: EvalOptions, log) -> tuple[str, bool]:
@@ -360,15 +380,15 @@ def _write_report(out: Path) -> Path | None:
 
 def run_rows(records: list, low_level: dict[str, dict[str, bool]], label: str,
              low_label: str, options: EvalOptions,
-             own: dict | None = None) -> tuple[list[dict], dict]:
-    """The table rows and per-map summaries of a whole run directory: every map with
+             own: dict | None = None) -> tuple[list, dict]:
+    """The table rows (`metrics.SummaryRow`s) and per-map `MapSummary`s of a whole run
+    directory: every map with
     episodes or low-level outcomes in it (the run is the union of its episodes, whatever
     maps each command named). `own`: summaries this command computed (kept as they are,
     e.g. with a `--reference`). The low-level row covers the map's low-level outcomes."""
     from wayfinder_jax.closedloop.eval_dir import LOW_LEVEL_FILE
-    from wayfinder_jax.closedloop.metrics import summarize_run
+    from wayfinder_jax.closedloop.metrics import SummaryRow, summarize_low_level, summarize_run
     from wayfinder_jax.closedloop.tables import map_order
-    from wayfinder_jax.intervals import ci95
 
     own = own or {}
     rows, per_map = [], {}
@@ -379,17 +399,13 @@ def run_rows(records: list, low_level: dict[str, dict[str, bool]], label: str,
                              f"({LOW_LEVEL_FILE}); rerun its command to add them")
         summary = own.get(name)
         if summary is None:
-            summary = summarize_run([r for r in records if r.map == name])
-            if options.subset != "all":
-                summary.update(NEEDS_EVERY_PATH)
+            summary = summarize_run([r for r in records if r.map == name],
+                                    every_path=options.subset == "all")
         per_map[name] = summary
-        n, wins = len(outcomes), sum(outcomes.values())
-        rows += [{"label": low_label, "map": name, "observed": None, "ablation": None,
-                  "summary": {"success_rate": wins / n if n else None,
-                              "success_rate_ci95": ci95(wins, n), "episodes": n}},
-                 {"label": label, "map": name,
-                  "observed": options.wayfinder.effective_observed,
-                  "ablation": options.wayfinder.ablation, "summary": summary}]
+        rows += [SummaryRow(low_label, name, None, None,
+                            summarize_low_level(list(outcomes), list(outcomes.values()))),
+                 SummaryRow(label, name, options.wayfinder.effective_observed,
+                            options.wayfinder.ablation, summary)]
     return rows, per_map
 
 

@@ -74,7 +74,8 @@ def write_report(run_dir: str | os.PathLike, out: str | os.PathLike | None = Non
         raise ValueError(f"{run} is not an eval run directory: it holds no {CONFIG_FILE} "
                          f"(pass the --out of a `wayfinder eval` run)")
     config = _read_config(run / CONFIG_FILE)
-    summary = _finite(run / SUMMARY_FILE, read_summary(run))
+    summary = read_summary(run)
+    _finite(run / SUMMARY_FILE, {"config": summary.config, "accounting": summary.accounting})
     records = kept_records(run / EPISODES_FILE, load_episodes(run / EPISODES_FILE))
     _check_episodes(run / EPISODES_FILE, records)
     target = (Path(out) if out is not None else run / REPORT_DIR).resolve()
@@ -212,7 +213,7 @@ def _move_into_place(staging: Path, target: Path) -> None:
         os.replace(staging, target)
 
 
-def _write_site(run: Path, site: Path, target: Path, config: dict, summary: dict,
+def _write_site(run: Path, site: Path, target: Path, config: dict, summary,
                 records: list[EpisodeRecord]) -> None:
     for name in ASSETS:
         shutil.copyfile(ASSETS_DIR / name, site / name)
@@ -228,16 +229,11 @@ def _write_site(run: Path, site: Path, target: Path, config: dict, summary: dict
         slug = _unique_slug(name, slugs)
         maps.append(_write_map(site / "data", slug, name, report_data.ordered(by_map[name]),
                                frame, kept))
-    try:
-        tables = report_data.result_tables(summary)
-    except ValueError as err:
-        raise ValueError(f"{run / SUMMARY_FILE}: {err} (the file was edited; rerun the run's "
-                         f"command to rewrite it)") from None
-    if "accounting" in summary:
-        tables += report_data.tables_of("Accounting", summary["accounting"])
+    tables = [*report_data.result_tables(summary),
+              *report_data.tables_of("Accounting", summary.accounting)]
     queries = sum(len(r.queries) for r in records)
     index = {
-        "format": REPORT_FORMAT, "run": str(run.resolve()), "label": summary.get("label"),
+        "format": REPORT_FORMAT, "run": str(run.resolve()), "label": summary.label,
         "built": time.strftime("%Y-%m-%d %H:%M:%S"), "config": config,
         "counts": {"episodes": len(records), "successes": sum(r.success for r in records),
                    "queries": queries, "maps": len(maps)},

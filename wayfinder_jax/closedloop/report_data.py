@@ -5,7 +5,7 @@ string already formatted (each rate with its 95% interval), so the page only lay
     tags = episode_tags(record)                  # ["failed", "failed recovery"]
     listing = map_listing(records)                 # columns of the paged list
     head, tail = prompt_frame(prompts)             # stored once; each prompt as its middle
-    tables = result_tables(summary) + tables_of("accounting", summary["accounting"])
+    tables = result_tables(summary) + tables_of("accounting", summary.accounting)
     check_episode(record)                          # ValueError naming a field it cannot show
 
 Every check names the field it refuses (`rows[0].summary.spl = 'abc' is not a number`); the
@@ -19,6 +19,7 @@ import math
 import os
 from dataclasses import asdict
 
+from wayfinder_jax.closedloop.metrics import INTERVAL_NOTE as RATE_NOTE
 from wayfinder_jax.closedloop.records import EpisodeRecord, QueryRecord
 from wayfinder_jax.intervals import format_rate
 from wayfinder_jax.paths.records import BUCKETS
@@ -28,9 +29,9 @@ OUTCOMES = ("reached", "failed", "recovered", "failed recovery")
 goal; failed recovery = the low level alone reached it and WayFinder failed."""
 
 RESULT_COLUMNS = (
-    ("episodes", "episodes", "count"), ("success", "success_rate", "rate"),
-    ("low level success", "low_level_success_rate", "rate"),
-    ("recovery", "recovery_rate", "rate"), ("failed recovery", "failed_recovery_rate", "rate"),
+    ("episodes", "episodes", "count"), ("goals", "goals", "count"),
+    ("success", "success", "rate"), ("low level success", "low_level_success", "rate"),
+    ("recovery", "recovery", "rate"), ("failed recovery", "failed_recovery", "rate"),
     ("SPL", "spl", "{:.3f}"), ("rel. length", "relative_path_length", "{:.2f}"),
     ("queries", "queries", "count"), ("queries / episode", "queries_per_episode", "{:.2f}"),
     ("accepted", "accepted", "count"), ("parse errors", "parse_failures", "count"),
@@ -39,10 +40,10 @@ RESULT_COLUMNS = (
     ("latency p95", "latency_p95_s", "{:.2f} s"), ("prompt tokens", "prompt_tokens", "count"),
     ("completion tokens", "completion_tokens", "count"),
 )
-"""(column, summary key, format) of the results table; "rate" prints the key's
-`_ci95` interval beside it."""
-INTERVAL_NOTE = ("[lo, hi]: 95% Wilson interval over the episodes (recovery: over the "
-                 "low-level failures; failed recovery: over the low-level successes)")
+"""(column, `metrics.MapSummary` attribute, format) of the results table; "rate" prints a
+`metrics.Rate` with its goal-clustered interval."""
+INTERVAL_NOTE = (f"{RATE_NOTE} (recovery: over the low-level failures; failed recovery: "
+                 f"over the low-level successes)")
 
 
 def bucket_of(optimal: int) -> str:
@@ -219,57 +220,31 @@ def episode_entry(record: EpisodeRecord, position: int, region: int,
             "queries": [query_entry(q, frame, kept) for q in record.queries]}
 
 
-def _cell(values: dict, key: str, kind: str, where: str) -> str:
-    """One formatted cell of `values[key]`; ValueError naming `where` + `key` when it is
-    not what `kind` formats."""
-    value = values.get(key)
+def _cell(value, kind: str) -> str:
+    """One formatted cell: a `metrics.Rate` with its goal-clustered interval ("rate"), a
+    count with thousands separators, else `kind` as a format; "-" for None."""
     if kind == "rate":
-        ci = values.get(f"{key}_ci95")
-        if not (value is None or _number(value)):
-            _refuse(f"{where}{key}", value, "a number")
-        if not (ci is None or _numbers(2)(ci)):
-            _refuse(f"{where}{key}_ci95", ci, "an interval [lo, hi]")
-        return format_rate(value, ci)
+        return "-" if value is None else format_rate(value.value, value.ci95)
     if value is None:
         return "-"
-    if kind == "count":
-        if not _count(value):
-            _refuse(f"{where}{key}", value, "a count")
-        return f"{value:,}"
-    if not _number(value):
-        _refuse(f"{where}{key}", value, "a number")
-    return kind.format(value)
+    return f"{value:,}" if kind == "count" else kind.format(value)
 
 
-def _objects(value, where: str, what: str) -> dict:
-    """`value` when it is an object of objects, else ValueError naming `where`."""
-    if not isinstance(value, dict) or not all(isinstance(v, dict) for v in value.values()):
-        raise ValueError(f"{where} is not an object of {what}")
-    return value
-
-
-def result_tables(summary: dict) -> list[dict]:
-    """The results table (a row per summary.json row) and WayFinder's success per
-    difficulty bucket on each map: `{"title", "note", "columns", "rows"}`, cells strings.
-    ValueError naming the field it cannot format."""
-    rows = [[_shown(r["label"]), _shown(r["map"]), _shown(r["observed"] or "-"),
-             _shown(r["ablation"] or "-"),
-             *(_cell(r["summary"], key, kind, f"rows[{i}].summary.")
-               for _, key, kind in RESULT_COLUMNS)]
-            for i, r in enumerate(summary["rows"])]
+def result_tables(summary) -> list[dict]:
+    """The results table (a row per `metrics.RunSummary` row) and WayFinder's success per
+    difficulty bucket on each map: `{"title", "note", "columns", "rows"}`, cells strings."""
+    rows = [[_shown(r.label), _shown(r.map), _shown(r.observed or "-"),
+             _shown(r.ablation or "-"),
+             *(_cell(getattr(r.summary, key), kind) for _, key, kind in RESULT_COLUMNS)]
+            for r in summary.rows]
     results = {"title": "Results", "note": INTERVAL_NOTE, "rows": rows,
                "columns": ["label", "map", "observed", "ablation",
                            *(name for name, _, _ in RESULT_COLUMNS)]}
-    maps = _objects(summary.get("maps", {}), "maps", "map -> summary")
-    buckets = [[name, bucket, _cell(values, "episodes", "count", where),
-                _cell(values, "success_rate", "rate", where)]
-               for name, per_map in maps.items()
-               for bucket, values in _objects(per_map.get("buckets", {}),
-                                              f"maps.{name}.buckets", "bucket -> values").items()
-               for where in [f"maps.{name}.buckets.{bucket}."]]
-    by_bucket = {"title": f"{summary.get('label', 'WayFinder')}: success by difficulty "
-                          f"(optimal action count)",
-                 "note": "[lo, hi]: 95% Wilson interval over the bucket's episodes",
+    buckets = [[name, bucket, _cell(rate.n, "count"), _cell(rate, "rate")]
+               for name, per_map in summary.maps.items()
+               for bucket, rate in per_map.buckets.items()]
+    by_bucket = {"title": f"{summary.label}: success by difficulty (optimal action count)",
+                 "note": f"{RATE_NOTE}, over the bucket's episodes",
                  "columns": ["map", "optimal", "episodes", "success"], "rows": buckets}
     return [results, by_bucket] if buckets else [results]
 

@@ -3,8 +3,8 @@
     tables = paper_tables(rows)
     write_tables(tables, "results/")   # tables.md + one <id>.csv per table
 
-A row is `{"label", "map", "observed", "ablation", "summary"}` with `summary` from
-`summarize_run` (or, for a low-level-only row, at least `success_rate`). A low-level row
+A row is a `metrics.SummaryRow` (label, map, observed, ablation and its `MapSummary`, from
+`summarize_run` or, for a low-level-only row, `summarize_low_level`). A low-level row
 has observed and ablation None; it is labelled "none" for the DQN (the paper's layout) and
 by its low level otherwise ("greedy"). Tables I-IV take the ablation "I" rows of their
 observed map, and the low-level rows (first, "none" before the others) are the baseline of
@@ -12,9 +12,10 @@ the accuracy tables. Table V takes the partially observed rows of every
 ablation plus VIII (ground truth, recorded as observed "full") and pools each
 configuration over all maps; its relative length is relative to row I of the default model
 on the paths both solved, from the rows' episodes. Markdown shows percentages and "-" for
-missing cells; CSV holds plain fractions and empty cells. Every rate carries its 95% Wilson
-interval over the episodes (the summary's `<rate>_ci95`): in Markdown as "82.79% [80.46,
-84.90]" (points), in CSV as two more columns `<column>_lo`, `<column>_hi` beside each rate.
+missing cells; CSV holds plain fractions and empty cells. Every rate carries its
+goal-clustered 95% interval (`metrics.Rate.ci95`; Table V's pooled over the maps' goals by
+`metrics.pool_rates`): in Markdown as "82.79% [80.46, 84.90]" (points), in CSV as two more
+columns `<column>_lo`, `<column>_hi` beside each rate.
 """
 
 from __future__ import annotations
@@ -23,9 +24,9 @@ import csv
 import io
 from pathlib import Path
 
-from wayfinder_jax.intervals import ci95, format_rate
+from wayfinder_jax.closedloop.metrics import INTERVAL_NOTE, pool_rates
+from wayfinder_jax.intervals import format_rate
 
-INTERVAL_NOTE = "[lo, hi]: 95% Wilson interval over the episodes, in points"
 BASELINE = "none"
 """The label of the DQN low level's own row."""
 LOW_LEVEL_NOTES = {"greedy": "greedy: the greedy low level alone"}
@@ -44,21 +45,21 @@ ABLATION_NAMES = {
 MODEL_ABLATIONS = ("II", "III")
 """Model changes, named by the row's label."""
 MAP_TABLES = (
-    # id, title, observed, summary key, markdown sign, with the baseline row
-    ("table1", "Navigation accuracy, fully observed map", "full", "success_rate", "", True),
-    ("table2", "Recovery rate, fully observed map", "full", "recovery_rate", "+", False),
-    ("table3", "Failed recovery rate, fully observed map", "full", "failed_recovery_rate",
+    # id, title, observed, MapSummary rate, markdown sign, with the baseline row
+    ("table1", "Navigation accuracy, fully observed map", "full", "success", "", True),
+    ("table2", "Recovery rate, fully observed map", "full", "recovery", "+", False),
+    ("table3", "Failed recovery rate, fully observed map", "full", "failed_recovery",
      "-", False),
-    ("table4", "Recovery rate, partially observed map", "partial", "recovery_rate", "+",
+    ("table4", "Recovery rate, partially observed map", "partial", "recovery", "+",
      False),
     ("table4_accuracy", "Navigation accuracy, partially observed map", "partial",
-     "success_rate", "", True),
+     "success", "", True),
 )
 
 
-def is_low_level(row: dict) -> bool:
+def is_low_level(row) -> bool:
     """A low-level-only row: the DQN's "none" row, or any row with no observed map."""
-    return row["label"] == BASELINE or row["observed"] is None
+    return row.label == BASELINE or row.observed is None
 
 
 def map_order(maps) -> list[str]:
@@ -103,7 +104,12 @@ def _cells_with_bounds(cells: list[tuple]) -> list:
     return [v for rate, ci in cells for v in (rate, *(ci if ci else (None, None)))]
 
 
-def _unique(rows: list[dict], key) -> dict:
+def _value_and_ci(rate) -> tuple:
+    """`(value, goal-clustered ci95)` of a `metrics.Rate` (None, None for None)."""
+    return (None, None) if rate is None else (rate.value, rate.ci95)
+
+
+def _unique(rows: list, key) -> dict:
     cells = {}
     for row in rows:
         k = key(row)
@@ -113,22 +119,23 @@ def _unique(rows: list[dict], key) -> dict:
     return cells
 
 
-def _map_table(rows: list[dict], title: str, observed: str, metric: str, sign: str,
+def _map_table(rows: list, title: str, observed: str, metric: str, sign: str,
                with_baseline: bool) -> dict | None:
-    own = [r for r in rows if not is_low_level(r) and r["observed"] == observed
-           and r["ablation"] == "I"]
+    own = [r for r in rows if not is_low_level(r) and r.observed == observed
+           and r.ablation == "I"]
     if not own:
         return None
     low = [r for r in rows if is_low_level(r)] if with_baseline else []
     chosen = low + own
-    cells = _unique(chosen, lambda r: (r["label"], r["map"]))
-    labels = list(dict.fromkeys(r["label"] for r in chosen))
-    low_labels = {r["label"] for r in low}
+    cells = _unique(chosen, lambda r: (r.label, r.map))
+    labels = list(dict.fromkeys(r.label for r in chosen))
+    low_labels = {r.label for r in low}
     labels.sort(key=lambda label: (label not in low_labels, label != BASELINE))
-    maps = map_order(r["map"] for r in chosen)
+    maps = map_order(r.map for r in chosen)
+
     def cell(label, m):
-        summary = cells[(label, m)]["summary"] if (label, m) in cells else {}
-        return summary.get(metric), summary.get(f"{metric}_ci95")
+        row = cells.get((label, m))
+        return _value_and_ci(None if row is None else getattr(row.summary, metric))
 
     body = [[label] + [cell(label, m) for m in maps] for label in labels]
     paper = [f"{m} ~ {PAPER_MAPS[m]}" for m in maps if m in PAPER_MAPS]
@@ -146,11 +153,6 @@ def _map_table(rows: list[dict], title: str, observed: str, metric: str, sign: s
     }
 
 
-def row_key(row: dict) -> tuple:
-    """`(label, map, observed, ablation)`: what a row (and its episodes) is keyed by."""
-    return row["label"], row["map"], row["observed"], row["ablation"]
-
-
 def _length_ratios(records: list, reference: list) -> list[float]:
     """steps / reference steps on the paths both solved (matched by `path`), of two runs'
     `EpisodeRecord`s."""
@@ -158,45 +160,44 @@ def _length_ratios(records: list, reference: list) -> list[float]:
     return [r.steps / solved[r.path] for r in records if r.success and r.path in solved]
 
 
-def _ablation_table(rows: list[dict], episodes: dict | None = None,
+def _ablation_table(rows: list, episodes: dict | None = None,
                     not_applicable: dict | None = None) -> dict | None:
     """Table V: each configuration pooled over its maps. Rel. length is relative to row I
     of the default model on the paths both solved (row I is 1.00 by construction); it needs
-    the rows' `episodes` (`row_key` -> records), else "-"."""
+    the rows' `episodes` (`SummaryRow.key` -> records), else "-"."""
     not_applicable = not_applicable or {}
     unknown = set(not_applicable) - set(ABLATION_NAMES)
     if unknown:
         raise ValueError(f"not_applicable names unknown ablations {sorted(unknown)}; "
                          f"expected some of {list(ABLATION_NAMES)}")
-    chosen = [r for r in rows if not is_low_level(r) and r["ablation"] in ABLATION_NAMES
-              and (r["observed"] == "partial" or r["ablation"] == "VIII")]
+    chosen = [r for r in rows if not is_low_level(r) and r.ablation in ABLATION_NAMES
+              and (r.observed == "partial" or r.ablation == "VIII")]
     if not chosen:
         return None
-    _unique(chosen, lambda r: (r["ablation"], r["label"], r["map"]))
-    configs = list(dict.fromkeys((r["ablation"], r["label"]) for r in chosen))
+    _unique(chosen, lambda r: (r.ablation, r.label, r.map))
+    configs = list(dict.fromkeys((r.ablation, r.label) for r in chosen))
     ablations_of = {label: {a for a, lab in configs if lab == label} for _, label in configs}
     default = max(ablations_of, key=lambda label: ("I" in ablations_of[label],
                                                    len(ablations_of[label])))
     order = list(ABLATION_NAMES)
     configs.sort(key=lambda c: (order.index(c[0]), c[1] != default))
     episodes = episodes or {}
-    base = {r["map"]: episodes.get(row_key(r)) for r in chosen
-            if (r["ablation"], r["label"]) == ("I", default)}
+    base = {r.map: episodes.get(r.key) for r in chosen
+            if (r.ablation, r.label) == ("I", default)}
     body = []
     for ablation, label in configs:
         name = ABLATION_NAMES[ablation].format(label=label)
         if label != default and ablation not in MODEL_ABLATIONS:
             name = label if ablation == "I" else f"{name}, {label}"
-        own = [r for r in chosen if (r["ablation"], r["label"]) == (ablation, label)]
-        failures = sum(r["summary"]["low_level_failures"] for r in own)
-        recovered = sum(r["summary"]["recovered"] for r in own)
+        own = [r for r in chosen if (r.ablation, r.label) == (ablation, label)]
+        recovery = _value_and_ci(pool_rates(r.summary.recovery for r in own))
         ratios = []
         for r in own:
-            ref, mine = base.get(r["map"]), episodes.get(row_key(r))
+            ref, mine = base.get(r.map), episodes.get(r.key)
             if ref is not None and mine is not None:
                 ratios += _length_ratios(mine, ref)
-        body.append([f"({ablation}) {name}", recovered / failures if failures else None,
-                     sum(ratios) / len(ratios) if ratios else None, ci95(recovered, failures)])
+        body.append([f"({ablation}) {name}", recovery[0],
+                     sum(ratios) / len(ratios) if ratios else None, recovery[1]])
     for ablation in not_applicable:
         if ablation not in {a for a, _ in configs}:
             name = ABLATION_NAMES[ablation].format(label="a smaller model")
@@ -208,7 +209,7 @@ def _ablation_table(rows: list[dict], episodes: dict | None = None,
              f"pooled over the maps, so (I) is 1.00 by construction; default model {default}"]
     notes += [f"({a}) n/a: {why}" for a, why in not_applicable.items()
               if a not in {c for c, _ in configs}]
-    notes.append(INTERVAL_NOTE.replace("the episodes", "the pooled low-level failures"))
+    notes.append(INTERVAL_NOTE + ", over the low-level failures of every map pooled")
 
     def na_or(v, show):
         return v if v == "n/a" else show(v)
@@ -225,11 +226,12 @@ def _ablation_table(rows: list[dict], episodes: dict | None = None,
     }
 
 
-def paper_tables(rows: list[dict], episodes: dict | None = None,
+def paper_tables(rows: list, episodes: dict | None = None,
                  not_applicable: dict | None = None) -> dict[str, dict]:
     """Table id -> {"title", "markdown", "csv"}, for the tables that have data rows.
 
-    `episodes`: `row_key(row)` -> episode records, for Table V's relative length;
+    `rows`: `metrics.SummaryRow`s; `episodes`: `SummaryRow.key` -> episode records, for
+    Table V's relative length;
     `not_applicable`: ablation id -> reason, listed in Table V as "n/a".
     """
     tables = {tid: _map_table(rows, *spec) for tid, *spec in MAP_TABLES}
