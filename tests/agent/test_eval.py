@@ -91,8 +91,12 @@ def test_eval_cli_json(setup, capsys, tmp_path):
     assert args.run(args) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     summary = json.loads(lines[-1])
-    assert summary["episodes"] == 10 and 0 <= summary["success_rate"] <= 1
-    assert {"success_rate", "episodes", "wall_s", "buckets"} <= set(summary)
+    assert summary["episodes"] == 10 and 0 <= summary["success"]["rate"] <= 1
+    assert {"format", "success", "episodes", "wall_s", "maps"} <= set(summary)
+    per_map = summary["maps"]["mini"]
+    assert per_map["success"] == summary["success"] and set(per_map["buckets"]) == {
+        "<=4", "5-13", ">=14"}
+    assert sum(b["n"] for b in per_map["buckets"].values()) == 10
     assert lines[0].startswith("mini/test high-level none: 10 episodes")
 
 
@@ -115,10 +119,11 @@ def test_eval_over_seeds_prints_the_mean_and_its_interval(setup, capsys, tmp_pat
         assert args.run(args) == 0
         lines = capsys.readouterr().out.strip().splitlines()
         line = json.loads(lines[-1])
-        rates = [p["success_rate"] for p in line["per_policy"]]
+        rates = [p["success"]["rate"] for p in line["per_policy"]]
         want = over_seeds(rates)
-        assert line["interval"] == method and line["success_rate"] == pytest.approx(want["mean"])
-        assert line["success_rate_ci95"] == pytest.approx([want["lo"], want["hi"]])
+        assert line["success"]["interval"] == method and line["success"]["seeds"] == n
+        assert line["success"]["rate"] == pytest.approx(want["mean"])
+        assert line["success"]["ci95"] == pytest.approx([want["lo"], want["hi"]])
         assert [p["policy"] for p in line["per_policy"]] == files[:n]
         assert any(f"mini/test over {n} policies: success" in x and f"({method}, {n} seeds)" in x
                    for x in lines)

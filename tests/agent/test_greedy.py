@@ -14,6 +14,7 @@ from wayfinder_jax.agent.evaluate import policy_digest, run_episodes
 from wayfinder_jax.agent.greedy import GreedyPolicy, greedy_actions
 from wayfinder_jax.agent.lowlevel import load_low_level_policy, low_level_actions
 from wayfinder_jax.cli import main
+from wayfinder_jax.closedloop.eval_dir import read_summary
 from wayfinder_jax.closedloop.eval_options import EvalOptions
 from wayfinder_jax.closedloop.experiment import default_out, run_label
 from wayfinder_jax.env import WayFinderEnv, reset_to
@@ -142,7 +143,7 @@ def test_eval_cli_low_level_greedy(paths_file, tmp_path, capsys, mini_grid):
         jnp.asarray(np.stack([records.goal_x, records.goal_y], 1), jnp.float32),
         jnp.asarray(np.ceil(8 * records.optimal), jnp.int32), slots=20)
     assert summary["episodes"] == 20
-    assert summary["success_rate"] == pytest.approx(float(np.mean(direct["success"])))
+    assert summary["success"]["rate"] == pytest.approx(float(np.mean(direct["success"])))
     stored = [json.loads(s) for s in (tmp_path / "low.jsonl").read_text().splitlines()]
     assert {r["policy"] for r in stored} == {"greedy-v1"}
 
@@ -152,9 +153,9 @@ def test_eval_cli_low_level_greedy(paths_file, tmp_path, capsys, mini_grid):
                           "planner", "--out", str(run), "--no-figures")) == 0
     line = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert line["label"] == "planner+greedy" and line["low_level"] == "greedy"
-    rows = json.loads((run / "summary.json").read_text())["rows"]
-    assert [r["label"] for r in rows] == ["greedy", "planner+greedy"]
-    assert rows[0]["summary"]["success_rate"] == summary["success_rate"]
+    rows = read_summary(run).rows
+    assert [r.label for r in rows] == ["greedy", "planner+greedy"]
+    assert rows[0].summary.success.value == summary["success"]["rate"]
     episodes = [json.loads(s) for s in (run / "episodes.jsonl").read_text().splitlines()]
     assert len(episodes) == 20 and {e["low_level"] for e in episodes} == {"greedy"}
     assert "| greedy |" in (run / "tables.md").read_text()

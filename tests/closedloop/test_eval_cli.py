@@ -8,7 +8,8 @@ import json
 import pytest
 
 from wayfinder_jax.cli import main
-from wayfinder_jax.intervals import ci95
+from wayfinder_jax.closedloop.eval_dir import read_summary
+from wayfinder_jax.closedloop.metrics import summarize_low_level
 from wayfinder_jax.paths.generate import make_paths
 from wayfinder_jax.world.maps import load_map
 
@@ -36,7 +37,7 @@ def test_planner_run_writes_resumes_and_refuses_another_config(paths_file, tmp_p
                           "--record", str(record))) == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["episodes"] == 12 and summary["high_level"] == "planner"
-    assert {"success_rate", "wall_s", "recovery_rate", "failed_recovery_rate"} <= set(summary)
+    assert {"format", "success", "wall_s", "recovery", "failed_recovery"} <= set(summary)
     first = lines(out / "episodes.jsonl")
     assert len(first) == 12 and len({r["path"] for r in first}) == 12
     assert all(r["map"] == "mini" and "low_level_success" in r for r in first)
@@ -46,7 +47,7 @@ def test_planner_run_writes_resumes_and_refuses_another_config(paths_file, tmp_p
         assert (out / name).exists(), name
     assert list((out / "figures").glob("trajectories_mini.png"))
     ok = sum(r["success"] for r in first) / 12
-    assert summary["success_rate"] == pytest.approx(ok)
+    assert summary["success"]["rate"] == pytest.approx(ok) and summary["success"]["n"] == 12
 
     # a torn last line (a crash mid-write) is dropped and that episode flown again
     text = (out / "episodes.jsonl").read_text().splitlines(keepends=True)
@@ -124,8 +125,9 @@ def test_subset_of_low_level_failures(paths_file, tmp_path, capsys):
     assert episodes and all(not r["low_level_success"] for r in episodes)
     low = [json.loads(s) for s in (tmp_path / "low.jsonl").read_text().splitlines()]
     assert len(episodes) == sum(not r["success"] for r in low)  # every failure, only those
-    assert summary["success_rate"] is None and summary["failed_recovery_rate"] is None
-    assert summary["recovery_rate"] == sum(r["success"] for r in episodes) / len(episodes)
+    assert summary["success"] is None and summary["failed_recovery"] is None
+    assert summary["recovery"]["rate"] == sum(r["success"] for r in episodes) / len(episodes)
+    assert summary["maps"]["mini"]["success"] is None
 
 
 @pytest.fixture()
@@ -173,9 +175,10 @@ def test_a_run_made_map_by_map_equals_one_made_with_all(two_maps, tmp_path, caps
     assert "| MLLM model | mini | mini-b |" in (by_map / "tables.md").read_text()
     low = {k: v for k, v in json.loads((by_map / "low_level.json").read_text()).items()}
     assert [len(v) for v in low.values()] == [8, 8]
-    n = summary["rows"][0]["summary"]
-    wins = sum(low["mini"].values())
-    assert n == {"success_rate": wins / 8, "success_rate_ci95": ci95(wins, 8), "episodes": 8}
+    n = read_summary(by_map).rows[0].summary
+    assert n == summarize_low_level(list(low["mini"]), list(low["mini"].values()))
+    assert (n.episodes, n.success.count, n.success.n) == (8, sum(low["mini"].values()), 8)
+    assert n.recovery is None and n.buckets == {}
     capsys.readouterr()
     for run in ("by-map", "all"):
         assert main(["tables", str(tmp_path / run), "--out", str(tmp_path / f"t-{run}")]) == 0

@@ -17,7 +17,7 @@ from episode_factory import query, record, write_run_dir
 
 from bench.cdp import INSTALL_HINT, Browser, find_chromium
 from wayfinder_jax.cli import main
-from wayfinder_jax.closedloop.eval_dir import load_episodes
+from wayfinder_jax.closedloop.eval_dir import load_episodes, read_summary
 from wayfinder_jax.closedloop.report import write_report
 
 REPO = Path(__file__).resolve().parents[2]
@@ -113,16 +113,14 @@ def top_view_width(page) -> int:
 
 def check_counts(page, run: Path) -> list:
     """The header's and each map's counts are summary.json's; the records, in list order."""
-    summary = json.loads((run / "summary.json").read_text())
     records = load_episodes(run / "episodes.jsonl")
-    (name, per_map), = summary["maps"].items()
-    successes = round(per_map["success_rate"] * per_map["episodes"])
+    (name, per_map), = read_summary(run).maps.items()
     for scope in ("#run", "#map"):
-        assert text(page, f"{scope} [data-count=episodes]") == str(per_map["episodes"])
-        assert text(page, f"{scope} [data-count=successes]") == str(successes)
-        assert text(page, f"{scope} [data-count=queries]") == str(per_map["queries"])
+        assert text(page, f"{scope} [data-count=episodes]") == str(per_map.episodes)
+        assert text(page, f"{scope} [data-count=successes]") == str(per_map.success.count)
+        assert text(page, f"{scope} [data-count=queries]") == str(per_map.queries)
     assert page.evaluate("document.querySelector('#map').dataset.map") == name
-    assert len(list_paths(page)) == per_map["episodes"] == len(records)
+    assert len(list_paths(page)) == per_map.episodes == len(records)
     return sorted(records, key=lambda r: (r.index, r.path))
 
 
@@ -144,7 +142,9 @@ def test_planner_report(runs, page):
     run = runs / "planner"
     open_report(page, run)
     records = check_counts(page, run)
-    assert text(page, "#tables table tbody tr:last-child td:nth-child(6)").endswith("]")  # a CI
+    goals = text(page, "#tables table tbody tr:last-child td:nth-child(6)")
+    assert goals == str(read_summary(run).maps[records[0].map].goals)
+    assert text(page, "#tables table tbody tr:last-child td:nth-child(7)").endswith("]")  # a CI
     choose(page, "outcome", "reached")
     assert list_paths(page) == [r.path for r in records if r.success]
     choose(page, "outcome", "failed")

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from wayfinder_jax.cli import main
+from wayfinder_jax.closedloop.eval_dir import read_summary
 from wayfinder_jax.demo import run_demo
 
 
@@ -64,19 +65,19 @@ def test_demo_on_a_small_crop(tmp_path):
     result = run_demo(tmp_path, region=(-120, -20, -81, 19), per_level=2, seed=0, max_level=6,
                       show_progress=False)
     m = result.maps["neighborhood"]
-    low, wf = m.low_level, m.summary
-    assert low["episodes"] == wf["episodes"] == 2 * 5
-    assert low["buckets"]["<=4"]["episodes"] == 6 and wf["buckets"]["<=4"]["episodes"] == 6
+    low, wf = m.low_level_summary, m.summary
+    assert low.episodes == wf.episodes == 2 * 5
+    assert low.buckets["<=4"].n == 6 and wf.buckets["<=4"].n == 6
     episodes = [json.loads(line) for line in (tmp_path / "episodes.jsonl").open()]
     success = np.array([e["success"] for e in episodes])
     low_success = np.array([e["low_level_success"] for e in episodes])
-    assert wf["success_rate"] == success.mean() and low["success_rate"] == low_success.mean()
-    assert wf["recovered"] == int((success & ~low_success).sum())
+    assert wf.success.value == success.mean() and low.success.value == low_success.mean()
+    assert wf.recovery.count == int((success & ~low_success).sum())
+    assert wf.success.goals == len({tuple(e["goal"]) for e in episodes})
     for name in ("figures/trajectories_neighborhood.png", "depth_examples.png", "paths.npz"):
         assert (tmp_path / name).stat().st_size > 0
     assert list((tmp_path / "figures").glob("state_map_neighborhood_episode*_query*.png"))
-    summary = json.loads((tmp_path / "summary.json").read_text())
-    assert summary["maps"]["neighborhood"] == json.loads(json.dumps(wf))
+    assert read_summary(tmp_path).maps["neighborhood"] == wf
     # the demo is an ordinary run: the same command resumes it, and flies nothing again
     assert main(["eval", "--map", "neighborhood", "--high-level", "planner", "--paths",
                  str(tmp_path / "paths.npz"), "--out", str(tmp_path), "--quiet",
