@@ -34,12 +34,17 @@ def query(decision, latency, overhead, reason=None, prompt=None, completion=None
                           "reask": reask, **over})
 
 
-def write_run_dir(directory: Path, records: list[EpisodeRecord], label: str = "gemma3:27b",
-                  accounting: dict | None = None) -> Path:
+def write_run_dir(directory: Path, records: list[EpisodeRecord],
+                  label: str = "gemma3:27b") -> Path:
     """A run directory as `wayfinder eval` leaves it (config.json, episodes.jsonl,
-    summary.json with one row per map; `accounting` its accounting, default empty)."""
+    summary.json with one row per map and the records' accounting)."""
     from wayfinder_jax.closedloop.eval_dir import write_summary
-    from wayfinder_jax.closedloop.metrics import RunSummary, SummaryRow, summarize_run
+    from wayfinder_jax.closedloop.metrics import (
+        RunSummary,
+        SummaryRow,
+        accounting,
+        summarize_run,
+    )
 
     directory.mkdir(parents=True)
     (directory / "config.json").write_text(json.dumps({"split": "test", "model": label}))
@@ -48,5 +53,5 @@ def write_run_dir(directory: Path, records: list[EpisodeRecord], label: str = "g
     maps = {m: summarize_run([r for r in records if r.map == m])
             for m in sorted({r.map for r in records})}
     rows = tuple(SummaryRow(label, m, "partial", "I", s) for m, s in maps.items())
-    write_summary(directory, RunSummary(label, "dqn", maps, rows, 1.0, {}, accounting or {}))
+    write_summary(directory, RunSummary(label, "dqn", maps, rows, 1.0, {}, accounting(records)))
     return directory

@@ -11,9 +11,12 @@ from episode_factory import query, record
 from wayfinder_jax.closedloop.metrics import (
     INTERVAL_NOTE,
     SUMMARY_FORMAT,
+    Accounting,
     MapSummary,
+    QueryCost,
     Rate,
     RunSummary,
+    ServerCost,
     SummaryRow,
     accounting,
     pool,
@@ -450,8 +453,6 @@ def test_write_tables(tmp_path):
 
 def test_accounting_totals_per_map_model_and_server():
     """Hand-counted: two maps, one server failing a query the other then answered."""
-    from wayfinder_jax.closedloop.metrics import accounting
-
     a, b = "http://a:1", "http://b:2"
     nh = record("p0", True, 4, False, 9, queries=[
         query("accepted", 1.0, 0.1, prompt=100, completion=10, server=a, retries=2),
@@ -460,27 +461,31 @@ def test_accounting_totals_per_map_model_and_server():
     blocks = record("p1", False, 9, False, 9, map="blocks", queries=[
         query("client_error", None, 0.1, reason="LLMBadResponse: empty")])
     acc = accounting([nh, blocks])
-    assert acc["total"] == {"queries": 3, "client_errors": 1, "retries": 2, "server_errors": 1,
-                            "prompt_tokens": 220, "completion_tokens": 22, "wall_s": 4.0,
-                            "latency_p50_s": 2.0, "latency_p95_s": 2.9}
-    assert acc["per_map"]["neighborhood"]["queries"] == 2
-    assert acc["per_map"]["blocks"] == {**acc["per_map"]["blocks"], "queries": 1,
-                                        "client_errors": 1, "prompt_tokens": None,
-                                        "wall_s": 0.0, "latency_p50_s": None}
-    assert list(acc["per_model"]) == ["gemma3:27b"]
+    assert acc.total == QueryCost(queries=3, client_errors=1, retries=2, server_errors=1,
+                                  prompt_tokens=220, completion_tokens=22, wall_s=4.0,
+                                  latency_p50_s=2.0, latency_p95_s=2.9)
+    assert acc.per_map["neighborhood"].queries == 2
+    assert acc.per_map["blocks"] == QueryCost(queries=1, client_errors=1, retries=0,
+                                              server_errors=0, prompt_tokens=None,
+                                              completion_tokens=None, wall_s=0.0,
+                                              latency_p50_s=None, latency_p95_s=None)
+    assert list(acc.per_model) == ["gemma3:27b"]
     other = record("p2", True, 4, True, 4, queries=[
         query("accepted", 2.0, 0.1, model="gemma3:4b", server=b),
         query("client_error", None, 0.1, reason="LLMBadResponse: empty")])
-    by_model = accounting([nh, other])["per_model"]  # by the model that answered
-    assert {m: s["queries"] for m, s in by_model.items()} == {"gemma3:27b": 3, "gemma3:4b": 1}
-    assert acc["per_server"] == {
-        a: {"queries": 1, "errors": 1, "latency_p50_s": 1.0, "latency_p95_s": 1.0},
-        b: {"queries": 1, "errors": 0, "latency_p50_s": 3.0, "latency_p95_s": 3.0}}
+    by_model = accounting([nh, other]).per_model  # by the model that answered
+    assert {m: s.queries for m, s in by_model.items()} == {"gemma3:27b": 3, "gemma3:4b": 1}
+    assert acc.per_server == {a: ServerCost(queries=1, errors=1, latency_p50_s=1.0,
+                                            latency_p95_s=1.0),
+                              b: ServerCost(queries=1, errors=0, latency_p50_s=3.0,
+                                            latency_p95_s=3.0)}
+    assert Accounting.from_json(json.loads(dumps(acc.to_json())), "") == acc
+    assert acc.to_json()["per_server"][a] == {"queries": 1, "errors": 1,
+                                              "latency_p50_s": 1.0, "latency_p95_s": 1.0}
 
 
 def test_accounting_counts_the_queries_of_abandoned_episodes():
     """An episode a budget stop left in flight was answered: its queries are paid for."""
-    from wayfinder_jax.closedloop.metrics import accounting
     from wayfinder_jax.closedloop.records import AbandonedEpisode
 
     done = record("p0", True, 4, False, 9, queries=[query("accepted", 1.0, 0.1, server="s")])
@@ -488,7 +493,7 @@ def test_accounting_counts_the_queries_of_abandoned_episodes():
         query("rejected", 2.0, 0.1, server="s"), query("accepted", 4.0, 0.1, server="s")])
     assert AbandonedEpisode.from_json(json.loads(json.dumps(left.to_json()))) == left
     acc = accounting([done], [left])
-    assert acc["total"]["queries"] == 3 and acc["total"]["wall_s"] == 7.0
-    assert acc["abandoned"]["queries"] == 2 and acc["per_map"]["blocks"]["queries"] == 2
-    assert acc["per_server"]["s"]["queries"] == 3
-    assert accounting([done])["abandoned"]["queries"] == 0
+    assert acc.total.queries == 3 and acc.total.wall_s == 7.0
+    assert acc.abandoned.queries == 2 and acc.per_map["blocks"].queries == 2
+    assert acc.per_server["s"].queries == 3
+    assert accounting([done]).abandoned.queries == 0

@@ -74,7 +74,13 @@ def test_tables_print_every_rate_with_its_goal_clustered_interval():
     0.046875: effective n 3; Wilson at (0.75, 3): z^2 / n = 1.28049, centre (0.75 + 0.64024)
     / 2.28049 = 0.60963, half 1.96 / 2.28049 x sqrt(0.0625 + 0.10671) = 0.35354 ->
     [25.61, 96.32]."""
-    from wayfinder_jax.closedloop.metrics import MapSummary, Rate, RunSummary, SummaryRow
+    from wayfinder_jax.closedloop.metrics import (
+        MapSummary,
+        Rate,
+        RunSummary,
+        SummaryRow,
+        accounting,
+    )
 
     low = MapSummary(12, success=Rate(((5, 12),)))
     wayfinder = MapSummary(4, success=Rate(((1, 2), (2, 2))), recovery=Rate(()),
@@ -82,7 +88,7 @@ def test_tables_print_every_rate_with_its_goal_clustered_interval():
                            buckets={"<=4": Rate(((1, 2), (2, 2)))})
     summary = RunSummary("gemma3:27b", "dqn", {"mini": wayfinder}, (
         SummaryRow("none", "mini", None, None, low),
-        SummaryRow("gemma3:27b", "mini", "partial", "I", wayfinder)), 1.0, {}, {})
+        SummaryRow("gemma3:27b", "mini", "partial", "I", wayfinder)), 1.0, {}, accounting([]))
     results, buckets = report_data.result_tables(summary)
     columns = results["columns"]
     low, wayfinder = (dict(zip(columns, row, strict=True)) for row in results["rows"])
@@ -321,8 +327,8 @@ def edit_summary(run, edit):
                              r"\[2, 1\] is not \[count, n\]"),
     (lambda run: edit_summary(run, lambda s: s.update(label=float("inf"))),
      "summary.json: label = inf is not a string"),
-    (lambda run: edit_summary(run, lambda s: s["accounting"].update(wall_s=float("nan"))),
-     "summary.json: accounting.wall_s = nan is not a finite number"),
+    (lambda run: edit_summary(run, lambda s: s["accounting"]["total"].update(
+        wall_s=float("nan"))), r"summary.json: accounting.total.wall_s = nan is not a finite"),
     (lambda run: (run / "config.json").write_text('{"wayfinder": {"multiplier": NaN}}'),
      "config.json: wayfinder.multiplier = nan is not a finite number"),
 ])

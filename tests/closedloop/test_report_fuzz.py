@@ -33,9 +33,7 @@ def good_run(tmp_path_factory):
              query("rejected", None, 0.1, reason="occupied", reask=True, waypoint=[1.0, 1.0])]
     records = [mini_episode(f"p{i}", i % 2 == 0, i % 3 == 0, asked if i == 1 else (), index=i,
                             optimal=3 + 4 * i) for i in range(5)]
-    run = write_run_dir(tmp_path_factory.mktemp("fuzz") / "run", records,
-                        accounting={"total": {"queries": 2, "error_rate": 0.5,
-                                              "error_rate_ci95": [0.1, 0.9]}})
+    run = write_run_dir(tmp_path_factory.mktemp("fuzz") / "run", records)
     return run
 
 

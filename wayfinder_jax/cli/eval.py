@@ -184,13 +184,14 @@ STALLED_EXIT = 4
 """... and when that stop finished no episode: the same command would stop there again."""
 
 
-def _print_servers(accounting: dict) -> None:
-    """Per server: queries answered, errors, latency p50 / p95 (runs with servers only)."""
-    for url, s in accounting["per_server"].items():
-        latency = ("" if s["latency_p50_s"] is None else
-                   f", latency p50 {1000 * s['latency_p50_s']:.1f} ms / p95 "
-                   f"{1000 * s['latency_p95_s']:.1f} ms")
-        print(f"server {url}: {s['queries']} queries answered, {s['errors']} errors{latency}")
+def _print_servers(accounting) -> None:
+    """Per server (`metrics.Accounting.per_server`): queries answered, errors, latency
+    p50 / p95 (runs with servers only)."""
+    for url, s in accounting.per_server.items():
+        latency = ("" if s.latency_p50_s is None else
+                   f", latency p50 {1000 * s.latency_p50_s:.1f} ms / p95 "
+                   f"{1000 * s.latency_p95_s:.1f} ms")
+        print(f"server {url}: {s.queries} queries answered, {s.errors} errors{latency}")
 
 
 def _ablations(args) -> int:

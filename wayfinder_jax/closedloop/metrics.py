@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from functools import cached_property
 from typing import Any
 
@@ -252,8 +252,8 @@ def pool(summaries) -> Pooled:
 @dataclass(frozen=True)
 class RunSummary:
     """A run directory's summary.json: the table `rows` (low-level and WayFinder rows per
-    map), WayFinder's per-map summaries (`maps`), what the queries cost (`accounting`,
-    `accounting()`'s value) and a query budget's stop (`stopped`, or None)."""
+    map), WayFinder's per-map summaries (`maps`), what the queries cost (`accounting`) and
+    a query budget's stop (`stopped`, or None)."""
 
     label: str
     low_level: str
@@ -261,14 +261,15 @@ class RunSummary:
     rows: tuple[SummaryRow, ...]
     wall_s: float
     config: dict
-    accounting: dict
+    accounting: Accounting
     stopped: str | None = None
 
     def to_json(self) -> dict:
         return {"format": SUMMARY_FORMAT, "label": self.label, "low_level": self.low_level,
                 "maps": {name: s.to_json() for name, s in self.maps.items()},
                 "rows": [r.to_json() for r in self.rows], "wall_s": self.wall_s,
-                "config": self.config, "accounting": self.accounting, "stopped": self.stopped}
+                "config": self.config, "accounting": self.accounting.to_json(),
+                "stopped": self.stopped}
 
     @classmethod
     def from_json(cls, d: Any) -> RunSummary:
@@ -289,7 +290,8 @@ class RunSummary:
                    {name: MapSummary.from_json(s, f"maps.{name}.") for name, s in maps.items()},
                    tuple(SummaryRow.from_json(r, f"rows[{k}].") for k, r in enumerate(rows)),
                    _field(d, "wall_s", _is_number, "a finite number", ""),
-                   _field(d, "config", *obj, ""), _field(d, "accounting", *obj, ""),
+                   _field(d, "config", *obj, ""),
+                   Accounting.from_json(_field(d, "accounting", *obj, ""), "accounting."),
                    _field(d, "stopped", _optional(text[0]), "a string or null", ""))
 
 
@@ -395,6 +397,16 @@ _SCALARS = {
         "overhead_mean_s")},
 }
 """What each non-rate field of a `MapSummary`'s JSON must be: field -> (check, what)."""
+_COST_SCALARS = {
+    **{name: (_is_count, "a count") for name in (
+        "queries", "client_errors", "retries", "server_errors", "errors")},
+    **{name: (_optional(_is_count), "a count or null") for name in (
+        "prompt_tokens", "completion_tokens")},
+    "wall_s": (_is_number, "a finite number"),
+    **{name: (_optional(_is_number), "a number or null") for name in (
+        "latency_p50_s", "latency_p95_s")},
+}
+"""... and of a `QueryCost`'s or a `ServerCost`'s."""
 
 
 def _refuse(where: str, value, what: str):
@@ -465,72 +477,133 @@ def _query_stats(records: list[EpisodeRecord]) -> dict:
     overhead = [q.overhead_s for q in queries]
     cost = _account(queries)
     return {
-        "queries": cost["queries"],
+        "queries": cost.queries,
         "queries_per_episode": _rate(len(queries), len(records)),
         "reasks": sum(bool(q.reask) for q in queries),
         "accepted": decisions["accepted"],
         "parse_failures": decisions["parse_error"],
-        "client_errors": cost["client_errors"],
+        "client_errors": cost.client_errors,
         "rejected": decisions["rejected"],
         "rejected_by_reason": {str(k): reasons[k] for k in sorted(reasons, key=str)},
         "episodes_with_queries": sum(bool(r.queries) for r in records),
-        "latency_p50_s": cost["latency_p50_s"],
-        "latency_p95_s": cost["latency_p95_s"],
+        "latency_p50_s": cost.latency_p50_s,
+        "latency_p95_s": cost.latency_p95_s,
         "overhead_p50_s": _percentile(overhead, 50),
         "overhead_p95_s": _percentile(overhead, 95),
         "overhead_mean_s": _mean(overhead),
-        "prompt_tokens": cost["prompt_tokens"],
-        "completion_tokens": cost["completion_tokens"],
+        "prompt_tokens": cost.prompt_tokens,
+        "completion_tokens": cost.completion_tokens,
     }
 
 
-def _account(queries: list[QueryRecord]) -> dict:
-    """Totals of queries: count, client errors, retries, server errors, tokens, wall time
-    and latency p50 / p95 (the query statistics of `summarize_run` share them)."""
+def _cost_from_json(cls, d: Any, where: str):
+    """A `QueryCost` or `ServerCost` from its JSON object, each field checked."""
+    return cls(**{f.name: _field(d, f.name, *_COST_SCALARS[f.name], where)
+                  for f in fields(cls)})
+
+
+@dataclass(frozen=True)
+class QueryCost:
+    """What a group of queries cost: count, client errors, retries, server errors, tokens
+    (None where no answer reported them), client wall time (s) and latency p50 / p95."""
+
+    queries: int
+    client_errors: int
+    retries: int
+    server_errors: int
+    prompt_tokens: int | None
+    completion_tokens: int | None
+    wall_s: float
+    latency_p50_s: float | None
+    latency_p95_s: float | None
+
+
+@dataclass(frozen=True)
+class ServerCost:
+    """One server's answered queries, its errors and the latency p50 / p95 of its answers."""
+
+    queries: int
+    errors: int
+    latency_p50_s: float | None
+    latency_p95_s: float | None
+
+
+@dataclass(frozen=True)
+class Accounting:
+    """What a run's queries cost (`accounting`): in total, of the abandoned episodes apart,
+    per map, per model and per server."""
+
+    total: QueryCost
+    abandoned: QueryCost
+    per_map: dict[str, QueryCost]
+    per_model: dict[str, QueryCost]
+    per_server: dict[str, ServerCost]
+
+    def to_json(self) -> dict:
+        return {"total": asdict(self.total), "abandoned": asdict(self.abandoned),
+                **{group: {name: asdict(cost) for name, cost in getattr(self, group).items()}
+                   for group in ("per_map", "per_model", "per_server")}}
+
+    @classmethod
+    def from_json(cls, d: Any, where: str) -> Accounting:
+        obj = (lambda v: isinstance(v, dict)), "an object"
+
+        def group(name: str, kind) -> dict:
+            return {key: _cost_from_json(kind, cost, f"{where}{name}.{key}.")
+                    for key, cost in _field(d, name, *obj, where).items()}
+
+        return cls(_cost_from_json(QueryCost, _field(d, "total", *obj, where), f"{where}total."),
+                   _cost_from_json(QueryCost, _field(d, "abandoned", *obj, where),
+                                   f"{where}abandoned."),
+                   group("per_map", QueryCost), group("per_model", QueryCost),
+                   group("per_server", ServerCost))
+
+
+def _account(queries: list[QueryRecord]) -> QueryCost:
+    """The `QueryCost` of `queries` (the query statistics of `summarize_run` share it)."""
     latency = [q.latency_s for q in queries if q.latency_s is not None]
-    return {
-        "queries": len(queries),
-        "client_errors": sum(q.decision == "client_error" for q in queries),
-        "retries": sum(q.retries for q in queries),
-        "server_errors": sum(len(q.server_errors) for q in queries),
-        "prompt_tokens": _sum_or_none(
+    return QueryCost(
+        queries=len(queries),
+        client_errors=sum(q.decision == "client_error" for q in queries),
+        retries=sum(q.retries for q in queries),
+        server_errors=sum(len(q.server_errors) for q in queries),
+        prompt_tokens=_sum_or_none(
             [q.prompt_tokens for q in queries if q.prompt_tokens is not None]),
-        "completion_tokens": _sum_or_none(
+        completion_tokens=_sum_or_none(
             [q.completion_tokens for q in queries if q.completion_tokens is not None]),
-        "wall_s": round(float(sum(latency)), 3),
-        "latency_p50_s": _percentile(latency, 50),
-        "latency_p95_s": _percentile(latency, 95),
-    }
+        wall_s=round(float(sum(latency)), 3),
+        latency_p50_s=_percentile(latency, 50),
+        latency_p95_s=_percentile(latency, 95),
+    )
 
 
-def accounting(records: list[EpisodeRecord], abandoned: list[AbandonedEpisode] = ()) -> dict:
+def accounting(records: list[EpisodeRecord],
+               abandoned: list[AbandonedEpisode] = ()) -> Accounting:
     """What a run's queries cost, those of the episodes a stop `abandoned` in flight included
-    (they were answered; `abandoned` totals them apart): `_account` totals per map and per
+    (they were answered; `abandoned` totals them apart): `QueryCost`s per map and per
     model (the model that answered; a query without an answer: the run's `model`, else its
     backend), and per server its answered queries, its errors (queries it failed that another
     server then answered, or that failed everywhere) and the latency p50 / p95 of its answers.
     `wall_s` sums each query's client wall time."""
     pairs = [(r, q) for r in [*records, *abandoned] for q in r.queries]
 
-    def grouped(key) -> dict:
+    def grouped(key) -> dict[str, QueryCost]:
         groups: dict[str, list] = {}
         for r, q in pairs:
-            groups.setdefault(str(key(r, q)), []).append((r, q))
-        return {name: _account([q for _, q in groups[name]]) for name in sorted(groups)}
+            groups.setdefault(str(key(r, q)), []).append(q)
+        return {name: _account(groups[name]) for name in sorted(groups)}
 
-    servers: dict[str, dict] = {}
+    latencies: dict[str, list] = {}
+    errors: Counter = Counter()
     for _, q in pairs:
         for url, _ in q.server_errors:
-            servers.setdefault(url, {"latencies": [], "errors": 0})["errors"] += 1
+            errors[url] += 1
+            latencies.setdefault(url, [])
         if q.server is not None:
-            servers.setdefault(q.server, {"latencies": [], "errors": 0})["latencies"].append(
-                q.latency_s)
-    per_server = {url: {"queries": len(s["latencies"]), "errors": s["errors"],
-                        "latency_p50_s": _percentile(s["latencies"], 50),
-                        "latency_p95_s": _percentile(s["latencies"], 95)}
-                  for url, s in sorted(servers.items())}
-    return {"total": _account([q for _, q in pairs]),
-            "abandoned": _account([q for a in abandoned for q in a.queries]),
-            "per_map": grouped(lambda r, q: r.map),
-            "per_model": grouped(lambda r, q: q.model or r.model or r.backend),
-            "per_server": per_server}
+            latencies.setdefault(q.server, []).append(q.latency_s)
+    per_server = {url: ServerCost(len(lat), errors[url], _percentile(lat, 50),
+                                  _percentile(lat, 95)) for url, lat in sorted(latencies.items())}
+    return Accounting(_account([q for _, q in pairs]),
+                      _account([q for a in abandoned for q in a.queries]),
+                      grouped(lambda r, q: r.map),
+                      grouped(lambda r, q: q.model or r.model or r.backend), per_server)

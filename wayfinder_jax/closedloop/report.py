@@ -75,7 +75,7 @@ def write_report(run_dir: str | os.PathLike, out: str | os.PathLike | None = Non
                          f"(pass the --out of a `wayfinder eval` run)")
     config = _read_config(run / CONFIG_FILE)
     summary = read_summary(run)
-    _finite(run / SUMMARY_FILE, {"config": summary.config, "accounting": summary.accounting})
+    _finite(run / SUMMARY_FILE, {"config": summary.config})
     records = kept_records(run / EPISODES_FILE, load_episodes(run / EPISODES_FILE))
     _check_episodes(run / EPISODES_FILE, records)
     target = (Path(out) if out is not None else run / REPORT_DIR).resolve()
@@ -230,7 +230,7 @@ def _write_site(run: Path, site: Path, target: Path, config: dict, summary,
         maps.append(_write_map(site / "data", slug, name, report_data.ordered(by_map[name]),
                                frame, kept))
     tables = [*report_data.result_tables(summary),
-              *report_data.tables_of("Accounting", summary.accounting)]
+              *report_data.tables_of("Accounting", summary.accounting.to_json())]
     queries = sum(len(r.queries) for r in records)
     index = {
         "format": REPORT_FORMAT, "run": str(run.resolve()), "label": summary.label,

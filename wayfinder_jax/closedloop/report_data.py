@@ -5,7 +5,7 @@ string already formatted (each rate with its 95% interval), so the page only lay
     tags = episode_tags(record)                  # ["failed", "failed recovery"]
     listing = map_listing(records)                 # columns of the paged list
     head, tail = prompt_frame(prompts)             # stored once; each prompt as its middle
-    tables = result_tables(summary) + tables_of("accounting", summary.accounting)
+    tables = result_tables(summary) + tables_of("accounting", summary.accounting.to_json())
     check_episode(record)                          # ValueError naming a field it cannot show
 
 Every check names the field it refuses (`rows[0].summary.spl = 'abc' is not a number`); the
