@@ -35,6 +35,7 @@ from wayfinder_jax.agent.policy import load_policy  # noqa: E402
 from wayfinder_jax.closedloop.driver import decide, run_wayfinder  # noqa: E402
 from wayfinder_jax.closedloop.eval_dir import load_episodes  # noqa: E402
 from wayfinder_jax.closedloop.figures import query_context  # noqa: E402
+from wayfinder_jax.closedloop.metrics import RATES, MapSummary  # noqa: E402
 from wayfinder_jax.closedloop.settings import WayFinderConfig  # noqa: E402
 from wayfinder_jax.demo import DEMO_REGION  # noqa: E402
 from wayfinder_jax.env import WayFinderEnv  # noqa: E402
@@ -134,10 +135,11 @@ def main() -> int:
     n = summary["episodes"]
     value = summary["wall_s"]
     baseline = per_episode * n
-    s = summary["maps"][args.map]
-    print(f"{args.map}: {n} episodes, WayFinder + planner success {s['success_rate']:.3f} "
-          f"(low level {s['low_level_success_rate']:.3f}), recovery {s['recovery_rate']}, "
-          f"failed recovery {s['failed_recovery_rate']}, {s['queries']} queries")
+    s = MapSummary.from_json(summary["maps"][args.map], f"maps.{args.map}.")
+    rates = {f"{name}_rate": getattr(s, name).value for name in RATES}
+    print(f"{args.map}: {n} episodes, WayFinder + planner success {s.success.value:.3f} "
+          f"(low level {s.low_level_success.value:.3f}), recovery {s.recovery.value}, "
+          f"failed recovery {s.failed_recovery.value}, {s.queries} queries")
     print(f"eval wall {value:.1f} s (process {summary['process_s']:.1f} s); one episode at a "
           f"time {per_episode:.3f} s/episode -> {baseline:.1f} s for {n}")
     print(f"overhead per query over {len(overhead)} queries: mean "
@@ -147,11 +149,7 @@ def main() -> int:
                       "baseline": round(baseline, 3), "ratio": round(baseline / value, 3),
                       "episodes": n, "map": args.map, "quick": args.quick,
                       "devices": args.devices or "one per core",
-                      "success_rate": s["success_rate"],
-                      "low_level_success_rate": s["low_level_success_rate"],
-                      "recovery_rate": s["recovery_rate"],
-                      "failed_recovery_rate": s["failed_recovery_rate"],
-                      "queries": s["queries"],
+                      **rates, "queries": s.queries,
                       "overhead_ms_mean": round(1000 * float(overhead.mean()), 3),
                       "overhead_ms_p95": round(1000 * float(np.percentile(overhead, 95)), 3)}))
     return 0

@@ -33,6 +33,8 @@ def timed_demo(cache: Path, out: Path) -> float:
 
 
 def main() -> int:
+    from wayfinder_jax.closedloop.eval_dir import read_summary
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="the same run (already < 60 s)")
     ap.parse_args()
@@ -40,15 +42,15 @@ def main() -> int:
         cache, out = Path(tmp) / "cache", Path(tmp) / "demo"
         cold = timed_demo(cache, out)
         warm = timed_demo(cache, Path(tmp) / "again")  # a new run dir: nothing resumed
-        summary = json.loads((out / "summary.json").read_text())
-    low, wf = (next(r["summary"] for r in summary["rows"] if r["label"] == label)
+        summary = read_summary(out)
+    low, wf = (next(r.summary for r in summary.rows if r.label == label)
                for label in ("none", "planner"))
     print(f"demo from an empty cache {cold:.1f} s, with the caches built {warm:.1f} s; low "
-          f"level {low['success_rate']:.3f}, WayFinder + planner {wf['success_rate']:.3f} on "
-          f"{wf['episodes']} paths")
+          f"level {low.success.value:.3f}, WayFinder + planner {wf.success.value:.3f} on "
+          f"{wf.episodes} paths")
     print(json.dumps({"metric": "demo_wall_s", "value": round(cold, 3), "unit": "s",
                       "baseline": round(warm, 3), "ratio": round(cold / warm, 3),
-                      "episodes": wf["episodes"]}))
+                      "episodes": wf.episodes}))
     return 0
 
 

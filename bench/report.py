@@ -66,7 +66,13 @@ def synthetic_run(directory: Path, episodes: int, queries: int, seed: int = 0) -
     """A run directory of `episodes` made-up episodes and `queries` queries (module doc)."""
     import numpy as np
 
-    from wayfinder_jax.closedloop.metrics import summarize_run
+    from wayfinder_jax.closedloop.eval_dir import write_summary
+    from wayfinder_jax.closedloop.metrics import (
+        RunSummary,
+        SummaryRow,
+        accounting,
+        summarize_run,
+    )
     from wayfinder_jax.closedloop.records import DECISIONS, EpisodeRecord, QueryRecord
     from wayfinder_jax.highlevel.prompt import build_prompt
     from wayfinder_jax.world.maps import load_map
@@ -122,10 +128,9 @@ def synthetic_run(directory: Path, episodes: int, queries: int, seed: int = 0) -
     with open(directory / "episodes.jsonl", "w") as f:
         f.writelines(json.dumps(r.to_json()) + "\n" for r in records)
     per_map = {name: summarize_run([r for r in records if r.map == name]) for name in MAPS}
-    rows = [{"label": "gemma3:27b", "map": name, "observed": "partial", "ablation": "I",
-             "summary": s} for name, s in per_map.items()]
-    (directory / "summary.json").write_text(json.dumps(
-        {"label": "gemma3:27b (synthetic)", "rows": rows, "maps": per_map}))
+    rows = tuple(SummaryRow("gemma3:27b", name, "partial", "I", s) for name, s in per_map.items())
+    write_summary(directory, RunSummary("gemma3:27b (synthetic)", "dqn", per_map, rows, 0.0,
+                                        {"synthetic": True}, accounting(records)))
     return directory
 
 
