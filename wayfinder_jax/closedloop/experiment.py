@@ -19,8 +19,12 @@ import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from wayfinder_jax.closedloop.eval_options import EvalOptions
+
+if TYPE_CHECKING:
+    from wayfinder_jax.closedloop.metrics import MapSummary, Pooled, RunSummary
 
 
 @dataclass(frozen=True)
@@ -48,8 +52,8 @@ class MapResult:
     name: str
     split: LoadedSplit
     low_level: dict
-    low_level_summary: object
-    summary: object | None = None
+    low_level_summary: MapSummary
+    summary: MapSummary | None = None
     resumed: int = 0
     seconds: dict = field(default_factory=dict)
 
@@ -63,7 +67,7 @@ class RunResult:
     out: Path
     label: str
     maps: dict[str, MapResult]
-    summary: object
+    summary: RunSummary
     tables: dict
     written: list[Path]
     wall_s: float
@@ -81,10 +85,10 @@ class PolicyRun:
 
     policy: str | None
     digest: str
-    maps: dict
+    maps: dict[str, MapSummary]
 
     @property
-    def overall(self):
+    def overall(self) -> Pooled:
         """The maps pooled (`metrics.pool`)."""
         from wayfinder_jax.closedloop.metrics import pool
 
@@ -182,7 +186,7 @@ def _fly_low_level(options: EvalOptions, policy, split: LoadedSplit, store) -> d
                             slots=options.wayfinder.slots)
 
 
-def _low_level_summary(low: dict):
+def _low_level_summary(low: dict) -> MapSummary:
     """The `metrics.MapSummary` of the low level's outcomes on one map (`_fly_low_level`)."""
     from wayfinder_jax.closedloop.metrics import summarize_low_level
 

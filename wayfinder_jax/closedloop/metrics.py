@@ -26,7 +26,6 @@ from typing import Any
 
 import numpy as np
 
-from wayfinder_jax.benchmark import goal_of
 from wayfinder_jax.closedloop.records import (
     DECISIONS,
     AbandonedEpisode,
@@ -316,9 +315,18 @@ def summarize_low_level(paths, successes, optimals=None) -> MapSummary:
     """A low-level row: the success of the low level alone on `paths` (n,) path keys
     (`"x,y,h->gx,gy"`, the goal their cluster), `successes` (n,) bools; with `optimals` (n,)
     also per difficulty bucket."""
-    goals = [goal_of(p) for p in paths]
+    goals = [_goal_of_path(p) for p in paths]
     buckets = {} if optimals is None else _buckets(successes, optimals, goals)
     return MapSummary(len(goals), rate_of(successes, goals), buckets=buckets)
+
+
+def _goal_of_path(key: str) -> str:
+    """The goal cell of a path key (`agent.evaluate.path_key`: `"x,y,h->gx,gy"` -> `"gx,gy"`);
+    ValueError for a key that names none."""
+    _, arrow, goal = key.partition("->")
+    if not arrow:
+        raise ValueError(f"path key {key!r} names no goal (expected 'x,y,heading->gx,gy')")
+    return goal
 
 
 def _record_goal(record: EpisodeRecord) -> str:
