@@ -114,6 +114,19 @@ def test_tables_merge_runs(paths_file, tmp_path, capsys):
     assert (tmp_path / "tables" / "table1.csv").exists()
     assert main(["tables", str(tmp_path / "missing")]) == 2
 
+    # a summary.json of format 1 is refused with its remedy, and the remedy works: the same
+    # command resumes the finished run, flies nothing and writes format 2
+    written = (tmp_path / "full" / "summary.json").read_text()
+    (tmp_path / "full" / "summary.json").write_text('{"rows": [], "maps": {}}')
+    capsys.readouterr()
+    assert main(["tables", str(tmp_path / "full"), "--out", str(tmp_path / "tables")]) == 2
+    assert "summary format 1, not 2" in capsys.readouterr().err
+    assert main(eval_args(paths_file, tmp_path / "full", "--high-level", "planner",
+                          "--limit", "6", "--observed", "full", "--no-figures")) == 0
+    assert "(6 resumed)" in capsys.readouterr().out
+    again = json.loads((tmp_path / "full" / "summary.json").read_text())
+    assert again["format"] == 2 and again["rows"] == json.loads(written)["rows"]
+
 
 @pytest.mark.slow
 def test_subset_of_low_level_failures(paths_file, tmp_path, capsys):

@@ -144,6 +144,8 @@ def test_a_summary_round_trips_through_json_and_refuses_the_old_format():
     text = dumps(run.to_json())
     assert RunSummary.from_json(json.loads(text)) == run
     assert low.success.per_goal == ((1, 1), (0, 1)) and low.buckets["5-13"].n == 0
+    with pytest.raises(ValueError, match="path key 'p0' names no goal"):
+        summarize_low_level(["p0"], [True])
     old = {"label": "planner", "rows": [{"label": "none", "map": "m1", "observed": None,
                                          "ablation": None, "summary": {"success_rate": 0.5}}]}
     with pytest.raises(ValueError, match="summary format 1, not 2 .*rerun the run's "
