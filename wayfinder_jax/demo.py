@@ -4,7 +4,7 @@ Builds (or loads) the `cpu` grid cache of a 100 x 100 m crop, labels a fixed set
 paths in it (the test split's rule, seed 0), flies them all with the shipped low-level
 policy alone and with WayFinder + `PlannerClient` (the classical stand-in for the MLLM,
 answering in the MLLM's format from the ray-traced map), and prints the accuracy and
-recovery table, every rate with its 95% Wilson interval. It is an ordinary `wayfinder eval`
+recovery table, every rate with its goal-clustered 95% interval. It is an ordinary `wayfinder eval`
 run (`experiment.run_eval`) on the demo's path set, so its directory holds what any run's
 does (`closedloop.eval_dir`): `summary.json`, `episodes.jsonl`, the tables, the
 trajectories with their triggers and waypoints and a state map exactly as a model would
