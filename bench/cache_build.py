@@ -31,7 +31,7 @@ import jax  # noqa: E402
 from render_reference import render_reference  # noqa: E402
 
 from wayfinder_jax import PRESETS, load_map  # noqa: E402
-from wayfinder_jax.devices import shard_leading, use_all_cpu_cores  # noqa: E402
+from wayfinder_jax.devices import shard_leading, use_cpu_devices  # noqa: E402
 from wayfinder_jax.world.grid import RENDER_BATCH, Region, build_grid, region_tables  # noqa: E402
 from wayfinder_jax.world.render import first_meeting_step, make_scene, ray_cells  # noqa: E402
 
@@ -60,7 +60,7 @@ def main() -> None:
     ap.add_argument("--map", default="neighborhood")
     ap.add_argument("--region", nargs=4, type=int)
     args = ap.parse_args()
-    cores = use_all_cpu_cores()  # as the `wayfinder` command does
+    cores = use_cpu_devices()  # as the `wayfinder` command does
     world = load_map(args.map)
     preset = PRESETS["cpu"]
     region = Region(*args.region) if args.region else (

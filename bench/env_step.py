@@ -12,7 +12,11 @@ and last the uint8 rate as value with the float32 rate as baseline, both at the 
 `--envs` count, and the fraction of the roofline it reaches: the rate at which the same
 program shape gathers one random frame per env and step from the whole depth table (what a
 step must at least read; measured in the same run, `gather_roofline`).
-Targets: >= 10,000,000 state-only steps/s and >= 500,000 with observations on 2 cores.
+Last, the uint8 rate with the envs split over every device (`--devices`, default one CPU
+device per core; `shard_map` over the `DATA` axis, the cache replicated) against one device,
+same envs, same run.
+Targets: >= 10,000,000 state-only steps/s and >= 500,000 with observations on 2 cores;
+on 2 devices >= 1.8x one device and >= 1,000,000 steps/s (issue 39).
 """
 
 from __future__ import annotations
@@ -29,24 +33,29 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from jax.sharding import PartitionSpec  # noqa: E402
+
 from wayfinder_jax import WayFinderEnv, load_grid, make_paths  # noqa: E402
+from wayfinder_jax.devices import DATA, data_mesh, replicate, use_cpu_devices  # noqa: E402
 
 
 def make_rollouts(env, params, n_envs: int, steps: int):
-    def full(key):
-        keys = jax.random.split(key, n_envs)
-        _, states = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
+    def full(env_keys, params):
+        """`steps` steps of the envs `env_keys` `(E, 2)`: each env's actions and resets
+        come from its own key, so the envs step alike however they are split over devices."""
+        _, states = jax.vmap(env.reset, in_axes=(0, None))(env_keys, params)
 
-        def body(carry, k):
+        def body(carry, t):
             states, acc = carry
-            ks = jax.random.split(k, n_envs + 1)
-            actions = jax.random.randint(ks[0], (n_envs,), 0, 20)
+            ks = jax.vmap(lambda k: jax.random.split(jax.random.fold_in(k, t)))(env_keys)
+            actions = jax.vmap(lambda k: jax.random.randint(k, (), 0, 20))(ks[:, 0])
             obs, states, reward, term, trunc, _ = jax.vmap(
-                env.step, in_axes=(0, 0, 0, None))(ks[1:], states, actions, params)
+                env.step, in_axes=(0, 0, 0, None))(ks[:, 1], states, actions, params)
             acc = acc + obs.depth.sum(dtype=jnp.float32) + obs.vector.sum() + reward.sum()
             return (states, acc), None
 
-        (_, acc), _ = jax.lax.scan(body, (states, 0.0), jax.random.split(key, steps))
+        acc0 = jnp.zeros((), jnp.float32)
+        (_, acc), _ = jax.lax.scan(body, (states, acc0), jnp.arange(steps))
         return acc
 
     def state_only(key):
@@ -65,7 +74,15 @@ def make_rollouts(env, params, n_envs: int, steps: int):
         (_, acc), _ = jax.lax.scan(body, (s0, 0.0), jax.random.split(key, steps))
         return acc
 
-    return jax.jit(full), jax.jit(state_only)
+    on_devices = jax.shard_map(lambda k, p: jax.lax.psum(full(k, p), DATA), mesh=data_mesh(),
+                               in_specs=(PartitionSpec(DATA), PartitionSpec()),
+                               out_specs=PartitionSpec(),
+                               check_vma=False)  # reset's fresh fields are not per-device
+    one, every = jax.jit(full), jax.jit(on_devices)
+    params_everywhere = replicate(params)  # one copy of the cache per device
+    return (lambda key: one(jax.random.split(key, n_envs), params),
+            lambda key: every(jax.random.split(key, n_envs), params_everywhere),
+            jax.jit(state_only))
 
 
 def gather_roofline(depth, n_envs: int, steps: int):
@@ -128,7 +145,11 @@ def main() -> None:
     ap.add_argument("--map", default="neighborhood")
     ap.add_argument("--region", nargs=4, type=int)
     ap.add_argument("--envs", nargs="+", type=int, default=[1024, 4096])
+    ap.add_argument("--devices", type=int, default=None,
+                    help="CPU devices of the sharded run (default: one per core)")
     args = ap.parse_args()
+    use_cpu_devices(args.devices)
+    devices = jax.device_count()
     region = args.region or ((-60, -60, 19, 19) if args.quick else None)
     grid = load_grid(args.map, "cpu", region=region)
     records = make_paths(grid.map_name if region is None else args.map, "all", 20,
@@ -143,8 +164,12 @@ def main() -> None:
     for n in args.envs:
         rates = {}
         for dtype, env in envs.items():
-            full, state_only = make_rollouts(env, params, n, steps)
+            full, sharded, state_only = make_rollouts(env, params, n, steps)
             rates[dtype] = best_rate(full, key, n * steps, repeats)
+            if dtype == "uint8":
+                rates["devices"] = best_rate(sharded, key, n * steps, repeats)
+                same = np.isclose(float(full(key)), float(sharded(key)), rtol=1e-5)
+                assert same, "the sharded rollout stepped other envs than the one-device one"
         rates["state"] = best_rate(state_only, key, n * steps, 3)
         rates["roofline"] = best_rate(gather_roofline(params.depth, n, steps), key, n * steps,
                                       repeats)
@@ -153,7 +178,9 @@ def main() -> None:
               f"({rates['uint8'] / rates['roofline']:.0%} of the roofline: "
               f"{rates['roofline']:,.0f} random {params.depth[0].nbytes:,}-byte frames "
               f"gathered per second), {rates['float32']:,.0f} with float32 observations, "
-              f"{rates['state']:,.0f} state-only", file=sys.stderr)
+              f"{rates['state']:,.0f} state-only; uint8 on {devices} devices: "
+              f"{rates['devices']:,.0f} ({rates['devices'] / rates['uint8']:.2f}x one device)",
+              file=sys.stderr)
     baseline = numpy_loop(grid, paths, 2000 if args.quick else 10000)
     print(f"NumPy one-env loop (float32 observations): {baseline:,.0f} steps/s",
           file=sys.stderr)
@@ -172,6 +199,10 @@ def main() -> None:
                       "ratio": round(at["uint8"] / at["float32"], 2),
                       "roofline": round(at["roofline"]),
                       "roofline_fraction": round(at["uint8"] / at["roofline"], 3)}))
+    print(json.dumps({"metric": "env_steps_per_s_with_obs_devices", "value": round(at["devices"]),
+                      "devices": devices, "envs": args.envs[0], "unit": "steps/s",
+                      "baseline": round(at["uint8"]), "baseline_devices": 1,
+                      "ratio": round(at["devices"] / at["uint8"], 2)}))
 
 
 if __name__ == "__main__":

@@ -12,18 +12,23 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     from wayfinder_jax.cli import demo, llm, report, results, show, train, world
     from wayfinder_jax.cli import eval as evaluate
+    from wayfinder_jax.cli.arg_types import positive_int
 
     for area in (demo, train, evaluate, world, llm, show, report, results):
         area.register(sub)
+    for command in sub.choices.values():
+        command.add_argument("--devices", type=positive_int, default=None, metavar="N",
+                             help="CPU devices to split batched work over (default: one "
+                                  "per core; GPUs are used as they are)")
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)  # --help ends here, before JAX is set up
     from wayfinder_jax.cachedir import use_compilation_cache
-    from wayfinder_jax.devices import use_all_cpu_cores
+    from wayfinder_jax.devices import use_cpu_devices
 
-    use_all_cpu_cores()
+    use_cpu_devices(args.devices)
     try:
         use_compilation_cache()
     except ValueError as err:  # an unusable cache directory: said where it is first needed

@@ -38,7 +38,7 @@ except ImportError:  # jax < 0.7
 
 from wayfinder_jax.agent.lowlevel import LowLevel, low_level_actions
 from wayfinder_jax.config import Camera
-from wayfinder_jax.devices import batch_mesh
+from wayfinder_jax.devices import DATA, data_mesh
 from wayfinder_jax.env import EnvParams, EnvState, WayFinderEnv, fresh_history, pose, tree_where
 from wayfinder_jax.episode_pool import Pool, padded_count, queue_order
 from wayfinder_jax.highlevel.raytrace import UNKNOWN, raytrace_grid_update
@@ -139,8 +139,8 @@ def _forget(maps, where):
         return jax.lax.fori_loop(0, w.sum(), lambda k, m: jax.lax.dynamic_update_slice(
             m, blank, (slots[k], 0, 0)), m)
 
-    batch = PartitionSpec("batch")
-    return shard_map(local, mesh=batch_mesh(), in_specs=(batch, batch),
+    batch = PartitionSpec(DATA)
+    return shard_map(local, mesh=data_mesh(), in_specs=(batch, batch),
                      out_specs=batch)(maps, where)
 
 
