@@ -24,6 +24,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from wayfinder_jax.agent.mirror import mirror_where
+from wayfinder_jax.agent.shift import random_shift
 from wayfinder_jax.config import HISTORY_LEN
 from wayfinder_jax.env import NO_FRAME, EnvParams, Observation, observe_history, to_goal_frame
 
@@ -170,12 +171,15 @@ class ObservedBatch:
 
 def sample_batch(key, augment_key, buffer: ReplayBuffer, env_params: EnvParams,
                  batch_size: int, *, n_step: int, stride: int, gamma: float,
-                 mirror_prob: float, goal_frame: str = "world") -> ObservedBatch:
+                 mirror_prob: float, goal_frame: str = "world",
+                 shift_pixels: int = 0) -> ObservedBatch:
     """Sample `batch_size` transitions with `key` (n-step returns when `n_step > 1`), gather
     their observations from the cache and, with `augment_key`, mirror each with probability
     `mirror_prob` across the heading axis (both observations and the action; 0 = no
     augmentation, as SB3); the vectors are then put in `goal_frame` (the mirror reflects the
-    world bearing, so it acts before the frame change, as `observe_history` would make them)."""
+    world bearing, so it acts before the frame change, as `observe_history` would make them).
+    `shift_pixels` > 0 then moves each observation's frames by up to that many pixels
+    (`shift.random_shift`, DrQ; the two observations of a transition independently)."""
     if n_step == 1:
         batch = replay_sample(key, buffer, batch_size)
         discount = gamma * (1.0 - batch.terminated.astype(jnp.float32))
@@ -189,6 +193,10 @@ def sample_batch(key, augment_key, buffer: ReplayBuffer, env_params: EnvParams,
                                       (batch_size,))
         obs_tm1, action = mirror_where(mirror, obs_tm1, action)
         obs_t, _ = mirror_where(mirror, obs_t, action)
+    if shift_pixels:
+        obs_tm1, obs_t = (o.replace(depth=random_shift(jax.random.fold_in(augment_key, 2 + i),
+                                                       o.depth, shift_pixels))
+                          for i, o in enumerate((obs_tm1, obs_t)))
     obs_tm1, obs_t = (o.replace(vector=to_goal_frame(o.vector, goal_frame))
                       for o in (obs_tm1, obs_t))
     return ObservedBatch(obs_tm1=obs_tm1, action=action, reward=batch.reward,

@@ -182,7 +182,8 @@ def make_train(config: TrainConfig) -> TrainFunctions:
                 batch = sample_batch(k_sample, k_augment, buffer, env_params,
                                      config.batch_size, n_step=config.n_step, stride=n_envs,
                                      gamma=config.gamma, mirror_prob=config.mirror_prob,
-                                     goal_frame=config.goal_frame)
+                                     goal_frame=config.goal_frame,
+                                     shift_pixels=config.shift_pixels)
                 learner, loss, td, q = update_step(learner, batch)
                 m = {**m, "loss": m["loss"] + loss, "td": m["td"] + td, "q": m["q"] + q,
                      "n_updates": m["n_updates"] + 1}

@@ -97,6 +97,9 @@ class TrainConfig:
     mirror_prob: float = _field(0.0,
         "Probability that a sampled transition is mirrored across the heading axis (depth columns "
         "reversed, bearing reflected, left <-> right actions; 0 = SB3, no augmentation).")
+    shift_pixels: int = _field(0,
+        "DrQ random shift: each sampled observation's depth frames moved by up to this many "
+        "pixels, edges replicated (0 = the paper, no shift; issue 38's C3 tries 2).")
     feature_dim: int = _field(256,
         "Released model's Linear + ReLU after the conv flatten; 0 = the paper's network.")
     hidden: tuple[int, ...] = _field((128, 128, 128),
@@ -155,6 +158,8 @@ class TrainConfig:
             raise ValueError(f"n_step must be >= 1, got {self.n_step}")
         if not 0.0 <= self.mirror_prob <= 1.0:
             raise ValueError(f"mirror_prob must be in [0, 1], got {self.mirror_prob}")
+        if self.shift_pixels < 0:
+            raise ValueError(f"shift_pixels must be >= 0, got {self.shift_pixels}")
         from wayfinder_jax.env import GOAL_FRAMES
 
         if self.goal_frame not in GOAL_FRAMES:
