@@ -165,3 +165,33 @@ def test_export_parses_both_sources_and_keeps_its_command():
         args = parser.parse_args(["results", "export", *source, "--map", "all", "--label", "l",
                                   "--out", "o.jsonl.gz"])
         assert callable(args.run)  # the subcommand, not shadowed by an option's value
+
+
+def test_export_of_a_run_directory_names_the_runs_high_level(tmp_path, capsys):
+    """`results export --run` takes the high level from the run's config.json (it once took
+    the first table row's label, the low-level row "none", for a planner run)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "closedloop"))
+    from episode_factory import record, write_run_dir
+
+    keys = bench.split_keys("neighborhood")
+    records = [record(k, i % 3 != 0, 5, i % 2 == 0, 5, optimal=keys[k],
+                      map_sha256=N.map_sha256) for i, k in enumerate(keys)]
+    run = write_run_dir(tmp_path / "run", records, label="none")  # the low-level row first
+    config = json.loads((run / "config.json").read_text())
+    (run / "config.json").write_text(json.dumps({**config, "high_level": "planner"}))
+    out = tmp_path / "planner.jsonl.gz"
+    assert main(["results", "export", "--run", str(run), "--map", "neighborhood",
+                 "--label", "p", "--command", "wayfinder eval ...", "--out", str(out)]) == 0
+    results = bench.read_results(out)
+    header, rows = results.header, results.rows
+    assert header["high_level"] == "planner" and header["low_level"] == "dqn"
+    assert len(rows) == len(keys) and sum(r["success"] for r in rows) == sum(
+        i % 3 != 0 for i in range(len(keys)))
+    (run / "config.json").write_text("[]")
+    assert main(["results", "export", "--run", str(run), "--map", "neighborhood", "--label",
+                 "p", "--command", "c", "--out", str(tmp_path / "again.jsonl.gz")]) == 2
+    assert "config.json: holds a list, not a run's configuration" in capsys.readouterr().err
+    assert not (tmp_path / "again.jsonl.gz").exists()

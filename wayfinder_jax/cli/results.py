@@ -93,10 +93,10 @@ def _export(args) -> int:
                                                                args.preset)]
         high_level, low_level = "none", args.low_level
     else:
-        from wayfinder_jax.closedloop.eval_dir import read_summary
+        from wayfinder_jax.closedloop.eval_dir import read_config
 
         rows = [r for m in maps for r in bench.rows_from_run(args.run_dir, m)]
-        high_level, low_level = read_summary(args.run_dir).rows[0].label, "dqn"
+        high_level, low_level = read_config(args.run_dir)["high_level"], "dqn"
     header = {"label": args.label, "high_level": high_level, "low_level": low_level,
               "policy_sha256": policy_sha, "preset": args.preset, "command": args.flown_by,
               "commit": _commit(), "machine": f"{platform.machine()} {os.cpu_count()} cores "

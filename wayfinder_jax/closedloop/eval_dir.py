@@ -53,6 +53,19 @@ def other_map_versions(records: list[EpisodeRecord], map_name: str, sha256: str,
     return [r for r in records if r.map == map_name and r.key[1:3] != want]
 
 
+def read_config(directory: str | os.PathLike) -> dict:
+    """A run directory's `config.json` (what the run is); ValueError naming the file when it
+    is missing or not a JSON object."""
+    path = Path(directory) / CONFIG_FILE
+    try:
+        config = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise ValueError(f"{path}: not a run's configuration ({err})") from err
+    if not isinstance(config, dict):
+        raise ValueError(f"{path}: holds a {type(config).__name__}, not a run's configuration")
+    return config
+
+
 class RunLog:
     """`RunLog(dir, config)`: creates the directory or checks that it holds the same run."""
 
