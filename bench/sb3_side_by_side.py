@@ -67,7 +67,7 @@ def run_fused(args) -> dict:
     t0 = time.perf_counter()
     result = trainer([args.seed], minutes=args.minutes, show_progress=not args.quiet)[0]
     train_s = time.perf_counter() - t0
-    state = result["state"]
+    state = result.state
     policy = Policy(jax.device_get(state.learner.params), trainer.net,
                     json.dumps(config.to_json()))
     records = test_records(args.map)

@@ -7,14 +7,17 @@ import time
 
 
 class Progress:
-    """`with Progress(total, "cache") as bar: bar.update(n)`; prints rate and ETA."""
+    """`with Progress(total, "cache") as bar: bar.update(n)`; prints rate and ETA.
+
+    `initial`: units done before this process (a resume's): the bar and count start there,
+    the rate and ETA count only the units done since."""
 
     def __init__(self, total: int, label: str, *, unit: str = "it", stream=None,
-                 min_interval_s: float = 0.5, enabled: bool = True):
+                 min_interval_s: float = 0.5, enabled: bool = True, initial: int = 0):
         self.total, self.label, self.unit = max(int(total), 1), label, unit
         self.stream = stream if stream is not None else sys.stderr
         self.min_interval_s = min_interval_s
-        self.done = 0
+        self.initial = self.done = min(int(initial), self.total)
         self.enabled = enabled
         self._start = self._last = time.perf_counter()
 
@@ -37,7 +40,7 @@ class Progress:
             return
         elapsed = time.perf_counter() - self._start
         frac = self.done / self.total
-        rate = self.done / elapsed if elapsed > 0 else 0.0
+        rate = (self.done - self.initial) / elapsed if elapsed > 0 else 0.0
         eta = f"{(self.total - self.done) / rate:5.1f}s" if rate > 0 else "    -"
         filled = int(30 * frac)
         bar = "#" * filled + "-" * (30 - filled)

@@ -116,7 +116,7 @@ def test_every_level_draws_from_both_layouts(layout_run):
 
 def test_states_never_cross_layouts_and_a_resume_is_bit_identical(layout_run, tmp_path):
     whole = layout_run([0], show_progress=False)[0]
-    stack, state = layout_run.layouts, whole["state"]
+    stack, state = layout_run.layouts, whole.state
     states = np.asarray(state.buffer.data.states)[: int(state.buffer.size)]
     layout = np.where(states >= 0, stack.layout_of(np.maximum(states, 0)), -1)
     first = layout[:, 0]
@@ -127,11 +127,11 @@ def test_states_never_cross_layouts_and_a_resume_is_bit_identical(layout_run, tm
 
     run_dir = tmp_path / "run"
     part = layout_run([0], run_dirs=[run_dir], max_chunks=1, show_progress=False)[0]
-    assert part["stopped"] == "max_chunks"
+    assert part.stopped == "max_chunks"
     resumed = layout_run.resume([run_dir], show_progress=False)[0]
-    assert int(resumed["state"].env_steps) == int(state.env_steps)
-    assert leaves_equal(resumed["state"], state)
-    assert leaves_equal(resumed["best_params"], whole["best_params"])
+    assert int(resumed.state.env_steps) == int(state.env_steps)
+    assert leaves_equal(resumed.state, state)
+    assert leaves_equal(resumed.best_params, whole.best_params)
 
 
 def test_validation_pools_the_held_out_layout(layout_run, two_layouts):

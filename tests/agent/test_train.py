@@ -30,10 +30,10 @@ def seed_one(small_run):
 def test_same_seed_identical_different_seed_differs(small_run, full_run, seed_one):
     first, _ = full_run
     again = small_run([0], show_progress=False)[0]
-    assert int(first["state"].learner.step) > 0
-    assert leaves_equal(first["state"].learner.params, again["state"].learner.params)
-    assert leaves_equal(first["state"].buffer, again["state"].buffer)
-    assert not leaves_equal(first["state"].learner.params, seed_one["state"].learner.params)
+    assert int(first.state.learner.step) > 0
+    assert leaves_equal(first.state.learner.params, again.state.learner.params)
+    assert leaves_equal(first.state.buffer, again.state.buffer)
+    assert not leaves_equal(first.state.learner.params, seed_one.state.learner.params)
 
 
 @pytest.mark.slow
@@ -46,15 +46,15 @@ def test_two_seeds_in_one_call_equal_two_separate_calls(small_run, full_run, see
                      show_progress=False)
     strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
     for got, alone in zip(both, [full_run[0], seed_one], strict=True):
-        assert got["seed"] == alone["seed"]
-        assert leaves_equal(got["state"], alone["state"])
-        assert leaves_equal(got["best_params"], alone["best_params"])
-        assert strip(got["metrics"]) == strip(alone["metrics"]) and got["metrics"]
-        assert got["stopped"] == alone["stopped"] == "total_timesteps"
-    assert not leaves_equal(both[0]["state"].learner.params, both[1]["state"].learner.params)
+        assert got.seed == alone.seed
+        assert leaves_equal(got.state, alone.state)
+        assert leaves_equal(got.best_params, alone.best_params)
+        assert strip(got.metrics) == strip(alone.metrics) and got.metrics
+        assert got.stopped == alone.stopped == "total_timesteps"
+    assert not leaves_equal(both[0].state.learner.params, both[1].state.learner.params)
     rows = (tmp_path / "s1" / "metrics.jsonl").read_text().splitlines()
     assert strip([json.loads(r) for r in rows]) == strip(json.loads(json.dumps(
-        seed_one["metrics"])))
+        seed_one.metrics)))
     with pytest.raises(ValueError, match="distinct"):
         small_run([3, 3], show_progress=False)
 
@@ -68,12 +68,12 @@ def test_a_seed_stopped_by_its_patience_is_kept_as_it_was(small_config, mini_gri
                       grid=mini_grid)
     together = run([0, 1, 2], show_progress=False)
     for got in together:
-        alone = run([got["seed"]], show_progress=False)[0]
-        assert got["stopped"] == alone["stopped"]
-        assert leaves_equal(got["state"], alone["state"])
-        assert len(got["metrics"]) == len(alone["metrics"])
-    assert {r["stopped"] for r in together} == {"patience"}
-    assert sorted(len(r["metrics"]) for r in together) == [2, 2, 3]  # two wait for one
+        alone = run([got.seed], show_progress=False)[0]
+        assert got.stopped == alone.stopped
+        assert leaves_equal(got.state, alone.state)
+        assert len(got.metrics) == len(alone.metrics)
+    assert {r.stopped for r in together} == {"patience"}
+    assert sorted(len(r.metrics) for r in together) == [2, 2, 3]  # two wait for one
 
 
 def test_a_torn_metrics_line_still_draws_the_curve(full_run, tmp_path):
@@ -98,15 +98,15 @@ def test_run_dir_artifacts_and_curve(full_run, small_config):
     assert saved == small_config
     policy = load_policy(run_dir / "policy.msgpack")
     assert policy.config["map"] == "mini"
-    assert leaves_equal(policy.params, result["best_params"])
+    assert leaves_equal(policy.params, result.best_params)
 
 
 def test_resume_continues_the_same_curve(small_run, full_run, tmp_path):
     full, full_dir = full_run
     small_run([0], run_dirs=[tmp_path], max_chunks=1, show_progress=False)
     resumed = small_run.resume([tmp_path], show_progress=False)[0]
-    assert leaves_equal(full["state"], resumed["state"])
-    assert leaves_equal(full["best_params"], resumed["best_params"])
+    assert leaves_equal(full.state, resumed.state)
+    assert leaves_equal(full.best_params, resumed.best_params)
     a = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     b = [json.loads(x) for x in (full_dir / "metrics.jsonl").read_text().splitlines()]
     strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
@@ -132,7 +132,7 @@ def test_a_new_run_refuses_a_directory_holding_one(small_run, full_run, tmp_path
     assert len(metric_rows(tmp_path)) == 1
     again = small_run([0], run_dirs=[tmp_path], overwrite=True, show_progress=False)[0]
     assert strip_wall(metric_rows(tmp_path)) == strip_wall(metric_rows(run_dir))
-    assert again["stopped"] == "total_timesteps"
+    assert again.stopped == "total_timesteps"
 
 
 def test_a_resume_after_a_kill_writes_no_chunk_twice(small_run, full_run, tmp_path):
@@ -147,7 +147,7 @@ def test_a_resume_after_a_kill_writes_no_chunk_twice(small_run, full_run, tmp_pa
         resumed = small_run.resume([tmp_path], show_progress=False)[0]
     assert [r["chunk"] for r in metric_rows(tmp_path)] == [1, 2, 3]
     assert strip_wall(metric_rows(tmp_path)) == strip_wall(rows)
-    assert leaves_equal(full["state"], resumed["state"])
+    assert leaves_equal(full.state, resumed.state)
 
 
 def test_ctrl_c_checkpoints_and_the_resume_is_bit_identical(small_run, full_run, tmp_path,
@@ -157,21 +157,20 @@ def test_ctrl_c_checkpoints_and_the_resume_is_bit_identical(small_run, full_run,
     full, full_dir = full_run
     after_chunk = TrainingRun._after_chunk
 
-    def interrupt_at_chunk_one(self, state, m, host, *args):
-        state = after_chunk(self, state, m, host, *args)
-        if host["chunks"] == 1:
+    def interrupt_at_chunk_one(self, seed, *args):
+        after_chunk(self, seed, *args)
+        if seed.progress.chunks == 1:
             signal.raise_signal(signal.SIGINT)  # as a Ctrl-C during chunk 2's round
-        return state
 
     monkeypatch.setattr(TrainingRun, "_after_chunk", interrupt_at_chunk_one)
     got = small_run([0], run_dirs=[tmp_path], show_progress=False)[0]
     monkeypatch.undo()
-    assert got["stopped"] == "interrupted"
+    assert got.stopped == "interrupted"
     assert [r["chunk"] for r in metric_rows(tmp_path)] == [1]
     assert json.loads((tmp_path / "progress.json").read_text())["chunks"] == 1
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
     resumed = small_run.resume([tmp_path], show_progress=False)[0]
-    assert leaves_equal(full["state"], resumed["state"])
+    assert leaves_equal(full.state, resumed.state)
     assert strip_wall(metric_rows(tmp_path)) == strip_wall(metric_rows(full_dir))
 
 
@@ -319,11 +318,11 @@ def test_training_options_run_deterministically(small_config, mini_grid, options
     config = TrainConfig(**{**small_config.to_json(), "region": None,
                             "hidden": tuple(small_config.hidden), **options})
     run = TrainingRun(config, grid=mini_grid)
-    first = run([0], max_chunks=2, show_progress=False)[0]["state"]
-    again = run([0], max_chunks=2, show_progress=False)[0]["state"]
+    first = run([0], max_chunks=2, show_progress=False)[0].state
+    again = run([0], max_chunks=2, show_progress=False)[0].state
     assert int(first.learner.step) > 0 and leaves_equal(first, again)
     plain = TrainingRun(small_config, grid=mini_grid)([0], max_chunks=2,
-                                                      show_progress=False)[0]["state"]
+                                                      show_progress=False)[0].state
     assert not leaves_equal(first.learner.params, plain.learner.params)
     with pytest.raises(ValueError, match="n_step"):
         TrainConfig(map="mini", n_step=0)
@@ -343,7 +342,7 @@ def test_validation_flies_the_policy_its_file_holds(small_config, mini_grid, tmp
                             "hidden": tuple(small_config.hidden), "goal_frame": "body",
                             "mirror_prob": 0.5})
     run = TrainingRun(config, grid=mini_grid)
-    best = run([0], run_dirs=[tmp_path], max_chunks=2, show_progress=False)[0]["best_params"]
+    best = run([0], run_dirs=[tmp_path], max_chunks=2, show_progress=False)[0].best_params
     saved = load_policy(tmp_path / "policy.msgpack")
     assert run.policy(best).goal_frame == "body" == saved.goal_frame
     assert run.policy(best).config == saved.config
@@ -506,7 +505,7 @@ def test_the_kept_checkpoint_is_chosen_on_the_selection_set(small_config, mini_g
                             "hidden": tuple(small_config.hidden), "selection_split": "val-far"})
     run = TrainingRun(config, grid=mini_grid)
     out = tmp_path / "run"
-    best = run([0], run_dirs=[out], max_chunks=3, show_progress=False)[0]["best_params"]
+    best = run([0], run_dirs=[out], max_chunks=3, show_progress=False)[0].best_params
     lines = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     validated = [r for r in lines if "val_accuracy" in r]
     assert validated and all("selection_accuracy" in r for r in validated)

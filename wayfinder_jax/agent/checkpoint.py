@@ -22,15 +22,27 @@ Earlier run directories cannot be resumed."""
 RESUMABLE_FORMATS = (5,)
 
 
-RUN_FILES = ("state.msgpack", "metrics.jsonl", "policy.msgpack", "progress.json",
-             "config.json", "learning_curve.png")
+STATE_FILE = "state.msgpack"
+"""The checkpoint: state, progress, best parameters and config in one atomic file; the one
+file a resume reads."""
+POLICY_FILE = "policy.msgpack"
+"""The best parameters as a policy file (`agent.policy`), for `wayfinder eval`."""
+METRICS_FILE = "metrics.jsonl"
+"""One JSON line per chunk (`agent.learning_curve.read_metrics`)."""
+PROGRESS_FILE = "progress.json"
+"""The checkpoint's host progress, for people."""
+CONFIG_FILE = "config.json"
+"""The run's `TrainConfig`, for people and `wayfinder train --resume`."""
+CURVE_FILE = "learning_curve.png"
+"""The learning curve drawn from the metrics."""
+RUN_FILES = (STATE_FILE, METRICS_FILE, POLICY_FILE, PROGRESS_FILE, CONFIG_FILE, CURVE_FILE)
 """What a training run directory holds (besides `run.lock`): `--overwrite` removes these."""
 
 
 def holds_run(run_dir: Path) -> bool:
     """Whether `run_dir` holds (part of) a training run: a checkpoint, a policy or metrics."""
-    metrics = run_dir / "metrics.jsonl"
-    return ((run_dir / "state.msgpack").exists() or (run_dir / "policy.msgpack").exists()
+    metrics = run_dir / METRICS_FILE
+    return ((run_dir / STATE_FILE).exists() or (run_dir / POLICY_FILE).exists()
             or (metrics.exists() and metrics.stat().st_size > 0))
 
 
@@ -42,8 +54,8 @@ def check_new_run_dir(run_dir: Path, overwrite: bool) -> None:
     if run_dir.exists() and not run_dir.is_dir():
         raise ValueError(f"--out {run_dir} is a file, not a directory")
     refuse_other_run(run_dir, "training")
-    if (run_dir / "config.json").exists() and not (run_dir / "state.msgpack").exists():
-        raise ValueError(f"{run_dir} holds a config.json but no training checkpoint: it is "
+    if (run_dir / CONFIG_FILE).exists() and not (run_dir / STATE_FILE).exists():
+        raise ValueError(f"{run_dir} holds a {CONFIG_FILE} but no training checkpoint: it is "
                          f"not a training run's, and a training run never replaces it: pass "
                          f"another --out")
     if holds_run(run_dir) and not overwrite:
@@ -58,7 +70,7 @@ def _check_replaceable(run_dir: Path) -> None:
     """ValueError unless the run files of `run_dir` are provably a training run's, which
     `--overwrite` removes: a checkpoint (of any format), or before the first one no file
     but metrics.jsonl (and its curve)."""
-    state = run_dir / "state.msgpack"
+    state = run_dir / STATE_FILE
     if state.exists():
         try:
             _restore(state)
@@ -66,7 +78,7 @@ def _check_replaceable(run_dir: Path) -> None:
         except ValueError as err:
             problem = str(err)
     else:
-        found = [n for n in ("policy.msgpack", "progress.json") if (run_dir / n).exists()]
+        found = [n for n in (POLICY_FILE, PROGRESS_FILE) if (run_dir / n).exists()]
         if not found:
             return
         problem = f"{run_dir} holds {', '.join(found)} but no checkpoint"
@@ -81,15 +93,15 @@ def start_run_dir(run_dir: Path, overwrite: bool) -> None:
     check_new_run_dir(run_dir, overwrite)
     for name in RUN_FILES:
         (run_dir / name).unlink(missing_ok=True)
-    (run_dir / "metrics.jsonl").write_text("")
+    (run_dir / METRICS_FILE).write_text("")
 
 
 def describe_run(run_dir: Path) -> str:
     """'12 chunks, 48,000 env steps' from a run's metrics, or what it holds."""
-    rows = read_metrics(run_dir / "metrics.jsonl")
+    rows = read_metrics(run_dir / METRICS_FILE)
     if rows:
         return f"{len(rows)} chunks, {rows[-1].get('env_steps', 0):,} env steps"
-    return "a checkpoint" if (run_dir / "state.msgpack").exists() else "a policy file"
+    return "a checkpoint" if (run_dir / STATE_FILE).exists() else "a policy file"
 
 
 def keep_metrics_until(path: Path, chunks: int) -> None:
@@ -120,7 +132,7 @@ def read_checkpoint(run_dir: Path) -> dict:
     """The raw checkpoint of a run directory; ValueError when it is missing, unreadable or
     of a format this version cannot resume."""
     try:
-        raw = _restore(Path(run_dir) / "state.msgpack")
+        raw = _restore(Path(run_dir) / STATE_FILE)
     except ValueError as err:
         raise ValueError(f"{err}; start a new run") from err
     fmt = raw["format"]
@@ -134,7 +146,7 @@ def check_resume(run_dir: Path, config: TrainConfig, raw: dict | None = None) ->
     """ValueError naming every field (but `total_timesteps`, which may grow) in which
     `config` differs from the config the checkpoint of `run_dir` was trained with."""
     raw = read_checkpoint(run_dir) if raw is None else raw
-    trained = TrainConfig.from_json(json.loads(raw["config"]), f"{run_dir}/state.msgpack")
+    trained = TrainConfig.from_json(json.loads(raw["config"]), f"{run_dir}/{STATE_FILE}")
     diff = {k: (v, getattr(config, k)) for k, v in trained.to_json().items()
             if getattr(config, k) != getattr(trained, k) and k != "total_timesteps"}
     if diff:

@@ -34,6 +34,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
 
@@ -44,6 +45,12 @@ from flax import serialization
 
 from wayfinder_jax.agent.checkpoint import (
     CHECKPOINT_FORMAT,
+    CONFIG_FILE,
+    CURVE_FILE,
+    METRICS_FILE,
+    POLICY_FILE,
+    PROGRESS_FILE,
+    STATE_FILE,
     check_resume,
     keep_metrics_until,
     read_checkpoint,
@@ -109,6 +116,57 @@ def _validation_set(name: str, grid, params, records: PathRecords) -> Validation
     optimal = np.sort(records.optimal, kind="stable")
     return ValidationSet(name, params, jnp.asarray(pathset.start), jnp.asarray(pathset.goal),
                          jnp.asarray(step_limit(optimal, EVAL_MULTIPLIER)), optimal)
+
+
+@dataclass
+class SeedProgress:
+    """One seed's host progress: its seed (None in a checkpoint without one), the chunks it
+    trained, the wall seconds of its chunks and the episode count its next validation waits
+    for. Checkpointed (with the best accuracy) as the checkpoint's `host` and `PROGRESS_FILE`."""
+
+    seed: int | None
+    chunks: int
+    wall_s: float
+    next_eval: int
+
+    def to_json(self, best: BestKeeper) -> dict:
+        return {"seed": self.seed, "chunks": self.chunks, "wall_s": self.wall_s,
+                "next_eval": self.next_eval,
+                "best_accuracy": best.best if math.isfinite(best.best) else None,
+                "since_best": best.since_best}
+
+    @classmethod
+    def from_json(cls, host: dict) -> SeedProgress:
+        return cls(host.get("seed"), host["chunks"], host["wall_s"], host["next_eval"])
+
+
+@dataclass
+class SeedRun:
+    """One seed within a `TrainingRun` call: its state, progress, best parameters, run
+    directory (None: in memory), this call's metrics lines and why its patience stopped it
+    (None while it trains)."""
+
+    state: RunnerState
+    progress: SeedProgress
+    best: BestKeeper
+    run_dir: Path | None
+    history: list[dict] = field(default_factory=list)
+    finished: str | None = None
+
+
+@dataclass(frozen=True)
+class SeedResult:
+    """One seed's result: its final state, best parameters and accuracy (-inf without
+    validation), this call's metrics lines, why it stopped ("total_timesteps", "minutes",
+    "max_chunks", "patience", "interrupted") and its run directory (None: in memory)."""
+
+    seed: int | None
+    state: RunnerState
+    best_params: object
+    best_accuracy: float
+    metrics: list[dict]
+    stopped: str
+    run_dir: Path | None
 
 
 class TrainingRun:
@@ -213,26 +271,26 @@ class TrainingRun:
         return result
 
     # -- checkpoints ----------------------------------------------------------------------
-    def save(self, run_dir: Path, state: RunnerState, host: dict, best: BestKeeper) -> None:
-        """One seed's checkpoint: `state.msgpack` (state, progress, best parameters, config)
-        is the one file a resume reads; config.json, progress.json and policy.msgpack are
-        written beside it for people and `wayfinder eval`. Every file is replaced atomically."""
+    def save(self, seed: SeedRun) -> None:
+        """One seed's checkpoint: `STATE_FILE` (state, progress, best parameters, config)
+        is the one file a resume reads; the config, progress and policy files are written
+        beside it for people and `wayfinder eval`. Every file is replaced atomically."""
+        run_dir, best = seed.run_dir, seed.best
         run_dir.mkdir(parents=True, exist_ok=True)
-        host = {**host, "best_accuracy": best.best if math.isfinite(best.best) else None,
-                "since_best": best.since_best}
+        host = seed.progress.to_json(best)
         config = self.config.to_json()
         blob = {"format": CHECKPOINT_FORMAT, "config": json.dumps(config),
                 "host": json.dumps(host),
-                "state": serialization.to_state_dict(jax.device_get(state))}
+                "state": serialization.to_state_dict(jax.device_get(seed.state))}
         if best.params is not None:
             blob["best_params"] = serialization.to_state_dict(best.params)
-        write_atomic(run_dir / "state.msgpack", serialization.msgpack_serialize(blob))
-        write_atomic(run_dir / "config.json", json.dumps(config, indent=2).encode())
-        write_atomic(run_dir / "progress.json", json.dumps(host, indent=2).encode())
+        write_atomic(run_dir / STATE_FILE, serialization.msgpack_serialize(blob))
+        write_atomic(run_dir / CONFIG_FILE, json.dumps(config, indent=2).encode())
+        write_atomic(run_dir / PROGRESS_FILE, json.dumps(host, indent=2).encode())
         if best.params is not None:
-            write_atomic(run_dir / "policy.msgpack", policy_bytes(best.params, config))
+            write_atomic(run_dir / POLICY_FILE, policy_bytes(best.params, config))
 
-    def load(self, run_dir: Path) -> tuple[RunnerState, dict, BestKeeper]:
+    def load(self, run_dir: Path) -> SeedRun:
         """One seed's checkpoint; ValueError when it is unreadable or was trained with another
         config than this run's (`check_resume`)."""
         raw = read_checkpoint(run_dir)
@@ -241,6 +299,7 @@ class TrainingRun:
         try:
             state = serialization.from_state_dict(template, raw["state"])
             host = json.loads(raw["host"])
+            progress = SeedProgress.from_json(host)
             best_params = (serialization.from_state_dict(state.learner.params,
                                                          raw["best_params"])
                            if "best_params" in raw else None)
@@ -251,10 +310,10 @@ class TrainingRun:
                           host["best_accuracy"] if host.get("best_accuracy") is not None
                           else -np.inf, host.get("since_best", 0))
         best.params = jax.device_get(best_params)
-        return jax.device_get(state), host, best
+        return SeedRun(jax.device_get(state), progress, best, run_dir)
 
     # -- the host loop --------------------------------------------------------------------
-    def resume(self, run_dirs: Sequence[str | Path], **kwargs) -> list[dict]:
+    def resume(self, run_dirs: Sequence[str | Path], **kwargs) -> list[SeedResult]:
         """Continue the runs saved in `run_dirs` (one seed each, saved at the same chunk)."""
         return self(None, resume=run_dirs, **kwargs)
 
@@ -262,139 +321,157 @@ class TrainingRun:
                  run_dirs: Sequence[str | Path | None] | None = None,
                  resume: Sequence[str | Path] | None = None, minutes: float | None = None,
                  max_chunks: int | None = None, show_progress: bool = True,
-                 overwrite: bool = False) -> list[dict]:
+                 overwrite: bool = False) -> list[SeedResult]:
         """Train `seeds` (or continue `resume`'s run directories) until `total_timesteps`,
         `minutes` of wall time, `max_chunks` chunks, every seed's patience or a Ctrl-C (which
         ends the current round of chunks, checkpoints every seed and stops with "interrupted";
-        a second Ctrl-C aborts at once); one result per seed: {seed, state, best_params,
-        best_accuracy, metrics, stopped, run_dir}. Each run directory is locked for the
-        process (`rundir.lock_run_dir`); a new run refuses a directory that holds one unless
-        `overwrite`; a resume first drops the metrics lines after its checkpoint's chunk
-        (they are trained again, bit for bit), so no chunk is ever written twice."""
-        c = self.config
+        a second Ctrl-C aborts at once); one `SeedResult` per seed. Each run directory is
+        locked for the process (`rundir.lock_run_dir`); a new run refuses a directory that
+        holds one unless `overwrite`; a resume first drops the metrics lines after its
+        checkpoint's chunk (they are trained again, bit for bit), so no chunk is ever written
+        twice."""
         if minutes is not None and not (math.isfinite(minutes) and minutes > 0):
             raise ValueError(f"minutes must be a positive number (None: no limit), got "
                              f"{minutes!r}")
-        if resume is not None:
-            dirs = _distinct_dirs([Path(d) for d in resume])
-            for d in dirs:
-                lock_run_dir(d)
-            loaded = [self.load(d) for d in dirs]
-            if len({host["chunks"] for _, host, _ in loaded}) > 1:
-                raise ValueError(f"the runs {[str(d) for d in dirs]} were saved at different "
-                                 f"chunks; resume them one at a time")
-            for d, (_, host, _) in zip(dirs, loaded, strict=True):
-                keep_metrics_until(d / "metrics.jsonl", host["chunks"])
-            states = [_distinct_buffers(s) for s, _, _ in loaded]
-            hosts = [host for _, host, _ in loaded]
-            bests = [best for _, _, best in loaded]
-        else:
-            seeds = list(seeds)
-            if not seeds or len(set(seeds)) != len(seeds):
-                raise ValueError(f"seeds must be distinct and at least one, got {seeds}")
-            dirs = _distinct_dirs([Path(d) if d is not None else None for d in (
-                run_dirs if run_dirs is not None else [None] * len(seeds))])
-            if len(dirs) != len(seeds):
-                raise ValueError(f"{len(seeds)} seeds but {len(dirs)} run directories")
-            states = [self.init(s) for s in seeds]
-            hosts = [{"seed": s, "chunks": 0, "wall_s": 0.0,
-                      "next_eval": c.eval_interval_episodes} for s in seeds]
-            bests = [BestKeeper(c.patience) for _ in seeds]
-            for d in dirs:
-                if d is not None:
-                    start_run_dir(d, overwrite)
-        n = len(hosts)
+        runs = (self._continue(resume) if resume is not None
+                else self._start(seeds, run_dirs, overwrite))
         deadline = time.perf_counter() + 60 * minutes if minutes is not None else math.inf
-        history: list[list[dict]] = [[] for _ in range(n)]
-        finished: list[str | None] = [None] * n
+        stopped = self._train_rounds(runs, deadline, max_chunks, show_progress)
+        return [self._finish(seed, stopped) for seed in runs]
+
+    def _start(self, seeds: Sequence[int], run_dirs: Sequence[str | Path | None] | None,
+               overwrite: bool) -> list[SeedRun]:
+        """New seeds, each with its run directory made and locked (None: in memory)."""
+        seeds = list(seeds)
+        if not seeds or len(set(seeds)) != len(seeds):
+            raise ValueError(f"seeds must be distinct and at least one, got {seeds}")
+        dirs = _distinct_dirs([Path(d) if d is not None else None for d in (
+            run_dirs if run_dirs is not None else [None] * len(seeds))])
+        if len(dirs) != len(seeds):
+            raise ValueError(f"{len(seeds)} seeds but {len(dirs)} run directories")
+        runs = [SeedRun(self.init(s), SeedProgress(s, 0, 0.0, self.config.eval_interval_episodes),
+                        BestKeeper(self.config.patience), d) for s, d in zip(seeds, dirs,
+                                                                             strict=True)]
+        for d in dirs:
+            if d is not None:
+                start_run_dir(d, overwrite)
+        return runs
+
+    def _continue(self, resume: Sequence[str | Path]) -> list[SeedRun]:
+        """The checkpointed seeds of `resume`'s run directories, locked, their metrics cut
+        back to their checkpoint's chunk; ValueError when they were saved at different
+        chunks."""
+        dirs = _distinct_dirs([Path(d) for d in resume])
+        for d in dirs:
+            lock_run_dir(d)
+        runs = [self.load(d) for d in dirs]
+        if len({seed.progress.chunks for seed in runs}) > 1:
+            raise ValueError(f"the runs {[str(d) for d in dirs]} were saved at different "
+                             f"chunks; resume them one at a time")
+        for seed in runs:
+            keep_metrics_until(seed.run_dir / METRICS_FILE, seed.progress.chunks)
+            seed.state = _distinct_buffers(seed.state)
+        return runs
+
+    def _train_rounds(self, runs: list[SeedRun], deadline: float, max_chunks: int | None,
+                      show_progress: bool) -> str:
+        """Rounds of one chunk per seed still training until one of `__call__`'s stops;
+        returns why the rounds ended (a seed its patience stops says so in `finished`)."""
+        c, n = self.config, len(runs)
         per_chunk = c.chunk_iterations * c.env_steps_per_iteration
         total_chunks = math.ceil(c.total_timesteps / per_chunk)
-        chunks, done_chunks, stopped = hosts[0]["chunks"], 0, "total_timesteps"
+        chunks, done_chunks = runs[0].progress.chunks, 0
         label = "train" if n == 1 else f"train x{n} seeds"
-        with Progress(total_chunks * per_chunk * n, label, unit="steps",
-                      enabled=show_progress) as bar, _deferred_interrupt() as interrupted:
-            bar.update(chunks * per_chunk * n)
-            while chunks < total_chunks and any(f is None for f in finished):
+        with Progress(total_chunks * per_chunk * n, label, unit="steps", enabled=show_progress,
+                      initial=chunks * per_chunk * n) as bar, \
+                _deferred_interrupt() as interrupted:
+            while chunks < total_chunks and any(seed.finished is None for seed in runs):
                 if interrupted.is_set():
-                    stopped = "interrupted"
-                    break
+                    return "interrupted"
                 if max_chunks is not None and done_chunks >= max_chunks:
-                    stopped = "max_chunks"
-                    break
+                    return "max_chunks"
                 if time.perf_counter() >= deadline:
-                    stopped = "minutes"
-                    break
+                    return "minutes"
                 chunks += 1
                 done_chunks += 1
-                for i in range(n):
-                    if finished[i] is not None:
-                        continue  # stopped by its patience: kept as it was then
-                    t0 = time.perf_counter()
-                    states[i], metrics = self.chunk(states[i])
-                    metrics = jax.device_get(metrics)
-                    hosts[i]["chunks"] += 1
-                    hosts[i]["wall_s"] += time.perf_counter() - t0
-                    states[i] = self._after_chunk(states[i], metrics, hosts[i], bests[i],
-                                                  dirs[i], history[i], total_chunks)
-                    if bests[i].should_stop:
-                        finished[i] = "patience"
-                    bar.update(per_chunk)
-        results = []
-        for i in range(n):
-            reason, state, best = finished[i] or stopped, states[i], bests[i]
-            if best.params is None:
-                best.params = jax.device_get(state.learner.params)
-            if dirs[i] is not None:
-                if finished[i] is None:
-                    self.save(dirs[i], state, hosts[i], best)
-                _plot(dirs[i])
-            results.append({"seed": hosts[i].get("seed"), "state": state,
-                            "best_params": best.params, "best_accuracy": best.best,
-                            "metrics": history[i], "stopped": reason, "run_dir": dirs[i]})
-        return results
+                for seed in runs:
+                    if seed.finished is None:  # one its patience stopped is kept as it was
+                        self._train_chunk(seed, total_chunks)
+                        bar.update(per_chunk)
+        return "total_timesteps"
 
-    def _after_chunk(self, state: RunnerState, m: dict, host: dict, best: BestKeeper,
-                     run_dir: Path | None, history: list[dict],
-                     total_chunks: int) -> RunnerState:
+    def _train_chunk(self, seed: SeedRun, total_chunks: int) -> None:
+        """One chunk of one seed, then its host work (`_after_chunk`)."""
+        t0 = time.perf_counter()
+        seed.state, metrics = self.chunk(seed.state)
+        metrics = jax.device_get(metrics)
+        seed.progress.chunks += 1
+        seed.progress.wall_s += time.perf_counter() - t0
+        self._after_chunk(seed, metrics, total_chunks)
+        if seed.best.should_stop:
+            seed.finished = "patience"
+
+    def _finish(self, seed: SeedRun, stopped: str) -> SeedResult:
+        """A seed's result; in its run directory the last checkpoint (unless its patience
+        stopped it, checkpointed then) and the learning curve."""
+        best = seed.best
+        if best.params is None:
+            best.params = jax.device_get(seed.state.learner.params)
+        if seed.run_dir is not None:
+            if seed.finished is None:
+                self.save(seed)
+            _plot(seed.run_dir)
+        return SeedResult(seed=seed.progress.seed, state=seed.state, best_params=best.params,
+                          best_accuracy=best.best, metrics=seed.history,
+                          stopped=seed.finished or stopped, run_dir=seed.run_dir)
+
+    def _after_chunk(self, seed: SeedRun, m: dict, total_chunks: int) -> None:
         """A seed's host work after a chunk: when due its validation (curriculum level, best
         parameters), its metrics line, then when validated the checkpoint that covers that
         line (a kill between the two leaves a line past the checkpoint, which the resume
-        drops and trains again; never a checkpoint past its line); returns its state."""
-        c = self.config
-        record = self._record(state, m, host)
+        drops and trains again; never a checkpoint past its line)."""
+        progress, state = seed.progress, seed.state
+        record = self._record(state, m, progress)
         episodes = int(state.episodes)
-        validated = self._val and (episodes >= host["next_eval"]
-                                   or host["chunks"] == total_chunks)
+        validated = self._val and (episodes >= progress.next_eval
+                                   or progress.chunks == total_chunks)
         if validated:
-            while host["next_eval"] <= episodes:
-                host["next_eval"] += c.eval_interval_episodes
-            val = self.validate(state.learner.params)
-            record["val_accuracy"] = val["accuracy"]
-            record["val_per_level"] = val["per_level"]
-            if "per_layout" in val:
-                record["val_per_layout"] = val["per_layout"]
-            chosen_on = val["accuracy"]
-            if self._selection:  # the kept checkpoint is chosen on another set than `val`
-                chosen_on = self.validate(state.learner.params, self._selection)["accuracy"]
-                record["selection_accuracy"] = chosen_on
-            record["val_best"] = best.update(chosen_on, state.learner.params)
-            if c.curriculum_mode in ("validation", "both"):
-                level = int(state.level)
-                acc = val["per_level"].get(level, val["accuracy"])
-                state = state.replace(level=jnp.int32(advance_on_validation(
-                    level, acc, self.curriculum)))
-        history.append(record)
-        if run_dir is not None:
-            _append_metrics(run_dir, record)
+            while progress.next_eval <= episodes:
+                progress.next_eval += self.config.eval_interval_episodes
+            seed.state = self._validate_into(record, state, seed.best)
+        seed.history.append(record)
+        if seed.run_dir is not None:
+            _append_metrics(seed.run_dir, record)
             if validated:
-                self.save(run_dir, state, host, best)
+                self.save(seed)
+
+    def _validate_into(self, record: dict, state: RunnerState,
+                       best: BestKeeper) -> RunnerState:
+        """Validate `state`'s parameters: the accuracies into `record`, the best parameters
+        into `best`; returns `state` at the level validation advances it to."""
+        val = self.validate(state.learner.params)
+        record["val_accuracy"] = val["accuracy"]
+        record["val_per_level"] = val["per_level"]
+        if "per_layout" in val:
+            record["val_per_layout"] = val["per_layout"]
+        chosen_on = val["accuracy"]
+        if self._selection:  # the kept checkpoint is chosen on another set than `val`
+            chosen_on = self.validate(state.learner.params, self._selection)["accuracy"]
+            record["selection_accuracy"] = chosen_on
+        record["val_best"] = best.update(chosen_on, state.learner.params)
+        if self.config.curriculum_mode in ("validation", "both"):
+            level = int(state.level)
+            acc = val["per_level"].get(level, val["accuracy"])
+            state = state.replace(level=jnp.int32(advance_on_validation(
+                level, acc, self.curriculum)))
         return state
 
-    def _record(self, state: RunnerState, m: dict, host: dict) -> dict:
+    def _record(self, state: RunnerState, m: dict, progress: SeedProgress) -> dict:
+        """One chunk's metrics line from its metric sums `m` (`train.empty_metrics`)."""
         n = max(int(m["n_updates"]), 1)
         eps_lv, succ_lv = np.asarray(m["level_episodes"]), np.asarray(m["level_successes"])
         finished = int(eps_lv.sum())
-        return {"chunk": host["chunks"], "env_steps": int(state.env_steps),
+        return {"chunk": progress.chunks, "env_steps": int(state.env_steps),
                 "updates": int(state.learner.step), "episodes": int(state.episodes),
                 "level": int(state.level), "epsilon": float(m["epsilon"]),
                 "loss": float(m["loss"]) / n if m["n_updates"] else None,
@@ -406,12 +483,12 @@ class TrainingRun:
                                       for lv in np.flatnonzero(eps_lv)},
                 "reward_per_step": float(m["reward"]) / (self.config.chunk_iterations
                                                          * self.config.env_steps_per_iteration),
-                "wall_s": round(host["wall_s"], 3)}
+                "wall_s": round(progress.wall_s, 3)}
 
 
 def _append_metrics(run_dir: Path, record: dict) -> None:
-    """Append one chunk's metrics line to `run_dir/metrics.jsonl`."""
-    with open(run_dir / "metrics.jsonl", "a") as f:
+    """Append one chunk's metrics line to the run's `METRICS_FILE`."""
+    with open(run_dir / METRICS_FILE, "a") as f:
         f.write(json.dumps(record) + "\n")
 
 
@@ -486,7 +563,7 @@ def _deferred_interrupt():
 
 def _plot(run_dir: Path) -> None:
     try:
-        plot_curve(run_dir / "metrics.jsonl", run_dir / "learning_curve.png")
+        plot_curve(run_dir / METRICS_FILE, run_dir / CURVE_FILE)
     except ValueError:
         pass  # no rows yet
 

@@ -109,96 +109,128 @@ def make_train(config: TrainConfig) -> TrainFunctions:
     net = make_network(config)
     optimizer = make_optimizer_of(config)
     curriculum = Curriculum(**config.curriculum_kwargs())
-    n_envs = config.num_envs
-    levels = config.max_level + 2
+    return TrainFunctions(
+        init=functools.partial(init_state, config, net, optimizer, curriculum),
+        chunk=functools.partial(train_chunk, config, net, curriculum),
+        network=net, optimizer=optimizer)
+
+
+_reset_all = jax.vmap(reset_to, in_axes=(None, 0, 0, 0))
+"""`reset_to` over envs: (env_params, start (N,), goal (N, 2), limit (N,))."""
+_transition_all = jax.vmap(WayFinderEnv.transition, in_axes=(0, 0, None))
+"""`WayFinderEnv.transition` over envs: (env_state (N,), action (N,), env_params)."""
+
+
+def init_state(config: TrainConfig, net: QNetwork, optimizer, curriculum: Curriculum,
+               key: jax.Array, env_params: EnvParams) -> RunnerState:
+    """One seed's first state from its `key`: network, empty buffer, every env reset at
+    `config.min_level`."""
+    k_net, k_reset, k_run = jax.random.split(key, 3)
+    params = init_network(k_net, net, config.preset)
+    start, goal, limit, optimal = sample_episodes(
+        jax.random.split(k_reset, config.num_envs), env_params.paths, config.min_level,
+        curriculum, config.step_multiplier)
+    return RunnerState(learner=create_learner(net.apply, params, optimizer),
+                       buffer=replay_init(config.buffer_size),
+                       env_state=_reset_all(env_params, start, goal, limit)[1],
+                       episode_optimal=optimal, key=jax.random.key_data(k_run),
+                       env_steps=jnp.int32(0), episodes=jnp.int32(0),
+                       level=jnp.int32(config.min_level))
+
+
+def train_chunk(config: TrainConfig, net: QNetwork, curriculum: Curriculum,
+                env_params: EnvParams, state: RunnerState) -> tuple[RunnerState, dict]:
+    """`chunk_iterations` iterations of one seed: each `train_freq` env steps of every env,
+    then (past `learning_starts`) `gradient_steps` updates; the metric sums of the chunk
+    (`empty_metrics`)."""
+    env_step = functools.partial(_env_step, config, net, curriculum, env_params)
+    learn = functools.partial(_learn, config, env_params)
+
+    def iteration(carry, _):
+        (rs, m), _ = jax.lax.scan(env_step, carry, None, length=config.train_freq)
+        learner, key_data, m = jax.lax.cond(  # the buffer is read, never passed through
+            rs.env_steps > config.learning_starts, lambda c: learn(rs.buffer, c),
+            lambda c: c, (rs.learner, rs.key, m))
+        return (rs.replace(learner=learner, key=key_data), m), None
+
+    (state, m), _ = jax.lax.scan(iteration, (state, empty_metrics(config.max_level + 2)),
+                                 None, length=config.chunk_iterations)
+    return state, m
+
+
+def _epsilon(config: TrainConfig, env_steps: jax.Array) -> jax.Array:
+    """The exploration rate after `env_steps` steps: 1 before `learning_starts`, then SB3's
+    linear schedule."""
+    eps = linear_epsilon(env_steps, config.total_timesteps, config.exploration_fraction,
+                         config.exploration_initial_eps, config.exploration_final_eps)
+    return jnp.where(env_steps < config.learning_starts, 1.0, eps)
+
+
+def _curriculum_level(curriculum: Curriculum, level: jax.Array,
+                      episodes: jax.Array) -> jax.Array:
+    """The level new episodes start at: the schedule's after `episodes`, the validated
+    `level`, or the larger of the two (`curriculum.mode`)."""
+    if curriculum.mode == "schedule":
+        return schedule_level(episodes, curriculum)
+    if curriculum.mode == "validation":
+        return level
+    return jnp.maximum(level, schedule_level(episodes, curriculum))
+
+
+def _env_step(config: TrainConfig, net: QNetwork, curriculum: Curriculum,
+              env_params: EnvParams, carry: tuple[RunnerState, dict], _):
+    """One epsilon-greedy step of every env: its transitions into the buffer, finished
+    episodes reset at the curriculum's level, the target copied on SB3's schedule."""
+    rs, m = carry
+    n_envs, levels = config.num_envs, config.max_level + 2
+    key, k_act, k_eps, k_reset = jax.random.split(jax.random.wrap_key_data(rs.key), 4)
+    es, learner = rs.env_state, rs.learner
+    obs = jax.vmap(functools.partial(observe_history, goal_frame=config.goal_frame),
+                   in_axes=(None, 0, 0))(env_params, es.history, es.target)
+    greedy = jnp.argmax(net.apply(learner.params, obs.depth, obs.vector), -1)
+    eps = _epsilon(config, rs.env_steps)
+    explore = jax.random.uniform(k_eps, (n_envs,)) < eps
+    action = jnp.where(explore, jax.random.randint(k_act, (n_envs,), 0, NUM_ACTIONS),
+                       greedy).astype(jnp.int32)
+    nxt, reward, terminated, truncated, _ = _transition_all(es, action, env_params)
+    trans = Transition(states=jnp.concatenate([nxt.state[:, None], es.history], 1),
+                       target=es.target, action=action,
+                       reward=reward * config.reward_scale, terminated=terminated)
+    done = terminated | truncated
+    episodes = rs.episodes + done.sum(dtype=jnp.int32)
+    level = _curriculum_level(curriculum, rs.level, episodes)
+    start, goal, limit, optimal = sample_episodes(
+        jax.random.split(k_reset, n_envs), env_params.paths, level, curriculum,
+        config.step_multiplier)
+    fresh = _reset_all(env_params, start, goal, limit)[1]
+    lvl = jnp.clip(rs.episode_optimal, 0, levels - 1)
+    m = {**m, "level_episodes": m["level_episodes"].at[lvl].add(done),
+         "level_successes": m["level_successes"].at[lvl].add(terminated),
+         "reward": m["reward"] + reward.sum(), "epsilon": eps}
+    env_steps = rs.env_steps + n_envs
     target_every = max(config.target_update_interval // n_envs, 1)
-    reset_all = jax.vmap(reset_to, in_axes=(None, 0, 0, 0))
+    target = jax.lax.cond((env_steps // n_envs) % target_every == 0,
+                          lambda: learner.params, lambda: learner.target_params)
+    rs = rs.replace(learner=learner.replace(target_params=target),
+                    env_state=tree_where(done, fresh, nxt), buffer=replay_add(rs.buffer, trans),
+                    episode_optimal=jnp.where(done, optimal, rs.episode_optimal),
+                    key=jax.random.key_data(key), env_steps=env_steps, episodes=episodes,
+                    level=level)
+    return (rs, m), None
 
-    def init(key, env_params: EnvParams) -> RunnerState:
-        k_net, k_reset, k_run = jax.random.split(key, 3)
-        params = init_network(k_net, net, config.preset)
-        start, goal, limit, optimal = sample_episodes(
-            jax.random.split(k_reset, n_envs), env_params.paths, config.min_level,
-            curriculum, config.step_multiplier)
-        return RunnerState(learner=create_learner(net.apply, params, optimizer),
-                           buffer=replay_init(config.buffer_size),
-                           env_state=reset_all(env_params, start, goal, limit)[1],
-                           episode_optimal=optimal, key=jax.random.key_data(k_run),
-                           env_steps=jnp.int32(0), episodes=jnp.int32(0),
-                           level=jnp.int32(config.min_level))
 
-    def chunk(env_params: EnvParams, state: RunnerState):
-        step = jax.vmap(WayFinderEnv.transition, in_axes=(0, 0, None))
-        obs_fn = jax.vmap(functools.partial(observe_history, goal_frame=config.goal_frame),
-                          in_axes=(None, 0, 0))
+def _learn(config: TrainConfig, env_params: EnvParams, buffer: ReplayBuffer, carry):
+    """`gradient_steps` DQN updates on batches from `buffer`: carry (learner, raw key data,
+    metric sums) in and out."""
+    def grad_step(carry, _):
+        learner, key_data, m = carry
+        key, k_sample, k_augment = jax.random.split(jax.random.wrap_key_data(key_data), 3)
+        batch = sample_batch(k_sample, k_augment, buffer, env_params, config.batch_size,
+                             n_step=config.n_step, stride=config.num_envs, gamma=config.gamma,
+                             mirror_prob=config.mirror_prob, goal_frame=config.goal_frame)
+        learner, loss, td, q = update_step(learner, batch)
+        m = {**m, "loss": m["loss"] + loss, "td": m["td"] + td, "q": m["q"] + q,
+             "n_updates": m["n_updates"] + 1}
+        return (learner, jax.random.key_data(key), m), None
 
-        def env_step(carry, _):
-            rs, m = carry
-            key, k_act, k_eps, k_reset = jax.random.split(jax.random.wrap_key_data(rs.key), 4)
-            es, learner = rs.env_state, rs.learner
-            obs = obs_fn(env_params, es.history, es.target)
-            greedy = jnp.argmax(net.apply(learner.params, obs.depth, obs.vector), -1)
-            eps = linear_epsilon(rs.env_steps, config.total_timesteps,
-                                 config.exploration_fraction, config.exploration_initial_eps,
-                                 config.exploration_final_eps)
-            eps = jnp.where(rs.env_steps < config.learning_starts, 1.0, eps)
-            explore = jax.random.uniform(k_eps, (n_envs,)) < eps
-            action = jnp.where(explore, jax.random.randint(k_act, (n_envs,), 0, NUM_ACTIONS),
-                               greedy).astype(jnp.int32)
-            nxt, reward, terminated, truncated, _ = step(es, action, env_params)
-            trans = Transition(states=jnp.concatenate([nxt.state[:, None], es.history], 1),
-                               target=es.target, action=action,
-                               reward=reward * config.reward_scale, terminated=terminated)
-            done = terminated | truncated
-            episodes = rs.episodes + done.sum(dtype=jnp.int32)
-            level = {"schedule": schedule_level(episodes, curriculum), "validation": rs.level,
-                     "both": jnp.maximum(rs.level, schedule_level(episodes, curriculum))
-                     }[curriculum.mode]
-            start, goal, limit, optimal = sample_episodes(
-                jax.random.split(k_reset, n_envs), env_params.paths, level, curriculum,
-                config.step_multiplier)
-            fresh = reset_all(env_params, start, goal, limit)[1]
-            lvl = jnp.clip(rs.episode_optimal, 0, levels - 1)
-            m = {**m,
-                 "level_episodes": m["level_episodes"].at[lvl].add(done),
-                 "level_successes": m["level_successes"].at[lvl].add(terminated),
-                 "reward": m["reward"] + reward.sum(), "epsilon": eps}
-            env_steps = rs.env_steps + n_envs
-            target = jax.lax.cond((env_steps // n_envs) % target_every == 0,
-                                  lambda: learner.params, lambda: learner.target_params)
-            rs = rs.replace(learner=learner.replace(target_params=target),
-                            env_state=tree_where(done, fresh, nxt),
-                            buffer=replay_add(rs.buffer, trans),
-                            episode_optimal=jnp.where(done, optimal, rs.episode_optimal),
-                            key=jax.random.key_data(key), env_steps=env_steps,
-                            episodes=episodes, level=level)
-            return (rs, m), None
-
-        def learn(buffer: ReplayBuffer, carry):
-            def grad_step(carry, _):
-                learner, key_data, m = carry
-                key, k_sample, k_augment = jax.random.split(jax.random.wrap_key_data(key_data),
-                                                            3)
-                batch = sample_batch(k_sample, k_augment, buffer, env_params,
-                                     config.batch_size, n_step=config.n_step, stride=n_envs,
-                                     gamma=config.gamma, mirror_prob=config.mirror_prob,
-                                     goal_frame=config.goal_frame)
-                learner, loss, td, q = update_step(learner, batch)
-                m = {**m, "loss": m["loss"] + loss, "td": m["td"] + td, "q": m["q"] + q,
-                     "n_updates": m["n_updates"] + 1}
-                return (learner, jax.random.key_data(key), m), None
-
-            return jax.lax.scan(grad_step, carry, None, length=config.gradient_steps)[0]
-
-        def iteration(carry, _):
-            (rs, m), _ = jax.lax.scan(env_step, carry, None, length=config.train_freq)
-            learner, key_data, m = jax.lax.cond(  # the buffer is read, never passed through
-                rs.env_steps > config.learning_starts, lambda c: learn(rs.buffer, c),
-                lambda c: c, (rs.learner, rs.key, m))
-            return (rs.replace(learner=learner, key=key_data), m), None
-
-        (state, m), _ = jax.lax.scan(iteration, (state, empty_metrics(levels)), None,
-                                     length=config.chunk_iterations)
-        return state, m
-
-    return TrainFunctions(init=init, chunk=chunk, network=net, optimizer=optimizer)
+    return jax.lax.scan(grad_step, carry, None, length=config.gradient_steps)[0]
