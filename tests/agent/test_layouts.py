@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from wayfinder_jax.agent.curriculum import Curriculum, sample_episodes
+from wayfinder_jax.agent.experiment import family_layouts
 from wayfinder_jax.agent.runner import TrainingRun
 from wayfinder_jax.agent.train_config import TrainConfig
-from wayfinder_jax.cli.train import family_layouts
 from wayfinder_jax.layouts import layout_bytes, merge_pathsets, stack_layouts
 from wayfinder_jax.paths.generate import make_paths
 from wayfinder_jax.world.grid import load_grid

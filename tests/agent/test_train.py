@@ -101,10 +101,23 @@ def test_run_dir_artifacts_and_curve(full_run, small_config):
     assert leaves_equal(policy.params, result.best_params)
 
 
-def test_resume_continues_the_same_curve(small_run, full_run, tmp_path):
+def test_resume_continues_the_same_curve(small_run, full_run, tmp_path, monkeypatch):
+    """... and its progress bar starts at the chunk resumed (128 of 384 env steps), which
+    its rate and ETA do not count as done in this process."""
+    from wayfinder_jax.agent import runner
+
+    bars = []
+
+    class Recorded(runner.Progress):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            bars.append(self)
+
     full, full_dir = full_run
     small_run([0], run_dirs=[tmp_path], max_chunks=1, show_progress=False)
+    monkeypatch.setattr(runner, "Progress", Recorded)
     resumed = small_run.resume([tmp_path], show_progress=False)[0]
+    assert [(bar.initial, bar.done, bar.total) for bar in bars] == [(128, 384, 384)]
     assert leaves_equal(full.state, resumed.state)
     assert leaves_equal(full.best_params, resumed.best_params)
     a = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
@@ -398,7 +411,7 @@ def test_train_refuses_an_eval_run_directory(tmp_path, capsys, files, overwrite)
 def test_resume_paths_are_canonical_and_counted_once(tmp_path, monkeypatch):
     """`--resume D D`, `D ./D/ /abs/D`, or a several-seed directory beside one of its seeds:
     each run directory once (else every chunk trained and logged twice)."""
-    from wayfinder_jax.cli.train import resume_dirs
+    from wayfinder_jax.agent.experiment import resume_dirs
 
     monkeypatch.chdir(tmp_path)
     for d in ("D", "M/seed0", "M/seed1"):

@@ -14,8 +14,8 @@ from wayfinder_jax.agent.policy import load_policy
 from wayfinder_jax.cli import main
 from wayfinder_jax.closedloop.driver import run_wayfinder
 from wayfinder_jax.closedloop.figures import (
-    START_RGB,
     TRIGGER_RGB,
+    VIEW_START_RGB,
     episode_figure,
     query_image,
     replay_global_map,
@@ -124,7 +124,7 @@ def test_trajectory_figure_is_deterministic_with_markers(runs, mini_map):
     pixels = np.asarray(trajectory_figure(mini_map, [record], scale=scale))
     t = next(t for t, kind in record.events if kind == "trigger")
     for (x, y, _), colour in ((record.trajectory[t], TRIGGER_RGB),
-                              (record.trajectory[0], START_RGB)):
+                              (record.trajectory[0], VIEW_START_RGB)):
         u, v = int((x - x0 + 0.5) * scale), int((y1 - y + 0.5) * scale)
         assert tuple(pixels[v, u]) == colour
     with pytest.raises(ValueError, match="no episode records"):

@@ -17,7 +17,7 @@ from wayfinder_jax import WayFinderEnv, make_paths
 from wayfinder_jax.config import FORWARD, ROTATE_CW, STRAFE_RIGHT
 from wayfinder_jax.env import observe_history, reset_to
 from wayfinder_jax.gymnasium import ENV_ID, MAX_EPISODE_STEPS, WayFinderGymEnv
-from wayfinder_jax.world.topview import DRONE_RGB, GOAL_RGB, START_RGB
+from wayfinder_jax.world.topview import DRONE_RGB, GOAL_RGB, VIEW_START_RGB
 
 GOLDEN_FRAME = Path(__file__).resolve().parents[2] / "golden" / "gym_render_mini.png"
 FLAT = 3 * 36 * 64 + 12
@@ -163,7 +163,7 @@ def test_render_frame_pixels_and_golden(env, mini_grid):
     def pixel(x, y):
         return tuple(frame[int((box.y1 - y + 0.5) * scale), int((x - box.x0 + 0.5) * scale)])
 
-    assert pixel(-9, 3) == START_RGB and pixel(10, -1) == GOAL_RGB
+    assert pixel(-9, 3) == VIEW_START_RGB and pixel(10, -1) == GOAL_RGB
     x, y, heading = info["pose"]
     assert heading == 0.0 and x > -9
     assert pixel(x + 1, y) == DRONE_RGB  # the triangle points east

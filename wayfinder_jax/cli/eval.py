@@ -28,6 +28,7 @@ from wayfinder_jax.closedloop.eval_options import EvalOptions
 from wayfinder_jax.closedloop.settings import DEFAULTS, OBSERVED, RETRY
 from wayfinder_jax.config import LOW_LEVELS
 from wayfinder_jax.highlevel.clients import HIGH_LEVELS
+from wayfinder_jax.highlevel.llm import API_KEY_ENV, QUERY_TIMEOUT_S
 
 
 def register(sub) -> None:
@@ -92,9 +93,9 @@ def add_eval_arguments(p, *, suite: bool = False) -> None:
     g.add_argument("--no-check", action="store_true",
                    help="ollama / openai: skip asking the server for the model before the "
                         "run starts")
-    g.add_argument("--api-key-env", default="OPENAI_API_KEY",
+    g.add_argument("--api-key-env", default=API_KEY_ENV,
                    help="environment variable holding the API key (openai)")
-    g.add_argument("--timeout", type=seconds, default=120.0,
+    g.add_argument("--timeout", type=seconds, default=QUERY_TIMEOUT_S,
                    help="wall-time limit of each query (connect, reply, retries), s")
     g.add_argument("--recording", help="replay: the JSONL store to answer from")
     g.add_argument("--record", metavar="FILE", help="record every exchange to this JSONL store")

@@ -7,6 +7,7 @@ import json
 import sys
 
 from wayfinder_jax.cli.arg_types import http_url, seconds
+from wayfinder_jax.highlevel.llm import API_KEY_ENV, QUERY_TIMEOUT_S
 
 
 def register(sub) -> None:
@@ -17,9 +18,9 @@ def register(sub) -> None:
     p.add_argument("--url", type=http_url, required=True,
                    help="server base URL, e.g. http://127.0.0.1:11434")
     p.add_argument("--model", required=True, help="model name, e.g. gemma3:27b")
-    p.add_argument("--timeout", type=seconds, default=120.0,
+    p.add_argument("--timeout", type=seconds, default=QUERY_TIMEOUT_S,
                    help="wall-time limit of each query (connect, reply, retries), s")
-    p.add_argument("--api-key-env", default="OPENAI_API_KEY",
+    p.add_argument("--api-key-env", default=API_KEY_ENV,
                    help="environment variable holding the API key (openai backend)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=_check)

@@ -7,7 +7,8 @@
 The closed loop's settings are one nested `WayFinderConfig` (`options.wayfinder`), whose
 fields are also the flags' destinations (`cli.eval`), so no setting is copied by hand.
 
-argparse's value types (`cli.arg_types`) check each value on its own (finite, in range, a URL);
+argparse's value types (`cli.arg_types`, over `values`) check each value on its own (finite,
+in range, a URL);
 `from_args` checks what only the whole command can: maps that exist, files that exist, a
 `--paths` with one map, a replay with its recording, a `--record` file that can be written,
 the ablation's name. The run code reads the record, never the argparse namespace.
@@ -21,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from wayfinder_jax.closedloop.settings import DEFAULTS, WayFinderConfig
+from wayfinder_jax.highlevel.llm import API_KEY_ENV, QUERY_TIMEOUT_S
 from wayfinder_jax.highlevel.prompt import ABLATIONS
 
 LARGE_MAPS = ("neighborhood", "blocks", "coastline", "city")
@@ -51,8 +53,8 @@ class EvalOptions:
     many (every map's together); the same command resumes with as many more."""
     no_report: bool = False
     no_check: bool = False
-    api_key_env: str = "OPENAI_API_KEY"
-    timeout: float = 120.0
+    api_key_env: str = API_KEY_ENV
+    timeout: float = QUERY_TIMEOUT_S
     recording: str | None = None
     record: str | None = None
     reference: str | None = None
@@ -159,7 +161,7 @@ class EvalOptions:
 def read_servers(path: str) -> tuple[str, ...]:
     """The server URLs of a `--servers` file: one per line, blank lines and `#` comments
     skipped; ValueError naming the file and line of anything that is not an http(s) URL."""
-    from wayfinder_jax.cli.arg_types import http_url
+    from wayfinder_jax.highlevel.http_common import check_http_url
 
     file = Path(path)
     if not file.is_file():
@@ -170,8 +172,8 @@ def read_servers(path: str) -> tuple[str, ...]:
         if not text:
             continue
         try:
-            urls.append(http_url(text))
-        except (argparse.ArgumentTypeError, ValueError) as err:
+            urls.append(check_http_url(text))
+        except ValueError as err:
             raise ValueError(f"--servers {path}, line {number}: {err}") from None
     if not urls:
         raise ValueError(f"--servers {path} names no server")

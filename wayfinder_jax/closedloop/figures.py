@@ -33,7 +33,7 @@ from wayfinder_jax.world.grid import Region
 from wayfinder_jax.world.topview import (
     GOAL_RGB,
     OUTLINE_RGB,
-    START_RGB,
+    VIEW_START_RGB,
     WAYPOINT_RGB,
     crop_top_view,
 )
@@ -177,7 +177,7 @@ def _marker(draw: ImageDraw.ImageDraw, kind: str, u: float, v: float, r: int, li
         draw.line([(u - 2 * r, v), (u + 2 * r, v)], fill=fill, width=max(line, 2))
     elif kind == "start":
         s = max(2, 2 * r // 3)
-        draw.rectangle((u - s, v - s, u + s, v + s), fill=START_RGB, outline=OUTLINE_RGB)
+        draw.rectangle((u - s, v - s, u + s, v + s), fill=VIEW_START_RGB, outline=OUTLINE_RGB)
     elif kind == "goal":
         draw.ellipse((u - r, v - r, u + r, v + r), fill=GOAL_RGB, outline=OUTLINE_RGB)
     elif kind == "trigger":

@@ -383,6 +383,19 @@ def redact_url(url: str) -> str:
     return urlunsplit(parts._replace(netloc=f"{user}:***@{host}" if colon else f"***@{host}"))
 
 
+def check_http_url(text: str) -> str:
+    """`text` when it is an `http://` or `https://` URL with a host (and a valid port, if
+    any); ValueError saying why not (its secret redacted)."""
+    try:
+        parts = urlsplit(text)
+        parts.port  # noqa: B018  (raises ValueError for a bad port)
+    except ValueError as err:
+        raise ValueError(f"{redact_url(text)!r} is not a URL ({err})") from None
+    if parts.scheme not in ("http", "https") or not parts.hostname:
+        raise ValueError(f"{redact_url(text)!r} is not an http:// or https:// URL with a host")
+    return text
+
+
 def url_secrets(url: str) -> tuple[str, ...]:
     """The secret of `url`'s userinfo (what `redact_url` hides), as written and decoded."""
     userinfo, at, _ = url.partition("://")[2].split("/", 1)[0].rpartition("@")

@@ -11,6 +11,13 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+QUERY_TIMEOUT_S = 120.0
+"""A query's default wall-time limit, s: connecting, the reply, every retry and backoff
+(`http_common`; `--timeout`)."""
+API_KEY_ENV = "OPENAI_API_KEY"
+"""The environment variable an OpenAI-compatible server's API key is read from by default
+(`--api-key-env`)."""
+
 
 @dataclass(frozen=True)
 class LLMResponse:

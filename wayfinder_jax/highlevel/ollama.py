@@ -18,6 +18,7 @@ from wayfinder_jax.highlevel.http_common import (
     url_secrets,
 )
 from wayfinder_jax.highlevel.llm import (
+    QUERY_TIMEOUT_S,
     LLMBadResponse,
     LLMCutOff,
     LLMHTTPError,
@@ -36,7 +37,7 @@ class OllamaClient:
     backend = "ollama"
 
     def __init__(self, base_url: str = "http://127.0.0.1:11434", model: str = "gemma3:27b", *,
-                 timeout_s: float = 120.0, connect_timeout_s: float = 5.0,
+                 timeout_s: float = QUERY_TIMEOUT_S, connect_timeout_s: float = 5.0,
                  max_retries: int = 3, backoff_s: float = 0.5, backoff_max_s: float = 8.0,
                  retry_after_max_s: float = 30.0, seed: int = 777,
                  num_ctx: int | None = 8192, num_predict: int | None = 512,

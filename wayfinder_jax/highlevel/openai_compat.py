@@ -19,6 +19,8 @@ from wayfinder_jax.highlevel.http_common import (
     url_secrets,
 )
 from wayfinder_jax.highlevel.llm import (
+    API_KEY_ENV,
+    QUERY_TIMEOUT_S,
     LLMBadResponse,
     LLMCutOff,
     LLMHTTPError,
@@ -40,7 +42,7 @@ class OpenAIClient:
 
     def __init__(self, base_url: str = "http://127.0.0.1:8000",
                  model: str = "google/gemma-3-27b-it", *, api_key: str | None = None,
-                 api_key_env: str = "OPENAI_API_KEY", timeout_s: float = 120.0,
+                 api_key_env: str = API_KEY_ENV, timeout_s: float = QUERY_TIMEOUT_S,
                  connect_timeout_s: float = 5.0, max_retries: int = 3,
                  backoff_s: float = 0.5, backoff_max_s: float = 8.0,
                  retry_after_max_s: float = 30.0, seed: int = 777,

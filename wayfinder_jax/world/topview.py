@@ -12,13 +12,16 @@ BLOCK_LOW = np.array((120, 40, 30), np.float32)  # blocking, 2 m tall
 BLOCK_HIGH = np.array((255, 235, 200), np.float32)  # blocking, >= 120 m tall
 LOW_TINT = np.array((240, 200, 60), np.float32)  # non-blocking, below the flight band
 OVER_TINT = np.array((40, 200, 200), np.float32)  # non-blocking, above the flight band
-START_RGB = (30, 80, 230)
+VIEW_START_RGB = (30, 80, 230)
 GOAL_RGB = (255, 215, 0)
 WAYPOINT_RGB = (255, 0, 0)
 OUTLINE_RGB = (0, 0, 0)
-PATH_RGB = (40, 170, 60)
+VIEW_PATH_RGB = (40, 170, 60)
 DRONE_RGB = (255, 255, 255)
-"""Marker colours shared by every episode drawing (`episode_frame`, closedloop.figures)."""
+"""Marker colours shared by every episode drawing for people (`episode_frame`,
+closedloop.figures). The start and the path are not the state map's (`highlevel.statemap`:
+the paper's green start, purple path, which the model is told of): a top view draws them
+over terrain colours, and golden/gym_render_mini.png pins these."""
 LEGEND = (
     ("blocks flight (dark = low, light = tall)", (180, 100, 70)),
     ("overhang above 6 m (does not block)", tuple(OVER_TINT.astype(int))),
@@ -103,9 +106,9 @@ def episode_frame(view: Image.Image, box, scale: int, trajectory, goal, target) 
     r = max(3, scale)
     points = [px(x, y) for x, y, _ in trajectory]
     if len(points) > 1:
-        draw.line(points, fill=PATH_RGB, width=max(1, scale // 2))
+        draw.line(points, fill=VIEW_PATH_RGB, width=max(1, scale // 2))
     u, v = points[0]
-    draw.rectangle((u - r, v - r, u + r, v + r), fill=START_RGB, outline=OUTLINE_RGB)
+    draw.rectangle((u - r, v - r, u + r, v + r), fill=VIEW_START_RGB, outline=OUTLINE_RGB)
     u, v = px(*goal)
     draw.ellipse((u - r, v - r, u + r, v + r), fill=GOAL_RGB, outline=OUTLINE_RGB)
     if not np.allclose(goal, target):
