@@ -19,7 +19,8 @@ from pathlib import Path
 LOCK_FILE = "run.lock"
 KIND_FILES = {"eval": ("episodes.jsonl", "low_level.json", "summary.json"),
               "training": ("state.msgpack", "metrics.jsonl", "policy.msgpack", "progress.json")}
-"""Files only one kind of run directory holds (both hold a config.json)."""
+"""Files only one kind of run directory holds (both hold a config.json); training's are
+`agent.checkpoint`'s names, which this lower layer cannot import (a test keeps them equal)."""
 _held_locks: dict[Path, int] = {}  # run dirs this process holds: path -> open lock fd
 
 

@@ -56,3 +56,14 @@ def test_each_kind_refuses_the_other_and_takes_its_own(tmp_path):
         refuse_other_run(tmp_path, "training")
     with pytest.raises(ValueError, match="unknown run kind"):
         refuse_other_run(tmp_path, "demo")
+
+
+def test_the_training_kind_files_are_the_checkpoint_names():
+    """`rundir` sits below `agent`, so it names the files only a training run writes itself:
+    they are `agent.checkpoint`'s, every run file but the config (both kinds write one) and
+    the curve (drawn from the metrics)."""
+    from wayfinder_jax.agent import checkpoint
+    from wayfinder_jax.rundir import KIND_FILES
+
+    assert set(KIND_FILES["training"]) == set(checkpoint.RUN_FILES) - {
+        checkpoint.CONFIG_FILE, checkpoint.CURVE_FILE}
