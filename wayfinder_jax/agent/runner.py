@@ -130,6 +130,8 @@ class SeedProgress:
     next_eval: int
 
     def to_json(self, best: BestKeeper) -> dict:
+        """The checkpoint's `host` dict: these fields, then `best`'s accuracy (None before
+        the first validation) and evaluations since it."""
         return {"seed": self.seed, "chunks": self.chunks, "wall_s": self.wall_s,
                 "next_eval": self.next_eval,
                 "best_accuracy": best.best if math.isfinite(best.best) else None,
@@ -137,6 +139,7 @@ class SeedProgress:
 
     @classmethod
     def from_json(cls, host: dict) -> SeedProgress:
+        """The progress a checkpoint's `host` dict holds (`to_json`)."""
         return cls(host.get("seed"), host["chunks"], host["wall_s"], host["next_eval"])
 
 
@@ -349,9 +352,10 @@ class TrainingRun:
             run_dirs if run_dirs is not None else [None] * len(seeds))])
         if len(dirs) != len(seeds):
             raise ValueError(f"{len(seeds)} seeds but {len(dirs)} run directories")
-        runs = [SeedRun(self.init(s), SeedProgress(s, 0, 0.0, self.config.eval_interval_episodes),
-                        BestKeeper(self.config.patience), d) for s, d in zip(seeds, dirs,
-                                                                             strict=True)]
+        first_eval = self.config.eval_interval_episodes
+        runs = [SeedRun(self.init(s), SeedProgress(s, 0, 0.0, first_eval),
+                        BestKeeper(self.config.patience), d)
+                for s, d in zip(seeds, dirs, strict=True)]
         for d in dirs:
             if d is not None:
                 start_run_dir(d, overwrite)
