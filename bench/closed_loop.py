@@ -32,7 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 from wayfinder_jax.agent.policy import load_policy  # noqa: E402
-from wayfinder_jax.closedloop.driver import decide, run_wayfinder  # noqa: E402
+from wayfinder_jax.closedloop.driver import Flight, decide, run_wayfinder  # noqa: E402
 from wayfinder_jax.closedloop.eval_dir import load_episodes  # noqa: E402
 from wayfinder_jax.closedloop.figures import query_context  # noqa: E402
 from wayfinder_jax.closedloop.settings import WayFinderConfig  # noqa: E402
@@ -73,11 +73,11 @@ def one_at_a_time(world, grid, records: PathRecords, n: int) -> float:
     policy = load_policy()
     params = WayFinderEnv.make_params(grid, sub.to_pathset(grid))
     config = WayFinderConfig(slots=1, query_batch=1, max_in_flight=1)
-    run_wayfinder(policy, params, grid, sub.take([0]), PlannerClient(), config, world=world,
-                  show_progress=False)  # compile
+    run_wayfinder(policy, params, grid, sub.take([0]), PlannerClient(), config,
+                  Flight(world=world, show_progress=False))  # compile
     t0 = time.perf_counter()
-    run_wayfinder(policy, params, grid, sub, PlannerClient(), config, world=world,
-                  show_progress=False)
+    run_wayfinder(policy, params, grid, sub, PlannerClient(), config,
+                  Flight(world=world, show_progress=False))
     return (time.perf_counter() - t0) / len(sub)
 
 

@@ -30,7 +30,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from wayfinder_jax.agent.evaluate import evaluate_records, run_episodes  # noqa: E402
+from wayfinder_jax.agent.evaluate import evaluate_records, fly_episodes  # noqa: E402
 from wayfinder_jax.agent.network import QNetwork, init_network  # noqa: E402
 from wayfinder_jax.agent.policy import Policy, load_policy  # noqa: E402
 from wayfinder_jax.closedloop.experiment import fixed_subset  # noqa: E402
@@ -99,7 +99,7 @@ def main() -> int:
     chunks = [idx[i:i + s] for i in range(0, len(idx), s)]
 
     def chunked():
-        outs = [run_episodes(policy, env_params, ps.start[c], ps.goal[c],
+        outs = [fly_episodes(policy, env_params, ps.start[c], ps.goal[c],
                              jnp.asarray(limit[c]), slots=s) for c in chunks]
         return jax.block_until_ready(outs)
 
@@ -107,7 +107,7 @@ def main() -> int:
     t0 = time.perf_counter()
     outs = chunked()
     baseline = time.perf_counter() - t0
-    base_success = np.concatenate([np.asarray(o["success"]) for o in outs])[:n].mean()
+    base_success = np.concatenate([np.asarray(o.success) for o in outs])[:n].mean()
     print(f"map {args.map} region {grid.region} states {grid.num_states}: {n} episodes, "
           f"success {res['success_rate']:.3f} (chunked baseline {base_success:.3f})")
     print(f"refilling slots: {value:.2f} s incl. compile, {warm:.2f} s compiled; sorted "

@@ -97,7 +97,7 @@ def cache_curve(world, sides) -> list[tuple[int, float]]:
 
 def loop_curve(world, grid, records, counts) -> list[tuple[int, float]]:
     from wayfinder_jax.agent.policy import load_policy
-    from wayfinder_jax.closedloop.driver import run_wayfinder
+    from wayfinder_jax.closedloop.driver import Flight, run_wayfinder
     from wayfinder_jax.highlevel.planner import PlannerClient
 
     policy = load_policy()
@@ -105,11 +105,11 @@ def loop_curve(world, grid, records, counts) -> list[tuple[int, float]]:
     for n in counts:
         subset = records.take(np.arange(min(n, len(records))))
         params = WayFinderEnv.make_params(grid, subset.to_pathset(grid))
-        run_wayfinder(policy, params, grid, subset, PlannerClient(), world=world,
-                      show_progress=False)
+        run_wayfinder(policy, params, grid, subset, PlannerClient(),
+                      flight=Flight(world=world, show_progress=False))
         t0 = time.perf_counter()  # compiled: the second call
-        out = run_wayfinder(policy, params, grid, subset, PlannerClient(), world=world,
-                            show_progress=False)
+        out = run_wayfinder(policy, params, grid, subset, PlannerClient(),
+                            flight=Flight(world=world, show_progress=False))
         points.append((sum(len(r.queries) for r in out), time.perf_counter() - t0))
     return points
 

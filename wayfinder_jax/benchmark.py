@@ -165,21 +165,22 @@ def read_results(path) -> Results:
 
 # -- rows from what `wayfinder eval` writes -------------------------------------------
 def rows_from_store(store_path, name: str, policy_digest: str, preset: str) -> list[dict]:
-    """The low level's rows of map `name`'s split from an outcome store (`wayfinder eval
-    --high-level none --store FILE`): the lines of `policy_digest` (`evaluate.policy_digest`)
-    on the benchmark's map version, split and step limit; ResultsError when a path has none
-    or the lines come from several builds of the map's cache."""
-    from wayfinder_jax.agent.evaluate import OutcomeStore
+    """The low level's rows of map `name`'s split from a low-level store (`wayfinder eval
+    --high-level none --store FILE`): the episodes of `policy_digest`
+    (`evaluate.policy_digest`) on the benchmark's map version, split and step limit;
+    ResultsError when a path has none or they come from several builds of the map's cache."""
+    from wayfinder_jax.agent.evaluate import LowLevelStore
 
     keys = split_keys(name)
-    found = {}
-    for rec in OutcomeStore(Path(store_path)).load().values():
-        if (rec["map"], rec["policy"], rec["map_sha256"], rec["preset"], rec["split"],
-                rec["high_level"], rec["multiplier"]) == (
-                name, policy_digest, SPLITS[name].map_sha256, preset, "test", "none",
-                STEP_MULTIPLIER) and rec["path"] in keys:
-            found[rec["path"]] = rec
-    builds = sorted({str(r.get("cache")) for r in found.values()})
+    found = {}  # path -> (cache build, record); a later line of a path replaces an earlier
+    want = (policy_digest, preset, name, SPLITS[name].map_sha256, "test", "none",
+            STEP_MULTIPLIER)
+    for key, rec in LowLevelStore(Path(store_path)).load().items():
+        policy, store_preset, cache, _limit = key[:4]  # `evaluate.STORE_FIELDS`
+        if (policy, store_preset, rec.map, rec.map_sha256, rec.split, rec.high_level,
+                rec.multiplier) == want and rec.path in keys:
+            found[rec.path] = (cache, rec)
+    builds = sorted({str(cache) for cache, _ in found.values()})
     if len(builds) > 1:
         raise ResultsError(f"{store_path}: {name}'s outcomes were flown on {len(builds)} builds "
                            f"of its cache ({', '.join(builds)}); export from a store of one "
@@ -190,8 +191,8 @@ def rows_from_store(store_path, name: str, policy_digest: str, preset: str) -> l
                            f"outcome of policy {policy_digest} (preset {preset}); fly them with "
                            f"`wayfinder eval --map {name} --split test --high-level none "
                            f"--store {store_path}`")
-    return [{"map": name, "key": k, "success": r["success"], "steps": r["steps"], "queries": 0,
-             "low_level_success": None} for k, r in sorted(found.items())]
+    return [{"map": name, "key": k, "success": r.success, "steps": r.steps, "queries": 0,
+             "low_level_success": None} for k, (_, r) in sorted(found.items())]
 
 
 def rows_from_run(run_dir, name: str) -> list[dict]:

@@ -9,11 +9,11 @@
 The queue runs the longest step limit first, so the tail of a run is short episodes. A
 slot whose episode ends takes the next queued one: a cumulative sum over the finished
 slots hands them consecutive queue positions. An empty slot holds episode `P`, so a
-per-episode write from it (`scatter`, JAX's `mode="drop"`) is dropped. The low level's
-evaluation (`agent.evaluate.run_episodes`) and the closed loop (`closedloop.rollout`) both
-run on it; deterministic policies make every outcome independent of the schedule.
+per-episode write from it (`scatter`, JAX's `mode="drop"`) is dropped. The one device
+loop (`closedloop.rollout`: WayFinder, and the low level's evaluation with the trigger off)
+runs on it; deterministic policies make every outcome independent of the schedule.
 
-Both compile one program per episode count and pool size, so they pad the episodes to
+It compiles one program per episode count and pool size, so its callers pad the episodes to
 `padded_count(P)` (a multiple of `PAD_TO`) with copies of episode 0 at step limit 0, which
 end at their first step and whose outcomes are not read: runs of nearby sizes (a resumed
 run, `--limit`, another map's failures) share one compiled program.

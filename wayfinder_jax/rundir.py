@@ -4,7 +4,7 @@
     write_atomic(path, data)       # a run directory's whole files: written, then renamed
     refuse_other_run(Path("runs/x"), "eval")   # ValueError when it holds a training run
 
-Eval (`closedloop.runlog.RunLog`) and training (`agent.runner.TrainingRun`) directories take
+Eval (`closedloop.eval_dir.RunLog`) and training (`agent.runner.TrainingRun`) directories take
 the same lock. The kernel drops it when the process dies (kill -9 included), so a stale
 file never blocks; a second writer is refused with the first one's pid and command.
 """
@@ -17,9 +17,11 @@ import sys
 from pathlib import Path
 
 LOCK_FILE = "run.lock"
-KIND_FILES = {"eval": ("episodes.jsonl", "low_level.json", "summary.json"),
+KIND_FILES = {"eval": ("episodes.jsonl", "low_level_episodes.jsonl", "low_level.json",
+                       "summary.json"),
               "training": ("state.msgpack", "metrics.jsonl", "policy.msgpack", "progress.json")}
-"""Files only one kind of run directory holds (both hold a config.json)."""
+"""Files only one kind of run directory holds (both hold a config.json); `low_level.json`
+is what eval directories of older versions hold instead of `low_level_episodes.jsonl`."""
 _held_locks: dict[Path, int] = {}  # run dirs this process holds: path -> open lock fd
 
 

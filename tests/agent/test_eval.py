@@ -6,7 +6,7 @@ import jax
 import numpy as np
 import pytest
 
-from wayfinder_jax.agent.evaluate import OutcomeStore, evaluate_records, run_episodes
+from wayfinder_jax.agent.evaluate import LowLevelStore, evaluate_records
 from wayfinder_jax.agent.network import QNetwork, init_network
 from wayfinder_jax.agent.policy import load_policy, save_policy
 from wayfinder_jax.cli import eval as cli_eval
@@ -26,29 +26,55 @@ def setup(mini_grid, tmp_path_factory):
     return records, env_params, load_policy(policy_file), policy_file, paths_file, root
 
 
-@pytest.mark.slow
-def test_run_episodes_matches_a_plain_loop(setup, mini_grid):
-    records, env_params, policy, *_ = setup
-    ps = records.to_pathset(mini_grid)
-    limit = np.ceil(8 * np.asarray(ps.optimal)).astype(np.int32)
-    out = run_episodes(policy, env_params, ps.start, ps.goal, limit, slots=7)
+def plain_flight(policy, env_params, start, goal, limit):
+    """One episode on the host, step by step: the argmax of the network on each observation,
+    the env's transition. Returns (success, steps, states `(steps + 1,)`, final distance)."""
+    import functools
+
     step = jax.jit(WayFinderEnv.transition)
-    observe = jax.jit(WayFinderEnv.observe_history)
+    observe = jax.jit(functools.partial(WayFinderEnv.observe_history,
+                                        goal_frame=policy.goal_frame))
     apply = jax.jit(policy.net.apply)
-    for i in (0, len(limit) - 1):  # spot-check against a plain loop
-        obs, st = WayFinderEnv.reset_to(env_params, ps.start[i], ps.goal[i], limit[i])
-        while True:
-            a = int(np.argmax(apply(policy.params, obs.depth, obs.vector)))
-            st, _, term, trunc, _ = step(st, a, env_params)
-            obs = observe(env_params, st.history, st.target)
-            if term or trunc:
-                break
-        assert bool(out["success"][i]) == bool(term) and int(out["steps"][i]) == int(st.time)
+    _, st = WayFinderEnv.reset_to(env_params, start, goal, limit)
+    states = [int(st.state)]
+    while True:
+        obs = observe(env_params, st.history, st.target)
+        a = int(np.argmax(apply(policy.params, obs.depth, obs.vector)))
+        st, _, term, trunc, _ = step(st, a, env_params)
+        states.append(int(st.state))
+        if term or trunc:
+            xy = np.asarray(env_params.state_xy)[states[-1]]
+            return bool(term), int(st.time), states, float(np.linalg.norm(xy - np.asarray(goal)))
+
+
+@pytest.mark.slow
+def test_the_low_level_records_are_a_plain_host_loop(setup, mini_grid):
+    """The one loop with the trigger off (7 slots, so slots are refilled) against a host
+    loop per episode: outcome, steps, final distance and every pose of the trajectory."""
+    from wayfinder_jax.world.grid import poses_of_states
+
+    records, env_params, *_ = setup
+    policy = load_policy()  # the shipped one: it reaches some goals, unlike the setup's
+    flown = evaluate_records(policy, env_params, mini_grid, records, map_name="mini",
+                             split="test", slots=7)["records"]
+    start = mini_grid.states_of(records.start_x, records.start_y, records.start_heading)
+    goal = np.stack([records.goal_x, records.goal_y], 1).astype(np.float32)
+    limit = np.ceil(8 * records.optimal).astype(np.int32)
+    checked = (0, 7, 13, len(limit) - 1)
+    for i in checked:
+        success, steps, states, final = plain_flight(policy, env_params, start[i], goal[i],
+                                                     limit[i])
+        r = flown[i]
+        assert (r.success, r.steps, r.final_distance) == (success, steps, round(final, 3))
+        assert r.trajectory == poses_of_states(mini_grid.state_xy(), np.asarray(states)
+                                               ).astype(int).tolist()
+        assert r.queries == r.events == r.waypoints == [] and r.high_level == "none"
+    assert {flown[i].success for i in checked} == {True, False}
 
 
 def test_evaluate_buckets_and_reuses_outcomes(setup, mini_grid, tmp_path):
     records, env_params, policy, *_ = setup
-    store = OutcomeStore(tmp_path / "outcomes.jsonl")
+    store = LowLevelStore(tmp_path / "outcomes.jsonl")
     first = evaluate_records(policy, env_params, mini_grid, records, map_name="mini",
                              split="test", store=store)
     assert first["episodes"] == len(records) == 30 and first["reused"] == 0
@@ -64,15 +90,15 @@ def test_evaluate_buckets_and_reuses_outcomes(setup, mini_grid, tmp_path):
 def test_malformed_stored_outcomes_are_flown_again(setup, mini_grid, tmp_path):
     """A stored `"success": "false"` (a truthy string) once counted as a success."""
     records, env_params, policy, *_ = setup
-    store = OutcomeStore(tmp_path / "outcomes.jsonl")
+    store = LowLevelStore(tmp_path / "outcomes.jsonl")
     first = evaluate_records(policy, env_params, mini_grid, records, map_name="mini",
                              split="test", store=store)
     lines = [json.loads(x) for x in store.path.read_text().splitlines()]
-    lines[0]["success"] = "false"
-    del lines[1]["steps"]
-    lines[2]["steps"] = -3
+    lines[0]["record"]["success"] = "false"
+    del lines[1]["record"]["steps"]
+    lines[2]["record"]["steps"] = -3
     store.path.write_text("".join(json.dumps(r) + "\n" for r in lines))
-    with pytest.warns(UserWarning, match="3 outcome lines are malformed"):
+    with pytest.warns(UserWarning, match="3 low-level lines are malformed"):
         again = evaluate_records(policy, env_params, mini_grid, records, map_name="mini",
                                  split="test", store=store)
     assert again["reused"] == 27 and again["success_rate"] == first["success_rate"]
@@ -136,14 +162,16 @@ def test_store_keys_policy_map_version_region_and_limit(setup, mini_grid, tmp_pa
     from wayfinder_jax.agent.greedy import GreedyPolicy
 
     records, env_params, policy, *_ = setup
-    store = OutcomeStore(tmp_path / "outcomes.jsonl")
+    store = LowLevelStore(tmp_path / "outcomes.jsonl")
     kw = dict(map_name="mini", split="test", store=store)
     dqn = evaluate_records(policy, env_params, mini_grid, records, **kw)
     greedy = evaluate_records(GreedyPolicy(), env_params, mini_grid, records, **kw)
     assert dqn["reused"] == 0 and greedy["reused"] == 0  # greedy and DQN kept apart
-    assert {o["policy"] for o in greedy["outcomes"]} == {"greedy-v1"}
-    assert greedy["outcomes"][0]["region"] == [-20, -20, 20, 20]
-    assert [o["limit"] for o in greedy["outcomes"]] == [8 * int(v) for v in records.optimal]
+    lines = [json.loads(x) for x in store.path.read_text().splitlines()][30:]
+    assert {x["policy"] for x in lines} == {"greedy-v1"}
+    assert {r.low_level for r in greedy["records"]} == {"greedy"}
+    assert greedy["records"][0].region == [-20, -20, 20, 20]
+    assert [x["limit"] for x in lines] == [8 * int(v) for v in records.optimal]
     assert evaluate_records(GreedyPolicy(), env_params, mini_grid, records, **kw)[
         "reused"] == 30
     # the same map name under another content hash: flown again, with one warning
@@ -170,12 +198,28 @@ def test_outcomes_flown_on_another_build_of_the_cache_are_not_reused(setup, mini
     from wayfinder_jax.agent.greedy import GreedyPolicy
 
     records, env_params, *_ = setup
-    kw = dict(map_name="mini", split="test", store=OutcomeStore(tmp_path / "outcomes.jsonl"))
-    first = evaluate_records(GreedyPolicy(), env_params, mini_grid, records, **kw)
-    assert {o["cache"] for o in first["outcomes"]} == {mini_grid.build_stamp}
+    kw = dict(map_name="mini", split="test", store=LowLevelStore(tmp_path / "outcomes.jsonl"))
+    evaluate_records(GreedyPolicy(), env_params, mini_grid, records, **kw)
+    cache = lambda: [json.loads(x)["cache"] for x in kw["store"].path.read_text().splitlines()]
+    assert set(cache()) == {mini_grid.build_stamp}
     rebuilt = dataclasses.replace(mini_grid, build_stamp="0123456789abcdef")
     again = evaluate_records(GreedyPolicy(), env_params, rebuilt, records, **kw)
     assert again["reused"] == 0
-    assert {o["cache"] for o in again["outcomes"]} == {"0123456789abcdef"}
+    assert cache()[30:] == ["0123456789abcdef"] * 30
     assert evaluate_records(GreedyPolicy(), env_params, mini_grid, records, **kw)[
         "reused"] == 30
+
+
+def test_a_store_of_the_older_format_is_refused_naming_it(setup, mini_grid, tmp_path):
+    """A format 1 store (one 14-key outcome a line) holds no trajectories: refused, not
+    misread or silently flown over."""
+    from wayfinder_jax.agent.greedy import GreedyPolicy
+
+    records, env_params, *_ = setup
+    old = tmp_path / "outcomes.jsonl"
+    old.write_text(json.dumps({"policy": "greedy-v1", "map": "mini", "success": True,
+                               "steps": 3, "final_distance": 1.0}) + "\n")
+    with pytest.raises(ValueError, match=r"outcomes.jsonl is not a low-level store of format "
+                                         r"2 .*delete it or pass another --store"):
+        evaluate_records(GreedyPolicy(), env_params, mini_grid, records, map_name="mini",
+                         split="test", store=LowLevelStore(old))

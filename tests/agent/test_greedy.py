@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from wayfinder_jax.agent.evaluate import policy_digest, run_episodes
+from wayfinder_jax.agent.evaluate import fly_episodes, policy_digest
 from wayfinder_jax.agent.greedy import GreedyPolicy, greedy_actions
 from wayfinder_jax.agent.lowlevel import load_low_level_policy, low_level_actions
 from wayfinder_jax.cli import main
@@ -66,10 +66,10 @@ def test_dead_end_stalls_and_fails(mini_grid, env_params):
     assert {p[:2] for p in poses[1:]} == {(15, 6)}
     assert [p[2] for p in poses[1:6]] == [0, 270, 180, 90, 0]
     start = jnp.asarray([mini_grid.state_of(0, 6, 0), mini_grid.state_of(-20, 16, 0)])
-    out = run_episodes(GreedyPolicy(), env_params, start, jnp.asarray([[20.0, 6], [20, 16]]),
+    out = fly_episodes(GreedyPolicy(), env_params, start, jnp.asarray([[20.0, 6], [20, 16]]),
                        jnp.asarray([12, 40], jnp.int32), slots=2)
-    assert out["success"].tolist() == [False, True] and out["steps"].tolist() == [12, 2]
-    assert out["final_distance"].tolist() == [5.0, 0.0]
+    assert out.success.tolist() == [False, True] and out.steps.tolist() == [12, 2]
+    assert out.final_distance.tolist() == [5.0, 0.0]
 
 
 def greedy_reference(next_state, state_xy, states, targets):
@@ -137,12 +137,12 @@ def test_eval_cli_low_level_greedy(paths_file, tmp_path, capsys, mini_grid):
     assert summary["low_level"] == "greedy" and summary["label"] == "greedy"
     records = PathRecords.load(paths_file)
     params = WayFinderEnv.make_params(mini_grid, records.to_pathset(mini_grid))
-    direct = run_episodes(GreedyPolicy(), params, jnp.asarray(mini_grid.states_of(
+    direct = fly_episodes(GreedyPolicy(), params, jnp.asarray(mini_grid.states_of(
         records.start_x, records.start_y, records.start_heading)),
         jnp.asarray(np.stack([records.goal_x, records.goal_y], 1), jnp.float32),
         jnp.asarray(np.ceil(8 * records.optimal), jnp.int32), slots=20)
     assert summary["episodes"] == 20
-    assert summary["success_rate"] == pytest.approx(float(np.mean(direct["success"])))
+    assert summary["success_rate"] == pytest.approx(float(np.mean(direct.success)))
     stored = [json.loads(s) for s in (tmp_path / "low.jsonl").read_text().splitlines()]
     assert {r["policy"] for r in stored} == {"greedy-v1"}
 

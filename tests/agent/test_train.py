@@ -5,7 +5,7 @@ import jax
 import numpy as np
 import pytest
 
-from wayfinder_jax.agent.evaluate import run_episodes
+from wayfinder_jax.agent.evaluate import fly_episodes
 from wayfinder_jax.agent.policy import load_policy
 from wayfinder_jax.agent.runner import TrainingRun
 from wayfinder_jax.agent.train_config import TrainConfig
@@ -348,8 +348,8 @@ def test_validation_flies_the_policy_its_file_holds(small_config, mini_grid, tmp
     assert run.policy(best).goal_frame == "body" == saved.goal_frame
     assert run.policy(best).config == saved.config
     [(_, env_params, start, goal, limit, _)] = run._val
-    flown = run_episodes(saved, env_params, start, goal, limit)
-    assert run.validate(best)["accuracy"] == float(np.mean(np.asarray(flown["success"])))
+    flown = fly_episodes(saved, env_params, start, goal, limit)
+    assert run.validate(best)["accuracy"] == float(np.mean(np.asarray(flown.success)))
 
 
 def test_removed_options_load_only_at_their_old_defaults():
@@ -377,7 +377,8 @@ def test_a_reporting_layout_is_never_trained_on(small_config):
 
 @pytest.mark.parametrize("files, overwrite", [
     ({"config.json": '{"split": "test"}', "episodes.jsonl": "", "summary.json": "{}"}, False),
-    ({"config.json": '{"split": "test"}', "low_level.json": "{}"}, True),
+    ({"config.json": '{"split": "test"}', "low_level.json": "{}"}, True),  # an older eval
+    ({"config.json": '{"split": "test"}', "low_level_episodes.jsonl": ""}, True),
     ({"config.json": '{"split": "test"}'}, False),  # an eval stopped before its low level
 ])
 def test_train_refuses_an_eval_run_directory(tmp_path, capsys, files, overwrite):
@@ -514,8 +515,8 @@ def test_the_kept_checkpoint_is_chosen_on_the_selection_set(small_config, mini_g
     assert json.loads((out / "progress.json").read_text())["best_accuracy"] == top
     [chosen] = run._selection
     assert len(chosen.optimal) == len(far) == 10  # flown whole, not cut to val_paths_per_level
-    flown = run_episodes(load_policy(out / "policy.msgpack"), *chosen[1:5])
-    assert float(np.mean(np.asarray(flown["success"]))) == top
+    flown = fly_episodes(load_policy(out / "policy.msgpack"), *chosen[1:5])
+    assert float(np.mean(np.asarray(flown.success))) == top
     assert run.validate(best, run._selection)["accuracy"] == top
     with pytest.raises(ValueError, match="committed set of the whole map"):
         TrainingRun(TrainConfig(**{**config.to_json(), "hidden": tuple(config.hidden),

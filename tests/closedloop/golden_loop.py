@@ -46,12 +46,12 @@ def scenario():
 
 
 def fly(client):
-    from wayfinder_jax.closedloop.driver import run_wayfinder
+    from wayfinder_jax.closedloop.driver import Flight, run_wayfinder
     from wayfinder_jax.closedloop.settings import WayFinderConfig
 
     world, grid, records, policy, params = scenario()
     return run_wayfinder(policy, params, grid, records, client, WayFinderConfig(slots=1),
-                         world=world, show_progress=False, final_maps=True)[0]
+                         Flight(world=world, show_progress=False, final_maps=True))[0]
 
 
 class ScriptedClient:

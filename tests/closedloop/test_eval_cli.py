@@ -171,10 +171,11 @@ def test_a_run_made_map_by_map_equals_one_made_with_all(two_maps, tmp_path, caps
     assert [(r["label"], r["map"]) for r in summary["rows"]] == [
         ("none", "mini"), ("planner", "mini"), ("none", "mini-b"), ("planner", "mini-b")]
     assert "| MLLM model | mini | mini-b |" in (by_map / "tables.md").read_text()
-    low = {k: v for k, v in json.loads((by_map / "low_level.json").read_text()).items()}
-    assert [len(v) for v in low.values()] == [8, 8]
+    low = [json.loads(x) for x in (by_map / "low_level_episodes.jsonl").read_text().splitlines()]
+    assert [r["map"] for r in low] == ["mini"] * 8 + ["mini-b"] * 8
+    assert {r["high_level"] for r in low} == {"none"} and not any(r["queries"] for r in low)
     n = summary["rows"][0]["summary"]
-    wins = sum(low["mini"].values())
+    wins = sum(r["success"] for r in low[:8])
     assert n == {"success_rate": wins / 8, "success_rate_ci95": ci95(wins, 8), "episodes": 8}
     capsys.readouterr()
     for run in ("by-map", "all"):

@@ -12,7 +12,7 @@ import pytest
 
 from wayfinder_jax.agent.policy import load_policy
 from wayfinder_jax.cli import main
-from wayfinder_jax.closedloop.driver import run_wayfinder
+from wayfinder_jax.closedloop.driver import Flight, run_wayfinder
 from wayfinder_jax.closedloop.figures import (
     START_RGB,
     TRIGGER_RGB,
@@ -62,9 +62,10 @@ def runs(mini_grid):
     params = WayFinderEnv.make_params(mini_grid, records.to_pathset(mini_grid))
     policy = load_policy()
     plain = run_wayfinder(policy, params, mini_grid, records, PlannerClient(),
-                          WayFinderConfig(slots=8), show_progress=False)
+                          WayFinderConfig(slots=8), Flight(show_progress=False))
     reask = run_wayfinder(policy, params, mini_grid, records, RejectEveryOther(),
-                          WayFinderConfig(slots=8, retry="reask"), show_progress=False)
+                          WayFinderConfig(slots=8, retry="reask"),
+                          Flight(show_progress=False))
     return {"plain": _as_logged(plain), "reask": _as_logged(reask)}
 
 

@@ -16,7 +16,7 @@ import pytest
 
 from wayfinder_jax.agent.evaluate import evaluate_records
 from wayfinder_jax.agent.policy import load_policy
-from wayfinder_jax.closedloop.driver import LoopAborted, run_wayfinder
+from wayfinder_jax.closedloop.driver import Flight, LoopAborted, run_wayfinder
 from wayfinder_jax.closedloop.settings import WayFinderConfig
 from wayfinder_jax.env import WayFinderEnv
 from wayfinder_jax.highlevel.llm import LLMConnectionError, LLMResponse
@@ -47,14 +47,14 @@ def setup(mini_map, mini_grid):
     policy = load_policy()
     params = WayFinderEnv.make_params(mini_grid, records.to_pathset(mini_grid))
     low = evaluate_records(policy, params, mini_grid, records, map_name="mini", split="all")
-    return mini_map, mini_grid, records, policy, params, low["outcomes"]
+    return mini_map, mini_grid, records, policy, params, low["records"]
 
 
 def run(setup, client, **config):
     world, grid, records, policy, params, _ = setup
     return run_wayfinder(policy, params, grid, records, client,
-                         WayFinderConfig(**{"slots": 16, **config}), world=world,
-                         show_progress=False)
+                         WayFinderConfig(**{"slots": 16, **config}),
+                         Flight(world=world, show_progress=False))
 
 
 @pytest.fixture(scope="module")
@@ -69,12 +69,17 @@ def fingerprint(results) -> str:
 
 
 @pytest.mark.slow
-def test_without_triggers_it_is_the_low_level_policy(setup):
+def test_a_trigger_that_never_fires_flies_the_low_level_records(setup):
+    """The one loop, trigger on but never firing, against the same loop with the trigger
+    statically off (the low level's records, themselves checked against a plain host loop
+    in tests/agent/test_eval.py): the same trajectory, step for step."""
     low = setup[5]
     results = run(setup, PlannerClient(), epsilon_m=-1.0)  # progress >= 0 never < -1
-    assert [r.success for r in results] == [o["success"] for o in low]
-    assert [r.steps for r in results] == [o["steps"] for o in low]
+    assert [r.trajectory for r in results] == [r.trajectory for r in low]
+    assert [(r.success, r.steps, r.final_distance) for r in results] == [
+        (r.success, r.steps, r.final_distance) for r in low]
     assert all(not r.queries and not r.events for r in results)
+    assert sum(r.success for r in low) == 46  # the shipped policy on these 60 mini paths
 
 
 @pytest.mark.slow
@@ -82,7 +87,7 @@ def test_garbage_answers_change_nothing_but_are_recorded(setup):
     low = setup[5]
     client = FunctionClient(lambda p, c: "I would go north-east, around the fence.")
     results = run(setup, client, max_queries=3)
-    assert [r.steps for r in results] == [o["steps"] for o in low]
+    assert [r.steps for r in results] == [r.steps for r in low]
     queries = [q for r in results for q in r.queries]
     assert queries and client.calls == len(queries)
     assert {q.decision for q in queries} == {"parse_error"}
@@ -120,7 +125,7 @@ def test_planner_run_rules(setup, planner_run):
                 assert all(math.hypot(p[0] - x, p[1] - y) > 4.0
                            for p in r.trajectory[q.step:reached[0]])
     assert accepted > 5
-    ll = np.array([o["success"] for o in low])
+    ll = np.array([r.success for r in low])
     wf = np.array([r.success for r in planner_run])
     # the planner recovers some low-level failures on mini and loses no success (the policy
     # shipped since issue 24: 2 of its 14 recovered, none lost; the 2026-12-14 policy: 3 of
@@ -170,8 +175,8 @@ def test_dead_server_aborts_after_saving_finished_episodes(setup, planner_run):
     saved = []
     with pytest.raises(LoopAborted, match="connection refused"):
         run_wayfinder(policy, params, grid, records, FunctionClient(answer),
-                      WayFinderConfig(slots=16, max_in_flight=1), world=world,
-                      on_episode=saved.append, show_progress=False)
+                      WayFinderConfig(slots=16, max_in_flight=1),
+                      Flight(world=world, on_episode=saved.append, show_progress=False))
     assert saved
     by_index = {r.index: r for r in planner_run}
     for r in saved:  # what was saved is whole and the same as an uninterrupted run
@@ -225,7 +230,7 @@ def setup_plain(client):
     records = make_paths(world, "all", 12, levels=range(2, 7), show_progress=False)
     params = WayFinderEnv.make_params(grid, records.to_pathset(grid))
     return run_wayfinder(load_policy(), params, grid, records, client,
-                         WayFinderConfig(slots=16), world=world, show_progress=False)
+                         WayFinderConfig(slots=16), Flight(world=world, show_progress=False))
 
 
 WAITING_MAPS_CHECK = """

@@ -1,23 +1,36 @@
 """A run directory's own files, garbled, and outputs that are files: one line each."""
 
 import pytest
+from episode_factory import record
 
 from wayfinder_jax.cli import main
-from wayfinder_jax.closedloop.eval_dir import read_low_level_outcomes
+from wayfinder_jax.closedloop.eval_dir import RunLog, add_low_level, read_low_level
+from wayfinder_jax.closedloop.records import EpisodeRecord
 
 
-def test_a_garbled_low_level_file_names_itself(tmp_path):
-    (tmp_path / "low_level.json").write_text("[1, 2]")
-    with pytest.raises(ValueError, match=r"low_level.json is not a map -> \{path: success\}"):
-        read_low_level_outcomes(tmp_path)
-    (tmp_path / "low_level.json").write_text('{"mini": {"p": "false"}}')
-    with pytest.raises(ValueError, match="low_level.json is not a map"):
-        read_low_level_outcomes(tmp_path)
-    (tmp_path / "low_level.json").write_text("{not json")
-    with pytest.raises(ValueError, match="low_level.json is not JSON"):
-        read_low_level_outcomes(tmp_path)
+def test_a_garbled_low_level_file_names_itself_and_an_old_one_is_refused(tmp_path):
+    low = tmp_path / "low_level_episodes.jsonl"
+    low.write_text('[1, 2]\n{"version": 3}\n')
+    with pytest.raises(ValueError, match=r"low_level_episodes.jsonl: line 1 is valid JSON but "
+                                         r"not a low-level episode record"):
+        read_low_level(tmp_path)
+    low.unlink()
+    first = record("0,0,0->5,5", True, 4, None, None)
+    add_low_level(tmp_path, "neighborhood", [first])
+    # a later command's records replace the same path's, and those of another map version
+    again = [record("0,0,0->5,5", False, 9, None, None),
+             record("1,0,0->5,5", True, 6, None, None)]
+    add_low_level(tmp_path, "neighborhood", again)
+    assert read_low_level(tmp_path) == again
+    other = record("2,0,0->5,5", True, 6, None, None, map_sha256="b" * 64)
+    add_low_level(tmp_path, "neighborhood", [other])
+    assert read_low_level(tmp_path) == [other]
+    assert all(isinstance(r, EpisodeRecord) for r in read_low_level(tmp_path))
     (tmp_path / "low_level.json").write_text('{"mini": {"p": true}}')
-    assert read_low_level_outcomes(tmp_path) == {"mini": {"p": True}}
+    for read in (read_low_level, lambda d: RunLog(d, {})):
+        with pytest.raises(ValueError, match=r"low_level.json holds the low-level outcomes of "
+                                             r"an older wayfinder .* delete it and rerun"):
+            read(tmp_path)
 
 
 @pytest.mark.parametrize("argv", [

@@ -60,8 +60,9 @@ def test_padding_rounds_counts_up_and_adds_limit_zero_copies():
 
 
 def test_nearby_counts_share_one_program_and_keep_their_outcomes(mini_grid):
-    from wayfinder_jax.agent.evaluate import evaluate_records, run_episodes
+    from wayfinder_jax.agent.evaluate import evaluate_records
     from wayfinder_jax.agent.greedy import GreedyPolicy
+    from wayfinder_jax.closedloop.rollout import advance
     from wayfinder_jax.env import WayFinderEnv
     from wayfinder_jax.paths.generate import make_paths
 
@@ -69,10 +70,10 @@ def test_nearby_counts_share_one_program_and_keep_their_outcomes(mini_grid):
     params = WayFinderEnv.make_params(mini_grid, records.to_pathset(mini_grid))
     runs = [evaluate_records(GreedyPolicy(), params, mini_grid, records.take(np.arange(n)),
                              map_name="mini", split="x") for n in (7, 20, 13)]
-    before = run_episodes._cache_size()
+    before = advance._cache_size()
     evaluate_records(GreedyPolicy(), params, mini_grid, records.take(np.arange(5)),
                      map_name="mini", split="x")
-    assert run_episodes._cache_size() == before  # 5 episodes: the program of 7, 13 and 20
-    alone = [o["success"] for o in runs[1]["outcomes"]]
-    assert [o["success"] for o in runs[0]["outcomes"]] == alone[:7]
-    assert [o["success"] for o in runs[2]["outcomes"]] == alone[:13]
+    assert advance._cache_size() == before  # 5 episodes: the program of 7, 13 and 20
+    alone = [r.success for r in runs[1]["records"]]
+    assert [r.success for r in runs[0]["records"]] == alone[:7]
+    assert [r.success for r in runs[2]["records"]] == alone[:13]

@@ -132,11 +132,18 @@ def test_cli_validate_exits_1_with_one_line_per_problem(tmp_path, capsys):
 
 
 def _store_line(key, optimal, cache="c1", policy="p1", success=True):
-    return {"cache": cache, "final_distance": 0.0, "high_level": "none", "limit": 8 * optimal,
-            "map": "neighborhood", "map_sha256": N.map_sha256, "multiplier": 8.0,
-            "optimal": optimal, "path": key, "policy": policy, "preset": "cpu",
-            "region": [-240, -240, 240, 240], "split": "test", "steps": optimal,
-            "success": success}
+    """A low-level store line (`evaluate.STORE_FORMAT`): the key fields and its record."""
+    from wayfinder_jax.agent.evaluate import LOW_LEVEL_FIELDS, STORE_FORMAT
+    from wayfinder_jax.closedloop.records import RECORD_VERSION
+
+    record = {**LOW_LEVEL_FIELDS, "version": RECORD_VERSION, "map": "neighborhood",
+              "map_sha256": N.map_sha256, "region": [-240, -240, 240, 240], "index": 0,
+              "path": key, "start": [0, 0, 0], "goal": [0, 0], "optimal": optimal,
+              "success": success, "steps": optimal, "final_distance": 0.0,
+              "trajectory": [], "events": [], "queries": [], "waypoints": [],
+              "multiplier": 8.0, "split": "test", "low_level": "dqn"}
+    return {"format": STORE_FORMAT, "cache": cache, "limit": 8 * optimal, "policy": policy,
+            "preset": "cpu", "record": record}
 
 
 def test_rows_from_a_store_take_one_policy_on_one_cache_build(tmp_path):

@@ -180,7 +180,7 @@ def test_against_brute_force_on_a_random_map():
 
 @pytest.mark.slow
 def test_greedy_figures_on_mini_without_a_depth_cache(mini_grid, tmp_path, monkeypatch):
-    from wayfinder_jax.agent.evaluate import run_episodes, summarize
+    from wayfinder_jax.agent.evaluate import fly_episodes, summarize
     from wayfinder_jax.agent.greedy import GreedyPolicy
     from wayfinder_jax.env import WayFinderEnv
 
@@ -192,11 +192,11 @@ def test_greedy_figures_on_mini_without_a_depth_cache(mini_grid, tmp_path, monke
     # the same paths flown on the depth grid cache
     params = WayFinderEnv.make_params(mini_grid, records.to_pathset(mini_grid))
     limit = np.ceil(8 * records.optimal).astype(np.int32)
-    out = run_episodes(GreedyPolicy(), params, jnp.asarray(mini_grid.states_of(
+    out = fly_episodes(GreedyPolicy(), params, jnp.asarray(mini_grid.states_of(
         records.start_x, records.start_y, records.start_heading)),
         jnp.asarray(np.stack([records.goal_x, records.goal_y], 1), jnp.float32),
         jnp.asarray(limit), slots=15)
-    want = summarize(np.asarray(out["success"]), records.optimal)
+    want = summarize(np.asarray(out.success), records.optimal)
     assert s["greedy"]["buckets"] == want["buckets"]
     assert s["greedy"]["success_rate"] == want["success_rate"]
     assert want["buckets"]["<=4"]["episodes"] == 9 and want["buckets"]["5-13"]["episodes"] == 6

@@ -8,7 +8,7 @@ from wayfinder_jax._lazy import lazy_exports
 _EXPORTS = {  # public name -> the module that defines it
     "Curriculum": "wayfinder_jax.agent.curriculum",
     "GreedyPolicy": "wayfinder_jax.agent.greedy",
-    "OutcomeStore": "wayfinder_jax.agent.evaluate",
+    "LowLevelStore": "wayfinder_jax.agent.evaluate",
     "Policy": "wayfinder_jax.agent.policy",
     "QNetwork": "wayfinder_jax.agent.network",
     "ReplayBuffer": "wayfinder_jax.agent.replay",
@@ -19,6 +19,7 @@ _EXPORTS = {  # public name -> the module that defines it
     "Transition": "wayfinder_jax.agent.replay",
     "act": "wayfinder_jax.agent.policy",
     "evaluate_records": "wayfinder_jax.agent.evaluate",
+    "fly_episodes": "wayfinder_jax.agent.evaluate",
     "greedy_actions": "wayfinder_jax.agent.greedy",
     "load_low_level_policy": "wayfinder_jax.agent.lowlevel",
     "load_policy": "wayfinder_jax.agent.policy",
@@ -29,7 +30,6 @@ _EXPORTS = {  # public name -> the module that defines it
     "replay_add": "wayfinder_jax.agent.replay",
     "replay_init": "wayfinder_jax.agent.replay",
     "replay_sample": "wayfinder_jax.agent.replay",
-    "run_episodes": "wayfinder_jax.agent.evaluate",
     "sample_episodes": "wayfinder_jax.agent.curriculum",
     "save_policy": "wayfinder_jax.agent.policy",
 }

@@ -1,17 +1,23 @@
-"""Batched low-level evaluation: episodes under jit, with a fixed pool of slots.
+"""The low level's evaluation: the closed loop with the trigger off, and its outcome store.
 
-Episodes queue hardest first; `slots` run at once inside one `lax.while_loop`, and a slot
-whose episode ends (goal reached or step limit = ceil(8 x optimal)) takes the next episode
-from the queue (`episode_pool.Pool`, the closed loop's scheduler too), so finished episodes
-stop costing work and the loop ends when the queue is empty. Deterministic actions make
-every outcome independent of the slot schedule. The low level is any policy
+    result = evaluate_records(policy, env_params, grid, records, map_name="mini", split="test",
+                              store=LowLevelStore(path))
+    result["records"]                  # one EpisodeRecord per path (queries empty)
+
+Every evaluation flies one device loop (`closedloop.rollout`); the low level alone is that
+loop with the trigger off (`rollout.fly_low_level`, a static switch: the compiled program
+holds no ray tracing or trigger work). Episodes queue hardest first through a fixed pool of
+slots (`episode_pool.Pool`), so finished episodes stop costing work; deterministic actions
+make every outcome independent of the slot schedule. The low level is any policy
 `agent.lowlevel.low_level_actions` knows (the DQN `Policy`, the `GreedyPolicy` baseline).
+`RecordMaker` turns the loop's outcomes into `EpisodeRecord`s, for WayFinder's episodes
+(`closedloop.driver`) as for the low level's.
 
-Per-episode outcomes are stored as JSONL (`OutcomeStore`), keyed by the policy's digest,
-the map's name and content sha256, the grid region, the build of the grid cache, the split,
-the step-limit multiplier, the path and its step limit, so a later run (a larger `--limit`,
-another map) reuses what was already run, and a regenerated map or rebuilt cache is flown
-again.
+The store (`LowLevelStore`) is a JSONL of low-level `EpisodeRecord`s keyed by the record's
+key (map, map sha256, region, path) plus the policy's digest, the sensor preset, the build of
+the grid cache (`Grid.build_stamp`), the step limit, the split and the multiplier, so a later
+run (a larger `--limit`, another map) reuses what was already flown, and a regenerated map or
+rebuilt cache is flown again.
 """
 
 from __future__ import annotations
@@ -21,59 +27,39 @@ import json
 import time
 import warnings
 from dataclasses import dataclass
-from functools import partial
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from wayfinder_jax.agent.greedy import GREEDY_DIGEST, GreedyPolicy
-from wayfinder_jax.agent.lowlevel import LowLevel, low_level_actions
+from wayfinder_jax.agent.lowlevel import LowLevel, low_level_name
+from wayfinder_jax.closedloop.records import EpisodeRecord
+from wayfinder_jax.closedloop.rollout import (
+    EVENT_TRIGGER,
+    EVENT_WAYPOINT_REACHED,
+    Episodes,
+    Outcomes,
+    fly_low_level,
+)
 from wayfinder_jax.config import EVAL_MULTIPLIER, EVAL_SLOTS
-from wayfinder_jax.env import EnvParams, WayFinderEnv, reset_to, tree_where
-from wayfinder_jax.episode_pool import Pool, pad_episodes, padded_count, queue_order
+from wayfinder_jax.env import EnvParams
+from wayfinder_jax.episode_pool import pad_episodes, padded_count
 from wayfinder_jax.intervals import ci95
 from wayfinder_jax.paths.pathset import step_limit
 from wayfinder_jax.paths.records import BUCKETS, PathRecords
+from wayfinder_jax.world.grid import poses_of_states
 
-
-@partial(jax.jit, static_argnames=("slots",))
-def run_episodes(policy: LowLevel, env_params: EnvParams, start, goal, limit,
-                 slots: int = EVAL_SLOTS):
-    """Run every episode `(P,)` with the low level `policy` to its end, `slots` at a time
-    (`episode_pool.Pool`).
-
-    start: int32 `(P,)` states; goal: float32 `(P, 2)`; limit: int32 `(P,)` step limits.
-    Returns a dict of `(P,)` arrays: success (bool), steps (int32), final_distance (float32).
-    """
-    n = start.shape[0]
-
-    def load(episode):
-        ep = jnp.clip(episode, 0, n - 1)
-        return jax.vmap(reset_to, in_axes=(None, 0, 0, 0))(env_params, start[ep], goal[ep],
-                                                           limit[ep])[1]
-
-    order = queue_order(limit)
-    pool = Pool.start(order, slots)
-    out = {"success": jnp.zeros(n, bool), "steps": jnp.zeros(n, jnp.int32),
-           "final_distance": jnp.zeros(n, jnp.float32)}
-    step = jax.vmap(WayFinderEnv.transition, in_axes=(0, 0, None))
-
-    def body(carry):
-        st, pool, out = carry
-        action = low_level_actions(policy, env_params, st)
-        st, _, terminated, truncated, _ = step(st, action, env_params)
-        done = (terminated | truncated) & pool.active
-        dist = jnp.linalg.norm(env_params.state_xy[st.state] - st.goal, axis=-1)
-        out = pool.scatter(out, done, {"success": terminated, "steps": st.time,
-                                       "final_distance": dist})
-        pool, loaded = pool.refill(order, done)
-        return tree_where(loaded, load(pool.episode), st), pool, out
-
-    *_, out = jax.lax.while_loop(lambda c: c[1].active.any(), body,
-                                 (load(pool.episode), pool, out))
-    return out
+STORE_FORMAT = 2
+"""Format 2: one line per low-level episode, `{"format", "policy", "preset", "cache",
+"limit", "record"}` (`record` an `EpisodeRecord.to_json()`). Format 1 files (one 14-key
+outcome object a line, no trajectory) are refused with a message."""
+STORE_FIELDS = ("policy", "preset", "cache", "limit")
+"""The key fields a store line adds to its record's (`store_key`)."""
+LOW_LEVEL_FIELDS = {"backend": "none", "model": None, "observed": "none", "ablation": "none",
+                    "image_size": 0, "high_level": "none", "low_level_success": None,
+                    "low_level_steps": None}
+"""What a low-level record holds where a WayFinder record names its high level."""
 
 
 def summarize(success, optimal) -> dict:
@@ -102,64 +88,114 @@ def path_key(records: PathRecords, i: int) -> str:
             f"{records.goal_x[i]},{records.goal_y[i]}")
 
 
-STORE_KEY = ("policy", "map", "map_sha256", "region", "preset", "cache", "split",
-             "high_level", "multiplier", "limit", "path")
-"""The fields of an outcome record that identify it (`OutcomeStore` keys): everything the
-outcome depends on (the low level's digest, the map's content and region, the sensor
-preset, the build of the grid cache it was flown on (`Grid.build_stamp`), the start, goal
-and step limit); lines written before a field existed never match."""
+@dataclass(frozen=True)
+class RecordMaker:
+    """The `EpisodeRecord`s of one flight over `records` from the loop's `Outcomes`: `base`
+    the fields every record shares, `indices` int `(P,)` each path's index in the whole
+    path set, `state_xy` float32 `(N, 2)` the grid's state positions."""
+
+    base: dict
+    records: PathRecords
+    indices: np.ndarray
+    state_xy: np.ndarray
+
+    def make(self, out: Outcomes, new: np.ndarray, queries=None,
+             low_level: list[EpisodeRecord] | None = None) -> list[EpisodeRecord]:
+        """The records of the episodes `new` (positions in `records`): `queries[i]` the
+        queries of episode i (none without), `low_level[i]` the low level alone on it."""
+        # whole arrays to the host, then indexed there: a device gather with `new`'s
+        # ever-changing length would compile a program per length
+        traj, events = np.asarray(out.trajectory)[new], np.asarray(out.events)[new]
+        success, steps = np.asarray(out.success)[new], np.asarray(out.steps)[new]
+        final = np.asarray(out.final_distance)[new]
+        return [self._record(int(i), bool(success[j]), int(steps[j]), float(final[j]),
+                             traj[j], events[j], [] if queries is None else queries[i],
+                             None if low_level is None else low_level[i])
+                for j, i in enumerate(new)]
+
+    def _record(self, i: int, success: bool, k: int, final: float, states, events, queries,
+                low: EpisodeRecord | None) -> EpisodeRecord:
+        r = self.records
+        ev = [[int(t), "trigger" if e == EVENT_TRIGGER else "waypoint_reached"]
+              for t, e in enumerate(events[:k + 1]) if e in (EVENT_TRIGGER,
+                                                             EVENT_WAYPOINT_REACHED)]
+        fields = {"index": int(self.indices[i]), "path": path_key(r, i),
+                  "start": [int(r.start_x[i]), int(r.start_y[i]), int(r.start_heading[i])],
+                  "goal": [int(r.goal_x[i]), int(r.goal_y[i])],
+                  "optimal": int(r.optimal[i]), "success": success, "steps": k,
+                  "final_distance": round(final, 3),
+                  "trajectory": poses_of_states(self.state_xy, states[:k + 1]).astype(int)
+                  .tolist(), "events": ev, "queries": queries,
+                  "waypoints": [q.waypoint for q in queries if q.decision == "accepted"],
+                  "low_level_success": None, "low_level_steps": None, **self.base}
+        if low is not None:
+            fields.update(low_level_success=low.success, low_level_steps=low.steps)
+        return EpisodeRecord(**fields)
 
 
-def store_key(record: dict) -> tuple:
-    """The lookup key of an outcome record (the region list becomes a tuple)."""
-    return tuple(tuple(record[k]) if k == "region" else record[k] for k in STORE_KEY)
+def store_key(fields: dict, record: dict) -> tuple:
+    """The lookup key of a stored low-level episode: `STORE_FIELDS` of its line, then its
+    record's key (map, map sha256, region, path), split, high level and multiplier
+    (`record`: an `EpisodeRecord`'s fields, `vars(record)`, or those of one to fly)."""
+    return (*(fields[k] for k in STORE_FIELDS), record["map"], record["map_sha256"],
+            tuple(record["region"]), record["path"], record["split"], record["high_level"],
+            record["multiplier"])
+
+
+_SHA = len(STORE_FIELDS) + 1
+"""The map sha256's position in a `store_key`."""
 
 
 @dataclass
-class OutcomeStore:
-    """Append-only JSONL of episode outcomes; one line per episode with its lookup key
-    (`STORE_KEY`). Lines written before a key field existed are never matched."""
+class LowLevelStore:
+    """Append-only JSONL of low-level episodes (`STORE_FORMAT`), each with its lookup key
+    (`store_key`): everything its outcome depends on."""
 
     path: Path
 
-    def load(self) -> dict[tuple, dict]:
-        """Key -> outcome of every whole line. A torn line, a line of an older format (a key
-        field missing) or one whose outcome is not `success` (bool), `steps` (int) and
-        `final_distance` (number) is skipped, and flown again; a warning counts the
-        malformed ones."""
-        found: dict[tuple, dict] = {}
+    def load(self) -> dict[tuple, EpisodeRecord]:
+        """Key -> record of every whole line. A torn line is skipped; a line whose record
+        `EpisodeRecord.from_json` refuses (or with negative steps) is skipped and flown again,
+        with one warning counting them; a format 1 file is refused (ValueError naming it)."""
+        found: dict[tuple, EpisodeRecord] = {}
         if not self.path.exists():
             return found
         bad = 0
         for line in self.path.read_text(errors="replace").splitlines():
             try:
-                rec = json.loads(line)
-                key = store_key(rec)
+                entry = json.loads(line)
+            except ValueError:
+                continue  # a torn last line from an interrupted run
+            self._check_format(entry)
+            try:
+                record = EpisodeRecord.from_json(entry["record"])
+                if record.steps < 0:
+                    raise ValueError("negative steps")
+                found[store_key(entry, vars(record))] = record
             except (ValueError, KeyError, TypeError):
-                continue  # a torn last line from an interrupted run, or an older format
-            if valid_outcome(rec):
-                found[key] = rec
-            else:
                 bad += 1
         if bad:
-            warnings.warn(f"{self.path}: {bad} outcome lines are malformed (success not a "
+            warnings.warn(f"{self.path}: {bad} low-level lines are malformed (success not a "
                           f"bool, steps not an integer...); those episodes are flown again",
                           stacklevel=2)
         return found
 
-    def append(self, records: list[dict]) -> None:
+    def _check_format(self, entry) -> None:
+        if isinstance(entry, dict) and entry.get("format") == STORE_FORMAT:
+            return
+        raise ValueError(f"{self.path} is not a low-level store of format {STORE_FORMAT} "
+                         f"(an outcome store of an older wayfinder: one outcome a line, no "
+                         f"trajectory); delete it or pass another --store, and the low level "
+                         f"is flown again")
+
+    def append(self, entries: list[tuple[dict, EpisodeRecord]]) -> None:
+        """Append `(STORE_FIELDS values, record)` pairs, one line each."""
         self.path.parent.mkdir(parents=True, exist_ok=True)
         with open(self.path, "a") as f:
-            f.write("".join(json.dumps(r, sort_keys=True) + "\n" for r in records))
+            f.write("".join(json.dumps({"format": STORE_FORMAT, **fields,
+                                        "record": record.to_json()}, sort_keys=True) + "\n"
+                            for fields, record in entries))
             f.flush()
-
-
-def valid_outcome(rec: dict) -> bool:
-    """Whether an outcome record's own values are usable (not only its key)."""
-    return (isinstance(rec.get("success"), bool)
-            and isinstance(rec.get("steps"), int) and not isinstance(rec.get("steps"), bool)
-            and rec["steps"] >= 0
-            and isinstance(rec.get("final_distance"), int | float))
 
 
 def policy_digest(policy: LowLevel) -> str:
@@ -174,66 +210,86 @@ def policy_digest(policy: LowLevel) -> str:
     return h.hexdigest()[:16]
 
 
-def _warn_other_map_versions(known: dict[tuple, dict], todo: list[dict],
-                             store: OutcomeStore) -> None:
-    """One warning when outcomes of the `todo` records are stored under another map sha256
+def _warn_other_map_versions(known: dict[tuple, EpisodeRecord], wanted: list[tuple],
+                             store: LowLevelStore, map_name: str) -> None:
+    """One warning when outcomes of the `wanted` keys are stored under another map sha256
     (the map was regenerated or edited; every other key field equal): not reused."""
-    sha = STORE_KEY.index("map_sha256")
-    drop = lambda key: key[:sha] + key[sha + 1:]
+    drop = lambda key: key[:_SHA] + key[_SHA + 1:]
     other: dict[tuple, set[str]] = {}
     for key in known:
-        other.setdefault(drop(key), set()).add(key[sha])
-    stale = sorted({h for w in todo for h in other.get(drop(store_key(w)), ())})
+        other.setdefault(drop(key), set()).add(key[_SHA])
+    stale = sorted({h for w in wanted for h in other.get(drop(w), ())})
     if stale:
         warnings.warn(
-            f"outcome store {store.path}: outcomes of map {todo[0]['map']!r} stored under map "
+            f"outcome store {store.path}: outcomes of map {map_name!r} stored under map "
             f"sha256 {', '.join(h[:12] for h in stale)} do not match the current map sha256 "
-            f"{todo[0]['map_sha256'][:12]}; flying those paths again", stacklevel=3)
+            f"{wanted[0][_SHA][:12]}; flying those paths again", stacklevel=3)
+
+
+def low_level_maker(policy: LowLevel, grid, records: PathRecords, *, map_name: str,
+                    split: str, multiplier: float) -> RecordMaker:
+    """The `RecordMaker` of the low level `policy` alone on every path of `records`."""
+    base = {**LOW_LEVEL_FIELDS, "map": map_name, "map_sha256": grid.map_sha256,
+            "region": [int(v) for v in grid.region.bounds], "split": split,
+            "low_level": low_level_name(policy), "multiplier": multiplier}
+    return RecordMaker(base, records, np.arange(len(records)), np.asarray(grid.state_xy()))
+
+
+def fly_records(policy: LowLevel, env_params: EnvParams, grid, maker: RecordMaker,
+                todo: np.ndarray, slots: int) -> list[EpisodeRecord]:
+    """The low level alone on the paths `todo` `(K,)` of `maker.records` (`fly_low_level`
+    on `grid`, whose arrays `env_params` holds; padded to `padded_count`: one compiled
+    program for nearby counts): their records, in `todo` order."""
+    records = maker.records.take(todo)
+    start = grid.states_of(records.start_x, records.start_y, records.start_heading)
+    goal = np.stack([records.goal_x, records.goal_y], 1).astype(np.float32)
+    limit = step_limit(records.optimal, maker.base["multiplier"]).astype(np.int32)
+    size = padded_count(len(todo))
+    episodes = Episodes.make(*pad_episodes(start, goal, limit, size))
+    out = jax.device_get(fly_low_level(policy, env_params, episodes, min(slots, size)))
+    return RecordMaker(maker.base, records, maker.indices[todo], maker.state_xy).make(
+        out, np.arange(len(todo)))
 
 
 def evaluate_records(policy: LowLevel, env_params: EnvParams, grid, records: PathRecords, *,
-                     map_name: str, split: str, high_level: str = "none",
-                     store: OutcomeStore | None = None, slots: int = EVAL_SLOTS,
-                     multiplier: float = EVAL_MULTIPLIER) -> dict:
-    """Evaluate the low level `policy` on every path of `records`, reusing stored outcomes.
+                     map_name: str, split: str, store: LowLevelStore | None = None,
+                     slots: int = EVAL_SLOTS, multiplier: float = EVAL_MULTIPLIER) -> dict:
+    """Evaluate the low level `policy` on every path of `records`, reusing stored episodes.
 
-    `grid` is the `Grid` whose arrays `env_params` holds (its `map_sha256`, `region` and
-    `build_stamp` key the store). Returns `summarize(...)` plus `wall_s`, `reused` and the
-    per-episode `outcomes` (in `records` order).
+    `grid` is the `Grid` whose arrays `env_params` holds (its `map_sha256`, `region`, preset
+    and `build_stamp` key the store). Returns `summarize(...)` plus `wall_s`, `reused` and
+    `records`: one low-level `EpisodeRecord` per path, in `records` order.
     """
     t0 = time.perf_counter()
     known = store.load() if store is not None else {}
-    base = {"policy": policy_digest(policy), "map": map_name, "map_sha256": grid.map_sha256,
-            "region": [int(v) for v in grid.region.bounds],
-            "preset": grid.preset.name, "cache": grid.build_stamp, "split": split,
-            "high_level": high_level, "multiplier": multiplier}
-    keys = [path_key(records, i) for i in range(len(records))]
+    maker = low_level_maker(policy, grid, records, map_name=map_name, split=split,
+                            multiplier=multiplier)
     limits = step_limit(records.optimal, multiplier)
-    wanted = [{**base, "limit": int(limit), "path": k} for k, limit in zip(keys, limits,
-                                                                           strict=True)]
-    todo = [i for i, w in enumerate(wanted) if store_key(w) not in known]
-    if todo and store is not None:
-        _warn_other_map_versions(known, [wanted[i] for i in todo], store)
-    fresh: dict[int, dict] = {}
-    if todo:
-        idx = np.asarray(todo)
-        start = grid.states_of(records.start_x[idx], records.start_y[idx],
-                               records.start_heading[idx])
-        goal = np.stack([records.goal_x[idx], records.goal_y[idx]], 1).astype(np.float32)
-        size = padded_count(len(idx))  # one compiled program for nearby counts
-        start, goal, limit = pad_episodes(start, goal, limits[idx].astype(np.int32), size)
-        out = jax.device_get(run_episodes(policy, env_params, jnp.asarray(start),
-                                          jnp.asarray(goal), jnp.asarray(limit),
-                                          slots=min(slots, size)))
-        for j, i in enumerate(idx):
-            fresh[int(i)] = {**wanted[i], "optimal": int(records.optimal[i]),
-                             "success": bool(out["success"][j]),
-                             "steps": int(out["steps"][j]),
-                             "final_distance": round(float(out["final_distance"][j]), 3)}
+    fields = [{"policy": policy_digest(policy), "preset": grid.preset.name,
+               "cache": grid.build_stamp, "limit": int(limit)} for limit in limits]
+    keys = [store_key(f, {**maker.base, "path": path_key(records, i)})
+            for i, f in enumerate(fields)]
+    todo = np.asarray([i for i, k in enumerate(keys) if k not in known], np.int64)
+    flown: dict[int, EpisodeRecord] = {}
+    if todo.size:
         if store is not None:
-            store.append(list(fresh.values()))
-    outcomes = [fresh.get(i) or known[store_key(w)] for i, w in enumerate(wanted)]
-    result = summarize([o["success"] for o in outcomes], [o["optimal"] for o in outcomes])
+            _warn_other_map_versions(known, [keys[i] for i in todo], store, map_name)
+        flown = dict(zip(todo.tolist(), fly_records(policy, env_params, grid, maker, todo,
+                                                    slots), strict=True))
+        if store is not None:
+            store.append([(fields[i], r) for i, r in flown.items()])
+    result_records = [flown.get(i) or known[k] for i, k in enumerate(keys)]
+    result = summarize([r.success for r in result_records],
+                       [r.optimal for r in result_records])
     result.update(wall_s=time.perf_counter() - t0, reused=len(keys) - len(todo),
-                  outcomes=outcomes)
+                  records=result_records)
     return result
+
+
+def fly_episodes(policy: LowLevel, env_params: EnvParams, start, goal, limit,
+                 slots: int = EVAL_SLOTS) -> Outcomes:
+    """The low level `policy` alone on the episodes start int32 `(P,)` (states), goal
+    float32 `(P, 2)`, limit int32 `(P,)` (step limits), `slots` at a time: their
+    `Outcomes` `(P,)` on the device (`rollout.fly_low_level`; no records, e.g. for training
+    validation)."""
+    return fly_low_level(policy, env_params, Episodes.make(start, goal, limit), slots)

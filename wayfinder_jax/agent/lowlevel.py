@@ -3,8 +3,8 @@
     policy = load_low_level_policy("dqn")     # or "greedy"; or load_policy(...) / GreedyPolicy()
     action = low_level_actions(policy, env_params, env_states)    # int32 (B,)
 
-Both the low-level evaluation (`agent.evaluate.run_episodes`) and the closed loop
-(`closedloop.rollout.advance`) act through `low_level_actions`; it dispatches on the
+The one device loop (`closedloop.rollout.advance`: WayFinder, and with the trigger off the
+low level's evaluation) acts through `low_level_actions`; it dispatches on the
 policy's Python type at trace time, so each kind compiles to its own program:
 
 - `Policy` (the DQN): the observation of the frame history from the cache

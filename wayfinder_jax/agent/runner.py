@@ -50,7 +50,7 @@ from wayfinder_jax.agent.checkpoint import (
     start_run_dir,
 )
 from wayfinder_jax.agent.curriculum import BestKeeper, Curriculum, advance_on_validation
-from wayfinder_jax.agent.evaluate import run_episodes
+from wayfinder_jax.agent.evaluate import fly_episodes
 from wayfinder_jax.agent.learning_curve import plot_curve
 from wayfinder_jax.agent.policy import Policy, policy_bytes
 from wayfinder_jax.agent.train import RunnerState, TrainFunctions, make_train
@@ -200,9 +200,9 @@ class TrainingRun:
             return None
         successes, optimals, per_layout = [], [], {}
         for val in sets:
-            out = run_episodes(self.policy(params), val.params, val.start, val.goal, val.limit,
+            out = fly_episodes(self.policy(params), val.params, val.start, val.goal, val.limit,
                                slots=min(256, len(val.optimal)))
-            successes.append(np.asarray(out["success"]))
+            successes.append(np.asarray(out.success))
             optimals.append(val.optimal)
             per_layout[val.name] = float(successes[-1].mean())
         success, optimal = np.concatenate(successes), np.concatenate(optimals)

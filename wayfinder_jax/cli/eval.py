@@ -60,7 +60,7 @@ def add_eval_arguments(p, *, suite: bool = False) -> None:
                         "; with --high-level none several files (one per seed) are each "
                         "flown and then summarised as a mean with its interval over seeds"))
     p.add_argument("--paths", help="path-set .npz to use instead of the committed split")
-    p.add_argument("--store", help="low-level outcome JSONL (default: in the cache dir)")
+    p.add_argument("--store", help="low-level episodes JSONL (default: in the cache dir)")
     p.add_argument("--slots", type=positive_int, default=DEFAULTS.slots,
                    help="episodes run at once")
     if not suite:

@@ -1,6 +1,7 @@
 """The host half of the closed loop: queries for the waiting episodes, answers back.
 
-    results = run_wayfinder(policy, env_params, grid, records, PlannerClient(), config)
+    results = run_wayfinder(policy, env_params, grid, records, PlannerClient(), config,
+                            Flight(world=world))
 
 The device loop (`rollout.advance`) steps every episode until enough of them wait; the
 host then builds each waiting episode's state map and prompt (`QueryContext` included),
@@ -20,18 +21,17 @@ import hashlib
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import replace
+from dataclasses import dataclass, replace
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wayfinder_jax.agent.evaluate import path_key
+from wayfinder_jax.agent.evaluate import RecordMaker, path_key
 from wayfinder_jax.agent.lowlevel import low_level_name
 from wayfinder_jax.closedloop.records import AbandonedEpisode, EpisodeRecord, QueryRecord
 from wayfinder_jax.closedloop.rollout import (
-    EVENT_TRIGGER,
-    EVENT_WAYPOINT_REACHED,
     Episodes,
     advance,
     apply_answers,
@@ -132,134 +132,171 @@ def reask_prompt(prompt: str, result: dict) -> str:
             f"different waypoint in the required format.")
 
 
+@dataclass(frozen=True)
+class Flight:
+    """How one `run_wayfinder` call names and reports its episodes.
+
+    `world`: the grid's `Map` (it names the records' map; needed for `observed="full"`).
+    `indices` int `(P,)`: each path's index in the whole path set (default 0..P-1).
+    `low_level`: the low level alone on the same paths, one `EpisodeRecord` per path (the
+    records' `low_level_*`; None without). `split`, `high_level`: what the records say.
+    `on_episode(record)` hears of each episode as it ends; `on_state_map(sha256, png)` of
+    every state map sent. `query_budget`: the most queries to send (None: no limit).
+    `final_maps` adds each episode's final ray-traced map (`record.final_map`); it needs
+    every episode in its own slot."""
+
+    world: Any = None
+    indices: Any = None
+    low_level: list[EpisodeRecord] | None = None
+    split: str | None = None
+    high_level: str | None = None
+    on_episode: Callable[[EpisodeRecord], None] | None = None
+    on_state_map: Callable[[str, bytes], None] | None = None
+    query_budget: int | None = None
+    show_progress: bool = True
+    label: str = "wayfinder"
+    final_maps: bool = False
+
+
 def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, client,
-                  config: WayFinderConfig = DEFAULTS, *, world=None,
-                  indices=None, low_level=None, split: str | None = None,
-                  high_level: str | None = None,
-                  on_episode: Callable[[EpisodeRecord], None] | None = None,
-                  on_state_map: Callable[[str, bytes], None] | None = None,
-                  query_budget: int | None = None,
-                  show_progress: bool = True, label: str = "wayfinder",
-                  final_maps: bool = False) -> list[EpisodeRecord]:
+                  config: WayFinderConfig = DEFAULTS,
+                  flight: Flight = Flight()) -> list[EpisodeRecord]:
     """Fly every path of `records` with WayFinder (the low level `policy`, a DQN `Policy` or
     `GreedyPolicy`, + `client`) and return one `EpisodeRecord` per episode, in `records`
-    order.
+    order. `env_params` must hold `grid`'s arrays; `flight` says how the episodes are named
+    and reported (`Flight`).
 
-    `indices` int `(P,)`: each path's index in the whole path set (default 0..P-1);
-    `low_level` `(success bool (P,), steps int (P,))`: the low level alone on the same
-    paths (the records' `low_level_*`; None without). `world` (the grid's `Map`; it names
-    the records' map) is needed for `observed="full"`; `env_params` must hold `grid`'s
-    arrays. `on_state_map(sha256, png)` hears of every state map sent (the run directory
-    keeps them for `wayfinder report`). `query_budget`: the most queries to send (None: no
-    limit); the loop raises `QueryBudgetReached` before a round that would go over it (a
-    round is never cut, so the outcomes are those of an unlimited run up to there).
-    `final_maps` adds each episode's final ray-traced map (`record.final_map`); it
-    needs every episode in its own slot. Raises LoopAborted on a fatal client error after
-    every finished episode has gone to `on_episode`; both errors carry the queries of the
-    episodes left in flight (`abandoned`).
+    The loop raises `QueryBudgetReached` before a round that would go over
+    `flight.query_budget` (a round is never cut, so the outcomes are those of an unlimited
+    run up to there), and LoopAborted on a fatal client error, each after every finished
+    episode has gone to `on_episode`; both errors carry the queries of the episodes left in
+    flight (`abandoned`).
     """
-    region = grid.region
-    origin, bounds = region.origin, region.bounds
-    observed = config.effective_observed
-    truth = None
-    if observed == "full":
-        if world is None:
-            raise ValueError("observed='full' needs the map (world=) for the ground truth")
-        truth = ground_truth_region(world, region)
-    st = config.loop_statics(grid)
     n = len(records)
-    if final_maps and (n > config.slots or observed != "partial"):
+    observed = config.effective_observed
+    if flight.final_maps and (n > config.slots or observed != "partial"):
         raise ValueError("final_maps needs a partially observed map and at most `slots` "
                          f"episodes (got {n} episodes, {config.slots} slots, {observed} map)")
-    indices = np.arange(n) if indices is None else np.asarray(indices)
-    start = grid.states_of(records.start_x, records.start_y, records.start_heading)
-    goal = np.stack([records.goal_x, records.goal_y], 1).astype(np.float32)
-    limit = step_limit(records.optimal, config.multiplier).astype(np.int32)
-    size = n if final_maps else padded_count(n)  # final maps: each episode its own slot
-    episodes = Episodes.make(*pad_episodes(start, goal, limit, size))
+    truth = _ground_truth(observed, grid, flight.world)
+    st = config.loop_statics(grid)
+    episodes = _episodes(grid, records, config.multiplier,
+                         n if flight.final_maps else padded_count(n))  # final maps: own slots
     n_dev = jax.local_device_count()
-    pool_size = -(-min(config.slots, size) // n_dev) * n_dev  # a multiple of the devices
+    pool_size = -(-min(config.slots, episodes.size) // n_dev) * n_dev  # a multiple of devices
     env_params, policy = replicate((env_params, policy))  # read by every slot
     slots, out = init_loop(st, env_params, episodes, pool_size)
-    slots = shard_tree(slots)
+    indices = np.arange(n) if flight.indices is None else np.asarray(flight.indices)
     state_xy = np.asarray(grid.state_xy())
-    results: list[EpisodeRecord | None] = [None] * n
-    reported = np.zeros(n, bool)
-    base = {"backend": getattr(client, "backend", type(client).__name__),
-            "model": getattr(client, "model", None), "observed": observed,
-            "ablation": config.ablation, "multiplier": config.multiplier,
-            "image_size": config.image_size, "region": list(bounds),
-            "map": world.name if world is not None else grid.map_name,
-            "map_sha256": grid.map_sha256, "split": split, "high_level": high_level,
-            "low_level": low_level_name(policy)}
-
-    def finish(done: np.ndarray, o) -> None:
-        new = np.flatnonzero(done[:n] & ~reported)  # padding episodes are not reported
-        if not new.size:
-            return
-        # whole arrays to the host, then indexed there: a device gather with `new`'s
-        # ever-changing length would compile a program per length
-        traj, events = np.asarray(o.trajectory)[new], np.asarray(o.events)[new]
-        success, steps = np.asarray(o.success)[new], np.asarray(o.steps)[new]
-        final = np.asarray(o.final_distance)[new]
-        for j, i in enumerate(new):
-            k = int(steps[j])
-            ev = [[int(t), "trigger" if e == EVENT_TRIGGER else "waypoint_reached"]
-                  for t, e in enumerate(events[j][:k + 1]) if e in (EVENT_TRIGGER,
-                                                                    EVENT_WAYPOINT_REACHED)]
-            results[i] = EpisodeRecord(
-                **base, index=int(indices[i]), path=path_key(records, i),
-                start=[int(records.start_x[i]), int(records.start_y[i]),
-                       int(records.start_heading[i])],
-                goal=[int(records.goal_x[i]), int(records.goal_y[i])],
-                optimal=int(records.optimal[i]), success=bool(success[j]), steps=k,
-                final_distance=round(float(final[j]), 3),
-                trajectory=poses_of_states(state_xy, traj[j][:k + 1]).astype(int).tolist(),
-                events=ev, queries=host.queries[i],
-                waypoints=[q.waypoint for q in host.queries[i] if q.decision == "accepted"],
-                low_level_success=None if low_level is None else bool(low_level[0][i]),
-                low_level_steps=None if low_level is None else int(low_level[1][i]))
-            if on_episode is not None:
-                on_episode(results[i])
-        reported[new] = True
-        bar.update(len(new))
-
-    with Progress(n, label, unit="episodes", enabled=show_progress) as bar, \
+    maker = RecordMaker(_record_base(client, config, grid, flight, policy), records, indices,
+                        state_xy)
+    finished = _Finished(maker, flight, min(n, pool_size))
+    with Progress(n, flight.label, unit="episodes", enabled=flight.show_progress) as bar, \
             ThreadPoolExecutor(max_workers=max(1, config.max_in_flight)) as pool:
-        host = _HostRound(client, config, records, state_xy, truth, origin, bounds, pool,
-                          on_state_map, query_budget)
-        while True:
-            slots, out, _ = advance(policy, env_params, episodes, slots, out, st)
-            finish(np.asarray(out.done), out)
-            waiting = np.flatnonzero(np.asarray(slots.waiting))
-            if not waiting.size:
-                if not np.asarray(slots.pool.active).any():
-                    break
-                continue  # max_iterations reached
-            try:
-                accept, waypoint, left = host.answer(waiting, slots, out)
-            except (QueryBudgetReached, LoopAborted) as err:
-                err.abandoned = [AbandonedEpisode(
-                    base["map"], path_key(records, i), int(indices[i]), base["backend"],
-                    base["model"], host.queries[i])
-                    for i in range(n) if not reported[i] and host.queries[i]]
-                err.in_flight = min(n, pool_size)
-                raise
-            b = int(slots.waiting.shape[0])
-            acc = np.zeros(b, bool)
-            acc[waiting] = accept
-            wp = np.zeros((b, 2), np.float32)
-            wp[waiting] = waypoint
-            budget = np.asarray(slots.queries_left).copy()
-            budget[waiting] = left
-            slots = apply_answers(env_params, slots, jnp.asarray(acc), jnp.asarray(wp),
-                                  jnp.asarray(budget))
-            slots = shard_tree(slots)  # laid out as in the first round: `advance` compiles once
-    if final_maps:  # episode order[b] ran, alone, in slot b
+        host = _HostRound(client, config, records, state_xy, truth, grid.region.origin,
+                          grid.region.bounds, pool, flight.on_state_map, flight.query_budget)
+        slots = _fly(policy, env_params, episodes, shard_tree(slots), out, st, host,
+                     finished, bar)
+    if flight.final_maps:  # episode order[b] ran, alone, in slot b
         maps = np.asarray(slots.global_map)
         for b, i in enumerate(np.asarray(episodes.order)[:n]):
-            results[i] = replace(results[i], final_map=maps[b])
-    return results  # type: ignore[return-value]
+            finished.results[i] = replace(finished.results[i], final_map=maps[b])
+    return finished.results  # type: ignore[return-value]
+
+
+def _ground_truth(observed: str, grid, world) -> np.ndarray | None:
+    """The fully observed map of `grid`'s region (`observed="full"`), else None."""
+    if observed != "full":
+        return None
+    if world is None:
+        raise ValueError("observed='full' needs the map (world=) for the ground truth")
+    return ground_truth_region(world, grid.region)
+
+
+def _episodes(grid, records: PathRecords, multiplier: float, size: int) -> Episodes:
+    """The device episodes of `records`, padded to `size` (`pad_episodes`)."""
+    start = grid.states_of(records.start_x, records.start_y, records.start_heading)
+    goal = np.stack([records.goal_x, records.goal_y], 1).astype(np.float32)
+    limit = step_limit(records.optimal, multiplier).astype(np.int32)
+    return Episodes.make(*pad_episodes(start, goal, limit, size))
+
+
+def _record_base(client, config: WayFinderConfig, grid, flight: Flight, policy) -> dict:
+    """The `EpisodeRecord` fields every episode of one `run_wayfinder` call shares."""
+    return {"backend": getattr(client, "backend", type(client).__name__),
+            "model": getattr(client, "model", None), "observed": config.effective_observed,
+            "ablation": config.ablation, "multiplier": config.multiplier,
+            "image_size": config.image_size, "region": list(grid.region.bounds),
+            "map": flight.world.name if flight.world is not None else grid.map_name,
+            "map_sha256": grid.map_sha256, "split": flight.split,
+            "high_level": flight.high_level, "low_level": low_level_name(policy)}
+
+
+class _Finished:
+    """The episodes of one call that have ended: their records (None while in flight),
+    each handed to `flight.on_episode` once; `in_flight` how many fly at once."""
+
+    def __init__(self, maker: RecordMaker, flight: Flight, in_flight: int):
+        self.maker, self.flight, self.in_flight = maker, flight, in_flight
+        n = len(maker.records)
+        self.results: list[EpisodeRecord | None] = [None] * n
+        self.reported = np.zeros(n, bool)
+
+    def take(self, out, queries: list, bar: Progress) -> None:
+        """Record every episode `out` says is done and was not reported yet (padding
+        episodes are not reported)."""
+        n = len(self.results)
+        new = np.flatnonzero(np.asarray(out.done)[:n] & ~self.reported)
+        if not new.size:
+            return
+        for i, record in zip(new, self.maker.make(out, new, queries, self.flight.low_level),
+                             strict=True):
+            self.results[i] = record
+            if self.flight.on_episode is not None:
+                self.flight.on_episode(record)
+        self.reported[new] = True
+        bar.update(len(new))
+
+    def abandoned(self, queries: list) -> list[AbandonedEpisode]:
+        """The answered queries of the episodes still in flight."""
+        base, records = self.maker.base, self.maker.records
+        return [AbandonedEpisode(base["map"], path_key(records, i), int(self.maker.indices[i]),
+                                 base["backend"], base["model"], queries[i])
+                for i in range(len(self.results)) if not self.reported[i] and queries[i]]
+
+
+def _fly(policy, env_params: EnvParams, episodes: Episodes, slots, out, st, host: _HostRound,
+         finished: _Finished, bar: Progress):
+    """Rounds of `advance` and answers until no slot can move; the last slots."""
+    while True:
+        slots, out, _ = advance(policy, env_params, episodes, slots, out, st)
+        finished.take(out, host.queries, bar)
+        waiting = np.flatnonzero(np.asarray(slots.waiting))
+        if not waiting.size:
+            if not np.asarray(slots.pool.active).any():
+                return slots
+            continue  # max_iterations reached
+        try:
+            accept, waypoint, left = host.answer(waiting, slots, out)
+        except (QueryBudgetReached, LoopAborted) as err:
+            err.abandoned = finished.abandoned(host.queries)
+            err.in_flight = finished.in_flight
+            raise
+        slots = _answer(env_params, slots, waiting, accept, waypoint, left)
+
+
+def _answer(env_params: EnvParams, slots, waiting: np.ndarray, accept, waypoint, left):
+    """`apply_answers` with the answers `(W,)` of the slots `waiting` spread over every
+    slot, laid out as in the first round (so `advance` compiles once)."""
+    b = int(slots.waiting.shape[0])
+    acc = np.zeros(b, bool)
+    acc[waiting] = accept
+    wp = np.zeros((b, 2), np.float32)
+    wp[waiting] = waypoint
+    budget = np.asarray(slots.queries_left).copy()
+    budget[waiting] = left
+    slots = apply_answers(env_params, slots, jnp.asarray(acc), jnp.asarray(wp),
+                          jnp.asarray(budget))
+    return shard_tree(slots)
 
 
 @jax.jit

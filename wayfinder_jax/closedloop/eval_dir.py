@@ -5,7 +5,8 @@
     RUN/abandoned.jsonl   one `AbandonedEpisode.to_json()` line per episode a stop left in
                           flight: its answered queries, in the accounting though it is flown
                           again on resume
-    RUN/low_level.json    per map, path key -> the low level's success on every path considered
+    RUN/low_level_episodes.jsonl  one low-level `EpisodeRecord.to_json()` line (queries
+                          empty) per path considered: the low level alone on it
     RUN/summary.json      the table rows, per-map summaries, `accounting` (what the queries
                           cost per map, model and server) and `stopped` (a query budget's
                           stop, or null); rewritten by each command
@@ -36,7 +37,10 @@ from wayfinder_jax.rundir import lock_run_dir, refuse_other_run, usable_run_dir,
 EPISODES_FILE = "episodes.jsonl"
 ABANDONED_FILE = "abandoned.jsonl"
 CONFIG_FILE = "config.json"
-LOW_LEVEL_FILE = "low_level.json"
+LOW_LEVEL_FILE = "low_level_episodes.jsonl"
+OLD_LOW_LEVEL_FILE = "low_level.json"
+"""The low level's successes (path -> bool) in the run directories of older versions:
+refused (`refuse_old_low_level`), as they hold no steps or trajectories."""
 SUMMARY_FILE = "summary.json"
 STATE_MAPS_DIR = "state_maps"
 ROW_FIELDS = ("label", "map", "observed", "ablation", "summary")
@@ -60,6 +64,7 @@ class RunLog:
     def __init__(self, directory: str | os.PathLike, config: dict):
         self.dir = usable_run_dir(Path(directory))
         refuse_other_run(self.dir, "eval")
+        refuse_old_low_level(self.dir)
         lock_run_dir(self.dir)
         self.episodes_path = self.dir / EPISODES_FILE
         config_path = self.dir / CONFIG_FILE
@@ -225,30 +230,37 @@ def json_lines(path: Path, parse, what: str, kind: str, *, repair: bool = False)
     return parsed
 
 
-def read_low_level_outcomes(out: Path) -> dict[str, dict[str, bool]]:
-    """Per map, path key -> low-level success ({} without `low_level.json`); ValueError
-    naming the file when it is not that."""
-    path = Path(out) / LOW_LEVEL_FILE
-    if not path.exists():
-        return {}
-    try:
-        data = json.loads(path.read_text())
-    except ValueError as err:
-        raise ValueError(f"{path} is not JSON ({err}); delete it and rerun the command to "
-                         f"fly the low level again") from err
-    if not isinstance(data, dict) or not all(
-            isinstance(v, dict) and all(isinstance(s, bool) for s in v.values())
-            for v in data.values()):
-        raise ValueError(f"{path} is not a map -> {{path: success}} object; delete it and "
-                         f"rerun the command to fly the low level again")
-    return data
+def refuse_old_low_level(out: Path) -> None:
+    """ValueError when `out` holds an older version's `OLD_LOW_LEVEL_FILE`, saying what to
+    do: its low-level outcomes are successes only, so they are flown again."""
+    old = Path(out) / OLD_LOW_LEVEL_FILE
+    if old.exists():
+        raise ValueError(f"{old} holds the low-level outcomes of an older wayfinder (a success "
+                         f"per path, no steps or trajectory); delete it and rerun the run's "
+                         f"command for each of its maps (the low level is flown again, or "
+                         f"read from the outcome store, into {LOW_LEVEL_FILE}), or pass "
+                         f"another --out")
 
 
-def add_low_level_outcomes(out: Path, name: str, outcomes: dict[str, bool]) -> None:
-    """Merge one map's low-level outcomes into `low_level.json` (`write_atomic`)."""
-    merged = read_low_level_outcomes(out)
-    merged[name] = {**merged.get(name, {}), **outcomes}
-    write_atomic(Path(out) / LOW_LEVEL_FILE, (json.dumps(merged, sort_keys=True) + "\n").encode())
+def read_low_level(out: Path) -> list[EpisodeRecord]:
+    """The low-level records of a run directory (`LOW_LEVEL_FILE`; [] without it; a bad line
+    refused like `json_lines`); ValueError when it holds `OLD_LOW_LEVEL_FILE`."""
+    refuse_old_low_level(out)
+    return [r for _, r in json_lines(Path(out) / LOW_LEVEL_FILE, EpisodeRecord.from_json,
+                                     "a low-level episode record", "a low-level episodes file")]
+
+
+def add_low_level(out: Path, name: str, records: list[EpisodeRecord]) -> None:
+    """Merge map `name`'s low-level `records` into `LOW_LEVEL_FILE` (`write_atomic`): they
+    replace the map's records of the same paths and those flown on another version of it."""
+    if not records:
+        return
+    new = {r.key for r in records}
+    version = records[0].key[1:3]
+    kept = [r for r in read_low_level(out)
+            if r.map != name or (r.key[1:3] == version and r.key not in new)]
+    lines = (json.dumps(r.to_json(), sort_keys=True) + "\n" for r in [*kept, *records])
+    write_atomic(Path(out) / LOW_LEVEL_FILE, "".join(lines).encode())
 
 
 def write_summary(out: Path, summary: dict) -> Path:

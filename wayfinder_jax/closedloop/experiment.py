@@ -44,7 +44,7 @@ class LoadedSplit:
 @dataclass(frozen=True)
 class MapResult:
     """What one map of a run gave. `low_level`: `evaluate_records`'s result (summary,
-    `outcomes`, `wall_s`, `reused`); `summary`: WayFinder's (`metrics.summarize_run`; None
+    `records`, `wall_s`, `reused`); `summary`: WayFinder's (`metrics.summarize_run`; None
     for a low-level run); `resumed`: paths taken from an earlier command's episodes;
     `seconds`: wall time per stage."""
 
@@ -151,12 +151,13 @@ def path_set_sha256(options: EvalOptions) -> str | None:
 
 
 def outcome_store(options: EvalOptions):
-    """The low level's outcome store: `--store`, else `eval/outcomes.jsonl` in the cache."""
-    from wayfinder_jax.agent.evaluate import OutcomeStore
+    """The low level's outcome store: `--store`, else `eval/low_level_episodes.jsonl` in the
+    cache (the `eval/outcomes.jsonl` of older versions is left unread)."""
+    from wayfinder_jax.agent.evaluate import LowLevelStore
     from wayfinder_jax.cachedir import cache_dir
 
-    return OutcomeStore(Path(options.store) if options.store else
-                        cache_dir() / "eval" / "outcomes.jsonl")
+    return LowLevelStore(Path(options.store) if options.store else
+                         cache_dir() / "eval" / "low_level_episodes.jsonl")
 
 
 def _fly_low_level(options: EvalOptions, policy, split: LoadedSplit, store) -> dict:
@@ -189,14 +190,14 @@ def run_low_level(options: EvalOptions, reporter: Reporter | None = None) -> Low
             split = load_split(options, name, policy.preset)
             t2 = time.perf_counter()
             low = _fly_low_level(options, policy, split, store)
-            everything += low["outcomes"]
+            everything += low["records"]
             result = MapResult(split.name, split, low, seconds={
                 "load_s": t2 - t1, "low_level_s": time.perf_counter() - t2})
             reporter.map_done(result)
-            per_map[split.name] = {k: v for k, v in low.items() if k != "outcomes"}
+            per_map[split.name] = {k: v for k, v in low.items() if k != "records"}
         runs.append({"policy": file, "digest": digest, "maps": per_map,
-                     **summarize([o["success"] for o in everything],
-                                 [o["optimal"] for o in everything])})
+                     **summarize([r.success for r in everything],
+                                 [r.optimal for r in everything])})
         reporter.policy_done(runs[-1])
     over = None
     if len(runs) > 1:
@@ -236,11 +237,16 @@ def run_eval(options: EvalOptions, reporter: Reporter | None = None) -> RunResul
     """WayFinder on every map of `options` into its run directory (resuming what is there)."""
     from wayfinder_jax.agent.evaluate import policy_digest
     from wayfinder_jax.agent.lowlevel import load_low_level_policy
-    from wayfinder_jax.closedloop.driver import LoopAborted, QueryBudgetReached, run_wayfinder
+    from wayfinder_jax.closedloop.driver import (
+        Flight,
+        LoopAborted,
+        QueryBudgetReached,
+        run_wayfinder,
+    )
     from wayfinder_jax.closedloop.eval_dir import (
         RunLog,
-        add_low_level_outcomes,
-        read_low_level_outcomes,
+        add_low_level,
+        read_low_level,
         write_summary,
     )
     from wayfinder_jax.closedloop.metrics import accounting, summarize_run
@@ -273,24 +279,23 @@ def run_eval(options: EvalOptions, reporter: Reporter | None = None) -> RunResul
         t2 = time.perf_counter()
         low = _fly_low_level(options, policy, split, store)
         t3 = time.perf_counter()
-        records, name, outcomes = split.records, split.name, low["outcomes"]  # records order
-        add_low_level_outcomes(out, name, {o["path"]: o["success"] for o in outcomes})
-        chosen = [i for i, o in enumerate(outcomes)
-                  if options.subset == "all" or not o["success"]]
+        records, name, lows = split.records, split.name, low["records"]  # records order
+        add_low_level(out, name, lows)
+        chosen = [i for i, r in enumerate(lows) if options.subset == "all" or not r.success]
         log.keep_map_version(name, split.grid.map_sha256, list(split.grid.region.bounds))
         done = log.done_keys(name)
-        todo = [i for i in chosen if outcomes[i]["path"] not in done]
+        todo = [i for i in chosen if lows[i].path not in done]
         if todo:
             asked_before = log.queries_asked
             try:
                 run_wayfinder(policy, split.env_params, split.grid, records.take(todo), client,
-                              config, world=split.world, indices=todo,
-                              low_level=([outcomes[i]["success"] for i in todo],
-                                         [outcomes[i]["steps"] for i in todo]),
-                              split=options.flown_split, high_level=options.high_level,
-                              on_episode=log.append, on_state_map=log.save_state_map,
-                              query_budget=budget, show_progress=not options.quiet,
-                              label=f"{name} {label}")
+                              config, Flight(
+                                  world=split.world, indices=todo,
+                                  low_level=[lows[i] for i in todo],
+                                  split=options.flown_split, high_level=options.high_level,
+                                  on_episode=log.append, on_state_map=log.save_state_map,
+                                  query_budget=budget, show_progress=not options.quiet,
+                                  label=f"{name} {label}"))
             except LoopAborted as err:
                 log.append_abandoned(err.abandoned)
                 raise LoopAborted(f"{err}\n{len(log.records)} finished episodes are saved in "
@@ -310,7 +315,7 @@ def run_eval(options: EvalOptions, reporter: Reporter | None = None) -> RunResul
                                   {"load_s": t2 - t1, "low_level_s": t3 - t2,
                                    "wayfinder_s": time.perf_counter() - t3})
         reporter.map_done(per_map[name])
-    rows, everything = run_rows(log.records, read_low_level_outcomes(out), label,
+    rows, everything = run_rows(log.records, read_low_level(out), label,
                                 low_level_label(options.low_level), options,
                                 own={n: m.summary for n, m in per_map.items()})
     tables = paper_tables(rows, {row_key(r): log.of_map(r["map"]) for r in rows
@@ -358,13 +363,14 @@ def _write_report(out: Path) -> Path | None:
         return None
 
 
-def run_rows(records: list, low_level: dict[str, dict[str, bool]], label: str,
+def run_rows(records: list, low_level: list, label: str,
              low_label: str, options: EvalOptions,
              own: dict | None = None) -> tuple[list[dict], dict]:
     """The table rows and per-map summaries of a whole run directory: every map with
     episodes or low-level outcomes in it (the run is the union of its episodes, whatever
     maps each command named). `own`: summaries this command computed (kept as they are,
-    e.g. with a `--reference`). The low-level row covers the map's low-level outcomes."""
+    e.g. with a `--reference`). The low-level row covers the map's low-level records
+    (`low_level`, the directory's `EpisodeRecord`s of the low level alone)."""
     from wayfinder_jax.closedloop.eval_dir import LOW_LEVEL_FILE
     from wayfinder_jax.closedloop.metrics import summarize_run
     from wayfinder_jax.closedloop.tables import map_order
@@ -372,9 +378,9 @@ def run_rows(records: list, low_level: dict[str, dict[str, bool]], label: str,
 
     own = own or {}
     rows, per_map = [], {}
-    for name in map_order({r.map for r in records} | set(low_level) | set(own)):
-        outcomes = low_level.get(name)
-        if outcomes is None:
+    for name in map_order({r.map for r in records} | {r.map for r in low_level} | set(own)):
+        outcomes = [r.success for r in low_level if r.map == name]
+        if not outcomes:
             raise ValueError(f"the run has no low-level outcomes for map {name!r} "
                              f"({LOW_LEVEL_FILE}); rerun its command to add them")
         summary = own.get(name)
@@ -383,7 +389,7 @@ def run_rows(records: list, low_level: dict[str, dict[str, bool]], label: str,
             if options.subset != "all":
                 summary.update(NEEDS_EVERY_PATH)
         per_map[name] = summary
-        n, wins = len(outcomes), sum(outcomes.values())
+        n, wins = len(outcomes), sum(outcomes)
         rows += [{"label": low_label, "map": name, "observed": None, "ablation": None,
                   "summary": {"success_rate": wins / n if n else None,
                               "success_rate_ci95": ci95(wins, n), "episodes": n}},

@@ -12,12 +12,14 @@ every slot that is running and not waiting for an answer:
    left freezes the slot (`waiting`) until the host answers;
 5. with a partially observed map, ray-traces its new depth frame into its global map.
 
-A finished slot takes the next queued episode (`episode_pool.Pool`, the scheduler the
-low level's evaluation uses too). `advance` returns to the host once
-`query_batch` slots wait, or no slot can move. `apply_answers` switches accepted slots to
-their waypoint (history cleared, window reset: the pause) and unfreezes every slot. Waiting
-costs an episode no steps, and each episode's trajectory depends only on its own answers,
-so the result does not depend on the number of slots or devices.
+A finished slot takes the next queued episode (`episode_pool.Pool`). The same loop with
+the trigger statically off (`LOW_LEVEL`, `fly_low_level`) is the low level's evaluation:
+steps 1-3 only, no slot ever waits, and its compiled program holds no window or ray tracing.
+`advance` returns to the host once `query_batch` slots wait, or no slot can move.
+`apply_answers` switches accepted slots to their waypoint (history cleared, window reset:
+the pause) and unfreezes every slot. Waiting costs an episode no steps, and each episode's
+trajectory depends only on its own answers, so the result does not depend on the number of
+slots or devices.
 """
 
 from __future__ import annotations
@@ -103,15 +105,22 @@ class Outcomes:
 class LoopStatics:
     """Static (hashable) settings of the device loop, derived from the run's settings by
     `WayFinderConfig.loop_statics`. map_shape None = no ray-traced map (the fully observed
-    variant)."""
+    variant). trigger False = the low level alone (`LOW_LEVEL`): the compiled loop holds no
+    stall window, trigger or event work, and no slot ever waits."""
 
-    camera: Camera
+    camera: Camera | None
     map_origin: tuple[int, int]
     map_shape: tuple[int, int] | None
     window: int
     epsilon_m: float
     max_queries: int
     query_batch: int
+    trigger: bool = True
+
+
+LOW_LEVEL = LoopStatics(camera=None, map_origin=(0, 0), map_shape=None, window=1,
+                        epsilon_m=0.0, max_queries=0, query_batch=1, trigger=False)
+"""The loop with the trigger off: every episode flown by the low level to its end."""
 
 
 def _distance_to_goal(env_params: EnvParams, env: EnvState) -> jax.Array:
@@ -208,19 +217,11 @@ def advance(policy: LowLevel, env_params: EnvParams, episodes: Episodes, slots: 
         o = o.replace(trajectory=o.trajectory.at[ep, env.time].set(env.state, mode="drop"))
 
         done = moved & (terminated | truncated)
-        reached = moved & ~done & s.on_waypoint & info["reached_target"]
-        env = env.replace(
-            target=jnp.where(reached[:, None], env.goal, env.target),
-            history=jnp.where(reached[:, None], jax.vmap(fresh_history)(env.state),
-                              env.history))
+        window, fired, reached = s.window, jnp.zeros_like(done), jnp.zeros_like(done)
+        if st.trigger:
+            env, window, fired, reached, o = _watch(st, env_params, s, env, o, moved, done,
+                                                    info["reached_target"], ep)
         distance = _distance_to_goal(env_params, env)
-        window = s.window.reset_where(reached)
-        window = tree_where(moved, window.push(distance), window)
-        fired = moved & ~done & window.triggered(st.epsilon_m) & (s.queries_left > 0)
-        event = jnp.where(fired, EVENT_TRIGGER, jnp.where(reached, EVENT_WAYPOINT_REACHED,
-                                                          EVENT_NONE)).astype(jnp.int8)
-        o = o.replace(events=o.events.at[jnp.where(event > 0, ep, n), env.time].set(
-            event, mode="drop"))
         o = o.replace(**pool.scatter(
             {"done": o.done, "success": o.success, "steps": o.steps,
              "final_distance": o.final_distance}, done,
@@ -230,8 +231,9 @@ def advance(policy: LowLevel, env_params: EnvParams, episodes: Episodes, slots: 
         pool, loaded = pool.refill(episodes.order, done)
         fresh = _load(env_params, episodes, pool.episode)
         env = tree_where(loaded, fresh, env)
-        fresh_window = window.reset().push(_distance_to_goal(env_params, fresh))
-        window = tree_where(loaded, fresh_window, window)
+        if st.trigger:
+            fresh_window = window.reset().push(_distance_to_goal(env_params, fresh))
+            window = tree_where(loaded, fresh_window, window)
         o = o.replace(trajectory=o.trajectory.at[jnp.where(loaded, pool.episode, n), 0].set(
             fresh.state, mode="drop"))
         maps = s.global_map
@@ -244,6 +246,37 @@ def advance(policy: LowLevel, env_params: EnvParams, episodes: Episodes, slots: 
         return s, o, it + 1
 
     return jax.lax.while_loop(cond, body, (slots, out, jnp.int32(0)))
+
+
+def _watch(st: LoopStatics, env_params: EnvParams, s: Slots, env: EnvState, o: Outcomes,
+           moved, done, reached_target, ep):
+    """The high level's half of a step (`st.trigger`): a slot flying to its waypoint and
+    within reach of it switches back to the goal (history cleared, window reset); every
+    moved slot pushes its distance into its stall window; a trigger with queries left
+    fires; both events are written. Returns `(env, window, fired, reached, outcomes)`."""
+    n = o.done.shape[0]
+    reached = moved & ~done & s.on_waypoint & reached_target
+    env = env.replace(
+        target=jnp.where(reached[:, None], env.goal, env.target),
+        history=jnp.where(reached[:, None], jax.vmap(fresh_history)(env.state),
+                          env.history))
+    window = s.window.reset_where(reached)
+    window = tree_where(moved, window.push(_distance_to_goal(env_params, env)), window)
+    fired = moved & ~done & window.triggered(st.epsilon_m) & (s.queries_left > 0)
+    event = jnp.where(fired, EVENT_TRIGGER, jnp.where(reached, EVENT_WAYPOINT_REACHED,
+                                                      EVENT_NONE)).astype(jnp.int8)
+    o = o.replace(events=o.events.at[jnp.where(event > 0, ep, n), env.time].set(
+        event, mode="drop"))
+    return env, window, fired, reached, o
+
+
+def fly_low_level(policy: LowLevel, env_params: EnvParams, episodes: Episodes,
+                  slots: int) -> Outcomes:
+    """Every episode flown by the low level `policy` alone to its end, `slots` at a time:
+    the loop with the trigger off (`LOW_LEVEL`), so the compiled program carries no ray
+    tracing, stall window or trigger. Outcomes `(P,)` (no events)."""
+    pool, out = init_loop(LOW_LEVEL, env_params, episodes, slots)
+    return advance(policy, env_params, episodes, pool, out, LOW_LEVEL)[1]
 
 
 @jax.jit

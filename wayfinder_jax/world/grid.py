@@ -488,7 +488,7 @@ def load_grid(world: Map | str, preset: Preset | str = "cpu",
 
 def build_stamp(path: Path) -> str:
     """16 hex digits of the sha256 of the cache's meta.json, which holds its build time and
-    CRCs: every build of a cache has its own, so outcomes keyed by it (`OutcomeStore`) never
+    CRCs: every build of a cache has its own, so outcomes keyed by it (`LowLevelStore`) never
     mix two builds."""
     return hashlib.sha256((path / "meta.json").read_bytes()).hexdigest()[:16]
 
