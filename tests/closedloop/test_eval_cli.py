@@ -122,8 +122,10 @@ def test_subset_of_low_level_failures(paths_file, tmp_path, capsys):
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     episodes = lines(out / "episodes.jsonl")
     assert episodes and all(not r["low_level_success"] for r in episodes)
-    low = [json.loads(s) for s in (tmp_path / "low.jsonl").read_text().splitlines()]
+    low = [json.loads(s)["record"] for s in (tmp_path / "low.jsonl").read_text().splitlines()]
     assert len(episodes) == sum(not r["success"] for r in low)  # every failure, only those
+    assert sorted(r["path"] for r in episodes) == sorted(r["path"] for r in low
+                                                         if not r["success"])
     assert summary["success_rate"] is None and summary["failed_recovery_rate"] is None
     assert summary["recovery_rate"] == sum(r["success"] for r in episodes) / len(episodes)
 

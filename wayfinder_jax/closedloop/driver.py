@@ -7,12 +7,13 @@ The device loop (`rollout.advance`) steps every episode until enough of them wai
 host then builds each waiting episode's state map and prompt (`QueryContext` included),
 sends them all through `query_many`, parses and validates every answer, and hands the
 accepted waypoints back (`rollout.apply_answers`). Finished episodes are passed to
-`on_episode` as they end, as typed `EpisodeRecord`s (`closedloop.experiment` appends them
-to the run directory's JSONL), so an interrupted run
-loses nothing already finished. A dead server or a missing recording aborts the run with
-`LoopAborted`; a bad answer (garbage text, a cut-off, a rejected waypoint) is recorded and
-the loop carries on: it asks again on the next step (released) or, with `retry="reask"`,
-re-asks once at once with the reason (NavGPT style), within `max_queries` per episode.
+`Flight.on_episode` as they end, as typed `EpisodeRecord`s (`agent.evaluate.RecordMaker`,
+as the low level's own; `closedloop.experiment` appends them to the run directory's JSONL),
+so an interrupted run loses nothing already finished. A dead server or a missing recording
+aborts the run with `LoopAborted`; a bad answer (garbage text, a cut-off, a rejected
+waypoint) is recorded and the loop carries on: it asks again on the next step (released)
+or, with `retry="reask"`, re-asks once at once with the reason (NavGPT style), within
+`max_queries` per episode.
 """
 
 from __future__ import annotations
@@ -142,8 +143,8 @@ class Flight:
     records' `low_level_*`; None without). `split`, `high_level`: what the records say.
     `on_episode(record)` hears of each episode as it ends; `on_state_map(sha256, png)` of
     every state map sent. `query_budget`: the most queries to send (None: no limit).
-    `final_maps` adds each episode's final ray-traced map (`record.final_map`); it needs
-    every episode in its own slot."""
+    `show_progress`: a progress bar named `label`. `final_maps` adds each episode's final
+    ray-traced map (`record.final_map`); it needs every episode in its own slot."""
 
     world: Any = None
     indices: Any = None
