@@ -82,6 +82,36 @@ def test_a_trigger_that_never_fires_flies_the_low_level_records(setup):
     assert sum(r.success for r in low) == 46  # the shipped policy on these 60 mini paths
 
 
+def test_the_low_level_program_holds_no_trigger_work(mini_grid):
+    """The static switch: with the trigger off (`LOW_LEVEL`) the traced loop has no stall
+    window push, trigger or event write, so it is a smaller program than the loop with the
+    trigger on over the same fully observed map (no ray tracing in either)."""
+    import jax
+
+    from wayfinder_jax.agent.greedy import GreedyPolicy
+    from wayfinder_jax.closedloop.rollout import LOW_LEVEL, Episodes, advance, init_loop
+
+    records = make_paths("mini", "all", 1, levels=range(2, 4), show_progress=False)
+    params = WayFinderEnv.make_params(mini_grid, records.to_pathset(mini_grid))
+    episodes = Episodes.make(mini_grid.states_of(records.start_x, records.start_y,
+                                                 records.start_heading),
+                             np.stack([records.goal_x, records.goal_y], 1),
+                             8 * records.optimal)
+    on = WayFinderConfig(observed="full").loop_statics(mini_grid)
+    assert on.map_shape is None and on.trigger and not LOW_LEVEL.trigger
+
+    def program(st):
+        slots, out = init_loop(st, params, episodes, 2)
+        traced = jax.make_jaxpr(lambda s, o: advance(GreedyPolicy(), params, episodes, s, o,
+                                                     st))(slots, out)
+        return str(traced)
+
+    low, full = program(LOW_LEVEL), program(on)
+    assert len(low.splitlines()) < 0.9 * len(full.splitlines())
+    # the events array (int8 (P, T)) is written only with the trigger on
+    assert full.count("scatter") > low.count("scatter")
+
+
 @pytest.mark.slow
 def test_garbage_answers_change_nothing_but_are_recorded(setup):
     low = setup[5]
