@@ -136,8 +136,10 @@ def test_subset_of_low_level_failures(paths_file, tmp_path, capsys):
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     episodes = lines(out / "episodes.jsonl")
     assert episodes and all(not r["low_level_success"] for r in episodes)
-    low = [json.loads(s) for s in (tmp_path / "low.jsonl").read_text().splitlines()]
+    low = [json.loads(s)["record"] for s in (tmp_path / "low.jsonl").read_text().splitlines()]
     assert len(episodes) == sum(not r["success"] for r in low)  # every failure, only those
+    assert sorted(r["path"] for r in episodes) == sorted(r["path"] for r in low
+                                                         if not r["success"])
     assert summary["success"] is None and summary["failed_recovery"] is None
     assert summary["recovery"]["rate"] == sum(r["success"] for r in episodes) / len(episodes)
     assert summary["maps"]["mini"]["success"] is None
@@ -186,11 +188,13 @@ def test_a_run_made_map_by_map_equals_one_made_with_all(two_maps, tmp_path, caps
     assert [(r["label"], r["map"]) for r in summary["rows"]] == [
         ("none", "mini"), ("planner", "mini"), ("none", "mini-b"), ("planner", "mini-b")]
     assert "| MLLM model | mini | mini-b |" in (by_map / "tables.md").read_text()
-    low = {k: v for k, v in json.loads((by_map / "low_level.json").read_text()).items()}
-    assert [len(v) for v in low.values()] == [8, 8]
+    low = [json.loads(x) for x in (by_map / "low_level_episodes.jsonl").read_text().splitlines()]
+    assert [r["map"] for r in low] == ["mini"] * 8 + ["mini-b"] * 8
+    assert {r["high_level"] for r in low} == {"none"} and not any(r["queries"] for r in low)
     n = read_summary(by_map).rows[0].summary
-    assert n == summarize_low_level(list(low["mini"]), list(low["mini"].values()))
-    assert (n.episodes, n.success.count, n.success.n) == (8, sum(low["mini"].values()), 8)
+    mini = low[:8]
+    assert n == summarize_low_level([r["path"] for r in mini], [r["success"] for r in mini])
+    assert (n.episodes, n.success.count, n.success.n) == (8, sum(r["success"] for r in mini), 8)
     assert n.recovery is None and n.buckets == {}
     capsys.readouterr()
     for run in ("by-map", "all"):

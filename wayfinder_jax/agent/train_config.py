@@ -36,7 +36,7 @@ CPU_HOUR = {
 
 
 REMOVED_FIELDS = {"average_decay": 0.0, "distance_weight": 1.0, "progress_weight": 0.0,
-                  "double_dqn": False, "target_actions": 1, "shift_pixels": 0}
+                  "double_dqn": False, "target_actions": 1}
 """TrainConfig fields of experiments measured not to help and not shipped (docs/policy.md):
 a config that holds one at its old default still loads (older run directories, policies)."""
 

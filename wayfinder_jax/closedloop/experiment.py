@@ -44,7 +44,7 @@ class LoadedSplit:
 @dataclass(frozen=True)
 class MapResult:
     """What one map of a run gave. `low_level`: `evaluate_records`'s result (summary,
-    `outcomes`, `wall_s`, `reused`) and `low_level_summary` its `metrics.MapSummary`
+    `records`, `wall_s`, `reused`) and `low_level_summary` its `metrics.MapSummary`
     (success overall and per bucket, goal-clustered intervals); `summary`: WayFinder's
     `MapSummary` (None for a low-level run); `resumed`: paths taken from an earlier
     command's episodes; `seconds`: wall time per stage."""
@@ -170,12 +170,13 @@ def path_set_sha256(options: EvalOptions) -> str | None:
 
 
 def outcome_store(options: EvalOptions):
-    """The low level's outcome store: `--store`, else `eval/outcomes.jsonl` in the cache."""
-    from wayfinder_jax.agent.evaluate import OutcomeStore
+    """The low level's outcome store: `--store`, else `eval/low_level_episodes.jsonl` in the
+    cache (the `eval/outcomes.jsonl` of older versions is left unread)."""
+    from wayfinder_jax.agent.evaluate import LowLevelStore
     from wayfinder_jax.cachedir import cache_dir
 
-    return OutcomeStore(Path(options.store) if options.store else
-                        cache_dir() / "eval" / "outcomes.jsonl")
+    return LowLevelStore(Path(options.store) if options.store else
+                         cache_dir() / "eval" / "low_level_episodes.jsonl")
 
 
 def _fly_low_level(options: EvalOptions, policy, split: LoadedSplit, store) -> dict:
@@ -190,9 +191,9 @@ def _low_level_summary(low: dict) -> MapSummary:
     """The `metrics.MapSummary` of the low level's outcomes on one map (`_fly_low_level`)."""
     from wayfinder_jax.closedloop.metrics import summarize_low_level
 
-    outcomes = low["outcomes"]
-    return summarize_low_level([o["path"] for o in outcomes], [o["success"] for o in outcomes],
-                               [o["optimal"] for o in outcomes])
+    records = low["records"]
+    return summarize_low_level([r.path for r in records], [r.success for r in records],
+                               [r.optimal for r in records])
 
 
 def run_low_level(options: EvalOptions, reporter: Reporter | None = None) -> LowLevelResult:
@@ -261,11 +262,16 @@ def run_eval(options: EvalOptions, reporter: Reporter | None = None) -> RunResul
     """WayFinder on every map of `options` into its run directory (resuming what is there)."""
     from wayfinder_jax.agent.evaluate import policy_digest
     from wayfinder_jax.agent.lowlevel import load_low_level_policy
-    from wayfinder_jax.closedloop.driver import LoopAborted, QueryBudgetReached, run_wayfinder
+    from wayfinder_jax.closedloop.driver import (
+        Flight,
+        LoopAborted,
+        QueryBudgetReached,
+        run_wayfinder,
+    )
     from wayfinder_jax.closedloop.eval_dir import (
         RunLog,
-        add_low_level_outcomes,
-        read_low_level_outcomes,
+        add_low_level,
+        read_low_level,
         write_summary,
     )
     from wayfinder_jax.closedloop.metrics import RunSummary, accounting, summarize_run
@@ -298,24 +304,23 @@ def run_eval(options: EvalOptions, reporter: Reporter | None = None) -> RunResul
         t2 = time.perf_counter()
         low = _fly_low_level(options, policy, split, store)
         t3 = time.perf_counter()
-        records, name, outcomes = split.records, split.name, low["outcomes"]  # records order
-        add_low_level_outcomes(out, name, {o["path"]: o["success"] for o in outcomes})
-        chosen = [i for i, o in enumerate(outcomes)
-                  if options.subset == "all" or not o["success"]]
+        records, name, lows = split.records, split.name, low["records"]  # records order
+        add_low_level(out, name, lows)
+        chosen = [i for i, r in enumerate(lows) if options.subset == "all" or not r.success]
         log.keep_map_version(name, split.grid.map_sha256, list(split.grid.region.bounds))
         done = log.done_keys(name)
-        todo = [i for i in chosen if outcomes[i]["path"] not in done]
+        todo = [i for i in chosen if lows[i].path not in done]
         if todo:
             asked_before = log.queries_asked
             try:
                 run_wayfinder(policy, split.env_params, split.grid, records.take(todo), client,
-                              config, world=split.world, indices=todo,
-                              low_level=([outcomes[i]["success"] for i in todo],
-                                         [outcomes[i]["steps"] for i in todo]),
-                              split=options.flown_split, high_level=options.high_level,
-                              on_episode=log.append, on_state_map=log.save_state_map,
-                              query_budget=budget, show_progress=not options.quiet,
-                              label=f"{name} {label}")
+                              config, Flight(
+                                  world=split.world, indices=todo,
+                                  low_level=[lows[i] for i in todo],
+                                  split=options.flown_split, high_level=options.high_level,
+                                  on_episode=log.append, on_state_map=log.save_state_map,
+                                  query_budget=budget, show_progress=not options.quiet,
+                                  label=f"{name} {label}"))
             except LoopAborted as err:
                 log.append_abandoned(err.abandoned)
                 raise LoopAborted(f"{err}\n{len(log.records)} finished episodes are saved in "
@@ -335,7 +340,7 @@ def run_eval(options: EvalOptions, reporter: Reporter | None = None) -> RunResul
                                   {"load_s": t2 - t1, "low_level_s": t3 - t2,
                                    "wayfinder_s": time.perf_counter() - t3})
         reporter.map_done(per_map[name])
-    rows, everything = run_rows(log.records, read_low_level_outcomes(out), label,
+    rows, everything = run_rows(log.records, read_low_level(out), label,
                                 low_level_label(options.low_level), options,
                                 own={n: m.summary for n, m in per_map.items()})
     tables = paper_tables(rows, {r.key: log.of_map(r.map) for r in rows if not is_low_level(r)})
@@ -382,23 +387,24 @@ def _write_report(out: Path) -> Path | None:
         return None
 
 
-def run_rows(records: list, low_level: dict[str, dict[str, bool]], label: str,
+def run_rows(records: list, low_level: list, label: str,
              low_label: str, options: EvalOptions,
              own: dict | None = None) -> tuple[list, dict]:
     """The table rows (`metrics.SummaryRow`s) and per-map `MapSummary`s of a whole run
     directory: every map with
     episodes or low-level outcomes in it (the run is the union of its episodes, whatever
     maps each command named). `own`: summaries this command computed (kept as they are,
-    e.g. with a `--reference`). The low-level row covers the map's low-level outcomes."""
+    e.g. with a `--reference`). The low-level row covers the map's low-level records
+    (`low_level`, the directory's `EpisodeRecord`s of the low level alone)."""
     from wayfinder_jax.closedloop.eval_dir import LOW_LEVEL_FILE
     from wayfinder_jax.closedloop.metrics import SummaryRow, summarize_low_level, summarize_run
     from wayfinder_jax.closedloop.tables import map_order
 
     own = own or {}
     rows, per_map = [], {}
-    for name in map_order({r.map for r in records} | set(low_level) | set(own)):
-        outcomes = low_level.get(name)
-        if outcomes is None:
+    for name in map_order({r.map for r in records} | {r.map for r in low_level} | set(own)):
+        lows = [r for r in low_level if r.map == name]
+        if not lows:
             raise ValueError(f"the run has no low-level outcomes for map {name!r} "
                              f"({LOW_LEVEL_FILE}); rerun its command to add them")
         summary = own.get(name)
@@ -407,7 +413,7 @@ def run_rows(records: list, low_level: dict[str, dict[str, bool]], label: str,
                                     every_path=options.subset == "all")
         per_map[name] = summary
         rows += [SummaryRow(low_label, name, None, None,
-                            summarize_low_level(list(outcomes), list(outcomes.values()))),
+                            summarize_low_level([r.path for r in lows], [r.success for r in lows])),
                  SummaryRow(label, name, options.wayfinder.effective_observed,
                             options.wayfinder.ablation, summary)]
     return rows, per_map
