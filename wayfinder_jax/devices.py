@@ -16,7 +16,6 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-
 DATA = "data"  # the one mesh axis: episodes, envs, replay samples are split along it
 
 

@@ -35,7 +35,7 @@ class ProcessSettings:
 
     @classmethod
     def from_environment(cls, coordinator=None, num_processes=None, process_id=None,
-                         environ=None) -> "ProcessSettings":
+                         environ=None) -> ProcessSettings:
         """The command line's values, else the `JAX_*` variables; checked (ValueError)."""
         environ = os.environ if environ is None else environ
         coordinator = coordinator or environ.get("JAX_COORDINATOR_ADDRESS") or None

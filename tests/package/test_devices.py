@@ -38,7 +38,8 @@ def test_settings_from_the_command_line_and_the_environment():
            "JAX_PROCESS_ID": "3"}
     assert ProcessSettings.from_environment(environ=env) == ProcessSettings("10.0.0.1:1234", 4, 3)
     # the command line wins over the environment
-    assert ProcessSettings.from_environment("h:1", 2, 0, environ=env) == ProcessSettings("h:1", 2, 0)
+    given = ProcessSettings.from_environment("h:1", 2, 0, environ=env)
+    assert given == ProcessSettings("h:1", 2, 0)
     assert ProcessSettings.from_environment(environ={"SLURM_NTASKS": "8"}).slurm
     assert not ProcessSettings.from_environment(environ={"SLURM_NTASKS": "1"}).slurm
 
