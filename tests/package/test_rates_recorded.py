@@ -1,0 +1,287 @@
+"""Every rate published in README.md, BENCHMARKS.md and docs/**/*.md comes from a committed
+record (issue 40): it sits in a region `results/publish.py` generates, or in a block that
+names the committed files it came from, and the test recomputes it from them.
+
+A **rate** is a success, recovery, failed-recovery or accuracy figure written as a
+percentage, its interval, or a difference of two rates in points. In the text outside fenced
+code blocks, inline code spans and HTML comments, a rate is each number with one or two
+decimals (optionally signed) that is
+
+- followed by `%`, or one of a run of such numbers joined by `/`, `-` or `to` that ends in
+  `%` (`79.28 / 77.93 / 78.65%`, `81.3-82.4%`);
+- a bound of a bracketed interval `[lo, hi]` of such numbers (`[76.94, 80.30]`, `[-2.97,
+  +2.07]`), or the number written just before one (`87.66 [85.59, 89.46]`);
+- signed (`+6.25`, `-0.45`): a difference of rates in points.
+
+Not rates: integers with `%` (a share: of a map, of the failures, of a roofline, of the
+steps), speeds and times (no `%`), fractions (`0.612`), anything in code.
+
+A **block** is a run of non-blank lines (a paragraph, a table, a list); an HTML comment
+line `<!-- records: ... -->` directly above a table belongs to it. A block is tied to the
+committed files whose repository paths it names (in its text or in such a comment): a
+results record `results/NAME.jsonl.gz` (a glob such as `results/issue24-seed*-low-level.jsonl.gz`
+names several seeds), an outcome CSV (`path` then one 0/1 column per policy) or a training
+run's `metrics.jsonl`. Every rate of a tied block must be one of the figures its files give
+(`figures_of`), to the decimals written; a block holding a rate that is not, or no file at
+all, is listed as `file:line: figure`.
+"""
+
+import csv
+import gzip
+import json
+import math
+import re
+import shutil
+from functools import lru_cache
+from itertools import combinations
+from pathlib import Path
+
+from wayfinder_jax.benchmark import compare, goal_of, read_results
+from wayfinder_jax.intervals import (ci95, clustered_ci95, over_seeds, paired_difference,
+                                     wilson)
+
+ROOT = Path(__file__).resolve().parents[2]
+NUMBER = r"[+-]?\d{1,3}\.\d{1,2}"
+UNSIGNED = r"\d{1,3}\.\d{1,2}"
+RUN = re.compile(rf"(?<![\w.]){NUMBER}(?:\s*(?:/|-|to)\s*{UNSIGNED})*\s*%")
+INTERVAL = re.compile(rf"(?:(?<![\w.])({NUMBER})\s*\*{{0,2}}\s*)?\[\s*({NUMBER})\s*,\s*({NUMBER})\s*\]")
+SIGNED = re.compile(r"(?<![\w.\d])[+-]\d{1,3}\.\d{1,2}(?![\d.])")
+ONE = re.compile(NUMBER)
+REGION = re.compile(r"<!-- results: [\w-]+ -->\n.*?<!-- /results -->", re.S)
+CITED = re.compile(r"(?:results|docs)/[\w./*{},-]+?\.(?:jsonl\.gz|csv|jsonl)(?![\w.])")
+
+
+def documents(root: Path) -> list[Path]:
+    return [root / "README.md", root / "BENCHMARKS.md", *sorted((root / "docs").rglob("*.md"))]
+
+
+def _prose(text: str) -> str:
+    """`text` with fenced code, inline code, HTML comments and generated regions blanked
+    (newlines kept, so line numbers hold)."""
+    blank = lambda m: re.sub(r"[^\n]", " ", m[0])  # noqa: E731
+    text = REGION.sub(blank, text)
+    text = re.sub(r"^```.*?^```", blank, text, flags=re.S | re.M)
+    text = re.sub(r"<!--.*?-->", blank, text, flags=re.S)
+    return re.sub(r"`[^`\n]*`", blank, text)
+
+
+def rates(line: str) -> list[str]:
+    """The rates of one prose line, as written (module docstring), in order of position."""
+    found = {}
+    for m in RUN.finditer(line):
+        for i, n in enumerate(ONE.finditer(m[0])):
+            found[m.start() + n.start()] = n[0] if i == 0 else n[0].lstrip("+-")
+    for m in INTERVAL.finditer(line):
+        for g in (1, 2, 3):
+            if m[g] is not None:
+                found[m.start(g)] = m[g]
+    for m in SIGNED.finditer(line):
+        found[m.start()] = m[0]
+    return [found[k] for k in sorted(found)]
+
+
+def blocks(text: str) -> list[tuple[int, list[str]]]:
+    """(first line number, lines) of each run of non-blank lines."""
+    out, start, lines = [], None, []
+    for number, line in enumerate(text.split("\n"), 1):
+        if line.strip():
+            start = number if start is None else start
+            lines.append(line)
+        elif lines:
+            out.append((start, lines))
+            start, lines = None, []
+    if lines:
+        out.append((start, lines))
+    return out
+
+
+# -- what a committed file gives --------------------------------------------------------
+def _expand(pattern: str, sources: Path) -> list[Path]:
+    alternatives = re.fullmatch(r"(.*)\{([^}]*)\}(.*)", pattern)
+    if alternatives:
+        head, options, tail = alternatives.groups()
+        return [p for o in options.split(",") for p in _expand(head + o + tail, sources)]
+    return sorted(sources.glob(pattern))
+
+
+def _rate_figures(hits: list[bool], goals: list[str]) -> list[float]:
+    if not hits:
+        return []
+    k, n = sum(hits), len(hits)
+    return [k / n, *clustered_ci95(hits, goals), *ci95(k, n)]
+
+
+@lru_cache(maxsize=None)
+def _record_figures(path: Path) -> tuple[float, ...]:
+    """Per map of a results record: success, low-level success, recovery (success where the
+    low level failed), failed recovery (failure where it succeeded), each with its
+    goal-clustered and Wilson intervals."""
+    out = []
+    for rows in read_results(path).by_map().values():
+        goals = [goal_of(r["key"]) for r in rows]
+        out += _rate_figures([bool(r["success"]) for r in rows], goals)
+        if all(isinstance(r["low_level_success"], bool) for r in rows):
+            out += _rate_figures([r["low_level_success"] for r in rows], goals)
+            for low, won in ((False, True), (True, False)):
+                subset = [r for r in rows if r["low_level_success"] is low]
+                out += _rate_figures([r["success"] is won for r in subset],
+                                     [goal_of(r["key"]) for r in subset])
+    return tuple(out)
+
+
+def _csv_figures(path: Path) -> list[float]:
+    """Per policy column: its rate and Wilson interval; per pair of columns, both ways: the
+    paired difference with its normal interval (docs/training/issue38/paired.py) and with its
+    goal-clustered one."""
+    with path.open(newline="") as f:
+        rows = list(csv.reader(f))
+    names, body = rows[0][1:], rows[1:]
+    goals = [goal_of(r[0]) for r in body]
+    columns = [[int(r[i + 1]) for r in body] for i in range(len(names))]
+    out = []
+    for col in columns:
+        out += [sum(col) / len(col), *wilson(sum(col), len(col)), *wilson(sum(col), len(col), 1.96)]
+    for a, b in combinations(columns, 2):
+        for x, y in ((a, b), (b, a)):
+            d = [p - q for p, q in zip(x, y, strict=True)]
+            m = sum(d) / len(d)
+            h = 1.96 * math.sqrt(sum((v - m) ** 2 for v in d) / (len(d) - 1) / len(d))
+            paired = paired_difference(x, y, goals)
+            out += [m, m - h, m + h, paired["lo"], paired["hi"]]
+    return out
+
+
+def _metrics_figures(path: Path) -> list[float]:
+    """Every accuracy or rate in [0, 1] a training run logged (nested per-level ones too),
+    and each validation accuracy's Wilson interval over the 450 or 900 paths it is a whole
+    count of."""
+    out = []
+
+    def walk(key, value):
+        if isinstance(value, dict):
+            for k, v in value.items():
+                walk(key if k.isdigit() else k, v)
+        elif (isinstance(value, (int, float)) and not isinstance(value, bool)
+              and 0 <= value <= 1 and ("accuracy" in key or "rate" in key)):
+            out.append(float(value))
+            for n in (450, 900):
+                if "accuracy" in key and abs(value * n - round(value * n)) < 1e-6:
+                    out.extend(wilson(round(value * n), n))
+
+    for line in path.read_text().splitlines():
+        if line.strip():
+            walk("", json.loads(line))
+    return out
+
+
+def figures_of(cited: list[str], sources: Path) -> list[float]:
+    """Every figure (a fraction; differences signed) the cited files give. Each cited name is
+    a side: a record, a CSV, a metrics file, or a glob of records (seeds). A side of several
+    records adds its per-map mean over seeds with its interval (`over_seeds`); every pair of
+    record sides adds their paired differences (`benchmark.compare`), both ways."""
+    out, sides = [], []
+    for name in cited:
+        paths = _expand(name, sources)
+        assert paths, f"{name} names no committed file"
+        records = [p for p in paths if p.name.endswith(".jsonl.gz")]
+        for p in paths:
+            if p in records:
+                out += _record_figures(p)
+            elif p.suffix == ".csv":
+                out += _csv_figures(p)
+            else:
+                out += _metrics_figures(p)
+        if records:
+            loaded = [read_results(p) for p in records]
+            sides.append(loaded)
+            if len(loaded) > 1:
+                shared = set.intersection(*[set(r.by_map()) for r in loaded])
+                for name_ in shared:
+                    seeds = [sum(r["success"] for r in res.by_map()[name_])
+                             / len(res.by_map()[name_]) for res in loaded]
+                    s = over_seeds(seeds)
+                    out += [s["mean"], s["lo"], s["hi"]]
+    for a, b in combinations(sides, 2):
+        if set.intersection(*[set(r.by_map()) for r in a + b]):
+            for x, y in ((a, b), (b, a)):
+                out += [v for d in compare(x, y).values() for v in (d["mean"], d["lo"], d["hi"])]
+    return out
+
+
+def _matches(written: str, value: float) -> bool:
+    decimals = len(written.split(".")[1])
+    return abs(float(written) - 100 * value) <= 0.5 * 10 ** -decimals + 1e-9
+
+
+def unrecorded(root: Path, sources: Path = ROOT) -> list[str]:
+    """`file:line: figure` for every rate under `root` that is neither generated nor given by
+    the files its block names (paths resolved under `sources`)."""
+    problems = []
+    for doc in documents(root):
+        raw = doc.read_text()
+        prose = _prose(raw).split("\n")
+        raw_lines = raw.split("\n")
+        for start, _ in blocks(raw):
+            end = start
+            while end < len(raw_lines) and raw_lines[end].strip():
+                end += 1
+            text = "\n".join(raw_lines[start - 1:end])
+            found = [(n, r) for n in range(start, end + 1) for r in rates(prose[n - 1])]
+            if not found:
+                continue
+            cited = sorted(set(CITED.findall(text)))
+            known = figures_of(cited, sources) if cited else []
+            for n, r in found:
+                if not any(_matches(r, v) for v in known):
+                    why = "" if cited else " (its block names no committed record)"
+                    problems.append(f"{doc.relative_to(root)}:{n}: {r}{why}")
+    return problems
+
+
+# -- the tests --------------------------------------------------------------------------
+def test_what_counts_as_a_rate():
+    line = ("seed 2 79.28 / 77.93 / 78.65% (+6.25 points), mean **78.62% [76.94, 80.30]**, "
+            "NH 87.66 [85.59, 89.46] vs 78.65%, 81.3-82.4%; 47% of failures, 18.9 s, "
+            "0.612, 1,256 env steps/s, gamma 0.95, [-2.97, +2.07]")
+    assert rates(line) == ["79.28", "77.93", "78.65", "+6.25", "78.62", "76.94", "80.30",
+                           "87.66", "85.59", "89.46", "78.65", "81.3", "82.4", "-2.97", "+2.07"]
+    assert _prose("a `82.79%` b\n```\n1.5%\n```\n<!-- 3.5% -->") == "a " + " " * 8 + " b\n" \
+        + " " * 3 + "\n" + " " * 4 + "\n" + " " * 3 + "\n" + " " * 13
+
+
+def test_a_cited_record_gives_its_figures():
+    # the shipped policy's neighborhood test rate is 873 of 1,110 = 78.65%, its paired
+    # difference from the 2026-12-14 policy (919 of 1,110) is -46/1,110 = -4.14 points
+    shipped = ["results/issue24-seed2-shipped-low-level.jsonl.gz"]
+    assert any(_matches("78.65", v) for v in figures_of(shipped, ROOT))
+    assert not any(_matches("78.66", v) for v in figures_of(shipped, ROOT))
+    pair = shipped + ["results/policy-2026-12-14-low-level.jsonl.gz"]
+    assert any(_matches("-4.14", v) for v in figures_of(pair, ROOT))
+    seeds = ["results/issue24-seed*-low-level.jsonl.gz"]  # mean of 3 seeds, t interval
+    assert any(_matches("78.62", v) for v in figures_of(seeds, ROOT))
+    assert any(_matches("76.94", v) for v in figures_of(seeds, ROOT))
+
+
+def test_every_published_rate_has_a_record():
+    missing = unrecorded(ROOT)
+    assert not missing, f"{len(missing)} rates without a record:\n" + "\n".join(missing)
+
+
+def test_a_figure_edited_by_hand_is_caught(tmp_path):
+    for doc in documents(ROOT):
+        target = tmp_path / doc.relative_to(ROOT)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(doc, target)
+    assert unrecorded(tmp_path) == unrecorded(ROOT)
+    bench = tmp_path / "BENCHMARKS.md"
+    lines = bench.read_text().split("\n")
+    number, line = next((i, s) for i, s in enumerate(lines, 1)
+                        if "results/" in s and rates(_prose(s)))
+    figure = rates(_prose(line))[0]
+    edited = f"{float(figure) + 0.01:.2f}"
+    lines[number - 1] = line.replace(figure, edited, 1)
+    lines.append("\nA new sentence with an unsourced 12.34% in it.")
+    bench.write_text("\n".join(lines))
+    assert set(unrecorded(tmp_path)) - set(unrecorded(ROOT)) == {
+        f"BENCHMARKS.md:{number}: {edited}",
+        f"BENCHMARKS.md:{len(lines) + 1}: 12.34 (its block names no committed record)"}
