@@ -21,7 +21,9 @@ line `<!-- records: ... -->` directly above a table belongs to it. A block is ti
 committed files whose repository paths it names (in its text or in such a comment): a
 results record `results/NAME.jsonl.gz` (a glob such as `results/issue24-seed*-low-level.jsonl.gz`
 names several seeds), an outcome CSV (`path` then one 0/1 column per policy) or a training
-run's `metrics.jsonl`. Every rate of a tied block must be one of the figures its files give
+run's `metrics.jsonl`; a figure the paper publishes is tied by the words `paper Table N` in
+its block and checked against the paper's source (`PAPER`; where that file is absent, as
+outside this project's sandbox, such a block's figures are taken as the paper's). Every rate of a tied block must be one of the figures its files give
 (`figures_of`), to the decimals written; a block holding a rate that is not, or no file at
 all, is listed as `file:line: figure`.
 """
@@ -48,6 +50,8 @@ INTERVAL = re.compile(rf"(?:(?<![\w.])({NUMBER})\s*\*{{0,2}}\s*)?\[\s*({NUMBER})
 SIGNED = re.compile(r"(?<![\w.\d])[+-]\d{1,3}\.\d{1,2}(?![\d.])")
 ONE = re.compile(NUMBER)
 REGION = re.compile(r"<!-- results: [\w-]+ -->\n.*?<!-- /results -->", re.S)
+PAPER = Path("/work/shared/paper/wayfinder-iros2026.tex")
+PAPER_CITED = re.compile(r"paper(?:'s)? Tables? [IV]+")
 CITED = re.compile(r"(?:results|docs)/[\w./*{},-]+?\.(?:jsonl\.gz|csv|jsonl)(?![\w.])")
 
 
@@ -174,6 +178,13 @@ def _metrics_figures(path: Path) -> list[float]:
     return out
 
 
+def _paper_figures() -> list[float] | None:
+    """Every decimal number of the paper's source, as a fraction (None without the file)."""
+    if not PAPER.exists():
+        return None
+    return [float(x) / 100 for x in re.findall(r"\d+\.\d+", PAPER.read_text())]
+
+
 def figures_of(cited: list[str], sources: Path) -> list[float]:
     """Every figure (a fraction; differences signed) the cited files give. Each cited name is
     a side: a record, a CSV, a metrics file, or a glob of records (seeds). A side of several
@@ -231,6 +242,12 @@ def unrecorded(root: Path, sources: Path = ROOT) -> list[str]:
                 continue
             cited = sorted(set(CITED.findall(text)))
             known = figures_of(cited, sources) if cited else []
+            if PAPER_CITED.search(text):
+                paper = _paper_figures()
+                if paper is None:
+                    continue
+                known += paper
+                cited.append("the paper")
             for n, r in found:
                 if not any(_matches(r, v) for v in known):
                     why = "" if cited else " (its block names no committed record)"
