@@ -185,11 +185,18 @@ def _paper_figures() -> list[float] | None:
     return [float(x) / 100 for x in re.findall(r"\d+\.\d+", PAPER.read_text())]
 
 
+def _success(results, name: str) -> float:
+    rows = results.by_map()[name]
+    return sum(r["success"] for r in rows) / len(rows)
+
+
 def figures_of(cited: list[str], sources: Path) -> list[float]:
     """Every figure (a fraction; differences signed) the cited files give. Each cited name is
     a side: a record, a CSV, a metrics file, or a glob of records (seeds). A side of several
-    records adds its per-map mean over seeds with its interval (`over_seeds`); every pair of
-    record sides adds their paired differences (`benchmark.compare`), both ways."""
+    records adds its per-map mean over seeds with its interval (`over_seeds`); a side adds
+    the difference of its rates between two maps (per record and of the means); every pair
+    of record sides of two citations (a glob's seeds also one by one) adds their paired
+    differences (`benchmark.compare`), both ways."""
     out, sides = [], []
     for name in cited:
         paths = _expand(name, sources)
@@ -204,16 +211,18 @@ def figures_of(cited: list[str], sources: Path) -> list[float]:
                 out += _metrics_figures(p)
         if records:
             loaded = [read_results(p) for p in records]
-            sides.append(loaded)
-            if len(loaded) > 1:
-                shared = set.intersection(*[set(r.by_map()) for r in loaded])
-                for name_ in shared:
-                    seeds = [sum(r["success"] for r in res.by_map()[name_])
-                             / len(res.by_map()[name_]) for res in loaded]
-                    s = over_seeds(seeds)
-                    out += [s["mean"], s["lo"], s["hi"]]
-    for a, b in combinations(sides, 2):
-        if set.intersection(*[set(r.by_map()) for r in a + b]):
+            sides += [(name, loaded)] + ([(name, [r]) for r in loaded] if len(loaded) > 1 else [])
+            shared = sorted(set.intersection(*[set(r.by_map()) for r in loaded]))
+            rates_ = {m: [_success(res, m) for res in loaded] for m in shared}
+            for m in shared if len(loaded) > 1 else ():
+                s = over_seeds(rates_[m])
+                out += [s["mean"], s["lo"], s["hi"]]
+            for a, b in combinations(shared, 2):  # one map against another, per seed and mean
+                for x, y in ((a, b), (b, a)):
+                    out += [p - q for p, q in zip(rates_[x], rates_[y], strict=True)]
+                    out.append(sum(rates_[x]) / len(loaded) - sum(rates_[y]) / len(loaded))
+    for (cite_a, a), (cite_b, b) in combinations(sides, 2):
+        if cite_a != cite_b and set.intersection(*[set(r.by_map()) for r in a + b]):
             for x, y in ((a, b), (b, a)):
                 out += [v for d in compare(x, y).values() for v in (d["mean"], d["lo"], d["hi"])]
     return out
