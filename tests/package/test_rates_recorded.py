@@ -38,9 +38,10 @@ from functools import lru_cache
 from itertools import combinations
 from pathlib import Path
 
-from wayfinder_jax.benchmark import compare, goal_of, read_results
+from wayfinder_jax.benchmark import compare, goal_of, read_results, split_keys
 from wayfinder_jax.intervals import (ci95, clustered_ci95, over_seeds, paired_difference,
                                      wilson)
+from wayfinder_jax.paths.records import BUCKETS
 
 ROOT = Path(__file__).resolve().parents[2]
 NUMBER = r"[+-]?\d{1,3}\.\d{1,2}"
@@ -117,13 +118,19 @@ def _rate_figures(hits: list[bool], goals: list[str]) -> list[float]:
 
 @lru_cache(maxsize=None)
 def _record_figures(path: Path) -> tuple[float, ...]:
-    """Per map of a results record: success, low-level success, recovery (success where the
+    """Per map of a results record: success (also per path-length bucket, `BUCKETS` of
+    optimal actions, as `wayfinder maps --stats` prints them), low-level success, recovery (success where the
     low level failed), failed recovery (failure where it succeeded), each with its
     goal-clustered and Wilson intervals."""
     out = []
-    for rows in read_results(path).by_map().values():
+    for name, rows in read_results(path).by_map().items():
         goals = [goal_of(r["key"]) for r in rows]
         out += _rate_figures([bool(r["success"]) for r in rows], goals)
+        optimal = split_keys(name)
+        for _, low, high in BUCKETS:
+            bucket = [r for r in rows if low <= optimal[r["key"]] <= high]
+            out += _rate_figures([bool(r["success"]) for r in bucket],
+                                 [goal_of(r["key"]) for r in bucket])
         if all(isinstance(r["low_level_success"], bool) for r in rows):
             out += _rate_figures([r["low_level_success"] for r in rows], goals)
             for low, won in ((False, True), (True, False)):
