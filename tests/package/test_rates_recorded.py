@@ -17,10 +17,12 @@ Not rates: integers with `%` (a share: of a map, of the failures, of a roofline,
 steps), speeds and times (no `%`), fractions (`0.612`), anything in code.
 
 A **block** is a run of non-blank lines (a paragraph, a table, a list); an HTML comment
-line `<!-- records: ... -->` directly above a table belongs to it. A block is tied to the
+line `<!-- records: ... -->` directly above a table belongs to it; such a line as a file's
+first line names files for every block of the file. A block is tied to the
 committed files whose repository paths it names (in its text or in such a comment): a
 results record `results/NAME.jsonl.gz` (a glob such as `results/issue24-seed*-low-level.jsonl.gz`
-names several seeds), an outcome CSV (`path` then one 0/1 column per policy) or a training
+names several seeds), an outcome CSV (`path` then one 0/1 column per policy), a table CSV
+that `wayfinder tables` wrote beside the Markdown it prints, or a training
 run's `metrics.jsonl`; a figure the paper publishes is tied by the words `paper Table N` in
 its block and checked against the paper's source (`PAPER`; where that file is absent, as
 outside this project's sandbox, such a block's figures are taken as the paper's). Every rate of a tied block must be one of the figures its files give
@@ -141,11 +143,15 @@ def _record_figures(path: Path) -> tuple[float, ...]:
 
 
 def _csv_figures(path: Path) -> list[float]:
-    """Per policy column: its rate and Wilson interval; per pair of columns, both ways: the
+    """A table CSV (`label,<column>,<column>_lo,<column>_hi,...`): every number in it. An
+    outcome CSV (`path` then 0/1 per policy): per policy column: its rate and Wilson interval; per pair of columns, both ways: the
     paired difference with its normal interval (docs/training/issue38/paired.py) and with its
     goal-clustered one."""
     with path.open(newline="") as f:
         rows = list(csv.reader(f))
+    if rows[0][0] != "path":  # a table of rates (`wayfinder tables`): its cells, either sign
+        cells = [float(c) for r in rows[1:] for c in r[1:] if re.fullmatch(r"-?[\d.]+", c)]
+        return cells + [-c for c in cells]
     names, body = rows[0][1:], rows[1:]
     goals = [goal_of(r[0]) for r in body]
     columns = [[int(r[i + 1]) for r in body] for i in range(len(names))]
@@ -248,6 +254,7 @@ def unrecorded(root: Path, sources: Path = ROOT) -> list[str]:
         raw = doc.read_text()
         prose = _prose(raw).split("\n")
         raw_lines = raw.split("\n")
+        whole = CITED.findall(raw_lines[0]) if raw_lines[0].startswith("<!-- records:") else []
         for start, _ in blocks(raw):
             end = start
             while end < len(raw_lines) and raw_lines[end].strip():
@@ -256,7 +263,7 @@ def unrecorded(root: Path, sources: Path = ROOT) -> list[str]:
             found = [(n, r) for n in range(start, end + 1) for r in rates(prose[n - 1])]
             if not found:
                 continue
-            cited = sorted(set(CITED.findall(text)))
+            cited = sorted(set(CITED.findall(text)) | set(whole))
             known = figures_of(cited, sources) if cited else []
             if PAPER_CITED.search(text):
                 paper = _paper_figures()

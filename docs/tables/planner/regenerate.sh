@@ -12,5 +12,7 @@ RUN="${RUN:-runs/ablations/planner-limit${LIMIT}}"
 DEST=docs/tables/planner
 /usr/bin/time -f "wall %e s" wayfinder ablations --map all --high-level planner \
     --limit "$LIMIT" --out "$RUN" --quiet --no-figures
-cp "$RUN"/tables.md "$RUN"/table*.csv "$DEST"/
+cp "$RUN"/table*.csv "$DEST"/
+# the first line names the CSVs the figures come from (tests/package/test_rates_recorded.py)
+{ echo "<!-- records: docs/tables/planner/table*.csv -->"; cat "$RUN"/tables.md; } > "$DEST"/tables.md
 echo "copied $RUN/tables.md and its CSVs to $DEST"
