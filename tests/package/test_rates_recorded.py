@@ -169,7 +169,8 @@ def _csv_figures(path: Path) -> list[float]:
 
 
 def _metrics_figures(path: Path) -> list[float]:
-    """Every accuracy or rate in [0, 1] a training run logged (nested per-level ones too),
+    """Every accuracy or rate in [0, 1] a training run logged (nested per-level and
+    per-layout ones too),
     and each validation accuracy's Wilson interval over the 450 or 900 paths it is a whole
     count of."""
     out = []
@@ -177,12 +178,13 @@ def _metrics_figures(path: Path) -> list[float]:
     def walk(key, value):
         if isinstance(value, dict):
             for k, v in value.items():
-                walk(key if k.isdigit() else k, v)
+                walk(f"{key}.{k}", v)
         elif (isinstance(value, (int, float)) and not isinstance(value, bool)
-              and 0 <= value <= 1 and ("accuracy" in key or "rate" in key)):
+              and 0 <= value <= 1 and re.search("accuracy|rate|val_per", key)):
             out.append(float(value))
             for n in (450, 900):
-                if "accuracy" in key and abs(value * n - round(value * n)) < 1e-6:
+                whole = abs(value * n - round(value * n)) < 1e-6
+                if re.search("accuracy|val_per", key) and whole:
                     out.extend(wilson(round(value * n), n))
 
     for line in path.read_text().splitlines():
