@@ -11,7 +11,8 @@ decimals (optionally signed) that is
   `%` (`79.28 / 77.93 / 78.65%`, `81.3-82.4%`);
 - a bound of a bracketed interval `[lo, hi]` of such numbers (`[76.94, 80.30]`, `[-2.97,
   +2.07]`), or the number written just before one (`87.66 [85.59, 89.46]`);
-- signed (`+6.25`, `-0.45`): a difference of rates in points.
+- signed with two decimals (`+6.25`, `-0.45`), or with one and followed by `points`
+  (`+9.7 points`): a difference of rates in points (a signed `-6.7` alone is a Q-value).
 
 Not rates: integers with `%` (a share: of a map, of the failures, of a roofline, of the
 steps), speeds and times (no `%`), fractions (`0.612`), anything in code.
@@ -50,7 +51,7 @@ NUMBER = r"[+-]?\d{1,3}\.\d{1,2}"
 UNSIGNED = r"\d{1,3}\.\d{1,2}"
 RUN = re.compile(rf"(?<![\w.]){NUMBER}(?:\s*(?:/|-|to)\s*{UNSIGNED})*\s*%")
 INTERVAL = re.compile(rf"(?:(?<![\w.])({NUMBER})\s*\*{{0,2}}\s*)?\[\s*({NUMBER})\s*,\s*({NUMBER})\s*\]")
-SIGNED = re.compile(r"(?<![\w.\d])[+-]\d{1,3}\.\d{1,2}(?![\d.])")
+SIGNED = re.compile(r"(?<![\w.\d])[+-]\d{1,3}\.(?:\d{2}(?![\d.])|\d(?=\s*points))")
 ONE = re.compile(NUMBER)
 REGION = re.compile(r"<!-- results: [\w-]+ -->\n.*?<!-- /results -->", re.S)
 PAPER = Path("/work/shared/paper/wayfinder-iros2026.tex")
@@ -284,9 +285,10 @@ def unrecorded(root: Path, sources: Path = ROOT) -> list[str]:
 def test_what_counts_as_a_rate():
     line = ("seed 2 79.28 / 77.93 / 78.65% (+6.25 points), mean **78.62% [76.94, 80.30]**, "
             "NH 87.66 [85.59, 89.46] vs 78.65%, 81.3-82.4%; 47% of failures, 18.9 s, "
-            "0.612, 1,256 env steps/s, gamma 0.95, [-2.97, +2.07]")
+            "0.612, 1,256 env steps/s, gamma 0.95, [-2.97, +2.07], Q -6.7, +9.7 points")
     assert rates(line) == ["79.28", "77.93", "78.65", "+6.25", "78.62", "76.94", "80.30",
-                           "87.66", "85.59", "89.46", "78.65", "81.3", "82.4", "-2.97", "+2.07"]
+                           "87.66", "85.59", "89.46", "78.65", "81.3", "82.4", "-2.97", "+2.07",
+                           "+9.7"]
     assert _prose("a `82.79%` b\n```\n1.5%\n```\n<!-- 3.5% -->") == "a " + " " * 8 + " b\n" \
         + " " * 3 + "\n" + " " * 4 + "\n" + " " * 3 + "\n" + " " * 13
 
