@@ -17,6 +17,9 @@ decimals (optionally signed) that is
 Not rates: integers with `%` (a share: of a map, of the failures, of a roofline, of the
 steps), speeds and times (no `%`), fractions (`0.612`), anything in code.
 
+A Markdown file beside a committed script of the same name (`replicas.md`, `replicas.py`) is
+that script's output: it must be exactly what the script prints now, from committed files.
+
 A **block** is a run of non-blank lines (a paragraph, a table, a list); an HTML comment
 line `<!-- records: ... -->` directly above a table belongs to it; such a line as a file's
 first line names files for every block of the file. A block is tied to the
@@ -24,7 +27,8 @@ committed files whose repository paths it names (in its text or in such a commen
 results record `results/NAME.jsonl.gz` (a glob such as `results/issue24-seed*-low-level.jsonl.gz`
 names several seeds), an outcome CSV (`path` then one 0/1 column per policy), a table CSV
 that `wayfinder tables` wrote beside the Markdown it prints, or a training
-run's `metrics.jsonl`; a figure the paper publishes is tied by the words `paper Table N` in
+run's `metrics.jsonl`, or an analysis script (or its output file, above) whose printed numbers
+are the figures; a figure the paper publishes is tied by the words `paper Table N` in
 its block and checked against the paper's source (`PAPER`; where that file is absent, as
 outside this project's sandbox, such a block's figures are taken as the paper's). Every rate of a tied block must be one of the figures its files give
 (`figures_of`), to the decimals written; a block holding a rate that is not, or no file at
@@ -37,6 +41,8 @@ import json
 import math
 import re
 import shutil
+import subprocess
+import sys
 from functools import lru_cache
 from itertools import combinations
 from pathlib import Path
@@ -56,7 +62,7 @@ ONE = re.compile(NUMBER)
 REGION = re.compile(r"<!-- results: [\w-]+ -->\n.*?<!-- /results -->", re.S)
 PAPER = Path("/work/shared/paper/wayfinder-iros2026.tex")
 PAPER_CITED = re.compile(r"paper(?:'s)? Tables? [IV]+")
-CITED = re.compile(r"(?:results|docs)/[\w./*{},-]+?\.(?:jsonl\.gz|csv|jsonl)(?![\w.])")
+CITED = re.compile(r"(?:results|docs)/[\w./*{},-]+?\.(?:jsonl\.gz|csv|jsonl|py|md)(?![\w.])")
 
 
 def documents(root: Path) -> list[Path]:
@@ -143,30 +149,56 @@ def _record_figures(path: Path) -> tuple[float, ...]:
     return tuple(out)
 
 
+def _outcome_columns(path: Path) -> tuple[list[list[int]], list[str]]:
+    """An outcome CSV's 0/1 columns (one per policy) and its paths' goals."""
+    with path.open(newline="") as f:
+        rows = list(csv.reader(f))[1:]
+    return [[int(r[i]) for r in rows] for i in range(1, len(rows[0]))], [goal_of(r[0]) for r in rows]
+
+
+def _over_outcome_files(paths: list[Path]) -> list[float]:
+    """Outcome CSVs of the same policies on several sets: the mean over the sets of each
+    policy's rate, of each pair's difference and of each policy minus the others' mean."""
+    per_set = []
+    for p in paths:
+        columns, _ = _outcome_columns(p)
+        rates_ = [sum(c) / len(c) for c in columns]
+        pairs = [x - y for x, y in combinations(rates_, 2)]
+        rest = [r - (sum(rates_) - r) / (len(rates_) - 1) for r in rates_]
+        per_set.append(rates_ + pairs + [-d for d in pairs] + rest)
+    width = min(len(s) for s in per_set)
+    return [sum(s[i] for s in per_set) / len(per_set) for i in range(width)]
+
+
 def _csv_figures(path: Path) -> list[float]:
     """A table CSV (`label,<column>,<column>_lo,<column>_hi,...`): every number in it. An
-    outcome CSV (`path` then 0/1 per policy): per policy column: its rate and Wilson interval; per pair of columns, both ways: the
-    paired difference with its normal interval (docs/training/issue38/paired.py) and with its
-    goal-clustered one."""
+    outcome CSV (`path` then 0/1 per policy): each policy's rate with its Wilson interval,
+    each policy minus the mean of the others and each pair both ways (`_paired`)."""
     with path.open(newline="") as f:
         rows = list(csv.reader(f))
     if rows[0][0] != "path":  # a table of rates (`wayfinder tables`): its cells, either sign
         cells = [float(c) for r in rows[1:] for c in r[1:] if re.fullmatch(r"-?[\d.]+", c)]
         return cells + [-c for c in cells]
-    names, body = rows[0][1:], rows[1:]
-    goals = [goal_of(r[0]) for r in body]
-    columns = [[int(r[i + 1]) for r in body] for i in range(len(names))]
+    columns, goals = _outcome_columns(path)
     out = []
     for col in columns:
         out += [sum(col) / len(col), *wilson(sum(col), len(col)), *wilson(sum(col), len(col), 1.96)]
+    for i, col in enumerate(columns):  # one policy against the mean of the others
+        rest = [c for j, c in enumerate(columns) if j != i]
+        out += _paired(col, [sum(v) / len(rest) for v in zip(*rest)], goals)
     for a, b in combinations(columns, 2):
-        for x, y in ((a, b), (b, a)):
-            d = [p - q for p, q in zip(x, y, strict=True)]
-            m = sum(d) / len(d)
-            h = 1.96 * math.sqrt(sum((v - m) ** 2 for v in d) / (len(d) - 1) / len(d))
-            paired = paired_difference(x, y, goals)
-            out += [m, m - h, m + h, paired["lo"], paired["hi"]]
+        out += _paired(a, b, goals) + _paired(b, a, goals)
     return out
+
+
+def _paired(x: list[float], y: list[float], goals: list[str]) -> list[float]:
+    """x - y over the same paths: the mean, its normal interval on the per-path differences
+    (docs/training/issue38/paired.py) and its goal-clustered one."""
+    d = [p - q for p, q in zip(x, y, strict=True)]
+    m = sum(d) / len(d)
+    h = 1.96 * math.sqrt(sum((v - m) ** 2 for v in d) / (len(d) - 1) / len(d))
+    paired = paired_difference(x, y, goals)
+    return [m, m - h, m + h, paired["lo"], paired["hi"]]
 
 
 def _metrics_figures(path: Path) -> list[float]:
@@ -194,6 +226,19 @@ def _metrics_figures(path: Path) -> list[float]:
     return out
 
 
+@lru_cache(maxsize=None)
+def printed_by(script: Path) -> str:
+    """What a committed analysis script prints (run from the repository root)."""
+    done = subprocess.run([sys.executable, str(script)], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120, check=True)
+    return done.stdout
+
+
+def _script_figures(script: Path) -> list[float]:
+    """Every decimal number a script prints, read as points (a percentage)."""
+    return [float(x) / 100 for x in re.findall(r"[+-]?\d+\.\d+", printed_by(script))]
+
+
 def _paper_figures() -> list[float] | None:
     """Every decimal number of the paper's source, as a fraction (None without the file)."""
     if not PAPER.exists():
@@ -218,11 +263,16 @@ def figures_of(cited: list[str], sources: Path) -> list[float]:
         paths = _expand(name, sources)
         assert paths, f"{name} names no committed file"
         records = [p for p in paths if p.name.endswith(".jsonl.gz")]
+        outcomes = [p for p in paths if p.suffix == ".csv" and p.read_text().startswith("path,")]
+        if len(outcomes) > 1:
+            out += _over_outcome_files(outcomes)
         for p in paths:
             if p in records:
                 out += _record_figures(p)
             elif p.suffix == ".csv":
                 out += _csv_figures(p)
+            elif p.suffix in (".py", ".md"):
+                out += _script_figures(p.with_suffix(".py"))
             else:
                 out += _metrics_figures(p)
         if records:
@@ -255,6 +305,12 @@ def unrecorded(root: Path, sources: Path = ROOT) -> list[str]:
     problems = []
     for doc in documents(root):
         raw = doc.read_text()
+        script = sources / doc.relative_to(root).with_suffix(".py")
+        if script.exists():  # a script's output, committed beside it: all of it must match
+            if raw != printed_by(script):
+                problems.append(f"{doc.relative_to(root)}: differs from what "
+                                f"{script.relative_to(sources)} prints")
+            continue
         prose = _prose(raw).split("\n")
         raw_lines = raw.split("\n")
         whole = CITED.findall(raw_lines[0]) if raw_lines[0].startswith("<!-- records:") else []
@@ -266,7 +322,8 @@ def unrecorded(root: Path, sources: Path = ROOT) -> list[str]:
             found = [(n, r) for n in range(start, end + 1) for r in rates(prose[n - 1])]
             if not found:
                 continue
-            cited = sorted(set(CITED.findall(text)) | set(whole))
+            cited = sorted(c for c in set(CITED.findall(text)) | set(whole)
+                           if not c.endswith(".md") or (sources / c).with_suffix(".py").exists())
             known = figures_of(cited, sources) if cited else []
             if PAPER_CITED.search(text):
                 paper = _paper_figures()
