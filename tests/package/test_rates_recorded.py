@@ -62,7 +62,7 @@ ONE = re.compile(NUMBER)
 REGION = re.compile(r"<!-- results: [\w-]+ -->\n.*?<!-- /results -->", re.S)
 PAPER = Path("/work/shared/paper/wayfinder-iros2026.tex")
 PAPER_CITED = re.compile(r"paper(?:'s)? Tables? [IV]+")
-CITED = re.compile(r"(?:results|docs)/[\w./*{},-]+?\.(?:jsonl\.gz|csv|jsonl|py|md)(?![\w.])")
+CITED = re.compile(r"(?<![\w./])[\w*{},-][\w./*{},-]*?\.(?:jsonl\.gz|csv|jsonl|py|md)(?![\w.])")
 
 
 def documents(root: Path) -> list[Path]:
@@ -299,6 +299,26 @@ def _matches(written: str, value: float) -> bool:
     return abs(float(written) - 100 * value) <= 0.5 * 10 ** -decimals + 1e-9
 
 
+def _sources(names: list[str], here: Path, sources: Path) -> list[str]:
+    """The names that are committed source files, repository-relative: `results/...` and
+    `docs/...` as written (ValueError when one names nothing), others relative to the citing
+    file's folder `here` when they name something there; a `.py` or `.md` only as a script
+    and its output committed side by side (no other script is run)."""
+    out = []
+    for name in names:
+        if name.startswith(("results/", "docs/")):
+            if not _expand(name, sources):
+                raise ValueError(f"{name} names no committed file")
+        elif _expand(str(here / name), sources):
+            name = str(here / name)
+        else:
+            continue
+        script, output = ((sources / name).with_suffix(s) for s in (".py", ".md"))
+        if not name.endswith((".md", ".py")) or (script.exists() and output.exists()):
+            out.append(name)
+    return out
+
+
 def unrecorded(root: Path, sources: Path = ROOT) -> list[str]:
     """`file:line: figure` for every rate under `root` that is neither generated nor given by
     the files its block names (paths resolved under `sources`)."""
@@ -313,7 +333,9 @@ def unrecorded(root: Path, sources: Path = ROOT) -> list[str]:
             continue
         prose = _prose(raw).split("\n")
         raw_lines = raw.split("\n")
-        whole = CITED.findall(raw_lines[0]) if raw_lines[0].startswith("<!-- records:") else []
+        here = doc.parent.relative_to(root)
+        whole = (_sources(CITED.findall(raw_lines[0]), here, sources)
+                 if raw_lines[0].startswith("<!-- records:") else [])
         for start, _ in blocks(raw):
             end = start
             while end < len(raw_lines) and raw_lines[end].strip():
@@ -322,8 +344,7 @@ def unrecorded(root: Path, sources: Path = ROOT) -> list[str]:
             found = [(n, r) for n in range(start, end + 1) for r in rates(prose[n - 1])]
             if not found:
                 continue
-            cited = sorted(c for c in set(CITED.findall(text)) | set(whole)
-                           if not c.endswith(".md") or (sources / c).with_suffix(".py").exists())
+            cited = sorted(set(_sources(CITED.findall(text), here, sources)) | set(whole))
             known = figures_of(cited, sources) if cited else []
             if PAPER_CITED.search(text):
                 paper = _paper_figures()
