@@ -132,7 +132,7 @@ def _record_figures(path: Path) -> tuple[float, ...]:
     low level failed), failed recovery (failure where it succeeded), each with its
     goal-clustered and Wilson intervals."""
     out = []
-    for name, rows in read_results(path).by_map().items():
+    for name, rows in _read(path).by_map().items():
         goals = [goal_of(r["key"]) for r in rows]
         out += _rate_figures([bool(r["success"]) for r in rows], goals)
         optimal = split_keys(name)
@@ -170,6 +170,7 @@ def _over_outcome_files(paths: list[Path]) -> list[float]:
     return [sum(s[i] for s in per_set) / len(per_set) for i in range(width)]
 
 
+@lru_cache(maxsize=None)
 def _csv_figures(path: Path) -> list[float]:
     """A table CSV (`label,<column>,<column>_lo,<column>_hi,...`): every number in it. An
     outcome CSV (`path` then 0/1 per policy): each policy's rate with its Wilson interval,
@@ -202,10 +203,9 @@ def _paired(x: list[float], y: list[float], goals: list[str]) -> list[float]:
 
 
 def _metrics_figures(path: Path) -> list[float]:
-    """Every accuracy or rate in [0, 1] a training run logged (nested per-level and
-    per-layout ones too),
-    and each validation accuracy's Wilson interval over the 450 or 900 paths it is a whole
-    count of."""
+    """Every validation accuracy a training run logged (`val_accuracy`, per layout
+    `val_per_layout`) and its Wilson interval over the 450 or 900 paths it is a whole count
+    of."""
     out = []
 
     def walk(key, value):
@@ -213,11 +213,10 @@ def _metrics_figures(path: Path) -> list[float]:
             for k, v in value.items():
                 walk(f"{key}.{k}", v)
         elif (isinstance(value, (int, float)) and not isinstance(value, bool)
-              and 0 <= value <= 1 and re.search("accuracy|rate|val_per", key)):
+              and 0 <= value <= 1 and re.fullmatch(r"\.(val_accuracy|val_per_layout\.[\w-]+)", key)):
             out.append(float(value))
             for n in (450, 900):
-                whole = abs(value * n - round(value * n)) < 1e-6
-                if re.search("accuracy|val_per", key) and whole:
+                if abs(value * n - round(value * n)) < 1e-6:
                     out.extend(wilson(round(value * n), n))
 
     for line in path.read_text().splitlines():
@@ -246,12 +245,37 @@ def _paper_figures() -> list[float] | None:
     return [float(x) / 100 for x in re.findall(r"\d+\.\d+", PAPER.read_text())]
 
 
-def _success(results, name: str) -> float:
-    rows = results.by_map()[name]
+@lru_cache(maxsize=None)
+def _success_in(path: Path, name: str) -> float:
+    rows = _read(path).by_map()[name]
     return sum(r["success"] for r in rows) / len(rows)
 
 
+@lru_cache(maxsize=None)
+def _read(path: Path):
+    return read_results(path)
+
+
+@lru_cache(maxsize=None)
+def _maps(path: Path) -> frozenset:
+    return frozenset(_read(path).by_map())
+
+
+@lru_cache(maxsize=None)
+def _compared(a: tuple[Path, ...], b: tuple[Path, ...]) -> tuple[float, ...]:
+    """`benchmark.compare` of two sides of records, both ways: mean, lo, hi per map."""
+    out = []
+    for d in compare([_read(p) for p in a], [_read(p) for p in b]).values():
+        out += [d["mean"], d["lo"], d["hi"], -d["mean"], -d["hi"], -d["lo"]]
+    return tuple(out)
+
+
 def figures_of(cited: list[str], sources: Path) -> list[float]:
+    return list(_figures_of(tuple(cited), sources))
+
+
+@lru_cache(maxsize=None)
+def _figures_of(cited: tuple[str, ...], sources: Path) -> tuple[float, ...]:
     """Every figure (a fraction; differences signed) the cited files give. Each cited name is
     a side: a record, a CSV, a metrics file, or a glob of records (seeds). A side of several
     records adds its per-map mean over seeds with its interval (`over_seeds`); a side adds
@@ -276,22 +300,21 @@ def figures_of(cited: list[str], sources: Path) -> list[float]:
             else:
                 out += _metrics_figures(p)
         if records:
-            loaded = [read_results(p) for p in records]
-            sides += [(name, loaded)] + ([(name, [r]) for r in loaded] if len(loaded) > 1 else [])
-            shared = sorted(set.intersection(*[set(r.by_map()) for r in loaded]))
-            rates_ = {m: [_success(res, m) for res in loaded] for m in shared}
-            for m in shared if len(loaded) > 1 else ():
+            sides += [(name, tuple(records))] + ([(name, (p,)) for p in records]
+                                                 if len(records) > 1 else [])
+            shared = sorted(frozenset.intersection(*[_maps(p) for p in records]))
+            rates_ = {m: [_success_in(p, m) for p in records] for m in shared}
+            for m in shared if len(records) > 1 else ():
                 s = over_seeds(rates_[m])
                 out += [s["mean"], s["lo"], s["hi"]]
             for a, b in combinations(shared, 2):  # one map against another, per seed and mean
                 for x, y in ((a, b), (b, a)):
                     out += [p - q for p, q in zip(rates_[x], rates_[y], strict=True)]
-                    out.append(sum(rates_[x]) / len(loaded) - sum(rates_[y]) / len(loaded))
+                    out.append(sum(rates_[x]) / len(records) - sum(rates_[y]) / len(records))
     for (cite_a, a), (cite_b, b) in combinations(sides, 2):
-        if cite_a != cite_b and set.intersection(*[set(r.by_map()) for r in a + b]):
-            for x, y in ((a, b), (b, a)):
-                out += [v for d in compare(x, y).values() for v in (d["mean"], d["lo"], d["hi"])]
-    return out
+        if cite_a != cite_b and frozenset.intersection(*[_maps(p) for p in a + b]):
+            out += _compared(a, b)
+    return tuple(out)
 
 
 def _matches(written: str, value: float) -> bool:
@@ -400,7 +423,7 @@ def test_a_figure_edited_by_hand_is_caught(tmp_path):
     number, line = next((i, s) for i, s in enumerate(lines, 1)
                         if "results/" in s and rates(_prose(s)))
     figure = rates(_prose(line))[0]
-    edited = f"{float(figure) + 0.01:.2f}"
+    edited = f"{float(figure) + 0.37:.2f}"  # no record gives it (checked by the assert)
     lines[number - 1] = line.replace(figure, edited, 1)
     lines.append("\nA new sentence with an unsourced 12.34% in it.")
     bench.write_text("\n".join(lines))
