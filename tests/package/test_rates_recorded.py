@@ -15,51 +15,58 @@ decimals (optionally signed) that is
   (`+9.7 points`): a difference of rates in points (a signed `-6.7` alone is a Q-value).
 
 Not rates: integers with `%` (a share: of a map, of the failures, of a roofline, of the
-steps), speeds and times (no `%`), fractions (`0.612`), anything in code.
+steps; a target such as `>= 85%`), speeds and times (no `%`), fractions (`0.612`, validation
+accuracies as the training logs print them), anything in code.
 
 A Markdown file beside a committed script of the same name (`replicas.md`, `replicas.py`) is
 that script's output: it must be exactly what the script prints now, from committed files.
 
-A **block** is a run of non-blank lines (a paragraph, a table, a list); an HTML comment
-line `<!-- records: ... -->` directly above a table belongs to it; such a line as a file's
-first line names files for every block of the file. A block is tied to the
-committed files whose repository paths it names (in its text or in such a comment): a
-results record `results/NAME.jsonl.gz` (a glob such as `results/issue24-seed*-low-level.jsonl.gz`
-names several seeds), an outcome CSV (`path` then one 0/1 column per policy), a table CSV
-that `wayfinder tables` wrote beside the Markdown it prints, or a training
-run's `metrics.jsonl`, or an analysis script (or its output file, above) whose printed numbers
-are the figures; a figure the paper publishes is tied by the words `paper Table N` in
-its block and checked against the paper's source (`PAPER`; where that file is absent, as
-outside this project's sandbox, such a block's figures are taken as the paper's). Every rate of a tied block must be one of the figures its files give
-(`figures_of`), to the decimals written; a block holding a rate that is not, or no file at
-all, is listed as `file:line: figure`.
+A **block** is a run of non-blank lines (a paragraph, a table, a list); an HTML comment line
+`<!-- records: ... -->` directly above a table belongs to it, and one as a file's first line
+belongs to every block of the file. A block is tied to the committed files it names (in its
+text or such a comment; `results/...` and `docs/...` from the repository root, other names
+from the page's folder):
+
+- a results record `results/NAME.jsonl.gz`; a glob (`results/issue24-seed*-low-level.jsonl.gz`)
+  names several seeds;
+- an outcome CSV (`path`, then one 0/1 column per policy), or a table CSV that
+  `wayfinder tables` wrote beside the Markdown it prints;
+- a training run's `metrics.jsonl` (its validation accuracies);
+- an analysis script committed beside its output (above), or that output: the numbers it
+  prints.
+
+A figure the paper publishes is tied by the words `paper Table N` in its block and checked
+against the paper's source (`PAPER`; where that file is absent, outside this project's
+sandbox, such a block is taken as the paper's). Every rate of a tied block must be one of the
+figures its files give (`figures_of`) to the decimals written; every rate that is not, or
+that sits in a block naming no file, is listed as `file:line: figure`.
 """
 
 import csv
-import gzip
 import json
 import math
 import re
 import shutil
 import subprocess
 import sys
-from functools import lru_cache
+from functools import cache
 from itertools import combinations
 from pathlib import Path
 
 from wayfinder_jax.benchmark import compare, goal_of, read_results, split_keys
-from wayfinder_jax.intervals import (ci95, clustered_ci95, over_seeds, paired_difference,
-                                     wilson)
+from wayfinder_jax.intervals import ci95, clustered_ci95, over_seeds, paired_difference, wilson
 from wayfinder_jax.paths.records import BUCKETS
 
 ROOT = Path(__file__).resolve().parents[2]
 NUMBER = r"[+-]?\d{1,3}\.\d{1,2}"
 UNSIGNED = r"\d{1,3}\.\d{1,2}"
 RUN = re.compile(rf"(?<![\w.]){NUMBER}(?:\s*(?:/|-|to)\s*{UNSIGNED})*\s*%")
-INTERVAL = re.compile(rf"(?:(?<![\w.])({NUMBER})\s*\*{{0,2}}\s*)?\[\s*({NUMBER})\s*,\s*({NUMBER})\s*\]")
+INTERVAL = re.compile(
+    rf"(?:(?<![\w.])({NUMBER})\s*\*{{0,2}}\s*)?\[\s*({NUMBER})\s*,\s*({NUMBER})\s*\]")
 SIGNED = re.compile(r"(?<![\w.\d])[+-]\d{1,3}\.(?:\d{2}(?![\d.])|\d(?=\s*points))")
 ONE = re.compile(NUMBER)
 REGION = re.compile(r"<!-- results: [\w-]+ -->\n.*?<!-- /results -->", re.S)
+VALIDATION = re.compile(r"\.(val_accuracy|val_per_layout\.[\w-]+)")
 PAPER = Path("/work/shared/paper/wayfinder-iros2026.tex")
 PAPER_CITED = re.compile(r"paper(?:'s)? Tables? [IV]+")
 CITED = re.compile(r"(?<![\w./])[\w*{},-][\w./*{},-]*?\.(?:jsonl\.gz|csv|jsonl|py|md)(?![\w.])")
@@ -125,12 +132,12 @@ def _rate_figures(hits: list[bool], goals: list[str]) -> list[float]:
     return [k / n, *clustered_ci95(hits, goals), *ci95(k, n)]
 
 
-@lru_cache(maxsize=None)
+@cache
 def _record_figures(path: Path) -> tuple[float, ...]:
     """Per map of a results record: success (also per path-length bucket, `BUCKETS` of
-    optimal actions, as `wayfinder maps --stats` prints them), low-level success, recovery (success where the
-    low level failed), failed recovery (failure where it succeeded), each with its
-    goal-clustered and Wilson intervals."""
+    optimal actions, as `wayfinder maps --stats` prints them), low-level success, recovery
+    (success where the low level failed), failed recovery (failure where it succeeded), each
+    with its goal-clustered and Wilson intervals."""
     out = []
     for name, rows in _read(path).by_map().items():
         goals = [goal_of(r["key"]) for r in rows]
@@ -153,7 +160,8 @@ def _outcome_columns(path: Path) -> tuple[list[list[int]], list[str]]:
     """An outcome CSV's 0/1 columns (one per policy) and its paths' goals."""
     with path.open(newline="") as f:
         rows = list(csv.reader(f))[1:]
-    return [[int(r[i]) for r in rows] for i in range(1, len(rows[0]))], [goal_of(r[0]) for r in rows]
+    columns = [[int(r[i]) for r in rows] for i in range(1, len(rows[0]))]
+    return columns, [goal_of(r[0]) for r in rows]
 
 
 def _over_outcome_files(paths: list[Path]) -> list[float]:
@@ -170,7 +178,7 @@ def _over_outcome_files(paths: list[Path]) -> list[float]:
     return [sum(s[i] for s in per_set) / len(per_set) for i in range(width)]
 
 
-@lru_cache(maxsize=None)
+@cache
 def _csv_figures(path: Path) -> list[float]:
     """A table CSV (`label,<column>,<column>_lo,<column>_hi,...`): every number in it. An
     outcome CSV (`path` then 0/1 per policy): each policy's rate with its Wilson interval,
@@ -186,7 +194,7 @@ def _csv_figures(path: Path) -> list[float]:
         out += [sum(col) / len(col), *wilson(sum(col), len(col)), *wilson(sum(col), len(col), 1.96)]
     for i, col in enumerate(columns):  # one policy against the mean of the others
         rest = [c for j, c in enumerate(columns) if j != i]
-        out += _paired(col, [sum(v) / len(rest) for v in zip(*rest)], goals)
+        out += _paired(col, [sum(v) / len(rest) for v in zip(*rest, strict=True)], goals)
     for a, b in combinations(columns, 2):
         out += _paired(a, b, goals) + _paired(b, a, goals)
     return out
@@ -213,7 +221,7 @@ def _metrics_figures(path: Path) -> list[float]:
             for k, v in value.items():
                 walk(f"{key}.{k}", v)
         elif (isinstance(value, (int, float)) and not isinstance(value, bool)
-              and 0 <= value <= 1 and re.fullmatch(r"\.(val_accuracy|val_per_layout\.[\w-]+)", key)):
+              and 0 <= value <= 1 and VALIDATION.fullmatch(key)):
             out.append(float(value))
             for n in (450, 900):
                 if abs(value * n - round(value * n)) < 1e-6:
@@ -225,7 +233,7 @@ def _metrics_figures(path: Path) -> list[float]:
     return out
 
 
-@lru_cache(maxsize=None)
+@cache
 def printed_by(script: Path) -> str:
     """What a committed analysis script prints (run from the repository root)."""
     done = subprocess.run([sys.executable, str(script)], cwd=ROOT, capture_output=True,
@@ -245,23 +253,23 @@ def _paper_figures() -> list[float] | None:
     return [float(x) / 100 for x in re.findall(r"\d+\.\d+", PAPER.read_text())]
 
 
-@lru_cache(maxsize=None)
+@cache
 def _success_in(path: Path, name: str) -> float:
     rows = _read(path).by_map()[name]
     return sum(r["success"] for r in rows) / len(rows)
 
 
-@lru_cache(maxsize=None)
+@cache
 def _read(path: Path):
     return read_results(path)
 
 
-@lru_cache(maxsize=None)
+@cache
 def _maps(path: Path) -> frozenset:
     return frozenset(_read(path).by_map())
 
 
-@lru_cache(maxsize=None)
+@cache
 def _compared(a: tuple[Path, ...], b: tuple[Path, ...]) -> tuple[float, ...]:
     """`benchmark.compare` of two sides of records, both ways: mean, lo, hi per map."""
     out = []
@@ -274,7 +282,7 @@ def figures_of(cited: list[str], sources: Path) -> list[float]:
     return list(_figures_of(tuple(cited), sources))
 
 
-@lru_cache(maxsize=None)
+@cache
 def _figures_of(cited: tuple[str, ...], sources: Path) -> tuple[float, ...]:
     """Every figure (a fraction; differences signed) the cited files give. Each cited name is
     a side: a record, a CSV, a metrics file, or a glob of records (seeds). A side of several
