@@ -23,9 +23,9 @@ that script's output: it must be exactly what the script prints now, from commit
 
 A **block** is a run of non-blank lines (a paragraph, a table, a list); an HTML comment line
 `<!-- records: ... -->` directly above a table belongs to it, and one as a file's first line
-belongs to every block of the file. A block is tied to the committed files it names (in its
-text or such a comment; `results/...` and `docs/...` from the repository root, other names
-from the page's folder):
+belongs to every block of the file. A block is tied to the committed files it names (in
+its text or such a comment; `results/...` and `docs/...` from the repository root, other
+names from the page's folder; a table row that names files is tied to those alone):
 
 - a results record `results/NAME.jsonl.gz`; a glob (`results/issue24-seed*-low-level.jsonl.gz`)
   names several seeds;
@@ -367,12 +367,9 @@ def unrecorded(root: Path, sources: Path = ROOT) -> list[str]:
         here = doc.parent.relative_to(root)
         whole = (_sources(CITED.findall(raw_lines[0]), here, sources)
                  if raw_lines[0].startswith("<!-- records:") else [])
-        for start, _ in blocks(raw):
-            end = start
-            while end < len(raw_lines) and raw_lines[end].strip():
-                end += 1
-            text = "\n".join(raw_lines[start - 1:end])
-            found = [(n, r) for n in range(start, end + 1) for r in rates(prose[n - 1])]
+        for start, lines in blocks(raw):
+            text = "\n".join(lines)
+            found = [(n, r) for n in range(start, start + len(lines)) for r in rates(prose[n - 1])]
             if not found:
                 continue
             cited = sorted(set(_sources(CITED.findall(text), here, sources)) | set(whole))
@@ -383,8 +380,14 @@ def unrecorded(root: Path, sources: Path = ROOT) -> list[str]:
                     continue
                 known += paper
                 cited.append("the paper")
+            rows = {}  # a table row that names files of its own is held to those alone
+            for n, _ in found:
+                own = _sources(CITED.findall(raw_lines[n - 1]), here, sources)
+                if raw_lines[n - 1].startswith("|") and own and n not in rows:
+                    paper = PAPER_CITED.search(raw_lines[n - 1]) and _paper_figures()
+                    rows[n] = figures_of(own, sources) + (paper or [])
             for n, r in found:
-                if not any(_matches(r, v) for v in known):
+                if not any(_matches(r, v) for v in rows.get(n, known)):
                     why = "" if cited else " (its block names no committed record)"
                     problems.append(f"{doc.relative_to(root)}:{n}: {r}{why}")
     return problems
