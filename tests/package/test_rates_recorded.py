@@ -438,6 +438,10 @@ def test_a_figure_edited_by_hand_is_caught(tmp_path):
     lines[number - 1] = line.replace(figure, edited, 1)
     lines.append("\nA new sentence with an unsourced 12.34% in it.")
     bench.write_text("\n".join(lines))
+    output = tmp_path / "docs/training/issue38/replicas.md"  # a script's committed output
+    output.write_text(output.read_text().replace("82.07%", "82.08%", 1))
     assert set(unrecorded(tmp_path)) - set(unrecorded(ROOT)) == {
         f"BENCHMARKS.md:{number}: {edited}",
-        f"BENCHMARKS.md:{len(lines) + 1}: 12.34 (its block names no committed record)"}
+        f"BENCHMARKS.md:{len(lines) + 1}: 12.34 (its block names no committed record)",
+        "docs/training/issue38/replicas.md: differs from what "
+        "docs/training/issue38/replicas.py prints"}
