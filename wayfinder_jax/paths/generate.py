@@ -172,11 +172,35 @@ def make_paths(world: Map | str, split: str, per_level: int, *, levels=LEVELS, s
     _, cell_index, cells, nxt = region_tables(world, region)
     xy = (cells + np.asarray(world.origin)).astype(np.float32)
     inside = _quadrant(world, xy)  # per cell
-    state_inside = np.repeat(inside, NUM_HEADINGS)
+    goal_pool, start_ok = _goal_pool(world, split, cells, inside, land_only, avoid_goals,
+                                     avoid_radius_m)
+    rng = np.random.default_rng([seed, SPLITS.index(split)])
+    picker = _StartPicker(rng, levels, per_level, per_goal_level, max_per_goal)
+    labeller = _GoalLabeller(split, jnp.asarray(nxt), xy, inside, start_ok, max(levels))
+    goals_used = 0
+    with Progress(per_level * len(levels), f"paths {world.name}/{split}", unit="paths",
+                  enabled=show_progress) as bar:
+        for goal_cells in _goal_batches(rng, goal_pool, goals_per_batch, max_goals,
+                                        without_replacement=max_per_goal is not None):
+            if not picker.wanting():
+                break
+            goals_used += len(goal_cells)
+            for goal_cell, (pool, pool_level) in zip(goal_cells, labeller(goal_cells)):
+                bar.update(picker.take(int(goal_cell), pool, pool_level))
+    picker.check_filled(split, world.name, goals_used)
+    meta = _paths_meta(world, region, split, seed, per_level, levels, picker.chosen,
+                       per_goal_level, max_per_goal, land_only, avoid_goals, avoid_radius_m)
+    return _path_records(picker.chosen, xy, meta)
+
+
+def _goal_pool(world: Map, split: str, cells, inside, land_only: bool, avoid_goals,
+               avoid_radius_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """The cells goals may be drawn from (the split's side, land, away from `avoid_goals`)
+    and per state whether it may start a path `(S,)`; ValueError when no goal cell is left."""
     goal_ok = np.ones(len(cells), bool)
     if land_only:
         goal_ok &= land_cells(world)[cells[:, 0], cells[:, 1]]
-    state_ok = np.repeat(goal_ok, NUM_HEADINGS)  # starts: land (or all) cells
+    start_ok = np.repeat(goal_ok, NUM_HEADINGS)  # starts: land (or all) cells
     if avoid_goals is not None and len(avoid_goals):
         near_avoided = within_distance(_goal_mask(world, avoid_goals), avoid_radius_m)
         goal_ok &= ~near_avoided[cells[:, 0], cells[:, 1]]
@@ -186,74 +210,120 @@ def make_paths(world: Map | str, split: str, per_level: int, *, levels=LEVELS, s
         raise ValueError(f"map {world.name!r} has no free cells for split {split!r}"
                          + (" on land" if land_only else "")
                          + (" away from avoid_goals" if avoid_goals is not None else ""))
-    rng = np.random.default_rng([seed, SPLITS.index(split)])
-    capped = max_per_goal is not None
-    goal_order = rng.permutation(goal_pool)[:max_goals] if capped else None
-    max_level = max(levels)
-    quota = {lv: per_level for lv in levels}
-    chosen: list[tuple[int, int, int]] = []  # (start_state, goal_cell, level)
-    taken: dict[int, set[int]] = {}  # goal cell -> starts chosen (a goal drawn twice)
-    nxt_dev = jnp.asarray(nxt)
-    goals_used = 0
-    with Progress(per_level * len(levels), f"paths {world.name}/{split}", unit="paths",
-                  enabled=show_progress) as bar:
-        while any(quota.values()) and goals_used < max_goals:
-            if capped:
-                goal_cells = goal_order[goals_used:goals_used + goals_per_batch]
-                if len(goal_cells) == 0:
-                    break
-            else:
-                goal_cells = rng.choice(goal_pool, goals_per_batch)
-            goals_used += len(goal_cells)
-            near = np.linalg.norm(xy[None, :, :] - xy[goal_cells][:, None, :], axis=-1)
-            goal_states = np.repeat(near <= REACH_RADIUS_M, NUM_HEADINGS, axis=1)
-            full = np.ones_like(goal_states)
-            dist = np.asarray(optimal_counts(nxt_dev, jnp.asarray(goal_states),
-                                             jnp.asarray(full), max_level))
-            eligible = _split_starts(split, nxt_dev, goal_states, dist, inside[goal_cells],
-                                     state_inside, max_level)
-            if land_only:
-                eligible = eligible & state_ok[None, :]
-            for g, goal_cell in enumerate(goal_cells):
-                pool = np.flatnonzero(eligible[g] & (dist[g] <= max_level))
-                pool_level = dist[g][pool]
-                order, budget = levels, math.inf
-                if capped:  # a random order of the levels this goal can still fill
-                    have = np.bincount(pool_level, minlength=max_level + 1)
-                    order = rng.permutation([lv for lv in levels if quota[lv] and have[lv]])
-                    budget = max_per_goal
-                for lv in order:
-                    if budget <= 0:
-                        break
-                    if not quota[lv]:
-                        continue
-                    candidates = pool[pool_level == lv]
-                    if goal_cell in taken:  # never the same (start, goal) twice
-                        candidates = candidates[~np.isin(candidates, list(taken[goal_cell]))]
-                    if len(candidates) == 0:
-                        continue
-                    take = int(min(quota[lv], per_goal_level, len(candidates), budget))
-                    for s in rng.choice(candidates, take, replace=False):
-                        chosen.append((int(s), int(goal_cell), int(lv)))
-                        taken.setdefault(int(goal_cell), set()).add(int(s))
-                    quota[lv] -= take
-                    budget -= take
-                    bar.update(take)
-    if any(quota.values()):
-        short = {lv: q for lv, q in quota.items() if q}
-        raise ValueError(f"could not find enough {split} paths on {world.name!r} after "
-                         f"{goals_used} goals; missing per level: {short}")
-    start = np.array([c[0] for c in chosen], np.int64)
-    goal = np.array([c[1] for c in chosen], np.int64)
+    return goal_pool, start_ok
+
+
+def _goal_batches(rng, goal_pool, batch: int, max_goals: int, without_replacement: bool):
+    """Batches of goal cells, at most `max_goals` in all: drawn with replacement, or (one
+    permutation drawn first) each goal once until the pool or `max_goals` runs out."""
+    order = rng.permutation(goal_pool)[:max_goals] if without_replacement else None
+    used = 0
+    while used < max_goals:
+        goal_cells = order[used:used + batch] if without_replacement else rng.choice(
+            goal_pool, batch)
+        if len(goal_cells) == 0:
+            return
+        used += len(goal_cells)
+        yield goal_cells
+
+
+class _GoalLabeller:
+    """Per goal of a batch, the states that may start its paths and their optimal step
+    counts: `(pool (P,), level (P,))`, one `optimal_counts` relaxation per batch."""
+
+    def __init__(self, split: str, nxt_dev, xy, inside, start_ok, max_level: int):
+        self.split, self.nxt, self.xy, self.inside = split, nxt_dev, xy, inside
+        self.state_inside = np.repeat(inside, NUM_HEADINGS)
+        self.start_ok, self.max_level = start_ok, max_level
+
+    def __call__(self, goal_cells):
+        near = np.linalg.norm(self.xy[None, :, :] - self.xy[goal_cells][:, None, :], axis=-1)
+        goal_states = np.repeat(near <= REACH_RADIUS_M, NUM_HEADINGS, axis=1)
+        dist = np.asarray(optimal_counts(self.nxt, jnp.asarray(goal_states),
+                                         jnp.ones(goal_states.shape, bool), self.max_level))
+        eligible = _split_starts(self.split, self.nxt, goal_states, dist,
+                                 self.inside[goal_cells], self.state_inside, self.max_level)
+        eligible = eligible & self.start_ok[None, :]
+        for g in range(len(goal_cells)):
+            pool = np.flatnonzero(eligible[g] & (dist[g] <= self.max_level))
+            yield pool, dist[g][pool]
+
+
+class _StartPicker:
+    """The per-level quotas and the paths chosen so far: `chosen` `[(start state, goal
+    cell, level)]`, never the same (start, goal) twice."""
+
+    def __init__(self, rng, levels, per_level: int, per_goal_level: int,
+                 max_per_goal: int | None):
+        self.rng, self.levels, self.per_goal_level = rng, levels, per_goal_level
+        self.max_per_goal = max_per_goal
+        self.quota = {lv: per_level for lv in levels}
+        self.chosen: list[tuple[int, int, int]] = []
+        self.taken: dict[int, set[int]] = {}  # goal cell -> starts chosen (a goal drawn twice)
+
+    def wanting(self) -> bool:
+        return any(self.quota.values())
+
+    def _level_order(self, pool_level):
+        """Ascending levels and no budget; with `max_per_goal`, a random order of the levels
+        this goal can still fill, and that budget."""
+        if self.max_per_goal is None:
+            return self.levels, math.inf
+        have = np.bincount(pool_level, minlength=max(self.levels) + 1)
+        return (self.rng.permutation([lv for lv in self.levels if self.quota[lv] and have[lv]]),
+                self.max_per_goal)
+
+    def take(self, goal_cell: int, pool, pool_level) -> int:
+        """Choose this goal's starts from `pool` (levels `pool_level`); the count taken."""
+        order, budget = self._level_order(pool_level)
+        taken = 0
+        for lv in order:
+            if budget <= 0:
+                break
+            if not self.quota[lv]:
+                continue
+            candidates = pool[pool_level == lv]
+            if goal_cell in self.taken:
+                candidates = candidates[~np.isin(candidates, list(self.taken[goal_cell]))]
+            if len(candidates) == 0:
+                continue
+            take = int(min(self.quota[lv], self.per_goal_level, len(candidates), budget))
+            for s in self.rng.choice(candidates, take, replace=False):
+                self.chosen.append((int(s), goal_cell, int(lv)))
+                self.taken.setdefault(goal_cell, set()).add(int(s))
+            self.quota[lv] -= take
+            budget -= take
+            taken += take
+        return taken
+
+    def check_filled(self, split: str, map_name: str, goals_used: int) -> None:
+        short = {lv: q for lv, q in self.quota.items() if q}
+        if short:
+            raise ValueError(f"could not find enough {split} paths on {map_name!r} after "
+                             f"{goals_used} goals; missing per level: {short}")
+
+
+def _paths_meta(world: Map, region: Region, split: str, seed: int, per_level: int, levels,
+                chosen, per_goal_level: int, max_per_goal, land_only: bool, avoid_goals,
+                avoid_radius_m: float) -> dict:
+    """The `meta` a path set records about how it was made."""
     meta = {"map": world.name, "map_sha256": world.sha256(), "split": split, "seed": seed,
             "per_level": per_level, "levels": list(levels), "format": PATHS_FORMAT_VERSION,
             "region": list(region.bounds),
-            "goals": int(len(np.unique(goal))), "per_goal_level": per_goal_level,
-            "max_per_goal": max_per_goal, "land_only": land_only,
+            "goals": int(len(np.unique([c[1] for c in chosen]))),
+            "per_goal_level": per_goal_level, "max_per_goal": max_per_goal,
+            "land_only": land_only,
             "avoided_goals": 0 if avoid_goals is None else int(len(np.unique(
                 np.floor(np.asarray(avoid_goals, np.float64) + 0.5), axis=0)))}
     if avoid_radius_m != REACH_RADIUS_M:  # the sets made before the radius was a knob: as they were
         meta["avoid_radius_m"] = float(avoid_radius_m)
+    return meta
+
+
+def _path_records(chosen, xy, meta: dict) -> PathRecords:
+    """`chosen` `[(start state, goal cell, level)]` as world-coordinate `PathRecords`."""
+    start = np.array([c[0] for c in chosen], np.int64)
+    goal = np.array([c[1] for c in chosen], np.int64)
     sx, sy = xy[start // NUM_HEADINGS].T.astype(np.int32)
     gx, gy = xy[goal].T.astype(np.int32)
     return PathRecords(sx, sy, (start % NUM_HEADINGS * 90).astype(np.int32), gx, gy,
