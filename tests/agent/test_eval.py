@@ -228,3 +228,27 @@ def test_a_store_of_the_older_format_is_refused_naming_it(setup, mini_grid, tmp_
                                          r"2 .*delete it or pass another --store"):
         evaluate_records(GreedyPolicy(), env_params, mini_grid, records, map_name="mini",
                          split="test", store=LowLevelStore(old))
+
+
+def test_summary_intervals_are_goal_clustered_with_wilson_beside():
+    """Six paths on two goals, each goal all-or-nothing (3 of 3, 0 of 3): the episodes of a
+    goal move together, so the clustered interval is wider than Wilson's over six
+    independent episodes; per bucket the same rule."""
+    from wayfinder_jax.agent.evaluate import summarize
+    from wayfinder_jax.intervals import ci95, clustered_ci95
+
+    success = [True, True, True, False, False, False]
+    goals = [[5, 5]] * 3 + [[9, 9]] * 3
+    s = summarize(success, [3, 3, 6, 3, 6, 6], goals)
+    assert s["episodes"] == 6 and s["success_rate"] == 0.5
+    assert s["success_rate_ci95"] == clustered_ci95([1, 1, 1, 0, 0, 0], goals)
+    assert s["success_rate_ci95_wilson"] == ci95(3, 6)
+    lo, hi = s["success_rate_ci95"]
+    wlo, whi = s["success_rate_ci95_wilson"]
+    assert lo < wlo and hi > whi
+    short = s["buckets"]["<=4"]  # paths 0, 1 (goal 5,5, won) and 3 (goal 9,9, lost)
+    assert (short["episodes"], short["success_rate"]) == (3, 2 / 3)
+    assert short["success_rate_ci95"] == clustered_ci95([1, 1, 0], [[5, 5], [5, 5], [9, 9]])
+    assert s["buckets"][">=14"] == {"episodes": 0, "success_rate": None,
+                                    "success_rate_ci95": None,
+                                    "success_rate_ci95_wilson": None}

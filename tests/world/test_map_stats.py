@@ -196,7 +196,8 @@ def test_greedy_figures_on_mini_without_a_depth_cache(mini_grid, tmp_path, monke
         records.start_x, records.start_y, records.start_heading)),
         jnp.asarray(np.stack([records.goal_x, records.goal_y], 1), jnp.float32),
         jnp.asarray(limit), slots=15)
-    want = summarize(np.asarray(out.success), records.optimal)
+    want = summarize(np.asarray(out.success), records.optimal,
+                     np.stack([records.goal_x, records.goal_y], 1))
     assert s["greedy"]["buckets"] == want["buckets"]
     assert s["greedy"]["success_rate"] == want["success_rate"]
     assert want["buckets"]["<=4"]["episodes"] == 9 and want["buckets"]["5-13"]["episodes"] == 6

@@ -45,7 +45,7 @@ from wayfinder_jax.closedloop.rollout import (
 from wayfinder_jax.config import EVAL_MULTIPLIER, EVAL_SLOTS
 from wayfinder_jax.env import EnvParams
 from wayfinder_jax.episode_pool import pad_episodes, padded_count
-from wayfinder_jax.intervals import ci95
+from wayfinder_jax.intervals import ci95, clustered_ci95
 from wayfinder_jax.paths.pathset import step_limit
 from wayfinder_jax.paths.records import BUCKETS, PathRecords
 from wayfinder_jax.world.grid import poses_of_states
@@ -62,25 +62,34 @@ LOW_LEVEL_FIELDS = {"backend": "none", "model": None, "observed": "none", "ablat
 """What a low-level record holds where a WayFinder record names its high level."""
 
 
-def summarize(success, optimal) -> dict:
+def summarize(success, optimal, goals) -> dict:
     """Success rate per bucket (<= 4, 5-13, >= 14) and overall of episodes with outcomes
-    `success` `(P,)` and optimal counts `optimal` `(P,)`, each rate with its 95% Wilson
-    interval (`success_rate_ci95`, [lo, hi]; None without episodes)."""
+    `success` `(P,)`, optimal counts `optimal` `(P,)` and goal cells `goals` `(P, 2)`, each
+    rate with its goal-clustered 95% interval (`success_rate_ci95`, [lo, hi]; paths sharing
+    a goal are one cluster, `intervals.clustered_wilson`) and Wilson's per-episode one
+    (`success_rate_ci95_wilson`); intervals None without episodes."""
     success = np.asarray(success, bool).reshape(-1)
     optimal = np.asarray(optimal, np.int64).reshape(-1)
-    n, wins = len(success), int(success.sum())
-    result = {"episodes": n, "success_rate": wins / n if n else float("nan"),
-              "success_rate_ci95": ci95(wins, n), "buckets": {}}
-    placed = np.zeros(n, bool)
+    goals = np.asarray(goals, np.int64).reshape(len(success), 2)
+    result = {**_rate(success, goals), "buckets": {}}
+    if not len(success):
+        result["success_rate"] = float("nan")
+    placed = np.zeros(len(success), bool)
     for name, lo, hi in BUCKETS:
         inside = (optimal >= lo) & (optimal <= hi)
         placed |= inside
-        k, won = int(inside.sum()), int(success[inside].sum())
-        result["buckets"][name] = {"episodes": k, "success_rate": won / k if k else None,
-                                   "success_rate_ci95": ci95(won, k)}
+        result["buckets"][name] = _rate(success[inside], goals[inside])
     if not placed.all():
         raise ValueError(f"optimal count {int(optimal[~placed][0])} is in no bucket")
     return result
+
+
+def _rate(success: np.ndarray, goals: np.ndarray) -> dict:
+    """`episodes`, `success_rate` (None without episodes) and both intervals."""
+    n, wins = len(success), int(success.sum())
+    return {"episodes": n, "success_rate": wins / n if n else None,
+            "success_rate_ci95": clustered_ci95(success.astype(float), goals),
+            "success_rate_ci95_wilson": ci95(wins, n)}
 
 
 def path_key(records: PathRecords, i: int) -> str:
@@ -280,7 +289,7 @@ def evaluate_records(policy: LowLevel, env_params: EnvParams, grid, records: Pat
             store.append([(fields[i], r) for i, r in flown.items()])
     result_records = [flown.get(i) or known[k] for i, k in enumerate(keys)]
     result = summarize([r.success for r in result_records],
-                       [r.optimal for r in result_records])
+                       [r.optimal for r in result_records], [r.goal for r in result_records])
     result.update(wall_s=time.perf_counter() - t0, reused=len(keys) - len(todo),
                   records=result_records)
     return result
