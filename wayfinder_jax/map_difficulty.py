@@ -64,6 +64,7 @@ def path_stats(world: Map, paths: PathRecords) -> dict:
     return {"paths": len(paths), "route_over_manhattan": route,
             "greedy": {"success_rate": res["success_rate"],
                        "success_rate_ci95": res["success_rate_ci95"],
+                       "success_rate_ci95_wilson": res["success_rate_ci95_wilson"],
                        "episodes": res["episodes"], "buckets": res["buckets"]}}
 
 
@@ -73,8 +74,9 @@ def map_stats(world: Map | str, paths: PathRecords | None = None) -> dict:
 
     Returns a JSON-ready dict: map, sha256, size, free_fraction, dead_end_share,
     clearance_m {p10, p50, p90}, free_run_m {p50}, paths (count or None),
-    route_over_manhattan {p50, p99, paths} or None, greedy {success_rate, episodes,
-    buckets} or None, wall_s.
+    route_over_manhattan {p50, p99, paths} or None, greedy {success_rate,
+    success_rate_ci95 (goal-clustered), success_rate_ci95_wilson, episodes, buckets} or None,
+    wall_s.
     """
     t0 = time.perf_counter()
     world = load_map(world) if isinstance(world, str) else world

@@ -102,14 +102,22 @@ def test_u_shaped_dead_end():
     # greedy: forward 4 to (29, 30), 7 m from the goal behind the wall, and stuck; the open
     # path flies forward 8 north, to 2 m from its goal (optimal counts: 6 and 1)
     assert s["greedy"]["success_rate"] == 0.5 and s["greedy"]["episodes"] == 2
-    # Wilson of 1 of 2 by hand: 0.5 -+ 0.405469; of 1 of 1: lo 0.603275 - 0.396725
-    assert s["greedy"]["success_rate_ci95"] == pytest.approx([0.094531, 0.905469], abs=1e-6)
+    # Goal-clustered, two paths on two goals: Wilson at n (G - 1) / G = 1 episode, by hand:
+    # centre (0.5 + z^2/2) / (1 + z^2) = 0.5, half-width z sqrt(0.25 + z^2/4) / (1 + z^2)
+    # = 1.96 x 1.100174 / 4.841459 = 0.445379; Wilson of 1 of 2 beside it: 0.5 -+ 0.405469.
+    # A bucket of one path (one goal) keeps Wilson's: of 1 of 1, lo 0.603275 - 0.396725.
+    assert s["greedy"]["success_rate_ci95"] == pytest.approx([0.054621, 0.945379], abs=1e-6)
+    assert s["greedy"]["success_rate_ci95_wilson"] == pytest.approx([0.094531, 0.905469],
+                                                                    abs=1e-6)
     buckets = s["greedy"]["buckets"]
-    assert buckets["<=4"] == {"episodes": 1, "success_rate": 1.0,
-                              "success_rate_ci95": pytest.approx([0.206549, 1.0], abs=1e-6)}
-    assert buckets["5-13"] == {"episodes": 1, "success_rate": 0.0,
-                               "success_rate_ci95": pytest.approx([0.0, 0.793451], abs=1e-6)}
-    assert buckets[">=14"] == {"episodes": 0, "success_rate": None, "success_rate_ci95": None}
+    one = pytest.approx([0.206549, 1.0], abs=1e-6)
+    assert buckets["<=4"] == {"episodes": 1, "success_rate": 1.0, "success_rate_ci95": one,
+                              "success_rate_ci95_wilson": one}
+    none = pytest.approx([0.0, 0.793451], abs=1e-6)
+    assert buckets["5-13"] == {"episodes": 1, "success_rate": 0.0, "success_rate_ci95": none,
+                               "success_rate_ci95_wilson": none}
+    assert buckets[">=14"] == {"episodes": 0, "success_rate": None, "success_rate_ci95": None,
+                               "success_rate_ci95_wilson": None}
 
 
 def walk_runs(blocked):
@@ -221,7 +229,7 @@ def test_maps_stats_cli(tmp_path, capsys):
     table = capsys.readouterr().out.splitlines()
     assert table[0].startswith("| map | free | dead-end | clear p10 m |")
     assert table[2].startswith("| u | 0.991 |") and (
-        "| 50.00% [9.45, 90.55] | 100.00% [20.65, 100.00] | 0.00% [0.00, 79.35] | - |"
+        "| 50.00% [5.46, 94.54] | 100.00% [20.65, 100.00] | 0.00% [0.00, 79.35] | - |"
         in table[2])
     assert main(["maps", "--stats", "--map", "mini", "--map", "u.npz", "--paths", "x"]) == 2
     assert "single --map" in capsys.readouterr().err
