@@ -130,13 +130,22 @@ def numpy_loop(grid, paths, steps: int) -> float:
 
 
 def best_rate(fn, key, work: int, repeats: int) -> float:
+    return rate_and_cores(fn, key, work, repeats)[0]
+
+
+def rate_and_cores(fn, key, work: int, repeats: int) -> tuple[float, float]:
+    """The best of `repeats` rates (work / wall second) after a compiling call, and the cores
+    the process kept busy in that run (CPU seconds / wall second: XLA's CPU runtime spreads
+    one device's program over threads, so one device may already use every core)."""
     fn(key).block_until_ready()
-    best = 0.0
+    best, cores = 0.0, 0.0
     for r in range(repeats):
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         fn(jax.random.fold_in(key, r)).block_until_ready()
-        best = max(best, work / (time.perf_counter() - start))
-    return best
+        wall = time.perf_counter() - start
+        if work / wall > best:
+            best, cores = work / wall, (time.process_time() - cpu) / wall
+    return best, cores
 
 
 def main() -> None:
@@ -165,9 +174,11 @@ def main() -> None:
         rates = {}
         for dtype, env in envs.items():
             full, sharded, state_only = make_rollouts(env, params, n, steps)
-            rates[dtype] = best_rate(full, key, n * steps, repeats)
+            rates[dtype], cores = rate_and_cores(full, key, n * steps, repeats)
             if dtype == "uint8":
-                rates["devices"] = best_rate(sharded, key, n * steps, repeats)
+                rates["cores"] = cores
+                rates["devices"], rates["devices_cores"] = rate_and_cores(sharded, key,
+                                                                          n * steps, repeats)
                 same = np.isclose(float(full(key)), float(sharded(key)), rtol=1e-5)
                 assert same, "the sharded rollout stepped other envs than the one-device one"
         rates["state"] = best_rate(state_only, key, n * steps, 3)
@@ -179,7 +190,9 @@ def main() -> None:
               f"{rates['roofline']:,.0f} random {params.depth[0].nbytes:,}-byte frames "
               f"gathered per second), {rates['float32']:,.0f} with float32 observations, "
               f"{rates['state']:,.0f} state-only; uint8 on {devices} devices: "
-              f"{rates['devices']:,.0f} ({rates['devices'] / rates['uint8']:.2f}x one device)",
+              f"{rates['devices']:,.0f} ({rates['devices'] / rates['uint8']:.2f}x one device; "
+              f"cores busy: {rates['cores']:.2f} on one device, {rates['devices_cores']:.2f} "
+              f"on {devices})",
               file=sys.stderr)
     baseline = numpy_loop(grid, paths, 2000 if args.quick else 10000)
     print(f"NumPy one-env loop (float32 observations): {baseline:,.0f} steps/s",
@@ -202,7 +215,9 @@ def main() -> None:
     print(json.dumps({"metric": "env_steps_per_s_with_obs_devices", "value": round(at["devices"]),
                       "devices": devices, "envs": args.envs[0], "unit": "steps/s",
                       "baseline": round(at["uint8"]), "baseline_devices": 1,
-                      "ratio": round(at["devices"] / at["uint8"], 2)}))
+                      "ratio": round(at["devices"] / at["uint8"], 2),
+                      "cores_busy": round(at["devices_cores"], 2),
+                      "baseline_cores_busy": round(at["cores"], 2)}))
 
 
 if __name__ == "__main__":
