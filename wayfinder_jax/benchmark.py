@@ -30,6 +30,7 @@ import numpy as np
 
 from wayfinder_jax.config import EVAL_MULTIPLIER
 from wayfinder_jax.intervals import ci95, clustered_ci95, paired_difference
+from wayfinder_jax.paths.records import goal_of_key
 
 BENCHMARK = "WayFinder-Bench"
 VERSION = "1.0"
@@ -81,11 +82,6 @@ def split_keys(name: str) -> dict[str, int]:
     return {path_key(records, i): int(records.optimal[i]) for i in range(len(records))}
 
 
-def goal_of(key: str) -> str:
-    """The goal part of a path key (`"x,y,h->gx,gy"` -> `"gx,gy"`): the cluster label."""
-    return key.split("->", 1)[1]
-
-
 # -- results files ---------------------------------------------------------------------
 @dataclass(frozen=True)
 class Results:
@@ -106,7 +102,7 @@ def map_summary(rows: list[dict]) -> dict:
     """Episodes, success rate with its goal-clustered and Wilson 95% intervals, and the low
     level's rate where every row carries it, of one map's rows."""
     success = [bool(r["success"]) for r in rows]
-    goals = [goal_of(r["key"]) for r in rows]
+    goals = [goal_of_key(r["key"]) for r in rows]
     won = sum(success)
     out = {"episodes": len(rows), "goals": len(set(goals)),
            "success_rate": won / len(rows) if rows else None,
@@ -317,7 +313,7 @@ def compare(a: Results | list[Results], b: Results | list[Results]) -> dict:
         _same_paths(name, a[0].source, set(sa), b[0].source, set(sb))
         keys = sorted(sa)
         diff = paired_difference([sa[k] for k in keys], [sb[k] for k in keys],
-                                 [goal_of(k) for k in keys])
+                                 [goal_of_key(k) for k in keys])
         out[name] = {"a_rate": float(np.mean([sa[k] for k in keys])),
                      "b_rate": float(np.mean([sb[k] for k in keys])), **diff}
     if not out:

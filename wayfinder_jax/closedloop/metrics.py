@@ -33,7 +33,7 @@ from wayfinder_jax.closedloop.records import (
     QueryRecord,
 )
 from wayfinder_jax.intervals import clustered_wilson, wilson
-from wayfinder_jax.paths.records import BUCKETS
+from wayfinder_jax.paths.records import BUCKETS, goal_of_key
 
 SUMMARY_FORMAT = 2
 """summary.json's format (and `wayfinder eval --json`'s): 2 = typed summaries, every rate
@@ -315,18 +315,9 @@ def summarize_low_level(paths, successes, optimals=None) -> MapSummary:
     """A low-level row: the success of the low level alone on `paths` (n,) path keys
     (`"x,y,h->gx,gy"`, the goal their cluster), `successes` (n,) bools; with `optimals` (n,)
     also per difficulty bucket."""
-    goals = [_goal_of_path(p) for p in paths]
+    goals = [goal_of_key(p) for p in paths]
     buckets = {} if optimals is None else _buckets(successes, optimals, goals)
     return MapSummary(len(goals), rate_of(successes, goals), buckets=buckets)
-
-
-def _goal_of_path(key: str) -> str:
-    """The goal cell of a path key (`agent.evaluate.path_key`: `"x,y,h->gx,gy"` -> `"gx,gy"`);
-    ValueError for a key that names none."""
-    _, arrow, goal = key.partition("->")
-    if not arrow:
-        raise ValueError(f"path key {key!r} names no goal (expected 'x,y,heading->gx,gy')")
-    return goal
 
 
 def _record_goal(record: EpisodeRecord) -> str:

@@ -185,7 +185,7 @@ def make_paths(world: Map | str, split: str, per_level: int, *, levels=LEVELS, s
             if not picker.wanting():
                 break
             goals_used += len(goal_cells)
-            for goal_cell, (pool, pool_level) in zip(goal_cells, labeller(goal_cells)):
+            for goal_cell, (pool, pool_level) in zip(goal_cells, labeller(goal_cells), strict=True):
                 bar.update(picker.take(int(goal_cell), pool, pool_level))
     picker.check_filled(split, world.name, goals_used)
     meta = _paths_meta(world, region, split, seed, per_level, levels, picker.chosen,

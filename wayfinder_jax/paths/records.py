@@ -60,6 +60,15 @@ def exact_int32(column: np.ndarray, what: str) -> np.ndarray:
     return column.astype(np.int32)
 
 
+
+def goal_of_key(key: str) -> str:
+    """The goal cell of a path key (`agent.evaluate.path_key`: `"x,y,h->gx,gy"` -> `"gx,gy"`),
+    the cluster its episode belongs to; ValueError for a key that names none."""
+    _, arrow, goal = key.partition("->")
+    if not arrow:
+        raise ValueError(f"path key {key!r} names no goal (expected 'x,y,heading->gx,gy')")
+    return goal
+
 @dataclass(frozen=True, eq=False)
 class PathRecords:
     """Host-side paths in world coordinates (what is committed), int32 arrays `(P,)`."""
