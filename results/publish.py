@@ -84,14 +84,14 @@ def layouts_vs_nh_only() -> str:
 def _recovery(rows: list[dict]) -> tuple[dict, dict]:
     """Recovery (WayFinder succeeds where the low level failed) and failed recovery (fails
     where the low level succeeded): each {"rate", "ci"} over its subset, goal-clustered."""
-    from wayfinder_jax.benchmark import goal_of
     from wayfinder_jax.intervals import clustered_ci95
+    from wayfinder_jax.paths.records import goal_of_key
 
     out = []
     for low, won in ((False, True), (True, False)):
         subset = [r for r in rows if r["low_level_success"] is low]
         hits = [r["success"] is won for r in subset]
-        goals = [goal_of(r["key"]) for r in subset]
+        goals = [goal_of_key(r["key"]) for r in subset]
         out.append({"rate": sum(hits) / len(hits) if hits else None,
                     "ci": clustered_ci95(hits, goals)})
     return out[0], out[1]
