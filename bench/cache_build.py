@@ -31,7 +31,7 @@ import jax  # noqa: E402
 from render_reference import render_reference  # noqa: E402
 
 from wayfinder_jax import PRESETS, load_map  # noqa: E402
-from wayfinder_jax.devices import shard_leading, use_cpu_devices  # noqa: E402
+from wayfinder_jax.base.devices import shard_leading, use_cpu_devices  # noqa: E402
 from wayfinder_jax.world.grid import RENDER_BATCH, Region, build_grid, region_tables  # noqa: E402
 from wayfinder_jax.world.render import first_meeting_step, make_scene, ray_cells  # noqa: E402
 

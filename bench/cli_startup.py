@@ -3,7 +3,7 @@
     python bench/cli_startup.py [--quick] [--repeats 5]
 
 value: median wall seconds of `wayfinder --help` in a fresh Python process (target < 1 s on
-2 cores); also printed: `import wayfinder_jax.config` and `import wayfinder_jax` (both lazy:
+2 cores); also printed: `import wayfinder_jax.base.config` and `import wayfinder_jax` (both lazy:
 no jax until a name that needs it is used). baseline: `import jax` alone in a fresh process,
 same run (what every command paid before the package's imports were made lazy).
 ratio = value / baseline. `--quick`: 3 repeats. Ends with one JSON line.
@@ -38,10 +38,10 @@ def main() -> int:
     help_s = wall("import sys; from wayfinder_jax.cli import main\n"
                   "sys.argv = ['wayfinder', '--help']\n"
                   "try:\n    main()\nexcept SystemExit:\n    pass", repeats)
-    config_s = wall("import wayfinder_jax.config", repeats)
+    config_s = wall("import wayfinder_jax.base.config", repeats)
     package_s = wall("import wayfinder_jax", repeats)
     jax_s = wall("import jax", repeats)
-    print(f"wayfinder --help {help_s:.3f} s, import wayfinder_jax.config {config_s:.3f} s, "
+    print(f"wayfinder --help {help_s:.3f} s, import wayfinder_jax.base.config {config_s:.3f} s, "
           f"import wayfinder_jax {package_s:.3f} s; import jax alone {jax_s:.3f} s "
           f"(median of {repeats})", file=sys.stderr)
     print(json.dumps({"metric": "wayfinder_help_s", "value": round(help_s, 3), "unit": "s",

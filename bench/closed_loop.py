@@ -37,8 +37,8 @@ from wayfinder_jax.closedloop.eval_dir import load_episodes  # noqa: E402
 from wayfinder_jax.closedloop.figures import query_context  # noqa: E402
 from wayfinder_jax.closedloop.metrics import RATES, MapSummary  # noqa: E402
 from wayfinder_jax.closedloop.settings import WayFinderConfig  # noqa: E402
-from wayfinder_jax.demo import DEMO_REGION  # noqa: E402
-from wayfinder_jax.env import WayFinderEnv  # noqa: E402
+from wayfinder_jax.envs.env import WayFinderEnv  # noqa: E402
+from wayfinder_jax.experiments.demo import DEMO_REGION  # noqa: E402
 from wayfinder_jax.highlevel.llm import LLMResponse  # noqa: E402
 from wayfinder_jax.highlevel.planner import PlannerClient  # noqa: E402
 from wayfinder_jax.highlevel.prompt import build_query_from_context  # noqa: E402

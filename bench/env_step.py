@@ -36,7 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from jax.sharding import PartitionSpec  # noqa: E402
 
 from wayfinder_jax import WayFinderEnv, load_grid, make_paths  # noqa: E402
-from wayfinder_jax.devices import DATA, data_mesh, replicate, use_cpu_devices  # noqa: E402
+from wayfinder_jax.base.devices import DATA, data_mesh, replicate, use_cpu_devices  # noqa: E402
 
 
 def make_rollouts(env, params, n_envs: int, steps: int):

@@ -30,12 +30,12 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from wayfinder_jax.agent.evaluate import evaluate_records, fly_episodes  # noqa: E402
 from wayfinder_jax.agent.network import QNetwork, init_network  # noqa: E402
 from wayfinder_jax.agent.policy import Policy, load_policy  # noqa: E402
-from wayfinder_jax.closedloop.experiment import fixed_subset  # noqa: E402
-from wayfinder_jax.config import EVAL_MULTIPLIER, get_preset  # noqa: E402
-from wayfinder_jax.env import WayFinderEnv  # noqa: E402
+from wayfinder_jax.base.config import EVAL_MULTIPLIER, get_preset  # noqa: E402
+from wayfinder_jax.closedloop.evaluate import evaluate_records, fly_episodes  # noqa: E402
+from wayfinder_jax.envs.env import WayFinderEnv  # noqa: E402
+from wayfinder_jax.experiments.evaluation import fixed_subset  # noqa: E402
 from wayfinder_jax.paths.committed import committed_path_file, load_paths  # noqa: E402
 from wayfinder_jax.paths.generate import make_paths  # noqa: E402
 from wayfinder_jax.paths.pathset import step_limit  # noqa: E402

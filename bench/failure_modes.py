@@ -30,9 +30,9 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from wayfinder_jax.agent.policy import load_policy  # noqa: E402
-from wayfinder_jax.closedloop.experiment import fixed_subset  # noqa: E402
-from wayfinder_jax.config import EVAL_MULTIPLIER  # noqa: E402
-from wayfinder_jax.env import WayFinderEnv, observe_history, reset_to  # noqa: E402
+from wayfinder_jax.base.config import EVAL_MULTIPLIER  # noqa: E402
+from wayfinder_jax.envs.env import WayFinderEnv, observe_history, reset_to  # noqa: E402
+from wayfinder_jax.experiments.evaluation import fixed_subset  # noqa: E402
 from wayfinder_jax.paths.committed import load_paths  # noqa: E402
 from wayfinder_jax.paths.generate import make_paths  # noqa: E402
 from wayfinder_jax.paths.pathset import step_limit  # noqa: E402

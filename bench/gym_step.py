@@ -33,7 +33,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import wayfinder_jax.gymnasium as wf_gym  # noqa: E402
-from wayfinder_jax.env import WayFinderEnv  # noqa: E402
+from wayfinder_jax.envs.env import WayFinderEnv  # noqa: E402
 
 QUALIFIED_ID = f"wayfinder_jax.gymnasium:{wf_gym.ENV_ID}"
 

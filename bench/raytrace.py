@@ -28,7 +28,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from tests.highlevel.raytrace_reference import raytrace_update_reference  # noqa: E402
-from wayfinder_jax.config import get_preset  # noqa: E402
+from wayfinder_jax.base.config import get_preset  # noqa: E402
 from wayfinder_jax.highlevel.raytrace import (  # noqa: E402
     TILE_CELLS,
     raytrace_grid_update,

@@ -1,4 +1,4 @@
-"""Build time, size on disk and first paint of `wayfinder report` (closedloop/report.py).
+"""Build time, size on disk and first paint of `wayfinder report` (experiments/report.py).
 
     python bench/report.py RUN [--out DIR] [--screenshot FILE]   # an existing run directory
     python bench/report.py --quick                               # a synthetic run, see below
@@ -189,7 +189,7 @@ def main() -> int:
     chromium = find_chromium()
     if chromium is None:
         sys.exit(f"bench/report.py needs headless Chromium: {INSTALL_HINT}")
-    from wayfinder_jax.closedloop.report import report_size, write_report
+    from wayfinder_jax.experiments.report import report_size, write_report
 
     scratch = Path(tempfile.mkdtemp(prefix="wayfinder-bench-report-"))
     try:

@@ -56,11 +56,11 @@ def test_records(map_name: str):
 def run_fused(args) -> dict:
     import jax
 
-    from wayfinder_jax.agent.evaluate import evaluate_records
     from wayfinder_jax.agent.policy import Policy
-    from wayfinder_jax.agent.runner import TrainingRun
     from wayfinder_jax.agent.train_config import TrainConfig
-    from wayfinder_jax.env import WayFinderEnv
+    from wayfinder_jax.closedloop.evaluate import evaluate_records
+    from wayfinder_jax.envs.env import WayFinderEnv
+    from wayfinder_jax.experiments.runner import TrainingRun
 
     config = TrainConfig(map=args.map, preset="cpu")
     trainer = TrainingRun(config)
@@ -91,9 +91,9 @@ def run_sb3(args) -> dict:
     from torch import nn
 
     from wayfinder_jax.agent.curriculum import Curriculum, sample_episode, schedule_level
-    from wayfinder_jax.agent.runner import TrainingRun
     from wayfinder_jax.agent.train_config import TrainConfig
-    from wayfinder_jax.env import WayFinderEnv
+    from wayfinder_jax.envs.env import WayFinderEnv
+    from wayfinder_jax.experiments.runner import TrainingRun
     from wayfinder_jax.gymnasium import WayFinderGymEnv
     from wayfinder_jax.paths.pathset import step_limit
 

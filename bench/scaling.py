@@ -36,8 +36,8 @@ from PIL import Image, ImageDraw  # noqa: E402
 
 from bench.env_step import best_rate, make_rollouts  # noqa: E402
 from wayfinder_jax import WayFinderEnv, load_grid  # noqa: E402
-from wayfinder_jax.config import get_preset  # noqa: E402
-from wayfinder_jax.demo import DEMO_REGION  # noqa: E402
+from wayfinder_jax.base.config import get_preset  # noqa: E402
+from wayfinder_jax.experiments.demo import DEMO_REGION  # noqa: E402
 from wayfinder_jax.world.grid import Region, build_grid, grid_path  # noqa: E402
 from wayfinder_jax.world.maps import load_map  # noqa: E402
 
@@ -59,8 +59,8 @@ def env_curve(grid, records, sizes) -> list[tuple[int, float]]:
 
 
 def eval_curve(grid, records, counts) -> list[tuple[int, float]]:
-    from wayfinder_jax.agent.evaluate import evaluate_records
     from wayfinder_jax.agent.policy import load_policy
+    from wayfinder_jax.closedloop.evaluate import evaluate_records
 
     policy = load_policy()
     points = []

@@ -32,9 +32,9 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from wayfinder_jax.agent.experiment import parse_overrides  # noqa: E402
-from wayfinder_jax.agent.runner import TrainingRun  # noqa: E402
 from wayfinder_jax.agent.train_config import CPU_HOUR, TrainConfig  # noqa: E402
+from wayfinder_jax.experiments.runner import TrainingRun  # noqa: E402
+from wayfinder_jax.experiments.training import parse_overrides  # noqa: E402
 
 
 def measure(run: TrainingRun, seconds: float, seed: int = 0) -> tuple[float, float, float]:

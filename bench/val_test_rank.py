@@ -52,10 +52,10 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 from bench.ranks import spearman  # noqa: E402
-from wayfinder_jax.agent.evaluate import evaluate_records  # noqa: E402
 from wayfinder_jax.agent.network import init_network  # noqa: E402
 from wayfinder_jax.agent.policy import Policy, load_policy, policy_bytes  # noqa: E402
-from wayfinder_jax.env import WayFinderEnv  # noqa: E402
+from wayfinder_jax.closedloop.evaluate import evaluate_records  # noqa: E402
+from wayfinder_jax.envs.env import WayFinderEnv  # noqa: E402
 from wayfinder_jax.paths.committed import load_paths  # noqa: E402
 from wayfinder_jax.paths.generate import make_paths  # noqa: E402
 from wayfinder_jax.paths.records import PathRecords  # noqa: E402

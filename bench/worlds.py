@@ -33,12 +33,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from wayfinder_jax.agent.evaluate import evaluate_records  # noqa: E402
 from wayfinder_jax.agent.greedy import GreedyPolicy  # noqa: E402
 from wayfinder_jax.agent.policy import load_policy  # noqa: E402
-from wayfinder_jax.cachedir import cache_dir  # noqa: E402
-from wayfinder_jax.env import WayFinderEnv  # noqa: E402
-from wayfinder_jax.intervals import format_over_seeds, format_rate, over_seeds  # noqa: E402
+from wayfinder_jax.base.cachedir import cache_dir  # noqa: E402
+from wayfinder_jax.base.intervals import format_over_seeds, format_rate, over_seeds  # noqa: E402
+from wayfinder_jax.closedloop.evaluate import evaluate_records  # noqa: E402
+from wayfinder_jax.envs.env import WayFinderEnv  # noqa: E402
 from wayfinder_jax.paths.committed import COMMITTED_SETS, load_paths  # noqa: E402
 from wayfinder_jax.paths.generate import make_paths  # noqa: E402
 from wayfinder_jax.world.generate import REFERENCE_SPECS, generate_map  # noqa: E402

@@ -30,19 +30,19 @@ LAYOUTS = ("issue29-layouts-seed0", "issue29-layouts-seed1")
 
 
 def _load(name: str):
-    from wayfinder_jax.benchmark import read_results
+    from wayfinder_jax.experiments.benchmark import read_results
 
     return read_results(HERE / f"{name}.jsonl.gz")
 
 
 def _rate(rate, ci) -> str:
-    from wayfinder_jax.intervals import format_rate
+    from wayfinder_jax.base.intervals import format_rate
 
     return format_rate(rate, ci)
 
 
 def _over_seeds(labels, name: str) -> str:
-    from wayfinder_jax.intervals import format_rate, over_seeds
+    from wayfinder_jax.base.intervals import format_rate, over_seeds
 
     summary = over_seeds([_load(f"{s}-low-level").header["maps"][name]["success_rate"]
                           for s in labels])
@@ -56,7 +56,7 @@ def _points(d: dict) -> str:
 
 def layouts_vs_nh_only() -> str:
     """README: the issue-29 comparison, means over seeds and the paired difference."""
-    from wayfinder_jax.benchmark import compare
+    from wayfinder_jax.experiments.benchmark import compare
 
     diff = compare([_load(f"{s}-low-level") for s in LAYOUTS],
                    [_load(f"{s}-low-level") for s in NH_ONLY])
@@ -84,7 +84,7 @@ def layouts_vs_nh_only() -> str:
 def _recovery(rows: list[dict]) -> tuple[dict, dict]:
     """Recovery (WayFinder succeeds where the low level failed) and failed recovery (fails
     where the low level succeeded): each {"rate", "ci"} over its subset, goal-clustered."""
-    from wayfinder_jax.intervals import clustered_ci95
+    from wayfinder_jax.base.intervals import clustered_ci95
     from wayfinder_jax.paths.records import goal_of_key
 
     out = []
@@ -119,7 +119,7 @@ def planner_table() -> str:
 
 def planner_on_both() -> str:
     """README: WayFinder + planner on the two shipped low levels, and their paired difference."""
-    from wayfinder_jax.benchmark import compare
+    from wayfinder_jax.experiments.benchmark import compare
 
     shipped = _load("issue24-seed2-shipped-planner")
     layouts = _load("issue29-layouts-seed1-planner")

@@ -41,8 +41,8 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from wayfinder_jax._fork import forked_after_jax
-from wayfinder_jax.config import HISTORY_LEN, NUM_ACTIONS, NUM_HEADINGS
-from wayfinder_jax.env import FEATURES_PER_FRAME, WayFinderEnv, pose, reset_to, tree_where
+from wayfinder_jax.base.config import HISTORY_LEN, NUM_ACTIONS, NUM_HEADINGS
+from wayfinder_jax.envs.env import FEATURES_PER_FRAME, WayFinderEnv, pose, reset_to, tree_where
 from wayfinder_jax.paths.generate import LEVELS, optimal_counts
 from wayfinder_jax.paths.pathset import step_limit
 from wayfinder_jax.world.grid import Region

@@ -15,7 +15,7 @@ import functools
 
 import gymnax
 
-from wayfinder_jax.env import WayFinderEnv
+from wayfinder_jax.envs.env import WayFinderEnv
 from wayfinder_jax.world.maps import reference_names
 
 

@@ -32,6 +32,6 @@ def small_config():
 
 @pytest.fixture(scope="session")
 def small_run(small_config, mini_grid):
-    from wayfinder_jax.agent.runner import TrainingRun
+    from wayfinder_jax.experiments.runner import TrainingRun
 
     return TrainingRun(small_config, grid=mini_grid)

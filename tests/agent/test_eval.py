@@ -6,11 +6,11 @@ import jax
 import numpy as np
 import pytest
 
-from wayfinder_jax.agent.evaluate import LowLevelStore, evaluate_records
 from wayfinder_jax.agent.network import QNetwork, init_network
 from wayfinder_jax.agent.policy import load_policy, save_policy
 from wayfinder_jax.cli import eval as cli_eval
-from wayfinder_jax.env import WayFinderEnv
+from wayfinder_jax.closedloop.evaluate import LowLevelStore, evaluate_records
+from wayfinder_jax.envs.env import WayFinderEnv
 from wayfinder_jax.paths.generate import make_paths
 
 
@@ -129,7 +129,7 @@ def test_eval_cli_json(setup, capsys, tmp_path):
 def test_eval_over_seeds_prints_the_mean_and_its_interval(setup, capsys, tmp_path):
     """`--policy A B C` flies each and summarises them over seeds: Student's t from 3
     policies, min-max from 2 (the line says which)."""
-    from wayfinder_jax.intervals import over_seeds
+    from wayfinder_jax.base.intervals import over_seeds
 
     _, _, _, first, paths_file, _ = setup
     files = [str(first)]
@@ -234,8 +234,8 @@ def test_summary_intervals_are_goal_clustered_with_wilson_beside():
     """Six paths on two goals, each goal all-or-nothing (3 of 3, 0 of 3): the episodes of a
     goal move together, so the clustered interval is wider than Wilson's over six
     independent episodes; per bucket the same rule."""
-    from wayfinder_jax.agent.evaluate import summarize
-    from wayfinder_jax.intervals import ci95, clustered_ci95
+    from wayfinder_jax.base.intervals import ci95, clustered_ci95
+    from wayfinder_jax.closedloop.evaluate import summarize
 
     success = [True, True, True, False, False, False]
     goals = [[5, 5]] * 3 + [[9, 9]] * 3

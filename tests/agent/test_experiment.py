@@ -1,4 +1,4 @@
-"""`agent.experiment`: the training command as options, run start to end."""
+"""`experiments.training`: the training command as options, run start to end."""
 
 import json
 import re
@@ -7,13 +7,13 @@ from pathlib import Path
 
 import pytest
 
-from wayfinder_jax.agent import experiment
-from wayfinder_jax.agent.experiment import TrainOptions, TrainReporter, default_run_dirs
+from wayfinder_jax.experiments import training
+from wayfinder_jax.experiments.training import TrainOptions, TrainReporter, default_run_dirs
 
 
 def docstring_example() -> str:
-    """The indented example at the head of `agent.experiment`'s docstring, as code."""
-    block = re.search(r"\n\n((?:    .*\n)+)\n", experiment.__doc__)[1]
+    """The indented example at the head of `experiments.training`'s docstring, as code."""
+    block = re.search(r"\n\n((?:    .*\n)+)\n", training.__doc__)[1]
     return textwrap.dedent(block)
 
 
@@ -34,8 +34,8 @@ def test_the_documented_example_runs(small_run, tmp_path, monkeypatch):
     Its config is `small_run`'s, so the session's compiled chunk serves it."""
     monkeypatch.chdir(tmp_path)
     heard = Heard()
-    monkeypatch.setattr(experiment, "TrainReporter", lambda: heard)
-    namespace = {"TrainOptions": TrainOptions, "run_training": experiment.run_training}
+    monkeypatch.setattr(training, "TrainReporter", lambda: heard)
+    namespace = {"TrainOptions": TrainOptions, "run_training": training.run_training}
     exec(docstring_example(), namespace)
     result, again = namespace["result"], namespace["again"]
     assert result.config == small_run.config
@@ -61,7 +61,7 @@ def test_a_new_run_is_refused_before_any_work(tmp_path):
     (no cache for this map exists to load)."""
     (tmp_path / "metrics.jsonl").write_text('{"chunk": 1, "env_steps": 128}\n')
     with pytest.raises(ValueError, match=r"holds a training run \(1 chunks, 128 env steps\)"):
-        experiment.run_training(TrainOptions(map="mini", out=str(tmp_path), quiet=True))
+        training.run_training(TrainOptions(map="mini", out=str(tmp_path), quiet=True))
 
 
 @pytest.mark.parametrize("options, match", [

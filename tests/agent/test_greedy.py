@@ -10,14 +10,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from wayfinder_jax.agent.evaluate import fly_episodes, policy_digest
 from wayfinder_jax.agent.greedy import GreedyPolicy, greedy_actions
 from wayfinder_jax.agent.lowlevel import load_low_level_policy, low_level_actions
 from wayfinder_jax.cli import main
 from wayfinder_jax.closedloop.eval_dir import read_summary
-from wayfinder_jax.closedloop.eval_options import EvalOptions
-from wayfinder_jax.closedloop.experiment import default_out, run_label
-from wayfinder_jax.env import WayFinderEnv, reset_to
+from wayfinder_jax.closedloop.evaluate import fly_episodes, policy_digest
+from wayfinder_jax.envs.env import WayFinderEnv, reset_to
+from wayfinder_jax.experiments.eval_options import EvalOptions
+from wayfinder_jax.experiments.evaluation import default_out, run_label
 from wayfinder_jax.paths.generate import make_paths
 
 

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from wayfinder_jax.agent.curriculum import Curriculum, sample_episodes
-from wayfinder_jax.agent.experiment import family_layouts
-from wayfinder_jax.agent.runner import TrainingRun
 from wayfinder_jax.agent.train_config import TrainConfig
-from wayfinder_jax.layouts import layout_bytes, merge_pathsets, stack_layouts
+from wayfinder_jax.envs.layouts import layout_bytes, merge_pathsets, stack_layouts
+from wayfinder_jax.experiments.runner import TrainingRun
+from wayfinder_jax.experiments.training import family_layouts
 from wayfinder_jax.paths.generate import make_paths
 from wayfinder_jax.world.grid import load_grid
 from wayfinder_jax.world.maps import Map, load_map, save_map
@@ -227,7 +227,7 @@ def test_the_layouts_policy_ships_beside_the_shipped_one():
 def test_eval_takes_the_layouts_policy_by_name():
     from wayfinder_jax.agent.policy import LAYOUTS_POLICY
     from wayfinder_jax.cli import build_parser
-    from wayfinder_jax.closedloop.eval_options import EvalOptions
+    from wayfinder_jax.experiments.eval_options import EvalOptions
 
     args = build_parser().parse_args(["eval", "--map", "neighborhood", "--split", "test",
                                       "--high-level", "none", "--policy", "layouts", "shipped"])
@@ -263,7 +263,7 @@ def test_the_layout_guards_compare_contents_not_names(small_config, tmp_path, ch
     """A reference map passed as a path, or copied under another name, is the reference map
     (its content sha256, as the manifest pins it): a protocol leak is refused either way
     (`TrainingRun` checks it first, before any cache is built)."""
-    from wayfinder_jax.agent.runner import check_trainable
+    from wayfinder_jax.experiments.runner import check_trainable
 
     config = dataclasses.replace(small_config, **change(tmp_path))
     with pytest.raises(ValueError, match=match):

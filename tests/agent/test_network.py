@@ -62,7 +62,7 @@ def test_observe_emits_the_goal_frame_the_network_consumes(mini_grid):
     features (to float32 rounding: XLA fuses it with the gather here; in the jitted policy
     programs the bits are those of the network-side transform it replaced, which the golden
     tests check); the network takes the vector as given and has no frame of its own."""
-    from wayfinder_jax.env import WayFinderEnv, body_frame_vector, observe_history
+    from wayfinder_jax.envs.env import WayFinderEnv, body_frame_vector, observe_history
     from wayfinder_jax.paths.generate import make_paths
 
     params = WayFinderEnv.make_params(mini_grid, make_paths("mini", "all", 2, levels=range(2, 4),

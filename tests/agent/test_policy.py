@@ -6,7 +6,7 @@ import pytest
 from wayfinder_jax.agent import policy as policy_mod
 from wayfinder_jax.agent.network import QNetwork, init_network
 from wayfinder_jax.agent.policy import act, load_policy, save_policy
-from wayfinder_jax.env import Observation
+from wayfinder_jax.envs.env import Observation
 
 
 def test_missing_default_policy_says_how_to_train(monkeypatch, tmp_path):

@@ -5,10 +5,10 @@ import jax
 import numpy as np
 import pytest
 
-from wayfinder_jax.agent.evaluate import fly_episodes
 from wayfinder_jax.agent.policy import load_policy
-from wayfinder_jax.agent.runner import TrainingRun
 from wayfinder_jax.agent.train_config import TrainConfig
+from wayfinder_jax.closedloop.evaluate import fly_episodes
+from wayfinder_jax.experiments.runner import TrainingRun
 
 
 def leaves_equal(a, b) -> bool:
@@ -104,7 +104,7 @@ def test_run_dir_artifacts_and_curve(full_run, small_config):
 def test_resume_continues_the_same_curve(small_run, full_run, tmp_path, monkeypatch):
     """... and its progress bar starts at the chunk resumed (128 of 384 env steps), which
     its rate and ETA do not count as done in this process."""
-    from wayfinder_jax.agent import runner
+    from wayfinder_jax.experiments import runner
 
     bars = []
 
@@ -193,7 +193,7 @@ def test_a_run_directory_has_one_writer(small_run, tmp_path):
 
     holder = subprocess.Popen(
         [sys.executable, "-c", "import time; from pathlib import Path; "
-         "from wayfinder_jax.rundir import lock_run_dir; "
+         "from wayfinder_jax.base.rundir import lock_run_dir; "
          f"lock_run_dir(Path({str(tmp_path)!r})); print('held', flush=True); time.sleep(60)"],
         stdout=subprocess.PIPE, text=True)
     try:
@@ -240,7 +240,7 @@ def test_a_train_override_of_the_wrong_type_is_one_line(capsys):
 def _fake_run_dir(path, config: dict):
     from flax import serialization
 
-    from wayfinder_jax.agent.runner import CHECKPOINT_FORMAT
+    from wayfinder_jax.experiments.runner import CHECKPOINT_FORMAT
 
     path.mkdir()
     (path / "config.json").write_text(json.dumps(config))
@@ -412,7 +412,7 @@ def test_train_refuses_an_eval_run_directory(tmp_path, capsys, files, overwrite)
 def test_resume_paths_are_canonical_and_counted_once(tmp_path, monkeypatch):
     """`--resume D D`, `D ./D/ /abs/D`, or a several-seed directory beside one of its seeds:
     each run directory once (else every chunk trained and logged twice)."""
-    from wayfinder_jax.agent.experiment import resume_dirs
+    from wayfinder_jax.experiments.training import resume_dirs
 
     monkeypatch.chdir(tmp_path)
     for d in ("D", "M/seed0", "M/seed1"):
@@ -455,7 +455,7 @@ def test_a_kill_at_any_write_drops_or_repeats_no_chunk(small_run, full_run, tmp_
     checkpoint's four files: it validates), or just after it, then resumed (or restarted,
     when killed before its first checkpoint) to chunk 2: the metrics lines are the
     uninterrupted run's, each chunk once."""
-    from wayfinder_jax.agent import runner
+    from wayfinder_jax.experiments import runner
 
     expected = strip_wall(metric_rows(full_run[1]))
     writes = {"done": [], "kill_at": 0}

@@ -33,7 +33,7 @@ QUERY_FIELDS = ("step", "pose", "prompt", "image_sha256", "answer", "decision", 
 def scenario():
     """(world, grid, records, policy, env_params) of the golden episode."""
     from wayfinder_jax.agent.policy import load_policy
-    from wayfinder_jax.env import WayFinderEnv
+    from wayfinder_jax.envs.env import WayFinderEnv
     from wayfinder_jax.paths.records import PathRecords
     from wayfinder_jax.world.grid import load_grid
     from wayfinder_jax.world.maps import load_map

@@ -149,8 +149,8 @@ def test_subset_of_low_level_failures(paths_file, tmp_path, capsys):
 def two_maps(monkeypatch, mini_grid):
     """`mini` and a second map `mini-b` (mini's grid with other paths), and `--map all`
     naming both, so runs over two maps take seconds."""
-    from wayfinder_jax.closedloop import eval_options, experiment
-    from wayfinder_jax.env import WayFinderEnv
+    from wayfinder_jax.envs.env import WayFinderEnv
+    from wayfinder_jax.experiments import eval_options, evaluation
     from wayfinder_jax.world import maps
 
     sets = {name: make_paths("mini", "all", 4, levels=range(2, 7), seed=seed,
@@ -158,12 +158,12 @@ def two_maps(monkeypatch, mini_grid):
     real_load_map = maps.load_map
 
     def load_split(args, name, preset):
-        records = experiment.fixed_subset(sets[name], args.limit)
+        records = evaluation.fixed_subset(sets[name], args.limit)
         world = dataclasses.replace(real_load_map("mini"), name=name)
-        return experiment.LoadedSplit(world, records, mini_grid, WayFinderEnv.make_params(
+        return evaluation.LoadedSplit(world, records, mini_grid, WayFinderEnv.make_params(
             mini_grid, records.to_pathset(mini_grid)))
 
-    monkeypatch.setattr(experiment, "load_split", load_split)
+    monkeypatch.setattr(evaluation, "load_split", load_split)
     monkeypatch.setattr(eval_options, "LARGE_MAPS", ("mini", "mini-b"))
     real_names = maps.reference_names
     monkeypatch.setattr(maps, "reference_names", lambda: [*real_names(), "mini-b"])
@@ -242,8 +242,8 @@ def test_repeat_rule_is_a_recorded_switch(paths_file, tmp_path, capsys):
 
     from wayfinder_jax.cli.eval import register
     from wayfinder_jax.closedloop.driver import decide
-    from wayfinder_jax.closedloop.eval_options import EvalOptions
-    from wayfinder_jax.closedloop.experiment import default_out
+    from wayfinder_jax.experiments.eval_options import EvalOptions
+    from wayfinder_jax.experiments.evaluation import default_out
     from wayfinder_jax.highlevel.llm import LLMResponse, QueryContext
 
     ctx = QueryContext(grid=np.zeros((21, 21), np.int8), origin=(-10, -10), pose=(0, 0, 0),

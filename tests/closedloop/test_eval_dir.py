@@ -136,7 +136,7 @@ def test_a_second_writer_is_refused_until_the_first_dies(tmp_path):
     run = tmp_path / "run"
     run.mkdir()
     code = ("import sys, time; from pathlib import Path; "
-            "from wayfinder_jax.rundir import lock_run_dir; "
+            "from wayfinder_jax.base.rundir import lock_run_dir; "
             f"lock_run_dir(Path({str(run)!r})); print('held', flush=True); time.sleep(60)")
     holder = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
                               text=True)

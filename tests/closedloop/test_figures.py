@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from wayfinder_jax.agent.policy import load_policy
+from wayfinder_jax.base.config import get_preset
 from wayfinder_jax.cli import main
 from wayfinder_jax.closedloop.driver import Flight, run_wayfinder
 from wayfinder_jax.closedloop.figures import (
@@ -23,8 +24,7 @@ from wayfinder_jax.closedloop.figures import (
 )
 from wayfinder_jax.closedloop.records import EpisodeRecord
 from wayfinder_jax.closedloop.settings import WayFinderConfig
-from wayfinder_jax.config import get_preset
-from wayfinder_jax.env import WayFinderEnv
+from wayfinder_jax.envs.env import WayFinderEnv
 from wayfinder_jax.highlevel.llm import LLMResponse
 from wayfinder_jax.highlevel.planner import PlannerClient
 from wayfinder_jax.highlevel.raytrace import empty_map, raytrace_update

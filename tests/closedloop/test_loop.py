@@ -14,11 +14,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from wayfinder_jax.agent.evaluate import evaluate_records
 from wayfinder_jax.agent.policy import load_policy
 from wayfinder_jax.closedloop.driver import Flight, LoopAborted, run_wayfinder
+from wayfinder_jax.closedloop.evaluate import evaluate_records
 from wayfinder_jax.closedloop.settings import WayFinderConfig
-from wayfinder_jax.env import WayFinderEnv
+from wayfinder_jax.envs.env import WayFinderEnv
 from wayfinder_jax.highlevel.llm import LLMConnectionError, LLMResponse
 from wayfinder_jax.highlevel.planner import PlannerClient
 from wayfinder_jax.paths.generate import make_paths
@@ -266,7 +266,7 @@ def setup_plain(client):
 WAITING_MAPS_CHECK = """
 import numpy as np, jax, jax.numpy as jnp
 from wayfinder_jax.closedloop.driver import waiting_maps
-from wayfinder_jax.devices import shard_tree
+from wayfinder_jax.base.devices import shard_tree
 maps = np.random.default_rng(0).integers(-1, 2, (12, 9, 7), dtype=np.int8)
 on_devices = shard_tree(jnp.asarray(maps))
 print(len(on_devices.sharding.device_set))

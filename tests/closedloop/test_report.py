@@ -12,8 +12,8 @@ import pytest
 from episode_factory import query, record, write_run_dir
 
 from wayfinder_jax.cli import main
-from wayfinder_jax.closedloop import report, report_data
-from wayfinder_jax.closedloop.report import report_size, write_report
+from wayfinder_jax.experiments import report, report_data
+from wayfinder_jax.experiments.report import report_size, write_report
 from wayfinder_jax.world.maps import load_map
 
 

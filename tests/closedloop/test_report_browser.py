@@ -18,7 +18,7 @@ from episode_factory import query, record, write_run_dir
 from bench.cdp import INSTALL_HINT, Browser, find_chromium
 from wayfinder_jax.cli import main
 from wayfinder_jax.closedloop.eval_dir import load_episodes, read_summary
-from wayfinder_jax.closedloop.report import write_report
+from wayfinder_jax.experiments.report import write_report
 
 REPO = Path(__file__).resolve().parents[2]
 CHROMIUM = find_chromium()

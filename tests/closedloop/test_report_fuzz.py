@@ -17,7 +17,7 @@ import pytest
 from episode_factory import query, write_run_dir
 from test_report import mini_episode, read_js
 
-from wayfinder_jax.closedloop.report import write_report
+from wayfinder_jax.experiments.report import write_report
 
 CASES = 120
 FILES = ("episodes.jsonl", "summary.json", "config.json")

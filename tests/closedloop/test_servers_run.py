@@ -172,7 +172,7 @@ def test_the_answers_of_episodes_a_dead_server_leaves_in_flight_are_kept(mini_pa
 
 
 def test_servers_file_is_read_and_checked(tmp_path, capsys):
-    from wayfinder_jax.closedloop.eval_options import read_servers
+    from wayfinder_jax.experiments.eval_options import read_servers
 
     good = tmp_path / "servers.txt"
     good.write_text("# replicas\nhttp://10.0.0.1:8000\n\nhttp://10.0.0.2:8000  # second\n")

@@ -8,8 +8,8 @@ import dataclasses
 import pytest
 
 from wayfinder_jax.cli.eval import register
-from wayfinder_jax.closedloop.eval_options import EvalOptions
 from wayfinder_jax.closedloop.settings import DEFAULTS, WayFinderConfig
+from wayfinder_jax.experiments.eval_options import EvalOptions
 
 
 def parse(*argv):

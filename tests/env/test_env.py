@@ -11,8 +11,8 @@ import pytest
 from jax.experimental import checkify
 
 from wayfinder_jax import WayFinderEnv, make_paths
-from wayfinder_jax.config import FORWARD, ROTATE_CCW, ROTATE_CW
-from wayfinder_jax.env import (
+from wayfinder_jax.base.config import FORWARD, ROTATE_CCW, ROTATE_CW
+from wayfinder_jax.envs.env import (
     NO_FRAME,
     body_frame_vector,
     depth_to_float,
@@ -200,7 +200,7 @@ def test_mirror_observation_hand_derived():
     ahead stays ahead; depth columns reverse; mirroring twice is the identity; in the
     drone's frame the mirror negates the sine and keeps the cosine."""
     from wayfinder_jax.agent.mirror import MIRRORED_ACTION, mirror_observation
-    from wayfinder_jax.env import Observation
+    from wayfinder_jax.envs.env import Observation
 
     scale = lambda b: 0.1 + 0.9 * (b + np.pi) / (2 * np.pi)
     vec = jnp.asarray([0.5, scale(np.pi / 4), 0.3, 0.1,
@@ -287,7 +287,7 @@ def test_out_of_range_actions_under_jit_are_caught_by_checkify(mini_grid):
 def test_a_read_only_depth_file_is_aliased_and_a_writable_array_copied(tmp_path):
     """`make_params` hands the cache's read-only memmap to the device without a copy; a
     writable array is copied, so changing it afterwards leaves the device array alone."""
-    from wayfinder_jax.env import device_array
+    from wayfinder_jax.envs.env import device_array
 
     data = np.arange(4096, dtype=np.uint8).reshape(64, 64)
     np.save(tmp_path / "d.npy", data)
@@ -320,7 +320,7 @@ def test_a_jit_closing_over_a_large_maps_params_warns_once_naming_the_fix(params
     compile-time constant (a whole map: 140 s and 12 GB to compile). Tracing reset or step
     with concrete params of a large cache warns once; params passed as an argument (or an
     un-jitted call, or a small cache) do not."""
-    import wayfinder_jax.env as env_module
+    import wayfinder_jax.envs.env as env_module
 
     env = WayFinderEnv(params, obs_mode="flat")
     _, state = env.reset(jax.random.PRNGKey(0))

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from wayfinder_jax.episode_pool import Pool, queue_order
+from wayfinder_jax.envs.episode_pool import Pool, queue_order
 
 
 def reference(limits, slots, done_steps):
@@ -49,7 +49,7 @@ def test_scatter_writes_only_where_asked_and_drops_empty_slots():
 
 
 def test_padding_rounds_counts_up_and_adds_limit_zero_copies():
-    from wayfinder_jax.episode_pool import PAD_TO, pad_episodes, padded_count
+    from wayfinder_jax.envs.episode_pool import PAD_TO, pad_episodes, padded_count
 
     assert [padded_count(n) for n in (1, PAD_TO, PAD_TO + 1, 1110)] == [
         PAD_TO, PAD_TO, 2 * PAD_TO, 1152]
@@ -60,10 +60,10 @@ def test_padding_rounds_counts_up_and_adds_limit_zero_copies():
 
 
 def test_nearby_counts_share_one_program_and_keep_their_outcomes(mini_grid):
-    from wayfinder_jax.agent.evaluate import evaluate_records
     from wayfinder_jax.agent.greedy import GreedyPolicy
+    from wayfinder_jax.closedloop.evaluate import evaluate_records
     from wayfinder_jax.closedloop.rollout import advance
-    from wayfinder_jax.env import WayFinderEnv
+    from wayfinder_jax.envs.env import WayFinderEnv
     from wayfinder_jax.paths.generate import make_paths
 
     records = make_paths("mini", "all", 4, levels=range(2, 7), show_progress=False)

@@ -14,7 +14,7 @@ import jax
 import numpy as np
 import pytest
 
-import wayfinder_jax.env as env_module
+import wayfinder_jax.envs.env as env_module
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 

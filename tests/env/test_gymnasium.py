@@ -14,8 +14,8 @@ from gymnasium.utils.env_checker import check_env
 from PIL import Image
 
 from wayfinder_jax import WayFinderEnv, make_paths
-from wayfinder_jax.config import FORWARD, ROTATE_CW, STRAFE_RIGHT
-from wayfinder_jax.env import observe_history, reset_to
+from wayfinder_jax.base.config import FORWARD, ROTATE_CW, STRAFE_RIGHT
+from wayfinder_jax.envs.env import observe_history, reset_to
 from wayfinder_jax.gymnasium import ENV_ID, MAX_EPISODE_STEPS, WayFinderGymEnv
 from wayfinder_jax.world.topview import DRONE_RGB, GOAL_RGB, VIEW_START_RGB
 
@@ -220,7 +220,7 @@ def test_reset_refuses_an_episode_length_it_cannot_count(max_steps):
 
 
 def test_a_cache_path_that_is_a_file_is_one_clear_error(tmp_path, monkeypatch):
-    from wayfinder_jax.cachedir import cache_dir
+    from wayfinder_jax.base.cachedir import cache_dir
 
     (tmp_path / "cache").write_text("not a folder")
     monkeypatch.setenv("WAYFINDER_CACHE", str(tmp_path / "cache"))

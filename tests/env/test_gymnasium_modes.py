@@ -249,7 +249,7 @@ def test_the_flat_id_is_the_envs_flat_observation_bit_for_bit(mini_grid):
     jitted `flat_observation` of the same state, for the single and the vector env."""
     import jax
 
-    from wayfinder_jax.env import flat_observation, observe_history
+    from wayfinder_jax.envs.env import flat_observation, observe_history
 
     env = WayFinderGymEnv(map="mini", obs_mode="flat")
     params = env.params

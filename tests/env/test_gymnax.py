@@ -11,8 +11,8 @@ from gymnax import wrappers
 
 import wayfinder_jax.gymnax  # noqa: F401  (registers WayFinder-<map>)
 from wayfinder_jax import WayFinderEnv, make_paths
-from wayfinder_jax.config import ROTATE_CW, STRAFE_RIGHT
-from wayfinder_jax.env import (
+from wayfinder_jax.base.config import ROTATE_CW, STRAFE_RIGHT
+from wayfinder_jax.envs.env import (
     depth_to_float,
     flat_observation,
     observe_history,

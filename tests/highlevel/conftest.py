@@ -2,7 +2,7 @@
 
 import pytest
 
-from wayfinder_jax.config import PRESETS
+from wayfinder_jax.base.config import PRESETS
 
 
 @pytest.fixture(scope="session")

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from hl_support import GOLDEN, REGEN
 
-from wayfinder_jax.config import PRESETS
+from wayfinder_jax.base.config import PRESETS
 from wayfinder_jax.highlevel.raytrace import empty_map, ground_truth_map, raytrace_update
 from wayfinder_jax.world.maps import load_map
 from wayfinder_jax.world.render import make_scene, render_one

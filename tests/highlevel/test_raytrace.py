@@ -7,7 +7,7 @@ import pytest
 from hl_support import wall_depth
 from raytrace_reference import raytrace_update_reference
 
-from wayfinder_jax.config import FLIGHT_BAND_M, PRESETS, Camera
+from wayfinder_jax.base.config import FLIGHT_BAND_M, PRESETS, Camera
 from wayfinder_jax.highlevel.raytrace import (
     SENSED_BAND_M,
     column_obstacles,

@@ -5,9 +5,9 @@ import json
 
 import pytest
 
-from wayfinder_jax import benchmark as bench
+from wayfinder_jax.base.intervals import clustered_ci95, wilson
 from wayfinder_jax.cli import main
-from wayfinder_jax.intervals import clustered_ci95, wilson
+from wayfinder_jax.experiments import benchmark as bench
 
 # A stand-in split for neighborhood: 6 paths on 3 goals (the real one is checked below).
 KEYS = {"0,0,0->5,5": 2, "1,0,0->5,5": 3, "0,1,0->7,7": 2, "1,1,0->7,7": 4,
@@ -133,7 +133,7 @@ def test_cli_validate_exits_1_with_one_line_per_problem(tmp_path, capsys):
 
 def _store_line(key, optimal, cache="c1", policy="p1", success=True):
     """A low-level store line (`evaluate.STORE_FORMAT`): the key fields and its record."""
-    from wayfinder_jax.agent.evaluate import LOW_LEVEL_FIELDS, STORE_FORMAT
+    from wayfinder_jax.closedloop.evaluate import LOW_LEVEL_FIELDS, STORE_FORMAT
     from wayfinder_jax.closedloop.records import RECORD_VERSION
 
     record = {**LOW_LEVEL_FIELDS, "version": RECORD_VERSION, "map": "neighborhood",

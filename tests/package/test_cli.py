@@ -11,7 +11,7 @@ import pytest
 
 from wayfinder_jax.cli import main
 from wayfinder_jax.closedloop.eval_dir import read_summary
-from wayfinder_jax.demo import run_demo
+from wayfinder_jax.experiments.demo import run_demo
 
 
 def test_maps_lists_the_manifest(capsys):
@@ -105,7 +105,7 @@ def test_an_unreadable_compiled_program_is_removed_with_one_line(tmp_path, monke
     import jax
     from jax._src import compilation_cache  # JAX makes its cache object once
 
-    from wayfinder_jax.cachedir import use_compilation_cache
+    from wayfinder_jax.base.cachedir import use_compilation_cache
 
     before = (jax.config.jax_compilation_cache_dir,
               jax.config.jax_persistent_cache_min_compile_time_secs)
@@ -159,7 +159,7 @@ def test_the_command_keeps_compiled_programs_in_the_cache_dir(tmp_path, monkeypa
     """`use_compilation_cache` points JAX at cache_dir()/jax, and leaves a setting alone."""
     import jax
 
-    from wayfinder_jax.cachedir import use_compilation_cache
+    from wayfinder_jax.base.cachedir import use_compilation_cache
 
     before = jax.config.jax_compilation_cache_dir
     monkeypatch.setenv("WAYFINDER_CACHE", str(tmp_path))

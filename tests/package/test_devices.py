@@ -13,7 +13,7 @@ import textwrap
 
 import pytest
 
-from wayfinder_jax.distributed import ProcessSettings, initialize, process_block
+from wayfinder_jax.base.distributed import ProcessSettings, initialize, process_block
 
 
 @pytest.mark.parametrize("count", [1, 2, 3, 5])
@@ -70,8 +70,8 @@ def test_one_process_starts_nothing():
 
 
 def test_devices_flag_is_checked_before_any_work(capsys):
+    from wayfinder_jax.base.devices import use_cpu_devices
     from wayfinder_jax.cli import build_parser
-    from wayfinder_jax.devices import use_cpu_devices
 
     with pytest.raises(SystemExit) as stop:
         build_parser().parse_args(["maps", "--devices", "0"])
@@ -88,8 +88,8 @@ ROLLOUT = textwrap.dedent("""
     import json, sys
     import jax, jax.numpy as jnp, numpy as np
     from jax.sharding import NamedSharding, PartitionSpec as P
-    from wayfinder_jax.devices import DATA, data_mesh, use_cpu_devices
-    from wayfinder_jax.distributed import ProcessSettings, initialize, process_block
+    from wayfinder_jax.base.devices import DATA, data_mesh, use_cpu_devices
+    from wayfinder_jax.base.distributed import ProcessSettings, initialize, process_block
 
     coordinator, processes, index, local_devices = sys.argv[1:5]
     use_cpu_devices(int(local_devices))

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from wayfinder_jax.intervals import (
+from wayfinder_jax.base.intervals import (
     ci95,
     clustered_ci95,
     clustered_wilson,

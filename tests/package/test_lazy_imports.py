@@ -19,7 +19,7 @@ def _modules_after(code: str) -> set[str]:
 
 
 def test_light_imports_do_not_start_jax():
-    assert "jax" not in _modules_after("import wayfinder_jax.config")
+    assert "jax" not in _modules_after("import wayfinder_jax.base.config")
     assert "jax" not in _modules_after("import wayfinder_jax")
     loaded = _modules_after("from wayfinder_jax.cli import build_parser\nbuild_parser()")
     assert "jax" not in loaded and "optax" not in loaded
@@ -33,6 +33,6 @@ def test_every_public_name_resolves_and_unknown_names_raise(package):
         assert name in dir(package)
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
         package.nope  # noqa: B018
-    from wayfinder_jax.env import WayFinderEnv
+    from wayfinder_jax.envs.env import WayFinderEnv
 
     assert wayfinder_jax.WayFinderEnv is WayFinderEnv

@@ -115,7 +115,7 @@ def test_built_wheel_carries_maps_path_sets_and_policy(tmp_path):
             "wayfinder_jax/_reference_maps/paths/neighborhood-test.npz"} <= expected
     assert expected <= names
     assert "wayfinder_jax/data/policy.msgpack" in names
-    assert {f"wayfinder_jax/closedloop/report_assets/{name}"
+    assert {f"wayfinder_jax/experiments/report_assets/{name}"
             for name in ("index.html", "report.js", "report.css")} <= names
     assert not any(n.startswith("reference_maps/") for n in names)  # only inside the package
 

@@ -1,7 +1,7 @@
 import io
 
-from wayfinder_jax import progress
-from wayfinder_jax.progress import Progress
+from wayfinder_jax.base import progress
+from wayfinder_jax.base.progress import Progress
 
 
 def test_a_resumed_bar_rates_only_the_steps_done_since(monkeypatch):

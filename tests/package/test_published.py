@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from wayfinder_jax import benchmark as bench
+from wayfinder_jax.experiments import benchmark as bench
 
 ROOT = Path(__file__).resolve().parents[2]
 RESULTS = ROOT / "results"

@@ -53,8 +53,8 @@ from functools import cache
 from itertools import combinations
 from pathlib import Path
 
-from wayfinder_jax.benchmark import compare, read_results, split_keys
-from wayfinder_jax.intervals import ci95, clustered_ci95, over_seeds, paired_difference, wilson
+from wayfinder_jax.base.intervals import ci95, clustered_ci95, over_seeds, paired_difference, wilson
+from wayfinder_jax.experiments.benchmark import compare, read_results, split_keys
 from wayfinder_jax.paths.records import BUCKETS
 from wayfinder_jax.paths.records import goal_of_key as goal_of
 

@@ -5,7 +5,7 @@ import sys
 
 import pytest
 
-from wayfinder_jax.rundir import LOCK_FILE, lock_run_dir, redact_command
+from wayfinder_jax.base.rundir import LOCK_FILE, lock_run_dir, redact_command
 
 
 def test_redact_command_hides_every_url_password():
@@ -18,7 +18,7 @@ def test_redact_command_hides_every_url_password():
 
 def test_a_second_writer_is_refused_without_the_password(tmp_path):
     code = ("import sys, time; from pathlib import Path; "
-            "from wayfinder_jax.rundir import lock_run_dir; "
+            "from wayfinder_jax.base.rundir import lock_run_dir; "
             f"sys.argv = ['wayfinder', 'eval', '--url', 'http://me:s3cret@host:1']; "
             f"lock_run_dir(Path({str(tmp_path)!r})); print('held', flush=True); time.sleep(60)")
     holder = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
@@ -47,7 +47,7 @@ def test_eval_refuses_a_training_run_directory(tmp_path):
 
 
 def test_each_kind_refuses_the_other_and_takes_its_own(tmp_path):
-    from wayfinder_jax.rundir import refuse_other_run
+    from wayfinder_jax.base.rundir import refuse_other_run
 
     (tmp_path / "summary.json").write_text("{}")
     refuse_other_run(tmp_path, "eval")
@@ -63,7 +63,7 @@ def test_the_training_kind_files_are_the_checkpoint_names():
     they are `agent.checkpoint`'s, every run file but the config (both kinds write one) and
     the curve (drawn from the metrics)."""
     from wayfinder_jax.agent import checkpoint
-    from wayfinder_jax.rundir import KIND_FILES
+    from wayfinder_jax.base.rundir import KIND_FILES
 
     assert set(KIND_FILES["training"]) == set(checkpoint.RUN_FILES) - {
         checkpoint.CONFIG_FILE, checkpoint.CURVE_FILE}

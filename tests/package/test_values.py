@@ -2,9 +2,9 @@ import argparse
 
 import pytest
 
+from wayfinder_jax.base.values import POSITIVE_INT, SECONDS, SEED, Bounds
 from wayfinder_jax.cli.arg_types import http_url, seconds, seed_value
 from wayfinder_jax.highlevel.http_common import check_http_url
-from wayfinder_jax.values import POSITIVE_INT, SECONDS, SEED, Bounds
 
 
 def test_bounds_take_the_edges_they_name():

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from wayfinder_jax.config import DEPTH_MAX_M, DEPTH_MIN_M, FLIGHT_ALTITUDE_M, Camera
+from wayfinder_jax.base.config import DEPTH_MAX_M, DEPTH_MIN_M, FLIGHT_ALTITUDE_M, Camera
 from wayfinder_jax.world.raytable import column_ray_table, world_offsets
 
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from wayfinder_jax import load_grid
-from wayfinder_jax.config import ROTATE_CCW, ROTATE_CW
+from wayfinder_jax.base.config import ROTATE_CCW, ROTATE_CW
 from wayfinder_jax.world.grid import (
     Region,
     free_runs,
@@ -183,7 +183,7 @@ def test_two_cpu_devices_build_the_same_cache(mini_map, tmp_path):
 
 
 def test_named_actions_are_the_released_order():
-    from wayfinder_jax.config import FORWARD, STRAFE_LEFT, STRAFE_RIGHT, action_name
+    from wayfinder_jax.base.config import FORWARD, STRAFE_LEFT, STRAFE_RIGHT, action_name
 
     assert (ROTATE_CW, ROTATE_CCW) == (0, 1)
     assert list(STRAFE_RIGHT.values()) == [2, 3, 4, 5, 6, 7]

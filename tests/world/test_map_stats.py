@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from wayfinder_jax.cli import main
-from wayfinder_jax.map_difficulty import map_stats
+from wayfinder_jax.experiments.map_difficulty import map_stats
 from wayfinder_jax.paths.generate import make_paths
 from wayfinder_jax.paths.records import PathRecords
 from wayfinder_jax.world.grid import DIRECTIONS, transition_grid
@@ -188,9 +188,9 @@ def test_against_brute_force_on_a_random_map():
 
 @pytest.mark.slow
 def test_greedy_figures_on_mini_without_a_depth_cache(mini_grid, tmp_path, monkeypatch):
-    from wayfinder_jax.agent.evaluate import fly_episodes, summarize
     from wayfinder_jax.agent.greedy import GreedyPolicy
-    from wayfinder_jax.env import WayFinderEnv
+    from wayfinder_jax.closedloop.evaluate import fly_episodes, summarize
+    from wayfinder_jax.envs.env import WayFinderEnv
 
     records = make_paths("mini", "all", 3, levels=range(2, 7), show_progress=False)
     cache = tmp_path / "cache"

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from wayfinder_jax import make_paths
-from wayfinder_jax.config import REACH_RADIUS_M
+from wayfinder_jax.base.config import REACH_RADIUS_M
 from wayfinder_jax.paths.committed import (
     COMMITTED_SETS,
     SetSpec,

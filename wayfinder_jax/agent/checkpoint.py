@@ -12,7 +12,7 @@ from flax import serialization
 
 from wayfinder_jax.agent.learning_curve import read_metrics
 from wayfinder_jax.agent.train_config import TrainConfig
-from wayfinder_jax.rundir import lock_run_dir, refuse_other_run, usable_run_dir, write_atomic
+from wayfinder_jax.base.rundir import lock_run_dir, refuse_other_run, usable_run_dir, write_atomic
 
 CHECKPOINT_FORMAT = 5
 """3: the checkpoint holds the config it was trained with, which a resume must match; 4:

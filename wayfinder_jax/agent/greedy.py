@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from wayfinder_jax.config import ROTATE_CW
+from wayfinder_jax.base.config import ROTATE_CW
 
 GREEDY_MIN_GAIN_M = 1e-6
 """An action must shorten the distance by more than this (metres) to be taken."""

@@ -21,8 +21,8 @@ import jax.numpy as jnp
 
 from wayfinder_jax.agent.greedy import GreedyPolicy, greedy_actions
 from wayfinder_jax.agent.policy import Policy, load_policy
-from wayfinder_jax.config import LOW_LEVELS
-from wayfinder_jax.env import EnvParams, EnvState, observe_history
+from wayfinder_jax.base.config import LOW_LEVELS
+from wayfinder_jax.envs.env import EnvParams, EnvState, observe_history
 
 LowLevel = Policy | GreedyPolicy
 

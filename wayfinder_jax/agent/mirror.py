@@ -12,8 +12,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wayfinder_jax.config import FORWARD, ROTATE_CCW, ROTATE_CW, STRAFE_LEFT, STRAFE_RIGHT
-from wayfinder_jax.env import Observation, frame_angles, scale_feature, tree_where
+from wayfinder_jax.base.config import FORWARD, ROTATE_CCW, ROTATE_CW, STRAFE_LEFT, STRAFE_RIGHT
+from wayfinder_jax.envs.env import Observation, frame_angles, scale_feature, tree_where
 
 MIRRORED_ACTION = np.array([ROTATE_CCW, ROTATE_CW, *STRAFE_LEFT.values(),
                             *STRAFE_RIGHT.values(), *FORWARD.values()], np.int32)

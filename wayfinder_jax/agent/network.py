@@ -20,8 +20,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from wayfinder_jax.config import HISTORY_LEN, NUM_ACTIONS, get_preset
-from wayfinder_jax.env import FEATURES_PER_FRAME, depth_to_float
+from wayfinder_jax.base.config import HISTORY_LEN, NUM_ACTIONS, get_preset
+from wayfinder_jax.envs.env import FEATURES_PER_FRAME, depth_to_float
 
 CONV_LAYERS = ((32, 8, 4), (64, 4, 2), (64, 3, 1))  # (features, kernel, stride)
 VECTOR_SIZE = HISTORY_LEN * FEATURES_PER_FRAME

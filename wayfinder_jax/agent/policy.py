@@ -18,7 +18,7 @@ import numpy as np
 from flax import serialization, struct
 
 from wayfinder_jax.agent.network import QNetwork, init_network
-from wayfinder_jax.env import GOAL_FRAMES, Observation
+from wayfinder_jax.envs.env import GOAL_FRAMES, Observation
 
 POLICY_FORMAT = 1
 DEFAULT_POLICY = Path(__file__).resolve().parents[1] / "data" / "policy.msgpack"

@@ -25,8 +25,8 @@ from flax import struct
 
 from wayfinder_jax.agent.mirror import mirror_where
 from wayfinder_jax.agent.shift import random_shift
-from wayfinder_jax.config import HISTORY_LEN
-from wayfinder_jax.env import NO_FRAME, EnvParams, Observation, observe_history, to_goal_frame
+from wayfinder_jax.base.config import HISTORY_LEN
+from wayfinder_jax.envs.env import NO_FRAME, EnvParams, Observation, observe_history, to_goal_frame
 
 BYTES_PER_TRANSITION = 4 * (HISTORY_LEN + 1) + 8 + 1 + 4 + 1
 

@@ -13,7 +13,7 @@ updates on batches sampled from the buffer. The functions close over everything 
 the config (network, optimizer, curriculum, schedules); `env_params` (the cache arrays and
 the training paths, `env_params.paths`) stays an argument, so jit takes the cache as a
 buffer instead of baking it into the program. The host side (data, validation, checkpoints,
-the loop) is `agent.runner`.
+the loop) is `experiments.runner`.
 """
 
 from __future__ import annotations
@@ -45,8 +45,8 @@ from wayfinder_jax.agent.replay import (
     sample_batch,
 )
 from wayfinder_jax.agent.train_config import TrainConfig
-from wayfinder_jax.config import NUM_ACTIONS
-from wayfinder_jax.env import (
+from wayfinder_jax.base.config import NUM_ACTIONS
+from wayfinder_jax.envs.env import (
     EnvParams,
     EnvState,
     WayFinderEnv,

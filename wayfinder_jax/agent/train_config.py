@@ -160,7 +160,7 @@ class TrainConfig:
             raise ValueError(f"mirror_prob must be in [0, 1], got {self.mirror_prob}")
         if self.shift_pixels < 0:
             raise ValueError(f"shift_pixels must be >= 0, got {self.shift_pixels}")
-        from wayfinder_jax.env import GOAL_FRAMES
+        from wayfinder_jax.envs.env import GOAL_FRAMES
 
         if self.goal_frame not in GOAL_FRAMES:
             raise ValueError(f"goal_frame must be one of {GOAL_FRAMES}, got "

@@ -25,8 +25,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)  # --help ends here, before JAX is set up
-    from wayfinder_jax.cachedir import use_compilation_cache
-    from wayfinder_jax.devices import use_cpu_devices
+    from wayfinder_jax.base.cachedir import use_compilation_cache
+    from wayfinder_jax.base.devices import use_cpu_devices
 
     use_cpu_devices(args.devices)
     try:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import math
 
-from wayfinder_jax import values
+from wayfinder_jax.base import values
 
 
 def _number(text: str, kind: type):

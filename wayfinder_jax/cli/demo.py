@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from wayfinder_jax.intervals import format_rate
+from wayfinder_jax.base.intervals import format_rate
 
 
 def _rate(rate) -> str:
@@ -19,7 +19,7 @@ def _row(name: str, low, wf) -> str:
 
 
 def main(args) -> int:
-    from wayfinder_jax.demo import LIVE_HINT, run_demo
+    from wayfinder_jax.experiments.demo import LIVE_HINT, run_demo
 
     out = Path(args.out)
     if out.exists() and not out.is_dir():

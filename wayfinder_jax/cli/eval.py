@@ -17,6 +17,7 @@ import json
 import sys
 from pathlib import Path
 
+from wayfinder_jax.base.config import LOW_LEVELS
 from wayfinder_jax.cli.arg_types import (
     http_url,
     non_negative_float,
@@ -24,9 +25,8 @@ from wayfinder_jax.cli.arg_types import (
     seconds,
     small_count,
 )
-from wayfinder_jax.closedloop.eval_options import EvalOptions
 from wayfinder_jax.closedloop.settings import DEFAULTS, OBSERVED, RETRY
-from wayfinder_jax.config import LOW_LEVELS
+from wayfinder_jax.experiments.eval_options import EvalOptions
 from wayfinder_jax.highlevel.clients import HIGH_LEVELS
 from wayfinder_jax.highlevel.llm import API_KEY_ENV, QUERY_TIMEOUT_S
 
@@ -149,7 +149,7 @@ def _register_ablations(sub) -> None:
 
 def _eval(args) -> int:
     from wayfinder_jax.closedloop.driver import LoopAborted
-    from wayfinder_jax.closedloop.experiment import run_eval, run_low_level
+    from wayfinder_jax.experiments.evaluation import run_eval, run_low_level
 
     options = EvalOptions.from_args(args)  # everything checked before any work
     if options.high_level == "none":
@@ -196,7 +196,7 @@ def _print_servers(accounting) -> None:
 
 
 def _ablations(args) -> int:
-    from wayfinder_jax.closedloop.suite import run_ablations
+    from wayfinder_jax.experiments.suite import run_ablations
 
     options = EvalOptions.from_args(args)
     suite = run_ablations(options, _Printer(options))
@@ -205,7 +205,7 @@ def _ablations(args) -> int:
 
 
 def _tables(args) -> int:
-    from wayfinder_jax.closedloop.suite import tables_of_runs
+    from wayfinder_jax.experiments.suite import tables_of_runs
 
     tables, written = tables_of_runs(args.runs, Path(args.out))
     _print_tables(tables, written)
@@ -223,7 +223,7 @@ def _pct(v) -> str:
 
 def _rate(rate) -> str:
     """A `metrics.Rate` with its goal-clustered interval ('-' for None)."""
-    from wayfinder_jax.intervals import format_rate
+    from wayfinder_jax.base.intervals import format_rate
 
     return "-" if rate is None else format_rate(rate.value, rate.ci95)
 
@@ -273,7 +273,7 @@ class _Printer:
 
 def _print_over_seeds(result, split: str) -> None:
     """Each map's (and the overall) success over several policies, with its interval."""
-    from wayfinder_jax.intervals import format_over_seeds
+    from wayfinder_jax.base.intervals import format_over_seeds
 
     runs = result.per_policy
     for name, summary in result.over_seeds.items():
@@ -287,8 +287,8 @@ def _low_level_json(result, options: EvalOptions) -> dict:
     """The `--json` line of a low-level run (`metrics.SUMMARY_FORMAT`): the rates pooled over
     the maps and each map's summary; with several policies the success over seeds (its
     `interval` "t" or "min-max", `intervals.over_seeds`) and each policy's line."""
-    from wayfinder_jax.closedloop.experiment import low_level_label
     from wayfinder_jax.closedloop.metrics import SUMMARY_FORMAT
+    from wayfinder_jax.experiments.evaluation import low_level_label
 
     def policy_line(run):
         return {**run.overall.to_json(), "policy": run.policy, "digest": run.digest,

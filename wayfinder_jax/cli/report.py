@@ -12,7 +12,7 @@ import time
 
 
 def main(args) -> int:
-    from wayfinder_jax.closedloop.report import report_size, write_report
+    from wayfinder_jax.experiments.report import report_size, write_report
 
     start = time.perf_counter()
     index = write_report(args.run_path, args.out)

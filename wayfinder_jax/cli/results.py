@@ -53,7 +53,7 @@ def register(sub) -> None:
 
 
 def _maps(names: list[str]) -> list[str]:
-    from wayfinder_jax.benchmark import SPLITS
+    from wayfinder_jax.experiments.benchmark import SPLITS
 
     maps = list(SPLITS) if "all" in names else names
     unknown = [m for m in maps if m not in SPLITS]
@@ -74,14 +74,14 @@ def _commit() -> str:
 def _export(args) -> int:
     import hashlib
 
-    from wayfinder_jax import benchmark as bench
+    from wayfinder_jax.experiments import benchmark as bench
 
     maps = _maps(args.map)
     policy_sha = None
     if args.store:
-        from wayfinder_jax.agent.evaluate import policy_digest
         from wayfinder_jax.agent.lowlevel import load_low_level_policy
         from wayfinder_jax.agent.policy import SHIPPED_POLICIES
+        from wayfinder_jax.closedloop.evaluate import policy_digest
 
         if args.low_level == "greedy":
             digest = policy_digest(load_low_level_policy("greedy"))
@@ -111,7 +111,7 @@ def _export(args) -> int:
 
 
 def _validate(args) -> int:
-    from wayfinder_jax import benchmark as bench
+    from wayfinder_jax.experiments import benchmark as bench
 
     try:
         table = bench.validate(bench.read_results(args.file))
@@ -124,7 +124,7 @@ def _validate(args) -> int:
 
 
 def _compare(args) -> int:
-    from wayfinder_jax import benchmark as bench
+    from wayfinder_jax.experiments import benchmark as bench
 
     a = [bench.read_results(f) for f in args.a]
     b = [bench.read_results(f) for f in args.against]

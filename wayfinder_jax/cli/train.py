@@ -1,5 +1,5 @@
 """`wayfinder train`: the low-level DQN policy (evaluation: `cli.eval`). Parse, call
-`agent.experiment.run_training`, print."""
+`experiments.training.run_training`, print."""
 
 from __future__ import annotations
 
@@ -7,14 +7,14 @@ import argparse
 import json
 import textwrap
 
-from wayfinder_jax.agent.experiment import (
+from wayfinder_jax.cli.arg_types import positive_float, positive_int, seed_value
+from wayfinder_jax.experiments.training import (
     DEFAULT_MAP,
     DEFAULT_PRESET,
     PRESETS,
     PROFILES,
     TrainReporter,
 )
-from wayfinder_jax.cli.arg_types import positive_float, positive_int, seed_value
 
 
 def fields_epilog() -> str:
@@ -84,7 +84,7 @@ class PrintingReporter(TrainReporter):
 
 
 def _train(args) -> int:
-    from wayfinder_jax.agent.experiment import TrainOptions, run_training
+    from wayfinder_jax.experiments.training import TrainOptions, run_training
 
     result = run_training(TrainOptions.from_args(args), PrintingReporter())
     if result.interrupted:

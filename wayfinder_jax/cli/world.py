@@ -59,7 +59,7 @@ def register(sub) -> None:
 
 
 def _map_stats(args) -> int:
-    from wayfinder_jax.map_difficulty import map_stats, stats_table
+    from wayfinder_jax.experiments.map_difficulty import map_stats, stats_table
     from wayfinder_jax.world.maps import reference_names
 
     names = args.map or reference_names()
@@ -119,8 +119,8 @@ def _cache_build(args) -> int:
 
 
 def _cache_verify(args) -> int:
-    from wayfinder_jax.cachedir import cache_dir
-    from wayfinder_jax.progress import Progress
+    from wayfinder_jax.base.cachedir import cache_dir
+    from wayfinder_jax.base.progress import Progress
     from wayfinder_jax.world.grid import cache_bytes, grid_caches, verify_cache
     from wayfinder_jax.world.maps import load_map
 
@@ -161,7 +161,7 @@ def _meta_field(cache, key: str):
 def _paths(args) -> int:
     from pathlib import Path
 
-    from wayfinder_jax.cachedir import cache_dir
+    from wayfinder_jax.base.cachedir import cache_dir
     from wayfinder_jax.paths.committed import PATHS_DIR, write_committed_sets
     from wayfinder_jax.paths.generate import make_paths
     from wayfinder_jax.paths.records import PathRecords

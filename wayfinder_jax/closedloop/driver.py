@@ -7,8 +7,8 @@ The device loop (`rollout.advance`) steps every episode until enough of them wai
 host then builds each waiting episode's state map and prompt (`QueryContext` included),
 sends them all through `query_many`, parses and validates every answer, and hands the
 accepted waypoints back (`rollout.apply_answers`). Finished episodes are passed to
-`Flight.on_episode` as they end, as typed `EpisodeRecord`s (`agent.evaluate.RecordMaker`,
-as the low level's own; `closedloop.experiment` appends them to the run directory's JSONL),
+`Flight.on_episode` as they end, as typed `EpisodeRecord`s (`closedloop.evaluate.RecordMaker`,
+as the low level's own; `experiments.evaluation` appends them to the run directory's JSONL),
 so an interrupted run loses nothing already finished. A dead server or a missing recording
 aborts the run with `LoopAborted`; a bad answer (garbage text, a cut-off, a rejected
 waypoint) is recorded and the loop carries on: it asks again on the next step (released)
@@ -29,8 +29,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wayfinder_jax.agent.evaluate import RecordMaker, path_key
 from wayfinder_jax.agent.lowlevel import low_level_name
+from wayfinder_jax.base.devices import replicate, shard_tree
+from wayfinder_jax.base.progress import Progress
+from wayfinder_jax.closedloop.evaluate import RecordMaker, path_key
 from wayfinder_jax.closedloop.records import AbandonedEpisode, EpisodeRecord, QueryRecord
 from wayfinder_jax.closedloop.rollout import (
     Episodes,
@@ -39,9 +41,8 @@ from wayfinder_jax.closedloop.rollout import (
     init_loop,
 )
 from wayfinder_jax.closedloop.settings import DEFAULTS, WayFinderConfig
-from wayfinder_jax.devices import replicate, shard_tree
-from wayfinder_jax.env import EnvParams
-from wayfinder_jax.episode_pool import pad_episodes, padded_count
+from wayfinder_jax.envs.env import EnvParams
+from wayfinder_jax.envs.episode_pool import pad_episodes, padded_count
 from wayfinder_jax.highlevel.concurrency import query_many
 from wayfinder_jax.highlevel.llm import LLMBadResponse, LLMCutOff, LLMError, QueryContext
 from wayfinder_jax.highlevel.parser import (
@@ -54,7 +55,6 @@ from wayfinder_jax.highlevel.prompt import Query, build_query_from_context
 from wayfinder_jax.highlevel.raytrace import ground_truth_map
 from wayfinder_jax.paths.pathset import step_limit
 from wayfinder_jax.paths.records import PathRecords
-from wayfinder_jax.progress import Progress
 from wayfinder_jax.world.grid import poses_of_states
 
 

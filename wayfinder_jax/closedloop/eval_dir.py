@@ -14,7 +14,7 @@
     RUN/tables.md, *.csv  the paper's Tables I-V (`closedloop.tables`)
     RUN/figures/          trajectories and one state map per map (`closedloop.figures`)
     RUN/state_maps/       every state map sent, as `<image_sha256>.png` (the queries' field)
-    RUN/report/           `wayfinder report RUN`: a static HTML report (`closedloop.report`)
+    RUN/report/           `wayfinder report RUN`: a static HTML report (`experiments.report`)
 
 Each finished episode is appended as one JSON line, flushed and fsynced, so an interrupted
 run loses nothing it finished; a torn last line (a crash mid-write) is dropped with a
@@ -32,8 +32,8 @@ import os
 import warnings
 from pathlib import Path
 
+from wayfinder_jax.base.rundir import lock_run_dir, refuse_other_run, usable_run_dir, write_atomic
 from wayfinder_jax.closedloop.records import AbandonedEpisode, EpisodeRecord
-from wayfinder_jax.rundir import lock_run_dir, refuse_other_run, usable_run_dir, write_atomic
 
 EPISODES_FILE = "episodes.jsonl"
 ABANDONED_FILE = "abandoned.jsonl"

@@ -21,10 +21,10 @@ import jax.numpy as jnp
 import numpy as np
 from PIL import Image, ImageDraw
 
+from wayfinder_jax.base.config import get_preset
 from wayfinder_jax.closedloop.driver import ground_truth_region
 from wayfinder_jax.closedloop.records import EpisodeRecord
 from wayfinder_jax.closedloop.settings import WayFinderConfig
-from wayfinder_jax.config import get_preset
 from wayfinder_jax.highlevel.llm import QueryContext
 from wayfinder_jax.highlevel.prompt import build_query_from_context, get_ablation
 from wayfinder_jax.highlevel.raytrace import UNKNOWN, raytrace_grid_update

@@ -26,13 +26,13 @@ from typing import Any
 
 import numpy as np
 
+from wayfinder_jax.base.intervals import clustered_wilson, wilson
 from wayfinder_jax.closedloop.records import (
     DECISIONS,
     AbandonedEpisode,
     EpisodeRecord,
     QueryRecord,
 )
-from wayfinder_jax.intervals import clustered_wilson, wilson
 from wayfinder_jax.paths.records import BUCKETS, goal_of_key
 
 SUMMARY_FORMAT = 2

@@ -39,10 +39,17 @@ except ImportError:  # jax < 0.7
     from jax.experimental.shard_map import shard_map
 
 from wayfinder_jax.agent.lowlevel import LowLevel, low_level_actions
-from wayfinder_jax.config import Camera
-from wayfinder_jax.devices import DATA, data_mesh
-from wayfinder_jax.env import EnvParams, EnvState, WayFinderEnv, fresh_history, pose, tree_where
-from wayfinder_jax.episode_pool import Pool, padded_count, queue_order
+from wayfinder_jax.base.config import Camera
+from wayfinder_jax.base.devices import DATA, data_mesh
+from wayfinder_jax.envs.env import (
+    EnvParams,
+    EnvState,
+    WayFinderEnv,
+    fresh_history,
+    pose,
+    tree_where,
+)
+from wayfinder_jax.envs.episode_pool import Pool, padded_count, queue_order
 from wayfinder_jax.highlevel.raytrace import UNKNOWN, raytrace_grid_update
 from wayfinder_jax.highlevel.trigger import StallWindow
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields, replace
 from typing import TYPE_CHECKING
 
-from wayfinder_jax.config import (
+from wayfinder_jax.base.config import (
     DEFAULT_EPSILON_M,
     DEFAULT_WINDOW,
     EVAL_MULTIPLIER,
@@ -85,8 +85,8 @@ class WayFinderConfig:
     def loop_statics(self, grid: Grid) -> LoopStatics:
         """The device loop's static settings on `grid`: its camera, the map's origin and
         (partially observed only) its shape."""
+        from wayfinder_jax.base.config import get_preset
         from wayfinder_jax.closedloop.rollout import LoopStatics
-        from wayfinder_jax.config import get_preset
 
         region = grid.region
         return LoopStatics(camera=get_preset(grid.preset).camera, map_origin=region.origin,

@@ -24,8 +24,8 @@ import csv
 import io
 from pathlib import Path
 
+from wayfinder_jax.base.intervals import format_rate
 from wayfinder_jax.closedloop.metrics import INTERVAL_NOTE, pool_rates
-from wayfinder_jax.intervals import format_rate
 
 BASELINE = "none"
 """The label of the DQN low level's own row."""

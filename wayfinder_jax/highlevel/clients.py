@@ -1,7 +1,7 @@
 """The high-level client an evaluation names: planner, ollama, openai or replay, wrapped for
 recording with `record`.
 
-    client = make_client(options)     # options: `closedloop.eval_options.EvalOptions`
+    client = make_client(options)     # options: `experiments.eval_options.EvalOptions`
 
 A live client's server is asked for the model before anything is flown (unless
 `no_check`), so a wrong URL or model fails in a second, not after the low level has run.

@@ -16,7 +16,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from wayfinder_jax.config import REACH_RADIUS_M
+from wayfinder_jax.base.config import REACH_RADIUS_M
 
 
 class WaypointParseError(ValueError):

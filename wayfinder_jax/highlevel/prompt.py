@@ -12,7 +12,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from wayfinder_jax.config import STATE_MAP_SIZE_PX
+from wayfinder_jax.base.config import STATE_MAP_SIZE_PX
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wayfinder_jax.config import DEPTH_MAX_M, FLIGHT_ALTITUDE_M, Camera, Preset, get_preset
+from wayfinder_jax.base.config import DEPTH_MAX_M, FLIGHT_ALTITUDE_M, Camera, Preset, get_preset
 from wayfinder_jax.world.maps import Map, blocked_cells
 
 UNKNOWN, FREE, OCCUPIED = -1, 0, 1

@@ -23,7 +23,7 @@ from collections.abc import Sequence
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from wayfinder_jax.config import STATE_MAP_SIZE_PX
+from wayfinder_jax.base.config import STATE_MAP_SIZE_PX
 
 TICK_SPACING_M = 40
 PNG_COMPRESS_LEVEL = 1

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from wayfinder_jax.config import DEFAULT_EPSILON_M, DEFAULT_WINDOW
+from wayfinder_jax.base.config import DEFAULT_EPSILON_M, DEFAULT_WINDOW
 
 
 def stall_progress(distances) -> jax.Array:

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from wayfinder_jax.config import REACH_RADIUS_M
+from wayfinder_jax.base.config import REACH_RADIUS_M
 from wayfinder_jax.paths.generate import LEVELS, make_paths
 from wayfinder_jax.paths.records import PathRecords
 from wayfinder_jax.world.grid import Grid
@@ -141,7 +141,7 @@ def training_paths(map_name: str, split: str, per_level: int, grid: Grid, *,
     maps or regions without the longest levels get the levels they have (`levels` is the
     inclusive (min, max) wanted).
     """
-    from wayfinder_jax.cachedir import cache_dir
+    from wayfinder_jax.base.cachedir import cache_dir
 
     if whole_map and map_name in reference_names() and committed_path_file(map_name,
                                                                             split).exists():

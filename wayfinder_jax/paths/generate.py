@@ -20,9 +20,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wayfinder_jax.config import NUM_HEADINGS, REACH_RADIUS_M
+from wayfinder_jax.base.config import NUM_HEADINGS, REACH_RADIUS_M
+from wayfinder_jax.base.progress import Progress
 from wayfinder_jax.paths.records import MAX_OPTIMAL, PATHS_FORMAT_VERSION, PathRecords
-from wayfinder_jax.progress import Progress
 from wayfinder_jax.world.grid import Region, region_tables
 from wayfinder_jax.world.maps import TERRAIN_WATER, Map, load_map
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from wayfinder_jax.npzfile import npz_headers, values
+from wayfinder_jax.base.npzfile import npz_headers, values
 from wayfinder_jax.paths.pathset import PathSet, level_offsets
 from wayfinder_jax.world.grid import Grid
 
@@ -23,7 +23,8 @@ PATHS_FORMAT_VERSION = 1
 BUCKETS = (("<=4", 0, 4), ("5-13", 5, 13), (">=14", 14, 10**6))
 COLUMNS = ("start_x", "start_y", "start_heading", "goal_x", "goal_y", "optimal")
 PATH_COLUMNS = COLUMNS[:5]
-"""What a path is (its start pose and goal; `agent.evaluate.path_key`): a set holds each once."""
+"""What a path is (its start pose and goal; `closedloop.evaluate.path_key`): a set holds
+each once."""
 
 MAX_PATHS = 1 << 22
 """Rows a path-set file may hold (the largest generated set has 120,000)."""
@@ -62,7 +63,7 @@ def exact_int32(column: np.ndarray, what: str) -> np.ndarray:
 
 
 def goal_of_key(key: str) -> str:
-    """The goal cell of a path key (`agent.evaluate.path_key`: `"x,y,h->gx,gy"` -> `"gx,gy"`),
+    """The goal cell of a path key (`closedloop.evaluate.path_key`: `"x,y,h->gx,gy"` -> `"gx,gy"`),
     the cluster its episode belongs to; ValueError for a key that names none."""
     _, arrow, goal = key.partition("->")
     if not arrow:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from wayfinder_jax.config import FLIGHT_BAND_M
+from wayfinder_jax.base.config import FLIGHT_BAND_M
 from wayfinder_jax.world.canvas import Canvas, label_components
 from wayfinder_jax.world.maps import MANIFEST, REFERENCE_DIR, Map, check_writable, save_map
 from wayfinder_jax.world.scenes import blocks, city, coastline, mini, neighborhood
@@ -92,7 +92,7 @@ def depth_examples(m: Map, count: int = 6, candidates: int = 256, seed: int = 0)
     """uint8 `(count, H, W)` `cpu`-preset depth images at free poses of `m`: of `candidates`
     random (cell, heading) poses, the `count` whose depths spread widest (standard deviation
     of log depth), in pose order (a look at what the low level sees there)."""
-    from wayfinder_jax.config import get_preset
+    from wayfinder_jax.base.config import get_preset
     from wayfinder_jax.world.render import make_scene, render_batch
 
     free = np.argwhere(~m.blocked())

@@ -29,8 +29,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from wayfinder_jax.cachedir import cache_dir
-from wayfinder_jax.config import (
+from wayfinder_jax.base.cachedir import cache_dir
+from wayfinder_jax.base.config import (
     FORWARD,
     MOVE_DISTANCES_M,
     NUM_ACTIONS,
@@ -43,9 +43,9 @@ from wayfinder_jax.config import (
     Preset,
     get_preset,
 )
-from wayfinder_jax.devices import shard_leading
-from wayfinder_jax.progress import Progress
-from wayfinder_jax.rundir import write_atomic
+from wayfinder_jax.base.devices import shard_leading
+from wayfinder_jax.base.progress import Progress
+from wayfinder_jax.base.rundir import write_atomic
 from wayfinder_jax.world.maps import Map, load_map, path_slug
 from wayfinder_jax.world.render import make_scene, render_batch
 

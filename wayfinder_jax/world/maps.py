@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from wayfinder_jax.config import FLIGHT_BAND_M
-from wayfinder_jax.npzfile import npz_headers, values
+from wayfinder_jax.base.config import FLIGHT_BAND_M
+from wayfinder_jax.base.npzfile import npz_headers, values
 
 MANIFEST = "manifest.json"
 PACKAGE_DIR = Path(__file__).resolve().parents[1]

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from wayfinder_jax.config import DEPTH_MAX_M, HEADINGS_DEG, Camera
+from wayfinder_jax.base.config import DEPTH_MAX_M, HEADINGS_DEG, Camera
 
 
 @dataclass(frozen=True, eq=False)

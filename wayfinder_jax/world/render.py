@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from wayfinder_jax.config import DEPTH_MAX_M, DEPTH_MIN_M, FLIGHT_ALTITUDE_M, Camera
+from wayfinder_jax.base.config import DEPTH_MAX_M, DEPTH_MIN_M, FLIGHT_ALTITUDE_M, Camera
 from wayfinder_jax.world.maps import Map
 from wayfinder_jax.world.raytable import column_ray_table, world_offsets
 

@@ -15,7 +15,7 @@ outside the map count as blocked):
 Route figure (`route_over_manhattan`): per (start, goal) pair of cells, the shortest
 4-connected route in cells over the free cells (`route_lengths`), divided by their
 Manhattan distance. The figures of a path set and of a policy flying it (`wayfinder maps
---stats`) are `wayfinder_jax.map_difficulty`'s.
+--stats`) are `wayfinder_jax.experiments.map_difficulty`'s.
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from PIL import Image, ImageDraw
 
-from wayfinder_jax.config import FLIGHT_BAND_M
+from wayfinder_jax.base.config import FLIGHT_BAND_M
 from wayfinder_jax.world.maps import TERRAIN_COLOURS, Map
 
 BLOCK_LOW = np.array((120, 40, 30), np.float32)  # blocking, 2 m tall

@@ -4,7 +4,7 @@
     write_atomic(path, data)       # a run directory's whole files: written, then renamed
     refuse_other_run(Path("runs/x"), "eval")   # ValueError when it holds a training run
 
-Eval (`closedloop.eval_dir.RunLog`) and training (`agent.runner.TrainingRun`) directories take
+Eval (`closedloop.eval_dir.RunLog`) and training (`experiments.runner.TrainingRun`) directories take
 the same lock. The kernel drops it when the process dies (kill -9 included), so a stale
 file never blocks; a second writer is refused with the first one's pid and command.
 """

@@ -19,9 +19,9 @@ import math
 import os
 from dataclasses import asdict
 
+from wayfinder_jax.base.intervals import format_rate
 from wayfinder_jax.closedloop.metrics import INTERVAL_NOTE as RATE_NOTE
 from wayfinder_jax.closedloop.records import EpisodeRecord, QueryRecord
-from wayfinder_jax.intervals import format_rate
 from wayfinder_jax.paths.records import BUCKETS
 
 OUTCOMES = ("reached", "failed", "recovered", "failed recovery")

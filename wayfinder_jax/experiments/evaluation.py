@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from wayfinder_jax.closedloop.eval_options import EvalOptions
+from wayfinder_jax.experiments.eval_options import EvalOptions
 
 if TYPE_CHECKING:
     from wayfinder_jax.closedloop.metrics import MapSummary, Pooled, RunSummary
@@ -131,7 +131,7 @@ def load_split(options: EvalOptions, name: str, preset: str) -> LoadedSplit:
     """One `--map` (a reference name or a `.npz`) and its path set (`--paths`, else the
     committed `--split`) after `--limit`; ValueError when the path set was made for another
     map (content hash) or region."""
-    from wayfinder_jax.env import WayFinderEnv
+    from wayfinder_jax.envs.env import WayFinderEnv
     from wayfinder_jax.paths.committed import load_paths
     from wayfinder_jax.paths.records import PathRecords
     from wayfinder_jax.world.grid import load_grid
@@ -172,15 +172,15 @@ def path_set_sha256(options: EvalOptions) -> str | None:
 def outcome_store(options: EvalOptions):
     """The low level's outcome store: `--store`, else `eval/low_level_episodes.jsonl` in the
     cache (the `eval/outcomes.jsonl` of older versions is left unread)."""
-    from wayfinder_jax.agent.evaluate import LowLevelStore
-    from wayfinder_jax.cachedir import cache_dir
+    from wayfinder_jax.base.cachedir import cache_dir
+    from wayfinder_jax.closedloop.evaluate import LowLevelStore
 
     return LowLevelStore(Path(options.store) if options.store else
                          cache_dir() / "eval" / "low_level_episodes.jsonl")
 
 
 def _fly_low_level(options: EvalOptions, policy, split: LoadedSplit, store) -> dict:
-    from wayfinder_jax.agent.evaluate import evaluate_records
+    from wayfinder_jax.closedloop.evaluate import evaluate_records
 
     return evaluate_records(policy, split.env_params, split.grid, split.records,
                             map_name=split.name, split=options.split, store=store,
@@ -199,9 +199,9 @@ def _low_level_summary(low: dict) -> MapSummary:
 def run_low_level(options: EvalOptions, reporter: Reporter | None = None) -> LowLevelResult:
     """Fly the low level on each map; with several `--policy` files (seeds), each in turn
     and then their mean over seeds with its interval (`intervals.over_seeds`)."""
-    from wayfinder_jax.agent.evaluate import policy_digest
     from wayfinder_jax.agent.lowlevel import load_low_level_policy
-    from wayfinder_jax.intervals import over_seeds
+    from wayfinder_jax.base.intervals import over_seeds
+    from wayfinder_jax.closedloop.evaluate import policy_digest
 
     reporter = reporter or Reporter()
     t0 = time.perf_counter()
@@ -260,7 +260,6 @@ def default_out(options: EvalOptions, label: str, kind: str = "eval") -> Path:
 
 def run_eval(options: EvalOptions, reporter: Reporter | None = None) -> RunResult:
     """WayFinder on every map of `options` into its run directory (resuming what is there)."""
-    from wayfinder_jax.agent.evaluate import policy_digest
     from wayfinder_jax.agent.lowlevel import load_low_level_policy
     from wayfinder_jax.closedloop.driver import (
         Flight,
@@ -274,6 +273,7 @@ def run_eval(options: EvalOptions, reporter: Reporter | None = None) -> RunResul
         read_low_level,
         write_summary,
     )
+    from wayfinder_jax.closedloop.evaluate import policy_digest
     from wayfinder_jax.closedloop.metrics import RunSummary, accounting, summarize_run
     from wayfinder_jax.closedloop.tables import is_low_level, paper_tables, write_tables
     from wayfinder_jax.highlevel.clients import make_client
@@ -374,11 +374,11 @@ def budget_stop(name: str, err, options: EvalOptions, log) -> tuple[str, bool]:
 
 
 def _write_report(out: Path) -> Path | None:
-    """`RUN/report/index.html` (`closedloop.report`), or None with a warning when it cannot
+    """`RUN/report/index.html` (`experiments.report`), or None with a warning when it cannot
     be written: the run itself is complete either way."""
     import warnings
 
-    from wayfinder_jax.closedloop.report import write_report
+    from wayfinder_jax.experiments.report import write_report
 
     try:
         return write_report(out)

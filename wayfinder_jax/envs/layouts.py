@@ -15,7 +15,7 @@ without a second copy (`env.device_array`); memory: `layout_bytes`.
 
 A layout is known by its content: `map_sha256` of a reference name is the manifest's, of a
 file its arrays' (`Map.sha256`), so a reference map passed by path or copied under another
-name is that reference map to the training guards (`agent.runner.check_trainable`).
+name is that reference map to the training guards (`experiments.runner.check_trainable`).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import jax.numpy as jnp
 import numpy as np
 
-from wayfinder_jax.env import EnvParams, check_episode_inputs, params_from_tables
+from wayfinder_jax.envs.env import EnvParams, check_episode_inputs, params_from_tables
 from wayfinder_jax.paths.pathset import PathSet, level_offsets
 from wayfinder_jax.world.grid import Grid
 

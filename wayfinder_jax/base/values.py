@@ -6,7 +6,7 @@ the options records and the command line both check.
 
 Each check raises ValueError with a one-line reason; `cli.arg_types` turns these into
 argparse types (`wayfinder <cmd>: error: argument --flag: ...`), and the options records
-(`closedloop.eval_options`, `agent.experiment`) check values given from code with them.
+(`experiments.eval_options`, `experiments.training`) check values given from code with them.
 """
 
 from __future__ import annotations

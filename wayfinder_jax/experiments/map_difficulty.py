@@ -22,11 +22,11 @@ import time
 
 import numpy as np
 
-from wayfinder_jax.agent.evaluate import evaluate_records
 from wayfinder_jax.agent.greedy import GreedyPolicy
-from wayfinder_jax.config import EVAL_MULTIPLIER
-from wayfinder_jax.env import WayFinderEnv
-from wayfinder_jax.intervals import format_rate
+from wayfinder_jax.base.config import EVAL_MULTIPLIER
+from wayfinder_jax.base.intervals import format_rate
+from wayfinder_jax.closedloop.evaluate import evaluate_records
+from wayfinder_jax.envs.env import WayFinderEnv
 from wayfinder_jax.paths.committed import committed_path_file, load_paths
 from wayfinder_jax.paths.records import PathRecords
 from wayfinder_jax.world.grid import Region, transition_grid

@@ -13,8 +13,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from wayfinder_jax.closedloop.eval_options import EvalOptions
-from wayfinder_jax.closedloop.experiment import (
+from wayfinder_jax.experiments.eval_options import EvalOptions
+from wayfinder_jax.experiments.evaluation import (
     Reporter,
     RunResult,
     default_out,

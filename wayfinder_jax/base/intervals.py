@@ -20,7 +20,7 @@ effect deff is the cluster-robust (sandwich) variance of the mean over the binom
 never below 1; at 0 or n successes (no variance to measure) the effective number is the
 number of goals. A paired difference of two runs on the same paths gets the cluster-robust
 standard error of the mean per-path difference and Student's t with goals - 1 degrees of
-freedom. Pure Python and NumPy: `import wayfinder_jax.intervals` needs
+freedom. Pure Python and NumPy: `import wayfinder_jax.base.intervals` needs
 no JAX.
 """
 

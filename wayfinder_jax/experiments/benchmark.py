@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from wayfinder_jax.config import EVAL_MULTIPLIER
-from wayfinder_jax.intervals import ci95, clustered_ci95, paired_difference
+from wayfinder_jax.base.config import EVAL_MULTIPLIER
+from wayfinder_jax.base.intervals import ci95, clustered_ci95, paired_difference
 from wayfinder_jax.paths.records import goal_of_key
 
 BENCHMARK = "WayFinder-Bench"
@@ -75,7 +75,7 @@ class ResultsError(ValueError):
 
 def split_keys(name: str) -> dict[str, int]:
     """Path key -> optimal action count of the benchmark's split of map `name`."""
-    from wayfinder_jax.agent.evaluate import path_key
+    from wayfinder_jax.closedloop.evaluate import path_key
     from wayfinder_jax.paths.committed import load_paths
 
     records = load_paths(name, "test")
@@ -165,7 +165,7 @@ def rows_from_store(store_path, name: str, policy_digest: str, preset: str) -> l
     --high-level none --store FILE`): the episodes of `policy_digest`
     (`evaluate.policy_digest`) on the benchmark's map version, split and step limit;
     ResultsError when a path has none or they come from several builds of the map's cache."""
-    from wayfinder_jax.agent.evaluate import LowLevelStore
+    from wayfinder_jax.closedloop.evaluate import LowLevelStore
 
     keys = split_keys(name)
     found = {}  # path -> (cache build, record); a later line of a path replaces an earlier
@@ -323,7 +323,7 @@ def compare(a: Results | list[Results], b: Results | list[Results]) -> dict:
 
 # -- text ------------------------------------------------------------------------------
 def _pct(rate, ci) -> str:
-    from wayfinder_jax.intervals import format_rate
+    from wayfinder_jax.base.intervals import format_rate
 
     return format_rate(rate, ci)
 

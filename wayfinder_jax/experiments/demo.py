@@ -30,10 +30,10 @@ def run_demo(out: Path, region=DEMO_REGION, per_level: int = 8, seed: int = 0,
     set `paths.npz` and `depth_examples.png`)."""
     import numpy as np
 
-    from wayfinder_jax.closedloop.eval_options import EvalOptions
-    from wayfinder_jax.closedloop.experiment import run_eval
+    from wayfinder_jax.base.rundir import usable_run_dir
+    from wayfinder_jax.experiments.eval_options import EvalOptions
+    from wayfinder_jax.experiments.evaluation import run_eval
     from wayfinder_jax.paths.generate import make_paths
-    from wayfinder_jax.rundir import usable_run_dir
     from wayfinder_jax.world.grid import Region
     from wayfinder_jax.world.maps import load_map
     from wayfinder_jax.world.topview import depth_strip

@@ -34,6 +34,8 @@ import numpy as np
 
 from wayfinder_jax.agent.greedy import GREEDY_DIGEST, GreedyPolicy
 from wayfinder_jax.agent.lowlevel import LowLevel, low_level_name
+from wayfinder_jax.base.config import EVAL_MULTIPLIER, EVAL_SLOTS
+from wayfinder_jax.base.intervals import ci95, clustered_ci95
 from wayfinder_jax.closedloop.records import EpisodeRecord
 from wayfinder_jax.closedloop.rollout import (
     EVENT_TRIGGER,
@@ -42,10 +44,8 @@ from wayfinder_jax.closedloop.rollout import (
     Outcomes,
     fly_low_level,
 )
-from wayfinder_jax.config import EVAL_MULTIPLIER, EVAL_SLOTS
-from wayfinder_jax.env import EnvParams
-from wayfinder_jax.episode_pool import pad_episodes, padded_count
-from wayfinder_jax.intervals import ci95, clustered_ci95
+from wayfinder_jax.envs.env import EnvParams
+from wayfinder_jax.envs.episode_pool import pad_episodes, padded_count
 from wayfinder_jax.paths.pathset import step_limit
 from wayfinder_jax.paths.records import BUCKETS, PathRecords
 from wayfinder_jax.world.grid import poses_of_states

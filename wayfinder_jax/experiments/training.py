@@ -1,5 +1,5 @@
 """A training run, start to end: what `wayfinder train` runs (its evaluation counterpart is
-`closedloop.experiment.run_eval`). The CLI parses, calls `run_training` and prints.
+`experiments.evaluation.run_eval`). The CLI parses, calls `run_training` and prints.
 
     small = {"num_envs": 4, "chunk_iterations": 8, "total_timesteps": 384, "max_level": 6,
              "train_paths_per_level": 8, "val_paths_per_level": 3, "buffer_size": 256,
@@ -12,7 +12,7 @@
 `TrainOptions` is one command, checked when it is made (before any work); `run_training`
 resolves it to a config and run directories, refuses what a run may not do there
 (`agent.checkpoint.check_new_run_dir`, `check_resume`: before any cache is loaded or
-built), trains (`agent.runner.TrainingRun`) and returns a `TrainResult`. A `TrainReporter`
+built), trains (`experiments.runner.TrainingRun`) and returns a `TrainResult`. A `TrainReporter`
 hears of the run as it starts and of each seed as it ends (the CLI prints; the default is
 silent).
 """
@@ -25,11 +25,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from wayfinder_jax.values import POSITIVE_FLOAT, POSITIVE_INT, SEED
+from wayfinder_jax.base.values import POSITIVE_FLOAT, POSITIVE_INT, SEED
 
 if TYPE_CHECKING:  # the runner imports JAX; `wayfinder --help` reads this module's defaults
-    from wayfinder_jax.agent.runner import SeedResult
     from wayfinder_jax.agent.train_config import TrainConfig
+    from wayfinder_jax.experiments.runner import SeedResult
 
 DEFAULT_MAP = "neighborhood"
 DEFAULT_PRESET = "cpu"
@@ -138,7 +138,7 @@ class TrainResult:
 def run_training(options: TrainOptions, reporter: TrainReporter | None = None) -> TrainResult:
     """Train as `options` say (a new run, or `options.resume`'s runs continued); see the
     module docstring."""
-    from wayfinder_jax.agent.runner import TrainingRun
+    from wayfinder_jax.experiments.runner import TrainingRun
 
     reporter = reporter or TrainReporter()
     if options.resume:

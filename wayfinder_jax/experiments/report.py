@@ -37,7 +37,6 @@ import warnings
 from pathlib import Path, PurePosixPath
 from urllib.parse import quote
 
-from wayfinder_jax.closedloop import report_data
 from wayfinder_jax.closedloop.eval_dir import (
     CONFIG_FILE,
     EPISODES_FILE,
@@ -49,6 +48,7 @@ from wayfinder_jax.closedloop.eval_dir import (
 )
 from wayfinder_jax.closedloop.records import EpisodeRecord
 from wayfinder_jax.closedloop.tables import map_order
+from wayfinder_jax.experiments import report_data
 
 REPORT_DIR = "report"
 ASSETS_DIR = Path(__file__).resolve().parent / "report_assets"

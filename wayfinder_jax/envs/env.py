@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from wayfinder_jax.config import (
+from wayfinder_jax.base.config import (
     DEPTH_MAX_M,
     HISTORY_LEN,
     NUM_ACTIONS,

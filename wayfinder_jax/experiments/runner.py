@@ -57,19 +57,19 @@ from wayfinder_jax.agent.checkpoint import (
     start_run_dir,
 )
 from wayfinder_jax.agent.curriculum import BestKeeper, Curriculum, advance_on_validation
-from wayfinder_jax.agent.evaluate import fly_episodes
 from wayfinder_jax.agent.learning_curve import plot_curve
 from wayfinder_jax.agent.policy import Policy, policy_bytes
 from wayfinder_jax.agent.train import RunnerState, TrainFunctions, make_train
 from wayfinder_jax.agent.train_config import TrainConfig
-from wayfinder_jax.config import EVAL_MULTIPLIER
-from wayfinder_jax.env import EnvParams, WayFinderEnv
-from wayfinder_jax.layouts import stack_layouts
+from wayfinder_jax.base.config import EVAL_MULTIPLIER
+from wayfinder_jax.base.progress import Progress
+from wayfinder_jax.base.rundir import lock_run_dir, write_atomic
+from wayfinder_jax.closedloop.evaluate import fly_episodes
+from wayfinder_jax.envs.env import EnvParams, WayFinderEnv
+from wayfinder_jax.envs.layouts import stack_layouts
 from wayfinder_jax.paths.committed import committed_path_file, load_paths, training_paths
 from wayfinder_jax.paths.pathset import step_limit
 from wayfinder_jax.paths.records import PathRecords, subset_per_level
-from wayfinder_jax.progress import Progress
-from wayfinder_jax.rundir import lock_run_dir, write_atomic
 
 HOST_ONLY_FIELDS = {"patience": 0, "eval_interval_episodes": 1, "val_paths_per_level": 0,
                     "layouts": (), "val_layouts": (), "selection_split": "val"}
@@ -512,7 +512,7 @@ def check_trainable(config: TrainConfig) -> None:
     a reporting layout anywhere, as a whole-map layout a map with a committed test split, or
     one map twice. Maps are compared by content (`layouts.reference_of`): a reference map by
     path or under another name is that reference map."""
-    from wayfinder_jax.layouts import map_sha256, reference_of
+    from wayfinder_jax.envs.layouts import map_sha256, reference_of
     from wayfinder_jax.world.maps import reporting_layouts
 
     names = (config.map, *config.layouts, *config.val_layouts)
