@@ -318,7 +318,7 @@ def test_train_help_lists_every_field_with_its_default(capsys):
     for name, default, _ in field_docs():
         assert f"  {name} = {json.dumps(default)}\n" in text
     assert "  learning_rate = 0.0001\n      Adam step size." in text
-    assert len(field_docs()) == 42
+    assert len(field_docs()) == 43
 
 
 @pytest.mark.slow
@@ -371,8 +371,8 @@ def test_removed_options_load_only_at_their_old_defaults():
 
     old = {**TrainConfig(map="mini").to_json(), **REMOVED_FIELDS}
     assert TrainConfig.from_json(old) == TrainConfig(map="mini")
-    with pytest.raises(ValueError, match="field 'average_decay' = 0.9998 was removed"):
-        TrainConfig.from_json({**old, "average_decay": 0.9998})
+    with pytest.raises(ValueError, match="field 'distance_weight' = 2.0 was removed"):
+        TrainConfig.from_json({**old, "distance_weight": 2.0})
     with pytest.raises(ValueError, match="field 'target_actions' = 4 was removed"):
         TrainConfig.from_json({**old, "target_actions": 4})
 
@@ -533,3 +533,44 @@ def test_the_kept_checkpoint_is_chosen_on_the_selection_set(small_config, mini_g
     with pytest.raises(ValueError, match="committed set of the whole map"):
         TrainingRun(TrainConfig(**{**config.to_json(), "hidden": tuple(config.hidden),
                                    "region": (-10, -10, 10, 10)}))
+
+
+def test_the_polyak_average_takes_one_decay_step_per_update(small_config, mini_grid):
+    """`average_decay` (issue 38's C4): one chunk of one iteration makes one update, after
+    which the average is `d * p0 + (1 - d) * p1` (p0 the initial, p1 the updated online
+    parameters); validation and the policy keep the average, and without a decay the state
+    holds none and keeps the online parameters."""
+    config = TrainConfig(**{**small_config.to_json(), "region": None,
+                            "hidden": tuple(small_config.hidden), "average_decay": 0.75,
+                            "chunk_iterations": 1, "learning_starts": 0})
+    run = TrainingRun(config, grid=mini_grid)
+    first = run.functions.init(jax.random.key(3), run.env_params)
+    state, metrics = jax.jit(run.functions.chunk)(run.env_params, first)
+    assert int(metrics["n_updates"]) == 1 == int(state.learner.step)
+    p0, p1 = first.learner.params, state.learner.params
+    assert not leaves_equal(p0, p1)
+    expected = jax.tree.map(lambda a, b: 0.75 * np.asarray(a) + 0.25 * np.asarray(b), p0, p1)
+    for got, want in zip(jax.tree_util.tree_leaves(state.average),
+                         jax.tree_util.tree_leaves(expected), strict=True):
+        np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-7)
+    assert state.kept_params() is state.average
+    plain = TrainingRun(small_config, grid=mini_grid).functions.init(jax.random.key(3),
+                                                                     run.env_params)
+    assert plain.average is None and plain.kept_params() is plain.learner.params
+
+
+def test_a_checkpoint_from_before_the_average_resumes(small_run, full_run, tmp_path):
+    """A checkpoint written before `RunnerState.average` existed (no such key) loads as a
+    run without an average, equal to the one saved."""
+    import shutil
+
+    from flax import serialization
+
+    run_dir = tmp_path / "old"
+    shutil.copytree(full_run[1], run_dir)
+    raw = serialization.msgpack_restore((run_dir / "state.msgpack").read_bytes())
+    assert raw["state"].pop("average") is None
+    (run_dir / "state.msgpack").write_bytes(serialization.msgpack_serialize(raw))
+    seed = small_run.load(run_dir)
+    assert seed.state.average is None
+    assert leaves_equal(seed.state, full_run[0].state)

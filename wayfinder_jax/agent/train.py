@@ -21,6 +21,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -69,6 +70,12 @@ class RunnerState:
     env_steps: jax.Array  # int32 ()
     episodes: jax.Array  # int32 ()
     level: jax.Array  # int32 ()
+    average: Any = None  # the Polyak average of learner.params (None: average_decay 0)
+
+    def kept_params(self):
+        """The parameters validation scores and the policy keeps: the average when the run
+        keeps one, else the online parameters."""
+        return self.learner.params if self.average is None else self.average
 
 
 @dataclass(frozen=True)
@@ -135,7 +142,8 @@ def init_state(config: TrainConfig, net: QNetwork, optimizer, curriculum: Curric
                        env_state=_reset_all(env_params, start, goal, limit)[1],
                        episode_optimal=optimal, key=jax.random.key_data(k_run),
                        env_steps=jnp.int32(0), episodes=jnp.int32(0),
-                       level=jnp.int32(config.min_level))
+                       level=jnp.int32(config.min_level),
+                       average=params if config.average_decay > 0 else None)
 
 
 def train_chunk(config: TrainConfig, net: QNetwork, curriculum: Curriculum,
@@ -148,14 +156,23 @@ def train_chunk(config: TrainConfig, net: QNetwork, curriculum: Curriculum,
 
     def iteration(carry, _):
         (rs, m), _ = jax.lax.scan(env_step, carry, None, length=config.train_freq)
+        learns = rs.env_steps > config.learning_starts
         learner, key_data, m = jax.lax.cond(  # the buffer is read, never passed through
-            rs.env_steps > config.learning_starts, lambda c: learn(rs.buffer, c),
-            lambda c: c, (rs.learner, rs.key, m))
-        return (rs.replace(learner=learner, key=key_data), m), None
+            learns, lambda c: learn(rs.buffer, c), lambda c: c, (rs.learner, rs.key, m))
+        average = rs.average
+        if average is not None:
+            average = jax.lax.cond(learns, functools.partial(
+                polyak, config.average_decay), lambda a, _: a, average, learner.params)
+        return (rs.replace(learner=learner, key=key_data, average=average), m), None
 
     (state, m), _ = jax.lax.scan(iteration, (state, empty_metrics(config.max_level + 2)),
                                  None, length=config.chunk_iterations)
     return state, m
+
+
+def polyak(decay: float, average, params):
+    """`decay * average + (1 - decay) * params`, leaf by leaf (one Polyak step)."""
+    return jax.tree.map(lambda a, p: decay * a + (1.0 - decay) * p, average, params)
 
 
 def _epsilon(config: TrainConfig, env_steps: jax.Array) -> jax.Array:

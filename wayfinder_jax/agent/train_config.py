@@ -35,7 +35,7 @@ CPU_HOUR = {
 (see docs/policy.md and docs/fidelity.md for the measured reasons)."""
 
 
-REMOVED_FIELDS = {"average_decay": 0.0, "distance_weight": 1.0, "progress_weight": 0.0,
+REMOVED_FIELDS = {"distance_weight": 1.0, "progress_weight": 0.0,
                   "double_dqn": False, "target_actions": 1}
 """TrainConfig fields of experiments measured not to help and not shipped (docs/policy.md):
 a config that holds one at its old default still loads (older run directories, policies)."""
@@ -100,6 +100,10 @@ class TrainConfig:
     shift_pixels: int = _field(0,
         "DrQ random shift: each sampled observation's depth frames moved by up to this many "
         "pixels, edges replicated (0 = the paper, no shift; issue 38's C3 tries 2).")
+    average_decay: float = _field(0.0,
+        "Polyak average of the online parameters, updated after every gradient step with this "
+        "decay (0.9998: a half-life of about 3,500 updates); validation scores and the policy "
+        "keeps the average (0 = the paper: the online parameters; issue 38's C4).")
     feature_dim: int = _field(256,
         "Released model's Linear + ReLU after the conv flatten; 0 = the paper's network.")
     hidden: tuple[int, ...] = _field((128, 128, 128),
@@ -160,6 +164,8 @@ class TrainConfig:
             raise ValueError(f"mirror_prob must be in [0, 1], got {self.mirror_prob}")
         if self.shift_pixels < 0:
             raise ValueError(f"shift_pixels must be >= 0, got {self.shift_pixels}")
+        if not 0.0 <= self.average_decay < 1.0:
+            raise ValueError(f"average_decay must be in [0, 1), got {self.average_decay}")
         from wayfinder_jax.envs.env import GOAL_FRAMES
 
         if self.goal_frame not in GOAL_FRAMES:

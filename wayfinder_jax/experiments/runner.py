@@ -300,7 +300,10 @@ class TrainingRun:
         check_resume(run_dir, self.config, raw)
         template = jax.eval_shape(self.functions.init, jax.random.key(0), self.env_params)
         try:
-            state = serialization.from_state_dict(template, raw["state"])
+            stored = raw["state"]
+            if template.average is None and isinstance(stored, dict):
+                stored.setdefault("average", None)  # written before the average existed
+            state = serialization.from_state_dict(template, stored)
             host = json.loads(raw["host"])
             progress = SeedProgress.from_json(host)
             best_params = (serialization.from_state_dict(state.learner.params,
@@ -420,7 +423,7 @@ class TrainingRun:
         stopped it, checkpointed then) and the learning curve."""
         best = seed.best
         if best.params is None:
-            best.params = jax.device_get(seed.state.learner.params)
+            best.params = jax.device_get(seed.state.kept_params())
         if seed.run_dir is not None:
             if seed.finished is None:
                 self.save(seed)
@@ -451,18 +454,20 @@ class TrainingRun:
 
     def _validate_into(self, record: dict, state: RunnerState,
                        best: BestKeeper) -> RunnerState:
-        """Validate `state`'s parameters: the accuracies into `record`, the best parameters
-        into `best`; returns `state` at the level validation advances it to."""
-        val = self.validate(state.learner.params)
+        """Validate `state`'s kept parameters (`RunnerState.kept_params`): the accuracies
+        into `record`, the best parameters into `best`; returns `state` at the level
+        validation advances it to."""
+        kept = state.kept_params()
+        val = self.validate(kept)
         record["val_accuracy"] = val["accuracy"]
         record["val_per_level"] = val["per_level"]
         if "per_layout" in val:
             record["val_per_layout"] = val["per_layout"]
         chosen_on = val["accuracy"]
         if self._selection:  # the kept checkpoint is chosen on another set than `val`
-            chosen_on = self.validate(state.learner.params, self._selection)["accuracy"]
+            chosen_on = self.validate(kept, self._selection)["accuracy"]
             record["selection_accuracy"] = chosen_on
-        record["val_best"] = best.update(chosen_on, state.learner.params)
+        record["val_best"] = best.update(chosen_on, kept)
         if self.config.curriculum_mode in ("validation", "both"):
             level = int(state.level)
             acc = val["per_level"].get(level, val["accuracy"])
