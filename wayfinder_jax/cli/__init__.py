@@ -20,7 +20,32 @@ def build_parser() -> argparse.ArgumentParser:
         command.add_argument("--devices", type=positive_int, default=None, metavar="N",
                              help="CPU devices to split batched work over (default: one "
                                   "per core; GPUs are used as they are)")
+    add_process_arguments(sub.choices["train"])
     return parser
+
+
+def add_process_arguments(command: argparse.ArgumentParser) -> None:
+    """`--coordinator`, `--num-processes`, `--process-id`: this command as one of several
+    `jax.distributed` processes (docs/scaling.md); unset, the `JAX_*` variables or a SLURM
+    allocation are read, and with none of them it is one process."""
+    from wayfinder_jax.cli.arg_types import non_negative_int, positive_int
+
+    group = command.add_argument_group("several processes (jax.distributed)")
+    group.add_argument("--coordinator", metavar="HOST:PORT",
+                       help="the address process 0 listens on ($JAX_COORDINATOR_ADDRESS)")
+    group.add_argument("--num-processes", type=positive_int, metavar="N",
+                       help="how many processes take part ($JAX_NUM_PROCESSES)")
+    group.add_argument("--process-id", type=non_negative_int, metavar="I",
+                       help="this process's index, 0..N-1 ($JAX_PROCESS_ID)")
+
+
+def join_processes(args) -> None:
+    """Start `jax.distributed` when the command line or the environment says so."""
+    from wayfinder_jax.base.distributed import ProcessSettings, initialize
+
+    if hasattr(args, "coordinator"):
+        initialize(ProcessSettings.from_environment(args.coordinator, args.num_processes,
+                                                    args.process_id))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -30,6 +55,7 @@ def main(argv: list[str] | None = None) -> int:
 
     use_cpu_devices(args.devices)
     try:
+        join_processes(args)
         use_compilation_cache()
     except ValueError as err:  # an unusable cache directory: said where it is first needed
         print(f"wayfinder: compiled programs are not kept ({err})", file=sys.stderr)

@@ -146,6 +146,7 @@ def run_training(options: TrainOptions, reporter: TrainReporter | None = None) -
         seeds = None
     else:
         config, seeds, dirs = new_run_plan(options)
+    seeds, dirs = this_process_share(seeds, dirs)
     reporter.run_started(config, dirs, resumed=seeds is None)
     run = TrainingRun(config, show_progress=not options.quiet)
     common = {"minutes": options.minutes, "show_progress": not options.quiet}
@@ -154,6 +155,26 @@ def run_training(options: TrainOptions, reporter: TrainReporter | None = None) -
     for result in results:
         reporter.seed_done(result)
     return TrainResult(config, results)
+
+
+def this_process_share(seeds: tuple[int, ...] | None,
+                       dirs: list[Path]) -> tuple[tuple[int, ...] | None, list[Path]]:
+    """The seeds (None for a resume) and run directories this process trains: all of them
+    alone, its `distributed.process_block` of them as one of several `jax.distributed`
+    processes, each seed's directory written by the one process that trains it. ValueError
+    when there are fewer seeds than processes (a process would have nothing to do)."""
+    import jax
+
+    from wayfinder_jax.base.distributed import process_block
+
+    count = jax.process_count()
+    if count == 1:
+        return seeds, dirs
+    if len(dirs) < count:
+        raise ValueError(f"{count} processes train whole seeds: give at least {count} "
+                         f"(--seeds, or run directories to --resume), got {len(dirs)}")
+    mine = process_block(len(dirs))
+    return (None if seeds is None else tuple(seeds[mine])), dirs[mine]
 
 
 def new_run_plan(options: TrainOptions) -> tuple[TrainConfig, tuple[int, ...], list[Path]]:

@@ -1,0 +1,90 @@
+"""`wayfinder train` as two localhost `jax.distributed` processes (issue 39): each process
+trains its block of the seeds and writes only their run directories, which equal the run
+directories of the same seeds trained in one process."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+
+import pytest
+
+from wayfinder_jax.experiments.training import TrainOptions, run_training
+
+TINY = {"max_level": 6, "train_paths_per_level": 8, "val_paths_per_level": 3, "num_envs": 4,
+        "chunk_iterations": 8, "total_timesteps": 384, "buffer_size": 256,
+        "learning_starts": 20, "target_update_interval": 64, "burn_in_episodes": 4,
+        "episodes_per_level": 4, "eval_interval_episodes": 6, "batch_size": 8}
+"""A training of a few seconds on `mini` (the agent tests' `small_config`)."""
+
+TIMEOUT_S = 150  # a bound, not a speed target: about 20 s a process on quiet cores
+TIMED = ("wall_s", "steps_per_s", "elapsed_s")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _train_process(out, coordinator: str, index: int) -> subprocess.Popen:
+    sets = [f"--set={k}={v}" for k, v in TINY.items()]
+    argv = [sys.executable, "-m", "wayfinder_jax.cli", "train", "--map", "mini", "--seeds",
+            "0", "1", "2", "--out", str(out), "--quiet", "--devices", "1", *sets,
+            "--coordinator", coordinator, "--num-processes", "2", "--process-id", str(index)]
+    return subprocess.Popen(argv, env={**os.environ, "JAX_PLATFORMS": "cpu"},
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _finish(process: subprocess.Popen) -> str:
+    try:
+        out, err = process.communicate(timeout=TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        out, err = process.communicate()
+        pytest.fail(f"a training process ran past {TIMEOUT_S} s:\n{err[-2000:]}")
+    assert process.returncode == 0, err[-3000:]
+    return out
+
+
+def _metrics(run_dir) -> list[dict]:
+    lines = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    return [{k: v for k, v in line.items() if k not in TIMED} for line in lines]
+
+
+@pytest.mark.slow
+def test_two_processes_train_the_seeds_of_one(mini_grid, tmp_path):
+    coordinator = f"127.0.0.1:{_free_port()}"
+    workers = [_train_process(tmp_path / "two", coordinator, i) for i in range(2)]
+    one = run_training(TrainOptions(map="mini", seeds=(0, 1, 2), out=str(tmp_path / "one"),
+                                    overrides=TINY, quiet=True))
+    printed = [_finish(w) for w in workers]
+    # process 0 trains seeds 0 and 1 (process_block: the first takes the extra), process 1 seed 2
+    assert ["seed 0:" in printed[0], "seed 1:" in printed[0], "seed 2:" in printed[0]] == [
+        True, True, False]
+    assert ["seed 0:" in printed[1], "seed 2:" in printed[1]] == [False, True]
+    assert [r.seed for r in one.seeds] == [0, 1, 2]
+    for seed in (0, 1, 2):
+        two, alone = tmp_path / "two" / f"seed{seed}", tmp_path / "one" / f"seed{seed}"
+        assert (two / "policy.msgpack").read_bytes() == (alone / "policy.msgpack").read_bytes()
+        assert _metrics(two) == _metrics(alone) and len(_metrics(two)) >= 3
+        assert sorted(p.name for p in two.iterdir()) == sorted(p.name for p in alone.iterdir())
+    policies = {(tmp_path / "one" / f"seed{s}" / "policy.msgpack").read_bytes() for s in (0, 1, 2)}
+    assert len(policies) == 3  # the seeds differ
+
+
+def test_fewer_seeds_than_processes_is_refused(monkeypatch):
+    import jax
+
+    from wayfinder_jax.experiments.training import this_process_share
+
+    assert this_process_share((4, 5), ["a", "b"]) == ((4, 5), ["a", "b"])  # one process
+    monkeypatch.setattr(jax, "process_count", lambda: 3)
+    monkeypatch.setattr(jax, "process_index", lambda: 2)
+    assert this_process_share((4, 5, 6, 7), ["a", "b", "c", "d"]) == ((7,), ["d"])
+    assert this_process_share(None, ["a", "b", "c"]) == (None, ["c"])  # a resume
+    with pytest.raises(ValueError, match="3 processes train whole seeds: give at least 3"):
+        this_process_share((4, 5), ["a", "b"])
