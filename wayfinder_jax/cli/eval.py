@@ -1,11 +1,11 @@
 """`wayfinder eval`, `tables` and `ablations`: their flags, and what they print.
 
-`eval` flies the low level alone (`--high-level none`, `experiment.run_low_level`) or
-WayFinder with a high-level client (planner, ollama, openai, replay;
-`experiment.run_eval`) on one or more maps; `ablations` runs the Table V suite
-(`suite.run_ablations`); `tables` merges run directories' tables. The low level is the
-DQN policy (`--low-level dqn`, default) or the greedy baseline (`--low-level greedy`); a
-greedy run's labels, rows and default directory name say so. What a run directory holds:
+`eval` flies the low level alone (`--high-level none`, `experiments.evaluation.run_low_level`)
+or WayFinder with a high-level client (planner, ollama, openai, replay; `run_eval`) on one
+or more maps; `ablations` runs the Table V suite (`experiments.suite.run_ablations`);
+`tables` merges run directories' tables. The low level is the DQN policy (`--low-level
+dqn`, default) or the greedy baseline (`--low-level greedy`); a greedy run's labels, rows
+and default directory name say so. What a run directory holds:
 `closedloop.eval_dir`. Every closed-loop flag's default is `WayFinderConfig`'s
 (`closedloop.settings`), and its value lands there.
 """
@@ -42,7 +42,18 @@ def register(sub) -> None:
 
 def add_eval_arguments(p, *, suite: bool = False) -> None:
     """The arguments of `wayfinder eval` (`suite`: those of `wayfinder ablations`, which
-    sets the ablation, the observed map and the run directories itself)."""
+    sets the ablation, the observed map and the run directories itself): what is flown,
+    then WayFinder's group (its configuration, the client, the loop, the outputs)."""
+    _add_flown_arguments(p, suite)
+    g = p.add_argument_group("WayFinder (any --high-level but none)")
+    _add_configuration_arguments(g, suite)
+    _add_client_arguments(g)
+    _add_loop_arguments(g)
+    _add_output_arguments(g, suite)
+
+
+def _add_flown_arguments(p, suite: bool) -> None:
+    """The maps and paths, the high and low level, the outcome store, the slots."""
     p.add_argument("--map", action="append", required=True,
                    help="map name (repeatable), or 'all' for the four large maps")
     p.add_argument("--split", default="test", choices=["train", "val", "test", "all"])
@@ -66,7 +77,11 @@ def add_eval_arguments(p, *, suite: bool = False) -> None:
                    help="episodes run at once")
     if not suite:
         p.add_argument("--json", action="store_true", help="end with one JSON summary line")
-    g = p.add_argument_group("WayFinder (any --high-level but none)")
+
+
+def _add_configuration_arguments(g, suite: bool) -> None:
+    """The observed map and the Table V ablation (`eval` only: `ablations` sets both),
+    and which paths WayFinder flies (`--subset`)."""
     if not suite:
         g.add_argument("--observed", default=DEFAULTS.observed, choices=OBSERVED,
                        help="partial: the ray-traced map; full: the ground-truth grid")
@@ -75,6 +90,10 @@ def add_eval_arguments(p, *, suite: bool = False) -> None:
     g.add_argument("--subset", default="all", choices=["all", "low-level-failures"],
                    help="low-level-failures: only the paths the low level failed (the "
                         "recovery-rate protocol; reuses stored low-level outcomes)")
+
+
+def _add_client_arguments(g) -> None:
+    """The high-level client: model, servers, query budget, key, timeout, recordings."""
     g.add_argument("--model", help="model name (ollama: gemma3:27b; openai: "
                                    "google/gemma-3-27b-it)")
     g.add_argument("--url", type=http_url, action="append", dest="urls", metavar="URL",
@@ -99,6 +118,11 @@ def add_eval_arguments(p, *, suite: bool = False) -> None:
                    help="wall-time limit of each query (connect, reply, retries), s")
     g.add_argument("--recording", help="replay: the JSONL store to answer from")
     g.add_argument("--record", metavar="FILE", help="record every exchange to this JSONL store")
+
+
+def _add_loop_arguments(g) -> None:
+    """The closed loop's settings (`WayFinderConfig`'s defaults): retries, query limit,
+    stall trigger, waypoint checks, batching."""
     g.add_argument("--retry", default=DEFAULTS.retry, choices=RETRY,
                    help="after a bad answer: ask again at the next trigger (released) or "
                         "re-ask once at once with the reason (NavGPT style)")
@@ -118,6 +142,10 @@ def add_eval_arguments(p, *, suite: bool = False) -> None:
                    help="answer once this many episodes wait")
     g.add_argument("--max-in-flight", type=positive_int, default=DEFAULTS.max_in_flight,
                    help="concurrent queries per server")
+
+
+def _add_output_arguments(g, suite: bool) -> None:
+    """The run directory and what goes in it, the reference run, the progress bar."""
     if not suite:
         g.add_argument("--reference", metavar="DIR",
                        help="run directory whose episodes are the summary's relative-path-"
@@ -229,7 +257,7 @@ def _rate(rate) -> str:
 
 
 class _Printer:
-    """The console side of an evaluation (`experiment.Reporter`)."""
+    """The console side of an evaluation (`experiments.evaluation.Reporter`)."""
 
     def __init__(self, options: EvalOptions):
         self.options = options
@@ -244,11 +272,10 @@ class _Printer:
             overall = run.overall
             print(f"overall: {overall.episodes} episodes, success {_rate(overall.success)}")
 
-    def run_started(self, out, label, options, episodes_path) -> None:
-        config = options.wayfinder
+    def run_started(self, out, label, observed, ablation, episodes_path) -> None:
         self.label = label
-        print(f"WayFinder run {out} ({label}, {config.effective_observed} map, ablation "
-              f"{config.ablation}); episodes go to {episodes_path} as they finish")
+        print(f"WayFinder run {out} ({label}, {observed} map, ablation {ablation}); "
+              f"episodes go to {episodes_path} as they finish")
 
     def map_done(self, result) -> None:
         o, low, s = self.options, result.low_level_summary, result.summary
@@ -257,7 +284,7 @@ class _Printer:
             buckets = ", ".join(f"{b} {_rate(v)} (n={v.n})" for b, v in low.buckets.items())
             print(f"{result.name}/{o.split} high-level none{tag}: {low.episodes} episodes, "
                   f"success {_rate(low.success)}  [{buckets}]  "
-                  f"{result.low_level['wall_s']:.1f} s ({result.low_level['reused']} reused)")
+                  f"{result.low_level.wall_s:.1f} s ({result.low_level.reused} reused)")
             return
         extra = ""
         if s.latency_p50_s is not None:

@@ -1,16 +1,25 @@
 """An evaluation, start to end: what `wayfinder eval`, `ablations`, the demo and the bench
 scripts run. The CLI parses, calls one function here and prints what it returns.
 
-    result = run_eval(options)             # WayFinder: a resumable run directory
-    result = run_low_level(options)        # the low level alone (one or several policies)
+    from wayfinder_jax import make_paths
+    from wayfinder_jax.experiments.eval_options import EvalOptions
+    from wayfinder_jax.experiments.evaluation import run_eval, run_low_level
 
-`run_eval` reads top to bottom: per map it loads the split (`load_split`), flies the low
-level on every path (reusing stored outcomes), flies WayFinder on the paths still to do
-(each finished `EpisodeRecord` appended to the run directory as it ends), and summarises
-the map; then it builds the tables of the whole directory and writes its summary. A
-`Reporter` hears of each stage as it happens (the CLI prints; the default is silent). A
-fatal client error raises `LoopAborted` after every finished episode is saved; a query
-budget (`--max-queries-total`) ends the run early with `RunResult.stopped` saying so.
+    make_paths("mini", "all", 2, levels=(2, 3), show_progress=False).save("mini_paths.npz")
+    options = EvalOptions(maps=("mini",), split="all", paths="mini_paths.npz",
+                          high_level="planner", out="runs/mini-planner", quiet=True)
+    result = run_eval(options)       # WayFinder on the 4 paths: the run directory, resumable
+    low = run_low_level(options.replace(high_level="none"))   # the low level alone
+
+`run_eval` reads top to bottom: it opens the run (`_open_run`: the policy, the client, the
+run directory), then per map (`_evaluate_map`) loads the split (`load_split`), flies the
+low level on every path (`_fly_low_level`, reusing stored outcomes), flies WayFinder on the
+paths still to do (`_fly_wayfinder`: each finished `EpisodeRecord` appended to the run
+directory as it ends) and summarises the map; last (`_finish_run`) it builds the tables of
+the whole directory and writes its summary. A `Reporter` hears of each stage as it happens
+(the CLI prints; the default is silent). A fatal client error raises `LoopAborted` after
+every finished episode is saved; a query budget (`--max-queries-total`) ends the run early
+with `RunResult.stopped` saying so.
 """
 
 from __future__ import annotations
@@ -24,15 +33,19 @@ from typing import TYPE_CHECKING
 from wayfinder_jax.experiments.eval_options import EvalOptions
 
 if TYPE_CHECKING:
+    from wayfinder_jax.closedloop.eval_dir import RunLog
+    from wayfinder_jax.closedloop.evaluate import LowLevelStore
     from wayfinder_jax.closedloop.metrics import MapSummary, Pooled, RunSummary
+    from wayfinder_jax.closedloop.records import EpisodeRecord
 
 
 @dataclass(frozen=True)
 class LoadedSplit:
-    """One map of a run: the map, its path set (after `--limit`), the grid and env params."""
+    """One map of a run: the map, its path set (`PathRecords`, after `--limit`), the grid
+    and env params."""
 
     world: object
-    records: object
+    path_records: object
     grid: object
     env_params: object
 
@@ -42,16 +55,34 @@ class LoadedSplit:
 
 
 @dataclass(frozen=True)
+class LowLevelFlight:
+    """The low level alone on one map's path set (`closedloop.evaluate.evaluate_records`):
+    `episodes`, one low-level `EpisodeRecord` per path in the path set's order (queries
+    empty); `reused`: how many of them the outcome store already held; `wall_s`: its time."""
+
+    episodes: list[EpisodeRecord]
+    reused: int
+    wall_s: float
+
+    def summary(self) -> MapSummary:
+        """Its `metrics.MapSummary`: success overall and per bucket, goal-clustered intervals."""
+        from wayfinder_jax.closedloop.metrics import summarize_low_level
+
+        return summarize_low_level([r.path for r in self.episodes],
+                                   [r.success for r in self.episodes],
+                                   [r.optimal for r in self.episodes])
+
+
+@dataclass(frozen=True)
 class MapResult:
-    """What one map of a run gave. `low_level`: `evaluate_records`'s result (summary,
-    `records`, `wall_s`, `reused`) and `low_level_summary` its `metrics.MapSummary`
-    (success overall and per bucket, goal-clustered intervals); `summary`: WayFinder's
-    `MapSummary` (None for a low-level run); `resumed`: paths taken from an earlier
-    command's episodes; `seconds`: wall time per stage."""
+    """What one map of a run gave. `low_level`: the low level's flight and
+    `low_level_summary` its `metrics.MapSummary`; `summary`: WayFinder's `MapSummary` (None
+    for a low-level run); `resumed`: paths taken from an earlier command's episodes;
+    `seconds`: wall time per stage."""
 
     name: str
     split: LoadedSplit
-    low_level: dict
+    low_level: LowLevelFlight
     low_level_summary: MapSummary
     summary: MapSummary | None = None
     resumed: int = 0
@@ -105,6 +136,10 @@ class LowLevelResult:
     wall_s: float
 
 
+BudgetStop = tuple[str, bool]
+"""Why a query budget stopped the run, and whether it stalled (`budget_stop`)."""
+
+
 class Reporter:
     """Hears of an evaluation's stages as they happen; each method does nothing here."""
 
@@ -112,19 +147,20 @@ class Reporter:
 
     def policy_done(self, run: PolicyRun) -> None: ...
 
-    def run_started(self, out: Path, label: str, options: EvalOptions,
+    def run_started(self, out: Path, label: str, observed: str, ablation: str,
                     episodes_path: Path) -> None: ...
 
     def map_done(self, result: MapResult) -> None: ...
 
 
-def fixed_subset(records, limit: int | None):
-    """A fixed random subset of `limit` paths (seed 0), in their original order."""
+def fixed_subset(paths, limit: int | None):
+    """A fixed random subset of `limit` of the `PathRecords` `paths` (seed 0), in their
+    original order."""
     import numpy as np
 
-    if limit is None or limit >= len(records):
-        return records
-    return records.take(np.sort(np.random.default_rng(0).permutation(len(records))[:limit]))
+    if limit is None or limit >= len(paths):
+        return paths
+    return paths.take(np.sort(np.random.default_rng(0).permutation(len(paths))[:limit]))
 
 
 def load_split(options: EvalOptions, name: str, preset: str) -> LoadedSplit:
@@ -142,22 +178,22 @@ def load_split(options: EvalOptions, name: str, preset: str) -> LoadedSplit:
         raise ValueError(f"--map {name} is not a reference map, so it has no committed "
                          f"--split {options.split!r}; make one with `wayfinder paths --map {name} "
                          f"--split test --out SET.npz` and pass --paths SET.npz")
-    records = PathRecords.load(options.paths) if options.paths else load_paths(name, options.split)
-    made_for = records.meta.get("map_sha256")
+    paths = PathRecords.load(options.paths) if options.paths else load_paths(name, options.split)
+    made_for = paths.meta.get("map_sha256")
     if options.paths and made_for != world.sha256():
-        raise ValueError(f"--paths {options.paths} was made for map {records.meta.get('map')!r} "
+        raise ValueError(f"--paths {options.paths} was made for map {paths.meta.get('map')!r} "
                          f"(sha256 {str(made_for)[:12]}...), not for --map {name} (sha256 "
                          f"{world.sha256()[:12]}...); pass the map the set was made on")
-    records = fixed_subset(records, options.limit)
-    grid = load_grid(world, preset, region=records.meta.get("region"),
+    paths = fixed_subset(paths, options.limit)
+    grid = load_grid(world, preset, region=paths.meta.get("region"),
                      show_progress=not options.quiet)
     try:
-        pathset = records.to_pathset(grid)
+        pathset = paths.to_pathset(grid)
     except ValueError as err:
         if not options.paths:
             raise
         raise ValueError(f"--paths {options.paths} does not belong to --map {name}: {err}") from err
-    return LoadedSplit(world, records, grid, WayFinderEnv.make_params(grid, pathset))
+    return LoadedSplit(world, paths, grid, WayFinderEnv.make_params(grid, pathset))
 
 
 def path_set_sha256(options: EvalOptions) -> str | None:
@@ -179,21 +215,16 @@ def outcome_store(options: EvalOptions):
                          cache_dir() / "eval" / "low_level_episodes.jsonl")
 
 
-def _fly_low_level(options: EvalOptions, policy, split: LoadedSplit, store) -> dict:
+def _fly_low_level(options: EvalOptions, policy, split: LoadedSplit,
+                   store: LowLevelStore) -> LowLevelFlight:
+    """The low level alone on every path of `split`, its episodes reused from and added to
+    `store`."""
     from wayfinder_jax.closedloop.evaluate import evaluate_records
 
-    return evaluate_records(policy, split.env_params, split.grid, split.records,
-                            map_name=split.name, split=options.split, store=store,
-                            slots=options.wayfinder.slots)
-
-
-def _low_level_summary(low: dict) -> MapSummary:
-    """The `metrics.MapSummary` of the low level's outcomes on one map (`_fly_low_level`)."""
-    from wayfinder_jax.closedloop.metrics import summarize_low_level
-
-    records = low["records"]
-    return summarize_low_level([r.path for r in records], [r.success for r in records],
-                               [r.optimal for r in records])
+    flown = evaluate_records(policy, split.env_params, split.grid, split.path_records,
+                             map_name=split.name, split=options.split, store=store,
+                             slots=options.wayfinder.slots)
+    return LowLevelFlight(flown["records"], flown["reused"], flown["wall_s"])
 
 
 def run_low_level(options: EvalOptions, reporter: Reporter | None = None) -> LowLevelResult:
@@ -218,7 +249,7 @@ def run_low_level(options: EvalOptions, reporter: Reporter | None = None) -> Low
             split = load_split(options, name, policy.preset)
             t2 = time.perf_counter()
             low = _fly_low_level(options, policy, split, store)
-            result = MapResult(split.name, split, low, _low_level_summary(low), seconds={
+            result = MapResult(split.name, split, low, low.summary(), seconds={
                 "load_s": t2 - t1, "low_level_s": time.perf_counter() - t2})
             reporter.map_done(result)
             per_map[split.name] = result.low_level_summary
@@ -260,101 +291,140 @@ def default_out(options: EvalOptions, label: str, kind: str = "eval") -> Path:
 
 def run_eval(options: EvalOptions, reporter: Reporter | None = None) -> RunResult:
     """WayFinder on every map of `options` into its run directory (resuming what is there)."""
+    reporter = reporter or Reporter()
+    t0 = time.perf_counter()
+    run = _open_run(options)
+    reporter.run_started(run.out, run.label, run.observed, options.wayfinder.ablation,
+                         run.log.episodes_path)
+    per_map, stop = _fly_maps(run, reporter)
+    return _finish_run(run, per_map, stop, t0)
+
+
+@dataclass(frozen=True)
+class _OpenRun:
+    """A WayFinder run with its directory open: what each of its maps flies with. `settings`:
+    the closed loop's (`WayFinderConfig.to_json`, what config.json and summary.json hold);
+    `flown_split`: the path set the episodes name; `observed`: the map the high level sees."""
+
+    options: EvalOptions
+    policy: object
+    client: object
+    label: str
+    out: Path
+    log: RunLog
+    reference: list[EpisodeRecord] | None
+    store: LowLevelStore
+    settings: dict
+    flown_split: str
+    observed: str
+
+
+def _open_run(options: EvalOptions) -> _OpenRun:
+    """The policy, the client and the run directory (`RunLog`: its config.json written, or
+    checked against the one there, and its finished episodes read to resume)."""
     from wayfinder_jax.agent.lowlevel import load_low_level_policy
+    from wayfinder_jax.closedloop.eval_dir import RunLog
+    from wayfinder_jax.closedloop.evaluate import policy_digest
+    from wayfinder_jax.highlevel.clients import make_client
+    from wayfinder_jax.highlevel.recording import client_options
+
+    policy = load_low_level_policy(options.low_level, options.policy)
+    client = make_client(options)
+    label = run_label(client, options.high_level, options.low_level)
+    out = Path(options.out) if options.out else default_out(options, label)
+    settings, flown_split = options.wayfinder.to_json(), options.flown_split
+    log = RunLog(out, {"split": flown_split, "subset": options.subset,
+                       "paths": options.paths, "paths_sha256": path_set_sha256(options),
+                       "high_level": options.high_level, "model": client.model,
+                       "client_options": client_options(client),
+                       "policy": policy_digest(policy), "wayfinder": settings})
+    reference = RunLog.read(Path(options.reference)) if options.reference else None
+    return _OpenRun(options, policy, client, label, out, log, reference, outcome_store(options),
+                    settings, flown_split, options.wayfinder.effective_observed)
+
+
+def _fly_maps(run: _OpenRun,
+              reporter: Reporter) -> tuple[dict[str, MapResult], BudgetStop | None]:
+    """Each map in turn (`_evaluate_map`), its result reported as it ends; a query budget
+    is shared by the maps, and its stop (`budget_stop`'s why and stalled) ends the run after
+    the map it stopped on."""
+    per_map: dict[str, MapResult] = {}
+    budget, stop = run.options.max_queries_total, None
+    for name in run.options.maps:
+        if stop:
+            break
+        asked_before = run.log.queries_asked
+        result, stop = _evaluate_map(run, name, budget)
+        if budget is not None:
+            budget -= run.log.queries_asked - asked_before
+        per_map[result.name] = result
+        reporter.map_done(result)
+    return per_map, stop
+
+
+def _evaluate_map(run: _OpenRun, name: str,
+                  budget: int | None) -> tuple[MapResult, BudgetStop | None]:
+    """One map: its split, the low level on every path (added to the run directory's
+    low-level episodes), WayFinder on the chosen paths not yet done, its summary (and
+    figures); with the budget's stop, if it stopped there."""
+    from wayfinder_jax.closedloop.eval_dir import add_low_level
+    from wayfinder_jax.closedloop.metrics import summarize_run
+
+    options, log = run.options, run.log
+    t1 = time.perf_counter()
+    split = load_split(options, name, run.policy.preset)
+    t2 = time.perf_counter()
+    low = _fly_low_level(options, run.policy, split, run.store)
+    t3 = time.perf_counter()
+    add_low_level(run.out, split.name, low.episodes)
+    chosen = [i for i, r in enumerate(low.episodes)
+              if options.subset == "all" or not r.success]
+    log.keep_map_version(split.name, split.grid.map_sha256, list(split.grid.region.bounds))
+    done = log.done_keys(split.name)
+    todo = [i for i in chosen if low.episodes[i].path not in done]
+    stop = _fly_wayfinder(run, split, low, todo, budget) if todo else None
+    reference = (None if run.reference is None else
+                 [r for r in run.reference if r.map == split.name])
+    summary = summarize_run(log.of_map(split.name), reference=reference,
+                            every_path=options.subset == "all")
+    if not options.no_figures:
+        write_figures(run.out, split, log.of_map(split.name))
+    return MapResult(split.name, split, low, low.summary(), summary, len(chosen) - len(todo),
+                     {"load_s": t2 - t1, "low_level_s": t3 - t2,
+                      "wayfinder_s": time.perf_counter() - t3}), stop
+
+
+def _fly_wayfinder(run: _OpenRun, split: LoadedSplit, low: LowLevelFlight, todo: list[int],
+                   budget: int | None) -> BudgetStop | None:
+    """WayFinder on the paths `todo` (positions in the split), each finished episode appended
+    to the run directory as it ends; the budget's stop (`budget_stop`) if it stopped."""
     from wayfinder_jax.closedloop.driver import (
         Flight,
         LoopAborted,
         QueryBudgetReached,
         run_wayfinder,
     )
-    from wayfinder_jax.closedloop.eval_dir import (
-        RunLog,
-        add_low_level,
-        read_low_level,
-        write_summary,
-    )
-    from wayfinder_jax.closedloop.evaluate import policy_digest
-    from wayfinder_jax.closedloop.metrics import RunSummary, accounting, summarize_run
-    from wayfinder_jax.closedloop.tables import is_low_level, paper_tables, write_tables
-    from wayfinder_jax.highlevel.clients import make_client
-    from wayfinder_jax.highlevel.recording import client_options
 
-    reporter = reporter or Reporter()
-    t0 = time.perf_counter()
-    config = options.wayfinder
-    policy = load_low_level_policy(options.low_level, options.policy)
-    client = make_client(options)
-    label = run_label(client, options.high_level, options.low_level)
-    out = Path(options.out) if options.out else default_out(options, label)
-    log = RunLog(out, {"split": options.flown_split, "subset": options.subset,
-                       "paths": options.paths, "paths_sha256": path_set_sha256(options),
-                       "high_level": options.high_level, "model": client.model,
-                       "client_options": client_options(client),
-                       "policy": policy_digest(policy), "wayfinder": config.to_json()})
-    reference = RunLog.read(Path(options.reference)) if options.reference else None
-    store = outcome_store(options)
-    reporter.run_started(out, label, options, log.episodes_path)
-    per_map: dict[str, MapResult] = {}
-    budget, stopped, stalled = options.max_queries_total, None, False
-    for name in options.maps:
-        if stopped:
-            break
-        t1 = time.perf_counter()
-        split = load_split(options, name, policy.preset)
-        t2 = time.perf_counter()
-        low = _fly_low_level(options, policy, split, store)
-        t3 = time.perf_counter()
-        records, name, lows = split.records, split.name, low["records"]  # records order
-        add_low_level(out, name, lows)
-        chosen = [i for i, r in enumerate(lows) if options.subset == "all" or not r.success]
-        log.keep_map_version(name, split.grid.map_sha256, list(split.grid.region.bounds))
-        done = log.done_keys(name)
-        todo = [i for i in chosen if lows[i].path not in done]
-        if todo:
-            asked_before = log.queries_asked
-            try:
-                run_wayfinder(policy, split.env_params, split.grid, records.take(todo), client,
-                              config, Flight(
-                                  world=split.world, indices=todo,
-                                  low_level=[lows[i] for i in todo],
-                                  split=options.flown_split, high_level=options.high_level,
-                                  on_episode=log.append, on_state_map=log.save_state_map,
-                                  query_budget=budget, show_progress=not options.quiet,
-                                  label=f"{name} {label}"))
-            except LoopAborted as err:
-                log.append_abandoned(err.abandoned)
-                raise LoopAborted(f"{err}\n{len(log.records)} finished episodes are saved in "
-                                  f"{log.episodes_path}") from err
-            except QueryBudgetReached as err:
-                log.append_abandoned(err.abandoned)
-                stopped, stalled = budget_stop(name, err, options, log)
-            if budget is not None:
-                budget -= log.queries_asked - asked_before
-        ref = [r for r in reference if r.map == name] if reference is not None else None
-        summary = summarize_run(log.of_map(name), reference=ref,
-                                every_path=options.subset == "all")
-        if not options.no_figures:
-            write_figures(out, split, log.of_map(name))
-        per_map[name] = MapResult(name, split, low, _low_level_summary(low), summary,
-                                  len(chosen) - len(todo),
-                                  {"load_s": t2 - t1, "low_level_s": t3 - t2,
-                                   "wayfinder_s": time.perf_counter() - t3})
-        reporter.map_done(per_map[name])
-    rows, everything = run_rows(log.records, read_low_level(out), label,
-                                low_level_label(options.low_level), options,
-                                own={n: m.summary for n, m in per_map.items()})
-    tables = paper_tables(rows, {r.key: log.of_map(r.map) for r in rows if not is_low_level(r)})
-    written = write_tables(tables, out)
-    wall = time.perf_counter() - t0
-    summary = RunSummary(label, options.low_level, everything, tuple(rows), round(wall, 3),
-                         config.to_json(), accounting(log.records, log.abandoned), stopped)
-    written.insert(0, write_summary(out, summary))
-    report = None if options.no_report else _write_report(out)
-    return RunResult(out, label, per_map, summary, tables, written, wall, stopped, report,
-                     stalled)
+    options, log = run.options, run.log
+    flight = Flight(world=split.world, indices=todo, low_level=[low.episodes[i] for i in todo],
+                    split=run.flown_split, high_level=options.high_level,
+                    on_episode=log.append, on_state_map=log.save_state_map,
+                    query_budget=budget, show_progress=not options.quiet,
+                    label=f"{split.name} {run.label}")
+    try:
+        run_wayfinder(run.policy, split.env_params, split.grid, split.path_records.take(todo),
+                      run.client, options.wayfinder, flight)
+    except LoopAborted as err:
+        log.append_abandoned(err.abandoned)
+        raise LoopAborted(f"{err}\n{len(log.records)} finished episodes are saved in "
+                          f"{log.episodes_path}") from err
+    except QueryBudgetReached as err:
+        log.append_abandoned(err.abandoned)
+        return budget_stop(split.name, err, options, log)
+    return None
 
 
-def budget_stop(name: str, err, options: EvalOptions, log) -> tuple[str, bool]:
+def budget_stop(name: str, err, options: EvalOptions, log) -> BudgetStop:
     """Why a run stopped at its query budget (`QueryBudgetReached` on map `name`), and
     whether the command finished no episode: then a rerun with the same budget would spend
     it on the same episodes and stop at the same place, so it says what budget would not."""
@@ -373,6 +443,29 @@ def budget_stop(name: str, err, options: EvalOptions, log) -> tuple[str, bool]:
             f"need less)"), True
 
 
+def _finish_run(run: _OpenRun, per_map: dict[str, MapResult], stop: BudgetStop | None,
+                t0: float) -> RunResult:
+    """The rows and tables of the whole run directory, its summary.json and report."""
+    from wayfinder_jax.closedloop.eval_dir import read_low_level, write_summary
+    from wayfinder_jax.closedloop.metrics import RunSummary, accounting
+    from wayfinder_jax.closedloop.tables import is_low_level, paper_tables, write_tables
+
+    options, log = run.options, run.log
+    rows, everything = run_rows(log.records, read_low_level(run.out), run.label,
+                                low_level_label(options.low_level), options,
+                                own={n: m.summary for n, m in per_map.items()})
+    tables = paper_tables(rows, {r.key: log.of_map(r.map) for r in rows if not is_low_level(r)})
+    written = write_tables(tables, run.out)
+    wall = time.perf_counter() - t0
+    stopped, stalled = stop or (None, False)
+    summary = RunSummary(run.label, options.low_level, everything, tuple(rows), round(wall, 3),
+                         run.settings, accounting(log.records, log.abandoned), stopped)
+    written.insert(0, write_summary(run.out, summary))
+    report = None if options.no_report else _write_report(run.out)
+    return RunResult(run.out, run.label, per_map, summary, tables, written, wall, stopped,
+                     report, stalled)
+
+
 def _write_report(out: Path) -> Path | None:
     """`RUN/report/index.html` (`experiments.report`), or None with a warning when it cannot
     be written: the run itself is complete either way."""
@@ -383,33 +476,33 @@ def _write_report(out: Path) -> Path | None:
     try:
         return write_report(out)
     except ValueError as err:
-        warnings.warn(f"the run's report was not written: {err}", stacklevel=3)
+        warnings.warn(f"the run's report was not written: {err}", stacklevel=4)
         return None
 
 
-def run_rows(records: list, low_level: list, label: str,
+def run_rows(episodes: list, low_level_episodes: list, label: str,
              low_label: str, options: EvalOptions,
              own: dict | None = None) -> tuple[list, dict]:
     """The table rows (`metrics.SummaryRow`s) and per-map `MapSummary`s of a whole run
-    directory: every map with
-    episodes or low-level outcomes in it (the run is the union of its episodes, whatever
-    maps each command named). `own`: summaries this command computed (kept as they are,
-    e.g. with a `--reference`). The low-level row covers the map's low-level records
-    (`low_level`, the directory's `EpisodeRecord`s of the low level alone)."""
+    directory: every map with episodes in it (`episodes`: WayFinder's `EpisodeRecord`s;
+    `low_level_episodes`: the low level's alone, whose row each map has), whatever maps each
+    command named (the run is the union of its episodes). `own`: summaries this command
+    computed (kept as they are, e.g. with a `--reference`)."""
     from wayfinder_jax.closedloop.eval_dir import LOW_LEVEL_FILE
     from wayfinder_jax.closedloop.metrics import SummaryRow, summarize_low_level, summarize_run
     from wayfinder_jax.closedloop.tables import map_order
 
     own = own or {}
     rows, per_map = [], {}
-    for name in map_order({r.map for r in records} | {r.map for r in low_level} | set(own)):
-        lows = [r for r in low_level if r.map == name]
+    for name in map_order({r.map for r in episodes} | {r.map for r in low_level_episodes}
+                          | set(own)):
+        lows = [r for r in low_level_episodes if r.map == name]
         if not lows:
             raise ValueError(f"the run has no low-level outcomes for map {name!r} "
                              f"({LOW_LEVEL_FILE}); rerun its command to add them")
         summary = own.get(name)
         if summary is None:
-            summary = summarize_run([r for r in records if r.map == name],
+            summary = summarize_run([r for r in episodes if r.map == name],
                                     every_path=options.subset == "all")
         per_map[name] = summary
         rows += [SummaryRow(low_label, name, None, None,
