@@ -1,6 +1,8 @@
-"""`wayfinder train` as two localhost `jax.distributed` processes (issue 39): each process
-trains its block of the seeds and writes only their run directories, which equal the run
-directories of the same seeds trained in one process."""
+"""`wayfinder train` and `wayfinder eval` as two localhost `jax.distributed` processes
+(issue 39). Training: each process trains its block of the seeds and writes only their run
+directories, which equal those of the same seeds trained in one process. Evaluation: each
+process flies its block of the paths, process 0 alone writes the run directory, and it
+holds the records of one process's run, one per path."""
 
 from __future__ import annotations
 
@@ -12,6 +14,8 @@ import sys
 
 import pytest
 
+from wayfinder_jax.experiments.eval_options import EvalOptions
+from wayfinder_jax.experiments.evaluation import run_eval
 from wayfinder_jax.experiments.training import TrainOptions, run_training
 
 TINY = {"max_level": 6, "train_paths_per_level": 8, "val_paths_per_level": 3, "num_envs": 4,
@@ -37,6 +41,31 @@ def _train_process(out, coordinator: str, index: int) -> subprocess.Popen:
             "--coordinator", coordinator, "--num-processes", "2", "--process-id", str(index)]
     return subprocess.Popen(argv, env={**os.environ, "JAX_PLATFORMS": "cpu"},
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _eval_process(paths, out, store, coordinator: str, index: int) -> subprocess.Popen:
+    argv = [sys.executable, "-m", "wayfinder_jax.cli", "eval", "--map", "mini", "--split", "all",
+            "--paths", str(paths), "--high-level", "planner", "--out", str(out), "--store",
+            str(store), "--quiet", "--no-report", "--devices", "1", "--coordinator", coordinator,
+            "--num-processes", "2", "--process-id", str(index)]
+    return subprocess.Popen(argv, env={**os.environ, "JAX_PLATFORMS": "cpu"},
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _untimed(value):
+    """A record's JSON without its measured times (`*_s` keys: latencies, overheads)."""
+    if isinstance(value, dict):
+        return {k: _untimed(v) for k, v in value.items() if not k.endswith("_s")}
+    if isinstance(value, list):
+        return [_untimed(v) for v in value]
+    return value
+
+
+def _records(path) -> dict[str, dict]:
+    lines = [json.loads(line) for line in path.read_text().splitlines()]
+    by_key = {line["path"]: _untimed(line) for line in lines}
+    assert len(by_key) == len(lines)  # one record per path
+    return by_key
 
 
 def _finish(process: subprocess.Popen) -> str:
@@ -74,6 +103,33 @@ def test_two_processes_train_the_seeds_of_one(mini_grid, tmp_path):
         assert sorted(p.name for p in two.iterdir()) == sorted(p.name for p in alone.iterdir())
     policies = {(tmp_path / "one" / f"seed{s}" / "policy.msgpack").read_bytes() for s in (0, 1, 2)}
     assert len(policies) == 3  # the seeds differ
+
+
+@pytest.mark.slow
+def test_two_processes_evaluate_as_one_and_only_process_0_writes(mini_grid, tmp_path):
+    from wayfinder_jax import make_paths
+
+    paths = tmp_path / "mini_paths.npz"
+    make_paths("mini", "all", 3, levels=(2, 3, 4), seed=5, show_progress=False).save(paths)
+    coordinator = f"127.0.0.1:{_free_port()}"
+    workers = [_eval_process(paths, tmp_path / out, tmp_path / f"store{i}.jsonl", coordinator, i)
+               for i, out in enumerate(("two", "never"))]
+    one = run_eval(EvalOptions(maps=("mini",), split="all", paths=str(paths),
+                               high_level="planner", out=str(tmp_path / "one"),
+                               store=str(tmp_path / "store.jsonl"), quiet=True, no_report=True))
+    printed = [_finish(w) for w in workers]
+    assert "process 0 writes the run directory" in printed[1]
+    assert not (tmp_path / "never").exists() and not (tmp_path / "store1.jsonl").exists()
+    two = tmp_path / "two"
+    for name in ("episodes.jsonl", "low_level_episodes.jsonl"):
+        assert _records(two / name) == _records(tmp_path / "one" / name)
+    assert len(_records(two / "low_level_episodes.jsonl")) == 9
+    files = [sorted(str(p.relative_to(d)) for p in d.rglob("*")) for d in (two, tmp_path / "one")]
+    assert files[0] == files[1] and "figures/trajectories_mini.png" in files[0]
+    summary = json.loads((two / "summary.json").read_text())
+    assert _untimed(summary["rows"]) == _untimed(one.summary.to_json()["rows"])
+    stored = [json.loads(line) for line in (tmp_path / "store0.jsonl").read_text().splitlines()]
+    assert sorted(s["record"]["path"] for s in stored) == sorted(_records(two / "episodes.jsonl"))
 
 
 def test_fewer_seeds_than_processes_is_refused(monkeypatch):

@@ -5,6 +5,8 @@
     started = initialize(settings)        # before any JAX computation; False: one process
     mine = process_block(len(paths))      # this process's contiguous slice of the work
     if is_writer(): ...                   # process 0 writes the run directory, no one else
+    todo = broadcast_json(todo)           # process 0's decision, on every process
+    every = gather_json(my_results)       # each process's results, in process order
 
 Settings come from the command line (`--coordinator HOST:PORT --num-processes N
 --process-id I`) or from what `jax.distributed.initialize()` reads by itself: the
@@ -16,10 +18,12 @@ NCCL itself.
 
 from __future__ import annotations
 
+import json
 import os
 from dataclasses import dataclass
 
 import jax
+import numpy as np
 
 INIT_TIMEOUT_S = 120  # how long a process waits for the others to join (jax's default: 300)
 
@@ -112,3 +116,42 @@ def process_block(n: int, index: int | None = None, count: int | None = None) ->
 def is_writer() -> bool:
     """Whether this process writes files (process 0; the only one without jax.distributed)."""
     return jax.process_index() == 0
+
+
+def broadcast_json(value):
+    """Process 0's JSON-able `value`, on every process (one process: `value` itself). Every
+    process must call it at the same point."""
+    if jax.process_count() == 1:
+        return value
+    from jax.experimental import multihost_utils
+
+    data = _encoded(value) if is_writer() else np.zeros(0, np.uint8)
+    size = int(np.asarray(multihost_utils.broadcast_one_to_all(
+        np.array([data.size], np.int32)))[0])
+    buffer = np.zeros(size, np.uint8)
+    buffer[:data.size] = data
+    return _decoded(np.asarray(multihost_utils.broadcast_one_to_all(buffer)))
+
+
+def gather_json(value) -> list:
+    """Every process's JSON-able `value`, in process order, on every process (one process:
+    `[value]`). Every process must call it at the same point."""
+    if jax.process_count() == 1:
+        return [value]
+    from jax.experimental import multihost_utils
+
+    data = _encoded(value)
+    sizes = np.asarray(multihost_utils.process_allgather(
+        np.array([data.size], np.int32))).reshape(-1)
+    buffer = np.zeros(int(sizes.max()), np.uint8)
+    buffer[:data.size] = data
+    every = np.asarray(multihost_utils.process_allgather(buffer))
+    return [_decoded(every[i, :size]) for i, size in enumerate(sizes)]
+
+
+def _encoded(value) -> np.ndarray:
+    return np.frombuffer(json.dumps(value).encode(), np.uint8)
+
+
+def _decoded(data: np.ndarray):
+    return json.loads(bytes(data).decode())

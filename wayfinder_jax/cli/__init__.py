@@ -20,7 +20,8 @@ def build_parser() -> argparse.ArgumentParser:
         command.add_argument("--devices", type=positive_int, default=None, metavar="N",
                              help="CPU devices to split batched work over (default: one "
                                   "per core; GPUs are used as they are)")
-    add_process_arguments(sub.choices["train"])
+    for name in ("train", "eval"):
+        add_process_arguments(sub.choices[name])
     return parser
 
 

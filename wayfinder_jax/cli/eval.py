@@ -193,6 +193,10 @@ def _eval(args) -> int:
         print(f"wayfinder eval: the high-level client failed: {err}; run the same command "
               f"again to resume.", file=sys.stderr)
         return 1
+    if result is None:  # one of several processes, not process 0: nothing of its own to print
+        print("wayfinder eval: this process flew its share of the paths; process 0 writes "
+              "the run directory")
+        return 0
     _print_tables(result.tables, result.written)
     _print_servers(result.summary.accounting)
     if result.report is not None:

@@ -26,6 +26,7 @@ import hashlib
 import json
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,6 +36,12 @@ import numpy as np
 from wayfinder_jax.agent.greedy import GREEDY_DIGEST, GreedyPolicy
 from wayfinder_jax.agent.lowlevel import LowLevel, low_level_name
 from wayfinder_jax.base.config import EVAL_MULTIPLIER, EVAL_SLOTS
+from wayfinder_jax.base.distributed import (
+    broadcast_json,
+    gather_json,
+    is_writer,
+    process_block,
+)
 from wayfinder_jax.base.intervals import ci95, clustered_ci95
 from wayfinder_jax.closedloop.records import EpisodeRecord
 from wayfinder_jax.closedloop.rollout import (
@@ -260,6 +267,20 @@ def fly_records(policy: LowLevel, env_params: EnvParams, grid, maker: RecordMake
         out, np.arange(len(todo)))
 
 
+def spread_over_processes(todo: list[int],
+                          fly: Callable[[list[int]], list[EpisodeRecord]]) -> list[EpisodeRecord]:
+    """`fly(todo)`'s records, the paths `todo` shared by the `jax.distributed` processes:
+    each flies its `process_block` of process 0's `todo`, and every process gets every
+    record, in `todo` order (an episode's outcome does not depend on the others flown
+    beside it). One process: `fly(todo)`. Every process must call it at the same point."""
+    if jax.process_count() == 1:
+        return fly(todo)
+    todo = broadcast_json([int(i) for i in todo])
+    mine = todo[process_block(len(todo))]
+    parts = gather_json([r.to_json() for r in fly(mine)] if mine else [])
+    return [EpisodeRecord.from_json(d) for part in parts for d in part]
+
+
 def evaluate_records(policy: LowLevel, env_params: EnvParams, grid, records: PathRecords, *,
                      map_name: str, split: str, store: LowLevelStore | None = None,
                      slots: int = EVAL_SLOTS, multiplier: float = EVAL_MULTIPLIER) -> dict:
@@ -271,6 +292,8 @@ def evaluate_records(policy: LowLevel, env_params: EnvParams, grid, records: Pat
     """
     t0 = time.perf_counter()
     known = store.load() if store is not None else {}
+    several = jax.process_count() > 1  # then every path is flown: the stores may differ
+    reusable = {} if several else known
     maker = low_level_maker(policy, grid, records, map_name=map_name, split=split,
                             multiplier=multiplier)
     limits = step_limit(records.optimal, multiplier)
@@ -278,15 +301,15 @@ def evaluate_records(policy: LowLevel, env_params: EnvParams, grid, records: Pat
                "cache": grid.build_stamp, "limit": int(limit)} for limit in limits]
     keys = [store_key(f, {**maker.base, "path": path_key(records, i)})
             for i, f in enumerate(fields)]
-    todo = np.asarray([i for i, k in enumerate(keys) if k not in known], np.int64)
+    todo = [i for i, k in enumerate(keys) if k not in reusable]
     flown: dict[int, EpisodeRecord] = {}
-    if todo.size:
-        if store is not None:
+    if todo:
+        if store is not None and not several:
             _warn_other_map_versions(known, [keys[i] for i in todo], store, map_name)
-        flown = dict(zip(todo.tolist(), fly_records(policy, env_params, grid, maker, todo,
-                                                    slots), strict=True))
-        if store is not None:
-            store.append([(fields[i], r) for i, r in flown.items()])
+        flown = dict(zip(todo, spread_over_processes(todo, lambda part: fly_records(
+            policy, env_params, grid, maker, np.asarray(part, np.int64), slots)), strict=True))
+        if store is not None and is_writer():
+            store.append([(fields[i], r) for i, r in flown.items() if keys[i] not in known])
     result_records = [flown.get(i) or known[k] for i, k in enumerate(keys)]
     result = summarize([r.success for r in result_records],
                        [r.optimal for r in result_records], [r.goal for r in result_records])

@@ -289,15 +289,20 @@ def default_out(options: EvalOptions, label: str, kind: str = "eval") -> Path:
     return Path("runs") / kind / name
 
 
-def run_eval(options: EvalOptions, reporter: Reporter | None = None) -> RunResult:
-    """WayFinder on every map of `options` into its run directory (resuming what is there)."""
+def run_eval(options: EvalOptions, reporter: Reporter | None = None) -> RunResult | None:
+    """WayFinder on every map of `options` into its run directory (resuming what is there).
+    As one of several `jax.distributed` processes, each flies its share of the paths and
+    process 0 writes the run directory and returns the result; the others return None."""
+    from wayfinder_jax.base.distributed import is_writer
+
     reporter = reporter or Reporter()
     t0 = time.perf_counter()
     run = _open_run(options)
-    reporter.run_started(run.out, run.label, run.observed, options.wayfinder.ablation,
-                         run.log.episodes_path)
+    if run.log is not None:
+        reporter.run_started(run.out, run.label, run.observed, options.wayfinder.ablation,
+                             run.log.episodes_path)
     per_map, stop = _fly_maps(run, reporter)
-    return _finish_run(run, per_map, stop, t0)
+    return _finish_run(run, per_map, stop, t0) if is_writer() else None
 
 
 @dataclass(frozen=True)
@@ -311,7 +316,7 @@ class _OpenRun:
     client: object
     label: str
     out: Path
-    log: RunLog
+    log: RunLog | None  # None on a process other than process 0: it writes nothing
     reference: list[EpisodeRecord] | None
     store: LowLevelStore
     settings: dict
@@ -321,8 +326,10 @@ class _OpenRun:
 
 def _open_run(options: EvalOptions) -> _OpenRun:
     """The policy, the client and the run directory (`RunLog`: its config.json written, or
-    checked against the one there, and its finished episodes read to resume)."""
+    checked against the one there, and its finished episodes read to resume; process 0's
+    alone when several processes run)."""
     from wayfinder_jax.agent.lowlevel import load_low_level_policy
+    from wayfinder_jax.base.distributed import is_writer
     from wayfinder_jax.closedloop.eval_dir import RunLog
     from wayfinder_jax.closedloop.evaluate import policy_digest
     from wayfinder_jax.highlevel.clients import make_client
@@ -333,12 +340,14 @@ def _open_run(options: EvalOptions) -> _OpenRun:
     label = run_label(client, options.high_level, options.low_level)
     out = Path(options.out) if options.out else default_out(options, label)
     settings, flown_split = options.wayfinder.to_json(), options.flown_split
-    log = RunLog(out, {"split": flown_split, "subset": options.subset,
+    check_processes(options)
+    log = None if not is_writer() else RunLog(out, {"split": flown_split, "subset": options.subset,
                        "paths": options.paths, "paths_sha256": path_set_sha256(options),
                        "high_level": options.high_level, "model": client.model,
                        "client_options": client_options(client),
                        "policy": policy_digest(policy), "wayfinder": settings})
-    reference = RunLog.read(Path(options.reference)) if options.reference else None
+    reference = (RunLog.read(Path(options.reference)) if options.reference and log is not None
+                 else None)
     return _OpenRun(options, policy, client, label, out, log, reference, outcome_store(options),
                     settings, flown_split, options.wayfinder.effective_observed)
 
@@ -353,8 +362,10 @@ def _fly_maps(run: _OpenRun,
     for name in run.options.maps:
         if stop:
             break
-        asked_before = run.log.queries_asked
+        asked_before = run.log.queries_asked if run.log is not None else 0
         result, stop = _evaluate_map(run, name, budget)
+        if result is None:  # a process other than process 0: its share flown
+            continue
         if budget is not None:
             budget -= run.log.queries_asked - asked_before
         per_map[result.name] = result
@@ -363,10 +374,12 @@ def _fly_maps(run: _OpenRun,
 
 
 def _evaluate_map(run: _OpenRun, name: str,
-                  budget: int | None) -> tuple[MapResult, BudgetStop | None]:
+                  budget: int | None) -> tuple[MapResult | None, BudgetStop | None]:
     """One map: its split, the low level on every path (added to the run directory's
     low-level episodes), WayFinder on the chosen paths not yet done, its summary (and
-    figures); with the budget's stop, if it stopped there."""
+    figures); with the budget's stop, if it stopped there. A process other than process 0
+    flies its share and returns (None, None)."""
+    from wayfinder_jax.base.distributed import broadcast_json
     from wayfinder_jax.closedloop.eval_dir import add_low_level
     from wayfinder_jax.closedloop.metrics import summarize_run
 
@@ -376,13 +389,16 @@ def _evaluate_map(run: _OpenRun, name: str,
     t2 = time.perf_counter()
     low = _fly_low_level(options, run.policy, split, run.store)
     t3 = time.perf_counter()
-    add_low_level(run.out, split.name, low.episodes)
     chosen = [i for i, r in enumerate(low.episodes)
               if options.subset == "all" or not r.success]
-    log.keep_map_version(split.name, split.grid.map_sha256, list(split.grid.region.bounds))
-    done = log.done_keys(split.name)
-    todo = [i for i in chosen if low.episodes[i].path not in done]
+    if log is not None:
+        add_low_level(run.out, split.name, low.episodes)
+        log.keep_map_version(split.name, split.grid.map_sha256, list(split.grid.region.bounds))
+    done = log.done_keys(split.name) if log is not None else set()
+    todo = broadcast_json([i for i in chosen if low.episodes[i].path not in done])
     stop = _fly_wayfinder(run, split, low, todo, budget) if todo else None
+    if log is None:
+        return None, None
     reference = (None if run.reference is None else
                  [r for r in run.reference if r.map == split.name])
     summary = summarize_run(log.of_map(split.name), reference=reference,
@@ -398,6 +414,8 @@ def _fly_wayfinder(run: _OpenRun, split: LoadedSplit, low: LowLevelFlight, todo:
                    budget: int | None) -> BudgetStop | None:
     """WayFinder on the paths `todo` (positions in the split), each finished episode appended
     to the run directory as it ends; the budget's stop (`budget_stop`) if it stopped."""
+    import jax
+
     from wayfinder_jax.closedloop.driver import (
         Flight,
         LoopAborted,
@@ -406,6 +424,9 @@ def _fly_wayfinder(run: _OpenRun, split: LoadedSplit, low: LowLevelFlight, todo:
     )
 
     options, log = run.options, run.log
+    if jax.process_count() > 1:
+        _fly_wayfinder_shared(run, split, low, todo)
+        return None
     flight = Flight(world=split.world, indices=todo, low_level=[low.episodes[i] for i in todo],
                     split=run.flown_split, high_level=options.high_level,
                     on_episode=log.append, on_state_map=log.save_state_map,
@@ -422,6 +443,47 @@ def _fly_wayfinder(run: _OpenRun, split: LoadedSplit, low: LowLevelFlight, todo:
         log.append_abandoned(err.abandoned)
         return budget_stop(split.name, err, options, log)
     return None
+
+
+def _fly_wayfinder_shared(run: _OpenRun, split: LoadedSplit, low: LowLevelFlight,
+                          todo: list[int]) -> None:
+    """`_fly_wayfinder` over several `jax.distributed` processes: each flies its
+    `process_block` of `todo`; process 0 appends every episode (in `todo` order) and state
+    map once all have ended (a process that dies loses the map's episodes in flight, and
+    the same command resumes the run from what process 0 wrote)."""
+    import base64
+
+    from wayfinder_jax.base.distributed import gather_json, process_block
+    from wayfinder_jax.closedloop.driver import Flight, run_wayfinder
+    from wayfinder_jax.closedloop.records import EpisodeRecord
+
+    mine = todo[process_block(len(todo))]
+    state_maps: list[tuple[str, str]] = []
+    flight = Flight(world=split.world, indices=mine, low_level=[low.episodes[i] for i in mine],
+                    split=run.flown_split, high_level=run.options.high_level,
+                    on_state_map=lambda sha, png: state_maps.append(
+                        (sha, base64.b64encode(png).decode())),
+                    show_progress=not run.options.quiet, label=f"{split.name} {run.label}")
+    flown = (run_wayfinder(run.policy, split.env_params, split.grid,
+                           split.path_records.take(mine), run.client, run.options.wayfinder,
+                           flight) if mine else [])
+    parts = gather_json({"episodes": [r.to_json() for r in flown], "state_maps": state_maps})
+    if run.log is not None:
+        for part in parts:
+            for record in part["episodes"]:
+                run.log.append(EpisodeRecord.from_json(record))
+            for sha, png in part["state_maps"]:
+                run.log.save_state_map(sha, base64.b64decode(png))
+
+
+def check_processes(options: EvalOptions) -> None:
+    """ValueError for what several `jax.distributed` processes cannot share: a query budget
+    (it is counted per round of one loop)."""
+    import jax
+
+    if jax.process_count() > 1 and options.max_queries_total is not None:
+        raise ValueError(f"--max-queries-total is counted by one process; "
+                         f"{jax.process_count()} processes run: leave it out, or run one")
 
 
 def budget_stop(name: str, err, options: EvalOptions, log) -> BudgetStop:
