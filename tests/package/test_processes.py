@@ -11,18 +11,21 @@ import os
 import socket
 import subprocess
 import sys
+import time
 
 import pytest
+from flax.serialization import msgpack_restore
 
 from wayfinder_jax.experiments.eval_options import EvalOptions
 from wayfinder_jax.experiments.evaluation import run_eval
 from wayfinder_jax.experiments.training import TrainOptions, run_training
 
 TINY = {"max_level": 6, "train_paths_per_level": 8, "val_paths_per_level": 3, "num_envs": 4,
-        "chunk_iterations": 8, "total_timesteps": 384, "buffer_size": 256,
+        "chunk_iterations": 8, "total_timesteps": 3200, "buffer_size": 256,
         "learning_starts": 20, "target_update_interval": 64, "burn_in_episodes": 4,
         "episodes_per_level": 4, "eval_interval_episodes": 6, "batch_size": 8}
-"""A training of a few seconds on `mini` (the agent tests' `small_config`)."""
+"""A training of 100 chunks of a few milliseconds on `mini` (the agent tests' `small_config`,
+longer)."""
 
 TIMEOUT_S = 150  # a bound, not a speed target: about 20 s a process on quiet cores
 TIMED = ("wall_s", "steps_per_s", "elapsed_s")
@@ -85,22 +88,35 @@ def _metrics(run_dir) -> list[dict]:
 
 
 @pytest.mark.slow
-def test_two_processes_train_the_seeds_of_one(mini_grid, tmp_path):
+def test_two_processes_train_the_seeds_of_one_and_a_kill_resumes(mini_grid, tmp_path):
+    """Process 0 trains seeds 0 and 1 (`process_block`: the first takes the extra), process
+    1 seed 2; process 1 is killed after its first checkpoint, which stops process 0 too (jax's
+    heartbeat); `--resume` in one process then finishes all three, each equal to the seed
+    trained in one process without a stop, no chunk written twice."""
     coordinator = f"127.0.0.1:{_free_port()}"
     workers = [_train_process(tmp_path / "two", coordinator, i) for i in range(2)]
+    seed2 = tmp_path / "two" / "seed2"
+    deadline = time.monotonic() + TIMEOUT_S
+    while not (seed2 / "state.msgpack").exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    workers[1].kill()
+    saved = json.loads(msgpack_restore((seed2 / "state.msgpack").read_bytes())["host"])["chunks"]
+    for worker in workers:
+        worker.communicate(timeout=TIMEOUT_S)
+    assert workers[1].returncode != 0
+    locks = {s: (tmp_path / "two" / f"seed{s}" / "run.lock").read_text() for s in (0, 1, 2)}
+    assert [f"pid {workers[i].pid} " in locks[s] for s, i in ((0, 0), (1, 0), (2, 1))] == [True] * 3
+    resumed = run_training(TrainOptions(resume=(str(tmp_path / "two"),), quiet=True))
     one = run_training(TrainOptions(map="mini", seeds=(0, 1, 2), out=str(tmp_path / "one"),
                                     overrides=TINY, quiet=True))
-    printed = [_finish(w) for w in workers]
-    # process 0 trains seeds 0 and 1 (process_block: the first takes the extra), process 1 seed 2
-    assert ["seed 0:" in printed[0], "seed 1:" in printed[0], "seed 2:" in printed[0]] == [
-        True, True, False]
-    assert ["seed 0:" in printed[1], "seed 2:" in printed[1]] == [False, True]
-    assert [r.seed for r in one.seeds] == [0, 1, 2]
+    assert [r.seed for r in resumed.seeds] == [0, 1, 2] == [r.seed for r in one.seeds]
     for seed in (0, 1, 2):
         two, alone = tmp_path / "two" / f"seed{seed}", tmp_path / "one" / f"seed{seed}"
         assert (two / "policy.msgpack").read_bytes() == (alone / "policy.msgpack").read_bytes()
-        assert _metrics(two) == _metrics(alone) and len(_metrics(two)) >= 3
-        assert sorted(p.name for p in two.iterdir()) == sorted(p.name for p in alone.iterdir())
+        chunks = [line["chunk"] for line in _metrics(two)]
+        assert chunks == list(range(1, len(chunks) + 1))  # each chunk once
+        assert _metrics(two) == _metrics(alone)
+    assert 0 < saved < len(_metrics(tmp_path / "one" / "seed2"))  # seed 2 was killed mid-run
     policies = {(tmp_path / "one" / f"seed{s}" / "policy.msgpack").read_bytes() for s in (0, 1, 2)}
     assert len(policies) == 3  # the seeds differ
 

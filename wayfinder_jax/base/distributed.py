@@ -26,6 +26,7 @@ import jax
 import numpy as np
 
 INIT_TIMEOUT_S = 120  # how long a process waits for the others to join (jax's default: 300)
+HEARTBEAT_TIMEOUT_S = 20  # a process silent this long is dead, and the others stop (jax: 100)
 
 
 @dataclass(frozen=True)
@@ -97,9 +98,11 @@ def initialize(settings: ProcessSettings) -> bool:
     jax.config.update("jax_cpu_collectives_implementation", "gloo")
     if settings.explicit:
         jax.distributed.initialize(settings.coordinator, settings.num_processes,
-                                   settings.process_id, initialization_timeout=INIT_TIMEOUT_S)
+                                   settings.process_id, initialization_timeout=INIT_TIMEOUT_S,
+                                   heartbeat_timeout_seconds=HEARTBEAT_TIMEOUT_S)
     else:  # SLURM: jax reads the allocation itself
-        jax.distributed.initialize(initialization_timeout=INIT_TIMEOUT_S)
+        jax.distributed.initialize(initialization_timeout=INIT_TIMEOUT_S,
+                                   heartbeat_timeout_seconds=HEARTBEAT_TIMEOUT_S)
     return True
 
 

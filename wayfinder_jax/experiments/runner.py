@@ -366,15 +366,12 @@ class TrainingRun:
 
     def _continue(self, resume: Sequence[str | Path]) -> list[SeedRun]:
         """The checkpointed seeds of `resume`'s run directories, locked, their metrics cut
-        back to their checkpoint's chunk; ValueError when they were saved at different
-        chunks."""
+        back to their checkpoint's chunk (seeds saved at different chunks each go on from
+        their own, as the processes of a several-process run leave them)."""
         dirs = _distinct_dirs([Path(d) for d in resume])
         for d in dirs:
             lock_run_dir(d)
         runs = [self.load(d) for d in dirs]
-        if len({seed.progress.chunks for seed in runs}) > 1:
-            raise ValueError(f"the runs {[str(d) for d in dirs]} were saved at different "
-                             f"chunks; resume them one at a time")
         for seed in runs:
             keep_metrics_until(seed.run_dir / METRICS_FILE, seed.progress.chunks)
             seed.state = _distinct_buffers(seed.state)
@@ -387,24 +384,26 @@ class TrainingRun:
         c, n = self.config, len(runs)
         per_chunk = c.chunk_iterations * c.env_steps_per_iteration
         total_chunks = math.ceil(c.total_timesteps / per_chunk)
-        chunks, done_chunks = runs[0].progress.chunks, 0
+        done_chunks = 0
         label = "train" if n == 1 else f"train x{n} seeds"
+
+        def training(seed: SeedRun) -> bool:  # one its patience stopped is kept as it was
+            return seed.finished is None and seed.progress.chunks < total_chunks
+
         with Progress(total_chunks * per_chunk * n, label, unit="steps", enabled=show_progress,
-                      initial=chunks * per_chunk * n) as bar, \
+                      initial=sum(s.progress.chunks for s in runs) * per_chunk) as bar, \
                 _deferred_interrupt() as interrupted:
-            while chunks < total_chunks and any(seed.finished is None for seed in runs):
+            while any(training(seed) for seed in runs):
                 if interrupted.is_set():
                     return "interrupted"
                 if max_chunks is not None and done_chunks >= max_chunks:
                     return "max_chunks"
                 if time.perf_counter() >= deadline:
                     return "minutes"
-                chunks += 1
                 done_chunks += 1
-                for seed in runs:
-                    if seed.finished is None:  # one its patience stopped is kept as it was
-                        self._train_chunk(seed, total_chunks)
-                        bar.update(per_chunk)
+                for seed in [seed for seed in runs if training(seed)]:
+                    self._train_chunk(seed, total_chunks)
+                    bar.update(per_chunk)
         return "total_timesteps"
 
     def _train_chunk(self, seed: SeedRun, total_chunks: int) -> None:
