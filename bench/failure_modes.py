@@ -45,23 +45,25 @@ def fly(policy, env_params, start, goal, limit, mask_blocked: bool) -> np.ndarra
 
     @jax.jit
     def run(start, goal, limit):
-        st = jax.vmap(reset_to, in_axes=(None, 0, 0, 0))(env_params, start, goal, limit)[1]
+        env_state = jax.vmap(reset_to, in_axes=(None, 0, 0, 0))(env_params, start, goal, limit)[1]
 
-        def body(st, _):
+        def body(env_state, _):
             obs = jax.vmap(functools.partial(observe_history, goal_frame=policy.goal_frame),
-                           in_axes=(None, 0, 0))(env_params, st.history, st.target)
+                           in_axes=(None, 0, 0))(env_params, env_state.history, env_state.target)
             q = policy.net.apply(policy.params, obs.depth, obs.vector)
             if mask_blocked:
-                q = jnp.where(env_params.next_state[st.state] == st.state[:, None], -jnp.inf, q)
+                here = env_state.state
+                q = jnp.where(env_params.next_state[here] == here[:, None], -jnp.inf, q)
             new, *_ = jax.vmap(WayFinderEnv.transition, in_axes=(0, 0, None))(
-                st, jnp.argmax(q, -1), env_params)
-            at_goal = jnp.linalg.norm(env_params.state_xy[st.state] - st.goal, axis=-1)
-            alive = (st.time < st.max_steps) & (at_goal > env_params.reach_radius)
+                env_state, jnp.argmax(q, -1), env_params)
+            at_goal = jnp.linalg.norm(env_params.state_xy[env_state.state] - env_state.goal,
+                                      axis=-1)
+            alive = (env_state.time < env_state.max_steps) & (at_goal > env_params.reach_radius)
             new = jax.tree_util.tree_map(lambda a, b: jnp.where(
-                alive.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), new, st)
+                alive.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), new, env_state)
             return new, new.state
 
-        return jax.lax.scan(body, st, None, length=steps)[1]
+        return jax.lax.scan(body, env_state, None, length=steps)[1]
 
     return np.asarray(run(jnp.asarray(start), jnp.asarray(goal), jnp.asarray(limit)))
 

@@ -35,16 +35,17 @@ def plain_flight(policy, env_params, start, goal, limit):
     observe = jax.jit(functools.partial(WayFinderEnv.observe_history,
                                         goal_frame=policy.goal_frame))
     apply = jax.jit(policy.net.apply)
-    _, st = WayFinderEnv.reset_to(env_params, start, goal, limit)
-    states = [int(st.state)]
+    _, env_state = WayFinderEnv.reset_to(env_params, start, goal, limit)
+    states = [int(env_state.state)]
     while True:
-        obs = observe(env_params, st.history, st.target)
+        obs = observe(env_params, env_state.history, env_state.target)
         a = int(np.argmax(apply(policy.params, obs.depth, obs.vector)))
-        st, _, term, trunc, _ = step(st, a, env_params)
-        states.append(int(st.state))
+        env_state, _, term, trunc, _ = step(env_state, a, env_params)
+        states.append(int(env_state.state))
         if term or trunc:
             xy = np.asarray(env_params.state_xy)[states[-1]]
-            return bool(term), int(st.time), states, float(np.linalg.norm(xy - np.asarray(goal)))
+            miss = float(np.linalg.norm(xy - np.asarray(goal)))
+            return bool(term), int(env_state.time), states, miss
 
 
 @pytest.mark.slow

@@ -29,16 +29,17 @@ def env_params(mini_grid):
 
 def fly(grid, env_params, start, goal, limit):
     """Actions and (x, y, heading) poses of one greedy episode, stepped one by one."""
-    _, st = reset_to(env_params, grid.state_of(*start), jnp.asarray(goal, jnp.float32), limit)
+    goal = jnp.asarray(goal, jnp.float32)
+    _, env_state = reset_to(env_params, grid.state_of(*start), goal, limit)
     act = jax.jit(lambda s: low_level_actions(GreedyPolicy(), env_params,
                                               jax.tree_util.tree_map(lambda a: a[None], s))[0])
     step = jax.jit(WayFinderEnv.transition)
-    actions, poses = [], [grid.pose_of(int(st.state))]
+    actions, poses = [], [grid.pose_of(int(env_state.state))]
     while True:
-        a = int(act(st))
-        st, _, terminated, truncated, _ = step(st, a, env_params)
+        a = int(act(env_state))
+        env_state, _, terminated, truncated, _ = step(env_state, a, env_params)
         actions.append(a)
-        poses.append(grid.pose_of(int(st.state)))
+        poses.append(grid.pose_of(int(env_state.state)))
         if terminated or truncated:
             return actions, poses, bool(terminated)
 

@@ -100,10 +100,10 @@ def test_the_low_level_program_holds_no_trigger_work(mini_grid):
     on = WayFinderConfig(observed="full").loop_statics(mini_grid)
     assert on.map_shape is None and on.trigger and not LOW_LEVEL.trigger
 
-    def program(st):
-        slots, out = init_loop(st, params, episodes, 2)
+    def program(statics):
+        slots, out = init_loop(statics, params, episodes, 2)
         traced = jax.make_jaxpr(lambda s, o: advance(GreedyPolicy(), params, episodes, s, o,
-                                                     st))(slots, out)
+                                                     statics))(slots, out)
         return str(traced)
 
     low, full = program(LOW_LEVEL), program(on)

@@ -39,9 +39,10 @@ def test_each_flag_lands_in_its_config_field():
 
 def test_loop_statics_come_from_the_config(mini_grid):
     config = WayFinderConfig(window=5, epsilon_m=2.5, max_queries=3, query_batch=2)
-    st = config.loop_statics(mini_grid)
-    assert (st.window, st.epsilon_m, st.max_queries, st.query_batch) == (5, 2.5, 3, 2)
-    assert st.map_origin == (-20, -20) and st.map_shape == (41, 41)
+    statics = config.loop_statics(mini_grid)
+    assert (statics.window, statics.epsilon_m) == (5, 2.5)
+    assert (statics.max_queries, statics.query_batch) == (3, 2)
+    assert statics.map_origin == (-20, -20) and statics.map_shape == (41, 41)
     assert WayFinderConfig(ablation="VIII").loop_statics(mini_grid).map_shape is None
     assert WayFinderConfig(observed="full").loop_statics(mini_grid).map_shape is None
 

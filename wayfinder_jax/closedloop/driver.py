@@ -179,13 +179,13 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
         raise ValueError("final_maps needs a partially observed map and at most `slots` "
                          f"episodes (got {n} episodes, {config.slots} slots, {observed} map)")
     truth = _ground_truth(observed, grid, flight.world)
-    st = config.loop_statics(grid)
+    statics = config.loop_statics(grid)
     episodes = _episodes(grid, records, config.multiplier,
                          n if flight.final_maps else padded_count(n))  # final maps: own slots
     n_dev = jax.local_device_count()
     pool_size = -(-min(config.slots, episodes.size) // n_dev) * n_dev  # a multiple of devices
     env_params, policy = replicate((env_params, policy))  # read by every slot
-    slots, out = init_loop(st, env_params, episodes, pool_size)
+    slots, out = init_loop(statics, env_params, episodes, pool_size)
     indices = np.arange(n) if flight.indices is None else np.asarray(flight.indices)
     state_xy = np.asarray(grid.state_xy())
     maker = RecordMaker(_record_base(client, config, grid, flight, policy), records, indices,
@@ -195,7 +195,7 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
             ThreadPoolExecutor(max_workers=max(1, config.max_in_flight)) as pool:
         host = _HostRound(client, config, records, state_xy, truth, grid.region.origin,
                           grid.region.bounds, pool, flight.on_state_map, flight.query_budget)
-        slots = _fly(policy, env_params, episodes, shard_tree(slots), out, st, host,
+        slots = _fly(policy, env_params, episodes, shard_tree(slots), out, statics, host,
                      finished, bar)
     if flight.final_maps:  # episode order[b] ran, alone, in slot b
         maps = np.asarray(slots.global_map)
@@ -265,11 +265,11 @@ class _Finished:
                 for i in range(len(self.results)) if not self.reported[i] and queries[i]]
 
 
-def _fly(policy, env_params: EnvParams, episodes: Episodes, slots, out, st, host: _HostRound,
+def _fly(policy, env_params: EnvParams, episodes: Episodes, slots, out, statics, host: _HostRound,
          finished: _Finished, bar: Progress):
     """Rounds of `advance` and answers until no slot can move; the last slots."""
     while True:
-        slots, out, _ = advance(policy, env_params, episodes, slots, out, st)
+        slots, out, _ = advance(policy, env_params, episodes, slots, out, statics)
         finished.take(out, host.queries, bar)
         waiting = np.flatnonzero(np.asarray(slots.waiting))
         if not waiting.size:

@@ -134,7 +134,7 @@ def _distance_to_goal(env_params: EnvParams, env: EnvState) -> jax.Array:
     return jnp.linalg.norm(env_params.state_xy[env.state] - env.goal, axis=-1)
 
 
-def _raytrace(st: LoopStatics, env_params: EnvParams, maps, env: EnvState, sees):
+def _raytrace(statics: LoopStatics, env_params: EnvParams, maps, env: EnvState, sees):
     """Each slot's map `(B, NX, NY)` with its current frame written in where `sees` `(B,)`;
     elsewhere the map is left as it is: the frame is replaced by NaN depths, which mark no
     cell (`raytrace.column_obstacles`), so no whole-map select is needed."""
@@ -142,7 +142,7 @@ def _raytrace(st: LoopStatics, env_params: EnvParams, maps, env: EnvState, sees)
     depth = env_params.depth[env.state].astype(jnp.float32)  # uint8 -> float32: exact
     depth = jnp.where(sees[:, None, None], depth, jnp.nan)
     return jax.vmap(raytrace_grid_update, in_axes=(0, 0, 0, None, None))(
-        maps, depth, poses, st.camera, st.map_origin)
+        maps, depth, poses, statics.camera, statics.map_origin)
 
 
 def _forget(maps, where):
@@ -168,24 +168,24 @@ def _load(env_params: EnvParams, episodes: Episodes, episode):
         env_params, episodes.start[ep], episodes.goal[ep], episodes.limit[ep])[1]
 
 
-def init_loop(st: LoopStatics, env_params: EnvParams, episodes: Episodes, slots: int):
+def init_loop(statics: LoopStatics, env_params: EnvParams, episodes: Episodes, slots: int):
     """Slots holding the first `slots` queued episodes, and empty outcomes (one compiled
     program: run op by op, its few hundred operations would each compile on their own)."""
     horizon = padded_count(int(np.max(np.asarray(episodes.limit))) + 1)  # nearby limits
-    return _init_loop(st, env_params, episodes, slots, horizon)       # share a program
+    return _init_loop(statics, env_params, episodes, slots, horizon)       # share a program
 
 
-@partial(jax.jit, static_argnames=("st", "slots", "horizon"))
-def _init_loop(st: LoopStatics, env_params: EnvParams, episodes: Episodes, slots: int,
+@partial(jax.jit, static_argnames=("statics", "slots", "horizon"))
+def _init_loop(statics: LoopStatics, env_params: EnvParams, episodes: Episodes, slots: int,
                horizon: int):
     n = episodes.size
     pool = Pool.start(episodes.order, slots)
     env = _load(env_params, episodes, pool.episode)
-    window = StallWindow.init(st.window, (slots,)).push(_distance_to_goal(env_params, env))
-    shape = st.map_shape or (1, 1)
+    window = StallWindow.init(statics.window, (slots,)).push(_distance_to_goal(env_params, env))
+    shape = statics.map_shape or (1, 1)
     maps = jnp.full((slots, *shape), UNKNOWN, jnp.int8)
-    if st.map_shape is not None:
-        maps = _raytrace(st, env_params, maps, env, pool.active)
+    if statics.map_shape is not None:
+        maps = _raytrace(statics, env_params, maps, env, pool.active)
     out = Outcomes(done=jnp.zeros(n, bool), success=jnp.zeros(n, bool),
                    steps=jnp.zeros(n, jnp.int32), final_distance=jnp.zeros(n, jnp.float32),
                    trajectory=jnp.full((n, horizon), NO_STATE, jnp.int32)
@@ -194,14 +194,14 @@ def _init_loop(st: LoopStatics, env_params: EnvParams, episodes: Episodes, slots
     zeros = jnp.zeros(slots, bool)
     return Slots(env=env, window=window, global_map=maps, pool=pool, waiting=zeros,
                  on_waypoint=zeros,
-                 queries_left=jnp.full(slots, st.max_queries, jnp.int32)), out
+                 queries_left=jnp.full(slots, statics.max_queries, jnp.int32)), out
 
 
-@partial(jax.jit, static_argnames=("st", "max_iterations"))
+@partial(jax.jit, static_argnames=("statics", "max_iterations"))
 def advance(policy: LowLevel, env_params: EnvParams, episodes: Episodes, slots: Slots,
-            out: Outcomes, st: LoopStatics, max_iterations: int = 1_000_000):
+            out: Outcomes, statics: LoopStatics, max_iterations: int = 1_000_000):
     """Step every movable slot with the low level `policy` (a pytree: the DQN `Policy` or
-    `GreedyPolicy`) until `st.query_batch` slots wait, none can move, or `max_iterations`
+    `GreedyPolicy`) until `statics.query_batch` slots wait, none can move, or `max_iterations`
     iterations ran. Returns `(slots, outcomes, iterations)`."""
     n = episodes.size
 
@@ -210,7 +210,7 @@ def advance(policy: LowLevel, env_params: EnvParams, episodes: Episodes, slots: 
 
     def cond(c):
         s, _, it = c
-        return movable(s).any() & (s.waiting.sum() < st.query_batch) & (it < max_iterations)
+        return movable(s).any() & (s.waiting.sum() < statics.query_batch) & (it < max_iterations)
 
     def body(c):
         s, o, it = c
@@ -225,8 +225,8 @@ def advance(policy: LowLevel, env_params: EnvParams, episodes: Episodes, slots: 
 
         done = moved & (terminated | truncated)
         window, fired, reached = s.window, jnp.zeros_like(done), jnp.zeros_like(done)
-        if st.trigger:
-            env, window, fired, reached, o = _watch(st, env_params, s, env, o, moved, done,
+        if statics.trigger:
+            env, window, fired, reached, o = _watch(statics, env_params, s, env, o, moved, done,
                                                     info["reached_target"], ep)
         distance = _distance_to_goal(env_params, env)
         o = o.replace(**pool.scatter(
@@ -238,26 +238,26 @@ def advance(policy: LowLevel, env_params: EnvParams, episodes: Episodes, slots: 
         pool, loaded = pool.refill(episodes.order, done)
         fresh = _load(env_params, episodes, pool.episode)
         env = tree_where(loaded, fresh, env)
-        if st.trigger:
+        if statics.trigger:
             fresh_window = window.reset().push(_distance_to_goal(env_params, fresh))
             window = tree_where(loaded, fresh_window, window)
         o = o.replace(trajectory=o.trajectory.at[jnp.where(loaded, pool.episode, n), 0].set(
             fresh.state, mode="drop"))
         maps = s.global_map
-        if st.map_shape is not None:
-            maps = _raytrace(st, env_params, _forget(maps, loaded), env, moved)
+        if statics.map_shape is not None:
+            maps = _raytrace(statics, env_params, _forget(maps, loaded), env, moved)
         s = Slots(env=env, window=window, global_map=maps, pool=pool,
                   waiting=(s.waiting | fired) & ~done,
                   on_waypoint=s.on_waypoint & ~reached & ~done,
-                  queries_left=jnp.where(loaded, st.max_queries, s.queries_left))
+                  queries_left=jnp.where(loaded, statics.max_queries, s.queries_left))
         return s, o, it + 1
 
     return jax.lax.while_loop(cond, body, (slots, out, jnp.int32(0)))
 
 
-def _watch(st: LoopStatics, env_params: EnvParams, s: Slots, env: EnvState, o: Outcomes,
+def _watch(statics: LoopStatics, env_params: EnvParams, s: Slots, env: EnvState, o: Outcomes,
            moved, done, reached_target, ep):
-    """The high level's half of a step (`st.trigger`): a slot flying to its waypoint and
+    """The high level's half of a step (`statics.trigger`): a slot flying to its waypoint and
     within reach of it switches back to the goal (history cleared, window reset); every
     moved slot pushes its distance into its stall window; a trigger with queries left
     fires; both events are written. Returns `(env, window, fired, reached, outcomes)`."""
@@ -269,7 +269,7 @@ def _watch(st: LoopStatics, env_params: EnvParams, s: Slots, env: EnvState, o: O
                           env.history))
     window = s.window.reset_where(reached)
     window = tree_where(moved, window.push(_distance_to_goal(env_params, env)), window)
-    fired = moved & ~done & window.triggered(st.epsilon_m) & (s.queries_left > 0)
+    fired = moved & ~done & window.triggered(statics.epsilon_m) & (s.queries_left > 0)
     event = jnp.where(fired, EVENT_TRIGGER, jnp.where(reached, EVENT_WAYPOINT_REACHED,
                                                       EVENT_NONE)).astype(jnp.int8)
     o = o.replace(events=o.events.at[jnp.where(event > 0, ep, n), env.time].set(

@@ -117,8 +117,8 @@ def report_size(path: str | os.PathLike) -> int:
     total = 0
     for root, _, files in os.walk(path):
         for name in files:
-            st = os.stat(os.path.join(root, name))
-            total += getattr(st, "st_blocks", 0) * 512 or st.st_size
+            info = os.stat(os.path.join(root, name))
+            total += getattr(info, "st_blocks", 0) * 512 or info.st_size
     return total
 
 

@@ -294,8 +294,8 @@ costs 0.7 s, on every command)."""
 
 
 def _stamp(file: Path) -> list[int]:
-    st = file.stat()
-    return [st.st_size, st.st_mtime_ns, st.st_ino]
+    info = file.stat()
+    return [info.st_size, info.st_mtime_ns, info.st_ino]
 
 
 def _write_stamps(path: Path, stamps: dict) -> None:
