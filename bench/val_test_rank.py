@@ -54,6 +54,7 @@ import numpy as np  # noqa: E402
 from bench.ranks import spearman  # noqa: E402
 from wayfinder_jax.agent.network import init_network  # noqa: E402
 from wayfinder_jax.agent.policy import Policy, load_policy, policy_bytes  # noqa: E402
+from wayfinder_jax.base.rundir import CONFIG_FILE, POLICY_FILE, STATE_FILE  # noqa: E402
 from wayfinder_jax.closedloop.evaluate import evaluate_records  # noqa: E402
 from wayfinder_jax.envs.env import WayFinderEnv  # noqa: E402
 from wayfinder_jax.paths.committed import load_paths  # noqa: E402
@@ -67,13 +68,13 @@ QUICK_LEVELS = range(2, 6)
 
 def load_checkpoint(path: Path) -> Policy:
     """A policy file, or a trainer `state.msgpack` (its `average_params`, config beside)."""
-    if path.name != "state.msgpack":
+    if path.name != STATE_FILE:
         return load_policy(path)
     from flax import serialization
 
-    config_file = path.parent / "config.json"
+    config_file = path.parent / CONFIG_FILE
     if not config_file.exists():
-        raise ValueError(f"{path}: a trainer checkpoint needs the run's config.json beside it")
+        raise ValueError(f"{path}: a trainer checkpoint needs the run's {CONFIG_FILE} beside it")
     raw = serialization.msgpack_restore(path.read_bytes())
     try:
         params = raw["state"]["average_params"]
@@ -81,7 +82,7 @@ def load_checkpoint(path: Path) -> Policy:
         raise ValueError(f"{path}: not a trainer checkpoint with average_params") from err
     config = json.loads(config_file.read_text())
     with tempfile.TemporaryDirectory() as tmp:  # through load_policy: shapes are checked
-        file = Path(tmp) / "policy.msgpack"
+        file = Path(tmp) / POLICY_FILE
         file.write_bytes(policy_bytes(params, config))
         return load_policy(file)
 
@@ -90,10 +91,10 @@ def checkpoints_in(run_dirs: list[str]) -> list[Path]:
     """Every `state.msgpack` under each directory, else its `policy.msgpack`."""
     found = []
     for d in map(Path, run_dirs):
-        states = sorted(d.rglob("state.msgpack"))
-        if not states and not (d / "policy.msgpack").exists():
-            raise ValueError(f"{d}: no state.msgpack or policy.msgpack found")
-        found += states or [d / "policy.msgpack"]
+        states = sorted(d.rglob(STATE_FILE))
+        if not states and not (d / POLICY_FILE).exists():
+            raise ValueError(f"{d}: no {STATE_FILE} or {POLICY_FILE} found")
+        found += states or [d / POLICY_FILE]
     return found
 
 

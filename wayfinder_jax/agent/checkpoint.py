@@ -12,7 +12,17 @@ from flax import serialization
 
 from wayfinder_jax.agent.learning_curve import read_metrics
 from wayfinder_jax.agent.train_config import TrainConfig
-from wayfinder_jax.base.rundir import lock_run_dir, refuse_other_run, usable_run_dir, write_atomic
+from wayfinder_jax.base.rundir import (
+    CONFIG_FILE,
+    METRICS_FILE,
+    POLICY_FILE,
+    PROGRESS_FILE,
+    STATE_FILE,
+    lock_run_dir,
+    refuse_other_run,
+    usable_run_dir,
+    write_atomic,
+)
 
 CHECKPOINT_FORMAT = 5
 """3: the checkpoint holds the config it was trained with, which a resume must match; 4:
@@ -22,17 +32,6 @@ Earlier run directories cannot be resumed."""
 RESUMABLE_FORMATS = (5,)
 
 
-STATE_FILE = "state.msgpack"
-"""The checkpoint: state, progress, best parameters and config in one atomic file; the one
-file a resume reads."""
-POLICY_FILE = "policy.msgpack"
-"""The best parameters as a policy file (`agent.policy`), for `wayfinder eval`."""
-METRICS_FILE = "metrics.jsonl"
-"""One JSON line per chunk (`agent.learning_curve.read_metrics`)."""
-PROGRESS_FILE = "progress.json"
-"""The checkpoint's host progress, for people."""
-CONFIG_FILE = "config.json"
-"""The run's `TrainConfig`, for people and `wayfinder train --resume`."""
 CURVE_FILE = "learning_curve.png"
 """The learning curve drawn from the metrics."""
 RUN_FILES = (STATE_FILE, METRICS_FILE, POLICY_FILE, PROGRESS_FILE, CONFIG_FILE, CURVE_FILE)

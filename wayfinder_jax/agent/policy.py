@@ -18,10 +18,11 @@ import numpy as np
 from flax import serialization, struct
 
 from wayfinder_jax.agent.network import QNetwork, init_network
+from wayfinder_jax.base.rundir import POLICY_FILE
 from wayfinder_jax.envs.env import GOAL_FRAMES, Observation
 
 POLICY_FORMAT = 1
-DEFAULT_POLICY = Path(__file__).resolve().parents[1] / "data" / "policy.msgpack"
+DEFAULT_POLICY = Path(__file__).resolve().parents[1] / "data" / POLICY_FILE
 LAYOUTS_POLICY = DEFAULT_POLICY.with_name("policy-layouts.msgpack")
 SHIPPED_POLICIES = {"shipped": DEFAULT_POLICY, "layouts": LAYOUTS_POLICY}
 """The policy files in the package, by the names `--policy` takes: `shipped` (the NH-only

@@ -17,13 +17,34 @@ import sys
 from pathlib import Path
 
 LOCK_FILE = "run.lock"
-KIND_FILES = {"eval": ("episodes.jsonl", "low_level_episodes.jsonl", "low_level.json",
-                       "summary.json"),
-              "training": ("state.msgpack", "metrics.jsonl", "policy.msgpack", "progress.json")}
-"""Files only one kind of run directory holds (both hold a config.json); `low_level.json`
-is what eval directories of older versions hold instead of `low_level_episodes.jsonl`;
-training's are `agent.checkpoint`'s names, which this lower layer cannot import (a test keeps
-them equal)."""
+CONFIG_FILE = "config.json"
+"""What the run is: an eval's settings (`closedloop.eval_dir`) or a training's `TrainConfig`."""
+
+STATE_FILE = "state.msgpack"
+"""The checkpoint: state, progress, best parameters and config in one atomic file; the one
+file a resume reads."""
+POLICY_FILE = "policy.msgpack"
+"""The best parameters as a policy file (`agent.policy`), for `wayfinder eval`."""
+METRICS_FILE = "metrics.jsonl"
+"""One JSON line per chunk (`agent.learning_curve.read_metrics`)."""
+PROGRESS_FILE = "progress.json"
+"""The checkpoint's host progress, for people."""
+
+EPISODES_FILE = "episodes.jsonl"
+"""One `EpisodeRecord` JSON line per finished WayFinder episode."""
+LOW_LEVEL_FILE = "low_level_episodes.jsonl"
+"""One low-level `EpisodeRecord` (queries empty) per path considered."""
+OLD_LOW_LEVEL_FILE = "low_level.json"
+"""The low level's successes (path -> bool) in the run directories of older versions:
+refused (`closedloop.eval_dir.refuse_old_low_level`), as they hold no steps or trajectories."""
+SUMMARY_FILE = "summary.json"
+"""The run's `closedloop.metrics.RunSummary`."""
+
+KIND_FILES = {"eval": (EPISODES_FILE, LOW_LEVEL_FILE, OLD_LOW_LEVEL_FILE, SUMMARY_FILE),
+              "training": (STATE_FILE, METRICS_FILE, POLICY_FILE, PROGRESS_FILE)}
+"""Files only one kind of run directory holds (both hold a `CONFIG_FILE`). Every run
+directory file name is written here, the lowest floor that needs them: `agent.checkpoint` and
+`closedloop.eval_dir` import them."""
 _held_locks: dict[Path, int] = {}  # run dirs this process holds: path -> open lock fd
 
 

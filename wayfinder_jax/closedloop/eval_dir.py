@@ -32,17 +32,20 @@ import os
 import warnings
 from pathlib import Path
 
-from wayfinder_jax.base.rundir import lock_run_dir, refuse_other_run, usable_run_dir, write_atomic
+from wayfinder_jax.base.rundir import (
+    CONFIG_FILE,
+    EPISODES_FILE,
+    LOW_LEVEL_FILE,
+    OLD_LOW_LEVEL_FILE,
+    SUMMARY_FILE,
+    lock_run_dir,
+    refuse_other_run,
+    usable_run_dir,
+    write_atomic,
+)
 from wayfinder_jax.closedloop.records import AbandonedEpisode, EpisodeRecord
 
-EPISODES_FILE = "episodes.jsonl"
 ABANDONED_FILE = "abandoned.jsonl"
-CONFIG_FILE = "config.json"
-LOW_LEVEL_FILE = "low_level_episodes.jsonl"
-OLD_LOW_LEVEL_FILE = "low_level.json"
-"""The low level's successes (path -> bool) in the run directories of older versions:
-refused (`refuse_old_low_level`), as they hold no steps or trajectories."""
-SUMMARY_FILE = "summary.json"
 STATE_MAPS_DIR = "state_maps"
 UNPINNED = ("max_in_flight",)
 """Settings (`config["wayfinder"]`) that shape how queries travel, not what is flown: a run

@@ -24,6 +24,7 @@ import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
 from wayfinder_jax.base.config import STATE_MAP_SIZE_PX
+from wayfinder_jax.world.topview import WAYPOINT_RGB
 
 TICK_SPACING_M = 40
 PNG_COMPRESS_LEVEL = 1
@@ -32,7 +33,6 @@ UNKNOWN_RGB = (128, 128, 128)
 FREE_RGB = (0, 0, 0)
 OCCUPIED_RGB = (255, 255, 255)
 PATH_RGB = (0x80, 0x00, 0x80)
-WAYPOINT_RGB = (0xFF, 0x00, 0x00)
 START_RGB = (0x39, 0xFF, 0x14)
 ROBOT_RGB = (0x00, 0x00, 0x8B)
 TARGET_RGB = (0xFF, 0xFF, 0x00)

@@ -19,8 +19,9 @@ OUTLINE_RGB = (0, 0, 0)
 VIEW_PATH_RGB = (40, 170, 60)
 DRONE_RGB = (255, 255, 255)
 """Marker colours shared by every episode drawing for people (`episode_frame`,
-closedloop.figures). The start and the path are not the state map's (`highlevel.statemap`:
-the paper's green start, purple path, which the model is told of): a top view draws them
+closedloop.figures); the waypoint's red is the state map's too (`highlevel.statemap`
+imports it). The start and the path are not the state map's (the paper's green start,
+purple path, which the model is told of): a top view draws them
 over terrain colours, and golden/gym_render_mini.png pins these."""
 LEGEND = (
     ("blocks flight (dark = low, light = tall)", (180, 100, 70)),
