@@ -72,7 +72,7 @@ def main(argv=None) -> int:
     planner = PlannerClient()
 
     def ctx(r, g):
-        return QueryContext(grid=grid, origin=ORIGIN,
+        return QueryContext(global_map=grid, origin=ORIGIN,
                             pose=(r[0] + ORIGIN[0], r[1] + ORIGIN[1], 0.0),
                             goal=(g[0] + ORIGIN[0], g[1] + ORIGIN[1]),
                             attempted=((r[0] + ORIGIN[0] + 10.0, r[1] + ORIGIN[1] + 10.0),))

@@ -101,7 +101,7 @@ def synthetic_run(directory: Path, episodes: int, queries: int, seed: int = 0) -
                 qs.append(QueryRecord(
                     step=step, pose=[float(v) for v in pose],
                     prompt=build_prompt(robot=pose, target=goal, start=start[:2],
-                                        path=trajectory[:step + 1]),
+                                        trajectory=trajectory[:step + 1]),
                     image_sha256=image, model="gemma3:27b", latency_s=float(rng.gamma(4, 2.5)),
                     answer=f"[STRATEGY]: go around the obstacle on the "
                            f"{rng.choice(('left', 'right'))} side, then head for the target. "

@@ -33,26 +33,27 @@ def scenario(rng):
     g[rng.random(g.shape) < 0.02] = 1
     g[200:210, 150:350] = 1
     xy = np.cumsum(rng.integers(-4, 5, (300, 2)), axis=0) - 60
-    path = [(float(x), float(y), float(90 * (k % 4))) for k, (x, y) in enumerate(xy)]
-    x, y, h = path[-1]
-    return g, dict(robot=(x, y, h), target=(150.0, 120.0), start=path[0][:2], path=path,
+    trajectory = [(float(x), float(y), float(90 * (k % 4))) for k, (x, y) in enumerate(xy)]
+    x, y, h = trajectory[-1]
+    return g, dict(robot=(x, y, h), target=(150.0, 120.0), start=trajectory[0][:2],
+                   trajectory=trajectory,
                    waypoints=[(10.0, 20.0), (-40.0, 60.0), (80.0, -30.0)])
 
 
-def naive_render(grid, *, robot, target, start, path, waypoints, size=896):
-    frame = sm._Frame(grid.shape, ORIGIN, size)
+def naive_render(global_map, *, robot, target, start, trajectory, waypoints, size=896):
+    frame = sm._Frame(global_map.shape, ORIGIN, size)
     lut = np.array([sm.UNKNOWN_RGB, sm.FREE_RGB, sm.OCCUPIED_RGB], np.uint8)
-    img = lut[(grid.astype(np.int16) + 1).T[::-1]]
+    img = lut[(global_map.astype(np.int16) + 1).T[::-1]]
     cols = ((2 * np.arange(frame.pw) + 1) * frame.nx) // (2 * frame.pw)
     rows = ((2 * np.arange(frame.ph) + 1) * frame.ny) // (2 * frame.ph)
     canvas = Image.new("RGB", (size, size), sm.BACKGROUND_RGB)
     canvas.paste(Image.fromarray(img[rows[:, None], cols[None, :]], "RGB"),
                  (frame.left, frame.top))
     draw = ImageDraw.Draw(canvas)
-    pts = [frame.px(p[0], p[1]) for p in path]
-    draw.line(pts, fill=sm.PATH_RGB, width=2)
+    pts = [frame.px(p[0], p[1]) for p in trajectory]
+    draw.line(pts, fill=sm.TRAJECTORY_RGB, width=2)
     for u, v in pts:
-        draw.ellipse([u - 3, v - 3, u + 3, v + 3], fill=sm.PATH_RGB)
+        draw.ellipse([u - 3, v - 3, u + 3, v + 3], fill=sm.TRAJECTORY_RGB)
     for w in waypoints:
         u, v = frame.px(*w[:2])
         draw.polygon([(u, v - 8), (u - 8, v + 6), (u + 8, v + 6)], fill=sm.WAYPOINT_RGB)
@@ -80,21 +81,21 @@ def main(argv=None):
     ap.add_argument("--size", type=int, default=896)
     args = ap.parse_args(argv)
     seconds = 3.0 if args.quick else 15.0
-    grid, kw = scenario(np.random.default_rng(0))
+    global_map, kw = scenario(np.random.default_rng(0))
 
     def query():
-        png = sm.render_state_map(grid, size=args.size, origin=ORIGIN, **kw)
+        png = sm.render_state_map(global_map, size=args.size, origin=ORIGIN, **kw)
         text = build_prompt(**kw)
         return len(png) + len(text)
 
     def baseline():
-        return len(naive_render(grid, size=args.size, **kw)) + len(build_prompt(**kw))
+        return len(naive_render(global_map, size=args.size, **kw)) + len(build_prompt(**kw))
 
     ms = per_query_ms(query, seconds)
     base = per_query_ms(baseline, seconds)
-    png = sm.render_state_map(grid, size=args.size, origin=ORIGIN, **kw)
+    png = sm.render_state_map(global_map, size=args.size, origin=ORIGIN, **kw)
     print(f"state map {args.size}x{args.size} ({len(png)} bytes PNG) + prompt "
-          f"({len(build_prompt(**kw))} chars, {len(kw['path'])} path points)")
+          f"({len(build_prompt(**kw))} chars, {len(kw['trajectory'])} trajectory poses)")
     print(f"render_state_map + build_prompt: {ms:7.2f} ms/query (target <= 20 ms)")
     print(f"naive Pillow baseline:           {base:7.2f} ms/query")
     print(f"ratio (speed-up): {base / ms:.2f}x")

@@ -94,11 +94,11 @@ def test_malformed_stored_outcomes_are_flown_again(setup, mini_grid, tmp_path):
     store = LowLevelStore(tmp_path / "outcomes.jsonl")
     first = evaluate_records(policy, env_params, mini_grid, records, map_name="mini",
                              split="test", store=store)
-    lines = [json.loads(x) for x in store.path.read_text().splitlines()]
+    lines = [json.loads(x) for x in store.file.read_text().splitlines()]
     lines[0]["record"]["success"] = "false"
     del lines[1]["record"]["steps"]
     lines[2]["record"]["steps"] = -3
-    store.path.write_text("".join(json.dumps(r) + "\n" for r in lines))
+    store.file.write_text("".join(json.dumps(r) + "\n" for r in lines))
     with pytest.warns(UserWarning, match="3 low-level lines are malformed"):
         again = evaluate_records(policy, env_params, mini_grid, records, map_name="mini",
                                  split="test", store=store)
@@ -173,7 +173,7 @@ def test_store_keys_policy_map_version_region_and_limit(setup, mini_grid, tmp_pa
     dqn = evaluate_records(policy, env_params, mini_grid, records, **kw)
     greedy = evaluate_records(GreedyPolicy(), env_params, mini_grid, records, **kw)
     assert dqn["reused"] == 0 and greedy["reused"] == 0  # greedy and DQN kept apart
-    lines = [json.loads(x) for x in store.path.read_text().splitlines()][30:]
+    lines = [json.loads(x) for x in store.file.read_text().splitlines()][30:]
     assert {x["policy"] for x in lines} == {"greedy-v1"}
     assert {r.low_level for r in greedy["records"]} == {"greedy"}
     assert greedy["records"][0].region == [-20, -20, 20, 20]

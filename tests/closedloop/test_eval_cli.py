@@ -246,7 +246,7 @@ def test_repeat_rule_is_a_recorded_switch(paths_file, tmp_path, capsys):
     from wayfinder_jax.experiments.evaluation import default_out
     from wayfinder_jax.highlevel.llm import LLMResponse, QueryContext
 
-    ctx = QueryContext(grid=np.zeros((21, 21), np.int8), origin=(-10, -10), pose=(0, 0, 0),
+    ctx = QueryContext(global_map=np.zeros((21, 21), np.int8), origin=(-10, -10), pose=(0, 0, 0),
                        goal=(9, 9), attempted=((6.0, 0.0),))
     answer = LLMResponse("[WAYPOINT]: (7, 2)", "m", 0.1)  # 2.24 m from (6, 0), 7.28 m away
     assert decide(answer, ctx, False)["reason"] == "within 4 m of an earlier waypoint"

@@ -218,7 +218,7 @@ def test_fully_observed_uses_the_ground_truth(setup):
     seen = []
 
     def answer(prompt, ctx):
-        seen.append(ctx.grid)
+        seen.append(ctx.global_map)
         return "[WAYPOINT]: (0, 0)"
 
     results = run(setup, FunctionClient(answer), observed="full", max_queries=1)

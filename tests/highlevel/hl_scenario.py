@@ -23,4 +23,4 @@ def scenario_map() -> np.ndarray:
 
 
 def kwargs():
-    return dict(robot=ROBOT, target=TARGET, start=START, path=PATH, waypoints=WAYPOINTS)
+    return dict(robot=ROBOT, target=TARGET, start=START, trajectory=PATH, waypoints=WAYPOINTS)

@@ -224,7 +224,7 @@ def test_ctrl_c_leaves_no_queued_request_to_start(monkeypatch, sigint_raises):
 
 def test_planner_through_query_many():
     g = np.zeros((40, 40), np.int8)
-    ctx = QueryContext(grid=g, origin=(0, 0), pose=(1.0, 1.0, 0.0), goal=(38.0, 38.0))
+    ctx = QueryContext(global_map=g, origin=(0, 0), pose=(1.0, 1.0, 0.0), goal=(38.0, 38.0))
     out = query_many(PlannerClient(), [("p", None, ctx), ("no context", None)], 2)
     assert "[WAYPOINT]" in out[0].text
     assert isinstance(out[1], LLMUnsupported)

@@ -15,7 +15,7 @@ from wayfinder_jax.highlevel.planner import PlannerClient
 ANSWER = re.compile(r"^\[STRATEGY\]: .+ \[WAYPOINT\]: \((-?\d+), (-?\d+)\)$")
 
 
-def random_grid(rng, nx=64, ny=64, p_free=0.5, p_occ=0.25):
+def random_map(rng, nx=64, ny=64, p_free=0.5, p_occ=0.25):
     g = np.full((nx, ny), -1, np.int8)
     g[rng.random((nx, ny)) < p_free] = 0
     g[rng.random((nx, ny)) < p_occ] = 1
@@ -31,13 +31,13 @@ def waypoint_of(text: str) -> tuple[int, int]:
 @pytest.mark.parametrize("seed", range(6))
 def test_matches_python_bfs_and_rules(seed):
     rng = np.random.default_rng(seed)
-    g = random_grid(rng)
+    g = random_map(rng)
     origin = (-20, 7)
     free = np.argwhere(g != 1)
     r, goal = free[rng.choice(len(free), 2, replace=False)]
     attempted = tuple((float(x + origin[0]), float(y + origin[1]))
                       for x, y in free[rng.choice(len(free), 3, replace=False)])
-    ctx = QueryContext(grid=g, origin=origin, pose=(r[0] + origin[0], r[1] + origin[1], 90.0),
+    ctx = QueryContext(global_map=g, origin=origin, pose=(r[0] + origin[0], r[1] + origin[1], 90.0),
                        goal=(goal[0] + origin[0], goal[1] + origin[1]), attempted=attempted)
     planner = PlannerClient()
     plan = planner.plan(ctx)
@@ -47,7 +47,7 @@ def test_matches_python_bfs_and_rules(seed):
         assert plan.path_length is None and plan.method in ("nearest", "goal")
         return
     assert plan.path_length == ref[r[0], r[1]]
-    cells = plan.path - np.asarray(origin)
+    cells = plan.route - np.asarray(origin)
     assert tuple(cells[0]) == tuple(r)
     steps = np.abs(np.diff(cells, axis=0)).sum(axis=1)
     assert np.all(steps == 1)
@@ -77,19 +77,19 @@ def corridor_map():
 
 
 def test_goes_through_the_gap():
-    ctx = QueryContext(grid=corridor_map(), origin=(0, 0), pose=(10.0, 5.0, 0.0),
+    ctx = QueryContext(global_map=corridor_map(), origin=(0, 0), pose=(10.0, 5.0, 0.0),
                        goal=(35.0, 5.0))
     plan = PlannerClient().plan(ctx)
     assert plan.method == "path" and plan.path_length == 25 + 20 + 20
     wx, wy = plan.waypoint
     assert np.hypot(wx - 10, wy - 5) <= 32
-    assert any(tuple(p) in {(20, 25), (20, 26), (20, 27)} for p in plan.path)
+    assert any(tuple(p) in {(20, 25), (20, 26), (20, 27)} for p in plan.route)
     assert wx >= 20  # through the gap, not at the wall
 
 
 def test_attempted_waypoints_are_avoided():
     planner = PlannerClient()
-    base = dict(grid=corridor_map(), origin=(0, 0), pose=(10.0, 5.0, 0.0), goal=(35.0, 5.0))
+    base = dict(global_map=corridor_map(), origin=(0, 0), pose=(10.0, 5.0, 0.0), goal=(35.0, 5.0))
     first = planner.plan(QueryContext(**base)).waypoint
     second = planner.plan(QueryContext(**base, attempted=(first,))).waypoint
     assert np.hypot(second[0] - first[0], second[1] - first[1]) > 4
@@ -101,7 +101,7 @@ def test_unknown_is_traversable_but_waypoint_is_known_free():
     g = np.full((60, 20), -1, np.int8)
     g[:5] = 0  # known free strip around the robot
     g[25:28] = 0  # a known-free island inside the unknown
-    ctx = QueryContext(grid=g, origin=(0, 0), pose=(2.0, 10.0, 0.0), goal=(55.0, 10.0))
+    ctx = QueryContext(global_map=g, origin=(0, 0), pose=(2.0, 10.0, 0.0), goal=(55.0, 10.0))
     plan = PlannerClient().plan(ctx)
     assert plan.method == "path" and plan.path_length == 53
     assert plan.waypoint[0] in (25, 26, 27) and g[plan.waypoint] == 0
@@ -109,7 +109,8 @@ def test_unknown_is_traversable_but_waypoint_is_known_free():
 
 def test_goal_within_reach_is_the_waypoint():
     g = np.zeros((30, 30), np.int8)
-    ctx = QueryContext(grid=g, origin=(100, -50), pose=(105.0, -45.0, 0.0), goal=(120.0, -30.0))
+    ctx = QueryContext(global_map=g, origin=(100, -50), pose=(105.0, -45.0, 0.0),
+                       goal=(120.0, -30.0))
     plan = PlannerClient().plan(ctx)
     assert plan.waypoint == (120, -30) and plan.method == "path"
 
@@ -117,7 +118,7 @@ def test_goal_within_reach_is_the_waypoint():
 def test_unreachable_goal_falls_back_to_nearest_known_free():
     g = np.zeros((40, 40), np.int8)
     g[5:16, 5] = g[5:16, 15] = g[5, 5:16] = g[15, 5:16] = 1  # a closed box
-    ctx = QueryContext(grid=g, origin=(0, 0), pose=(10.0, 10.0, 0.0), goal=(35.0, 10.0))
+    ctx = QueryContext(global_map=g, origin=(0, 0), pose=(10.0, 10.0, 0.0), goal=(35.0, 10.0))
     plan = PlannerClient().plan(ctx)
     assert plan.path_length is None and plan.method == "nearest"
     assert np.hypot(plan.waypoint[0] - 10, plan.waypoint[1] - 10) <= 32
@@ -126,15 +127,15 @@ def test_unreachable_goal_falls_back_to_nearest_known_free():
 
 def test_waypoint_respects_bounds():
     g = np.zeros((60, 10), np.int8)
-    ctx = QueryContext(grid=g, origin=(0, 0), pose=(5.0, 5.0, 0.0), goal=(55.0, 5.0),
+    ctx = QueryContext(global_map=g, origin=(0, 0), pose=(5.0, 5.0, 0.0), goal=(55.0, 5.0),
                        bounds=(0, 0, 20, 9))
     assert PlannerClient().plan(ctx).waypoint[0] <= 20
 
 
 def test_deterministic_and_text_format():
     rng = np.random.default_rng(11)
-    g = random_grid(rng, p_occ=0.1)
-    ctx = QueryContext(grid=g, origin=(0, 0), pose=(3.0, 3.0, 0.0), goal=(60.0, 61.0),
+    g = random_map(rng, p_occ=0.1)
+    ctx = QueryContext(global_map=g, origin=(0, 0), pose=(3.0, 3.0, 0.0), goal=(60.0, 61.0),
                        attempted=((20.0, 20.0),))
     a = PlannerClient().query("x", None, context=ctx)
     b = PlannerClient().query("y", b"not used", context=ctx)
@@ -149,8 +150,8 @@ def test_needs_context():
 
 def test_full_size_map_is_fast():
     rng = np.random.default_rng(0)
-    g = random_grid(rng, 481, 481, p_occ=0.15)
-    ctx = QueryContext(grid=g, origin=(-240, -240), pose=(-235.0, -238.0, 0.0),
+    g = random_map(rng, 481, 481, p_occ=0.15)
+    ctx = QueryContext(global_map=g, origin=(-240, -240), pose=(-235.0, -238.0, 0.0),
                        goal=(235.0, 238.0))
     planner = PlannerClient()
     planner.plan(ctx)  # compile

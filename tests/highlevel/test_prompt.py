@@ -41,14 +41,15 @@ PAPER_TEMPLATE = (
 
 def test_default_prompt_is_the_paper_template_verbatim():
     got = build_prompt(robot=(3.4, -7.6, 450.0), target=(100, -0.5), start=(-1, 2),
-                       path=[(-1, 2, 0), (3.49, -7.5, 90)], waypoints=[(10, 10), (-20.5, 4)])
+                       trajectory=[(-1, 2, 0), (3.49, -7.5, 90)],
+                       waypoints=[(10, 10), (-20.5, 4)])
     want = PAPER_TEMPLATE.format(xr=3, yr=-8, tr=90, xt=100, yt=0, xo=-1, yo=2,
                                  path="(-1, 2, 0), (3, -7, 90)", wps="(10, 10), (-20, 4)")
     assert got == want
 
 
 def test_waypoint_sentence_only_when_there_are_waypoints():
-    p = build_prompt(robot=(0, 0, 0), target=(5, 5), start=(0, 0), path=[(0, 0, 0)])
+    p = build_prompt(robot=(0, 0, 0), target=(5, 5), start=(0, 0), trajectory=[(0, 0, 0)])
     assert "previous attempted waypoints" not in p
     assert "one that has not been attempted yet" in p
 
@@ -110,8 +111,9 @@ def test_query_from_a_clients_query_context():
     from wayfinder_jax.highlevel.prompt import build_query_from_context
 
     g = scenario.scenario_map()
-    ctx = QueryContext(grid=g, origin=(-240, -240), pose=(18.0, -38.0, 90.0), goal=(120.0, 60.0),
-                       start=None, path=np.array([[-60.0, -40.0, 0.0], [18.0, -38.0, 90.0]]),
+    ctx = QueryContext(global_map=g, origin=(-240, -240), pose=(18.0, -38.0, 90.0),
+                       goal=(120.0, 60.0), start=None,
+                       trajectory=np.array([[-60.0, -40.0, 0.0], [18.0, -38.0, 90.0]]),
                        attempted=((0.0, 20.0),))
     q = build_query_from_context(ctx)
     assert "(18, -38, 90)" in q.prompt and "(120, 60)" in q.prompt and "[(0, 20)]" in q.prompt

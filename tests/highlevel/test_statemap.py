@@ -61,10 +61,10 @@ def test_colours_and_y_up():
     assert tuple(img[0, 0]) == sm.BACKGROUND_RGB
 
 
-def test_draw_order_target_over_robot_over_start_over_waypoint_over_path():
+def test_draw_order_target_over_robot_over_start_over_waypoint_over_trajectory():
     g = np.zeros((481, 481), np.int8)
     p = (30.0, 30.0)
-    kw = dict(path=[(0, 0, 0), p + (0,)], waypoints=[p])
+    kw = dict(trajectory=[(0, 0, 0), p + (0,)], waypoints=[p])
     colour = lambda **extra: tuple(_decode(render_state_map(g, origin=scenario.ORIGIN, **{**dict(
         robot=(-100, -100), target=(-120, -100), start=(-140, -100)), **kw, **extra}))[
         _px(g.shape, *p)])
@@ -72,7 +72,7 @@ def test_draw_order_target_over_robot_over_start_over_waypoint_over_path():
     assert colour(start=p) == sm.START_RGB
     assert colour(start=p, robot=p) == sm.ROBOT_RGB
     assert colour(start=p, robot=p, target=p) == sm.TARGET_RGB
-    assert colour(waypoints=[]) == sm.PATH_RGB
+    assert colour(waypoints=[]) == sm.TRAJECTORY_RGB
 
 
 @pytest.mark.parametrize("size", [448, 512])

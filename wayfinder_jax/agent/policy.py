@@ -101,13 +101,13 @@ def policy_bytes(params, config: dict) -> bytes:
         "params": serialization.to_state_dict(jax.device_get(params))})
 
 
-def save_policy(path: str | Path, params, config: dict) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
+def save_policy(file: str | Path, params, config: dict) -> Path:
+    file = Path(file)
+    file.parent.mkdir(parents=True, exist_ok=True)
+    tmp = file.with_name(file.name + ".tmp")
     tmp.write_bytes(policy_bytes(params, config))
-    tmp.replace(path)
-    return path
+    tmp.replace(file)
+    return file
 
 
 def _shapes(tree) -> dict:
@@ -115,36 +115,36 @@ def _shapes(tree) -> dict:
     return {jax.tree_util.keystr(k): tuple(jnp.shape(v)) for k, v in flat}
 
 
-def load_policy(path: str | Path | None = None) -> Policy:
+def load_policy(file: str | Path | None = None) -> Policy:
     """Read a policy file (default: the shipped one); ValueError with the fix when it is
     missing, unreadable, or its parameters do not match the network its config describes."""
-    path = Path(path) if path is not None else DEFAULT_POLICY
-    if not path.exists():
-        which = "the shipped policy" if path == DEFAULT_POLICY else "policy file"
-        raise ValueError(f"{which} {path} does not exist; "
+    file = Path(file) if file is not None else DEFAULT_POLICY
+    if not file.exists():
+        which = "the shipped policy" if file == DEFAULT_POLICY else "policy file"
+        raise ValueError(f"{which} {file} does not exist; "
                          + TRAIN_HINT.format(default=DEFAULT_POLICY))
     try:
-        raw = serialization.msgpack_restore(path.read_bytes())
+        raw = serialization.msgpack_restore(file.read_bytes())
         config = json.loads(raw["config"])
         stored = raw["params"]
         fmt = raw.get("format")
     except Exception as err:  # msgpack raises several unrelated types on garbage
-        raise ValueError(f"{path} is not a wayfinder policy file ({err})") from err
+        raise ValueError(f"{file} is not a wayfinder policy file ({err})") from err
     if fmt != POLICY_FORMAT:
-        raise ValueError(f"{path} has policy format {fmt!r}; this version reads "
+        raise ValueError(f"{file} has policy format {fmt!r}; this version reads "
                          f"{POLICY_FORMAT}")
-    net = network_from_config(config, str(path))
+    net = network_from_config(config, str(file))
     preset = config.get("preset", "cpu")
     template = jax.eval_shape(lambda: init_network(jax.random.key(0), net, preset))
     want, got = _shapes(template), _shapes(stored)
     if want != got:
         diff = sorted(set(want.items()) ^ set(got.items()))[:4]
         raise ValueError(
-            f"{path}: the checkpoint's parameters do not match the network its config "
+            f"{file}: the checkpoint's parameters do not match the network its config "
             f"describes (preset {preset!r}, feature_dim {net.feature_dim}, hidden "
             f"{net.hidden}); first differences (name, shape): {diff}. The file was saved by "
             f"a different network or its config was edited; retrain or fix the config.")
-    _check_parameters(stored, str(path))
+    _check_parameters(stored, str(file))
     params = serialization.from_state_dict(template, stored)
     params = jax.tree_util.tree_map(jnp.asarray, params)
     return Policy(params=params, net=net, config_json=json.dumps(config, sort_keys=True))

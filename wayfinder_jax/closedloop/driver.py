@@ -89,7 +89,7 @@ def ground_truth_region(world, region) -> np.ndarray:
 
 
 def decide(answer, ctx: QueryContext, allow_unknown: bool, reject_repeats: bool = True) -> dict:
-    """Parse and validate one answer against the map the query showed (`ctx.grid`):
+    """Parse and validate one answer against the map the query showed (`ctx.global_map`):
     `{"decision", "waypoint", "reason"}` where decision is accepted, parse_error, rejected
     or client_error (raises LoopAborted on fatal errors). Without `reject_repeats` a
     waypoint near an earlier one (`ctx.attempted`) is accepted."""
@@ -103,9 +103,9 @@ def decide(answer, ctx: QueryContext, allow_unknown: bool, reject_repeats: bool 
         xy = parse_waypoint(answer.text)
     except WaypointParseError as err:
         return {"decision": "parse_error", "waypoint": None, "reason": str(err)}
-    verdict = validate_waypoint(xy, ctx.grid, ctx.pose[:2],
+    verdict = validate_waypoint(xy, ctx.global_map, ctx.pose[:2],
                                 ctx.attempted if reject_repeats else (),
-                                bounds=ctx.grid_bounds(), origin=ctx.origin,
+                                bounds=ctx.map_bounds(), origin=ctx.origin,
                                 allow_unknown=allow_unknown)
     if isinstance(verdict, Rejection):
         return {"decision": "rejected", "waypoint": [float(xy[0]), float(xy[1])],
@@ -348,15 +348,17 @@ class _HostRound:
         times = np.asarray(slots.env.time)[waiting]
         goals = np.asarray(slots.env.goal)[waiting]
         maps = waiting_maps(slots.global_map, waiting) if self.truth is None else None
-        traj = np.asarray(out.trajectory)[eps]  # host-side indexing, as in `finish`
+        states = np.asarray(out.trajectory)[eps]  # host-side indexing, as in `finish`
         contexts = []
         for w, ep in enumerate(eps):
-            path = poses_of_states(self.state_xy, traj[w][:times[w] + 1]).astype(float)
+            trajectory = poses_of_states(self.state_xy, states[w][:times[w] + 1]).astype(float)
             contexts.append(QueryContext(
-                grid=self.truth if self.truth is not None else maps[w], origin=self.origin,
-                pose=tuple(path[-1]), goal=(float(goals[w][0]), float(goals[w][1])),
+                global_map=self.truth if self.truth is not None else maps[w],
+                origin=self.origin, pose=tuple(trajectory[-1]),
+                goal=(float(goals[w][0]), float(goals[w][1])),
                 start=(float(self.records.start_x[ep]), float(self.records.start_y[ep])),
-                path=path, attempted=tuple(self.attempted[ep]), bounds=self.bounds))
+                trajectory=trajectory, attempted=tuple(self.attempted[ep]),
+                bounds=self.bounds))
         return eps, times, contexts
 
     def _build(self, ctx: QueryContext) -> tuple[Query, float]:

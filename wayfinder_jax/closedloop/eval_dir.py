@@ -63,13 +63,13 @@ def other_map_versions(records: list[EpisodeRecord], map_name: str, sha256: str,
 def read_config(directory: str | os.PathLike) -> dict:
     """A run directory's `config.json` (what the run is); ValueError naming the file when it
     is missing or not a JSON object."""
-    path = Path(directory) / CONFIG_FILE
+    file = Path(directory) / CONFIG_FILE
     try:
-        config = json.loads(path.read_text())
+        config = json.loads(file.read_text())
     except (OSError, ValueError) as err:
-        raise ValueError(f"{path}: not a run's configuration ({err})") from err
+        raise ValueError(f"{file}: not a run's configuration ({err})") from err
     if not isinstance(config, dict):
-        raise ValueError(f"{path}: holds a {type(config).__name__}, not a run's configuration")
+        raise ValueError(f"{file}: holds a {type(config).__name__}, not a run's configuration")
     return config
 
 
@@ -114,10 +114,10 @@ class RunLog:
     @staticmethod
     def read(directory: str | os.PathLike) -> list[EpisodeRecord]:
         """The finished episodes of a run directory (read only; e.g. a reference run)."""
-        path = Path(directory) / EPISODES_FILE
-        if not path.exists():
+        file = Path(directory) / EPISODES_FILE
+        if not file.exists():
             raise ValueError(f"{directory} holds no {EPISODES_FILE}")
-        return load_episodes(path)
+        return load_episodes(file)
 
     def keep_map_version(self, map_name: str, sha256: str, region) -> None:
         """Set aside (in memory; the file keeps them) the episodes of `map_name` flown on
@@ -148,10 +148,10 @@ class RunLog:
         """Keep one state map sent as `state_maps/<sha256>.png` (`write_atomic`; once per
         image). Not fsynced: a state map lost to a crash only leaves a gap in `wayfinder
         report`, and the episode's record names the image it was."""
-        path = self.dir / STATE_MAPS_DIR / f"{sha256}.png"
-        if sha256 not in self._saved and not path.exists():
-            path.parent.mkdir(exist_ok=True)
-            write_atomic(path, png)
+        file = self.dir / STATE_MAPS_DIR / f"{sha256}.png"
+        if sha256 not in self._saved and not file.exists():
+            file.parent.mkdir(exist_ok=True)
+            write_atomic(file, png)
         self._saved.add(sha256)
 
     def append(self, record: EpisodeRecord) -> None:
@@ -171,18 +171,18 @@ class RunLog:
             self.abandoned += abandoned
 
 
-def _append_lines(path: Path, records: list, what: str, kept: str) -> None:
-    """Append one `to_json()` line per record to `path`, flushed and fsynced; ValueError
+def _append_lines(file: Path, records: list, what: str, kept: str) -> None:
+    """Append one `to_json()` line per record to `file`, flushed and fsynced; ValueError
     saying what is kept when the disk refuses it (full, read-only)."""
     text = "".join(json.dumps(r.to_json(), sort_keys=True, allow_nan=False) + "\n"
                    for r in records)
     try:
-        with open(path, "a") as f:
+        with open(file, "a") as f:
             f.write(text)
             f.flush()
             os.fsync(f.fileno())
     except OSError as err:
-        raise ValueError(f"{path}: {what} could not be written ({err.strerror}); {kept}: free "
+        raise ValueError(f"{file}: {what} could not be written ({err.strerror}); {kept}: free "
                          f"space and rerun the same command to resume") from err
 
 
@@ -194,16 +194,16 @@ def _pinned(config: dict) -> dict:
     return {**config, "wayfinder": {k: v for k, v in settings.items() if k not in UNPINNED}}
 
 
-def load_episodes(path: Path, *, repair: bool = False) -> list[EpisodeRecord]:
+def load_episodes(file: Path, *, repair: bool = False) -> list[EpisodeRecord]:
     """Records of an episodes JSONL (`json_lines`: a torn last line dropped, a bad line
     elsewhere refused); a line repeating an earlier episode (`EpisodeRecord.key`) is counted
     once, with a warning."""
     records, first_line = [], {}
-    for number, record in json_lines(path, EpisodeRecord.from_json, "an episode record",
+    for number, record in json_lines(file, EpisodeRecord.from_json, "an episode record",
                                      "an episodes file", repair=repair):
         key = record.key
         if key in first_line:
-            warnings.warn(f"{path}: line {number} repeats the episode of line "
+            warnings.warn(f"{file}: line {number} repeats the episode of line "
                           f"{first_line[key]} (map {key[0]!r}, path {key[3]}); it is counted "
                           f"once", stacklevel=3)
         else:
@@ -212,14 +212,14 @@ def load_episodes(path: Path, *, repair: bool = False) -> list[EpisodeRecord]:
     return records
 
 
-def json_lines(path: Path, parse, what: str, kind: str, *, repair: bool = False) -> list:
+def json_lines(file: Path, parse, what: str, kind: str, *, repair: bool = False) -> list:
     """`(line number, parse(object))` of every line of a JSONL file ([] without it). A torn
     last line is dropped with a warning (and cut off the file when `repair`); a malformed
     line elsewhere, or valid JSON that `parse` refuses (ValueError), raises ValueError naming
     the line and what is wrong (`what` a line should be, `kind` of file)."""
-    if not path.exists():
+    if not file.exists():
         return []
-    data = path.read_bytes()
+    data = file.read_bytes()
     parsed, good, number = [], 0, 0
     for line in data.splitlines(keepends=True):
         try:
@@ -228,18 +228,18 @@ def json_lines(path: Path, parse, what: str, kind: str, *, repair: bool = False)
             obj = json.loads(line)
         except ValueError:
             if data[good + len(line):].strip():
-                raise ValueError(f"{path}: line {number + 1} is not valid JSON") from None
-            warnings.warn(f"{path}: dropping a torn last line ({len(line)} bytes) from an "
+                raise ValueError(f"{file}: line {number + 1} is not valid JSON") from None
+            warnings.warn(f"{file}: dropping a torn last line ({len(line)} bytes) from an "
                           "interrupted run", stacklevel=4)
             if repair:
-                with open(path, "r+b") as f:
+                with open(file, "r+b") as f:
                     f.truncate(good)
             break
         number += 1
         try:
             parsed.append((number, parse(obj)))
         except ValueError as err:
-            raise ValueError(f"{path}: line {number} is valid JSON but not {what} ({err}); "
+            raise ValueError(f"{file}: line {number} is valid JSON but not {what} ({err}); "
                              f"the file was edited or is not {kind}") from None
         good += len(line)
     return parsed
@@ -280,10 +280,10 @@ def add_low_level(out: Path, name: str, records: list[EpisodeRecord]) -> None:
 
 def write_summary(out: Path, summary) -> Path:
     """Write a `metrics.RunSummary` as the run's summary.json (`RunSummary.to_json`)."""
-    path = Path(out) / SUMMARY_FILE
-    write_atomic(path, (json.dumps(summary.to_json(), indent=2, allow_nan=False) + "\n")
+    file = Path(out) / SUMMARY_FILE
+    write_atomic(file, (json.dumps(summary.to_json(), indent=2, allow_nan=False) + "\n")
                  .encode())
-    return path
+    return file
 
 
 def read_summary(run):
@@ -291,18 +291,18 @@ def read_summary(run):
     when it is missing, not JSON, of an older format or not a summary (the field refused)."""
     from wayfinder_jax.closedloop.metrics import RunSummary
 
-    path = Path(run) / SUMMARY_FILE
-    if not path.is_file():
+    file = Path(run) / SUMMARY_FILE
+    if not file.is_file():
         raise ValueError(f"{run} holds no {SUMMARY_FILE} (is it a finished eval run?)")
     try:
-        data = json.loads(path.read_text())
+        data = json.loads(file.read_text())
     except ValueError as err:
-        raise ValueError(f"{path} is not JSON ({err}); rerun the run's command to rewrite "
+        raise ValueError(f"{file} is not JSON ({err}); rerun the run's command to rewrite "
                          f"it") from err
     try:
         return RunSummary.from_json(data)
     except ValueError as err:
-        raise ValueError(f"{path}: {err}" + ("" if "rerun" in str(err) else
+        raise ValueError(f"{file}: {err}" + ("" if "rerun" in str(err) else
                          " (the file was edited; rerun the run's command to rewrite it)")) \
             from None
 

@@ -1,7 +1,7 @@
 """The low level's evaluation: the closed loop with the trigger off, and its outcome store.
 
     result = evaluate_records(policy, env_params, grid, records, map_name="mini", split="test",
-                              store=LowLevelStore(path))
+                              store=LowLevelStore(store_file))
     result["records"]                  # one EpisodeRecord per path (queries empty)
 
 Every evaluation flies one device loop (`closedloop.rollout`); the low level alone is that
@@ -160,17 +160,17 @@ class LowLevelStore:
     """Append-only JSONL of low-level episodes (`STORE_FORMAT`), each with its lookup key
     (`store_key`): everything its outcome depends on."""
 
-    path: Path
+    file: Path
 
     def load(self) -> dict[tuple, EpisodeRecord]:
         """Key -> record of every whole line. A torn line is skipped; a line whose record
         `EpisodeRecord.from_json` refuses (or with negative steps) is skipped and flown again,
         with one warning counting them; a format 1 file is refused (ValueError naming it)."""
         found: dict[tuple, EpisodeRecord] = {}
-        if not self.path.exists():
+        if not self.file.exists():
             return found
         bad = 0
-        for line in self.path.read_text(errors="replace").splitlines():
+        for line in self.file.read_text(errors="replace").splitlines():
             try:
                 entry = json.loads(line)
             except ValueError:
@@ -184,7 +184,7 @@ class LowLevelStore:
             except (ValueError, KeyError, TypeError):
                 bad += 1
         if bad:
-            warnings.warn(f"{self.path}: {bad} low-level lines are malformed (success not a "
+            warnings.warn(f"{self.file}: {bad} low-level lines are malformed (success not a "
                           f"bool, steps not an integer...); those episodes are flown again",
                           stacklevel=2)
         return found
@@ -192,15 +192,15 @@ class LowLevelStore:
     def _check_format(self, entry) -> None:
         if isinstance(entry, dict) and entry.get("format") == STORE_FORMAT:
             return
-        raise ValueError(f"{self.path} is not a low-level store of format {STORE_FORMAT} "
+        raise ValueError(f"{self.file} is not a low-level store of format {STORE_FORMAT} "
                          f"(an outcome store of an older wayfinder: one outcome a line, no "
                          f"trajectory); delete it or pass another --store, and the low level "
                          f"is flown again")
 
     def append(self, entries: list[tuple[dict, EpisodeRecord]]) -> None:
         """Append `(STORE_FIELDS values, record)` pairs, one line each."""
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        with open(self.path, "a") as f:
+        self.file.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.file, "a") as f:
             f.write("".join(json.dumps({"format": STORE_FORMAT, **fields,
                                         "record": record.to_json()}, sort_keys=True) + "\n"
                             for fields, record in entries))
@@ -230,7 +230,7 @@ def _warn_other_map_versions(known: dict[tuple, EpisodeRecord], wanted: list[tup
     stale = sorted({h for w in wanted for h in other.get(drop(w), ())})
     if stale:
         warnings.warn(
-            f"outcome store {store.path}: outcomes of map {map_name!r} stored under map "
+            f"outcome store {store.file}: outcomes of map {map_name!r} stored under map "
             f"sha256 {', '.join(h[:12] for h in stale)} do not match the current map sha256 "
             f"{wanted[0][_SHA][:12]}; flying those paths again", stacklevel=3)
 

@@ -79,8 +79,8 @@ def _replay(depth: jax.Array, poses: jax.Array, count: jax.Array, camera,
             origin: tuple[int, int], shape: tuple[int, int]) -> jax.Array:
     """int8 `shape` map after the first `count` frames of depth `(T, H, W)` at poses
     `(T, 3)` (T padded; frames past `count` are ignored)."""
-    def body(i, grid_map):
-        return raytrace_grid_update(grid_map, depth[i], poses[i], camera, origin)
+    def body(i, global_map):
+        return raytrace_grid_update(global_map, depth[i], poses[i], camera, origin)
 
     return jax.lax.fori_loop(0, count, body, jnp.full(shape, UNKNOWN, jnp.int8))
 
@@ -123,7 +123,7 @@ def _image_query_index(record: EpisodeRecord, query_index: int) -> int:
 
 def query_context(grid, world, record: EpisodeRecord, query_index: int) -> QueryContext:
     """The `QueryContext` of query `query_index` (0-based) of `record`, rebuilt from the
-    record (map replayed or ground truth, path, attempted waypoints)."""
+    record (map replayed or ground truth, trajectory, attempted waypoints)."""
     queries = record.queries
     if not 0 <= query_index < len(queries):
         raise ValueError(f"query {query_index} is out of range: episode {record.index} "
@@ -132,14 +132,14 @@ def query_context(grid, world, record: EpisodeRecord, query_index: int) -> Query
     step = int(queries[query_index].step)
     r = grid.region
     full = record.observed == "full"
-    grid_map = ground_truth_region(world, r) if full else replay_global_map(grid, record, step)
+    global_map = ground_truth_region(world, r) if full else replay_global_map(grid, record, step)
     trajectory = np.asarray(record.trajectory, np.float64).reshape(-1, 3)
     attempted = tuple(tuple(q.waypoint) for q in queries[:query_index]
                       if q.waypoint is not None)
-    return QueryContext(grid=grid_map, origin=r.origin, pose=tuple(trajectory[step]),
+    return QueryContext(global_map=global_map, origin=r.origin, pose=tuple(trajectory[step]),
                         goal=(float(record.goal[0]), float(record.goal[1])),
                         start=(float(trajectory[0, 0]), float(trajectory[0, 1])),
-                        path=trajectory[:step + 1], attempted=attempted,
+                        trajectory=trajectory[:step + 1], attempted=attempted,
                         bounds=r.bounds)
 
 

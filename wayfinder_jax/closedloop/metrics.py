@@ -298,7 +298,7 @@ def summarize_run(records: list[EpisodeRecord], reference: list[EpisodeRecord] |
                   *, every_path: bool = True) -> MapSummary:
     """Accuracy, recovery, path length, SPL and query statistics of one run on one map.
 
-    `reference`: records of another configuration (matched by `path`) for the relative path
+    `reference`: records of another configuration (matched by path key) for the relative path
     length; without it the low-level policy on the same paths is the reference.
     `every_path`: False for a `--subset low-level-failures` run, whose `EVERY_PATH_RATES`
     are None.
@@ -451,13 +451,13 @@ def _relative_length(records: list[EpisodeRecord], reference: list[EpisodeRecord
                  if r.success and r.low_level_success]
         label = "low-level"
     else:
-        by_path = {}
+        by_key = {}
         for ref in reference:
-            if ref.path in by_path:
+            if ref.path in by_key:
                 raise ValueError(f"reference has path {ref.path!r} twice")
-            by_path[ref.path] = ref
-        pairs = [(r.steps, by_path[r.path].steps) for r in records
-                 if r.success and r.path in by_path and by_path[r.path].success]
+            by_key[ref.path] = ref
+        pairs = [(r.steps, by_key[r.path].steps) for r in records
+                 if r.success and r.path in by_key and by_key[r.path].success]
         label = reference[0].run_label if reference else None
     return {
         "relative_path_length": _mean([steps / ref_steps for steps, ref_steps in pairs]),

@@ -36,7 +36,7 @@ class WayFinderConfig:
     """Every knob of a closed-loop run (defaults: the paper / released values)."""
 
     observed: str = "partial"
-    """partial: the ray-traced map M_t; full: the ground-truth grid (Tables I-III)."""
+    """partial: the ray-traced map M_t; full: the ground-truth map (Tables I-III)."""
     ablation: str = "I"
     """Table V configuration (prompt and image parts sent); VIII implies observed=full."""
     window: int = DEFAULT_WINDOW

@@ -154,7 +154,7 @@ def _map_table(rows: list, title: str, observed: str, metric: str, sign: str,
 
 
 def _length_ratios(records: list, reference: list) -> list[float]:
-    """steps / reference steps on the paths both solved (matched by `path`), of two runs'
+    """steps / reference steps on the paths both solved (matched by path key), of two runs'
     `EpisodeRecord`s."""
     solved = {r.path: r.steps for r in reference if r.success}
     return [r.steps / solved[r.path] for r in records if r.success and r.path in solved]
@@ -247,7 +247,7 @@ def write_tables(tables: dict[str, dict], out_dir: str | Path) -> list[Path]:
     md.write_text("\n".join(table["markdown"] for table in tables.values()))
     written = [md]
     for tid, table in tables.items():
-        path = out_dir / f"{tid}.csv"
-        path.write_text(table["csv"])
-        written.append(path)
+        file = out_dir / f"{tid}.csv"
+        file.write_text(table["csv"])
+        written.append(file)
     return written

@@ -116,7 +116,7 @@ def map_summary(rows: list[dict]) -> dict:
     return out
 
 
-def write_results(path: Path, header: dict, rows: list[dict]) -> Path:
+def write_results(file: Path, header: dict, rows: list[dict]) -> Path:
     """Write a results file (gzip with no timestamp, so the same results give the same bytes);
     the header's per-map summaries are computed here from `rows`."""
     rows = sorted(rows, key=lambda r: (r["map"], r["key"]))
@@ -126,41 +126,41 @@ def write_results(path: Path, header: dict, rows: list[dict]) -> Path:
             "version": VERSION, **header, "maps": maps}
     text = "".join(json.dumps(v, sort_keys=True, allow_nan=False) + "\n"
                    for v in [head] + [{k: r[k] for k in ROW_FIELDS} for r in rows])
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "wb") as f, gzip.GzipFile(fileobj=f, mode="wb", mtime=0,
+    file = Path(file)
+    file.parent.mkdir(parents=True, exist_ok=True)
+    with open(file, "wb") as f, gzip.GzipFile(fileobj=f, mode="wb", mtime=0,
                                               filename="") as z:
         z.write(text.encode())
-    return path
+    return file
 
 
-def read_results(path) -> Results:
+def read_results(file) -> Results:
     """A results file (gzipped or plain JSON lines); ResultsError naming the file and line
     when it is not one."""
-    path = Path(path)
+    file = Path(file)
     try:
-        raw = path.read_bytes()
+        raw = file.read_bytes()
         text = (gzip.decompress(raw) if raw[:2] == b"\x1f\x8b" else raw).decode("utf-8")
     except (OSError, EOFError, UnicodeDecodeError, gzip.BadGzipFile) as err:
-        raise ResultsError(f"{path}: cannot read it ({err})") from err
+        raise ResultsError(f"{file}: cannot read it ({err})") from err
     lines = [line for line in text.splitlines() if line.strip()]
     parsed = []
     for number, line in enumerate(lines, 1):
         try:
             parsed.append(json.loads(line))
         except ValueError as err:
-            raise ResultsError(f"{path}:{number}: not JSON ({err})") from err
+            raise ResultsError(f"{file}:{number}: not JSON ({err})") from err
     if not parsed or not isinstance(parsed[0], dict) or parsed[0].get("format") != FORMAT:
-        raise ResultsError(f"{path}: the first line is not a {FORMAT} header")
+        raise ResultsError(f"{file}: the first line is not a {FORMAT} header")
     for number, row in enumerate(parsed[1:], 2):
         if not isinstance(row, dict) or sorted(row) != sorted(ROW_FIELDS):
-            raise ResultsError(f"{path}:{number}: a row has exactly the fields "
+            raise ResultsError(f"{file}:{number}: a row has exactly the fields "
                                f"{', '.join(ROW_FIELDS)}")
-    return Results(parsed[0], parsed[1:], str(path))
+    return Results(parsed[0], parsed[1:], str(file))
 
 
 # -- rows from what `wayfinder eval` writes -------------------------------------------
-def rows_from_store(store_path, name: str, policy_digest: str, preset: str) -> list[dict]:
+def rows_from_store(store_file, name: str, policy_digest: str, preset: str) -> list[dict]:
     """The low level's rows of map `name`'s split from a low-level store (`wayfinder eval
     --high-level none --store FILE`): the episodes of `policy_digest`
     (`evaluate.policy_digest`) on the benchmark's map version, split and step limit;
@@ -168,25 +168,25 @@ def rows_from_store(store_path, name: str, policy_digest: str, preset: str) -> l
     from wayfinder_jax.closedloop.evaluate import LowLevelStore
 
     keys = split_keys(name)
-    found = {}  # path -> (cache build, record); a later line of a path replaces an earlier
+    found = {}  # path key -> (cache build, record); a later line of a path replaces an earlier
     want = (policy_digest, preset, name, SPLITS[name].map_sha256, "test", "none",
             STEP_MULTIPLIER)
-    for key, rec in LowLevelStore(Path(store_path)).load().items():
+    for key, rec in LowLevelStore(Path(store_file)).load().items():
         policy, store_preset, cache, _limit = key[:4]  # `evaluate.STORE_FIELDS`
         if (policy, store_preset, rec.map, rec.map_sha256, rec.split, rec.high_level,
                 rec.multiplier) == want and rec.path in keys:
             found[rec.path] = (cache, rec)
     builds = sorted({str(cache) for cache, _ in found.values()})
     if len(builds) > 1:
-        raise ResultsError(f"{store_path}: {name}'s outcomes were flown on {len(builds)} builds "
+        raise ResultsError(f"{store_file}: {name}'s outcomes were flown on {len(builds)} builds "
                            f"of its cache ({', '.join(builds)}); export from a store of one "
                            f"build (a new --store file)")
     missing = len(keys) - len(found)
     if missing:
-        raise ResultsError(f"{store_path}: {missing} of {name}'s {len(keys)} test paths have no "
+        raise ResultsError(f"{store_file}: {missing} of {name}'s {len(keys)} test paths have no "
                            f"outcome of policy {policy_digest} (preset {preset}); fly them with "
                            f"`wayfinder eval --map {name} --split test --high-level none "
-                           f"--store {store_path}`")
+                           f"--store {store_file}`")
     return [{"map": name, "key": k, "success": r.success, "steps": r.steps, "queries": 0,
              "low_level_success": None} for k, (_, r) in sorted(found.items())]
 

@@ -45,27 +45,28 @@ class LLMResponse:
 class QueryContext:
     """What a non-language policy needs, and what a prompt may omit under the ablations.
 
-    grid: int8 `(NX, NY)` ternary map (-1 unknown, 0 free, 1 occupied), indexed
-    `[x - x_min, y - y_min]`; origin: world `(x_min, y_min)` of cell `[0, 0]`;
-    pose: robot `(x, y, heading_deg)`; start, goal: `(x, y)`; path: `(T, 3)` poses;
-    attempted: `(M, 2)` earlier waypoints; bounds: inclusive `(x_min, y_min, x_max, y_max)`
-    a waypoint must lie in (the grid's extent when None).
+    global_map: int8 `(NX, NY)` ternary global map (-1 unknown, 0 free, 1 occupied),
+    indexed `[x - x_min, y - y_min]`; origin: world `(x_min, y_min)` of cell `[0, 0]`;
+    pose: robot `(x, y, heading_deg)`; start, goal: `(x, y)`; trajectory: `(T, 3)` poses
+    (the path history); attempted: `(M, 2)` earlier waypoints; bounds: inclusive
+    `(x_min, y_min, x_max, y_max)` a waypoint must lie in (the map's extent when None).
     """
 
-    grid: np.ndarray
+    global_map: np.ndarray
     origin: tuple[int, int]
     pose: tuple[float, float, float]
     goal: tuple[float, float]
     start: tuple[float, float] | None = None
-    path: np.ndarray | None = None
+    trajectory: np.ndarray | None = None
     attempted: tuple[tuple[float, float], ...] = ()
     bounds: tuple[int, int, int, int] | None = None
 
-    def grid_bounds(self) -> tuple[int, int, int, int]:
+    def map_bounds(self) -> tuple[int, int, int, int]:
+        """Inclusive `(x_min, y_min, x_max, y_max)` a waypoint must lie in."""
         if self.bounds is not None:
             return tuple(int(b) for b in self.bounds)  # type: ignore[return-value]
         x0, y0 = (int(v) for v in self.origin)
-        nx, ny = self.grid.shape
+        nx, ny = self.global_map.shape
         return x0, y0, x0 + nx - 1, y0 + ny - 1
 
 

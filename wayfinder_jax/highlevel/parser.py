@@ -92,18 +92,18 @@ def validate_waypoint(xy: Sequence[float], global_map, robot_xy: Sequence[float]
     first failing `Rejection` in this order: out of `bounds` (inclusive `(x_min, y_min, x_max,
     y_max)`, also off the map), obstacle, unknown (unless `allow_unknown`), within
     `min_separation_m` of the robot, within it of an earlier waypoint in `attempted`.
-    `global_map` is the ternary `(NX, NY)` grid with cell `[0, 0]` at `origin` (default: the
+    `global_map` is the ternary `(NX, NY)` map with cell `[0, 0]` at `origin` (default: the
     bounds' minimum corner).
     """
     cx, cy = (int(math.floor(float(v) + 0.5)) for v in xy[:2])
     x_min, y_min, x_max, y_max = (int(b) for b in bounds)
     ox, oy = (x_min, y_min) if origin is None else (int(origin[0]), int(origin[1]))
-    grid = np.asarray(global_map)
+    global_map = np.asarray(global_map)
     ix, iy = cx - ox, cy - oy
     if not (x_min <= cx <= x_max and y_min <= cy <= y_max
-            and 0 <= ix < grid.shape[0] and 0 <= iy < grid.shape[1]):
+            and 0 <= ix < global_map.shape[0] and 0 <= iy < global_map.shape[1]):
         return Rejection.OUT_OF_BOUNDS
-    value = int(grid[ix, iy])
+    value = int(global_map[ix, iy])
     if value > 0:
         return Rejection.OBSTACLE
     if value < 0 and not allow_unknown:

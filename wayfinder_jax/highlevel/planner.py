@@ -38,12 +38,12 @@ _NEIGHBOURS = ((1, 0), (-1, 0), (0, 1), (0, -1))
 
 @dataclass(frozen=True)
 class Plan:
-    """waypoint: world `(x, y)`; path: world cells from the robot along the shortest path
+    """waypoint: world `(x, y)`; route: world cells from the robot along the shortest path
     while within reach `(P, 2)`; path_length: 4-connected steps robot -> goal (None when
     unreachable); method: "path", "progress", "nearest" or "goal" (fallbacks in order)."""
 
     waypoint: tuple[int, int]
-    path: np.ndarray
+    route: np.ndarray
     path_length: int | None
     method: str
 
@@ -164,14 +164,15 @@ class PlannerClient:
                 "heading for the target itself.")
 
     def plan(self, ctx: QueryContext) -> Plan:
-        grid = np.asarray(ctx.grid)
-        if grid.ndim != 2:
-            raise ValueError(f"grid must be (NX, NY), got {grid.shape}")
-        nx, ny = grid.shape
+        """The waypoint for `ctx`: along the shortest route while one is in reach, else the
+        fallbacks `Plan.method` names."""
+        global_map = np.asarray(ctx.global_map)
+        if global_map.ndim != 2:
+            raise ValueError(f"global_map must be (NX, NY), got {global_map.shape}")
+        nx, ny = global_map.shape
         x_min, y_min = (int(v) for v in ctx.origin)
-        bx0, by0, bx1, by1 = ctx.grid_bounds()
+        bx0, by0, bx1, by1 = ctx.map_bounds()
         half = self._half
-        pad = half + 1
 
         def cell(x, y):
             ix = int(np.clip(math.floor(float(x) - x_min + 0.5), 0, nx - 1))
@@ -180,63 +181,80 @@ class PlannerClient:
 
         rx, ry = cell(ctx.pose[0], ctx.pose[1])
         gx, gy = cell(ctx.goal[0], ctx.goal[1])
-        trav = grid != 1
-        trav[rx, ry] = trav[gx, gy] = True
-        nwin = (2 * half + 1 + 31) // 32 + 1
-        packed = _pack(trav, pad, nwin)
-        win, _ = _wavefront(jnp.asarray(packed), jnp.asarray([gx + pad, gy + pad], jnp.int32),
-                            jnp.asarray([rx + pad, ry + pad], jnp.int32), half=half)
-        win = np.asarray(win)
-
-        # window cell (i, j) is grid cell (rx - half + i, ry - half + j)
+        win = self._levels(global_map, (rx, ry), (gx, gy))
+        # window cell (i, j) is map cell (rx - half + i, ry - half + j)
         size = 2 * half + 1
         ii, jj = np.meshgrid(np.arange(size), np.arange(size), indexing="ij")
         cx, cy = rx - half + ii, ry - half + jj
-        inside = (cx >= 0) & (cx < nx) & (cy >= 0) & (cy < ny)
         wx, wy = cx + x_min, cy + y_min
-        known_free = np.zeros((size, size), bool)
-        known_free[inside] = grid[cx[inside], cy[inside]] == 0
         dist_robot = np.hypot(cx - rx, cy - ry)
-        ok = (known_free & (dist_robot <= self.reach_m) & (dist_robot > self.min_robot_distance_m)
-              & (wx >= bx0) & (wx <= bx1)
-              & (wy >= by0) & (wy <= by1))
-        attempted = np.asarray(ctx.attempted, dtype=float).reshape(-1, 2)
-        for ax, ay in attempted:
-            ok &= np.hypot(wx - ax, wy - ay) > self.attempt_radius_m
+        ok = self._candidates(ctx, global_map, cx, cy, dist_robot)
 
         level_robot = int(win[half, half])
         if level_robot >= 0:
-            path = self._descend(win, half, gx - rx + half, gy - ry + half, dist_robot)
-            cand = [k for k, (i, j) in enumerate(path) if ok[i, j]]
-            path_w = np.array([(rx - half + i + x_min, ry - half + j + y_min)
-                               for i, j in path], dtype=np.int64).reshape(-1, 2)
+            route = self._descend(win, half, gx - rx + half, gy - ry + half, dist_robot)
+            cand = [k for k, (i, j) in enumerate(route) if ok[i, j]]
+            route_w = np.array([(rx - half + i + x_min, ry - half + j + y_min)
+                                for i, j in route], dtype=np.int64).reshape(-1, 2)
             if cand:
-                i, j = path[cand[-1]]
-                return Plan((int(wx[i, j]), int(wy[i, j])), path_w, level_robot, "path")
+                i, j = route[cand[-1]]
+                return Plan((int(wx[i, j]), int(wy[i, j])), route_w, level_robot, "path")
             prog = ok & (win >= 0)
             if prog.any():
                 dg = np.hypot(cx - gx, cy - gy)
                 order = np.lexsort((cy.ravel(), cx.ravel(), dg.ravel(),
                                     np.where(prog, win, np.iinfo(np.int32).max).ravel()))
                 i, j = np.unravel_index(order[0], win.shape)
-                return Plan((int(wx[i, j]), int(wy[i, j])), path_w, level_robot, "progress")
+                return Plan((int(wx[i, j]), int(wy[i, j])), route_w, level_robot, "progress")
         else:
-            path_w = np.empty((0, 2), np.int64)
+            route_w = np.empty((0, 2), np.int64)
         if ok.any():
             dg = np.hypot(cx - gx, cy - gy)
             order = np.lexsort((cy.ravel(), cx.ravel(), np.where(ok, dg, np.inf).ravel()))
             i, j = np.unravel_index(order[0], win.shape)
-            return Plan((int(wx[i, j]), int(wy[i, j])), path_w,
+            return Plan((int(wx[i, j]), int(wy[i, j])), route_w,
                         level_robot if level_robot >= 0 else None, "nearest")
         goal_w = (int(np.clip(gx + x_min, bx0, bx1)), int(np.clip(gy + y_min, by0, by1)))
-        return Plan(goal_w, path_w, level_robot if level_robot >= 0 else None, "goal")
+        return Plan(goal_w, route_w, level_robot if level_robot >= 0 else None, "goal")
+
+    def _levels(self, global_map: np.ndarray, robot: tuple[int, int],
+                goal: tuple[int, int]) -> np.ndarray:
+        """int32 `(2 half + 1, 2 half + 1)`: the wavefront levels from the `goal` cell over
+        the cells not occupied (the robot's and the goal's always), in the window around the
+        `robot` cell (-1 not reached)."""
+        half, pad = self._half, self._half + 1
+        trav = global_map != 1
+        trav[robot] = trav[goal] = True
+        packed = _pack(trav, pad, (2 * half + 1 + 31) // 32 + 1)
+        win, _ = _wavefront(jnp.asarray(packed), jnp.asarray(goal, jnp.int32) + pad,
+                            jnp.asarray(robot, jnp.int32) + pad, half=half)
+        return np.asarray(win)
+
+    def _candidates(self, ctx: QueryContext, global_map: np.ndarray, cx: np.ndarray,
+                    cy: np.ndarray, dist_robot: np.ndarray) -> np.ndarray:
+        """bool, the window's shape: the window cells (map cells `cx`, `cy`, `dist_robot`
+        from the robot) a waypoint may be: known free, within reach but not too near the
+        robot, inside the bounds and away from every attempted waypoint."""
+        nx, ny = global_map.shape
+        bx0, by0, bx1, by1 = ctx.map_bounds()
+        wx, wy = cx + int(ctx.origin[0]), cy + int(ctx.origin[1])
+        inside = (cx >= 0) & (cx < nx) & (cy >= 0) & (cy < ny)
+        known_free = np.zeros(cx.shape, bool)
+        known_free[inside] = global_map[cx[inside], cy[inside]] == 0
+        ok = (known_free & (dist_robot <= self.reach_m) & (dist_robot > self.min_robot_distance_m)
+              & (wx >= bx0) & (wx <= bx1)
+              & (wy >= by0) & (wy <= by1))
+        attempted = np.asarray(ctx.attempted, dtype=float).reshape(-1, 2)
+        for ax, ay in attempted:
+            ok &= np.hypot(wx - ax, wy - ay) > self.attempt_radius_m
+        return ok
 
     def _descend(self, win: np.ndarray, half: int, gi: int, gj: int,
                  dist_robot: np.ndarray) -> list[tuple[int, int]]:
         """Window cells from the robot down the levels while within reach."""
         size = win.shape[0]
         cur = (half, half)
-        path = [cur]
+        route = [cur]
         while win[cur] > 0:
             want = win[cur] - 1
             best, best_key = None, None
@@ -248,6 +266,6 @@ class PlannerClient:
                         best, best_key = (i, j), key
             if best is None or dist_robot[best] > self.reach_m:
                 break
-            path.append(best)
+            route.append(best)
             cur = best
-        return path
+        return route

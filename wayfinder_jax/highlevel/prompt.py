@@ -2,7 +2,7 @@
 
 The default prompt is the paper's template verbatim, with integers in metres and headings in
 degrees. Ablations: IV no coordinates in language, V no waypoint history, VI no visual component
-(text only; no image is sent), VII no path history, VIII ground-truth grid ("fully observed").
+(text only; no image is sent), VII no path history, VIII ground-truth map ("fully observed").
 II and III change only the model, so their prompt is the default one.
 """
 
@@ -28,7 +28,7 @@ class Ablation:
     path_history: bool = True
     """False = VII: the path history is neither listed nor drawn."""
     ground_truth: bool = False
-    """True = VIII: the map is the ground-truth grid and the text says it is fully observed."""
+    """True = VIII: the map is the ground-truth one and the text says it is fully observed."""
 
     def __post_init__(self):
         if not (self.coordinates or self.visual):
@@ -84,15 +84,17 @@ def _xyt(p: Sequence[float]) -> str:
 
 
 def build_prompt(*, robot: Sequence[float], target: Sequence[float],
-                 start: Sequence[float] | None, path: Sequence[Sequence[float]] | None = (),
+                 start: Sequence[float] | None,
+                 trajectory: Sequence[Sequence[float]] | None = (),
                  waypoints: Sequence[Sequence[float]] | None = (),
                  ablation: Ablation | str | None = None) -> str:
-    """The text prompt. `robot` and `path` points are `(x, y, heading_deg)`; `target`, `start`
+    """The text prompt. `robot` and the `trajectory` poses (the path history) are
+    `(x, y, heading_deg)`; `target`, `start`
     and `waypoints` are `(x, y)`; all world metres. The waypoint sentence appears only when
     there are earlier waypoints (and ablation V is off); the start sentence only when `start`
     is given."""
     ab = get_ablation(ablation)
-    path = () if path is None else path
+    trajectory = () if trajectory is None else trajectory
     waypoints = () if waypoints is None else waypoints
     vis, coords = ab.visual, ab.coordinates
     s = [
@@ -126,10 +128,10 @@ def build_prompt(*, robot: Sequence[float], target: Sequence[float],
     else:
         s.append("The robot is the blue square. The target is the yellow star."
                  + (" The start is the green cross." if start is not None else ""))
-    if ab.path_history and len(path) > 0:
+    if ab.path_history and len(trajectory) > 0:
         drawn = " (purple lines and circles)" if vis else ""
         if coords:
-            pts = ", ".join(_xyt(p) for p in path)
+            pts = ", ".join(_xyt(p) for p in trajectory)
             s.append(f"The robot has traveled with a path history{drawn} of (x, y, theta) "
                      f"coordinates: [{pts}].")
         else:
@@ -164,31 +166,33 @@ class Query:
 
 
 def build_query(global_map, *, robot: Sequence[float], target: Sequence[float],
-                start: Sequence[float] | None, path: Sequence[Sequence[float]] | None = (),
+                start: Sequence[float] | None,
+                trajectory: Sequence[Sequence[float]] | None = (),
                 waypoints: Sequence[Sequence[float]] | None = (),
                 ablation: Ablation | str | None = None, origin: tuple[int, int],
                 size: int = STATE_MAP_SIZE_PX) -> Query:
-    """Prompt plus state map with the ablation applied to both (path / waypoints drawn only
+    """Prompt plus state map with the ablation applied to both (trajectory / waypoints drawn only
     when listed; no image for VI). For VIII pass the ground-truth map as `global_map`."""
     from wayfinder_jax.highlevel.statemap import render_state_map
 
     ab = get_ablation(ablation)
-    path = path if ab.path_history and path is not None else ()
+    trajectory = trajectory if ab.path_history and trajectory is not None else ()
     waypoints = waypoints if ab.waypoint_history and waypoints is not None else ()
-    prompt = build_prompt(robot=robot, target=target, start=start, path=path,
+    prompt = build_prompt(robot=robot, target=target, start=start, trajectory=trajectory,
                           waypoints=waypoints, ablation=ab)
     image = None
     if ab.visual:
-        image = render_state_map(global_map, robot=robot, target=target, start=start, path=path,
-                                 waypoints=waypoints, origin=origin, size=size)
+        image = render_state_map(global_map, robot=robot, target=target, start=start,
+                                 trajectory=trajectory, waypoints=waypoints, origin=origin,
+                                 size=size)
     return Query(prompt, image)
 
 
 def build_query_from_context(ctx, ablation: Ablation | str | None = None,
                              size: int = STATE_MAP_SIZE_PX) -> Query:
-    """`build_query` from a clients `QueryContext` (grid, origin, pose, goal, start, path,
-    attempted): robot = pose, target = goal, waypoints = attempted. For VIII put the
-    ground-truth grid in the context."""
-    return build_query(ctx.grid, robot=ctx.pose, target=ctx.goal, start=ctx.start,
-                       path=ctx.path, waypoints=ctx.attempted, ablation=ablation,
+    """`build_query` from a clients `QueryContext` (global map, origin, pose, goal, start,
+    trajectory, attempted): robot = pose, target = goal, waypoints = attempted. For VIII put
+    the ground-truth map in the context."""
+    return build_query(ctx.global_map, robot=ctx.pose, target=ctx.goal, start=ctx.start,
+                       trajectory=ctx.trajectory, waypoints=ctx.attempted, ablation=ablation,
                        origin=tuple(int(v) for v in ctx.origin), size=size)

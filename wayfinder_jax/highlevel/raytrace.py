@@ -241,13 +241,13 @@ def raytrace_grid_update(global_map: jax.Array, depth: jax.Array, pose, camera,
     lateral = jnp.asarray([x for _, j in tiles  # both sides of the line of sight
                            for x in (j * TILE_CELLS, 1 - (j + 1) * TILE_CELLS)], jnp.int32)
 
-    def tile(k, grid_map):
+    def tile(k, traced):
         i = rows[k]
         forward = jnp.where(ahead, i * TILE_CELLS, 1 - (i + 1) * TILE_CELLS)
         offset = jnp.where(along_x, jnp.stack([forward, lateral[k]]),
                            jnp.stack([lateral[k], forward]))
         start = jnp.clip(here + offset, 0, shape - size)
-        block = jax.lax.dynamic_slice(grid_map, (start[0], start[1]), tuple(size))
+        block = jax.lax.dynamic_slice(traced, (start[0], start[1]), tuple(size))
         du = start - here + TABLE_REACH  # clamped into the table: see TABLE_REACH
         col = jax.lax.dynamic_slice(columns, (heading, du[0], du[1]), (1, *size))[0]
         dx = ((jnp.arange(size[0]) + start[0]).astype(jnp.float32) + origin[0]
@@ -255,7 +255,7 @@ def raytrace_grid_update(global_map: jax.Array, depth: jax.Array, pose, camera,
         dy = ((jnp.arange(size[1]) + start[1]).astype(jnp.float32) + origin[1]
               - pose[1])[None, :]
         block = _mark_seen(block, dx * c + dy * s, col, obstacle)
-        return jax.lax.dynamic_update_slice(grid_map, block, (start[0], start[1]))
+        return jax.lax.dynamic_update_slice(traced, block, (start[0], start[1]))
 
     return jax.lax.fori_loop(0, len(tiles) * 2, tile, global_map.astype(jnp.int8))
 
@@ -267,7 +267,7 @@ def ground_truth_map(world_map: Map, band=SENSED_BAND_M) -> jax.Array:
     A cell is occupied when an obstacle interval overlaps the open height `band` (m). The
     default is `SENSED_BAND_M`, the heights the ray tracer marks, so the fully observed map
     (Tables I-III, ablation VIII) and the ray-traced one mean the same by "obstacle";
-    `band=FLIGHT_BAND_M` gives the flight-blocking grid (`Map.blocked()`) instead.
+    `band=FLIGHT_BAND_M` gives the flight-blocking cells (`Map.blocked()`) instead.
     """
     blocked = blocked_cells(world_map.lo, world_map.hi, band)
     return jnp.asarray(np.where(blocked, OCCUPIED, FREE).astype(np.int8))

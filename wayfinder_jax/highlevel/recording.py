@@ -39,11 +39,11 @@ KEY_DOMAIN = b"wayfinder-llm-recording-v1\0"
 class MissingRecording(LLMError):
     """The replay store has no answer for this query."""
 
-    def __init__(self, key: str, prompt: str, path: str | os.PathLike | None = None,
+    def __init__(self, key: str, prompt: str, file: str | os.PathLike | None = None,
                  hint: str = ""):
         self.key, self.prompt = key, prompt
         excerpt = prompt if len(prompt) <= 120 else prompt[:117] + "..."
-        where = f" in {path}" if path is not None else ""
+        where = f" in {file}" if file is not None else ""
         super().__init__(f"no recording{where} for key {key} (prompt: {excerpt!r}){hint}")
 
 
@@ -93,14 +93,14 @@ def client_options(client: Any) -> dict:
     return dict(fn()) if callable(fn) else {}
 
 
-def load_store(path: str | os.PathLike) -> tuple[list[dict], int]:
+def load_store(file: str | os.PathLike) -> tuple[list[dict], int]:
     """Records of a store and the byte length of its intact part. A torn last line is
     dropped with a warning; a malformed line elsewhere raises ValueError. A comment line,
     `{"comment": "..."}` (e.g. a header saying how the store was made), is skipped."""
-    path = Path(path)
-    if not path.exists():
+    file = Path(file)
+    if not file.exists():
         return [], 0
-    data = path.read_bytes()
+    data = file.read_bytes()
     records: list[dict] = []
     pos = 0
     lineno = 0
@@ -115,10 +115,10 @@ def load_store(path: str | os.PathLike) -> tuple[list[dict], int]:
             rec = _TORN
         if rec is _TORN or (rec is not None and not _valid(rec)):
             if last or not data[end + 1:].strip():
-                warnings.warn(f"{path}: ignoring torn last line {lineno} ({len(chunk)} bytes)",
+                warnings.warn(f"{file}: ignoring torn last line {lineno} ({len(chunk)} bytes)",
                               TornRecordingWarning, stacklevel=2)
                 return records, pos
-            raise ValueError(f"{path}:{lineno}: malformed recording line")
+            raise ValueError(f"{file}:{lineno}: malformed recording line")
         if rec is not None and not is_comment(rec):
             records.append(rec)
         pos = len(data) if last else end + 1
@@ -128,16 +128,16 @@ def load_store(path: str | os.PathLike) -> tuple[list[dict], int]:
 _TORN = object()
 
 
-def _appendable_length(path: Path) -> int:
-    """The byte length of the intact part of the store `path` (`load_store`, whose warning
+def _appendable_length(file: Path) -> int:
+    """The byte length of the intact part of the store `file` (`load_store`, whose warning
     about a torn last line it passes on); ValueError when what follows it is not the start
     of one record line (`{"...`, as a crash mid-write leaves), i.e. not a recording."""
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        _, good = load_store(path)
-    tail = path.read_bytes()[good:] if path.exists() else b""
+        _, good = load_store(file)
+    tail = file.read_bytes()[good:] if file.exists() else b""
     if tail.strip() and not (tail.startswith(b'{"') and b"\n" not in tail.rstrip()):
-        raise ValueError(f"{path} holds lines that are not a recording (from byte {good}: "
+        raise ValueError(f"{file} holds lines that are not a recording (from byte {good}: "
                          f"{tail[:40]!r}); record into a new file or an existing recording "
                          f"(this one is left as it is)")
     for w in caught:
@@ -174,30 +174,30 @@ def _response_from_json(d: dict) -> LLMResponse:
 
 
 class RecordingClient:
-    """Wraps a live client and appends each answered exchange to `path`: answers, cut-off
+    """Wraps a live client and appends each answered exchange to `file`: answers, cut-off
     answers (flagged `cut_off`) and unreadable ones (`LLMBadResponse`: `response` null, the
     error in `bad_response`), so a run with bad answers replays as it ran. Other errors
     (connection, timeout, HTTP) are not the model's behaviour and pass through unrecorded."""
 
-    def __init__(self, inner: LLMClient, path: str | os.PathLike):
+    def __init__(self, inner: LLMClient, file: str | os.PathLike):
         self.inner = inner
         self.model = inner.model
         self.capacity = getattr(inner, "capacity", None)  # a `ServerPool`'s
-        self.path = Path(path)
+        self.file = Path(file)
         self._lock = threading.Lock()
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        good = _appendable_length(self.path)
-        if self.path.exists() and self.path.stat().st_size != good:
-            with open(self.path, "r+b") as f:  # cut the torn tail so appends stay parseable
+        self.file.parent.mkdir(parents=True, exist_ok=True)
+        good = _appendable_length(self.file)
+        if self.file.exists() and self.file.stat().st_size != good:
+            with open(self.file, "r+b") as f:  # cut the torn tail so appends stay parseable
                 f.truncate(good)
                 f.flush()
                 os.fsync(f.fileno())
-        if good and not self.path.read_bytes().endswith(b"\n"):
-            with open(self.path, "ab") as f:
+        if good and not self.file.read_bytes().endswith(b"\n"):
+            with open(self.file, "ab") as f:
                 f.write(b"\n")
 
     def __repr__(self) -> str:
-        return f"RecordingClient({self.inner!r}, {str(self.path)!r})"
+        return f"RecordingClient({self.inner!r}, {str(self.file)!r})"
 
     def recording_options(self) -> dict:
         return client_options(self.inner)
@@ -230,7 +230,7 @@ class RecordingClient:
             line = (text + "\n").encode()
         except UnicodeEncodeError:  # a lone surrogate in the answer: escape it, losslessly
             line = (json.dumps(rec, sort_keys=True) + "\n").encode()
-        with self._lock, open(self.path, "ab") as f:
+        with self._lock, open(self.file, "ab") as f:
             f.write(line)
             f.flush()
             os.fsync(f.fileno())
@@ -243,17 +243,17 @@ class ReplayClient:
     Recorded cut-offs raise `LLMCutOff` again, recorded bad answers `LLMBadResponse`;
     absent keys raise `MissingRecording`."""
 
-    def __init__(self, path: str | os.PathLike, *, model: str | None = None,
+    def __init__(self, file: str | os.PathLike, *, model: str | None = None,
                  options: dict | None = None):
-        self.path = Path(path)
-        if not self.path.exists():
-            raise FileNotFoundError(f"no recording store at {self.path}")
-        records, _ = load_store(self.path)
+        self.file = Path(file)
+        if not self.file.exists():
+            raise FileNotFoundError(f"no recording store at {self.file}")
+        records, _ = load_store(self.file)
         combos = {(r.get("model"), json.dumps(r.get("options") or {}, sort_keys=True))
                   for r in records}
         if model is None or options is None:
             if len(combos) > 1:
-                raise ValueError(f"{self.path} mixes {len(combos)} model/option combinations; "
+                raise ValueError(f"{self.file} mixes {len(combos)} model/option combinations; "
                                  "pass model= and options=")
             m, o = next(iter(combos)) if combos else ("replay", "{}")
             model = m if model is None else model
@@ -268,7 +268,7 @@ class ReplayClient:
         self._lock = threading.Lock()
 
     def __repr__(self) -> str:
-        return f"ReplayClient({str(self.path)!r}, model={self.model!r})"
+        return f"ReplayClient({str(self.file)!r}, model={self.model!r})"
 
     def __len__(self) -> int:
         return sum(len(v) for v in self._answers.values())
@@ -284,7 +284,7 @@ class ReplayClient:
             if not recs:
                 hint = ("; this prompt is recorded with a different image or options"
                         if prompt in self._prompts else "")
-                raise MissingRecording(key, prompt, self.path, hint)
+                raise MissingRecording(key, prompt, self.file, hint)
             rec = recs[min(self._served[key], len(recs) - 1)]
             self._served[key] += 1
         if rec.get("bad_response") is not None:

@@ -32,18 +32,18 @@ PNG_COMPRESS_LEVEL = 1
 UNKNOWN_RGB = (128, 128, 128)
 FREE_RGB = (0, 0, 0)
 OCCUPIED_RGB = (255, 255, 255)
-PATH_RGB = (0x80, 0x00, 0x80)
+TRAJECTORY_RGB = (0x80, 0x00, 0x80)
 START_RGB = (0x39, 0xFF, 0x14)
 ROBOT_RGB = (0x00, 0x00, 0x8B)
 TARGET_RGB = (0xFF, 0xFF, 0x00)
 BACKGROUND_RGB = (255, 255, 255)
 AXIS_RGB = (0, 0, 0)
 
-_COLOURS = (UNKNOWN_RGB, FREE_RGB, OCCUPIED_RGB, PATH_RGB, WAYPOINT_RGB, START_RGB, ROBOT_RGB,
+_COLOURS = (UNKNOWN_RGB, FREE_RGB, OCCUPIED_RGB, TRAJECTORY_RGB, WAYPOINT_RGB, START_RGB, ROBOT_RGB,
             TARGET_RGB)
 """The palette: index = ternary value + 1 for the first three; every colour drawn is one of
 these (the background is the obstacles' white, the axes the free cells' black)."""
-UNKNOWN, FREE, OCCUPIED, PATH, WAYPOINT, START, ROBOT, TARGET = range(len(_COLOURS))
+UNKNOWN, FREE, OCCUPIED, TRAJECTORY, WAYPOINT, START, ROBOT, TARGET = range(len(_COLOURS))
 BACKGROUND, AXIS = _COLOURS.index(BACKGROUND_RGB), _COLOURS.index(AXIS_RGB)
 _PALETTE = [c for rgb in _COLOURS for c in rgb]
 
@@ -76,10 +76,10 @@ class _Frame:
         return u, v
 
 
-def _grid_image(grid: np.ndarray, frame: _Frame) -> Image.Image:
-    """The ternary grid `[ix, iy]` as a palette plot image `pw x ph` with y up (nearest
+def _map_image(global_map: np.ndarray, frame: _Frame) -> Image.Image:
+    """The ternary map `[ix, iy]` as a palette plot image `pw x ph` with y up (nearest
     sampling)."""
-    codes = np.clip(np.asarray(grid).astype(np.int16) + 1, 0, 2).astype(np.uint8)
+    codes = np.clip(np.asarray(global_map).astype(np.int16) + 1, 0, 2).astype(np.uint8)
     small = Image.fromarray(np.ascontiguousarray(codes.T[::-1]))  # uint8 2-D: "L"; north first
     return small.resize((frame.pw, frame.ph), Image.Resampling.NEAREST)
 
@@ -138,33 +138,35 @@ def _star(cx: float, cy: float, r_out: float, r_in: float) -> list[tuple[float, 
 
 
 def render_state_map(global_map, *, robot: Sequence[float], target: Sequence[float],
-                     start: Sequence[float] | None, path: Sequence[Sequence[float]] | None = (),
+                     start: Sequence[float] | None,
+                     trajectory: Sequence[Sequence[float]] | None = (),
                      waypoints: Sequence[Sequence[float]] | None = (),
                      origin: tuple[int, int], size: int = STATE_MAP_SIZE_PX,
                      axes: bool = True) -> bytes:
     """PNG bytes of the state map.
 
     `global_map`: ternary int8 `(NX, NY)` indexed `[x - origin[0], y - origin[1]]`;
-    `robot`: `(x, y[, heading])`; `target`, `start`: `(x, y)`; `path`: `(x, y[, theta])` points
-    oldest first; `waypoints`: earlier waypoints `(x, y)`; all in world metres.
-    Pass empty (or None) `path` / `waypoints` to leave them off (ablations V and VII), and
-    `start=None` to leave the cross off. Markers off the map are drawn where they fall.
+    `robot`: `(x, y[, heading])`; `target`, `start`: `(x, y)`; `trajectory` (the path
+    history): `(x, y[, theta])` poses oldest first; `waypoints`: earlier waypoints `(x, y)`;
+    all in world metres. Pass empty (or None) `trajectory` / `waypoints` to leave them off
+    (ablations V and VII), and `start=None` to leave the cross off. Markers off the map are
+    drawn where they fall.
     """
-    grid = np.asarray(global_map)
-    if grid.ndim != 2:
-        raise ValueError(f"global_map must be 2-D (NX, NY), got shape {grid.shape}")
-    frame = _Frame(grid.shape, (int(origin[0]), int(origin[1])), int(size))
-    canvas = _background(grid.shape, frame.x0, frame.y0, int(size), axes).copy()
-    canvas.paste(_grid_image(grid, frame), (frame.left, frame.top))
+    global_map = np.asarray(global_map)
+    if global_map.ndim != 2:
+        raise ValueError(f"global_map must be 2-D (NX, NY), got shape {global_map.shape}")
+    frame = _Frame(global_map.shape, (int(origin[0]), int(origin[1])), int(size))
+    canvas = _background(global_map.shape, frame.x0, frame.y0, int(size), axes).copy()
+    canvas.paste(_map_image(global_map, frame), (frame.left, frame.top))
     draw = ImageDraw.Draw(canvas)
     m = frame.marker
 
-    pts = [frame.px(p[0], p[1]) for p in (() if path is None else path)]
+    pts = [frame.px(p[0], p[1]) for p in (() if trajectory is None else trajectory)]
     if len(pts) > 1:
-        draw.line(pts, fill=PATH, width=max(round(m / 4), 1), joint="curve")
+        draw.line(pts, fill=TRAJECTORY, width=max(round(m / 4), 1), joint="curve")
     r = max(m * 0.4, 1.5)
     for u, v in pts:
-        draw.ellipse([u - r, v - r, u + r, v + r], fill=PATH)
+        draw.ellipse([u - r, v - r, u + r, v + r], fill=TRAJECTORY)
     for w in () if waypoints is None else waypoints:
         u, v = frame.px(w[0], w[1])
         draw.polygon([(u, v - m), (u - m, v + 0.8 * m), (u + m, v + 0.8 * m)], fill=WAYPOINT)

@@ -32,16 +32,16 @@ MAX_OPTIMAL = 1024
 """The largest optimal action count a loaded path set may hold (labels stop at 16)."""
 
 
-def check_path_set_headers(path, headers: dict) -> None:
+def check_path_set_headers(file, headers: dict) -> None:
     """A path set's members from their `.npy` headers, before anything is inflated: each
     column 1-D (or a scalar), numbers, at most `MAX_PATHS` rows; `meta` one string."""
     for key, (shape, dtype) in headers.items():
         if key == "meta":
             if shape != () or dtype.kind not in "US" or dtype.itemsize > 1 << 20:
-                raise ValueError(f"{path}: 'meta' must be one JSON string of at most 256 K "
+                raise ValueError(f"{file}: 'meta' must be one JSON string of at most 256 K "
                                  f"characters, got shape {shape} of {dtype}")
         elif dtype.kind not in "iuf" or len(shape) > 1 or values(shape) > MAX_PATHS:
-            raise ValueError(f"{path}: member {key!r} must be a column of at most "
+            raise ValueError(f"{file}: member {key!r} must be a column of at most "
                              f"{MAX_PATHS:,} numbers, got shape {shape} of {dtype}")
 
 
@@ -119,43 +119,43 @@ class PathRecords:
         return PathSet(jnp.asarray(start), jnp.asarray(goal), jnp.asarray(optimal),
                        jnp.asarray(offsets))
 
-    def save(self, path: str | Path) -> None:
-        """Write the set to exactly `path` (np.savez would add `.npz` to another name)."""
-        with open(path, "wb") as f:
+    def save(self, file: str | Path) -> None:
+        """Write the set to exactly `file` (np.savez would add `.npz` to another name)."""
+        with open(file, "wb") as f:
             np.savez_compressed(f, start_x=self.start_x, start_y=self.start_y,
                                 start_heading=self.start_heading, goal_x=self.goal_x,
                                 goal_y=self.goal_y, optimal=self.optimal,
                                 meta=np.asarray(json.dumps(self.meta, sort_keys=True)))
 
     @classmethod
-    def load(cls, path: str | Path) -> PathRecords:
+    def load(cls, file: str | Path) -> PathRecords:
         """A path-set `.npz`; ValueError naming what is wrong (unreadable, a missing or
         ragged column, a meta that is not an object, optimal counts below 1, a path held
         twice)."""
         try:
-            check_path_set_headers(path, npz_headers(path))
-            with np.load(path, allow_pickle=False) as z:
-                cols = {k: exact_int32(z[k].reshape(-1), f"{path}: column {k!r}")
+            check_path_set_headers(file, npz_headers(file))
+            with np.load(file, allow_pickle=False) as z:
+                cols = {k: exact_int32(z[k].reshape(-1), f"{file}: column {k!r}")
                         for k in COLUMNS}
                 meta = json.loads(str(z["meta"][()]))
         except Exception as err:  # a damaged archive raises zlib, zip, struct, EOF... errors
-            if isinstance(err, ValueError) and str(path) in str(err):
+            if isinstance(err, ValueError) and str(file) in str(err):
                 raise
-            raise ValueError(f"{path}: not a readable path set ({type(err).__name__}: "
+            raise ValueError(f"{file}: not a readable path set ({type(err).__name__}: "
                              f"{err})") from err
         lengths = {k: len(v) for k, v in cols.items()}
         if len(set(lengths.values())) != 1:
-            raise ValueError(f"{path}: the path-set columns differ in length: {lengths}")
+            raise ValueError(f"{file}: the path-set columns differ in length: {lengths}")
         if not isinstance(meta, dict):
-            raise ValueError(f"{path}: its meta is a {type(meta).__name__}, not an object")
+            raise ValueError(f"{file}: its meta is a {type(meta).__name__}, not an object")
         if lengths["optimal"] and cols["optimal"].min() < 1:
-            raise ValueError(f"{path}: optimal action counts must be >= 1 (a step limit of 0 "
+            raise ValueError(f"{file}: optimal action counts must be >= 1 (a step limit of 0 "
                              f"would end every episode at once)")
         if lengths["optimal"] and cols["optimal"].max() > MAX_OPTIMAL:
-            raise ValueError(f"{path}: optimal action counts must be <= {MAX_OPTIMAL} (got "
+            raise ValueError(f"{file}: optimal action counts must be <= {MAX_OPTIMAL} (got "
                              f"{int(cols['optimal'].max())}; the step limit is 8 x optimal "
                              f"and every episode runs to it)")
-        check_each_path_once(path, cols)
+        check_each_path_once(file, cols)
         return cls(meta=meta, **cols)
 
     def content_sha256(self) -> str:
@@ -172,7 +172,7 @@ class PathRecords:
                 for name, lo, hi in BUCKETS}
 
 
-def check_each_path_once(path, cols: dict[str, np.ndarray]) -> None:
+def check_each_path_once(file, cols: dict[str, np.ndarray]) -> None:
     """ValueError naming the first two rows of `cols` that are one path (`PATH_COLUMNS`):
     a path flown twice would count twice in one run, then once on resume."""
     keys = np.stack([cols[k] for k in PATH_COLUMNS], 1)
@@ -181,7 +181,7 @@ def check_each_path_once(path, cols: dict[str, np.ndarray]) -> None:
         return
     again = int(np.flatnonzero(first[inverse.reshape(-1)] != np.arange(len(keys)))[0])
     x, y, heading, gx, gy = (int(v) for v in keys[again])
-    raise ValueError(f"{path}: rows {int(first[inverse.reshape(-1)[again]])} and {again} are "
+    raise ValueError(f"{file}: rows {int(first[inverse.reshape(-1)[again]])} and {again} are "
                      f"the same path ({x},{y},{heading}->{gx},{gy}); a path set holds each "
                      f"path once: remove the repeats")
 

@@ -185,10 +185,10 @@ def validate_arrays(lo, hi, terrain, origin, source: str) -> None:
                          f"to {MAX_COORDINATE_M:,} m here: move the origin near (0, 0)")
 
 
-def save_map(m: Map, path: str | Path) -> None:
+def save_map(m: Map, file: str | Path) -> None:
     """Write `m` as a compressed `.npz` in the schema above."""
     np.savez_compressed(
-        path,
+        file,
         lo=m.lo.astype(np.float32),
         hi=m.hi.astype(np.float32),
         terrain=m.terrain.astype(np.uint8),
@@ -197,53 +197,53 @@ def save_map(m: Map, path: str | Path) -> None:
     )
 
 
-def _check_sizes(path: Path, headers: dict) -> None:
+def _check_sizes(file: Path, headers: dict) -> None:
     """Every member of a map file from its header: numbers (a 'name' string), at most
     `MAX_MAP_VALUES` values, a side of at most `MAX_MAP_SIDE` cells."""
     for key, (shape, dtype) in headers.items():
         if key == "name":
             continue
         if dtype.hasobject:
-            raise ValueError(f"{path}: '{key}' holds Python objects (dtype {dtype}); a map "
+            raise ValueError(f"{file}: '{key}' holds Python objects (dtype {dtype}); a map "
                              f"holds numbers only")
         if key in ("lo", "hi", "terrain") and len(shape) >= 2 and max(shape[:2]) > MAX_MAP_SIDE:
-            raise ValueError(f"{path}: '{key}' has shape {shape}; a map side may be at most "
+            raise ValueError(f"{file}: '{key}' has shape {shape}; a map side may be at most "
                              f"{MAX_MAP_SIDE} cells")
         if values(shape) > MAX_MAP_VALUES:
-            raise ValueError(f"{path}: '{key}' has shape {shape}, more than {MAX_MAP_VALUES:,} "
+            raise ValueError(f"{file}: '{key}' has shape {shape}, more than {MAX_MAP_VALUES:,} "
                              f"values")
     if "name" in headers and (headers["name"][0] != () or headers["name"][1].kind not in "US"
                               or headers["name"][1].itemsize > 1 << 20):
-        raise ValueError(f"{path}: 'name' must be one string (a 0-d unicode array), got "
+        raise ValueError(f"{file}: 'name' must be one string (a 0-d unicode array), got "
                          f"shape {headers['name'][0]} of {headers['name'][1]}")
 
 
-def read_map_file(path: str | Path, name: str | None = None) -> Map:
+def read_map_file(file: str | Path, name: str | None = None) -> Map:
     """Load a map `.npz`; a malformed file raises ValueError naming the problem. Array
     shapes are checked from the `.npy` headers before anything is inflated."""
-    path = Path(path)
+    file = Path(file)
     try:
-        _check_sizes(path, npz_headers(path))
-        with np.load(path, allow_pickle=False) as z:
+        _check_sizes(file, npz_headers(file))
+        with np.load(file, allow_pickle=False) as z:
             missing = {"lo", "hi"} - set(z.files)
             if missing:
-                raise ValueError(f"{path}: missing array(s) {sorted(missing)}")
+                raise ValueError(f"{file}: missing array(s) {sorted(missing)}")
             lo = z["lo"].astype(np.float32)
             hi = z["hi"].astype(np.float32)
             terrain = z["terrain"].astype(np.uint8) if "terrain" in z.files else np.zeros(
                 lo.shape[:2], np.uint8)
             origin = tuple(int(v) for v in z["origin"]) if "origin" in z.files else (
                 -(lo.shape[0] // 2), -(lo.shape[1] // 2))
-            stored_name = str(z["name"][()]) if "name" in z.files else path.stem
+            stored_name = str(z["name"][()]) if "name" in z.files else file.stem
     except (ValueError, TypeError) as err:  # numpy's refusals do not name the file
-        if str(path) in str(err):
+        if str(file) in str(err):
             raise
-        raise ValueError(f"{path}: not a valid .npz map ({err})") from err
+        raise ValueError(f"{file}: not a valid .npz map ({err})") from err
     except Exception as err:  # a damaged archive raises zlib, zip, struct, EOF... errors
-        raise ValueError(f"{path}: not a readable .npz map ({type(err).__name__}: "
+        raise ValueError(f"{file}: not a readable .npz map ({type(err).__name__}: "
                          f"{err})") from err
-    validate_arrays(lo, hi, terrain, origin, str(path))
-    return Map(check_map_name(name or stored_name, str(path)), lo, hi, terrain, origin)
+    validate_arrays(lo, hi, terrain, origin, str(file))
+    return Map(check_map_name(name or stored_name, str(file)), lo, hi, terrain, origin)
 
 
 def reference_names() -> list[str]:
@@ -312,7 +312,7 @@ def load_map(name_or_path: str | Path) -> Map:
     return m
 
 
-def map_from_height_image(path: str | Path, *, metres_per_level: float = 0.5,
+def map_from_height_image(file: str | Path, *, metres_per_level: float = 0.5,
                           origin: tuple[int, int] | None = None, name: str | None = None) -> Map:
     """Convert a greyscale height image (one pixel per 1 m cell, row 0 = north) to a Map.
 
@@ -321,11 +321,11 @@ def map_from_height_image(path: str | Path, *, metres_per_level: float = 0.5,
     """
     from PIL import Image
 
-    img = np.asarray(Image.open(path).convert("L"), dtype=np.float32)
+    img = np.asarray(Image.open(file).convert("L"), dtype=np.float32)
     heights = img[::-1, :].T * metres_per_level  # rows are north-to-south -> [ix, iy]
     lo = np.zeros(heights.shape + (1,), np.float32)
     hi = heights[..., None].astype(np.float32)
     terrain = np.zeros(heights.shape, np.uint8)
     nx, ny = heights.shape
     origin = origin if origin is not None else (-(nx // 2), -(ny // 2))
-    return Map(name or Path(path).stem, lo, hi, terrain, origin)
+    return Map(name or Path(file).stem, lo, hi, terrain, origin)
