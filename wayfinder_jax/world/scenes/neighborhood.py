@@ -36,38 +36,7 @@ def _house_lot(rng, u_len: int, v_len: int) -> Canvas:
     fs, side = int(rng.integers(5, 9)), int(rng.integers(3, 5))
     hw = int(min(u_len - 2 * side, rng.integers(12, 21)))
     hd = int(min(v_len - fs - 8, rng.integers(13, 22)))
-    if hw >= 5 and hd >= 5:
-        hx0 = side + int(rng.integers(0, u_len - 2 * side - hw + 1))
-        h = _q(rng.uniform(4, 9))
-        c.solid(c.rect(hx0, fs, hx0 + hw, fs + hd), h)
-        shape = rng.choice(3, p=[0.55, 0.3, 0.15])
-        if shape == 1:  # L-shaped: a wing out into the back yard
-            ww, wd = max(3, hw // 2), int(rng.integers(4, 8))
-            wx0 = hx0 if rng.random() < 0.5 else hx0 + hw - ww
-            c.solid(c.rect(wx0, fs + hd, wx0 + ww, min(fs + hd + wd, v_len - 4)), h)
-        elif shape == 2 and hw >= 10:  # U-shaped house around a patio open to the back
-            c.h0[c.rect(hx0 + 3, fs + hd // 2, hx0 + hw - 3, fs + hd)] = 0
-        if h >= 7.5:  # eaves: roof overhang above the flight band
-            ring = c.rect(hx0 - 1, fs - 1, hx0 + hw + 1, fs + hd + 1)
-            eaves = c.h0[ring] == 0
-            c.lo1[ring] = np.where(eaves, 6.5, c.lo1[ring])
-            c.hi1[ring] = np.where(eaves, h, c.hi1[ring])
-        left = rng.random() < 0.5
-        dx = hx0 + (0 if left else hw - 3)
-        if rng.random() < 0.7:  # attached garage on the driveway side, driveway in front of it
-            gw = int(rng.integers(6, 9))
-            gx0 = max(hx0 - gw, 1) if left else hx0 + hw
-            gx1 = hx0 if left else min(hx0 + hw + gw, u_len - 1)
-            if gx1 - gx0 >= 4:
-                c.solid(c.rect(gx0, fs, gx1, fs + min(hd, 8)), _q(rng.uniform(3, 4.5)))
-                dx = gx0 + 1
-        c.paint(c.rect(dx, 0, dx + 3, fs), TERRAIN_GROUND)  # driveway
-        if rng.random() < 0.5:
-            c.solid(c.rect(dx, 1, dx + 2, min(fs, 5)), _q(rng.uniform(1.4, 1.8), 0.1))  # car
-        c.solid(c.rect(max(dx - 1, 0), 0, max(dx, 1), 1), 1.2)  # mailbox
-        back = fs + hd
-    else:
-        back = fs
+    back = _house(c, rng, fs, side, hw, hd) if hw >= 5 and hd >= 5 else fs
     if rng.random() < 0.9:  # side and back fence: a yard open only towards the house
         fh = _q(rng.uniform(1.5, 2.5), 0.25)
         start = fs + int(rng.integers(0, max(hd, 1)))
@@ -92,6 +61,42 @@ def _house_lot(rng, u_len: int, v_len: int) -> Canvas:
     if rng.random() < 0.15 and v_len - back > 14:  # pool
         c.paint(c.rect(3, back + 3, min(u_len - 3, 11), back + 7), TERRAIN_WATER)
     return c
+
+
+def _house(c: Canvas, rng, fs: int, side: int, hw: int, hd: int) -> int:
+    """The lot's house, `hw` wide and `hd` deep, `fs` back from the front and at least
+    `side` from the sides (plain, L- or U-shaped, eaves when tall), an attached garage,
+    the driveway with a car, the mailbox. Returns the v where the back yard starts."""
+    u_len, v_len = c.nx, c.ny
+    hx0 = side + int(rng.integers(0, u_len - 2 * side - hw + 1))
+    h = _q(rng.uniform(4, 9))
+    c.solid(c.rect(hx0, fs, hx0 + hw, fs + hd), h)
+    shape = rng.choice(3, p=[0.55, 0.3, 0.15])
+    if shape == 1:  # L-shaped: a wing out into the back yard
+        ww, wd = max(3, hw // 2), int(rng.integers(4, 8))
+        wx0 = hx0 if rng.random() < 0.5 else hx0 + hw - ww
+        c.solid(c.rect(wx0, fs + hd, wx0 + ww, min(fs + hd + wd, v_len - 4)), h)
+    elif shape == 2 and hw >= 10:  # U-shaped house around a patio open to the back
+        c.h0[c.rect(hx0 + 3, fs + hd // 2, hx0 + hw - 3, fs + hd)] = 0
+    if h >= 7.5:  # eaves: roof overhang above the flight band
+        ring = c.rect(hx0 - 1, fs - 1, hx0 + hw + 1, fs + hd + 1)
+        eaves = c.h0[ring] == 0
+        c.lo1[ring] = np.where(eaves, 6.5, c.lo1[ring])
+        c.hi1[ring] = np.where(eaves, h, c.hi1[ring])
+    left = rng.random() < 0.5
+    dx = hx0 + (0 if left else hw - 3)
+    if rng.random() < 0.7:  # attached garage on the driveway side, driveway in front of it
+        gw = int(rng.integers(6, 9))
+        gx0 = max(hx0 - gw, 1) if left else hx0 + hw
+        gx1 = hx0 if left else min(hx0 + hw + gw, u_len - 1)
+        if gx1 - gx0 >= 4:
+            c.solid(c.rect(gx0, fs, gx1, fs + min(hd, 8)), _q(rng.uniform(3, 4.5)))
+            dx = gx0 + 1
+    c.paint(c.rect(dx, 0, dx + 3, fs), TERRAIN_GROUND)  # driveway
+    if rng.random() < 0.5:
+        c.solid(c.rect(dx, 1, dx + 2, min(fs, 5)), _q(rng.uniform(1.4, 1.8), 0.1))  # car
+    c.solid(c.rect(max(dx - 1, 0), 0, max(dx, 1), 1), 1.2)  # mailbox
+    return fs + hd
 
 
 def _lot_row(c: Canvas, rng, x0, y0, x1, y1, front: str, skip) -> None:
@@ -152,6 +157,8 @@ def _school(c: Canvas, rng, x0, y0, x1, y1) -> None:
 
 
 def generate(rng: np.random.Generator, nx: int, ny: int) -> Canvas:
+    """The neighborhood map: a road grid with a few segments removed, its blocks filled
+    with parks, schools, cul-de-sacs and rows of house lots, then the street furniture."""
     c = Canvas(nx, ny, TERRAIN_GRASS)
     edge, road = 8, 10
     xb = _partition(rng, edge, nx - edge, 5, road, 12)
@@ -160,22 +167,7 @@ def generate(rng: np.random.Generator, nx: int, ny: int) -> Canvas:
     for ax0, ax1 in xb:
         for ay0, ay1 in yb:
             is_road[ax0:ax1, ay0:ay1] = False
-    # remove a few north-south road segments: T-junctions and wide blocks
-    merged = set()
-    for _ in range(4):
-        i, j = int(rng.integers(0, len(xb) - 1)), int(rng.integers(0, len(yb)))
-        merged.add((i, j))
-    for i, j in merged:
-        is_road[xb[i][1]:xb[i + 1][0], yb[j][0]:yb[j][1]] = False
-    blocks = []
-    for j, (ay0, ay1) in enumerate(yb):
-        i = 0
-        while i < len(xb):
-            k = i
-            while (k, j) in merged:
-                k += 1
-            blocks.append((xb[i][0], ay0, xb[k][1], ay1))
-            i = k + 1
+    blocks = _merge_blocks(rng, xb, yb, is_road)
     wide = [b[2] - b[0] > 120 for b in blocks]
     pool = ["park"] * 2 + ["school"] * 2 + ["culdesac"] * 6
     pool += ["lots"] * (wide.count(False) - len(pool))
@@ -192,26 +184,54 @@ def generate(rng: np.random.Generator, nx: int, ny: int) -> Canvas:
             if r:
                 is_road |= c.disk(mid, sy1 if from_south else sy0, r)
     c.paint(is_road, TERRAIN_ROAD)
-    for (bx0, by0, bx1, by1), kind in zip(blocks, kinds, strict=True):
-        if kind == "park":
-            _park(c, rng, bx0, by0, bx1, by1)
-        elif kind == "school":
-            _school(c, rng, bx0, by0, bx1, by1)
-        elif kind == "culdesac":
-            stub = is_road[bx0:bx1, by0:by1].any(axis=1)
-            cols = np.flatnonzero(stub)
-            sx0, sx1 = bx0 + int(cols.min()), bx0 + int(cols.max()) + 1
-            core = [x for x in range(sx0, sx1) if is_road[x, by0:by1].sum() > (by1 - by0) // 3]
-            mx0, mx1 = core[0], core[-1] + 1
-            _lot_row(c, rng, bx0, by0, mx0, by1, "E", is_road)
-            _lot_row(c, rng, mx1, by0, bx1, by1, "W", is_road)
-        else:
-            mid = (by0 + by1) // 2
-            _lot_row(c, rng, bx0, by0, bx1, mid, "S", is_road)
-            _lot_row(c, rng, bx0, mid, bx1, by1, "N", is_road)
+    for block, kind in zip(blocks, kinds, strict=True):
+        _fill_block(c, rng, block, kind, is_road)
     c.clear(is_road)
     _street_furniture(c, rng, is_road)
     return c
+
+
+def _merge_blocks(rng, xb: list, yb: list, is_road: np.ndarray) -> list[tuple]:
+    """Remove a few north-south road segments from `is_road` (T-junctions and wide blocks);
+    the blocks `(x0, y0, x1, y1)` between the roads left, row by row."""
+    merged = set()
+    for _ in range(4):
+        i, j = int(rng.integers(0, len(xb) - 1)), int(rng.integers(0, len(yb)))
+        merged.add((i, j))
+    for i, j in merged:
+        is_road[xb[i][1]:xb[i + 1][0], yb[j][0]:yb[j][1]] = False
+    blocks = []
+    for j, (ay0, ay1) in enumerate(yb):
+        i = 0
+        while i < len(xb):
+            k = i
+            while (k, j) in merged:
+                k += 1
+            blocks.append((xb[i][0], ay0, xb[k][1], ay1))
+            i = k + 1
+    return blocks
+
+
+def _fill_block(c: Canvas, rng, block: tuple, kind: str, is_road: np.ndarray) -> None:
+    """Draw one block `(x0, y0, x1, y1)` as its `kind`: a park, a school, house lots both
+    sides of a cul-de-sac's stub, or two rows of lots back to back."""
+    bx0, by0, bx1, by1 = block
+    if kind == "park":
+        _park(c, rng, bx0, by0, bx1, by1)
+    elif kind == "school":
+        _school(c, rng, bx0, by0, bx1, by1)
+    elif kind == "culdesac":
+        stub = is_road[bx0:bx1, by0:by1].any(axis=1)
+        cols = np.flatnonzero(stub)
+        sx0, sx1 = bx0 + int(cols.min()), bx0 + int(cols.max()) + 1
+        core = [x for x in range(sx0, sx1) if is_road[x, by0:by1].sum() > (by1 - by0) // 3]
+        mx0, mx1 = core[0], core[-1] + 1
+        _lot_row(c, rng, bx0, by0, mx0, by1, "E", is_road)
+        _lot_row(c, rng, mx1, by0, bx1, by1, "W", is_road)
+    else:
+        mid = (by0 + by1) // 2
+        _lot_row(c, rng, bx0, by0, bx1, mid, "S", is_road)
+        _lot_row(c, rng, bx0, mid, bx1, by1, "N", is_road)
 
 
 def _road_edges(is_road: np.ndarray):
