@@ -89,14 +89,13 @@ def build_prompt(*, robot: Sequence[float], target: Sequence[float],
                  waypoints: Sequence[Sequence[float]] | None = (),
                  ablation: Ablation | str | None = None) -> str:
     """The text prompt. `robot` and the `trajectory` poses (the path history) are
-    `(x, y, heading_deg)`; `target`, `start`
-    and `waypoints` are `(x, y)`; all world metres. The waypoint sentence appears only when
-    there are earlier waypoints (and ablation V is off); the start sentence only when `start`
-    is given."""
+    `(x, y, heading_deg)`; `target`, `start` and `waypoints` are `(x, y)`; all world metres.
+    The waypoint sentence appears only when there are earlier waypoints (and ablation V is
+    off); the start sentence only when `start` is given."""
     ab = get_ablation(ablation)
     trajectory = () if trajectory is None else trajectory
     waypoints = () if waypoints is None else waypoints
-    vis, coords = ab.visual, ab.coordinates
+    vis = ab.visual
     s = [
         "You are the supervisor for a robot tasked to navigate to a target position.",
         "The robot can only see what is in front of it, but you have access to the full map "
@@ -106,28 +105,59 @@ def build_prompt(*, robot: Sequence[float], target: Sequence[float],
         "unstuck and make progress towards the target.",
         "The robot can only make discrete movements forward of between 1 to 32 meters or "
         "rotate the direction it is facing by 90 degrees.",
+        *_image_sentences(ab),
+        *_position_sentences(ab, robot, target, start),
+        *_history_sentences(ab, trajectory, waypoints),
     ]
     if vis:
-        s.append("See the given image for reference, which is an illustration of the current "
-                 "map and robot state.")
-        if ab.ground_truth:
-            s.append("The provided image was created from the ground truth occupancy grid of "
-                     "the environment, thus is fully observed.")
-        else:
-            s.append("The provided image was created by updating an occupancy grid through ray "
-                     "tracing of the robots egocentric depth sensors, IMU, and GPS, thus is only "
-                     "partially observed.")
-        if not coords:
-            s.append("The x and y axes of the image are labeled with tick marks in meters.")
-    if coords:
-        s.append(f"The robot{' (blue square)' if vis else ''} is at {_xyt(robot)} as measured "
-                 "in (meters, meters, degrees).")
-        s.append(f"The target{' (yellow star)' if vis else ''} is at {_xy(target)}.")
-        if start is not None:
-            s.append(f"The start{' (green cross)' if vis else ''} is at {_xy(start)}.")
+        s.append("White pixels are obstacles. Black pixels are safe. Gray pixels are unknown.")
+    s.append(f"Only generate a waypoint at a safe{' (black space)' if vis else ''} (x, y) "
+             "coordinate, and one that has not been attempted yet.")
+    s.append("Identify any complex obstacles that may block the robot from reaching the target.")
+    s.append("Specifically format your response as: [STRATEGY]: reason for generating the "
+             "waypoint. [WAYPOINT]: (x, y). Do not include any conversational filler.")
+    return " ".join(s)
+
+
+def _image_sentences(ab: Ablation) -> list[str]:
+    """What the prompt says of the state map image (nothing without it, VI)."""
+    if not ab.visual:
+        return []
+    s = ["See the given image for reference, which is an illustration of the current "
+         "map and robot state."]
+    if ab.ground_truth:
+        s.append("The provided image was created from the ground truth occupancy grid of "
+                 "the environment, thus is fully observed.")
     else:
-        s.append("The robot is the blue square. The target is the yellow star."
-                 + (" The start is the green cross." if start is not None else ""))
+        s.append("The provided image was created by updating an occupancy grid through ray "
+                 "tracing of the robots egocentric depth sensors, IMU, and GPS, thus is only "
+                 "partially observed.")
+    if not ab.coordinates:
+        s.append("The x and y axes of the image are labeled with tick marks in meters.")
+    return s
+
+
+def _position_sentences(ab: Ablation, robot: Sequence[float], target: Sequence[float],
+                        start: Sequence[float] | None) -> list[str]:
+    """Where the robot, the target and the start are: coordinates, or (IV) the markers."""
+    vis = ab.visual
+    if not ab.coordinates:
+        return ["The robot is the blue square. The target is the yellow star."
+                + (" The start is the green cross." if start is not None else "")]
+    s = [f"The robot{' (blue square)' if vis else ''} is at {_xyt(robot)} as measured "
+         "in (meters, meters, degrees).",
+         f"The target{' (yellow star)' if vis else ''} is at {_xy(target)}."]
+    if start is not None:
+        s.append(f"The start{' (green cross)' if vis else ''} is at {_xy(start)}.")
+    return s
+
+
+def _history_sentences(ab: Ablation, trajectory: Sequence[Sequence[float]],
+                       waypoints: Sequence[Sequence[float]]) -> list[str]:
+    """The path history (unless VII) and the earlier waypoints (unless V), when there are
+    any."""
+    vis, coords = ab.visual, ab.coordinates
+    s = []
     if ab.path_history and len(trajectory) > 0:
         drawn = " (purple lines and circles)" if vis else ""
         if coords:
@@ -147,14 +177,7 @@ def build_prompt(*, robot: Sequence[float], target: Sequence[float],
         else:
             s.append("Consider the previous attempted waypoints (red triangles), which were "
                      "generated to try and unstuck the robot to no avail.")
-    if vis:
-        s.append("White pixels are obstacles. Black pixels are safe. Gray pixels are unknown.")
-    s.append(f"Only generate a waypoint at a safe{' (black space)' if vis else ''} (x, y) "
-             "coordinate, and one that has not been attempted yet.")
-    s.append("Identify any complex obstacles that may block the robot from reaching the target.")
-    s.append("Specifically format your response as: [STRATEGY]: reason for generating the "
-             "waypoint. [WAYPOINT]: (x, y). Do not include any conversational filler.")
-    return " ".join(s)
+    return s
 
 
 @dataclass(frozen=True)
