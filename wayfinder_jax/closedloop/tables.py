@@ -32,7 +32,7 @@ BASELINE = "none"
 LOW_LEVEL_NOTES = {"greedy": "greedy: the greedy low level alone"}
 PAPER_MAPS = {"neighborhood": "AirSimNH", "blocks": "Blocks", "coastline": "Coastline",
               "city": "CityEnviron"}
-ABLATION_NAMES = {
+ABLATION_LABELS = {
     "I": "WayFinder (default settings)",
     "II": "Using {label}",
     "III": "Using {label}",
@@ -42,6 +42,7 @@ ABLATION_NAMES = {
     "VII": "No Path History",
     "VIII": "Ground Truth Occupancy Grid",
 }
+"""Table V's row name of each ablation (`{label}`: the row's model)."""
 MODEL_ABLATIONS = ("II", "III")
 """Model changes, named by the row's label."""
 MAP_TABLES = (
@@ -160,33 +161,29 @@ def _length_ratios(records: list, reference: list) -> list[float]:
     return [r.steps / solved[r.path] for r in records if r.success and r.path in solved]
 
 
-def _ablation_table(rows: list, episodes: dict | None = None,
-                    not_applicable: dict | None = None) -> dict | None:
-    """Table V: each configuration pooled over its maps. Rel. length is relative to row I
-    of the default model on the paths both solved (row I is 1.00 by construction); it needs
-    the rows' `episodes` (`SummaryRow.key` -> records), else "-"."""
-    not_applicable = not_applicable or {}
-    unknown = set(not_applicable) - set(ABLATION_NAMES)
-    if unknown:
-        raise ValueError(f"not_applicable names unknown ablations {sorted(unknown)}; "
-                         f"expected some of {list(ABLATION_NAMES)}")
-    chosen = [r for r in rows if not is_low_level(r) and r.ablation in ABLATION_NAMES
-              and (r.observed == "partial" or r.ablation == "VIII")]
-    if not chosen:
-        return None
+def _ablation_configs(chosen: list) -> tuple[list[tuple[str, str]], str]:
+    """The `(ablation, label)` configurations of Table V's `chosen` rows in table order
+    (the default model's first within an ablation), and the default model's label: the one
+    with row I and the most configurations."""
     _unique(chosen, lambda r: (r.ablation, r.label, r.map))
     configs = list(dict.fromkeys((r.ablation, r.label) for r in chosen))
     ablations_of = {label: {a for a, lab in configs if lab == label} for _, label in configs}
     default = max(ablations_of, key=lambda label: ("I" in ablations_of[label],
                                                    len(ablations_of[label])))
-    order = list(ABLATION_NAMES)
+    order = list(ABLATION_LABELS)
     configs.sort(key=lambda c: (order.index(c[0]), c[1] != default))
-    episodes = episodes or {}
+    return configs, default
+
+
+def _ablation_body(chosen: list, configs: list[tuple[str, str]], default: str,
+                   episodes: dict, not_applicable: dict) -> list[list]:
+    """Table V's rows, `[name, recovery rate, rel. length, interval]` each, in ablation
+    order; the `not_applicable` ablations without rows are "n/a"."""
     base = {r.map: episodes.get(r.key) for r in chosen
             if (r.ablation, r.label) == ("I", default)}
     body = []
     for ablation, label in configs:
-        name = ABLATION_NAMES[ablation].format(label=label)
+        name = ABLATION_LABELS[ablation].format(label=label)
         if label != default and ablation not in MODEL_ABLATIONS:
             name = label if ablation == "I" else f"{name}, {label}"
         own = [r for r in chosen if (r.ablation, r.label) == (ablation, label)]
@@ -200,9 +197,29 @@ def _ablation_table(rows: list, episodes: dict | None = None,
                      sum(ratios) / len(ratios) if ratios else None, recovery[1]])
     for ablation in not_applicable:
         if ablation not in {a for a, _ in configs}:
-            name = ABLATION_NAMES[ablation].format(label="a smaller model")
+            name = ABLATION_LABELS[ablation].format(label="a smaller model")
             body.append([f"({ablation}) {name}", "n/a", "n/a", None])
+    order = list(ABLATION_LABELS)
     body.sort(key=lambda cells: order.index(cells[0][1:cells[0].index(")")]))
+    return body
+
+
+def _ablation_table(rows: list, episodes: dict | None = None,
+                    not_applicable: dict | None = None) -> dict | None:
+    """Table V: each configuration pooled over its maps. Rel. length is relative to row I
+    of the default model on the paths both solved (row I is 1.00 by construction); it needs
+    the rows' `episodes` (`SummaryRow.key` -> records), else "-"."""
+    not_applicable = not_applicable or {}
+    unknown = set(not_applicable) - set(ABLATION_LABELS)
+    if unknown:
+        raise ValueError(f"not_applicable names unknown ablations {sorted(unknown)}; "
+                         f"expected some of {list(ABLATION_LABELS)}")
+    chosen = [r for r in rows if not is_low_level(r) and r.ablation in ABLATION_LABELS
+              and (r.observed == "partial" or r.ablation == "VIII")]
+    if not chosen:
+        return None
+    configs, default = _ablation_configs(chosen)
+    body = _ablation_body(chosen, configs, default, episodes or {}, not_applicable)
     title = "Ablation: recovery rate and relative path length over all maps"
     notes = [f"Recovery Rate: recovered / low-level failures, pooled over the maps. Rel. "
              f"Length: mean of steps / steps of (I) {default} over the paths both solved, "
