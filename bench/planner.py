@@ -42,14 +42,14 @@ def city_map(seed: int = 0) -> np.ndarray:
     for _ in range(12):
         x, y = rng.integers(0, N - 120, 2)
         seen[x:x + rng.integers(40, 120), y:y + rng.integers(40, 120)] = True
-    grid = np.where(seen, truth, -1).astype(np.int8)
-    return grid
+    global_map = np.where(seen, truth, -1).astype(np.int8)
+    return global_map
 
 
-def pairs(rng, grid: np.ndarray, k: int) -> list[tuple[tuple[int, int], tuple[int, int]]]:
+def pairs(rng, global_map: np.ndarray, k: int) -> list[tuple[tuple[int, int], tuple[int, int]]]:
     """Robot on a known-free cell (it has mapped its surroundings), goal anywhere."""
-    free = np.argwhere(grid == 0)
-    trav = np.argwhere(grid != 1)
+    free = np.argwhere(global_map == 0)
+    trav = np.argwhere(global_map != 1)
     corner = free[np.argmin(free.sum(axis=1))]
     far = free[np.argmax(free.sum(axis=1))]
     out = [((int(corner[0]), int(corner[1])), (N - 1, N - 1)),
@@ -66,13 +66,13 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="fewer queries (< 60 s)")
     args = ap.parse_args(argv)
     rng = np.random.default_rng(1)
-    grid = city_map()
-    qs = pairs(rng, grid, 8 if args.quick else 32)
+    global_map = city_map()
+    qs = pairs(rng, global_map, 8 if args.quick else 32)
     reps = 3 if args.quick else 5
     planner = PlannerClient()
 
     def ctx(r, g):
-        return QueryContext(global_map=grid, origin=ORIGIN,
+        return QueryContext(global_map=global_map, origin=ORIGIN,
                             pose=(r[0] + ORIGIN[0], r[1] + ORIGIN[1], 0.0),
                             goal=(g[0] + ORIGIN[0], g[1] + ORIGIN[1]),
                             attempted=((r[0] + ORIGIN[0] + 10.0, r[1] + ORIGIN[1] + 10.0),))
@@ -95,11 +95,12 @@ def main(argv=None) -> int:
     base = []
     for r, g in qs[:n_base]:
         t0 = time.perf_counter()
-        d = bfs_reference(grid != 1, g)
+        d = bfs_reference(global_map != 1, g)
         base.append((time.perf_counter() - t0) * 1e3)
         assert d[r] == planner.plan(ctx(r, g)).path_length or d[r] < 0
     baseline = statistics.median(base)
-    print(f"map {N}x{N}, unknown {np.mean(grid == -1):.0%}, occupied {np.mean(grid == 1):.0%};"
+    unknown, occupied = np.mean(global_map == -1), np.mean(global_map == 1)
+    print(f"map {N}x{N}, unknown {unknown:.0%}, occupied {occupied:.0%};"
           f" {len(qs)} queries, best of {reps}; first call (compile) {compile_s:.2f} s")
     print(f"PlannerClient.query median {value:.2f} ms, max {max(per_query):.2f} ms "
           f"(corner-to-corner {per_query[0]:.2f} / {per_query[1]:.2f} ms), target <= 50 ms;"

@@ -206,7 +206,7 @@ def test_outcomes_flown_on_another_build_of_the_cache_are_not_reused(setup, mini
     records, env_params, *_ = setup
     kw = dict(map_name="mini", split="test", store=LowLevelStore(tmp_path / "outcomes.jsonl"))
     evaluate_records(GreedyPolicy(), env_params, mini_grid, records, **kw)
-    cache = lambda: [json.loads(x)["cache"] for x in kw["store"].path.read_text().splitlines()]
+    cache = lambda: [json.loads(x)["cache"] for x in kw["store"].file.read_text().splitlines()]
     assert set(cache()) == {mini_grid.build_stamp}
     rebuilt = dataclasses.replace(mini_grid, build_stamp="0123456789abcdef")
     again = evaluate_records(GreedyPolicy(), env_params, rebuilt, records, **kw)

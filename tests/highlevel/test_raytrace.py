@@ -32,8 +32,8 @@ def _local(shape, pose, origin=ORIGIN):
     return x * fx + y * fy, x * fy - y * fx
 
 
-def _update(grid, depth, pose, camera, origin=ORIGIN):
-    return np.asarray(raytrace_update(jnp.asarray(grid), jnp.asarray(depth),
+def _update(global_map, depth, pose, camera, origin=ORIGIN):
+    return np.asarray(raytrace_update(jnp.asarray(global_map), jnp.asarray(depth),
                                       jnp.asarray(pose, jnp.float32), camera, origin))
 
 
@@ -103,14 +103,14 @@ def test_height_filter_drops_ground_and_overhead(cpu_camera):
 
 
 def test_only_known_cells_overwrite(cpu_camera):
-    grid = np.ones((481, 481), np.int8)
-    grid[0, 0] = 0
+    global_map = np.ones((481, 481), np.int8)
+    global_map[0, 0] = 0
     pose = (0, 0, 0)
-    out = _update(grid, wall_depth(cpu_camera, 20.0), pose, cpu_camera)
+    out = _update(global_map, wall_depth(cpu_camera, 20.0), pose, cpu_camera)
     f, r = _local(out.shape, pose)
     seen = (np.abs(r) <= f) & (f >= 1)
     assert (out[seen & (f <= 18)] == 0).all()
-    assert (out[~(seen & (f <= 18))] == grid[~(seen & (f <= 18))]).all()
+    assert (out[~(seen & (f <= 18))] == global_map[~(seen & (f <= 18))]).all()
 
 
 def test_occupied_wins_where_free_and_occupied_overlap(cpu_camera):
@@ -146,19 +146,19 @@ def test_matches_released_style_numpy_reference(preset):
     camera = PRESETS[preset].camera
     rng = np.random.default_rng(1 if preset == "cpu" else 2)
     b = 12
-    grids = rng.integers(-1, 2, (b, 481, 481)).astype(np.int8)
+    maps = rng.integers(-1, 2, (b, 481, 481)).astype(np.int8)
     depths = np.stack([_random_scene(rng, camera) for _ in range(b)])
     poses = np.stack([rng.integers(-260, 261, b), rng.integers(-260, 261, b),
                       rng.integers(0, 4, b) * 90], axis=1)
     batched = jax.jit(jax.vmap(functools.partial(raytrace_update, origin=ORIGIN),
                                in_axes=(0, 0, 0, None)), static_argnums=3)
-    got = np.asarray(batched(jnp.asarray(grids), jnp.asarray(depths),
+    got = np.asarray(batched(jnp.asarray(maps), jnp.asarray(depths),
                              jnp.asarray(poses, jnp.float32), camera))
     changed = 0
     for k in range(b):
-        want = raytrace_update_reference(grids[k], depths[k], tuple(poses[k]), camera, ORIGIN)
+        want = raytrace_update_reference(maps[k], depths[k], tuple(poses[k]), camera, ORIGIN)
         np.testing.assert_array_equal(got[k], want, err_msg=f"pose {poses[k]}")
-        changed += int((want != grids[k]).sum())
+        changed += int((want != maps[k]).sum())
     assert changed > 1000
 
 
@@ -172,10 +172,10 @@ def test_grid_update_equals_the_whole_map_update(preset, shape, origin):
     camera = PRESETS[preset].camera
     rng = np.random.default_rng(sum(shape))
     b = 8
-    grids = jnp.asarray(rng.integers(-1, 2, (b, *shape)).astype(np.int8))
+    maps = jnp.asarray(rng.integers(-1, 2, (b, *shape)).astype(np.int8))
     whole = jax.jit(jax.vmap(lambda g, d, p: raytrace_update(g, d, p, camera, origin)))
     tiled = jax.jit(jax.vmap(lambda g, d, p: raytrace_grid_update(g, d, p, camera, origin)))
-    want, got, changed = grids, grids, 0
+    want, got, changed = maps, maps, 0
     for outside in (20, 20, 300):
         depths = jnp.asarray(np.stack([_random_scene(rng, camera) for _ in range(b)]))
         poses = jnp.asarray(np.stack(
@@ -195,29 +195,31 @@ def test_view_tiles_cover_the_90_degree_wedge_only():
     wide = Camera(height=36, width=64, fov_deg=120.0)
     assert view_tiles(wide) is None  # reaches 442 m to a side: the whole map instead
     rng = np.random.default_rng(5)
-    grid = jnp.asarray(rng.integers(-1, 2, (481, 481)).astype(np.int8))
+    global_map = jnp.asarray(rng.integers(-1, 2, (481, 481)).astype(np.int8))
     depth = jnp.asarray(_random_scene(rng, wide))
     pose = jnp.asarray([12.0, -7.0, 90.0])
-    np.testing.assert_array_equal(np.asarray(raytrace_grid_update(grid, depth, pose, wide, ORIGIN)),
-                                  np.asarray(raytrace_update(grid, depth, pose, wide, ORIGIN)))
+    np.testing.assert_array_equal(
+        np.asarray(raytrace_grid_update(global_map, depth, pose, wide, ORIGIN)),
+        np.asarray(raytrace_update(global_map, depth, pose, wide, ORIGIN)))
 
 
 def test_vmap_equals_single_calls(cpu_camera):
     rng = np.random.default_rng(3)
-    grids = jnp.asarray(rng.integers(-1, 2, (3, 481, 481)).astype(np.int8))
+    maps = jnp.asarray(rng.integers(-1, 2, (3, 481, 481)).astype(np.int8))
     depths = jnp.asarray(np.stack([wall_depth(cpu_camera, rng.uniform(5, 60, 64))
                                    for _ in range(3)]))
     poses = jnp.asarray([[0, 0, 0], [10.0, -20.0, 90.0], [-100, 40, 270]], jnp.float32)
-    batch = jax.vmap(lambda g, d, p: raytrace_update(g, d, p, cpu_camera, ORIGIN))(grids, depths,
+    batch = jax.vmap(lambda g, d, p: raytrace_update(g, d, p, cpu_camera, ORIGIN))(maps, depths,
                                                                                   poses)
     for k in range(3):
-        single = raytrace_update(grids[k], depths[k], poses[k], cpu_camera, ORIGIN)
+        single = raytrace_update(maps[k], depths[k], poses[k], cpu_camera, ORIGIN)
         np.testing.assert_array_equal(np.asarray(batch[k]), np.asarray(single))
 
 
 def test_custom_origin_and_shape(cpu_camera):
-    grid = np.full((60, 40), -1, np.int8)
-    out = _update(grid, wall_depth(cpu_camera, 20.0), (5, 3, 0), cpu_camera, origin=(-10, -20))
+    global_map = np.full((60, 40), -1, np.int8)
+    out = _update(global_map, wall_depth(cpu_camera, 20.0), (5, 3, 0), cpu_camera,
+                  origin=(-10, -20))
     assert out.shape == (60, 40)
     assert int(out[5 + 19 + 10, 3 + 20]) == 1 and int(out[5 + 18 + 10, 3 + 20]) == 0
 
@@ -239,7 +241,7 @@ def test_ground_truth_map_uses_the_ray_tracers_band():
     want[1, 2] = want[0, 0] = want[3, 1] = want[2, 3] = 1
     np.testing.assert_array_equal(gt, want)
     flight = np.asarray(ground_truth_map(m, band=FLIGHT_BAND_M))
-    want[3, 1] = want[2, 3] = 0  # the flight-blocking grid
+    want[3, 1] = want[2, 3] = 0  # the flight-blocking cells
     np.testing.assert_array_equal(flight, want)
     np.testing.assert_array_equal(flight, m.blocked())
 
