@@ -103,27 +103,27 @@ def describe_run(run_dir: Path) -> str:
     return "a checkpoint" if (run_dir / STATE_FILE).exists() else "a policy file"
 
 
-def keep_metrics_until(path: Path, chunks: int) -> None:
+def keep_metrics_until(file: Path, chunks: int) -> None:
     """Cut a metrics file back to its lines of chunks 1..`chunks` (a checkpoint's chunk):
     a run killed after its last checkpoint wrote lines that its resume trains again."""
-    if not path.exists():
+    if not file.exists():
         return
-    kept = [row for row in read_metrics(path) if row["chunk"] <= chunks]
+    kept = [row for row in read_metrics(file) if row["chunk"] <= chunks]
     text = "".join(json.dumps(row) + "\n" for row in kept)
-    if text.encode() != path.read_bytes():
-        write_atomic(path, text.encode())
+    if text.encode() != file.read_bytes():
+        write_atomic(file, text.encode())
 
 
-def _restore(path: Path) -> dict:
-    """The raw checkpoint at `path`, of any format; ValueError when it is missing or not
+def _restore(file: Path) -> dict:
+    """The raw checkpoint `file`, of any format; ValueError when it is missing or not
     one (not msgpack, or no `format`)."""
     try:
-        raw = serialization.msgpack_restore(path.read_bytes())
+        raw = serialization.msgpack_restore(file.read_bytes())
     except Exception as err:  # msgpack raises several unrelated types on garbage
-        raise ValueError(f"{path} is not a readable checkpoint ({type(err).__name__}: "
+        raise ValueError(f"{file} is not a readable checkpoint ({type(err).__name__}: "
                          f"{err})") from err
     if not isinstance(raw, dict) or "format" not in raw:
-        raise ValueError(f"{path} is not a readable checkpoint (msgpack without a format)")
+        raise ValueError(f"{file} is not a readable checkpoint (msgpack without a format)")
     return raw
 
 

@@ -9,14 +9,14 @@ from pathlib import Path
 import numpy as np
 
 
-def read_metrics(path: Path) -> list[dict]:
+def read_metrics(file: Path) -> list[dict]:
     """The whole rows of a `metrics.jsonl` (objects with an integer `chunk`): a torn line
     (a run killed mid-write) or a foreign one is skipped, with a warning naming it."""
-    path = Path(path)
-    if not path.exists():
+    file = Path(file)
+    if not file.exists():
         return []
     rows = []
-    for number, line in enumerate(path.read_bytes().splitlines(keepends=True), 1):
+    for number, line in enumerate(file.read_bytes().splitlines(keepends=True), 1):
         try:
             row = json.loads(line) if line.endswith(b"\n") else None
         except ValueError:
@@ -24,7 +24,7 @@ def read_metrics(path: Path) -> list[dict]:
         if isinstance(row, dict) and isinstance(row.get("chunk"), int):
             rows.append(row)
         elif line.strip():
-            warnings.warn(f"{path}: skipping line {number}, not a whole metrics row",
+            warnings.warn(f"{file}: skipping line {number}, not a whole metrics row",
                           stacklevel=2)
     return rows
 

@@ -44,11 +44,11 @@ def use_compilation_cache() -> Path | None:
 
     if jax.config.jax_compilation_cache_dir:
         return None
-    path = cache_dir() / "jax"
-    jax.config.update("jax_compilation_cache_dir", str(path))
+    folder = cache_dir() / "jax"
+    jax.config.update("jax_compilation_cache_dir", str(folder))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", COMPILE_CACHE_MIN_S)
-    _repair_unreadable_entries(path)
-    return path
+    _repair_unreadable_entries(folder)
+    return folder
 
 
 UNREADABLE_ENTRY = "Error reading persistent compilation cache entry for '"

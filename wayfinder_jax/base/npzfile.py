@@ -15,11 +15,11 @@ from pathlib import Path
 import numpy as np
 
 
-def npz_headers(path: str | Path) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+def npz_headers(file: str | Path) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
     """Shape and dtype of every member of an `.npz` (keyed as `np.load` serves it: the name
     without `.npy`); ValueError naming a member that is not an `.npy` array."""
     headers = {}
-    with zipfile.ZipFile(path) as archive:
+    with zipfile.ZipFile(file) as archive:
         for info in archive.infolist():
             key = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
             with archive.open(info) as f:
@@ -29,7 +29,7 @@ def npz_headers(path: str | Path) -> dict[str, tuple[tuple[int, ...], np.dtype]]
                             else np.lib.format.read_array_header_2_0)
                     shape, _, dtype = read(f)
                 except ValueError as err:
-                    raise ValueError(f"{path}: member {info.filename!r} is not an .npy array "
+                    raise ValueError(f"{file}: member {info.filename!r} is not an .npy array "
                                      f"({err})") from err
             headers[key] = (tuple(int(v) for v in shape), dtype)
     return headers

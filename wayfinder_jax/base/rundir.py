@@ -1,7 +1,7 @@
 """One writer per run directory: `run.lock`, held with `flock` for the life of the process.
 
     lock_run_dir(Path("runs/x"))   # ValueError naming the holder when another process has it
-    write_atomic(path, data)       # a run directory's whole files: written, then renamed
+    write_atomic(file, data)       # a run directory's whole files: written, then renamed
     refuse_other_run(Path("runs/x"), "eval")   # ValueError when it holds a training run
 
 Eval (`closedloop.eval_dir.RunLog`) and training (`experiments.runner.TrainingRun`) directories take
@@ -100,12 +100,12 @@ def usable_run_dir(directory: Path) -> Path:
     return directory
 
 
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write `path` through a temporary file and a rename (readers never see half a file;
+def write_atomic(file: Path, data: bytes) -> None:
+    """Write `file` through a temporary file and a rename (readers never see half a file;
     the temporary is this process's own, so two processes writing one file never mix)."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp = file.with_name(f".{file.name}.{os.getpid()}.tmp")
     tmp.write_bytes(data)
-    tmp.replace(path)
+    tmp.replace(file)
 
 
 def redact_command(command: str) -> str:

@@ -20,13 +20,13 @@ def episodes_file(run: str | Path) -> Path:
     """The JSONL of a run: `RUN/episodes.jsonl`, or `RUN` itself when it is a file."""
     from wayfinder_jax.closedloop.eval_dir import EPISODES_FILE
 
-    path = Path(run)
-    if path.is_dir():
-        path = path / EPISODES_FILE
-    if not path.is_file():
-        raise ValueError(f"no episode records at {path} (pass a run directory holding "
+    file = Path(run)
+    if file.is_dir():
+        file = file / EPISODES_FILE
+    if not file.is_file():
+        raise ValueError(f"no episode records at {file} (pass a run directory holding "
                          f"{EPISODES_FILE}, or a .jsonl file)")
-    return path
+    return file
 
 
 def find_episode(records: list, episode: str):
@@ -66,8 +66,8 @@ def main(args) -> int:
     from wayfinder_jax.world.grid import load_grid
     from wayfinder_jax.world.maps import load_map
 
-    path = episodes_file(args.run_path)
-    records = load_episodes(path)
+    file = episodes_file(args.run_path)
+    records = load_episodes(file)
     if args.map is not None:
         records = [r for r in records if r.map in (args.map, Path(args.map).stem)]
     record = find_episode(records, args.episode)
@@ -75,7 +75,7 @@ def main(args) -> int:
     grid = load_grid(world, args.preset, region=record.region)
     figure = episode_figure(grid, world, record)
     query_png = None if args.query is None else query_image(grid, world, record, args.query)
-    out = Path(args.out) if args.out is not None else path.parent
+    out = Path(args.out) if args.out is not None else file.parent
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out} is a file, not a directory")
     out.mkdir(parents=True, exist_ok=True)

@@ -49,8 +49,8 @@ class LayoutStack:
 def _manifest_maps() -> dict[str, dict]:
     from wayfinder_jax.world.maps import MANIFEST, REFERENCE_DIR
 
-    path = REFERENCE_DIR / MANIFEST
-    return json.loads(path.read_text())["maps"] if path.is_file() else {}
+    file = REFERENCE_DIR / MANIFEST
+    return json.loads(file.read_text())["maps"] if file.is_file() else {}
 
 
 def map_sha256(name: str) -> str:

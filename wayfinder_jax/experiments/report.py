@@ -97,14 +97,14 @@ def write_report(run_dir: str | os.PathLike, out: str | os.PathLike | None = Non
     return target / "index.html"
 
 
-def kept_records(path: Path, records: list[EpisodeRecord]) -> list[EpisodeRecord]:
+def kept_records(file: Path, records: list[EpisodeRecord]) -> list[EpisodeRecord]:
     """The records eval's tables count: of each map, those flown on the version (map sha256
     and region) of its last line, the one eval last flew (eval's own filter,
     `eval_dir.other_map_versions`), with a warning naming how many it leaves out."""
     for name, last in {r.map: r for r in records}.items():
         stale = other_map_versions(records, name, last.map_sha256, last.region)
         if stale:
-            warnings.warn(f"{path}: {len(stale)} episodes of map {name!r} were flown on another "
+            warnings.warn(f"{file}: {len(stale)} episodes of map {name!r} were flown on another "
                           f"version of it (map sha256 or region) than its last line; the report "
                           f"leaves them out, as eval's tables do", stacklevel=3)
             gone = {id(r) for r in stale}
@@ -112,44 +112,44 @@ def kept_records(path: Path, records: list[EpisodeRecord]) -> list[EpisodeRecord
     return records
 
 
-def report_size(path: str | os.PathLike) -> int:
-    """Bytes on disk (allocated blocks, as `du`) of every file under `path`."""
+def report_size(folder: str | os.PathLike) -> int:
+    """Bytes on disk (allocated blocks, as `du`) of every file under `folder`."""
     total = 0
-    for root, _, files in os.walk(path):
+    for root, _, files in os.walk(folder):
         for name in files:
             info = os.stat(os.path.join(root, name))
             total += getattr(info, "st_blocks", 0) * 512 or info.st_size
     return total
 
 
-def _read_config(path: Path) -> dict:
+def _read_config(file: Path) -> dict:
     try:
-        config = json.loads(path.read_text())
+        config = json.loads(file.read_text())
     except ValueError as err:
-        raise ValueError(f"{path} is not JSON ({err})") from err
+        raise ValueError(f"{file} is not JSON ({err})") from err
     if not isinstance(config, dict):
-        raise ValueError(f"{path} holds a {type(config).__name__}, not a run configuration")
-    return _finite(path, config)
+        raise ValueError(f"{file} holds a {type(config).__name__}, not a run configuration")
+    return _finite(file, config)
 
 
-def _finite(path: Path, value: dict) -> dict:
-    """`value` (read from `path`); ValueError naming its first NaN or infinity (eval never
+def _finite(file: Path, value: dict) -> dict:
+    """`value` (read from `file`); ValueError naming its first NaN or infinity (eval never
     writes one: the file was edited)."""
     found = report_data.non_finite(value)
     if found:
-        raise ValueError(f"{path}: {found} is not a finite number (the file was edited; rerun "
+        raise ValueError(f"{file}: {found} is not a finite number (the file was edited; rerun "
                          f"the run's command to rewrite it)")
     return value
 
 
-def _check_episodes(path: Path, records: list[EpisodeRecord]) -> None:
+def _check_episodes(file: Path, records: list[EpisodeRecord]) -> None:
     """ValueError naming the file, the episode and the first field of it the report cannot
     show (`report_data.check_episode`)."""
     for record in records:
         try:
             report_data.check_episode(record)
         except ValueError as err:
-            raise ValueError(f"{path}: the episode of map {record.map!r}, path "
+            raise ValueError(f"{file}: the episode of map {record.map!r}, path "
                              f"{record.path!r}: {err} (the file was edited or damaged)") from None
 
 
@@ -169,10 +169,10 @@ def _check_target(target: Path) -> None:
 def _files_of(folder: Path) -> dict[str, dict]:
     """`{relative path: {"size", "sha256"}}` of every file under `folder` but the manifest."""
     files = {}
-    for path in sorted(folder.rglob("*")):
-        if path.is_file() and not path.is_symlink() and path.name != MANIFEST_FILE:
-            data = path.read_bytes()
-            files[path.relative_to(folder).as_posix()] = {
+    for entry in sorted(folder.rglob("*")):
+        if entry.is_file() and not entry.is_symlink() and entry.name != MANIFEST_FILE:
+            data = entry.read_bytes()
+            files[entry.relative_to(folder).as_posix()] = {
                 "size": len(data), "sha256": hashlib.sha256(data).hexdigest()}
     return files
 
@@ -192,9 +192,9 @@ def _not_a_report(folder: Path) -> str | None:
     if not isinstance(listed, dict):
         return f"no readable {MANIFEST_FILE}"
     folders = {str(p) for name in listed for p in PurePosixPath(name).parents}
-    for path in sorted(folder.rglob("*")):
-        name = path.relative_to(folder).as_posix()
-        if path.is_symlink() or not (name in listed or name in folders
+    for entry in sorted(folder.rglob("*")):
+        name = entry.relative_to(folder).as_posix()
+        if entry.is_symlink() or not (name in listed or name in folders
                                      or name == MANIFEST_FILE):
             return f"{name} is not one of its files"
     found = _files_of(folder)
@@ -306,11 +306,11 @@ def _top_views(data: Path, slug: str, name: str, records: list[EpisodeRecord],
     return views
 
 
-def _link(path: Path, site: Path) -> str:
+def _link(folder: Path, site: Path) -> str:
     """A URL relative to the report's folder, ending in `/`."""
-    return quote(Path(os.path.relpath(path.resolve(), site.resolve())).as_posix()) + "/"
+    return quote(Path(os.path.relpath(folder.resolve(), site.resolve())).as_posix()) + "/"
 
 
-def _write_js(path: Path, call: str, *args) -> None:
+def _write_js(file: Path, call: str, *args) -> None:
     text = ", ".join(json.dumps(a, separators=(",", ":"), allow_nan=False) for a in args)
-    path.write_text(f"WF.{call}({text});\n")
+    file.write_text(f"WF.{call}({text});\n")

@@ -20,7 +20,7 @@ import os
 from dataclasses import asdict
 
 from wayfinder_jax.base.intervals import format_rate
-from wayfinder_jax.closedloop.metrics import INTERVAL_NOTE as RATE_NOTE
+from wayfinder_jax.closedloop.metrics import INTERVAL_NOTE
 from wayfinder_jax.closedloop.records import EpisodeRecord, QueryRecord
 from wayfinder_jax.paths.records import BUCKETS
 
@@ -42,8 +42,9 @@ RESULT_COLUMNS = (
 )
 """(column, `metrics.MapSummary` attribute, format) of the results table; "rate" prints a
 `metrics.Rate` with its goal-clustered interval."""
-INTERVAL_NOTE = (f"{RATE_NOTE} (recovery: over the low-level failures; failed recovery: "
-                 f"over the low-level successes)")
+RESULTS_NOTE = (f"{INTERVAL_NOTE} (recovery: over the low-level failures; failed recovery: "
+                f"over the low-level successes)")
+"""The results table's note: `metrics.INTERVAL_NOTE` and what each rate is over."""
 
 
 def bucket_of(optimal: int) -> str:
@@ -237,14 +238,14 @@ def result_tables(summary) -> list[dict]:
              _shown(r.ablation or "-"),
              *(_cell(getattr(r.summary, key), kind) for _, key, kind in RESULT_COLUMNS)]
             for r in summary.rows]
-    results = {"title": "Results", "note": INTERVAL_NOTE, "rows": rows,
+    results = {"title": "Results", "note": RESULTS_NOTE, "rows": rows,
                "columns": ["label", "map", "observed", "ablation",
                            *(name for name, _, _ in RESULT_COLUMNS)]}
     buckets = [[name, bucket, _cell(rate.n, "count"), _cell(rate, "rate")]
                for name, per_map in summary.maps.items()
                for bucket, rate in per_map.buckets.items()]
     by_bucket = {"title": f"{summary.label}: success by difficulty (optimal action count)",
-                 "note": f"{RATE_NOTE}, over the bucket's episodes",
+                 "note": f"{INTERVAL_NOTE}, over the bucket's episodes",
                  "columns": ["map", "optimal", "episodes", "success"], "rows": buckets}
     return [results, by_bucket] if buckets else [results]
 

@@ -275,10 +275,10 @@ def grid_path(world: Map, preset: Preset, region: Region) -> Path:
     return cache_dir() / "grids" / f"{path_slug(world.name)}-{preset.name}-{region.key()}-{key}"
 
 
-def _crc_file(path: Path, advance=None, chunk: int = 1 << 24) -> int:
+def _crc_file(file: Path, advance=None, chunk: int = 1 << 24) -> int:
     """The CRC-32 of a file's bytes; `advance(n)` after each block read (a progress bar)."""
     crc = 0
-    with open(path, "rb") as f:
+    with open(file, "rb") as f:
         while block := f.read(chunk):
             crc = zlib.crc32(block, crc)
             if advance is not None:
@@ -298,13 +298,13 @@ def _stamp(file: Path) -> list[int]:
     return [info.st_size, info.st_mtime_ns, info.st_ino]
 
 
-def _write_stamps(path: Path, stamps: dict) -> None:
-    write_atomic(path / VERIFIED_FILE, json.dumps(stamps, sort_keys=True).encode())
+def _write_stamps(cache: Path, stamps: dict) -> None:
+    write_atomic(cache / VERIFIED_FILE, json.dumps(stamps, sort_keys=True).encode())
 
 
-def _read_stamps(path: Path) -> dict:
+def _read_stamps(cache: Path) -> dict:
     try:
-        stamps = json.loads((path / VERIFIED_FILE).read_text())
+        stamps = json.loads((cache / VERIFIED_FILE).read_text())
     except (OSError, ValueError):
         return {}
     return stamps if isinstance(stamps, dict) else {}
@@ -338,17 +338,17 @@ def remove_dead_builds(folder: Path) -> list[Path]:
     return removed
 
 
-def reserve_disk(path: Path, out: Path) -> None:
-    """Allocate the blocks of the (sparse) file `path` now; ValueError naming the cache and
+def reserve_disk(file: Path, out: Path) -> None:
+    """Allocate the blocks of the (sparse) file `file` now; ValueError naming the cache and
     the space it needs when the disk cannot hold it (the temporary build is removed).
     Filesystems without `posix_fallocate` keep the sparse file."""
-    size = path.stat().st_size
+    size = file.stat().st_size
     try:
-        with open(path, "r+b") as f:
+        with open(file, "r+b") as f:
             os.posix_fallocate(f.fileno(), 0, size)
     except (AttributeError, OSError) as err:
         if isinstance(err, OSError) and err.errno == errno.ENOSPC:
-            shutil.rmtree(path.parent, ignore_errors=True)
+            shutil.rmtree(file.parent, ignore_errors=True)
             raise ValueError(f"cache {out}: the disk has no room for its {size / 1e9:.2f} GB "
                              f"of depth images in {out.parent}; free space, or point "
                              f"WAYFINDER_CACHE at another disk") from err
@@ -413,10 +413,10 @@ def build_grid(world: Map, preset: Preset, region: Region, out: Path,
     tmp.rename(out)
 
 
-def _verify(path: Path, world: Map, preset: Preset, region: Region) -> str | None:
-    """None when the cache at `path` is complete and intact, else what is wrong."""
+def _verify(cache: Path, world: Map, preset: Preset, region: Region) -> str | None:
+    """None when the cache `cache` is complete and intact, else what is wrong."""
     try:
-        meta = json.loads((path / "meta.json").read_text())
+        meta = json.loads((cache / "meta.json").read_text())
     except (OSError, ValueError) as err:
         return f"unreadable meta.json ({err})"
     if not isinstance(meta, dict) or not isinstance(meta.get("crc32"), dict) or not isinstance(
@@ -429,14 +429,14 @@ def _verify(path: Path, world: Map, preset: Preset, region: Region) -> str | Non
         if meta.get(key) != value:
             return f"stale cache: {key} is {meta.get(key)!r}, expected {value!r}"
     n = meta["num_states"]
-    stamps, checked = _read_stamps(path), {}
+    stamps, checked = _read_stamps(cache), {}
     shapes = {"depth": ((n, *expected["image_shape"]), np.uint8),
               "next_state": ((n, NUM_ACTIONS), np.int32),
               "cells": ((n // NUM_HEADINGS, 2), np.int32),
               "cell_index": (world.shape, np.int32),
               "bound_distance": ((n,), np.float32)}
     for name, (shape, dtype) in shapes.items():
-        file = path / f"{name}.npy"
+        file = cache / f"{name}.npy"
         try:
             arr = np.load(file, mmap_mode="r", allow_pickle=False)
         except (OSError, ValueError) as err:
@@ -448,7 +448,7 @@ def _verify(path: Path, world: Map, preset: Preset, region: Region) -> str | Non
             return f"{name}.npy fails its CRC-32 check (corrupt)"
     if checked != stamps:
         try:
-            _write_stamps(path, checked)
+            _write_stamps(cache, checked)
         except OSError:
             pass  # a read-only cache is checked in full every time
     return None
@@ -472,25 +472,25 @@ def load_grid(world: Map | str, preset: Preset | str = "cpu",
             raise ValueError(f"a region is four integers (x0, y0, x1, y1), got {region!r}")
         region = Region(*(int(v) for v in values))
     region.validate(world)
-    path = grid_path(world, preset, region)
-    problem = _verify(path, world, preset, region) if path.exists() else "missing"
+    cache = grid_path(world, preset, region)
+    problem = _verify(cache, world, preset, region) if cache.exists() else "missing"
     if problem is not None:
         if not build:
-            raise ValueError(f"no usable grid cache at {path}: {problem}")
+            raise ValueError(f"no usable grid cache at {cache}: {problem}")
         if problem != "missing":
-            warnings.warn(f"rebuilding the grid cache at {path}: {problem}", stacklevel=2)
-        build_grid(world, preset, region, path, show_progress=show_progress)
-    arrays = {name: np.load(path / f"{name}.npy", mmap_mode="r" if name == "depth" else None,
+            warnings.warn(f"rebuilding the grid cache at {cache}: {problem}", stacklevel=2)
+        build_grid(world, preset, region, cache, show_progress=show_progress)
+    arrays = {name: np.load(cache / f"{name}.npy", mmap_mode="r" if name == "depth" else None,
                             allow_pickle=False) for name in ARRAYS}
-    return Grid(world.name, world.sha256(), preset, region, world.origin, path=path,
-                build_stamp=build_stamp(path), **arrays)
+    return Grid(world.name, world.sha256(), preset, region, world.origin, path=cache,
+                build_stamp=build_stamp(cache), **arrays)
 
 
-def build_stamp(path: Path) -> str:
+def build_stamp(cache: Path) -> str:
     """16 hex digits of the sha256 of the cache's meta.json, which holds its build time and
     CRCs: every build of a cache has its own, so outcomes keyed by it (`LowLevelStore`) never
     mix two builds."""
-    return hashlib.sha256((path / "meta.json").read_bytes()).hexdigest()[:16]
+    return hashlib.sha256((cache / "meta.json").read_bytes()).hexdigest()[:16]
 
 
 def grid_caches(root: Path) -> list[Path]:
@@ -499,23 +499,23 @@ def grid_caches(root: Path) -> list[Path]:
     return sorted(p for p in root.glob("*") if p.is_dir() and _build_pid(p) is None)
 
 
-def cache_bytes(path: Path) -> int:
-    """The bytes `verify_cache` reads: the array files of the cache at `path`."""
-    return sum(f.stat().st_size for name in ARRAYS if (f := path / f"{name}.npy").is_file())
+def cache_bytes(cache: Path) -> int:
+    """The bytes `verify_cache` reads: the array files of the cache `cache`."""
+    return sum(f.stat().st_size for name in ARRAYS if (f := cache / f"{name}.npy").is_file())
 
 
-def verify_cache(path: Path, advance=None) -> list[str]:
-    """The full check of the cache at `path`: every array file's CRC-32 recomputed against
+def verify_cache(cache: Path, advance=None) -> list[str]:
+    """The full check of the cache `cache`: every array file's CRC-32 recomputed against
     the one meta.json recorded at the build (`advance(n)` per block read). Returns the bad
     files, each with what is wrong (none: intact); a bad cache's verified.json is removed,
     so the next load checks it in full and rebuilds it."""
     try:
-        recorded = json.loads((path / "meta.json").read_text())["crc32"]
-        problems = [f"{path / f'{name}.npy'} fails its CRC-32 check (corrupt)"
+        recorded = json.loads((cache / "meta.json").read_text())["crc32"]
+        problems = [f"{cache / f'{name}.npy'} fails its CRC-32 check (corrupt)"
                     for name in ARRAYS
-                    if _crc_file(path / f"{name}.npy", advance) != recorded[name]]
+                    if _crc_file(cache / f"{name}.npy", advance) != recorded[name]]
     except (OSError, ValueError, KeyError, TypeError) as err:
-        problems = [f"{path} is unreadable ({type(err).__name__}: {err})"]
+        problems = [f"{cache} is unreadable ({type(err).__name__}: {err})"]
     if problems:
-        (path / VERIFIED_FILE).unlink(missing_ok=True)
+        (cache / VERIFIED_FILE).unlink(missing_ok=True)
     return problems
