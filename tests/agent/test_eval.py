@@ -35,16 +35,17 @@ def plain_flight(policy, env_params, start, goal, limit):
     observe = jax.jit(functools.partial(WayFinderEnv.observe_history,
                                         goal_frame=policy.goal_frame))
     apply = jax.jit(policy.net.apply)
-    _, st = WayFinderEnv.reset_to(env_params, start, goal, limit)
-    states = [int(st.state)]
+    _, env_state = WayFinderEnv.reset_to(env_params, start, goal, limit)
+    states = [int(env_state.state)]
     while True:
-        obs = observe(env_params, st.history, st.target)
+        obs = observe(env_params, env_state.history, env_state.target)
         a = int(np.argmax(apply(policy.params, obs.depth, obs.vector)))
-        st, _, term, trunc, _ = step(st, a, env_params)
-        states.append(int(st.state))
+        env_state, _, term, trunc, _ = step(env_state, a, env_params)
+        states.append(int(env_state.state))
         if term or trunc:
             xy = np.asarray(env_params.state_xy)[states[-1]]
-            return bool(term), int(st.time), states, float(np.linalg.norm(xy - np.asarray(goal)))
+            miss = float(np.linalg.norm(xy - np.asarray(goal)))
+            return bool(term), int(env_state.time), states, miss
 
 
 @pytest.mark.slow
@@ -93,11 +94,11 @@ def test_malformed_stored_outcomes_are_flown_again(setup, mini_grid, tmp_path):
     store = LowLevelStore(tmp_path / "outcomes.jsonl")
     first = evaluate_records(policy, env_params, mini_grid, records, map_name="mini",
                              split="test", store=store)
-    lines = [json.loads(x) for x in store.path.read_text().splitlines()]
+    lines = [json.loads(x) for x in store.file.read_text().splitlines()]
     lines[0]["record"]["success"] = "false"
     del lines[1]["record"]["steps"]
     lines[2]["record"]["steps"] = -3
-    store.path.write_text("".join(json.dumps(r) + "\n" for r in lines))
+    store.file.write_text("".join(json.dumps(r) + "\n" for r in lines))
     with pytest.warns(UserWarning, match="3 low-level lines are malformed"):
         again = evaluate_records(policy, env_params, mini_grid, records, map_name="mini",
                                  split="test", store=store)
@@ -172,7 +173,7 @@ def test_store_keys_policy_map_version_region_and_limit(setup, mini_grid, tmp_pa
     dqn = evaluate_records(policy, env_params, mini_grid, records, **kw)
     greedy = evaluate_records(GreedyPolicy(), env_params, mini_grid, records, **kw)
     assert dqn["reused"] == 0 and greedy["reused"] == 0  # greedy and DQN kept apart
-    lines = [json.loads(x) for x in store.path.read_text().splitlines()][30:]
+    lines = [json.loads(x) for x in store.file.read_text().splitlines()][30:]
     assert {x["policy"] for x in lines} == {"greedy-v1"}
     assert {r.low_level for r in greedy["records"]} == {"greedy"}
     assert greedy["records"][0].region == [-20, -20, 20, 20]
@@ -205,7 +206,7 @@ def test_outcomes_flown_on_another_build_of_the_cache_are_not_reused(setup, mini
     records, env_params, *_ = setup
     kw = dict(map_name="mini", split="test", store=LowLevelStore(tmp_path / "outcomes.jsonl"))
     evaluate_records(GreedyPolicy(), env_params, mini_grid, records, **kw)
-    cache = lambda: [json.loads(x)["cache"] for x in kw["store"].path.read_text().splitlines()]
+    cache = lambda: [json.loads(x)["cache"] for x in kw["store"].file.read_text().splitlines()]
     assert set(cache()) == {mini_grid.build_stamp}
     rebuilt = dataclasses.replace(mini_grid, build_stamp="0123456789abcdef")
     again = evaluate_records(GreedyPolicy(), env_params, rebuilt, records, **kw)

@@ -12,7 +12,17 @@ from flax import serialization
 
 from wayfinder_jax.agent.learning_curve import read_metrics
 from wayfinder_jax.agent.train_config import TrainConfig
-from wayfinder_jax.base.rundir import lock_run_dir, refuse_other_run, usable_run_dir, write_atomic
+from wayfinder_jax.base.rundir import (
+    CONFIG_FILE,
+    METRICS_FILE,
+    POLICY_FILE,
+    PROGRESS_FILE,
+    STATE_FILE,
+    lock_run_dir,
+    refuse_other_run,
+    usable_run_dir,
+    write_atomic,
+)
 
 CHECKPOINT_FORMAT = 5
 """3: the checkpoint holds the config it was trained with, which a resume must match; 4:
@@ -22,17 +32,6 @@ Earlier run directories cannot be resumed."""
 RESUMABLE_FORMATS = (5,)
 
 
-STATE_FILE = "state.msgpack"
-"""The checkpoint: state, progress, best parameters and config in one atomic file; the one
-file a resume reads."""
-POLICY_FILE = "policy.msgpack"
-"""The best parameters as a policy file (`agent.policy`), for `wayfinder eval`."""
-METRICS_FILE = "metrics.jsonl"
-"""One JSON line per chunk (`agent.learning_curve.read_metrics`)."""
-PROGRESS_FILE = "progress.json"
-"""The checkpoint's host progress, for people."""
-CONFIG_FILE = "config.json"
-"""The run's `TrainConfig`, for people and `wayfinder train --resume`."""
 CURVE_FILE = "learning_curve.png"
 """The learning curve drawn from the metrics."""
 RUN_FILES = (STATE_FILE, METRICS_FILE, POLICY_FILE, PROGRESS_FILE, CONFIG_FILE, CURVE_FILE)
@@ -104,27 +103,27 @@ def describe_run(run_dir: Path) -> str:
     return "a checkpoint" if (run_dir / STATE_FILE).exists() else "a policy file"
 
 
-def keep_metrics_until(path: Path, chunks: int) -> None:
+def keep_metrics_until(file: Path, chunks: int) -> None:
     """Cut a metrics file back to its lines of chunks 1..`chunks` (a checkpoint's chunk):
     a run killed after its last checkpoint wrote lines that its resume trains again."""
-    if not path.exists():
+    if not file.exists():
         return
-    kept = [row for row in read_metrics(path) if row["chunk"] <= chunks]
+    kept = [row for row in read_metrics(file) if row["chunk"] <= chunks]
     text = "".join(json.dumps(row) + "\n" for row in kept)
-    if text.encode() != path.read_bytes():
-        write_atomic(path, text.encode())
+    if text.encode() != file.read_bytes():
+        write_atomic(file, text.encode())
 
 
-def _restore(path: Path) -> dict:
-    """The raw checkpoint at `path`, of any format; ValueError when it is missing or not
+def _restore(file: Path) -> dict:
+    """The raw checkpoint `file`, of any format; ValueError when it is missing or not
     one (not msgpack, or no `format`)."""
     try:
-        raw = serialization.msgpack_restore(path.read_bytes())
+        raw = serialization.msgpack_restore(file.read_bytes())
     except Exception as err:  # msgpack raises several unrelated types on garbage
-        raise ValueError(f"{path} is not a readable checkpoint ({type(err).__name__}: "
+        raise ValueError(f"{file} is not a readable checkpoint ({type(err).__name__}: "
                          f"{err})") from err
     if not isinstance(raw, dict) or "format" not in raw:
-        raise ValueError(f"{path} is not a readable checkpoint (msgpack without a format)")
+        raise ValueError(f"{file} is not a readable checkpoint (msgpack without a format)")
     return raw
 
 

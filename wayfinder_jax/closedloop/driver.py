@@ -89,7 +89,7 @@ def ground_truth_region(world, region) -> np.ndarray:
 
 
 def decide(answer, ctx: QueryContext, allow_unknown: bool, reject_repeats: bool = True) -> dict:
-    """Parse and validate one answer against the map the query showed (`ctx.grid`):
+    """Parse and validate one answer against the map the query showed (`ctx.global_map`):
     `{"decision", "waypoint", "reason"}` where decision is accepted, parse_error, rejected
     or client_error (raises LoopAborted on fatal errors). Without `reject_repeats` a
     waypoint near an earlier one (`ctx.attempted`) is accepted."""
@@ -103,9 +103,9 @@ def decide(answer, ctx: QueryContext, allow_unknown: bool, reject_repeats: bool 
         xy = parse_waypoint(answer.text)
     except WaypointParseError as err:
         return {"decision": "parse_error", "waypoint": None, "reason": str(err)}
-    verdict = validate_waypoint(xy, ctx.grid, ctx.pose[:2],
+    verdict = validate_waypoint(xy, ctx.global_map, ctx.pose[:2],
                                 ctx.attempted if reject_repeats else (),
-                                bounds=ctx.grid_bounds(), origin=ctx.origin,
+                                bounds=ctx.map_bounds(), origin=ctx.origin,
                                 allow_unknown=allow_unknown)
     if isinstance(verdict, Rejection):
         return {"decision": "rejected", "waypoint": [float(xy[0]), float(xy[1])],
@@ -179,13 +179,13 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
         raise ValueError("final_maps needs a partially observed map and at most `slots` "
                          f"episodes (got {n} episodes, {config.slots} slots, {observed} map)")
     truth = _ground_truth(observed, grid, flight.world)
-    st = config.loop_statics(grid)
+    statics = config.loop_statics(grid)
     episodes = _episodes(grid, records, config.multiplier,
                          n if flight.final_maps else padded_count(n))  # final maps: own slots
     n_dev = jax.local_device_count()
     pool_size = -(-min(config.slots, episodes.size) // n_dev) * n_dev  # a multiple of devices
     env_params, policy = replicate((env_params, policy))  # read by every slot
-    slots, out = init_loop(st, env_params, episodes, pool_size)
+    slots, out = init_loop(statics, env_params, episodes, pool_size)
     indices = np.arange(n) if flight.indices is None else np.asarray(flight.indices)
     state_xy = np.asarray(grid.state_xy())
     maker = RecordMaker(_record_base(client, config, grid, flight, policy), records, indices,
@@ -195,7 +195,7 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
             ThreadPoolExecutor(max_workers=max(1, config.max_in_flight)) as pool:
         host = _HostRound(client, config, records, state_xy, truth, grid.region.origin,
                           grid.region.bounds, pool, flight.on_state_map, flight.query_budget)
-        slots = _fly(policy, env_params, episodes, shard_tree(slots), out, st, host,
+        slots = _fly(policy, env_params, episodes, shard_tree(slots), out, statics, host,
                      finished, bar)
     if flight.final_maps:  # episode order[b] ran, alone, in slot b
         maps = np.asarray(slots.global_map)
@@ -265,11 +265,11 @@ class _Finished:
                 for i in range(len(self.results)) if not self.reported[i] and queries[i]]
 
 
-def _fly(policy, env_params: EnvParams, episodes: Episodes, slots, out, st, host: _HostRound,
+def _fly(policy, env_params: EnvParams, episodes: Episodes, slots, out, statics, host: _HostRound,
          finished: _Finished, bar: Progress):
     """Rounds of `advance` and answers until no slot can move; the last slots."""
     while True:
-        slots, out, _ = advance(policy, env_params, episodes, slots, out, st)
+        slots, out, _ = advance(policy, env_params, episodes, slots, out, statics)
         finished.take(out, host.queries, bar)
         waiting = np.flatnonzero(np.asarray(slots.waiting))
         if not waiting.size:
@@ -348,15 +348,17 @@ class _HostRound:
         times = np.asarray(slots.env.time)[waiting]
         goals = np.asarray(slots.env.goal)[waiting]
         maps = waiting_maps(slots.global_map, waiting) if self.truth is None else None
-        traj = np.asarray(out.trajectory)[eps]  # host-side indexing, as in `finish`
+        states = np.asarray(out.trajectory)[eps]  # host-side indexing, as in `finish`
         contexts = []
         for w, ep in enumerate(eps):
-            path = poses_of_states(self.state_xy, traj[w][:times[w] + 1]).astype(float)
+            trajectory = poses_of_states(self.state_xy, states[w][:times[w] + 1]).astype(float)
             contexts.append(QueryContext(
-                grid=self.truth if self.truth is not None else maps[w], origin=self.origin,
-                pose=tuple(path[-1]), goal=(float(goals[w][0]), float(goals[w][1])),
+                global_map=self.truth if self.truth is not None else maps[w],
+                origin=self.origin, pose=tuple(trajectory[-1]),
+                goal=(float(goals[w][0]), float(goals[w][1])),
                 start=(float(self.records.start_x[ep]), float(self.records.start_y[ep])),
-                path=path, attempted=tuple(self.attempted[ep]), bounds=self.bounds))
+                trajectory=trajectory, attempted=tuple(self.attempted[ep]),
+                bounds=self.bounds))
         return eps, times, contexts
 
     def _build(self, ctx: QueryContext) -> tuple[Query, float]:
