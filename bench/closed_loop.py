@@ -85,7 +85,7 @@ def one_at_a_time(world, grid, records: PathRecords, n: int) -> float:
 def overhead_per_query(world, grid, episodes: list, limit: int = 200) -> np.ndarray:
     """Serial seconds of map render + prompt + parse + validation for sampled queries."""
     config = WayFinderConfig()
-    ablation = config.prompt_ablation()
+    ablation = config.prompt_ablation
     times = []
     for rec in episodes:
         for k, q in enumerate(rec.queries):

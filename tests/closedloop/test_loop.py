@@ -89,7 +89,13 @@ def test_the_low_level_program_holds_no_trigger_work(mini_grid):
     import jax
 
     from wayfinder_jax.agent.greedy import GreedyPolicy
-    from wayfinder_jax.closedloop.rollout import LOW_LEVEL, Episodes, advance, init_loop
+    from wayfinder_jax.closedloop.rollout import (
+        LOW_LEVEL,
+        Episodes,
+        LoopStatics,
+        advance,
+        init_loop,
+    )
 
     records = make_paths("mini", "all", 1, levels=range(2, 4), show_progress=False)
     params = WayFinderEnv.make_params(mini_grid, records.to_pathset(mini_grid))
@@ -97,7 +103,7 @@ def test_the_low_level_program_holds_no_trigger_work(mini_grid):
                                                  records.start_heading),
                              np.stack([records.goal_x, records.goal_y], 1),
                              8 * records.optimal)
-    on = WayFinderConfig(observed="full").loop_statics(mini_grid)
+    on = LoopStatics.of(WayFinderConfig(observed="full"), mini_grid)
     assert on.map_shape is None and on.trigger and not LOW_LEVEL.trigger
 
     def program(statics):

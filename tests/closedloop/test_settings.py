@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 
 import pytest
 
 from wayfinder_jax.cli.eval import register
+from wayfinder_jax.closedloop.rollout import LoopStatics
 from wayfinder_jax.closedloop.settings import DEFAULTS, WayFinderConfig
 from wayfinder_jax.experiments.eval_options import EvalOptions
 
@@ -32,19 +32,19 @@ def test_each_flag_lands_in_its_config_field():
                                   allow_unknown=True, reject_repeats=False, slots=7,
                                   query_batch=2, max_in_flight=9, observed="full",
                                   ablation="VI")
-    changed = {f.name for f in dataclasses.fields(WayFinderConfig)
-               if getattr(got, f.name) != getattr(DEFAULTS, f.name)}
+    changed = {name for name in WayFinderConfig.field_names()
+               if getattr(got, name) != getattr(DEFAULTS, name)}
     assert changed == set(WayFinderConfig.field_names()) - {"multiplier", "image_size"}
 
 
 def test_loop_statics_come_from_the_config(mini_grid):
     config = WayFinderConfig(window=5, epsilon_m=2.5, max_queries=3, query_batch=2)
-    statics = config.loop_statics(mini_grid)
+    statics = LoopStatics.of(config, mini_grid)
     assert (statics.window, statics.epsilon_m) == (5, 2.5)
     assert (statics.max_queries, statics.query_batch) == (3, 2)
     assert statics.map_origin == (-20, -20) and statics.map_shape == (41, 41)
-    assert WayFinderConfig(ablation="VIII").loop_statics(mini_grid).map_shape is None
-    assert WayFinderConfig(observed="full").loop_statics(mini_grid).map_shape is None
+    assert LoopStatics.of(WayFinderConfig(ablation="VIII"), mini_grid).map_shape is None
+    assert LoopStatics.of(WayFinderConfig(observed="full"), mini_grid).map_shape is None
 
 
 def test_bad_settings_are_refused():

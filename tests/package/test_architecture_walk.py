@@ -105,8 +105,8 @@ class _Recorder:
         if event == "return":
             if code is EvalOptions.from_args.__func__.__code__ and self.options is None:
                 self.options = arg
-            elif code is WayFinderConfig.loop_statics.__code__:
-                self.statics.append((frame.f_locals["self"], arg))
+            elif code is LoopStatics.of.__func__.__code__:
+                self.statics.append((frame.f_locals["config"], arg))
             return
         received = [v for v in _arguments(frame) if isinstance(v, _TRACKED)]
         if received and not _traced(frame):
@@ -168,19 +168,8 @@ def mini_walk(mini_grid, tmp_path_factory):
     return walk
 
 
-STILL_OVER = {"wayfinder_jax.closedloop.settings"}
-"""What the walk still enters more than twice: closedloop/settings.py, whose
-`WayFinderConfig` values are read where they are used (`effective_observed`,
-`loop_statics`, `prompt_ablation`: four entries from closedloop/driver.py alone)."""
-
-
-@pytest.mark.xfail(strict=True, reason="closedloop/settings.py is entered 8 times (STILL_OVER)")
 def test_the_walk_enters_each_module_at_most_twice(mini_walk):
     assert {m: n for m, n in entries(mini_walk).items() if n > 2} == {}
-
-
-def test_no_module_but_the_settings_is_entered_more_than_twice(mini_walk):
-    assert {m: n for m, n in entries(mini_walk).items() if n > 2 and m not in STILL_OVER} == {}
 
 
 def test_the_walk_never_climbs(mini_walk):

@@ -276,10 +276,10 @@ class _Printer:
             overall = run.overall
             print(f"overall: {overall.episodes} episodes, success {_rate(overall.success)}")
 
-    def run_started(self, out, label, observed, ablation, episodes_path) -> None:
+    def run_started(self, out, label, observed, ablation, episodes_file) -> None:
         self.label = label
         print(f"WayFinder run {out} ({label}, {observed} map, ablation {ablation}); "
-              f"episodes go to {episodes_path} as they finish")
+              f"episodes go to {episodes_file} as they finish")
 
     def map_done(self, result) -> None:
         o, low, s = self.options, result.low_level_summary, result.summary

@@ -36,6 +36,7 @@ from wayfinder_jax.closedloop.evaluate import RecordMaker, path_key
 from wayfinder_jax.closedloop.records import AbandonedEpisode, EpisodeRecord, QueryRecord
 from wayfinder_jax.closedloop.rollout import (
     Episodes,
+    LoopStatics,
     advance,
     apply_answers,
     init_loop,
@@ -179,7 +180,7 @@ def run_wayfinder(policy, env_params: EnvParams, grid, records: PathRecords, cli
         raise ValueError("final_maps needs a partially observed map and at most `slots` "
                          f"episodes (got {n} episodes, {config.slots} slots, {observed} map)")
     truth = _ground_truth(observed, grid, flight.world)
-    statics = config.loop_statics(grid)
+    statics = LoopStatics.of(config, grid)
     episodes = _episodes(grid, records, config.multiplier,
                          n if flight.final_maps else padded_count(n))  # final maps: own slots
     n_dev = jax.local_device_count()
@@ -332,7 +333,7 @@ class _HostRound:
                  on_state_map: Callable[[str, bytes], None] | None = None,
                  budget: int | None = None):
         self.client, self.config, self.records = client, config, records
-        self.ablation = config.prompt_ablation()
+        self.ablation = config.prompt_ablation
         self.state_xy, self.truth, self.origin, self.bounds = state_xy, truth, origin, bounds
         self.attempted: list[list[tuple[float, float]]] = [[] for _ in range(len(records))]
         self.queries: list[list[QueryRecord]] = [[] for _ in range(len(records))]

@@ -81,7 +81,7 @@ class RunLog:
         refuse_other_run(self.dir, "eval")
         refuse_old_low_level(self.dir)
         lock_run_dir(self.dir)
-        self.episodes_path = self.dir / EPISODES_FILE
+        self.episodes_file = self.dir / EPISODES_FILE
         config_path = self.dir / CONFIG_FILE
         config = _pinned(json.loads(json.dumps(config)))
         if config_path.exists():
@@ -103,10 +103,10 @@ class RunLog:
         else:
             write_atomic(config_path, (json.dumps(config, indent=2, sort_keys=True) + "\n")
                          .encode())
-        self.records = load_episodes(self.episodes_path, repair=True)
-        self.abandoned_path = self.dir / ABANDONED_FILE
+        self.records = load_episodes(self.episodes_file, repair=True)
+        self.abandoned_file = self.dir / ABANDONED_FILE
         self.abandoned = [a for _, a in json_lines(
-            self.abandoned_path, AbandonedEpisode.from_json, "an abandoned episode's queries",
+            self.abandoned_file, AbandonedEpisode.from_json, "an abandoned episode's queries",
             "an abandoned-queries file", repair=True)]
         self.appended = 0  # episodes this command finished
         self._saved: set[str] = set()  # state maps already in state_maps/
@@ -126,7 +126,7 @@ class RunLog:
         stale = other_map_versions(self.records, map_name, sha256, region)
         if stale:
             seen = sorted({str(r.map_sha256)[:12] for r in stale})
-            warnings.warn(f"{self.episodes_path}: {len(stale)} episodes of map {map_name!r} "
+            warnings.warn(f"{self.episodes_file}: {len(stale)} episodes of map {map_name!r} "
                           f"were flown on another version of it (map sha256 {', '.join(seen)}"
                           f"..., now {sha256[:12]}..., or another region); they are ignored "
                           f"and those paths are flown again", stacklevel=2)
@@ -157,7 +157,7 @@ class RunLog:
     def append(self, record: EpisodeRecord) -> None:
         """Append one finished episode (flushed, fsynced); ValueError when the disk refuses
         it (full, read-only): the episodes before it are kept, and rerunning resumes."""
-        _append_lines(self.episodes_path, [record], "an episode",
+        _append_lines(self.episodes_file, [record], "an episode",
                       f"the {len(self.records)} episodes before it are kept")
         self.records.append(record)
         self.appended += 1
@@ -166,7 +166,7 @@ class RunLog:
         """Append the queries of episodes a stop left in flight (flushed, fsynced), so the
         accounting of every later command counts them; ValueError like `append`."""
         if abandoned:
-            _append_lines(self.abandoned_path, abandoned, "the queries of abandoned episodes",
+            _append_lines(self.abandoned_file, abandoned, "the queries of abandoned episodes",
                           f"the {len(self.records)} finished episodes are kept")
             self.abandoned += abandoned
 

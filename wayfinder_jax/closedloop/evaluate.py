@@ -67,6 +67,8 @@ LOW_LEVEL_FIELDS = {"backend": "none", "model": None, "observed": "none", "ablat
                     "image_size": 0, "high_level": "none", "low_level_success": None,
                     "low_level_steps": None}
 """What a low-level record holds where a WayFinder record names its high level."""
+STORE_FILE = "eval/low_level_episodes.jsonl"
+"""The default outcome store, under the user cache directory (`--store` names another)."""
 
 
 def summarize(success, optimal, goals) -> dict:

@@ -149,7 +149,7 @@ def query_image(grid, world, record: EpisodeRecord, query_index: int) -> bytes:
     k = _image_query_index(record, query_index)
     ctx = query_context(grid, world, record, k)
     ablation = WayFinderConfig(observed=record.observed,
-                               ablation=record.ablation).prompt_ablation()
+                               ablation=record.ablation).prompt_ablation
     return build_query_from_context(ctx, ablation, size=int(record.image_size)).image_png
 
 

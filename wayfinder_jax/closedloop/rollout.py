@@ -39,7 +39,7 @@ except ImportError:  # jax < 0.7
     from jax.experimental.shard_map import shard_map
 
 from wayfinder_jax.agent.lowlevel import LowLevel, low_level_actions
-from wayfinder_jax.base.config import Camera
+from wayfinder_jax.base.config import Camera, get_preset
 from wayfinder_jax.base.devices import DATA, data_mesh
 from wayfinder_jax.envs.env import (
     EnvParams,
@@ -111,9 +111,9 @@ class Outcomes:
 @dataclass(frozen=True)
 class LoopStatics:
     """Static (hashable) settings of the device loop, derived from the run's settings by
-    `WayFinderConfig.loop_statics`. map_shape None = no ray-traced map (the fully observed
-    variant). trigger False = the low level alone (`LOW_LEVEL`): the compiled loop holds no
-    stall window, trigger or event work, and no slot ever waits."""
+    `LoopStatics.of`. map_shape None = no ray-traced map (the fully observed variant).
+    trigger False = the low level alone (`LOW_LEVEL`): the compiled loop holds no stall
+    window, trigger or event work, and no slot ever waits."""
 
     camera: Camera | None
     map_origin: tuple[int, int]
@@ -123,6 +123,16 @@ class LoopStatics:
     max_queries: int
     query_batch: int
     trigger: bool = True
+
+    @classmethod
+    def of(cls, config, grid) -> LoopStatics:
+        """The loop's statics for the `WayFinderConfig` `config` on `grid`: the camera, the
+        map's origin and (partially observed only) its shape, the trigger's settings."""
+        region = grid.region
+        return cls(camera=get_preset(grid.preset).camera, map_origin=region.origin,
+                   map_shape=region.shape if config.effective_observed == "partial" else None,
+                   window=config.window, epsilon_m=config.epsilon_m,
+                   max_queries=config.max_queries, query_batch=config.query_batch)
 
 
 LOW_LEVEL = LoopStatics(camera=None, map_origin=(0, 0), map_shape=None, window=1,

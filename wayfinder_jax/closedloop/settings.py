@@ -1,18 +1,19 @@
 """The closed loop's settings, stated once: `WayFinderConfig`.
 
     config = WayFinderConfig(ablation="V", max_queries=5)
-    statics = config.loop_statics(grid)        # the device loop's static half
+    config.effective_observed, config.prompt_ablation      # derived once, when made
+    statics = LoopStatics.of(config, grid)                 # the device loop's static half
 
 `wayfinder eval` reads its flags' defaults from the fields here (`cli.eval`), the eval
 options hold one (`EvalOptions.wayfinder`), a run directory's `config.json` stores it
-(`to_json`), and the device loop's `LoopStatics` is derived from it by `loop_statics`, so
-each default is written in this file and nowhere else. Importing it starts no JAX.
+(`to_json`: the settings, not what is derived from them), and the device loop's
+`closedloop.rollout.LoopStatics` is derived from it, so each default is written in this
+file and nowhere else. Importing it starts no JAX.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields, replace
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, field, fields, replace
 
 from wayfinder_jax.base.config import (
     DEFAULT_EPSILON_M,
@@ -22,10 +23,6 @@ from wayfinder_jax.base.config import (
     STATE_MAP_SIZE_PX,
 )
 from wayfinder_jax.highlevel.prompt import Ablation, get_ablation
-
-if TYPE_CHECKING:
-    from wayfinder_jax.closedloop.rollout import LoopStatics
-    from wayfinder_jax.world.grid import Grid
 
 OBSERVED = ("partial", "full")
 RETRY = ("next-step", "reask")
@@ -63,6 +60,11 @@ class WayFinderConfig:
     """Concurrent client calls."""
     image_size: int = STATE_MAP_SIZE_PX
     """State map side in pixels (Gemma 3's input)."""
+    effective_observed: str = field(init=False, repr=False, compare=False)
+    """Derived: the map the high level sees (`full` when the ablation sends the ground
+    truth, else `observed`)."""
+    prompt_ablation: Ablation = field(init=False, repr=False, compare=False)
+    """Derived: the ablation's prompt switches, its ground truth as `effective_observed`."""
 
     def __post_init__(self):
         if self.observed not in OBSERVED:
@@ -73,30 +75,15 @@ class WayFinderConfig:
         object.__setattr__(self, "ablation", str(self.ablation).upper())
         if self.window < 1 or self.max_queries < 0 or self.slots < 1 or self.query_batch < 1:
             raise ValueError("window, slots and query_batch must be >= 1 and max_queries >= 0")
-
-    @property
-    def effective_observed(self) -> str:
-        return "full" if get_ablation(self.ablation).ground_truth else self.observed
-
-    def prompt_ablation(self) -> Ablation:
-        return replace(get_ablation(self.ablation),
-                       ground_truth=self.effective_observed == "full")
-
-    def loop_statics(self, grid: Grid) -> LoopStatics:
-        """The device loop's static settings on `grid`: its camera, the map's origin and
-        (partially observed only) its shape."""
-        from wayfinder_jax.base.config import get_preset
-        from wayfinder_jax.closedloop.rollout import LoopStatics
-
-        region = grid.region
-        return LoopStatics(camera=get_preset(grid.preset).camera, map_origin=region.origin,
-                           map_shape=(region.shape if self.effective_observed == "partial"
-                                      else None),
-                           window=self.window, epsilon_m=self.epsilon_m,
-                           max_queries=self.max_queries, query_batch=self.query_batch)
+        ablation = get_ablation(self.ablation)
+        observed = "full" if ablation.ground_truth else self.observed
+        object.__setattr__(self, "effective_observed", observed)
+        object.__setattr__(self, "prompt_ablation",
+                           replace(ablation, ground_truth=observed == "full"))
 
     def to_json(self) -> dict:
-        return asdict(self)
+        """The settings (not what is derived from them), as config.json stores them."""
+        return {name: getattr(self, name) for name in self.field_names()}
 
     @classmethod
     def from_json(cls, d: dict) -> WayFinderConfig:
@@ -104,7 +91,8 @@ class WayFinderConfig:
 
     @classmethod
     def field_names(cls) -> tuple[str, ...]:
-        return tuple(f.name for f in fields(cls))
+        """The settings' names (the derived fields left out)."""
+        return tuple(f.name for f in fields(cls) if f.init)
 
 
 DEFAULTS = WayFinderConfig()

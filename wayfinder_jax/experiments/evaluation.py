@@ -148,7 +148,7 @@ class Reporter:
     def policy_done(self, run: PolicyRun) -> None: ...
 
     def run_started(self, out: Path, label: str, observed: str, ablation: str,
-                    episodes_path: Path) -> None: ...
+                    episodes_file: Path) -> None: ...
 
     def map_done(self, result: MapResult) -> None: ...
 
@@ -209,10 +209,9 @@ def outcome_store(options: EvalOptions):
     """The low level's outcome store: `--store`, else `eval/low_level_episodes.jsonl` in the
     cache (the `eval/outcomes.jsonl` of older versions is left unread)."""
     from wayfinder_jax.base.cachedir import cache_dir
-    from wayfinder_jax.closedloop.evaluate import LowLevelStore
+    from wayfinder_jax.closedloop.evaluate import STORE_FILE, LowLevelStore
 
-    return LowLevelStore(Path(options.store) if options.store else
-                         cache_dir() / "eval" / "low_level_episodes.jsonl")
+    return LowLevelStore(Path(options.store) if options.store else cache_dir() / STORE_FILE)
 
 
 def _fly_low_level(options: EvalOptions, policy, split: LoadedSplit,
@@ -300,7 +299,7 @@ def run_eval(options: EvalOptions, reporter: Reporter | None = None) -> RunResul
     run = _open_run(options)
     if run.log is not None:
         reporter.run_started(run.out, run.label, run.observed, options.wayfinder.ablation,
-                             run.log.episodes_path)
+                             run.log.episodes_file)
     per_map, stop = _fly_maps(run, reporter)
     return _finish_run(run, per_map, stop, t0) if is_writer() else None
 
@@ -438,7 +437,7 @@ def _fly_wayfinder(run: _OpenRun, split: LoadedSplit, low: LowLevelFlight, todo:
     except LoopAborted as err:
         log.append_abandoned(err.abandoned)
         raise LoopAborted(f"{err}\n{len(log.records)} finished episodes are saved in "
-                          f"{log.episodes_path}") from err
+                          f"{log.episodes_file}") from err
     except QueryBudgetReached as err:
         log.append_abandoned(err.abandoned)
         return budget_stop(split.name, err, options, log)
@@ -497,7 +496,7 @@ def budget_stop(name: str, err, options: EvalOptions, log) -> BudgetStop:
             f"from their start")
     if log.appended:
         return (f"{head}; the {len(log.records)} finished episodes are saved in "
-                f"{log.episodes_path}, and the same command resumes the run"), False
+                f"{log.episodes_file}, and the same command resumes the run"), False
     enough = err.in_flight * options.wayfinder.max_queries
     return (f"{head}; no episode finished, so the same command would stop here again: "
             f"--max-queries-total {enough} is sure to finish one ({err.in_flight} episodes "
