@@ -109,7 +109,7 @@ def main() -> int:
     baseline = time.perf_counter() - t0
     base_success = np.concatenate([np.asarray(o.success) for o in outs])[:n].mean()
     print(f"map {args.map} region {grid.region} states {grid.num_states}: {n} episodes, "
-          f"success {res['success_rate']:.3f} (chunked baseline {base_success:.3f})")
+          f"success {res.summary().success.value:.3f} (chunked baseline {base_success:.3f})")
     print(f"refilling slots: {value:.2f} s incl. compile, {warm:.2f} s compiled; sorted "
           f"chunks: {baseline:.2f} s compiled")
     print(json.dumps({"metric": "eval_wall_s", "value": round(value, 3), "unit": "s",

@@ -77,7 +77,7 @@ def run_fused(args) -> dict:
     return {"side": "fused", "train_s": train_s, "env_steps": int(state.env_steps),
             "updates": int(state.learner.step), "episodes": int(state.episodes),
             "level": int(state.level), "buffer_size": config.buffer_size,
-            "test_success": scored["success_rate"], "test_paths": len(records)}
+            "test_success": scored.summary().success.value, "test_paths": len(records)}
 
 
 def run_sb3(args) -> dict:

@@ -168,8 +168,9 @@ def main() -> int:
         for name, records in sets.items():
             res = evaluate_records(policy, env_params, grid, records, map_name=map_name,
                                    split=name, slots=args.slots)
-            success[name].append(res["success_rate"])
-            row.append(f"{name} {100 * res['success_rate']:6.2f}% (n={res['episodes']})")
+            rate = res.summary().success
+            success[name].append(rate.value)
+            row.append(f"{name} {100 * rate.value:6.2f}% (n={rate.n})")
         print(f"{label}: " + "  ".join(row), file=sys.stderr)
 
     rho = spearman(success["val"], success["test"])

@@ -82,8 +82,9 @@ def measure(name: str, seed: int, policies: list, quick: bool) -> dict:
                                             strict=True))))}
 
     def fly(low):
-        res = evaluate_records(low, params, grid, records, map_name=name, split=f"seed{seed}")
-        return res["success_rate"], res["success_rate_ci95"]
+        rate = evaluate_records(low, params, grid, records, map_name=name,
+                                split=f"seed{seed}").summary().success
+        return rate.value, list(rate.ci95)
 
     row["greedy"], row["greedy_ci95"] = fly(GreedyPolicy())
     flown = [fly(policy) for policy in policies]

@@ -57,7 +57,7 @@ def test_the_low_level_records_are_a_plain_host_loop(setup, mini_grid):
     records, env_params, *_ = setup
     policy = load_policy()  # the shipped one: it reaches some goals, unlike the setup's
     flown = evaluate_records(policy, env_params, mini_grid, records, map_name="mini",
-                             split="test", slots=7)["records"]
+                             split="test", slots=7).episodes
     start = mini_grid.states_of(records.start_x, records.start_y, records.start_heading)
     goal = np.stack([records.goal_x, records.goal_y], 1).astype(np.float32)
     limit = np.ceil(8 * records.optimal).astype(np.int32)
@@ -78,13 +78,14 @@ def test_evaluate_buckets_and_reuses_outcomes(setup, mini_grid, tmp_path):
     store = LowLevelStore(tmp_path / "outcomes.jsonl")
     first = evaluate_records(policy, env_params, mini_grid, records, map_name="mini",
                              split="test", store=store)
-    assert first["episodes"] == len(records) == 30 and first["reused"] == 0
-    assert set(first["buckets"]) == {"<=4", "5-13", ">=14"}
-    assert first["buckets"]["<=4"]["episodes"] == 18
-    assert first["buckets"][">=14"]["success_rate"] is None
+    summary = first.summary()
+    assert summary.episodes == len(first.episodes) == len(records) == 30 and first.reused == 0
+    assert set(summary.buckets) == {"<=4", "5-13", ">=14"}
+    assert summary.buckets["<=4"].n == 18
+    assert summary.buckets[">=14"].value is None
     again = evaluate_records(policy, env_params, mini_grid, records, map_name="mini",
                              split="test", store=store)
-    assert again["reused"] == 30 and again["success_rate"] == first["success_rate"]
+    assert again.reused == 30 and again.episodes == first.episodes
 
 
 @pytest.mark.slow
@@ -102,7 +103,8 @@ def test_malformed_stored_outcomes_are_flown_again(setup, mini_grid, tmp_path):
     with pytest.warns(UserWarning, match="3 low-level lines are malformed"):
         again = evaluate_records(policy, env_params, mini_grid, records, map_name="mini",
                                  split="test", store=store)
-    assert again["reused"] == 27 and again["success_rate"] == first["success_rate"]
+    assert again.reused == 27
+    assert [r.success for r in again.episodes] == [r.success for r in first.episodes]
 
 
 @pytest.mark.slow
@@ -172,28 +174,26 @@ def test_store_keys_policy_map_version_region_and_limit(setup, mini_grid, tmp_pa
     kw = dict(map_name="mini", split="test", store=store)
     dqn = evaluate_records(policy, env_params, mini_grid, records, **kw)
     greedy = evaluate_records(GreedyPolicy(), env_params, mini_grid, records, **kw)
-    assert dqn["reused"] == 0 and greedy["reused"] == 0  # greedy and DQN kept apart
+    assert dqn.reused == 0 and greedy.reused == 0  # greedy and DQN kept apart
     lines = [json.loads(x) for x in store.file.read_text().splitlines()][30:]
     assert {x["policy"] for x in lines} == {"greedy-v1"}
-    assert {r.low_level for r in greedy["records"]} == {"greedy"}
-    assert greedy["records"][0].region == [-20, -20, 20, 20]
+    assert {r.low_level for r in greedy.episodes} == {"greedy"}
+    assert greedy.episodes[0].region == [-20, -20, 20, 20]
     assert [x["limit"] for x in lines] == [8 * int(v) for v in records.optimal]
-    assert evaluate_records(GreedyPolicy(), env_params, mini_grid, records, **kw)[
-        "reused"] == 30
+    assert evaluate_records(GreedyPolicy(), env_params, mini_grid, records, **kw).reused == 30
     # the same map name under another content hash: flown again, with one warning
     edited = dataclasses.replace(mini_grid, map_sha256="ab" * 32)
     with pytest.warns(UserWarning) as caught:
         again = evaluate_records(GreedyPolicy(), env_params, edited, records, **kw)
-    assert again["reused"] == 0 and len(caught) == 1
+    assert again.reused == 0 and len(caught) == 1
     text = str(caught[0].message)
     assert mini_grid.map_sha256[:12] in text and "abababababab" in text
-    assert evaluate_records(GreedyPolicy(), env_params, mini_grid, records, **kw)[
-        "reused"] == 30
+    assert evaluate_records(GreedyPolicy(), env_params, mini_grid, records, **kw).reused == 30
     # another step-limit multiplier is another key (no stale outcomes under it: no warning)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert evaluate_records(GreedyPolicy(), env_params, mini_grid, records,
-                                multiplier=4.0, **kw)["reused"] == 0
+                                multiplier=4.0, **kw).reused == 0
 
 
 def test_outcomes_flown_on_another_build_of_the_cache_are_not_reused(setup, mini_grid,
@@ -210,10 +210,9 @@ def test_outcomes_flown_on_another_build_of_the_cache_are_not_reused(setup, mini
     assert set(cache()) == {mini_grid.build_stamp}
     rebuilt = dataclasses.replace(mini_grid, build_stamp="0123456789abcdef")
     again = evaluate_records(GreedyPolicy(), env_params, rebuilt, records, **kw)
-    assert again["reused"] == 0
+    assert again.reused == 0
     assert cache()[30:] == ["0123456789abcdef"] * 30
-    assert evaluate_records(GreedyPolicy(), env_params, mini_grid, records, **kw)[
-        "reused"] == 30
+    assert evaluate_records(GreedyPolicy(), env_params, mini_grid, records, **kw).reused == 30
 
 
 def test_a_store_of_the_older_format_is_refused_naming_it(setup, mini_grid, tmp_path):
@@ -234,22 +233,30 @@ def test_a_store_of_the_older_format_is_refused_naming_it(setup, mini_grid, tmp_
 def test_summary_intervals_are_goal_clustered_with_wilson_beside():
     """Six paths on two goals, each goal all-or-nothing (3 of 3, 0 of 3): the episodes of a
     goal move together, so the clustered interval is wider than Wilson's over six
-    independent episodes; per bucket the same rule."""
-    from wayfinder_jax.base.intervals import ci95, clustered_ci95
-    from wayfinder_jax.closedloop.evaluate import summarize
+    independent episodes; per bucket the same rule (`LowLevelFlight.summary`)."""
+    from wayfinder_jax.base.intervals import clustered_wilson, wilson
+    from wayfinder_jax.closedloop.evaluate import LowLevelFlight
+    from wayfinder_jax.closedloop.records import EpisodeRecord
 
     success = [True, True, True, False, False, False]
     goals = [[5, 5]] * 3 + [[9, 9]] * 3
-    s = summarize(success, [3, 3, 6, 3, 6, 6], goals)
-    assert s["episodes"] == 6 and s["success_rate"] == 0.5
-    assert s["success_rate_ci95"] == clustered_ci95([1, 1, 1, 0, 0, 0], goals)
-    assert s["success_rate_ci95_wilson"] == ci95(3, 6)
-    lo, hi = s["success_rate_ci95"]
-    wlo, whi = s["success_rate_ci95_wilson"]
+    optimal = [3, 3, 6, 3, 6, 6]
+    episodes = [EpisodeRecord(map="mini", index=i, path=f"{i},0,0->{g[0]},{g[1]}",
+                              start=[i, 0, 0], goal=g, optimal=o, success=s, steps=o,
+                              final_distance=0.0, trajectory=[], events=[], queries=[],
+                              waypoints=[], low_level_success=s, low_level_steps=o,
+                              backend="none", model=None, observed="none", ablation="none",
+                              multiplier=8.0, image_size=0, region=[0, 0, 9, 9])
+                for i, (s, g, o) in enumerate(zip(success, goals, optimal, strict=True))]
+    summary = LowLevelFlight(episodes, 0, 0.0).summary()
+    rate = summary.success
+    assert (summary.episodes, rate.n, rate.count, rate.value) == (6, 6, 3, 0.5)
+    assert rate.ci95 == clustered_wilson([1, 1, 1, 0, 0, 0], [0, 0, 0, 1, 1, 1])
+    assert rate.wilson_ci95 == wilson(3, 6)
+    (lo, hi), (wlo, whi) = rate.ci95, rate.wilson_ci95
     assert lo < wlo and hi > whi
-    short = s["buckets"]["<=4"]  # paths 0, 1 (goal 5,5, won) and 3 (goal 9,9, lost)
-    assert (short["episodes"], short["success_rate"]) == (3, 2 / 3)
-    assert short["success_rate_ci95"] == clustered_ci95([1, 1, 0], [[5, 5], [5, 5], [9, 9]])
-    assert s["buckets"][">=14"] == {"episodes": 0, "success_rate": None,
-                                    "success_rate_ci95": None,
-                                    "success_rate_ci95_wilson": None}
+    short = summary.buckets["<=4"]  # paths 0, 1 (goal 5,5, won) and 3 (goal 9,9, lost)
+    assert (short.n, short.value) == (3, 2 / 3)
+    assert short.ci95 == clustered_wilson([1, 1, 0], [0, 0, 1])
+    empty = summary.buckets[">=14"]
+    assert (empty.n, empty.value, empty.ci95, empty.wilson_ci95) == (0, None, None, None)

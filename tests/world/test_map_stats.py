@@ -189,7 +189,8 @@ def test_against_brute_force_on_a_random_map():
 @pytest.mark.slow
 def test_greedy_figures_on_mini_without_a_depth_cache(mini_grid, tmp_path, monkeypatch):
     from wayfinder_jax.agent.greedy import GreedyPolicy
-    from wayfinder_jax.closedloop.evaluate import fly_episodes, summarize
+    from wayfinder_jax.base.intervals import clustered_wilson
+    from wayfinder_jax.closedloop.evaluate import fly_episodes
     from wayfinder_jax.envs.env import WayFinderEnv
 
     records = make_paths("mini", "all", 3, levels=range(2, 7), show_progress=False)
@@ -204,12 +205,15 @@ def test_greedy_figures_on_mini_without_a_depth_cache(mini_grid, tmp_path, monke
         records.start_x, records.start_y, records.start_heading)),
         jnp.asarray(np.stack([records.goal_x, records.goal_y], 1), jnp.float32),
         jnp.asarray(limit), slots=15)
-    want = summarize(np.asarray(out.success), records.optimal,
-                     np.stack([records.goal_x, records.goal_y], 1))
-    assert s["greedy"]["buckets"] == want["buckets"]
-    assert s["greedy"]["success_rate"] == want["success_rate"]
-    assert want["buckets"]["<=4"]["episodes"] == 9 and want["buckets"]["5-13"]["episodes"] == 6
-    assert 0 < want["success_rate"] < 1  # the paths tell successes from failures apart
+    success = np.asarray(out.success)
+    goals = [f"{x},{y}" for x, y in zip(records.goal_x, records.goal_y, strict=True)]
+    assert s["greedy"]["success_rate"] == success.mean()
+    assert s["greedy"]["success_rate_ci95"] == pytest.approx(clustered_wilson(success, goals))
+    buckets = s["greedy"]["buckets"]
+    assert buckets["<=4"]["episodes"] == 9 and buckets["5-13"]["episodes"] == 6
+    short = records.optimal <= 4
+    assert buckets["<=4"]["success_rate"] == success[short].mean()
+    assert 0 < success.mean() < 1  # the paths tell successes from failures apart
     assert s["paths"] == 15 and s["route_over_manhattan"]["p50"] >= 1.0
     assert transition_grid("mini").depth.shape == (mini_grid.num_states, 0, 0)
     # mini has no committed test set: no path figures by default

@@ -1,8 +1,9 @@
 """The low level's evaluation: the closed loop with the trigger off, and its outcome store.
 
-    result = evaluate_records(policy, env_params, grid, records, map_name="mini", split="test",
+    flight = evaluate_records(policy, env_params, grid, records, map_name="mini", split="test",
                               store=LowLevelStore(store_file))
-    result["records"]                  # one EpisodeRecord per path (queries empty)
+    flight.episodes                    # one EpisodeRecord per path (queries empty)
+    flight.summary().success           # a metrics.Rate: value, goal-clustered ci95
 
 Every evaluation flies one device loop (`closedloop.rollout`); the low level alone is that
 loop with the trigger off (`rollout.fly_low_level`, a static switch: the compiled program
@@ -42,7 +43,7 @@ from wayfinder_jax.base.distributed import (
     is_writer,
     process_block,
 )
-from wayfinder_jax.base.intervals import ci95, clustered_ci95
+from wayfinder_jax.closedloop.metrics import MapSummary, summarize_low_level
 from wayfinder_jax.closedloop.records import EpisodeRecord
 from wayfinder_jax.closedloop.rollout import (
     EVENT_TRIGGER,
@@ -54,7 +55,7 @@ from wayfinder_jax.closedloop.rollout import (
 from wayfinder_jax.envs.env import EnvParams
 from wayfinder_jax.envs.episode_pool import pad_episodes, padded_count
 from wayfinder_jax.paths.pathset import step_limit
-from wayfinder_jax.paths.records import BUCKETS, PathRecords
+from wayfinder_jax.paths.records import PathRecords
 from wayfinder_jax.world.grid import poses_of_states
 
 STORE_FORMAT = 2
@@ -71,34 +72,21 @@ STORE_FILE = "eval/low_level_episodes.jsonl"
 """The default outcome store, under the user cache directory (`--store` names another)."""
 
 
-def summarize(success, optimal, goals) -> dict:
-    """Success rate per bucket (<= 4, 5-13, >= 14) and overall of episodes with outcomes
-    `success` `(P,)`, optimal counts `optimal` `(P,)` and goal cells `goals` `(P, 2)`, each
-    rate with its goal-clustered 95% interval (`success_rate_ci95`, [lo, hi]; paths sharing
-    a goal are one cluster, `intervals.clustered_wilson`) and Wilson's per-episode one
-    (`success_rate_ci95_wilson`); intervals None without episodes."""
-    success = np.asarray(success, bool).reshape(-1)
-    optimal = np.asarray(optimal, np.int64).reshape(-1)
-    goals = np.asarray(goals, np.int64).reshape(len(success), 2)
-    result = {**_rate(success, goals), "buckets": {}}
-    if not len(success):
-        result["success_rate"] = float("nan")
-    placed = np.zeros(len(success), bool)
-    for name, lo, hi in BUCKETS:
-        inside = (optimal >= lo) & (optimal <= hi)
-        placed |= inside
-        result["buckets"][name] = _rate(success[inside], goals[inside])
-    if not placed.all():
-        raise ValueError(f"optimal count {int(optimal[~placed][0])} is in no bucket")
-    return result
+@dataclass(frozen=True)
+class LowLevelFlight:
+    """The low level alone on one path set (`evaluate_records`): `episodes`, one low-level
+    `EpisodeRecord` per path in the set's order (queries empty); `reused`: how many of them
+    the outcome store already held; `wall_s`: its time."""
 
+    episodes: list[EpisodeRecord]
+    reused: int
+    wall_s: float
 
-def _rate(success: np.ndarray, goals: np.ndarray) -> dict:
-    """`episodes`, `success_rate` (None without episodes) and both intervals."""
-    n, wins = len(success), int(success.sum())
-    return {"episodes": n, "success_rate": wins / n if n else None,
-            "success_rate_ci95": clustered_ci95(success.astype(float), goals),
-            "success_rate_ci95_wilson": ci95(wins, n)}
+    def summary(self) -> MapSummary:
+        """Its `metrics.MapSummary`: success overall and per bucket, goal-clustered intervals."""
+        return summarize_low_level([r.path for r in self.episodes],
+                                   [r.success for r in self.episodes],
+                                   [r.optimal for r in self.episodes])
 
 
 def path_key(records: PathRecords, i: int) -> str:
@@ -285,12 +273,12 @@ def spread_over_processes(todo: list[int],
 
 def evaluate_records(policy: LowLevel, env_params: EnvParams, grid, records: PathRecords, *,
                      map_name: str, split: str, store: LowLevelStore | None = None,
-                     slots: int = EVAL_SLOTS, multiplier: float = EVAL_MULTIPLIER) -> dict:
+                     slots: int = EVAL_SLOTS,
+                     multiplier: float = EVAL_MULTIPLIER) -> LowLevelFlight:
     """Evaluate the low level `policy` on every path of `records`, reusing stored episodes.
 
     `grid` is the `Grid` whose arrays `env_params` holds (its `map_sha256`, `region`, preset
-    and `build_stamp` key the store). Returns `summarize(...)` plus `wall_s`, `reused` and
-    `records`: one low-level `EpisodeRecord` per path, in `records` order.
+    and `build_stamp` key the store). Returns a `LowLevelFlight` (`.summary()`: the rates).
     """
     t0 = time.perf_counter()
     known = store.load() if store is not None else {}
@@ -312,12 +300,8 @@ def evaluate_records(policy: LowLevel, env_params: EnvParams, grid, records: Pat
             policy, env_params, grid, maker, np.asarray(part, np.int64), slots)), strict=True))
         if store is not None and is_writer():
             store.append([(fields[i], r) for i, r in flown.items() if keys[i] not in known])
-    result_records = [flown.get(i) or known[k] for i, k in enumerate(keys)]
-    result = summarize([r.success for r in result_records],
-                       [r.optimal for r in result_records], [r.goal for r in result_records])
-    result.update(wall_s=time.perf_counter() - t0, reused=len(keys) - len(todo),
-                  records=result_records)
-    return result
+    return LowLevelFlight([flown.get(i) or known[k] for i, k in enumerate(keys)],
+                          len(keys) - len(todo), time.perf_counter() - t0)
 
 
 def fly_episodes(policy: LowLevel, env_params: EnvParams, start, goal, limit,

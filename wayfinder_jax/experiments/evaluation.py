@@ -34,7 +34,7 @@ from wayfinder_jax.experiments.eval_options import EvalOptions
 
 if TYPE_CHECKING:
     from wayfinder_jax.closedloop.eval_dir import RunLog
-    from wayfinder_jax.closedloop.evaluate import LowLevelStore
+    from wayfinder_jax.closedloop.evaluate import LowLevelFlight, LowLevelStore
     from wayfinder_jax.closedloop.metrics import MapSummary, Pooled, RunSummary
     from wayfinder_jax.closedloop.records import EpisodeRecord
 
@@ -52,25 +52,6 @@ class LoadedSplit:
     @property
     def name(self) -> str:
         return self.world.name
-
-
-@dataclass(frozen=True)
-class LowLevelFlight:
-    """The low level alone on one map's path set (`closedloop.evaluate.evaluate_records`):
-    `episodes`, one low-level `EpisodeRecord` per path in the path set's order (queries
-    empty); `reused`: how many of them the outcome store already held; `wall_s`: its time."""
-
-    episodes: list[EpisodeRecord]
-    reused: int
-    wall_s: float
-
-    def summary(self) -> MapSummary:
-        """Its `metrics.MapSummary`: success overall and per bucket, goal-clustered intervals."""
-        from wayfinder_jax.closedloop.metrics import summarize_low_level
-
-        return summarize_low_level([r.path for r in self.episodes],
-                                   [r.success for r in self.episodes],
-                                   [r.optimal for r in self.episodes])
 
 
 @dataclass(frozen=True)
@@ -220,10 +201,9 @@ def _fly_low_level(options: EvalOptions, policy, split: LoadedSplit,
     `store`."""
     from wayfinder_jax.closedloop.evaluate import evaluate_records
 
-    flown = evaluate_records(policy, split.env_params, split.grid, split.path_records,
-                             map_name=split.name, split=options.split, store=store,
-                             slots=options.wayfinder.slots)
-    return LowLevelFlight(flown["records"], flown["reused"], flown["wall_s"])
+    return evaluate_records(policy, split.env_params, split.grid, split.path_records,
+                            map_name=split.name, split=options.split, store=store,
+                            slots=options.wayfinder.slots)
 
 
 def run_low_level(options: EvalOptions, reporter: Reporter | None = None) -> LowLevelResult:

@@ -58,14 +58,25 @@ def path_stats(world: Map, paths: PathRecords) -> dict:
     start = np.stack([paths.start_x - ox, paths.start_y - oy], 1)
     goal = np.stack([paths.goal_x - ox, paths.goal_y - oy], 1)
     route = route_over_manhattan(grid.cell_index >= 0, start, goal)
-    res = evaluate_records(GreedyPolicy(), WayFinderEnv.make_params(grid, pathset), grid, paths,
-                           map_name=world.name, split=str(paths.meta.get("split", "?")),
-                           multiplier=EVAL_MULTIPLIER)
-    return {"paths": len(paths), "route_over_manhattan": route,
-            "greedy": {"success_rate": res["success_rate"],
-                       "success_rate_ci95": res["success_rate_ci95"],
-                       "success_rate_ci95_wilson": res["success_rate_ci95_wilson"],
-                       "episodes": res["episodes"], "buckets": res["buckets"]}}
+    summary = evaluate_records(GreedyPolicy(), WayFinderEnv.make_params(grid, pathset), grid,
+                               paths, map_name=world.name,
+                               split=str(paths.meta.get("split", "?")),
+                               multiplier=EVAL_MULTIPLIER).summary()
+    overall = _rate_json(summary.success)
+    greedy = {**{k: overall[k] for k in ("success_rate", "success_rate_ci95",
+                                          "success_rate_ci95_wilson", "episodes")},
+              "buckets": {name: _rate_json(rate) for name, rate in summary.buckets.items()}}
+    return {"paths": len(paths), "route_over_manhattan": route, "greedy": greedy}
+
+
+def _rate_json(rate) -> dict:
+    """A `metrics.Rate` as the stats' JSON: success_rate (None without episodes), its
+    goal-clustered and Wilson intervals, episodes."""
+    def pair(interval):
+        return None if interval is None else [float(v) for v in interval]
+
+    return {"episodes": rate.n, "success_rate": rate.value, "success_rate_ci95": pair(rate.ci95),
+            "success_rate_ci95_wilson": pair(rate.wilson_ci95)}
 
 
 def map_stats(world: Map | str, paths: PathRecords | None = None) -> dict:
