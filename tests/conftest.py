@@ -1,6 +1,13 @@
 """Shared fixtures: a private cache directory, the `mini` grid cache built once, a small map
 file; and the loopback model server (tests/highlevel/fake_llm_server.py) on the import path
-of every area's tests."""
+of every area's tests.
+
+The whole session keeps XLA's compiled programs in the private cache, as the `wayfinder`
+command does (`use_compilation_cache`): a program met again under other argument shapes
+that it does not read (a closed loop over another path set, the same pool of slots) is
+loaded, not compiled again, whichever test compiled it first. Nothing else changes: a
+cached program is the one the compiler builds.
+"""
 
 from __future__ import annotations
 
@@ -19,6 +26,10 @@ os.environ.setdefault("WAYFINDER_CACHE", tempfile.mkdtemp(prefix="wayfinder-test
 # Helper modules sit beside the tests that use them (pytest puts a test file's folder on the
 # path); `fake_llm_server` is the one that tests of several areas import.
 sys.path.insert(0, str(Path(__file__).resolve().parent / "highlevel"))
+
+from wayfinder_jax.base.cachedir import use_compilation_cache  # noqa: E402  (after the cache dir)
+
+use_compilation_cache()
 
 
 @pytest.fixture(scope="session")

@@ -1,22 +1,9 @@
-"""Shared fixtures: a private cache dir for the session and small `mini` configurations."""
+"""Small `mini` training configurations (the `mini` grid cache is tests/conftest.py's, one
+for the whole suite)."""
 
 from __future__ import annotations
 
 import pytest
-
-
-@pytest.fixture(scope="session", autouse=True)
-def agent_cache_dir(tmp_path_factory):
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("WAYFINDER_CACHE", str(tmp_path_factory.mktemp("wf-cache")))
-        yield
-
-
-@pytest.fixture(scope="session")
-def mini_grid(agent_cache_dir):
-    from wayfinder_jax.world.grid import load_grid
-
-    return load_grid("mini", "cpu", show_progress=False)
 
 
 @pytest.fixture(scope="session")

@@ -114,6 +114,7 @@ def test_every_level_draws_from_both_layouts(layout_run):
         assert drawn.min() > 100, (level, drawn)  # about half each
 
 
+@pytest.mark.slow  # trains and resumes on the stacked layouts: a training chunk of its own
 def test_states_never_cross_layouts_and_a_resume_is_bit_identical(layout_run, tmp_path):
     whole = layout_run([0], show_progress=False)[0]
     stack, state = layout_run.layouts, whole.state

@@ -63,6 +63,7 @@ def test_the_config_refuses_a_negative_shift():
         TrainConfig(map="mini", shift_pixels=-1)
 
 
+@pytest.mark.slow  # compiles the replay sampler on mini; the shift itself stays quick above
 def test_the_sampler_shifts_depth_only_each_observation_by_its_own_key(mini_grid):
     from wayfinder_jax import WayFinderEnv, make_paths
     from wayfinder_jax.agent.replay import Transition, replay_add, replay_init, sample_batch

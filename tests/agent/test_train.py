@@ -504,6 +504,7 @@ def test_overwrite_replaces_only_a_training_run(tmp_path, capsys, files):
     assert {p.name: p.read_text() for p in tmp_path.iterdir()} == files
 
 
+@pytest.mark.slow  # trains on the whole map: a training chunk of its own
 def test_the_kept_checkpoint_is_chosen_on_the_selection_set(small_config, mini_grid, tmp_path,
                                                              monkeypatch):
     """issue 38: with `selection_split` the kept parameters are those of the best accuracy on

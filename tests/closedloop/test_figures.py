@@ -57,15 +57,15 @@ def _as_logged(results: list[EpisodeRecord]) -> list[EpisodeRecord]:
 @pytest.fixture(scope="module")
 def runs(mini_grid):
     """Records of 40 mini paths: released retry with the planner, and re-ask with
-    `RejectEveryOther` (rejected waypoints in the attempted list)."""
+    `RejectEveryOther` (rejected waypoints in the attempted list). The default slots, so
+    the device loop is the one a `wayfinder eval` of up to 64 paths compiles."""
     records = make_paths("mini", "all", 8, levels=range(2, 7), show_progress=False)
     params = WayFinderEnv.make_params(mini_grid, records.to_pathset(mini_grid))
     policy = load_policy()
     plain = run_wayfinder(policy, params, mini_grid, records, PlannerClient(),
-                          WayFinderConfig(slots=8), Flight(show_progress=False))
+                          WayFinderConfig(), Flight(show_progress=False))
     reask = run_wayfinder(policy, params, mini_grid, records, RejectEveryOther(),
-                          WayFinderConfig(slots=8, retry="reask"),
-                          Flight(show_progress=False))
+                          WayFinderConfig(retry="reask"), Flight(show_progress=False))
     return {"plain": _as_logged(plain), "reask": _as_logged(reask)}
 
 

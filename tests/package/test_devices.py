@@ -154,6 +154,7 @@ def _result(process, timeout=TIMEOUT_S) -> dict:
     return json.loads(out.strip().splitlines()[-1])
 
 
+@pytest.mark.slow  # three fresh processes, each importing JAX and compiling a rollout
 def test_two_localhost_processes_step_the_envs_of_one_process_on_two_devices(mini_grid):
     coordinator = f"127.0.0.1:{_free_port()}"
     workers = [_run_rollout(coordinator, 2, i, 1) for i in range(2)]

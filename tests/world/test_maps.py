@@ -62,7 +62,8 @@ def test_generation_is_deterministic():
     assert _arrays_equal(c, d)
 
 
-@pytest.mark.parametrize("name", [n for n in NAMES if n != "mini"])
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n == "city" else n
+                                  for n in NAMES if n != "mini"])  # city: the largest to generate
 def test_seed_changes_the_map_and_committed_file_matches(maps, name):
     """A fresh generation reproduces the committed map; another seed gives another map."""
     seed = REFERENCE_SPECS[name]["seed"]

@@ -50,8 +50,9 @@ def test_step_bands_hand_derived():
     assert step_bands(np.array([-1, 4, -1]), 10) == ((0, 5, 1, 2),)  # rows 0, 2 meet nothing
 
 
-@pytest.mark.parametrize("name, preset, share", [("neighborhood", "cpu", 0.37),
-                                                 ("city", "paper", 0.62)])
+@pytest.mark.parametrize("name, preset, share", [
+    ("neighborhood", "cpu", 0.37),
+    pytest.param("city", "paper", 0.62, marks=pytest.mark.slow)])  # city: the largest scene
 def test_step_bands_render_what_the_full_march_does(name, preset, share):
     """Marching only the rows that can still meet something changes no pixel (city's tower
     keeps its upward rows marching further than neighborhood's roofs)."""
