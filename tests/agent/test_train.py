@@ -325,7 +325,7 @@ def test_train_help_lists_every_field_with_its_default(capsys):
 @pytest.mark.parametrize("options", [
     {"n_step": 3, "final_learning_rate": 1e-5},
     {"goal_frame": "body", "mirror_prob": 0.5}])
-def test_training_options_run_deterministically(small_config, mini_grid, options):
+def test_training_options_run_deterministically(small_config, small_run, mini_grid, options):
     """n-step returns with a decaying step size; body-frame vector features with mirrored
     transitions (the shipped profile's options)."""
     config = TrainConfig(**{**small_config.to_json(), "region": None,
@@ -334,8 +334,7 @@ def test_training_options_run_deterministically(small_config, mini_grid, options
     first = run([0], max_chunks=2, show_progress=False)[0].state
     again = run([0], max_chunks=2, show_progress=False)[0].state
     assert int(first.learner.step) > 0 and leaves_equal(first, again)
-    plain = TrainingRun(small_config, grid=mini_grid)([0], max_chunks=2,
-                                                      show_progress=False)[0].state
+    plain = small_run([0], max_chunks=2, show_progress=False)[0].state
     assert not leaves_equal(first.learner.params, plain.learner.params)
     with pytest.raises(ValueError, match="n_step"):
         TrainConfig(map="mini", n_step=0)

@@ -116,12 +116,12 @@ def test_the_low_level_program_holds_no_trigger_work(mini_grid):
 def test_garbage_answers_change_nothing_but_are_recorded(setup):
     low = setup[5]
     client = FunctionClient(lambda p, c: "I would go north-east, around the fence.")
-    results = run(setup, client, max_queries=3)
+    results = run(setup, client, max_queries=4)  # the re-ask test's loop: one compile
     assert [r.steps for r in results] == [r.steps for r in low]
     queries = [q for r in results for q in r.queries]
     assert queries and client.calls == len(queries)
     assert {q.decision for q in queries} == {"parse_error"}
-    assert max(len(r.queries) for r in results) == 3  # the cap
+    assert max(len(r.queries) for r in results) == 4  # the cap
     for r in results:  # released: the trigger fires again on the next step, still stalled
         steps = [q.step for q in r.queries]
         assert steps == sorted(steps) and len(set(steps)) == len(steps)
@@ -166,7 +166,10 @@ def test_planner_run_rules(setup, planner_run):
 
 @pytest.mark.slow
 def test_results_do_not_depend_on_slot_count(setup, planner_run):
-    assert fingerprint(run(setup, PlannerClient(), slots=5)) == fingerprint(planner_run)
+    """16 slots refilled as episodes end, against the default slots (every episode in one
+    round: the device loop `wayfinder eval` compiles, so no compile of its own)."""
+    assert fingerprint(run(setup, PlannerClient(), slots=WayFinderConfig().slots)) == \
+        fingerprint(planner_run)
 
 
 @pytest.mark.slow
