@@ -135,6 +135,7 @@ def test_states_never_cross_layouts_and_a_resume_is_bit_identical(layout_run, tm
     assert leaves_equal(resumed.best_params, whole.best_params)
 
 
+@pytest.mark.slow  # validates on the stacked layouts: a compiled flight of its own
 def test_validation_pools_the_held_out_layout(layout_run, two_layouts):
     params = layout_run.init(0).learner.params
     val = layout_run.validate(params)
