@@ -114,6 +114,7 @@ def test_every_level_draws_from_both_layouts(layout_run):
         assert drawn.min() > 100, (level, drawn)  # about half each
 
 
+@pytest.mark.slow  # trains and resumes on the stacked layouts: a training chunk of its own
 def test_states_never_cross_layouts_and_a_resume_is_bit_identical(layout_run, tmp_path):
     whole = layout_run([0], show_progress=False)[0]
     stack, state = layout_run.layouts, whole.state
@@ -134,6 +135,7 @@ def test_states_never_cross_layouts_and_a_resume_is_bit_identical(layout_run, tm
     assert leaves_equal(resumed.best_params, whole.best_params)
 
 
+@pytest.mark.slow  # validates on the stacked layouts: a compiled flight of its own
 def test_validation_pools_the_held_out_layout(layout_run, two_layouts):
     params = layout_run.init(0).learner.params
     val = layout_run.validate(params)
