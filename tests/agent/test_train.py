@@ -535,6 +535,7 @@ def test_the_kept_checkpoint_is_chosen_on_the_selection_set(small_config, mini_g
                                    "region": (-10, -10, 10, 10)}))
 
 
+@pytest.mark.slow  # its own compiled chunk (the config differs)
 def test_the_polyak_average_takes_one_decay_step_per_update(small_config, mini_grid):
     """`average_decay` (issue 38's C4): one chunk of one iteration makes one update, after
     which the average is `d * p0 + (1 - d) * p1` (p0 the initial, p1 the updated online
