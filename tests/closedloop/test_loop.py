@@ -47,7 +47,7 @@ def setup(mini_map, mini_grid):
     policy = load_policy()
     params = WayFinderEnv.make_params(mini_grid, records.to_pathset(mini_grid))
     low = evaluate_records(policy, params, mini_grid, records, map_name="mini", split="all")
-    return mini_map, mini_grid, records, policy, params, low["records"]
+    return mini_map, mini_grid, records, policy, params, low.episodes
 
 
 def run(setup, client, **config):

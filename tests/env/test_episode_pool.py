@@ -74,6 +74,6 @@ def test_nearby_counts_share_one_program_and_keep_their_outcomes(mini_grid):
     evaluate_records(GreedyPolicy(), params, mini_grid, records.take(np.arange(5)),
                      map_name="mini", split="x")
     assert advance._cache_size() == before  # 5 episodes: the program of 7, 13 and 20
-    alone = [r.success for r in runs[1]["records"]]
-    assert [r.success for r in runs[0]["records"]] == alone[:7]
-    assert [r.success for r in runs[2]["records"]] == alone[:13]
+    alone = [r.success for r in runs[1].episodes]
+    assert [r.success for r in runs[0].episodes] == alone[:7]
+    assert [r.success for r in runs[2].episodes] == alone[:13]
