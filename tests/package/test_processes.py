@@ -24,7 +24,7 @@ TINY = {"max_level": 6, "train_paths_per_level": 8, "val_paths_per_level": 3, "n
         "chunk_iterations": 8, "total_timesteps": 3200, "buffer_size": 256,
         "learning_starts": 20, "target_update_interval": 64, "burn_in_episodes": 4,
         "episodes_per_level": 4, "eval_interval_episodes": 6, "batch_size": 8}
-"""A training of 100 chunks of a few milliseconds on `mini` (the agent tests' `small_config`,
+"""A training of 25 chunks of a few milliseconds on `mini` (the agent tests' `small_config`,
 longer)."""
 
 TIMEOUT_S = 150  # a bound, not a speed target: about 20 s a process on quiet cores
