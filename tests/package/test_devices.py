@@ -6,12 +6,12 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
 import textwrap
 
 import pytest
+from localhost_processes import coordinator_address, finished_output
 
 from wayfinder_jax.base.distributed import ProcessSettings, initialize, process_block
 
@@ -127,36 +127,18 @@ ROLLOUT = textwrap.dedent("""
 """)
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-# A bound, not a speed target: about 10 s a process on quiet cores, 30 s with both loaded.
-TIMEOUT_S = 150
-
-
 def _run_rollout(*argv):
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
     return subprocess.Popen([sys.executable, "-c", ROLLOUT, *map(str, argv)], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def _result(process, timeout=TIMEOUT_S) -> dict:
-    try:
-        out, err = process.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        process.kill()
-        out, err = process.communicate()
-        pytest.fail(f"a rollout process ran past {timeout} s:\n{err[-2000:]}")
-    assert process.returncode == 0, err[-3000:]
-    return json.loads(out.strip().splitlines()[-1])
+def _result(process) -> dict:
+    return json.loads(finished_output(process, "a rollout process").strip().splitlines()[-1])
 
 
-@pytest.mark.slow  # three fresh processes, each importing JAX and compiling a rollout
 def test_two_localhost_processes_step_the_envs_of_one_process_on_two_devices(mini_grid):
-    coordinator = f"127.0.0.1:{_free_port()}"
+    coordinator = coordinator_address()
     workers = [_run_rollout(coordinator, 2, i, 1) for i in range(2)]
     reference = _result(_run_rollout("-", 1, 0, 2))
     results = [_result(w) for w in workers]

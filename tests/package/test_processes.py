@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
 import time
 
 import pytest
 from flax.serialization import msgpack_restore
+from localhost_processes import TIMEOUT_S, coordinator_address, finished_output
 
 from wayfinder_jax.experiments.eval_options import EvalOptions
 from wayfinder_jax.experiments.evaluation import run_eval
@@ -27,14 +27,7 @@ TINY = {"max_level": 6, "train_paths_per_level": 8, "val_paths_per_level": 3, "n
 """A training of 25 chunks of a few milliseconds on `mini` (the agent tests' `small_config`,
 longer)."""
 
-TIMEOUT_S = 150  # a bound, not a speed target: about 20 s a process on quiet cores
 TIMED = ("wall_s", "steps_per_s", "elapsed_s")
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _train_process(out, coordinator: str, index: int) -> subprocess.Popen:
@@ -71,17 +64,6 @@ def _records(path) -> dict[str, dict]:
     return by_key
 
 
-def _finish(process: subprocess.Popen) -> str:
-    try:
-        out, err = process.communicate(timeout=TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        process.kill()
-        out, err = process.communicate()
-        pytest.fail(f"a training process ran past {TIMEOUT_S} s:\n{err[-2000:]}")
-    assert process.returncode == 0, err[-3000:]
-    return out
-
-
 def _metrics(run_dir) -> list[dict]:
     lines = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     return [{k: v for k, v in line.items() if k not in TIMED} for line in lines]
@@ -93,7 +75,7 @@ def test_two_processes_train_the_seeds_of_one_and_a_kill_resumes(mini_grid, tmp_
     1 seed 2; process 1 is killed after its first checkpoint, which stops process 0 too (jax's
     heartbeat); `--resume` in one process then finishes all three, each equal to the seed
     trained in one process without a stop, no chunk written twice."""
-    coordinator = f"127.0.0.1:{_free_port()}"
+    coordinator = coordinator_address()
     workers = [_train_process(tmp_path / "two", coordinator, i) for i in range(2)]
     seed2 = tmp_path / "two" / "seed2"
     deadline = time.monotonic() + TIMEOUT_S
@@ -127,13 +109,13 @@ def test_two_processes_evaluate_as_one_and_only_process_0_writes(mini_grid, tmp_
 
     paths = tmp_path / "mini_paths.npz"
     make_paths("mini", "all", 3, levels=(2, 3, 4), seed=5, show_progress=False).save(paths)
-    coordinator = f"127.0.0.1:{_free_port()}"
+    coordinator = coordinator_address()
     workers = [_eval_process(paths, tmp_path / out, tmp_path / f"store{i}.jsonl", coordinator, i)
                for i, out in enumerate(("two", "never"))]
     one = run_eval(EvalOptions(maps=("mini",), split="all", paths=str(paths),
                                high_level="planner", out=str(tmp_path / "one"),
                                store=str(tmp_path / "store.jsonl"), quiet=True, no_report=True))
-    printed = [_finish(w) for w in workers]
+    printed = [finished_output(w, "an eval process") for w in workers]
     assert "process 0 writes the run directory" in printed[1]
     assert not (tmp_path / "never").exists() and not (tmp_path / "store1.jsonl").exists()
     two = tmp_path / "two"
