@@ -2,7 +2,7 @@
 
     PYTHONPATH=. python bench/train.py [--quick] [--map mini] [--profile cpu-hour|released]
                                        [--region X0 Y0 X1 Y1] [--set FIELD=VALUE ...]
-                                       [--vmap-seeds N]
+                                       [--vmap-seeds N | --devices N]
 
 value: env steps per second of `TrainingRun.chunk` (a `lax.scan` of `chunk_iterations`
 iterations, each = `train_freq` vectorized env steps + `gradient_steps` updates), timed
@@ -13,7 +13,12 @@ run. ratio = value / baseline.
 With `--vmap-seeds N`: value = env steps/s of all N seeds together through
 `jax.vmap(make_train(config).chunk)`; baseline = the runner's way, the N seeds in turn
 through the one compiled single-seed chunk (bit-identical to separate runs); it also
-reports the largest parameter difference between the two. Ends with one JSON line.
+reports the largest parameter difference between the two.
+
+With `--devices N`: value = env steps/s of one seed split over N CPU devices
+(`data_devices=N`: each device its share of the envs, the buffer and the batch, the
+gradients averaged); baseline = the same config on one device, same run. Ends with one
+JSON line.
 """
 
 from __future__ import annotations
@@ -80,6 +85,17 @@ def vmap_versus_in_turn(run: TrainingRun, n_seeds: int, chunks: int) -> dict:
     return {"vmap": v_rate, "in_turn": t_rate, "max_param_diff": diff}
 
 
+def one_versus_several_devices(config: TrainConfig, devices: int, seconds: float) -> dict:
+    """Env steps/s of `config` on one device and split over `devices` (the fused chunk,
+    each timed after its compiling chunk), with their compile seconds."""
+    one = TrainingRun(dataclasses.replace(config, data_devices=1))
+    several = TrainingRun(dataclasses.replace(config, data_devices=devices), grid=one.grid)
+    rate_one, _, compile_one = measure(one, seconds)
+    rate_several, _, compile_several = measure(several, seconds)
+    return {"one": rate_one, "several": rate_several, "compile_one_s": compile_one,
+            "compile_several_s": compile_several}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="short timing windows (< 60 s)")
@@ -89,7 +105,13 @@ def main() -> int:
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument("--vmap-seeds", type=int, metavar="N",
                     help="compare N vmapped seeds with N seeds in turn instead")
+    ap.add_argument("--devices", type=int, metavar="N",
+                    help="compare one seed split over N CPU devices with one device instead")
     args = ap.parse_args()
+    if args.devices:
+        from wayfinder_jax.base.devices import use_cpu_devices
+
+        use_cpu_devices(args.devices)  # before JAX's first computation
     os.environ.setdefault("WAYFINDER_CACHE", "/tmp/wf-bench-cache")
     fields = {"map": args.map, "region": tuple(args.region) if args.region else None,
               "max_level": 6 if args.map == "mini" else 16, "val_paths_per_level": 0,
@@ -101,6 +123,20 @@ def main() -> int:
         fields["chunk_iterations"] = min(fields["chunk_iterations"], 50)
     config = TrainConfig.from_json({**fields, "learning_starts": 0})
     window = 5.0 if args.quick else 30.0
+    if args.devices:
+        out = one_versus_several_devices(config, args.devices, window)
+        print(f"num_envs={config.num_envs} batch={config.batch_size} "
+              f"chunk_iterations={config.chunk_iterations} map={config.map}: one device "
+              f"{out['one']:,.0f} env steps/s (compile {out['compile_one_s']:.1f} s), "
+              f"{args.devices} devices {out['several']:,.0f} (compile "
+              f"{out['compile_several_s']:.1f} s)")
+        print(json.dumps({"metric": "train_data_devices_env_steps_per_s",
+                          "value": round(out["several"], 1), "unit": "env steps/s",
+                          "baseline": round(out["one"], 1),
+                          "ratio": round(out["several"] / out["one"], 3),
+                          "devices": args.devices, "num_envs": config.num_envs,
+                          "batch_size": config.batch_size}))
+        return 0
     fused = TrainingRun(config)
     if args.vmap_seeds:
         out = vmap_versus_in_turn(fused, args.vmap_seeds, 3 if args.quick else 8)

@@ -318,7 +318,7 @@ def test_train_help_lists_every_field_with_its_default(capsys):
     for name, default, _ in field_docs():
         assert f"  {name} = {json.dumps(default)}\n" in text
     assert "  learning_rate = 0.0001\n      Adam step size." in text
-    assert len(field_docs()) == 43
+    assert len(field_docs()) == 44
 
 
 @pytest.mark.slow

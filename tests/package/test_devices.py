@@ -13,7 +13,12 @@ import textwrap
 import pytest
 from localhost_processes import coordinator_address, finished_output
 
-from wayfinder_jax.base.distributed import ProcessSettings, initialize, process_block
+from wayfinder_jax.base.distributed import (
+    ProcessSettings,
+    heartbeat_timeout_s,
+    initialize,
+    process_block,
+)
 
 
 @pytest.mark.parametrize("count", [1, 2, 3, 5])
@@ -64,6 +69,15 @@ def test_a_garbled_variable_is_named():
                                                   "JAX_NUM_PROCESSES": "two"})
 
 
+def test_the_heartbeat_timeout_is_20_s_or_the_variable():
+    assert heartbeat_timeout_s({}) == 20
+    assert heartbeat_timeout_s({"WAYFINDER_HEARTBEAT_TIMEOUT_S": "45"}) == 45
+    with pytest.raises(ValueError, match=r"\$WAYFINDER_HEARTBEAT_TIMEOUT_S='soon'"):
+        heartbeat_timeout_s({"WAYFINDER_HEARTBEAT_TIMEOUT_S": "soon"})
+    with pytest.raises(ValueError, match="at least 1 second"):
+        heartbeat_timeout_s({"WAYFINDER_HEARTBEAT_TIMEOUT_S": "0"})
+
+
 def test_one_process_starts_nothing():
     assert initialize(ProcessSettings()) is False
     assert initialize(ProcessSettings("127.0.0.1:1", 1, 0)) is False
@@ -89,7 +103,12 @@ ROLLOUT = textwrap.dedent("""
     import jax, jax.numpy as jnp, numpy as np
     from jax.sharding import NamedSharding, PartitionSpec as P
     from wayfinder_jax.base.devices import DATA, data_mesh, use_cpu_devices
-    from wayfinder_jax.base.distributed import ProcessSettings, initialize, process_block
+    from wayfinder_jax.base.distributed import (
+    ProcessSettings,
+    heartbeat_timeout_s,
+    initialize,
+    process_block,
+)
 
     coordinator, processes, index, local_devices = sys.argv[1:5]
     use_cpu_devices(int(local_devices))

@@ -16,6 +16,7 @@ import pytest
 from flax.serialization import msgpack_restore
 from localhost_processes import TIMEOUT_S, coordinator_address, finished_output
 
+from wayfinder_jax.base.distributed import HEARTBEAT_VARIABLE
 from wayfinder_jax.experiments.eval_options import EvalOptions
 from wayfinder_jax.experiments.evaluation import run_eval
 from wayfinder_jax.experiments.training import TrainOptions, run_training
@@ -35,8 +36,9 @@ def _train_process(out, coordinator: str, index: int) -> subprocess.Popen:
     argv = [sys.executable, "-m", "wayfinder_jax.cli", "train", "--map", "mini", "--seeds",
             "0", "1", "2", "--out", str(out), "--quiet", "--devices", "1", *sets,
             "--coordinator", coordinator, "--num-processes", "2", "--process-id", str(index)]
-    return subprocess.Popen(argv, env={**os.environ, "JAX_PLATFORMS": "cpu"},
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", HEARTBEAT_VARIABLE: "6"}  # (default 20)
+    return subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
 
 
 def _eval_process(paths, out, store, coordinator: str, index: int) -> subprocess.Popen:

@@ -88,10 +88,15 @@ def batch_loss(params, target_params, apply_fn, batch: ObservedBatch):
     return optax.huber_loss(td).mean(), (jnp.abs(td).mean(), q_tm1.mean())
 
 
-def update_step(learner: DQNTrainState, batch: ObservedBatch):
-    """One gradient step on `batch_loss`: (learner, loss, mean |td|, mean Q)."""
+def update_step(learner: DQNTrainState, batch: ObservedBatch, axis_name: str | None = None):
+    """One gradient step on `batch_loss`: (learner, loss, mean |td|, mean Q). With
+    `axis_name` (inside `shard_map`, each device its share of the batch) the gradients and
+    the logged means are averaged over that axis first, so every device takes the same step:
+    the one of the whole batch, up to the order of the sums."""
     (loss, (td, q)), grads = jax.value_and_grad(batch_loss, has_aux=True)(
         learner.params, learner.target_params, learner.apply_fn, batch)
+    if axis_name is not None:
+        grads, loss, td, q = jax.lax.pmean((grads, loss, td, q), axis_name)
     return learner.apply_gradients(grads=grads), loss, td, q
 
 

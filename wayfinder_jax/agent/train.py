@@ -47,6 +47,7 @@ from wayfinder_jax.agent.replay import (
 )
 from wayfinder_jax.agent.train_config import TrainConfig
 from wayfinder_jax.base.config import NUM_ACTIONS
+from wayfinder_jax.base.devices import DATA
 from wayfinder_jax.envs.env import (
     EnvParams,
     EnvState,
@@ -150,7 +151,10 @@ def train_chunk(config: TrainConfig, net: QNetwork, curriculum: Curriculum,
                 env_params: EnvParams, state: RunnerState) -> tuple[RunnerState, dict]:
     """`chunk_iterations` iterations of one seed: each `train_freq` env steps of every env,
     then (past `learning_starts`) `gradient_steps` updates; the metric sums of the chunk
-    (`empty_metrics`)."""
+    (`empty_metrics`). With `config.data_devices` D > 1 this runs inside `shard_map` over
+    `DATA` (`data_parallel.sharded_chunk`): `state` holds this device's `num_envs / D` envs
+    and `buffer_size / D` buffer slots, and the counters, metrics and gradients are summed
+    or averaged over the devices."""
     env_step = functools.partial(_env_step, config, net, curriculum, env_params)
     learn = functools.partial(_learn, config, env_params)
 
@@ -199,8 +203,9 @@ def _env_step(config: TrainConfig, net: QNetwork, curriculum: Curriculum,
     """One epsilon-greedy step of every env: its transitions into the buffer, finished
     episodes reset at the curriculum's level, the target copied on SB3's schedule."""
     rs, m = carry
-    n_envs, levels = config.num_envs, config.max_level + 2
-    key, k_act, k_eps, k_reset = jax.random.split(jax.random.wrap_key_data(rs.key), 4)
+    n_envs, levels = config.num_envs // config.data_devices, config.max_level + 2
+    key, *own = jax.random.split(jax.random.wrap_key_data(rs.key), 4)
+    k_act, k_eps, k_reset = _device_keys(config, own)
     es, learner = rs.env_state, rs.learner
     obs = jax.vmap(functools.partial(observe_history, goal_frame=config.goal_frame),
                    in_axes=(None, 0, 0))(env_params, es.history, es.target)
@@ -214,19 +219,22 @@ def _env_step(config: TrainConfig, net: QNetwork, curriculum: Curriculum,
                        target=es.target, action=action,
                        reward=reward * config.reward_scale, terminated=terminated)
     done = terminated | truncated
-    episodes = rs.episodes + done.sum(dtype=jnp.int32)
+    episodes = rs.episodes + _over_devices(config, jax.lax.psum, done.sum(dtype=jnp.int32))
     level = _curriculum_level(curriculum, rs.level, episodes)
     start, goal, limit, optimal = sample_episodes(
         jax.random.split(k_reset, n_envs), env_params.paths, level, curriculum,
         config.step_multiplier)
     fresh = _reset_all(env_params, start, goal, limit)[1]
     lvl = jnp.clip(rs.episode_optimal, 0, levels - 1)
-    m = {**m, "level_episodes": m["level_episodes"].at[lvl].add(done),
-         "level_successes": m["level_successes"].at[lvl].add(terminated),
-         "reward": m["reward"] + reward.sum(), "epsilon": eps}
-    env_steps = rs.env_steps + n_envs
-    target_every = max(config.target_update_interval // n_envs, 1)
-    target = jax.lax.cond((env_steps // n_envs) % target_every == 0,
+    counts = jnp.zeros(levels, jnp.int32)
+    sums = _over_devices(config, jax.lax.psum, (counts.at[lvl].add(done),
+                                                counts.at[lvl].add(terminated), reward.sum()))
+    m = {**m, "level_episodes": m["level_episodes"] + sums[0],
+         "level_successes": m["level_successes"] + sums[1], "reward": m["reward"] + sums[2],
+         "epsilon": eps}
+    env_steps = rs.env_steps + config.num_envs
+    target_every = max(config.target_update_interval // config.num_envs, 1)
+    target = jax.lax.cond((env_steps // config.num_envs) % target_every == 0,
                           lambda: learner.params, lambda: learner.target_params)
     rs = rs.replace(learner=learner.replace(target_params=target),
                     env_state=tree_where(done, fresh, nxt), buffer=replay_add(rs.buffer, trans),
@@ -241,14 +249,31 @@ def _learn(config: TrainConfig, env_params: EnvParams, buffer: ReplayBuffer, car
     metric sums) in and out."""
     def grad_step(carry, _):
         learner, key_data, m = carry
-        key, k_sample, k_augment = jax.random.split(jax.random.wrap_key_data(key_data), 3)
-        batch = sample_batch(k_sample, k_augment, buffer, env_params, config.batch_size,
-                             n_step=config.n_step, stride=config.num_envs, gamma=config.gamma,
+        key, *own = jax.random.split(jax.random.wrap_key_data(key_data), 3)
+        k_sample, k_augment = _device_keys(config, own)
+        shards = config.data_devices
+        batch = sample_batch(k_sample, k_augment, buffer, env_params,
+                             config.batch_size // shards, n_step=config.n_step,
+                             stride=config.num_envs // shards, gamma=config.gamma,
                              mirror_prob=config.mirror_prob, goal_frame=config.goal_frame,
                              shift_pixels=config.shift_pixels)
-        learner, loss, td, q = update_step(learner, batch)
+        learner, loss, td, q = update_step(learner, batch, DATA if shards > 1 else None)
         m = {**m, "loss": m["loss"] + loss, "td": m["td"] + td, "q": m["q"] + q,
              "n_updates": m["n_updates"] + 1}
         return (learner, jax.random.key_data(key), m), None
 
     return jax.lax.scan(grad_step, carry, None, length=config.gradient_steps)[0]
+
+
+def _device_keys(config: TrainConfig, keys: list) -> list:
+    """`keys` as this device's own (folded with its index along `DATA`) when the run is
+    split over devices; unchanged on one device, so its run is the one-device program's."""
+    if config.data_devices == 1:
+        return keys
+    index = jax.lax.axis_index(DATA)
+    return [jax.random.fold_in(k, index) for k in keys]
+
+
+def _over_devices(config: TrainConfig, reduce, tree):
+    """`reduce(tree, DATA)` when the run is split over devices, else `tree`."""
+    return tree if config.data_devices == 1 else reduce(tree, DATA)

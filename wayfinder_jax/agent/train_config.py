@@ -41,9 +41,10 @@ REMOVED_FIELDS = {"distance_weight": 1.0, "progress_weight": 0.0,
 a config that holds one at its old default still loads (older run directories, policies)."""
 
 
-AT_LEAST_ONE = ("total_timesteps", "num_envs", "buffer_size", "batch_size", "train_freq",
-                "gradient_steps", "target_update_interval", "eval_interval_episodes",
-                "train_paths_per_level", "chunk_iterations", "min_level")
+AT_LEAST_ONE = ("total_timesteps", "num_envs", "buffer_size", "batch_size", "data_devices",
+                "train_freq", "gradient_steps", "target_update_interval",
+                "eval_interval_episodes", "train_paths_per_level", "chunk_iterations",
+                "min_level")
 """TrainConfig fields that set a loop, an interval or a size: zero would hang or be empty."""
 MAX_WIDTH = 1 << 16
 """The widest layer a config may ask for (a width of 10^8 asks for terabytes)."""
@@ -77,6 +78,10 @@ class TrainConfig:
     learning_starts: int = _field(100,
         "Env steps of uniformly random actions before the first update.")
     batch_size: int = _field(32, "Transitions per gradient step.")
+    data_devices: int = _field(1,
+        "Devices one seed's envs, replay buffer and gradient batch are split over (their "
+        "gradients averaged); num_envs, batch_size and buffer_size must divide by it. A run "
+        "is deterministic for a given count, and resumes on as many devices.")
     gamma: float = _field(0.99, "Discount; the bootstrap uses gamma * (1 - terminated).")
     train_freq: int = _field(4,
         "Vectorized env steps (each steps all envs) between update phases.")
@@ -180,6 +185,13 @@ class TrainConfig:
                              "with a region")
         if self.num_envs > self.buffer_size:
             raise ValueError("buffer_size must hold at least one step of every env")
+        split = [f"{name} {getattr(self, name)}" for name in ("num_envs", "batch_size",
+                                                               "buffer_size")
+                 if getattr(self, name) % self.data_devices]
+        if split:
+            raise ValueError(f"data_devices {self.data_devices} must divide num_envs, "
+                             f"batch_size and buffer_size (each device gets an equal "
+                             f"share); {', '.join(split)} do not")
         from wayfinder_jax.agent.curriculum import Curriculum  # (jax: not on `--help`)
 
         Curriculum(**self.curriculum_kwargs())  # validates

@@ -27,6 +27,7 @@ import numpy as np
 
 INIT_TIMEOUT_S = 120  # how long a process waits for the others to join (jax's default: 300)
 HEARTBEAT_TIMEOUT_S = 20  # a process silent this long is dead, and the others stop (jax: 100)
+HEARTBEAT_VARIABLE = "WAYFINDER_HEARTBEAT_TIMEOUT_S"  # another value, in whole seconds
 
 
 @dataclass(frozen=True)
@@ -96,14 +97,26 @@ def initialize(settings: ProcessSettings) -> bool:
     if not (settings.slurm or settings.explicit) or settings.num_processes == 1:
         return False
     jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    timeouts = {"initialization_timeout": INIT_TIMEOUT_S,
+                "heartbeat_timeout_seconds": heartbeat_timeout_s(os.environ)}
     if settings.explicit:
         jax.distributed.initialize(settings.coordinator, settings.num_processes,
-                                   settings.process_id, initialization_timeout=INIT_TIMEOUT_S,
-                                   heartbeat_timeout_seconds=HEARTBEAT_TIMEOUT_S)
+                                   settings.process_id, **timeouts)
     else:  # SLURM: jax reads the allocation itself
-        jax.distributed.initialize(initialization_timeout=INIT_TIMEOUT_S,
-                                   heartbeat_timeout_seconds=HEARTBEAT_TIMEOUT_S)
+        jax.distributed.initialize(**timeouts)
     return True
+
+
+def heartbeat_timeout_s(environ) -> int:
+    """The seconds a silent process is waited for before the others stop:
+    `$WAYFINDER_HEARTBEAT_TIMEOUT_S` when set (a whole number >= 1), else
+    HEARTBEAT_TIMEOUT_S."""
+    if HEARTBEAT_VARIABLE not in environ:
+        return HEARTBEAT_TIMEOUT_S
+    value = _int_variable(environ, HEARTBEAT_VARIABLE)
+    if value < 1:
+        raise ValueError(f"${HEARTBEAT_VARIABLE}={value}: at least 1 second")
+    return value
 
 
 def process_block(n: int, index: int | None = None, count: int | None = None) -> slice:

@@ -57,6 +57,7 @@ from wayfinder_jax.agent.checkpoint import (
     start_run_dir,
 )
 from wayfinder_jax.agent.curriculum import BestKeeper, Curriculum, advance_on_validation
+from wayfinder_jax.agent.data_parallel import sharded_chunk, state_shardings
 from wayfinder_jax.agent.learning_curve import plot_curve
 from wayfinder_jax.agent.policy import Policy, policy_bytes
 from wayfinder_jax.agent.train import RunnerState, TrainFunctions, make_train
@@ -88,8 +89,11 @@ def compiled_train(config: TrainConfig) -> tuple[TrainFunctions, Callable, Calla
 @functools.lru_cache(maxsize=8)
 def _compiled_train(config: TrainConfig):
     functions = make_train(config)
-    return (functions, jax.jit(functions.init),
-            jax.jit(functions.chunk, donate_argnums=(1,)))
+    if config.data_devices == 1:
+        return (functions, jax.jit(functions.init),
+                jax.jit(functions.chunk, donate_argnums=(1,)))
+    return (functions, jax.jit(functions.init, out_shardings=state_shardings(config)),
+            jax.jit(sharded_chunk(config, functions.chunk), donate_argnums=(1,)))
 
 
 def _distinct_buffers(tree):
@@ -316,7 +320,10 @@ class TrainingRun:
                           host["best_accuracy"] if host.get("best_accuracy") is not None
                           else -np.inf, host.get("since_best", 0))
         best.params = jax.device_get(best_params)
-        return SeedRun(jax.device_get(state), progress, best, run_dir)
+        state = jax.device_get(state)
+        if self.config.data_devices > 1:  # laid out as the chunk's own output: no recompile
+            state = jax.device_put(state, state_shardings(self.config))
+        return SeedRun(state, progress, best, run_dir)
 
     # -- the host loop --------------------------------------------------------------------
     def resume(self, run_dirs: Sequence[str | Path], **kwargs) -> list[SeedResult]:
