@@ -85,15 +85,30 @@ def vmap_versus_in_turn(run: TrainingRun, n_seeds: int, chunks: int) -> dict:
     return {"vmap": v_rate, "in_turn": t_rate, "max_param_diff": diff}
 
 
-def one_versus_several_devices(config: TrainConfig, devices: int, seconds: float) -> dict:
+def one_versus_several_devices(config: TrainConfig, devices: int, seconds: float,
+                               rounds: int = 3) -> dict:
     """Env steps/s of `config` on one device and split over `devices` (the fused chunk,
-    each timed after its compiling chunk), with their compile seconds."""
-    one = TrainingRun(dataclasses.replace(config, data_devices=1))
-    several = TrainingRun(dataclasses.replace(config, data_devices=devices), grid=one.grid)
-    rate_one, _, compile_one = measure(one, seconds)
-    rate_several, _, compile_several = measure(several, seconds)
-    return {"one": rate_one, "several": rate_several, "compile_one_s": compile_one,
-            "compile_several_s": compile_several}
+    each after its compiling chunk), timed in `rounds` alternating windows of
+    `seconds / rounds` each (this sandbox's speed drifts within minutes): the median of
+    each side's windows, and their compile seconds."""
+    runs = {"one": TrainingRun(dataclasses.replace(config, data_devices=1))}
+    runs["several"] = TrainingRun(dataclasses.replace(config, data_devices=devices),
+                                  grid=runs["one"].grid)
+    states, rates, out = {}, {"one": [], "several": []}, {}
+    for name, run in runs.items():
+        t0 = time.perf_counter()
+        states[name], _ = run.chunk(run.init(0))
+        jax.block_until_ready(states[name])
+        out[f"compile_{name}_s"] = time.perf_counter() - t0
+    for _ in range(rounds):
+        for name, run in runs.items():
+            state, steps0, t0 = states[name], int(states[name].env_steps), time.perf_counter()
+            while time.perf_counter() - t0 < seconds / rounds:
+                state, m = run.chunk(state)
+                jax.block_until_ready(m)
+            rates[name].append((int(state.env_steps) - steps0) / (time.perf_counter() - t0))
+            states[name] = state
+    return {**out, **{name: float(np.median(r)) for name, r in rates.items()}}
 
 
 def main() -> int:

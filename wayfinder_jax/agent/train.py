@@ -171,7 +171,8 @@ def train_chunk(config: TrainConfig, net: QNetwork, curriculum: Curriculum,
 
     (state, m), _ = jax.lax.scan(iteration, (state, empty_metrics(config.max_level + 2)),
                                  None, length=config.chunk_iterations)
-    return state, m
+    own = ("level_episodes", "level_successes", "reward")  # the rest is the same everywhere
+    return state, {**m, **_over_devices(config, jax.lax.psum, {k: m[k] for k in own})}
 
 
 def polyak(decay: float, average, params):
@@ -226,12 +227,9 @@ def _env_step(config: TrainConfig, net: QNetwork, curriculum: Curriculum,
         config.step_multiplier)
     fresh = _reset_all(env_params, start, goal, limit)[1]
     lvl = jnp.clip(rs.episode_optimal, 0, levels - 1)
-    counts = jnp.zeros(levels, jnp.int32)
-    sums = _over_devices(config, jax.lax.psum, (counts.at[lvl].add(done),
-                                                counts.at[lvl].add(terminated), reward.sum()))
-    m = {**m, "level_episodes": m["level_episodes"] + sums[0],
-         "level_successes": m["level_successes"] + sums[1], "reward": m["reward"] + sums[2],
-         "epsilon": eps}
+    m = {**m, "level_episodes": m["level_episodes"].at[lvl].add(done),
+         "level_successes": m["level_successes"].at[lvl].add(terminated),
+         "reward": m["reward"] + reward.sum(), "epsilon": eps}
     env_steps = rs.env_steps + config.num_envs
     target_every = max(config.target_update_interval // config.num_envs, 1)
     target = jax.lax.cond((env_steps // config.num_envs) % target_every == 0,
