@@ -136,7 +136,8 @@ def test_the_test_extra_pulls_no_torch_and_ci_runs_the_readme_command_last():
     command = re.sub(r"\s+#.*$", "", command)
     ci = [line for line in (REPO / ".ci" / "run").read_text().splitlines()
           if line.strip() and not line.startswith("#")]
-    assert ci[-1] == command == "python -m pip install -e '.[test]' && python -m pytest -q"
+    assert ci[-1] == command == ("python -m pip install -e '.[test]' && "
+                                 "python -m pytest -q -n 2 --dist worksteal")
     assert any("sb3" in line and "torch==" in line and "+cpu" in line for line in ci[:-1])
 
 
