@@ -321,13 +321,17 @@ def test_train_help_lists_every_field_with_its_default(capsys):
     assert len(field_docs()) == 44
 
 
+AVERAGED = {"goal_frame": "body", "mirror_prob": 0.5, "average_decay": 0.75,
+            "chunk_iterations": 1, "learning_starts": 0}
+"""Body-frame features, mirrored transitions and a Polyak average, one iteration a chunk
+(the options test and the average's test share its compiled chunk)."""
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("options", [
-    {"n_step": 3, "final_learning_rate": 1e-5},
-    {"goal_frame": "body", "mirror_prob": 0.5}])
+@pytest.mark.parametrize("options", [{"n_step": 3, "final_learning_rate": 1e-5}, AVERAGED])
 def test_training_options_run_deterministically(small_config, small_run, mini_grid, options):
     """n-step returns with a decaying step size; body-frame vector features with mirrored
-    transitions (the shipped profile's options)."""
+    transitions (the shipped profile's options) and a parameter average."""
     config = TrainConfig(**{**small_config.to_json(), "region": None,
                             "hidden": tuple(small_config.hidden), **options})
     run = TrainingRun(config, grid=mini_grid)
@@ -535,28 +539,28 @@ def test_the_kept_checkpoint_is_chosen_on_the_selection_set(small_config, mini_g
                                    "region": (-10, -10, 10, 10)}))
 
 
-@pytest.mark.slow  # its own compiled chunk (the config differs)
-def test_the_polyak_average_takes_one_decay_step_per_update(small_config, mini_grid):
+@pytest.mark.slow  # the chunk of the options test's AVERAGED config
+def test_the_polyak_average_takes_one_decay_step_per_update(small_config, small_run,
+                                                            mini_grid):
     """`average_decay` (issue 38's C4): one chunk of one iteration makes one update, after
     which the average is `d * p0 + (1 - d) * p1` (p0 the initial, p1 the updated online
     parameters); validation and the policy keep the average, and without a decay the state
     holds none and keeps the online parameters."""
     config = TrainConfig(**{**small_config.to_json(), "region": None,
-                            "hidden": tuple(small_config.hidden), "average_decay": 0.75,
-                            "chunk_iterations": 1, "learning_starts": 0})
+                            "hidden": tuple(small_config.hidden), **AVERAGED})
     run = TrainingRun(config, grid=mini_grid)
-    first = run.functions.init(jax.random.key(3), run.env_params)
-    state, metrics = jax.jit(run.functions.chunk)(run.env_params, first)
+    first = run.init(3)
+    p0 = jax.device_get(first.learner.params)  # (the chunk donates `first`)
+    state, metrics = run.chunk(first)
     assert int(metrics["n_updates"]) == 1 == int(state.learner.step)
-    p0, p1 = first.learner.params, state.learner.params
+    p1 = state.learner.params
     assert not leaves_equal(p0, p1)
     expected = jax.tree.map(lambda a, b: 0.75 * np.asarray(a) + 0.25 * np.asarray(b), p0, p1)
     for got, want in zip(jax.tree_util.tree_leaves(state.average),
                          jax.tree_util.tree_leaves(expected), strict=True):
         np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-7)
     assert state.kept_params() is state.average
-    plain = TrainingRun(small_config, grid=mini_grid).functions.init(jax.random.key(3),
-                                                                     run.env_params)
+    plain = small_run.init(3)
     assert plain.average is None and plain.kept_params() is plain.learner.params
 
 

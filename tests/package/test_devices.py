@@ -103,12 +103,7 @@ ROLLOUT = textwrap.dedent("""
     import jax, jax.numpy as jnp, numpy as np
     from jax.sharding import NamedSharding, PartitionSpec as P
     from wayfinder_jax.base.devices import DATA, data_mesh, use_cpu_devices
-    from wayfinder_jax.base.distributed import (
-    ProcessSettings,
-    heartbeat_timeout_s,
-    initialize,
-    process_block,
-)
+    from wayfinder_jax.base.distributed import ProcessSettings, initialize, process_block
 
     coordinator, processes, index, local_devices = sys.argv[1:5]
     use_cpu_devices(int(local_devices))

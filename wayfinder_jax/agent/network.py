@@ -16,6 +16,8 @@ the patch form stays at ~9 ms in both.
 
 from __future__ import annotations
 
+import functools
+
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
@@ -98,8 +100,11 @@ def dummy_inputs(preset: str, batch: int = 1):
             jnp.zeros((batch, VECTOR_SIZE), jnp.float32))
 
 
+@functools.partial(jax.jit, static_argnums=(1, 2))
 def init_network(key, net: QNetwork, preset: str):
-    """Parameters of `net` for the image size of `preset`."""
+    """Parameters of `net` for the image size of `preset` (one compiled program: run op by
+    op, the first call compiles each of its operations, about 11 s on a CPU core against
+    3 s; the same values)."""
     return net.init(key, *dummy_inputs(preset))
 
 
