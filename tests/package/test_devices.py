@@ -151,6 +151,7 @@ def _result(process) -> dict:
     return json.loads(finished_output(process, "a rollout process").strip().splitlines()[-1])
 
 
+@pytest.mark.slow  # three processes start JAX: the several-process tests run in the whole suite
 def test_two_localhost_processes_step_the_envs_of_one_process_on_two_devices(mini_grid):
     coordinator = coordinator_address()
     workers = [_run_rollout(coordinator, 2, i, 1) for i in range(2)]

@@ -20,6 +20,7 @@ on it (None when not flown). Pure Python and NumPy: no JAX unless a policy is re
 
 from __future__ import annotations
 
+import functools
 import gzip
 import json
 import math
@@ -92,6 +93,11 @@ class Results:
     source: str = "<memory>"
 
     def by_map(self) -> dict[str, list[dict]]:
+        """Map name -> its rows, in file order (grouped once; read it, do not change it)."""
+        return self._by_map
+
+    @functools.cached_property
+    def _by_map(self) -> dict[str, list[dict]]:
         out: dict[str, list[dict]] = {}
         for row in self.rows:
             out.setdefault(row["map"], []).append(row)
@@ -295,8 +301,7 @@ def _success_by_path(side: list[Results], name: str) -> dict[str, float]:
     per_file = [{r["key"]: float(r["success"]) for r in res.by_map()[name]} for res in side]
     for res, found in zip(side, per_file, strict=True):
         _same_paths(name, side[0].source, set(per_file[0]), res.source, set(found))
-    keys = per_file[0]
-    return {k: float(np.mean([f[k] for f in per_file])) for k in keys}
+    return {k: sum(f[k] for f in per_file) / len(per_file) for k in per_file[0]}
 
 
 def compare(a: Results | list[Results], b: Results | list[Results]) -> dict:
