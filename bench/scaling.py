@@ -4,7 +4,10 @@
 
 - env: steps/s of `WayFinderEnv.step` with observations (uint8), random actions, against the
   number of envs (1 to 16,384), on the whole `neighborhood` cache (the demo's crop when it is
-  not built);
+  not built), on one device; and (`env_devices`, the device axis, issue 39) the same envs
+  split over every device with `shard_map` (`--devices N`, default one CPU device per core;
+  with several configured the one-device figures are those of a CPU split in as many
+  devices, BENCHMARKS.md);
 - eval: wall seconds of a compiled `evaluate_records` (the shipped policy) against the number
   of paths (100 to 10,000: the `neighborhood` test set repeated);
 - cache: seconds of a `cpu` depth-cache build against the side of a square crop of
@@ -37,6 +40,7 @@ from PIL import Image, ImageDraw  # noqa: E402
 from bench.env_step import best_rate, make_rollouts  # noqa: E402
 from wayfinder_jax import WayFinderEnv, load_grid  # noqa: E402
 from wayfinder_jax.base.config import get_preset  # noqa: E402
+from wayfinder_jax.base.devices import use_cpu_devices  # noqa: E402
 from wayfinder_jax.experiments.demo import DEMO_REGION  # noqa: E402
 from wayfinder_jax.world.grid import Region, build_grid, grid_path  # noqa: E402
 from wayfinder_jax.world.maps import load_map  # noqa: E402
@@ -47,14 +51,18 @@ def slope(xs, ys) -> float:
     return float(np.polyfit(np.log10(xs), np.log10(ys), 1)[0])
 
 
-def env_curve(grid, records, sizes) -> list[tuple[int, float]]:
+def env_curve(grid, records, sizes, every_device: bool = False) -> list[tuple[int, float]]:
+    """(envs, steps/s) on one device, or with the envs split over every device (then only
+    the sizes the device count divides)."""
     env = WayFinderEnv()
     params = WayFinderEnv.make_params(grid, records.to_pathset(grid))
+    devices = jax.device_count() if every_device else 1
     points = []
-    for n in sizes:
+    for n in (n for n in sizes if n % devices == 0):
         steps = max(8, (1 << 17) // n)
-        full, _ = make_rollouts(env, params, n, steps)
-        points.append((n, best_rate(full, jax.random.key(0), n * steps, 2)))
+        one, every, _ = make_rollouts(env, params, n, steps)
+        points.append((n, best_rate(every if every_device else one, jax.random.key(0),
+                                    n * steps, 2)))
     return points
 
 
@@ -153,7 +161,10 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small points (under 60 s)")
     ap.add_argument("--out", help="where the PNGs go (default docs/perf; --quick: none)")
+    ap.add_argument("--devices", type=int, default=None,
+                    help="CPU devices of the device axis (default: one per core)")
     args = ap.parse_args()
+    use_cpu_devices(args.devices)  # before JAX's first computation
     from wayfinder_jax.paths.committed import load_paths
 
     world = load_map("neighborhood")
@@ -168,10 +179,12 @@ def main() -> int:
         grid, records = load_grid(world, "cpu", show_progress=False), load_paths(
             "neighborhood", "test")
     quick = args.quick
+    sizes = (1, 64, 1024) if quick else (1, 16, 256, 1024, 4096, 16384)
     curves = {
-        "env": (env_curve(grid, records, (1, 64, 1024) if quick else
-                          (1, 16, 256, 1024, 4096, 16384)),
-                "env steps with observations", "envs", "steps/s"),
+        "env": (env_curve(grid, records, sizes), "env steps with observations", "envs",
+                "steps/s"),
+        "env_devices": (env_curve(grid, records, (jax.device_count(),) + sizes[1:], True),
+                        f"the same over {jax.device_count()} devices", "envs", "steps/s"),
         "eval": (eval_curve(grid, records, (100, 1000) if quick else
                             (100, 300, 1000, 3000, 10000)),
                  "low-level evaluation, compiled", "paths", "s"),
@@ -188,7 +201,9 @@ def main() -> int:
         print(f"| {name}: {ylabel} against {xlabel} | {text} | {slope(xs, ys):.2f} |")
         if out is not None:
             plot(points, title, xlabel, ylabel, out / f"scaling_{name}.png")
-    env = dict(curves["env"][0])
+    env, env_devices = dict(curves["env"][0]), dict(curves["env_devices"][0])
+    print(f"at 1,024 envs: {env_devices[1024] / env[1024]:.2f}x on {jax.device_count()} "
+          f"devices against one", file=sys.stderr)
     print(f"({'the demo crop' if quick or not whole else 'whole neighborhood'}; load average "
           f"{os.getloadavg()[0]:.2f})", file=sys.stderr)
     print(json.dumps({"metric": "env_steps_per_s_1024_envs", "value": round(env[1024]),
