@@ -321,19 +321,23 @@ def test_train_help_lists_every_field_with_its_default(capsys):
     assert len(field_docs()) == 44
 
 
-AVERAGED = {"goal_frame": "body", "mirror_prob": 0.5, "average_decay": 0.75,
-            "chunk_iterations": 1, "learning_starts": 0}
-"""Body-frame features, mirrored transitions and a Polyak average, one iteration a chunk
-(the options test and the average's test share its compiled chunk)."""
+OPTIONS = {"n_step": 3, "final_learning_rate": 1e-5, "goal_frame": "body", "mirror_prob": 0.5,
+           "average_decay": 0.75, "chunk_iterations": 1, "learning_starts": 0}
+"""The shipped profile's options (n-step returns, a decaying step size, body-frame vector
+features, mirrored transitions) and a Polyak average, one iteration a chunk: the options
+test, the average's test and the validation test share its compiled chunk."""
+
+
+def options_config(small_config) -> TrainConfig:
+    return TrainConfig(**{**small_config.to_json(), "region": None,
+                          "hidden": tuple(small_config.hidden), **OPTIONS})
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("options", [{"n_step": 3, "final_learning_rate": 1e-5}, AVERAGED])
-def test_training_options_run_deterministically(small_config, small_run, mini_grid, options):
-    """n-step returns with a decaying step size; body-frame vector features with mirrored
-    transitions (the shipped profile's options) and a parameter average."""
-    config = TrainConfig(**{**small_config.to_json(), "region": None,
-                            "hidden": tuple(small_config.hidden), **options})
+def test_training_options_run_deterministically(small_config, small_run, mini_grid):
+    """The options of `OPTIONS` together: the same seed trains to the same state, and
+    another state than the plain config's."""
+    config = options_config(small_config)
     run = TrainingRun(config, grid=mini_grid)
     first = run([0], max_chunks=2, show_progress=False)[0].state
     again = run([0], max_chunks=2, show_progress=False)[0].state
@@ -352,13 +356,11 @@ def test_training_options_run_deterministically(small_config, small_run, mini_gr
 def test_validation_flies_the_policy_its_file_holds(small_config, mini_grid, tmp_path):
     """Validation (the kept checkpoint, the curriculum) scores the network in the goal frame
     it is trained on, as `wayfinder eval` flies the saved file (issue 24: it once scored a
-    body-frame network on world-frame features). With mirrored transitions too: the config
-    of the body-frame case above, whose compiled chunk this reuses."""
-    config = TrainConfig(**{**small_config.to_json(), "region": None,
-                            "hidden": tuple(small_config.hidden), "goal_frame": "body",
-                            "mirror_prob": 0.5})
-    run = TrainingRun(config, grid=mini_grid)
-    best = run([0], run_dirs=[tmp_path], max_chunks=2, show_progress=False)[0].best_params
+    body-frame network on world-frame features). With the other options of `OPTIONS` too
+    (the average is what validation scores and the file keeps), whose compiled chunk this
+    reuses; 12 one-iteration chunks end the episodes of a first validation."""
+    run = TrainingRun(options_config(small_config), grid=mini_grid)
+    best = run([0], run_dirs=[tmp_path], max_chunks=12, show_progress=False)[0].best_params
     saved = load_policy(tmp_path / "policy.msgpack")
     assert run.policy(best).goal_frame == "body" == saved.goal_frame
     assert run.policy(best).config == saved.config
@@ -539,16 +541,14 @@ def test_the_kept_checkpoint_is_chosen_on_the_selection_set(small_config, mini_g
                                    "region": (-10, -10, 10, 10)}))
 
 
-@pytest.mark.slow  # the chunk of the options test's AVERAGED config
+@pytest.mark.slow  # the chunk of the options test's config
 def test_the_polyak_average_takes_one_decay_step_per_update(small_config, small_run,
                                                             mini_grid):
     """`average_decay` (issue 38's C4): one chunk of one iteration makes one update, after
     which the average is `d * p0 + (1 - d) * p1` (p0 the initial, p1 the updated online
     parameters); validation and the policy keep the average, and without a decay the state
     holds none and keeps the online parameters."""
-    config = TrainConfig(**{**small_config.to_json(), "region": None,
-                            "hidden": tuple(small_config.hidden), **AVERAGED})
-    run = TrainingRun(config, grid=mini_grid)
+    run = TrainingRun(options_config(small_config), grid=mini_grid)
     first = run.init(3)
     p0 = jax.device_get(first.learner.params)  # (the chunk donates `first`)
     state, metrics = run.chunk(first)
