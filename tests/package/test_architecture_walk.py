@@ -168,14 +168,17 @@ def mini_walk(mini_grid, tmp_path_factory):
     return walk
 
 
+@pytest.mark.slow  # a profiled `wayfinder eval`: a closed loop compiled under the hook
 def test_the_walk_enters_each_module_at_most_twice(mini_walk):
     assert {m: n for m, n in entries(mini_walk).items() if n > 2} == {}
 
 
+@pytest.mark.slow  # a profiled `wayfinder eval`: a closed loop compiled under the hook
 def test_the_walk_never_climbs(mini_walk):
     assert [s for s in mini_walk if s.climbs] == []
 
 
+@pytest.mark.slow  # a profiled `wayfinder eval`: a closed loop compiled under the hook
 def test_the_walk_starts_in_the_cli_and_runs_the_evaluation(mini_walk):
     """Real stops, in order: the options checked, then `run_eval` from the CLI, which the
     device loop's host half is reached from."""
