@@ -42,20 +42,37 @@ from wayfinder_jax.experiments.runner import TrainingRun  # noqa: E402
 from wayfinder_jax.experiments.training import parse_overrides  # noqa: E402
 
 
-def measure(run: TrainingRun, seconds: float, seed: int = 0) -> tuple[float, float, float]:
-    """(env steps/s, updates/s, compile s) over at least `seconds` of chunks."""
-    state = run.init(seed)
+def compiled_state(run: TrainingRun, seed: int = 0):
+    """(the state after one compiling chunk of `seed`, that chunk's seconds)."""
     t0 = time.perf_counter()
-    state, _ = run.chunk(state)
+    state, _ = run.chunk(run.init(seed))
     jax.block_until_ready(state)
-    compile_s = time.perf_counter() - t0
+    return state, time.perf_counter() - t0
+
+
+def timed_chunks(run: TrainingRun, state, seconds: float):
+    """Chunks from `state` for at least `seconds`: (state, env steps/s, updates/s)."""
     steps0, upd0 = int(state.env_steps), int(state.learner.step)
     t0 = time.perf_counter()
     while time.perf_counter() - t0 < seconds:
         state, m = run.chunk(state)
         jax.block_until_ready(m)
     dt = time.perf_counter() - t0
-    return (int(state.env_steps) - steps0) / dt, (int(state.learner.step) - upd0) / dt, compile_s
+    return state, (int(state.env_steps) - steps0) / dt, (int(state.learner.step) - upd0) / dt
+
+
+def measure(run: TrainingRun, seconds: float, seed: int = 0) -> tuple[float, float, float]:
+    """(env steps/s, updates/s, compile s) over at least `seconds` of chunks."""
+    state, compile_s = compiled_state(run, seed)
+    _, steps, updates = timed_chunks(run, state, seconds)
+    return steps, updates, compile_s
+
+
+def json_line(metric: str, value: float, baseline: float, **extra) -> str:
+    """The bench's closing JSON line (env steps/s, the ratio to `baseline`)."""
+    return json.dumps({"metric": metric, "value": round(value, 1), "unit": "env steps/s",
+                       "baseline": round(baseline, 1), "ratio": round(value / baseline, 3),
+                       **extra})
 
 
 def vmap_versus_in_turn(run: TrainingRun, n_seeds: int, chunks: int) -> dict:
@@ -96,18 +113,11 @@ def one_versus_several_devices(config: TrainConfig, devices: int, seconds: float
                                   grid=runs["one"].grid)
     states, rates, out = {}, {"one": [], "several": []}, {}
     for name, run in runs.items():
-        t0 = time.perf_counter()
-        states[name], _ = run.chunk(run.init(0))
-        jax.block_until_ready(states[name])
-        out[f"compile_{name}_s"] = time.perf_counter() - t0
+        states[name], out[f"compile_{name}_s"] = compiled_state(run)
     for _ in range(rounds):
         for name, run in runs.items():
-            state, steps0, t0 = states[name], int(states[name].env_steps), time.perf_counter()
-            while time.perf_counter() - t0 < seconds / rounds:
-                state, m = run.chunk(state)
-                jax.block_until_ready(m)
-            rates[name].append((int(state.env_steps) - steps0) / (time.perf_counter() - t0))
-            states[name] = state
+            states[name], rate, _ = timed_chunks(run, states[name], seconds / rounds)
+            rates[name].append(rate)
     return {**out, **{name: float(np.median(r)) for name, r in rates.items()}}
 
 
@@ -145,12 +155,9 @@ def main() -> int:
               f"{out['one']:,.0f} env steps/s (compile {out['compile_one_s']:.1f} s), "
               f"{args.devices} devices {out['several']:,.0f} (compile "
               f"{out['compile_several_s']:.1f} s)")
-        print(json.dumps({"metric": "train_data_devices_env_steps_per_s",
-                          "value": round(out["several"], 1), "unit": "env steps/s",
-                          "baseline": round(out["one"], 1),
-                          "ratio": round(out["several"] / out["one"], 3),
-                          "devices": args.devices, "num_envs": config.num_envs,
-                          "batch_size": config.batch_size}))
+        print(json_line("train_data_devices_env_steps_per_s", out["several"], out["one"],
+                        devices=args.devices, num_envs=config.num_envs,
+                        batch_size=config.batch_size))
         return 0
     fused = TrainingRun(config)
     if args.vmap_seeds:
@@ -158,12 +165,8 @@ def main() -> int:
         print(f"{args.vmap_seeds} seeds, chunk_iterations={config.chunk_iterations}: vmapped "
               f"{out['vmap']:,.0f} env steps/s, in turn {out['in_turn']:,.0f}; largest "
               f"parameter difference {out['max_param_diff']:.3g}")
-        print(json.dumps({"metric": "train_vmap_seeds_env_steps_per_s",
-                          "value": round(out["vmap"], 1), "unit": "env steps/s",
-                          "baseline": round(out["in_turn"], 1),
-                          "ratio": round(out["vmap"] / out["in_turn"], 3),
-                          "seeds": args.vmap_seeds,
-                          "max_param_diff": out["max_param_diff"]}))
+        print(json_line("train_vmap_seeds_env_steps_per_s", out["vmap"], out["in_turn"],
+                        seeds=args.vmap_seeds, max_param_diff=out["max_param_diff"]))
         return 0
     value, updates, compile_s = measure(fused, window)
     base_cfg = dataclasses.replace(config, chunk_iterations=1)
@@ -177,11 +180,8 @@ def main() -> int:
           f"(batch {config.batch_size}; first chunk incl. compile {compile_s:.1f} s)")
     print(f"unfused: {baseline:,.0f} env steps/s, {base_updates:,.1f} updates/s "
           f"(one iteration per Python call)")
-    print(json.dumps({"metric": "train_env_steps_per_s", "value": round(value, 1),
-                      "unit": "env steps/s", "baseline": round(baseline, 1),
-                      "ratio": round(value / baseline, 3),
-                      "updates_per_s": round(updates, 2), "batch_size": config.batch_size,
-                      "num_envs": config.num_envs}))
+    print(json_line("train_env_steps_per_s", value, baseline, updates_per_s=round(updates, 2),
+                    batch_size=config.batch_size, num_envs=config.num_envs))
     return 0
 
 

@@ -62,21 +62,17 @@ def path_stats(world: Map, paths: PathRecords) -> dict:
                                paths, map_name=world.name,
                                split=str(paths.meta.get("split", "?")),
                                multiplier=EVAL_MULTIPLIER).summary()
-    overall = _rate_json(summary.success)
-    greedy = {**{k: overall[k] for k in ("success_rate", "success_rate_ci95",
-                                          "success_rate_ci95_wilson", "episodes")},
+    greedy = {**_rate_json(summary.success),
               "buckets": {name: _rate_json(rate) for name, rate in summary.buckets.items()}}
     return {"paths": len(paths), "route_over_manhattan": route, "greedy": greedy}
 
 
 def _rate_json(rate) -> dict:
-    """A `metrics.Rate` as the stats' JSON: success_rate (None without episodes), its
+    """A `metrics.Rate` under the stats' names: success_rate (None without episodes), its
     goal-clustered and Wilson intervals, episodes."""
-    def pair(interval):
-        return None if interval is None else [float(v) for v in interval]
-
-    return {"episodes": rate.n, "success_rate": rate.value, "success_rate_ci95": pair(rate.ci95),
-            "success_rate_ci95_wilson": pair(rate.wilson_ci95)}
+    j = rate.to_json()
+    return {"success_rate": j["rate"], "success_rate_ci95": j["ci95"],
+            "success_rate_ci95_wilson": j["ci95_wilson"], "episodes": j["n"]}
 
 
 def map_stats(world: Map | str, paths: PathRecords | None = None) -> dict:
