@@ -146,6 +146,30 @@ def test_validation_pools_the_held_out_layout(layout_run, two_layouts):
     assert val["accuracy"] == pytest.approx(pooled)
 
 
+def test_a_layouts_run_chooses_on_its_maps_selection_set(two_layouts, mini_grid, tmp_path,
+                                                         monkeypatch):
+    """issue 38's C5: with layouts, `selection_split` is `map`'s committed set, flown on the
+    map's own states (the stack's first layout, offset 0) with the stack's tables; a run with
+    a region still refuses one."""
+    import wayfinder_jax.paths.committed as committed
+
+    far = make_paths("mini", "val_cross", 2, levels=range(2, 7), seed=1, per_goal_level=1,
+                     max_per_goal=1, show_progress=False)
+    monkeypatch.setattr(committed, "PATHS_DIR", tmp_path)
+    far.save(tmp_path / "mini-val-far.npz")
+    run = TrainingRun(dataclasses.replace(two_layouts, selection_split="val-far"),
+                      grid=mini_grid)
+    [chosen] = run._selection
+    alone = far.to_pathset(mini_grid)
+    assert chosen.params is run.layouts.params and len(chosen.optimal) == len(far) == 10
+    np.testing.assert_array_equal(np.asarray(chosen.start), alone.start)
+    np.testing.assert_array_equal(np.asarray(chosen.goal), alone.goal)
+    assert int(np.asarray(chosen.start).max()) < run.layouts.offsets[1] == mini_grid.num_states
+    with pytest.raises(ValueError, match="a run with a region chooses on `val`"):
+        TrainingRun(dataclasses.replace(two_layouts, layouts=(), val_layouts=(),
+                                        region=(-10, -10, 10, 10), selection_split="val-far"))
+
+
 def test_a_one_layout_run_is_unchanged(small_run, layout_run):
     """Without layouts the run keeps one validation set and no stack (the NH-only row)."""
     assert small_run.layouts is None and len(small_run._val) == 1
@@ -183,8 +207,10 @@ def test_the_layouts_option_takes_the_manifest_family():
         "layouts": ["neighborhood-s101", "neighborhood-s102", "neighborhood-s103"],
         "val_layouts": ["neighborhood-s104"]}
     assert family_layouts("neighborhood", 2)["layouts"] == ["neighborhood-s101"]
-    with pytest.raises(ValueError, match="3 training layouts .* at most --layouts 4"):
-        family_layouts("neighborhood", 5)
+    assert family_layouts("neighborhood", 8)["layouts"] == [  # issue 38's C5
+        f"neighborhood-s{s}" for s in (101, 102, 103, 105, 106, 107, 108)]
+    with pytest.raises(ValueError, match="7 training layouts .* at most --layouts 8"):
+        family_layouts("neighborhood", 9)
     with pytest.raises(ValueError, match="'mini' has 0 training layouts"):
         family_layouts("mini", 2)
 

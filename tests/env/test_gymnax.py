@@ -42,6 +42,8 @@ def test_make_registers_every_reference_map():
                            "WayFinder-mini", "WayFinder-neighborhood",
                            "WayFinder-neighborhood-s101", "WayFinder-neighborhood-s102",
                            "WayFinder-neighborhood-s103", "WayFinder-neighborhood-s104",
+                           "WayFinder-neighborhood-s105", "WayFinder-neighborhood-s106",
+                           "WayFinder-neighborhood-s107", "WayFinder-neighborhood-s108",
                            "WayFinder-neighborhood-s24"]
     env, env_params = gymnax.make("WayFinder-mini")
     assert env.name == "WayFinder-mini" and env_params is env.default_params

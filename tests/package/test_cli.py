@@ -19,7 +19,8 @@ def test_maps_lists_the_manifest(capsys):
     entries = json.loads(capsys.readouterr().out)
     assert set(entries) == {"blocks", "city", "coastline", "mini", "neighborhood",
                             "neighborhood-s24", "neighborhood-s101", "neighborhood-s102",
-                            "neighborhood-s103", "neighborhood-s104"}
+                            "neighborhood-s103", "neighborhood-s104", "neighborhood-s105",
+                            "neighborhood-s106", "neighborhood-s107", "neighborhood-s108"}
     assert entries["mini"]["size"] == [41, 41]
     assert entries["neighborhood-s24"]["role"] == "reporting layout"
     assert entries["neighborhood-s104"]["role"] == "validation layout"

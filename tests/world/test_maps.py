@@ -33,7 +33,7 @@ FREE_RANGES = {
     "blocks": (0.88, 0.95),
     "neighborhood": (0.70, 0.80),
     "neighborhood-s24": (0.70, 0.80),  # the same generator: the same range
-    **{f"neighborhood-s{seed}": (0.70, 0.80) for seed in (101, 102, 103, 104)},
+    **{f"neighborhood-s{seed}": (0.70, 0.80) for seed in (101, 102, 103, 104, 105, 106, 107, 108)},
     "city": (0.55, 0.67),
     "coastline": (0.85, 0.95),
 }
@@ -393,9 +393,10 @@ def test_the_seed_24_reporting_layout_is_pinned():
 
 
 def test_the_layout_family_is_pinned():
-    """issue 29: neighborhood at generator seeds 101-103 (training layouts) and 104 (the
-    held-out validation layout, with a committed 450-path validation set), never seed 23's
-    own file nor the reporting seed 24, each pinned by its sha256."""
+    """issue 29: neighborhood at generator seeds 101-103 and (issue 38's C5) 105-108
+    (training layouts) and 104 (the held-out validation layout, with a committed 450-path
+    validation set), never seed 23's own file nor the reporting seed 24, each pinned by its
+    sha256."""
     import hashlib
 
     from wayfinder_jax.paths.committed import load_paths
@@ -403,8 +404,9 @@ def test_the_layout_family_is_pinned():
 
     manifest = json.loads((REFERENCE_DIR / MANIFEST).read_text())["maps"]
     training, validation = layout_family("neighborhood")
-    assert (training, validation) == (["neighborhood-s101", "neighborhood-s102",
-                                       "neighborhood-s103"], ["neighborhood-s104"])
+    assert (training, validation) == ([f"neighborhood-s{s}" for s in (101, 102, 103, 105, 106,
+                                                                     107, 108)],
+                                      ["neighborhood-s104"])
     for name in training + validation:
         entry = manifest[name]
         assert entry["generator"] == "neighborhood" and entry["seed"] not in (23, 24)
@@ -426,6 +428,10 @@ FAMILY_SHA256 = {
     "neighborhood-s102": "1f0b8c48e593361e0f0b19fee8764fa81a374eb7b04a6c8b2048fcd1cef2815e",
     "neighborhood-s103": "343b761083ab140a0ac5ec297187d47006ed1667f102ffe0241009f861953d39",
     "neighborhood-s104": "f4f21b2c7be28b279427ebb81630c7d2604247cbaae40967837633a84f94b785",
+    "neighborhood-s105": "f22a18291e81a23fa29a5bd732478c4b4dee57e71d4776ff4b588a1383ba71a8",
+    "neighborhood-s106": "745e9612f8b230787711b62f3be5a225db3f6f8339262ca11d617aa1529c8a4c",
+    "neighborhood-s107": "6e4046cf2e9389299d9e0061f5f57a75ab6994d49ce274783021e0d1929a0adb",
+    "neighborhood-s108": "51834a913530b4a43a3583497e57247367c3187287216d83a87eccd9a8adf975",
 }
 S104_VAL_SHA256 = "a0e971c687d883c98ca5d53a93bcff704a99b674f286b9f8dd624fd013bcbfe1"
 """The layout family (issue 29) and the validation layout's set, pinned."""

@@ -186,9 +186,9 @@ class TrainingRun:
         from wayfinder_jax.world.grid import load_grid
 
         check_trainable(config)
-        if config.selection_split != "val" and (config.region is not None or config.layouts):
+        if config.selection_split != "val" and config.region is not None:
             raise ValueError(f"selection_split {config.selection_split!r} is a committed set of "
-                             f"the whole map: a run with a region or layouts chooses on `val`")
+                             f"the whole map: a run with a region chooses on `val`")
         self.config = config
         self.grid = grid if grid is not None else load_grid(config.map, config.preset,
                                                              region=config.region,

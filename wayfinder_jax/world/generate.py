@@ -45,7 +45,7 @@ REFERENCE_SPECS: dict[str, dict] = {
                          "generator": "neighborhood", "role": "reporting layout"},
     **{f"neighborhood-s{seed}": {"seed": seed, "size": FULL, "origin": FULL_ORIGIN,
                                  "generator": "neighborhood", "role": "training layout"}
-       for seed in (101, 102, 103)},
+       for seed in (101, 102, 103, 105, 106, 107, 108)},
     "neighborhood-s104": {"seed": 104, "size": FULL, "origin": FULL_ORIGIN,
                           "generator": "neighborhood", "role": "validation layout"},
 }
