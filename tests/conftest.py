@@ -11,6 +11,7 @@ cached program is the one the compiler builds.
 
 from __future__ import annotations
 
+import atexit
 import os
 import shutil
 import signal
@@ -21,8 +22,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-# Set before any test imports the cache directory helper.
-os.environ.setdefault("WAYFINDER_CACHE", tempfile.mkdtemp(prefix="wayfinder-test-cache-"))
+# Set before any test imports the cache directory helper. The process that makes the folder
+# (pytest's own, which xdist's workers and the tests' subprocesses inherit it from) removes it
+# at exit: a run leaves nothing in the temp folder, and a cache the caller named is kept.
+if "WAYFINDER_CACHE" not in os.environ:
+    _TEST_CACHE = tempfile.mkdtemp(prefix="wayfinder-test-cache-")
+    os.environ["WAYFINDER_CACHE"] = _TEST_CACHE
+    # SB3's logger makes a dated folder in the temp folder unless told where.
+    os.environ.setdefault("SB3_LOGDIR", os.path.join(_TEST_CACHE, "sb3"))
+    atexit.register(shutil.rmtree, _TEST_CACHE, ignore_errors=True)
 # Helper modules sit beside the tests that use them (pytest puts a test file's folder on the
 # path); `fake_llm_server` is the one that tests of several areas import.
 sys.path.insert(0, str(Path(__file__).resolve().parent / "highlevel"))

@@ -8,7 +8,8 @@ import pytest
 
 from wayfinder_jax.agent.curriculum import Curriculum, sample_episodes
 from wayfinder_jax.agent.train_config import TrainConfig
-from wayfinder_jax.envs.layouts import layout_bytes, merge_pathsets, stack_layouts
+from wayfinder_jax.envs.env import device_array
+from wayfinder_jax.envs.layouts import aligned_stack, layout_bytes, merge_pathsets, stack_layouts
 from wayfinder_jax.experiments.runner import TrainingRun
 from wayfinder_jax.experiments.training import family_layouts
 from wayfinder_jax.paths.generate import make_paths
@@ -86,6 +87,18 @@ def test_the_stack_holds_every_state_and_wants_a_path_set_per_grid(mini_grid, mi
     assert stack.params.depth.shape[0] == mini_grid.num_states + other.num_states
     with pytest.raises(ValueError, match="one path set per grid"):
         stack_layouts([mini_grid, other], [paths.to_pathset(mini_grid)])
+
+
+def test_the_stacked_depth_is_handed_to_the_device_without_a_copy():
+    """`np.concatenate`'s result starts 16 bytes past a 64-byte boundary, which the CPU
+    backend copies (8 whole layouts twice over 24 GB, issue 38's C5); the aligned stack is
+    the same values, read-only, and aliased."""
+    parts = [np.arange(k * 6, dtype=np.uint8).reshape(k, 2, 3) for k in (3, 1, 4)]
+    stacked = aligned_stack(parts)
+    np.testing.assert_array_equal(stacked, np.concatenate(parts))
+    assert stacked.dtype == np.uint8 and not stacked.flags.writeable
+    assert stacked.ctypes.data % 64 == 0
+    assert device_array(stacked).unsafe_buffer_pointer() == stacked.ctypes.data
 
 
 def test_merge_keeps_each_level_of_every_layout():

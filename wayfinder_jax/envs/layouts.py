@@ -77,6 +77,30 @@ def layout_bytes(grid: Grid) -> int:
             + grid.bound_distance.nbytes)
 
 
+DEVICE_ALIGNMENT = 64
+"""Bytes: the CPU backend aliases a read-only host array only when its data starts on such a
+boundary, and copies it otherwise (`np.concatenate` gives 16)."""
+
+
+def aligned_stack(arrays: Sequence[np.ndarray]) -> np.ndarray:
+    """The arrays `(N_k, ...)` (one dtype, one trailing shape) one after another, `(sum N_k,
+    ...)`, read-only, starting on a `DEVICE_ALIGNMENT` boundary and filled in place, so that
+    `env.device_array` hands it over without a copy (8 whole layouts: 13.6 GB once, not
+    twice)."""
+    dtype, tail = arrays[0].dtype, arrays[0].shape[1:]
+    shape = (sum(len(a) for a in arrays), *tail)
+    nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    raw = np.empty(nbytes + DEVICE_ALIGNMENT, np.uint8)
+    start = -raw.ctypes.data % DEVICE_ALIGNMENT
+    out = raw[start:start + nbytes].view(dtype).reshape(shape)
+    row = 0
+    for a in arrays:
+        out[row:row + len(a)] = a
+        row += len(a)
+    out.flags.writeable = False
+    return out
+
+
 def merge_pathsets(pathsets: Sequence[PathSet], offsets: Sequence[int]) -> PathSet:
     """One `PathSet` of several layouts' sets, starts shifted by their layout's offset, sorted
     by optimal count (stable: layout order, then each set's own order, within a level)."""
@@ -109,8 +133,7 @@ def stack_layouts(grids: Sequence[Grid], pathsets: Sequence[PathSet],
         raise ValueError(f"{offsets[-1]:,} states in all do not fit int32 state indices")
     for grid, paths in zip(grids, pathsets, strict=True):
         check_episode_inputs(grid.num_states, paths, constants)
-    depth = np.concatenate([g.depth for g in grids])
-    depth.flags.writeable = False  # handed to the device without a copy
+    depth = aligned_stack([g.depth for g in grids])
     next_state = np.concatenate([g.next_state + np.int32(off)
                                  for g, off in zip(grids, offsets[:-1], strict=True)])
     params = params_from_tables(depth, next_state,
