@@ -3,7 +3,7 @@ file; and the loopback model server (tests/highlevel/fake_llm_server.py) on the 
 of every area's tests.
 
 The whole session keeps XLA's compiled programs in the private cache, as the `wayfinder`
-command does (`use_compilation_cache`): a program met again under other argument shapes
+command does (`use_compilation_cache`; here every program, however quick its compile): a program met again under other argument shapes
 that it does not read (a closed loop over another path set, the same pool of slots) is
 loaded, not compiled again, whichever test compiled it first. Nothing else changes: a
 cached program is the one the compiler builds.
@@ -38,6 +38,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent / "highlevel"))
 from wayfinder_jax.base.cachedir import use_compilation_cache  # noqa: E402  (after the cache dir)
 
 use_compilation_cache()
+import jax  # noqa: E402
+
+# Every program is kept, not only those over `cachedir.COMPILE_CACHE_MIN_S`: the suite
+# compiles the same small programs in both workers and in many tests (fresh closures of one
+# function), and reading one back is cheaper than compiling it again (7:47 -> 6:58 for the
+# suite, two quiet cores).
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
 @pytest.fixture(scope="session")

@@ -268,6 +268,19 @@ def test_resume_refuses_an_edited_config_before_any_work(tmp_path, capsys):
     assert "is not a readable checkpoint" in capsys.readouterr().err
 
 
+def test_a_kill_before_the_config_file_leaves_a_resumable_run(tmp_path):
+    """A kill between a first checkpoint's `state.msgpack` and its `config.json` (issue 39's
+    two-process kill test met it): `--resume` takes the checkpoint's own config."""
+    from wayfinder_jax.experiments.training import TrainOptions, resume_plan
+
+    trained = TrainConfig(map="mini", num_envs=4).to_json()
+    run = _fake_run_dir(tmp_path / "run", trained)
+    (run / "config.json").unlink()
+    longer = {"total_timesteps": 2 * trained["total_timesteps"]}  # the one field that may grow
+    config, dirs = resume_plan(TrainOptions(resume=(str(run),), overrides=longer))
+    assert config == TrainConfig.from_json({**trained, **longer}) and dirs == [run]
+
+
 def test_resume_rejects_another_config(small_config, mini_grid, full_run):
     _, run_dir = full_run
     other = TrainingRun(TrainConfig(**{**small_config.to_json(), "hidden": (64, 64, 64),

@@ -84,6 +84,11 @@ def test_two_processes_train_the_seeds_of_one_and_a_kill_resumes(mini_grid, tmp_
     while not (seed2 / "state.msgpack").exists() and time.monotonic() < deadline:
         time.sleep(0.05)
     workers[1].kill()
+    if not (seed2 / "state.msgpack").exists():
+        workers[0].kill()
+        ends = [w.communicate()[1][-1500:] for w in workers]
+        pytest.fail(f"no checkpoint of seed 2 within {TIMEOUT_S} s; the processes' stderr:\n"
+                    + "\n---\n".join(ends))
     saved = json.loads(msgpack_restore((seed2 / "state.msgpack").read_bytes())["host"])["chunks"]
     for worker in workers:
         worker.communicate(timeout=TIMEOUT_S)

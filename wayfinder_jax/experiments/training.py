@@ -268,10 +268,15 @@ def resume_dirs(given: Sequence[str]) -> list[Path]:
 
 
 def stored_config(run_dir: Path, overrides: Mapping[str, object]) -> TrainConfig:
-    """The `TrainConfig` a run directory's config file holds, with `overrides`."""
-    from wayfinder_jax.agent.checkpoint import CONFIG_FILE
+    """The `TrainConfig` a run directory's config file holds, with `overrides`; the
+    checkpoint's own when a kill came between its two first writes (`STATE_FILE`, then
+    `CONFIG_FILE`: `TrainingRun.save`) and left no config file."""
+    from wayfinder_jax.agent.checkpoint import CONFIG_FILE, STATE_FILE, read_checkpoint
     from wayfinder_jax.agent.train_config import TrainConfig
 
+    if not (run_dir / CONFIG_FILE).exists() and (run_dir / STATE_FILE).exists():
+        stored = json.loads(read_checkpoint(run_dir)["config"])
+        return TrainConfig.from_json({**stored, **overrides}, f"{run_dir}/{STATE_FILE}")
     try:
         stored = json.loads((run_dir / CONFIG_FILE).read_text())
     except (OSError, ValueError) as err:
