@@ -3,9 +3,10 @@ file; and the loopback model server (tests/highlevel/fake_llm_server.py) on the 
 of every area's tests.
 
 The whole session keeps XLA's compiled programs in the private cache, as the `wayfinder`
-command does (`use_compilation_cache`; here every program, however quick its compile): a program met again under other argument shapes
-that it does not read (a closed loop over another path set, the same pool of slots) is
-loaded, not compiled again, whichever test compiled it first. Nothing else changes: a
+command does (`use_compilation_cache`; in the private cache every program, however quick
+its compile): a program met again under other argument shapes that it does not read (a
+closed loop over another path set, the same pool of slots) is loaded, not compiled again,
+whichever test compiled it first. Nothing else changes: a
 cached program is the one the compiler builds.
 """
 
@@ -25,8 +26,10 @@ import pytest
 # Set before any test imports the cache directory helper. The process that makes the folder
 # (pytest's own, which xdist's workers and the tests' subprocesses inherit it from) removes it
 # at exit: a run leaves nothing in the temp folder, and a cache the caller named is kept.
+_TEST_CACHE = os.environ.get("WAYFINDER_TEST_CACHE")  # the folder pytest's own process made
 if "WAYFINDER_CACHE" not in os.environ:
     _TEST_CACHE = tempfile.mkdtemp(prefix="wayfinder-test-cache-")
+    os.environ["WAYFINDER_TEST_CACHE"] = _TEST_CACHE
     os.environ["WAYFINDER_CACHE"] = _TEST_CACHE
     # SB3's logger makes a dated folder in the temp folder unless told where.
     os.environ.setdefault("SB3_LOGDIR", os.path.join(_TEST_CACHE, "sb3"))
@@ -38,13 +41,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent / "highlevel"))
 from wayfinder_jax.base.cachedir import use_compilation_cache  # noqa: E402  (after the cache dir)
 
 use_compilation_cache()
-import jax  # noqa: E402
+if os.environ["WAYFINDER_CACHE"] == _TEST_CACHE:
+    import jax
 
-# Every program is kept, not only those over `cachedir.COMPILE_CACHE_MIN_S`: the suite
-# compiles the same small programs in both workers and in many tests (fresh closures of one
-# function), and reading one back is cheaper than compiling it again (7:47 -> 6:58 for the
-# suite, two quiet cores).
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    # Every program is kept, not only those over `cachedir.COMPILE_CACHE_MIN_S`: the suite
+    # compiles the same small programs in both workers and in many tests (fresh closures of
+    # one function), and reading one back is cheaper than compiling it again (7:47 -> 6:58
+    # for the suite, two quiet cores). A cache the caller named keeps the usual rule.
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
 @pytest.fixture(scope="session")
