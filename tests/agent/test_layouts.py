@@ -89,7 +89,7 @@ def test_the_stack_holds_every_state_and_wants_a_path_set_per_grid(mini_grid, mi
         stack_layouts([mini_grid, other], [paths.to_pathset(mini_grid)])
 
 
-def test_the_stacked_depth_is_handed_to_the_device_without_a_copy():
+def test_the_stacked_depth_is_handed_to_the_device_without_a_copy(capsys):
     """`np.concatenate`'s result starts 16 bytes past a 64-byte boundary, which the CPU
     backend copies (8 whole layouts twice over 24 GB, issue 38's C5); the aligned stack is
     the same values, read-only, and aliased."""
@@ -99,6 +99,12 @@ def test_the_stacked_depth_is_handed_to_the_device_without_a_copy():
     assert stacked.dtype == np.uint8 and not stacked.flags.writeable
     assert stacked.ctypes.data % 64 == 0
     assert device_array(stacked).unsafe_buffer_pointer() == stacked.ctypes.data
+    assert capsys.readouterr().err == ""  # quiet unless asked
+    blocks = [np.zeros((5, 1024, 1024), np.uint8), np.ones((64 + 3, 1024, 1024), np.uint8)]
+    stacked = aligned_stack(blocks, show_progress=True)  # 72 MiB: two 64 MiB steps and a few
+    assert stacked.shape == (72, 1024, 1024) and stacked[:5].max() == 0 and stacked[5:].min() == 1
+    bar = capsys.readouterr().err.split("\r")[-1]
+    assert bar.startswith("stack layouts [") and " 72/72 MiB " in bar and bar.endswith("\n")
 
 
 def test_merge_keeps_each_level_of_every_layout():

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import jax.numpy as jnp
 import numpy as np
 
+from wayfinder_jax.base.progress import Progress
 from wayfinder_jax.envs.env import EnvParams, check_episode_inputs, params_from_tables
 from wayfinder_jax.paths.pathset import PathSet, level_offsets
 from wayfinder_jax.world.grid import Grid
@@ -82,21 +83,28 @@ DEVICE_ALIGNMENT = 64
 boundary, and copies it otherwise (`np.concatenate` gives 16)."""
 
 
-def aligned_stack(arrays: Sequence[np.ndarray]) -> np.ndarray:
+def aligned_stack(arrays: Sequence[np.ndarray], show_progress: bool = False) -> np.ndarray:
     """The arrays `(N_k, ...)` (one dtype, one trailing shape) one after another, `(sum N_k,
     ...)`, read-only, starting on a `DEVICE_ALIGNMENT` boundary and filled in place, so that
     `env.device_array` hands it over without a copy (8 whole layouts: 13.6 GB once, not
-    twice)."""
+    twice). `show_progress`: a bar over the MiB copied (memory-mapped caches are read from
+    disk here)."""
     dtype, tail = arrays[0].dtype, arrays[0].shape[1:]
     shape = (sum(len(a) for a in arrays), *tail)
-    nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
-    raw = np.empty(nbytes + DEVICE_ALIGNMENT, np.uint8)
+    row_bytes = int(np.prod(tail, dtype=np.int64)) * dtype.itemsize
+    raw = np.empty(shape[0] * row_bytes + DEVICE_ALIGNMENT, np.uint8)
     start = -raw.ctypes.data % DEVICE_ALIGNMENT
-    out = raw[start:start + nbytes].view(dtype).reshape(shape)
+    out = raw[start:start + shape[0] * row_bytes].view(dtype).reshape(shape)
+    block = max(1, (64 << 20) // max(row_bytes, 1))  # rows a bar step: 64 MiB
     row = 0
-    for a in arrays:
-        out[row:row + len(a)] = a
-        row += len(a)
+    with Progress(shape[0] * row_bytes >> 20, "stack layouts", unit="MiB",
+                  enabled=show_progress) as bar:
+        for a in arrays:
+            for lo in range(0, len(a), block):
+                rows = a[lo:lo + block]
+                out[row:row + len(rows)] = rows
+                row += len(rows)
+                bar.update(len(rows) * row_bytes >> 20)
     out.flags.writeable = False
     return out
 
@@ -115,9 +123,10 @@ def merge_pathsets(pathsets: Sequence[PathSet], offsets: Sequence[int]) -> PathS
 
 
 def stack_layouts(grids: Sequence[Grid], pathsets: Sequence[PathSet],
-                  **constants) -> LayoutStack:
+                  show_progress: bool = False, **constants) -> LayoutStack:
     """The env params of several layouts (grids of one preset) with their path sets (each in
-    its own grid's state indices); `constants` as `WayFinderEnv.make_params`. ValueError when
+    its own grid's state indices); `constants` as `WayFinderEnv.make_params`;
+    `show_progress`: a bar while the depth is stacked (`aligned_stack`). ValueError when
     the grids' images differ in size, a path set does not fit its grid, or the stack would
     overflow int32 state indices."""
     if not grids or len(grids) != len(pathsets):
@@ -133,7 +142,7 @@ def stack_layouts(grids: Sequence[Grid], pathsets: Sequence[PathSet],
         raise ValueError(f"{offsets[-1]:,} states in all do not fit int32 state indices")
     for grid, paths in zip(grids, pathsets, strict=True):
         check_episode_inputs(grid.num_states, paths, constants)
-    depth = aligned_stack([g.depth for g in grids])
+    depth = aligned_stack([g.depth for g in grids], show_progress)
     next_state = np.concatenate([g.next_state + np.int32(off)
                                  for g, off in zip(grids, offsets[:-1], strict=True)])
     params = params_from_tables(depth, next_state,

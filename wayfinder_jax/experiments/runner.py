@@ -182,7 +182,9 @@ class TrainingRun:
 
     def __init__(self, config: TrainConfig, grid=None, show_progress: bool = False):
         """`show_progress`: a progress bar for each grid cache that has to be built first
-        (about 2 minutes per whole map)."""
+        (about 2 minutes per whole map), each path set generated (about a minute per whole
+        layout, cached after) and the layouts' stack (minutes for 8 whole layouts when their
+        caches are not in memory)."""
         from wayfinder_jax.world.grid import load_grid
 
         check_trainable(config)
@@ -190,6 +192,7 @@ class TrainingRun:
             raise ValueError(f"selection_split {config.selection_split!r} is a committed set of "
                              f"the whole map: a run with a region chooses on `val`")
         self.config = config
+        self._show_progress = show_progress
         self.grid = grid if grid is not None else load_grid(config.map, config.preset,
                                                              region=config.region,
                                                              show_progress=show_progress)
@@ -203,7 +206,8 @@ class TrainingRun:
             pathsets = [paths] + [
                 self._paths(name, g, "all", config.train_paths_per_level).to_pathset(g)
                 for name, g in zip(config.layouts, grids[1:], strict=True)]
-            self.layouts = stack_layouts(grids, pathsets, **constants)
+            self.layouts = stack_layouts(grids, pathsets, show_progress=show_progress,
+                                         **constants)
             self.env_params = self.layouts.params
         else:
             self.env_params = WayFinderEnv.make_params(self.grid, paths, **constants)
@@ -239,7 +243,8 @@ class TrainingRun:
         layouts has no region)."""
         c = self.config
         return training_paths(name, split, per_level, grid, levels=(c.min_level, c.max_level),
-                              seed=c.paths_seed, whole_map=c.region is None)
+                              seed=c.paths_seed, whole_map=c.region is None,
+                              show_progress=self._show_progress)
 
     # -- the pure pieces -------------------------------------------------------------
     def init(self, seed: int) -> RunnerState:

@@ -131,7 +131,8 @@ def load_paths(map_name: str, split: str) -> PathRecords:
 
 
 def training_paths(map_name: str, split: str, per_level: int, grid: Grid, *,
-                   levels: tuple[int, int], seed: int, whole_map: bool) -> PathRecords:
+                   levels: tuple[int, int], seed: int, whole_map: bool,
+                   show_progress: bool = False) -> PathRecords:
     """A trainer's `train` / `val` paths: the committed set of a reference map (whole map
     only), else a generated one, cached in the user cache dir under the map's slug and hash.
 
@@ -139,7 +140,7 @@ def training_paths(map_name: str, split: str, per_level: int, grid: Grid, *,
     cross the quadrant border, one per goal, away from the test goals), so validation ranks
     policies as the test set does; elsewhere `val` is generated inside the quadrant. Small
     maps or regions without the longest levels get the levels they have (`levels` is the
-    inclusive (min, max) wanted).
+    inclusive (min, max) wanted). `show_progress`: a bar while a set is generated.
     """
     from wayfinder_jax.base.cachedir import cache_dir
 
@@ -158,7 +159,7 @@ def training_paths(map_name: str, split: str, per_level: int, grid: Grid, *,
         try:
             records = make_paths(map_name, split, per_level, levels=range(lo, hi + 1),
                                  seed=seed, region=grid.region, max_goals=max(512, per_level),
-                                 show_progress=False)
+                                 show_progress=show_progress)
             break
         except ValueError:
             if hi <= lo:
