@@ -90,21 +90,21 @@ def aligned_stack(arrays: Sequence[np.ndarray], show_progress: bool = False) -> 
     twice). `show_progress`: a bar over the MiB copied (memory-mapped caches are read from
     disk here)."""
     dtype, tail = arrays[0].dtype, arrays[0].shape[1:]
-    shape = (sum(len(a) for a in arrays), *tail)
+    rows_in_all = sum(len(a) for a in arrays)
     row_bytes = int(np.prod(tail, dtype=np.int64)) * dtype.itemsize
-    raw = np.empty(shape[0] * row_bytes + DEVICE_ALIGNMENT, np.uint8)
+    raw = np.empty(rows_in_all * row_bytes + DEVICE_ALIGNMENT, np.uint8)
     start = -raw.ctypes.data % DEVICE_ALIGNMENT
-    out = raw[start:start + shape[0] * row_bytes].view(dtype).reshape(shape)
-    block = max(1, (64 << 20) // max(row_bytes, 1))  # rows a bar step: 64 MiB
+    out = raw[start:start + rows_in_all * row_bytes].view(dtype).reshape(rows_in_all, *tail)
+    block = max(1, (64 << 20) // max(row_bytes, 1))  # rows a bar step: about 64 MiB
     row = 0
-    with Progress(shape[0] * row_bytes >> 20, "stack layouts", unit="MiB",
+    with Progress(rows_in_all * row_bytes >> 20, "stack layouts", unit="MiB",
                   enabled=show_progress) as bar:
         for a in arrays:
             for lo in range(0, len(a), block):
                 rows = a[lo:lo + block]
                 out[row:row + len(rows)] = rows
                 row += len(rows)
-                bar.update(len(rows) * row_bytes >> 20)
+                bar.update((row * row_bytes >> 20) - bar.done)  # whole MiB copied so far
     out.flags.writeable = False
     return out
 

@@ -274,15 +274,16 @@ def stored_config(run_dir: Path, overrides: Mapping[str, object]) -> TrainConfig
     from wayfinder_jax.agent.checkpoint import CONFIG_FILE, STATE_FILE, read_checkpoint
     from wayfinder_jax.agent.train_config import TrainConfig
 
+    source = CONFIG_FILE
     if not (run_dir / CONFIG_FILE).exists() and (run_dir / STATE_FILE).exists():
-        stored = json.loads(read_checkpoint(run_dir)["config"])
-        return TrainConfig.from_json({**stored, **overrides}, f"{run_dir}/{STATE_FILE}")
-    try:
-        stored = json.loads((run_dir / CONFIG_FILE).read_text())
-    except (OSError, ValueError) as err:
-        raise ValueError(f"--resume {run_dir}: {CONFIG_FILE} is missing or not JSON "
-                         f"({err})") from err
+        source, stored = STATE_FILE, json.loads(read_checkpoint(run_dir)["config"])
+    else:
+        try:
+            stored = json.loads((run_dir / CONFIG_FILE).read_text())
+        except (OSError, ValueError) as err:
+            raise ValueError(f"--resume {run_dir}: {CONFIG_FILE} is missing or not JSON "
+                             f"({err})") from err
     if not isinstance(stored, dict):
-        raise ValueError(f"--resume {run_dir}: {CONFIG_FILE} holds a "
+        raise ValueError(f"--resume {run_dir}: {source} holds a "
                          f"{type(stored).__name__}, not a TrainConfig object")
-    return TrainConfig.from_json({**stored, **overrides}, f"{run_dir}/{CONFIG_FILE}")
+    return TrainConfig.from_json({**stored, **overrides}, f"{run_dir}/{source}")
